@@ -429,6 +429,12 @@ impl<const N: usize> Decoder<N> {
         }
     }
 
+    /// Like [`Decoder::decode`], handing the packet to `f`. Loops that also read into the
+    /// decoder use this: `f`'s result owns nothing of the buffer, so the borrow ends here.
+    pub fn decode_with<R>(&mut self, f: impl FnOnce(Packet<'_>) -> R) -> Option<Result<R, DecodeError>> {
+        Some(self.decode()?.map(f))
+    }
+
     /// Start of a later header in the buffer that frames a complete packet with a valid CRC.
     fn later_valid_packet(&self) -> Option<usize> {
         let mut from = self.start + 1;

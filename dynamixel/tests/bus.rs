@@ -1,0 +1,317 @@
+//! The bus client against a scripted responder, over an in-memory pipe and over a real
+//! pseudo-terminal pair: every instruction, typed errors, deadlines and disconnects.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{present_state, status, Responder};
+use dynamixel::bus::{Bus, BusConfig, BusError, IdSet};
+use dynamixel::encode::BulkReadEntry;
+use dynamixel::table;
+use dynamixel::transport::{pipe, SerialTransport, Transport};
+use dynamixel::{ErrorNumber, Instruction, Packet, PacketWriter, StatusError, BROADCAST_ID};
+
+const CLAW: [u8; 10] = [10, 11, 12, 20, 21, 22, 30, 31, 32, 50];
+
+/// Answers like a bus of servos `ids` that hold `present_state(id)` at 126..136, model 1040,
+/// and refuse writes to read-only registers. Servos not in `ids` stay silent.
+fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>> + Send {
+    move |p| {
+        let params = p.params();
+        let u16_at = |i: usize| u16::from_le_bytes([params[i], params[i + 1]]);
+        let here = |id: u8| ids.contains(&id);
+        match p.instruction() {
+            Some(Instruction::Ping) if p.id() == BROADCAST_ID => ids
+                .iter()
+                .map(|&id| {
+                    let mut b = [0u8; 32];
+                    dynamixel::encode::ping_status(&mut b, id, StatusError::NONE, 1040, 45).unwrap().to_vec()
+                })
+                .collect(),
+            Some(Instruction::Ping) if here(p.id()) => {
+                let mut b = [0u8; 32];
+                vec![dynamixel::encode::ping_status(&mut b, p.id(), StatusError::NONE, 1040, 45).unwrap().to_vec()]
+            }
+            Some(Instruction::Read) if here(p.id()) => {
+                let (addr, len) = (u16_at(0), u16_at(2));
+                let state = present_state(p.id());
+                if (126..136).contains(&addr) && addr + len <= 136 {
+                    vec![status(p.id(), StatusError::NONE, &state[(addr - 126) as usize..][..len as usize])]
+                } else if addr == 70 {
+                    // Hardware Error Status of an overheating servo 12: alert bit set.
+                    let alert = p.id() == 12;
+                    let hw = if alert { 0x04 } else { 0 };
+                    vec![status(p.id(), StatusError::new(alert, None), &[hw])]
+                } else {
+                    vec![status(p.id(), StatusError::new(false, Some(ErrorNumber::DataRange)), &[])]
+                }
+            }
+            Some(Instruction::Write) if here(p.id()) => {
+                let addr = u16_at(0);
+                let err = match table::by_address(addr) {
+                    Some(r) if r.access == table::Access::Read => Some(ErrorNumber::Access),
+                    _ => None,
+                };
+                vec![status(p.id(), StatusError::new(false, err), &[])]
+            }
+            Some(Instruction::Reboot | Instruction::Action | Instruction::Clear | Instruction::FactoryReset | Instruction::RegWrite | Instruction::ControlTableBackup)
+                if here(p.id()) =>
+            {
+                vec![status(p.id(), StatusError::NONE, &[])]
+            }
+            Some(Instruction::SyncRead) => {
+                let (addr, len) = (u16_at(0), u16_at(2) as usize);
+                assert_eq!(addr, 126);
+                params[4..]
+                    .iter()
+                    .filter(|&&id| here(id))
+                    .map(|&id| status(id, StatusError::NONE, &present_state(id)[..len]))
+                    .collect()
+            }
+            Some(Instruction::FastSyncRead) => {
+                let len = u16_at(2) as usize;
+                let req: Vec<u8> = params[4..].to_vec();
+                if !req.iter().all(|&id| here(id)) {
+                    return vec![];
+                }
+                let mut buf = [0u8; 512];
+                let mut w = PacketWriter::fast_status(&mut buf, req.len(), req.len() * len);
+                for (i, &id) in req.iter().enumerate() {
+                    w.fast_segment(StatusError::NONE, id, &present_state(id)[..len], i + 1 == req.len());
+                }
+                vec![w.finish().unwrap().to_vec()]
+            }
+            Some(Instruction::BulkRead | Instruction::FastBulkRead) => {
+                let entries: Vec<(u8, u16, usize)> =
+                    params.chunks(5).map(|c| (c[0], u16::from_le_bytes([c[1], c[2]]), u16::from_le_bytes([c[3], c[4]]) as usize)).collect();
+                let block = |id: u8, addr: u16, len: usize| present_state(id)[(addr - 126) as usize..][..len].to_vec();
+                if p.instruction() == Some(Instruction::BulkRead) {
+                    entries.iter().filter(|e| here(e.0)).map(|&(id, a, l)| status(id, StatusError::NONE, &block(id, a, l))).collect()
+                } else {
+                    let mut buf = [0u8; 512];
+                    let total = entries.iter().map(|e| e.2).sum();
+                    let mut w = PacketWriter::fast_status(&mut buf, entries.len(), total);
+                    for (i, &(id, a, l)) in entries.iter().enumerate() {
+                        w.fast_segment(StatusError::NONE, id, &block(id, a, l), i + 1 == entries.len());
+                    }
+                    vec![w.finish().unwrap().to_vec()]
+                }
+            }
+            _ => vec![],
+        }
+    }
+}
+
+fn quick() -> BusConfig {
+    BusConfig {
+        return_delay: Duration::ZERO,
+        margin: Duration::from_millis(200),
+        status_return_level: 2,
+    }
+}
+
+fn pipe_bus(ids: &'static [u8]) -> (Bus<dynamixel::transport::PipeEnd>, Responder) {
+    let (host, device) = pipe(1_000_000);
+    let r = Responder::spawn(device, Duration::ZERO, claw_handler(ids));
+    (Bus::with_config(host, quick()), r)
+}
+
+#[test]
+fn ping_read_write_and_commands() {
+    let (mut bus, _r) = pipe_bus(&CLAW);
+    let p = bus.ping(10).unwrap();
+    assert_eq!((p.id, p.model, p.firmware), (10, 1040, 45));
+    assert_eq!(table::Model::from_number(p.model), Some(table::Model::Xh430V350));
+
+    let mut out = [0u8; 10];
+    assert_eq!(bus.read(21, 126, &mut out).unwrap(), StatusError::NONE);
+    assert_eq!(out, present_state(21));
+    let (pos, _) = bus.read_register(21, &table::PRESENT_POSITION).unwrap();
+    assert_eq!(pos, 2048 + 21);
+    let (cur, _) = bus.read_register(21, &table::PRESENT_CURRENT).unwrap();
+    assert_eq!(cur, -21);
+
+    assert_eq!(bus.write_register(10, &table::GOAL_POSITION, 2000).unwrap(), StatusError::NONE);
+    for r in [
+        bus.reboot(10),
+        bus.action(10),
+        bus.reg_write(10, 116, &[0, 8, 0, 0]),
+        bus.clear(10, dynamixel::ClearOp::MultiTurn),
+        bus.factory_reset(10, dynamixel::FactoryResetMode::ExceptIdAndBaud),
+        bus.control_table_backup(10, dynamixel::BackupOp::Store),
+    ] {
+        assert_eq!(r.unwrap(), StatusError::NONE);
+    }
+    // Broadcast writes expect no reply and return at once.
+    let t = Instant::now();
+    bus.write(BROADCAST_ID, 65, &[1]).unwrap();
+    assert!(t.elapsed() < Duration::from_millis(100));
+}
+
+#[test]
+fn servo_errors_are_typed() {
+    let (mut bus, _r) = pipe_bus(&CLAW);
+    // Writing a read-only register: Access error, named servo.
+    let e = bus.write_register(11, &table::PRESENT_POSITION, 5).unwrap_err();
+    assert!(matches!(e, BusError::Status { id: 11, error } if error.error() == Some(ErrorNumber::Access)), "{e}");
+    assert_eq!(e.to_string(), "servo 11 answered: access error");
+    let mut out = [0u8; 4];
+    let e = bus.read(11, 600, &mut out).unwrap_err();
+    assert!(matches!(e, BusError::Status { id: 11, .. }));
+    // The alert bit alone is not a failure: the data is valid, and the caller sees the flag.
+    let (hw, s) = bus.read_register(12, &table::HARDWARE_ERROR_STATUS).unwrap();
+    assert!(s.alert());
+    assert!(dynamixel::HardwareErrorStatus(hw as u8).contains(dynamixel::HardwareErrorStatus::OVERHEATING));
+    // Out-of-range values never reach the wire.
+    assert!(matches!(bus.write_register(11, &table::LED, 300), Err(BusError::InvalidRequest(_))));
+    assert!(matches!(bus.ping(BROADCAST_ID), Err(BusError::InvalidRequest(_))));
+}
+
+#[test]
+fn group_reads_deliver_every_servo() {
+    let (mut bus, _r) = pipe_bus(&CLAW);
+    for fast in [false, true] {
+        let mut got = Vec::new();
+        let r = if fast {
+            bus.fast_sync_read(126, 10, &CLAW, |id, s, d| got.push((id, s, d.to_vec())))
+        } else {
+            bus.sync_read(126, 10, &CLAW, |id, s, d| got.push((id, s, d.to_vec())))
+        };
+        r.unwrap();
+        assert_eq!(got.len(), 10, "fast={fast}");
+        for (id, s, d) in got {
+            assert_eq!(s, StatusError::NONE);
+            assert_eq!(d, present_state(id));
+        }
+    }
+    let entries = [
+        BulkReadEntry { id: 10, address: 132, length: 4 },
+        BulkReadEntry { id: 20, address: 126, length: 2 },
+        BulkReadEntry { id: 50, address: 128, length: 8 },
+    ];
+    for fast in [false, true] {
+        let mut got = Vec::new();
+        let f = |id: u8, _s: StatusError, d: &[u8]| got.push((id, d.to_vec()));
+        if fast { bus.fast_bulk_read(&entries, f) } else { bus.bulk_read(&entries, f) }.unwrap();
+        assert_eq!(got.len(), 3);
+        assert_eq!(got[0], (10, present_state(10)[6..10].to_vec()));
+        assert_eq!(got[1], (20, present_state(20)[0..2].to_vec()));
+        assert_eq!(got[2], (50, present_state(50)[2..10].to_vec()));
+    }
+    let mut seen = Vec::new();
+    let n = bus.broadcast_ping(Duration::from_millis(50), |r| seen.push(r.id)).unwrap();
+    assert_eq!(n, 10);
+    assert_eq!(seen, CLAW);
+    assert!(matches!(bus.sync_read(126, 10, &[10, 10], |_, _, _| {}), Err(BusError::InvalidRequest(_))));
+}
+
+#[test]
+fn silent_servos_are_named_and_cost_only_the_deadline() {
+    // Servo 31 is unplugged.
+    static PRESENT: [u8; 9] = [10, 11, 12, 20, 21, 22, 30, 32, 50];
+    let (host, device) = pipe(1_000_000);
+    let _r = Responder::spawn(device, Duration::ZERO, claw_handler(&PRESENT));
+    let margin = Duration::from_millis(30);
+    let mut bus = Bus::with_config(host, BusConfig { margin, ..quick() });
+    let mut got = IdSet::new();
+    let t = Instant::now();
+    let e = bus.sync_read(126, 10, &CLAW, |id, _, _| {
+        got.insert(id);
+    });
+    let waited = t.elapsed();
+    match e {
+        Err(BusError::NoReply { missing, garbled: None, .. }) => assert_eq!(missing, IdSet::of(&[31])),
+        other => panic!("expected NoReply, got {other:?}"),
+    }
+    assert_eq!(got, IdSet::of(&PRESENT));
+    let window = bus.timing().response_window(24, 10, 10 * 21);
+    assert!(waited >= window, "gave up before the deadline: {waited:?} < {window:?}");
+    assert!(waited < window + Duration::from_millis(100), "waited {waited:?} for a {window:?} window");
+    let e = bus.ping(31).unwrap_err();
+    assert!(e.to_string().starts_with("servo 31 did not answer within"), "{e}");
+}
+
+#[test]
+fn corrupt_replies_are_reported_as_such() {
+    let (host, device) = pipe(1_000_000);
+    let _r = Responder::spawn(device, Duration::ZERO, |p: Packet<'_>| {
+        let mut reply = status(p.id(), StatusError::NONE, &[1, 2, 3]);
+        let n = reply.len();
+        reply[n - 1] ^= 0xFF; // bad CRC
+        vec![reply]
+    });
+    let mut bus = Bus::with_config(host, BusConfig { margin: Duration::from_millis(20), ..quick() });
+    match bus.ping(3) {
+        Err(BusError::NoReply { garbled: Some(dynamixel::DecodeError::Crc { id: 3, .. }), .. }) => {}
+        other => panic!("expected a garbled NoReply, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_dropped_link_is_an_io_error_not_a_hang() {
+    let (host, device) = pipe(1_000_000);
+    drop(device);
+    let mut bus = Bus::with_config(host, quick());
+    let t = Instant::now();
+    assert!(matches!(bus.ping(1), Err(BusError::Io(_))));
+    assert!(t.elapsed() < Duration::from_millis(100));
+}
+
+#[test]
+fn sync_write_reaches_the_wire_unchanged() {
+    let (host, mut device) = pipe(1_000_000);
+    let mut bus = Bus::with_config(host, quick());
+    let goals: Vec<[u8; 4]> = CLAW.iter().map(|&id| (1000 + id as i32).to_le_bytes()).collect();
+    bus.sync_write(116, 4, CLAW.iter().copied().zip(goals.iter().map(|g| &g[..]))).unwrap();
+    let mut buf = [0u8; 128];
+    let n = device.read_until(&mut buf, Instant::now() + Duration::from_millis(100)).unwrap();
+    let mut d: dynamixel::Decoder = dynamixel::Decoder::new();
+    d.push(&buf[..n]);
+    let p = d.decode().unwrap().unwrap();
+    assert_eq!(p.instruction(), Some(Instruction::SyncWrite));
+    let params = p.params();
+    assert_eq!(&params[..4], &[116, 0, 4, 0]);
+    for (chunk, &id) in params[4..].chunks(5).zip(&CLAW) {
+        assert_eq!(chunk[0], id);
+        assert_eq!(i32::from_le_bytes(chunk[1..5].try_into().unwrap()), 1000 + id as i32);
+    }
+}
+
+/// The same client over a real pseudo-terminal pair, through `serialport`: the path the
+/// runtime takes to a U2D2, short of the USB adapter.
+#[test]
+fn pseudo_terminal_loopback() {
+    let (master, slave) = serialport::TTYPort::pair().expect("open a pty pair");
+    let device = SerialTransport::from_port(Box::new(master), 1_000_000);
+    let _r = Responder::spawn(device, Duration::ZERO, claw_handler(&CLAW));
+    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), quick());
+    for _ in 0..20 {
+        let mut n = 0;
+        bus.sync_read(126, 10, &CLAW, |id, _, d| {
+            assert_eq!(d, present_state(id));
+            n += 1;
+        })
+        .unwrap();
+        assert_eq!(n, 10);
+        let mut m = 0;
+        bus.fast_sync_read(126, 10, &CLAW, |_, _, _| m += 1).unwrap();
+        assert_eq!(m, 10);
+    }
+    // With a 200 ms margin, a reply that arrives at once must end the wait at once: no padding.
+    let t = Instant::now();
+    bus.sync_read(126, 10, &CLAW, |_, _, _| {}).unwrap();
+    assert!(t.elapsed() < Duration::from_millis(100), "sync read took {:?}", t.elapsed());
+    assert_eq!(bus.ping(50).unwrap().model, 1040);
+}
+
+#[test]
+fn pseudo_terminal_hangup_is_an_io_error() {
+    let (master, slave) = serialport::TTYPort::pair().expect("open a pty pair");
+    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), quick());
+    drop(master);
+    let t = Instant::now();
+    let e = bus.ping(1).unwrap_err();
+    assert!(matches!(e, BusError::Io(_)), "{e:?}");
+    assert!(t.elapsed() < Duration::from_millis(150));
+}
