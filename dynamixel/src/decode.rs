@@ -348,9 +348,9 @@ impl<const N: usize> Decoder<N> {
     /// Free space to read into directly (zero copy from a serial port); follow with
     /// [`Decoder::commit`].
     pub fn space(&mut self) -> &mut [u8] {
-        if self.end == N {
-            self.compact();
-        }
+        // Moving the unconsumed tail (usually nothing, once packets are decoded) to the front
+        // keeps the whole buffer available to each read.
+        self.compact();
         &mut self.buf[self.end..]
     }
 
@@ -407,9 +407,6 @@ impl<const N: usize> Decoder<N> {
                     self.garbage += q - self.start;
                     self.start = q;
                     continue;
-                }
-                if self.start > 0 && self.end == N {
-                    self.compact();
                 }
                 return None;
             }

@@ -5,103 +5,14 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{present_state, status, Responder};
+use common::{claw_handler, present_state, status, Responder};
 use dynamixel::bus::{Bus, BusConfig, BusError, IdSet};
 use dynamixel::encode::BulkReadEntry;
 use dynamixel::table;
 use dynamixel::transport::{pipe, SerialTransport, Transport};
-use dynamixel::{ErrorNumber, Instruction, Packet, PacketWriter, StatusError, BROADCAST_ID};
+use dynamixel::{ErrorNumber, Instruction, Packet, StatusError, BROADCAST_ID};
 
 const CLAW: [u8; 10] = [10, 11, 12, 20, 21, 22, 30, 31, 32, 50];
-
-/// Answers like a bus of servos `ids` that hold `present_state(id)` at 126..136, model 1040,
-/// and refuse writes to read-only registers. Servos not in `ids` stay silent.
-fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>> + Send {
-    move |p| {
-        let params = p.params();
-        let u16_at = |i: usize| u16::from_le_bytes([params[i], params[i + 1]]);
-        let here = |id: u8| ids.contains(&id);
-        match p.instruction() {
-            Some(Instruction::Ping) if p.id() == BROADCAST_ID => ids
-                .iter()
-                .map(|&id| {
-                    let mut b = [0u8; 32];
-                    dynamixel::encode::ping_status(&mut b, id, StatusError::NONE, 1040, 45).unwrap().to_vec()
-                })
-                .collect(),
-            Some(Instruction::Ping) if here(p.id()) => {
-                let mut b = [0u8; 32];
-                vec![dynamixel::encode::ping_status(&mut b, p.id(), StatusError::NONE, 1040, 45).unwrap().to_vec()]
-            }
-            Some(Instruction::Read) if here(p.id()) => {
-                let (addr, len) = (u16_at(0), u16_at(2));
-                let state = present_state(p.id());
-                if (126..136).contains(&addr) && addr + len <= 136 {
-                    vec![status(p.id(), StatusError::NONE, &state[(addr - 126) as usize..][..len as usize])]
-                } else if addr == 70 {
-                    // Hardware Error Status of an overheating servo 12: alert bit set.
-                    let alert = p.id() == 12;
-                    let hw = if alert { 0x04 } else { 0 };
-                    vec![status(p.id(), StatusError::new(alert, None), &[hw])]
-                } else {
-                    vec![status(p.id(), StatusError::new(false, Some(ErrorNumber::DataRange)), &[])]
-                }
-            }
-            Some(Instruction::Write) if here(p.id()) => {
-                let addr = u16_at(0);
-                let err = match table::by_address(addr) {
-                    Some(r) if r.access == table::Access::Read => Some(ErrorNumber::Access),
-                    _ => None,
-                };
-                vec![status(p.id(), StatusError::new(false, err), &[])]
-            }
-            Some(Instruction::Reboot | Instruction::Action | Instruction::Clear | Instruction::FactoryReset | Instruction::RegWrite | Instruction::ControlTableBackup)
-                if here(p.id()) =>
-            {
-                vec![status(p.id(), StatusError::NONE, &[])]
-            }
-            Some(Instruction::SyncRead) => {
-                let (addr, len) = (u16_at(0), u16_at(2) as usize);
-                assert_eq!(addr, 126);
-                params[4..]
-                    .iter()
-                    .filter(|&&id| here(id))
-                    .map(|&id| status(id, StatusError::NONE, &present_state(id)[..len]))
-                    .collect()
-            }
-            Some(Instruction::FastSyncRead) => {
-                let len = u16_at(2) as usize;
-                let req: Vec<u8> = params[4..].to_vec();
-                if !req.iter().all(|&id| here(id)) {
-                    return vec![];
-                }
-                let mut buf = [0u8; 512];
-                let mut w = PacketWriter::fast_status(&mut buf, req.len(), req.len() * len);
-                for (i, &id) in req.iter().enumerate() {
-                    w.fast_segment(StatusError::NONE, id, &present_state(id)[..len], i + 1 == req.len());
-                }
-                vec![w.finish().unwrap().to_vec()]
-            }
-            Some(Instruction::BulkRead | Instruction::FastBulkRead) => {
-                let entries: Vec<(u8, u16, usize)> =
-                    params.chunks(5).map(|c| (c[0], u16::from_le_bytes([c[1], c[2]]), u16::from_le_bytes([c[3], c[4]]) as usize)).collect();
-                let block = |id: u8, addr: u16, len: usize| present_state(id)[(addr - 126) as usize..][..len].to_vec();
-                if p.instruction() == Some(Instruction::BulkRead) {
-                    entries.iter().filter(|e| here(e.0)).map(|&(id, a, l)| status(id, StatusError::NONE, &block(id, a, l))).collect()
-                } else {
-                    let mut buf = [0u8; 512];
-                    let total = entries.iter().map(|e| e.2).sum();
-                    let mut w = PacketWriter::fast_status(&mut buf, entries.len(), total);
-                    for (i, &(id, a, l)) in entries.iter().enumerate() {
-                        w.fast_segment(StatusError::NONE, id, &block(id, a, l), i + 1 == entries.len());
-                    }
-                    vec![w.finish().unwrap().to_vec()]
-                }
-            }
-            _ => vec![],
-        }
-    }
-}
 
 fn quick() -> BusConfig {
     BusConfig {
