@@ -209,10 +209,11 @@ fn pseudo_terminal_loopback() {
         bus.fast_sync_read(126, 10, &CLAW, |_, _, _| m += 1).unwrap();
         assert_eq!(m, 10);
     }
-    // With a 200 ms margin, a reply that arrives at once must end the wait at once: no padding.
+    // With a 2 s margin, replies that arrive at once must end the wait at once: no padding.
+    bus.set_config(BusConfig { margin: Duration::from_secs(2), ..quick() });
     let t = Instant::now();
     bus.sync_read(126, 10, &CLAW, |_, _, _| {}).unwrap();
-    assert!(t.elapsed() < Duration::from_millis(100), "sync read took {:?}", t.elapsed());
+    assert!(t.elapsed() < Duration::from_millis(500), "sync read took {:?}", t.elapsed());
     assert_eq!(bus.ping(50).unwrap().model, 1040);
 }
 
