@@ -39,7 +39,13 @@ fn main() {
     let goals: [[u8; 4]; 10] = core::array::from_fn(|i| (1000 + 10 * i as i32).to_le_bytes());
     let mut tx = [0u8; 128];
     let encode_ns = per_call(|| {
-        let p = encode::sync_write(black_box(&mut tx), 116, 4, IDS.iter().copied().zip(goals.iter().map(|g| &g[..]))).unwrap();
+        let p = encode::sync_write(
+            black_box(&mut tx),
+            116,
+            4,
+            IDS.iter().copied().zip(goals.iter().map(|g| &g[..])),
+        )
+        .unwrap();
         black_box(p);
     });
 
@@ -59,9 +65,20 @@ fn main() {
         black_box(sum);
     });
     println!("codec (one D'Claw cycle, 10 servos)");
-    println!("  encode sync write of 10 goal positions  {:>8.0} ns  ({} bytes)", encode_ns, 7 + 1 + 4 + 50 + 2);
-    println!("  decode sync read of 10 × 10-byte replies {:>7.0} ns  ({} bytes)", decode_ns, wire.len());
-    println!("  encode + decode                          {:>7.0} ns  (target < 2000 ns)", encode_ns + decode_ns);
+    println!(
+        "  encode sync write of 10 goal positions  {:>8.0} ns  ({} bytes)",
+        encode_ns,
+        7 + 1 + 4 + 50 + 2
+    );
+    println!(
+        "  decode sync read of 10 × 10-byte replies {:>7.0} ns  ({} bytes)",
+        decode_ns,
+        wire.len()
+    );
+    println!(
+        "  encode + decode                          {:>7.0} ns  (target < 2000 ns)",
+        encode_ns + decode_ns
+    );
 
     paced_pty(0);
     paced_pty(250);
@@ -78,7 +95,8 @@ fn paced_pty(return_delay_register: u8) {
         let mut d: Decoder = Decoder::new();
         let mut out = Vec::new();
         loop {
-            let n = match device.read_until(d.space(), Instant::now() + Duration::from_millis(200)) {
+            let n = match device.read_until(d.space(), Instant::now() + Duration::from_millis(200))
+            {
                 Ok(0) | Err(_) => return,
                 Ok(n) => n,
             };

@@ -220,7 +220,9 @@ impl<T: Transport + fmt::Debug> fmt::Debug for Bus<T> {
 
 fn check_unicast(id: u8) -> Result<(), BusError> {
     if id > MAX_ID {
-        return Err(BusError::InvalidRequest("servo IDs are 0..=252 for an instruction that replies"));
+        return Err(BusError::InvalidRequest(
+            "servo IDs are 0..=252 for an instruction that replies",
+        ));
     }
     Ok(())
 }
@@ -319,12 +321,16 @@ impl<T: Transport> Bus<T> {
         reply_params: usize,
         mut on_params: impl FnMut(&[u8]) -> Result<(), BusError>,
     ) -> Result<StatusError, BusError> {
-        let window = self.timing().response_window(len, 1, timing::status_len(reply_params));
+        let window = self
+            .timing()
+            .response_window(len, 1, timing::status_len(reply_params));
         let start = self.send(len)?;
         let mut status = StatusError::NONE;
         let outcome = self.receive(start + window, |p| {
             // Echoed requests (some half-duplex adapters) and other servos' replies are not ours.
-            let Some(s) = p.status() else { return Ok(Flow::More) };
+            let Some(s) = p.status() else {
+                return Ok(Flow::More);
+            };
             if p.id() != id {
                 return Ok(Flow::More);
             }
@@ -367,7 +373,11 @@ impl<T: Transport> Bus<T> {
             if p.len() != 3 {
                 return Err(BusError::Malformed {
                     id,
-                    source: DecodeError::ReplyLength { id, expected: 3, actual: p.len() },
+                    source: DecodeError::ReplyLength {
+                        id,
+                        expected: 3,
+                        actual: p.len(),
+                    },
                 });
             }
             reply.model = u16::from_le_bytes([p[0], p[1]]);
@@ -380,7 +390,11 @@ impl<T: Transport> Bus<T> {
 
     /// Pings every servo and hands each reply to `on_reply`, listening for `window`
     /// ([`BROADCAST_PING_WINDOW`] is a safe default). Returns how many answered.
-    pub fn broadcast_ping(&mut self, window: Duration, mut on_reply: impl FnMut(PingReply)) -> Result<usize, BusError> {
+    pub fn broadcast_ping(
+        &mut self,
+        window: Duration,
+        mut on_reply: impl FnMut(PingReply),
+    ) -> Result<usize, BusError> {
         let len = encode::ping(&mut self.tx, BROADCAST_ID)?.len();
         let start = self.send(len)?;
         let mut seen = IdSet::new();
@@ -412,7 +426,11 @@ impl<T: Transport> Bus<T> {
             if p.len() != out.len() {
                 return Err(BusError::Malformed {
                     id,
-                    source: DecodeError::ReplyLength { id, expected: out.len(), actual: p.len() },
+                    source: DecodeError::ReplyLength {
+                        id,
+                        expected: out.len(),
+                        actual: p.len(),
+                    },
                 });
             }
             out.copy_from_slice(p);
@@ -421,11 +439,17 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Reads a register's value.
-    pub fn read_register(&mut self, id: u8, reg: &Register) -> Result<(i32, StatusError), BusError> {
+    pub fn read_register(
+        &mut self,
+        id: u8,
+        reg: &Register,
+    ) -> Result<(i32, StatusError), BusError> {
         let mut bytes = [0u8; 4];
         let buf = &mut bytes[..reg.size as usize];
         let status = self.read(id, reg.address, buf)?;
-        let value = reg.decode(buf).ok_or(BusError::InvalidRequest("register size is not 1, 2 or 4"))?;
+        let value = reg
+            .decode(buf)
+            .ok_or(BusError::InvalidRequest("register size is not 1, 2 or 4"))?;
         Ok((value, status))
     }
 
@@ -437,9 +461,16 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Writes a register's value.
-    pub fn write_register(&mut self, id: u8, reg: &Register, value: i32) -> Result<StatusError, BusError> {
+    pub fn write_register(
+        &mut self,
+        id: u8,
+        reg: &Register,
+        value: i32,
+    ) -> Result<StatusError, BusError> {
         if !reg.representable(value as i64) {
-            return Err(BusError::InvalidRequest("value does not fit the register's size"));
+            return Err(BusError::InvalidRequest(
+                "value does not fit the register's size",
+            ));
         }
         let mut bytes = [0u8; 4];
         let data = reg.encode_into(value, &mut bytes);
@@ -448,7 +479,12 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Stages `data` at `address` for [`Bus::action`].
-    pub fn reg_write(&mut self, id: u8, address: u16, data: &[u8]) -> Result<StatusError, BusError> {
+    pub fn reg_write(
+        &mut self,
+        id: u8,
+        address: u16,
+        data: &[u8],
+    ) -> Result<StatusError, BusError> {
         let len = encode::reg_write(&mut self.tx, id, address, data)?.len();
         self.command(id, len)
     }
@@ -460,7 +496,11 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Restores factory settings.
-    pub fn factory_reset(&mut self, id: u8, mode: FactoryResetMode) -> Result<StatusError, BusError> {
+    pub fn factory_reset(
+        &mut self,
+        id: u8,
+        mode: FactoryResetMode,
+    ) -> Result<StatusError, BusError> {
         let len = encode::factory_reset(&mut self.tx, id, mode)?.len();
         self.command(id, len)
     }
@@ -496,7 +536,10 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Writes a different block to each `(id, address, data)`. No reply.
-    pub fn bulk_write<'d>(&mut self, entries: impl IntoIterator<Item = (u8, u16, &'d [u8])>) -> Result<(), BusError> {
+    pub fn bulk_write<'d>(
+        &mut self,
+        entries: impl IntoIterator<Item = (u8, u16, &'d [u8])>,
+    ) -> Result<(), BusError> {
         let len = encode::bulk_write(&mut self.tx, entries)?.len();
         self.send(len)?;
         Ok(())
@@ -512,12 +555,16 @@ impl<T: Transport> Bus<T> {
         length_of: impl Fn(u8) -> usize,
         mut on_reply: impl FnMut(u8, StatusError, &[u8]),
     ) -> Result<(), BusError> {
-        let window = self.timing().response_window(len, expected.len(), reply_bytes);
+        let window = self
+            .timing()
+            .response_window(len, expected.len(), reply_bytes);
         let start = self.send(len)?;
         let mut pending = expected;
         let mut refused: Option<BusError> = None;
         let outcome = self.receive(start + window, |p| {
-            let Some(status) = p.status() else { return Ok(Flow::More) };
+            let Some(status) = p.status() else {
+                return Ok(Flow::More);
+            };
             let id = p.id();
             if !pending.remove(id) {
                 return Ok(Flow::More);
@@ -530,7 +577,11 @@ impl<T: Transport> Bus<T> {
                     .map_err(|source| BusError::Malformed { id, source })?;
                 on_reply(id, status, data);
             }
-            Ok(if pending.is_empty() { Flow::Done } else { Flow::More })
+            Ok(if pending.is_empty() {
+                Flow::Done
+            } else {
+                Flow::More
+            })
         })?;
         if let Err(garbled) = outcome {
             return Err(BusError::NoReply {
@@ -561,14 +612,20 @@ impl<T: Transport> Bus<T> {
             if !p.is_fast_reply() {
                 return Ok(Flow::More);
             }
-            let malformed = |source| BusError::Malformed { id: BROADCAST_ID, source };
+            let malformed = |source| BusError::Malformed {
+                id: BROADCAST_ID,
+                source,
+            };
             for (index, (segment, &want)) in p.fast_segments(lengths.clone()).zip(ids).enumerate() {
                 let s = segment.map_err(malformed)?;
                 if s.id != want || !expected.contains(s.id) {
                     return Err(malformed(DecodeError::FastSegment { index }));
                 }
                 if s.error.error().is_some() {
-                    refused.get_or_insert(BusError::Status { id: s.id, error: s.error });
+                    refused.get_or_insert(BusError::Status {
+                        id: s.id,
+                        error: s.error,
+                    });
                 } else {
                     on_reply(s.id, s.error, s.data);
                 }
@@ -611,7 +668,13 @@ impl<T: Transport> Bus<T> {
         Self::check_group(ids)?;
         let len = encode::sync_read(&mut self.tx, address, length, ids)?.len();
         let reply_bytes = ids.len() * timing::status_len(length as usize);
-        self.collect_replies(len, IdSet::of(ids), reply_bytes, |_| length as usize, on_reply)
+        self.collect_replies(
+            len,
+            IdSet::of(ids),
+            reply_bytes,
+            |_| length as usize,
+            on_reply,
+        )
     }
 
     /// Like [`Bus::sync_read`], with one shared reply packet: fewer headers on the wire and
@@ -625,16 +688,33 @@ impl<T: Transport> Bus<T> {
     ) -> Result<(), BusError> {
         Self::check_group(ids)?;
         let len = encode::fast_sync_read(&mut self.tx, address, length, ids)?.len();
-        self.collect_fast(len, ids, std::iter::repeat_n(length as usize, ids.len()), on_reply)
+        self.collect_fast(
+            len,
+            ids,
+            std::iter::repeat_n(length as usize, ids.len()),
+            on_reply,
+        )
     }
 
     /// Reads a different block from each servo; replies go to `on_reply(id, status, data)`.
-    pub fn bulk_read(&mut self, entries: &[BulkReadEntry], on_reply: impl FnMut(u8, StatusError, &[u8])) -> Result<(), BusError> {
+    pub fn bulk_read(
+        &mut self,
+        entries: &[BulkReadEntry],
+        on_reply: impl FnMut(u8, StatusError, &[u8]),
+    ) -> Result<(), BusError> {
         let (ids, n) = bulk_ids(entries)?;
         Self::check_group(&ids[..n])?;
         let len = encode::bulk_read(&mut self.tx, entries)?.len();
-        let reply_bytes = entries.iter().map(|e| timing::status_len(e.length as usize)).sum();
-        let length_of = |id: u8| entries.iter().find(|e| e.id == id).map_or(0, |e| e.length as usize);
+        let reply_bytes = entries
+            .iter()
+            .map(|e| timing::status_len(e.length as usize))
+            .sum();
+        let length_of = |id: u8| {
+            entries
+                .iter()
+                .find(|e| e.id == id)
+                .map_or(0, |e| e.length as usize)
+        };
         self.collect_replies(len, IdSet::of(&ids[..n]), reply_bytes, length_of, on_reply)
     }
 
@@ -647,7 +727,12 @@ impl<T: Transport> Bus<T> {
         let (ids, n) = bulk_ids(entries)?;
         Self::check_group(&ids[..n])?;
         let len = encode::fast_bulk_read(&mut self.tx, entries)?.len();
-        self.collect_fast(len, &ids[..n], entries.iter().map(|e| e.length as usize), on_reply)
+        self.collect_fast(
+            len,
+            &ids[..n],
+            entries.iter().map(|e| e.length as usize),
+            on_reply,
+        )
     }
 
     /// Sends a raw instruction with `params` and returns the reply's error byte and
@@ -711,9 +796,15 @@ mod tests {
         let e = BusError::NoReply {
             missing: IdSet::of(&[12, 31]),
             waited: Duration::from_millis(2),
-            garbled: Some(DecodeError::Crc { id: 31, received: 1, computed: 2 }),
+            garbled: Some(DecodeError::Crc {
+                id: 31,
+                received: 1,
+                computed: 2,
+            }),
         };
-        assert!(e.to_string().starts_with("servos 12, 31 did not answer within 2.0 ms (a corrupt reply arrived: CRC"));
+        assert!(e.to_string().starts_with(
+            "servos 12, 31 did not answer within 2.0 ms (a corrupt reply arrived: CRC"
+        ));
         assert!(e.is_transient());
     }
 }

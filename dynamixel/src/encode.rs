@@ -113,7 +113,13 @@ impl<'a> PacketWriter<'a> {
 
     /// Appends one servo's segment of a fast reply: error, ID, data, then — unless it is the
     /// last segment, whose CRC is the packet's — the CRC of the packet so far.
-    pub fn fast_segment(&mut self, error: StatusError, id: u8, data: &[u8], last: bool) -> &mut Self {
+    pub fn fast_segment(
+        &mut self,
+        error: StatusError,
+        id: u8,
+        data: &[u8],
+        last: bool,
+    ) -> &mut Self {
         self.put_u8(error.0).put_u8(id).put(data);
         if !last {
             let c = crc::checksum(&self.buf[..self.pos.min(self.buf.len())]);
@@ -158,6 +164,13 @@ impl<'a> PacketWriter<'a> {
         self.put(&v.to_le_bytes())
     }
 
+    /// The bytes written so far, as they would be on the wire if the sender stopped here
+    /// (a servo in a fast-read chain that fails mid-packet). The length field is only
+    /// meaningful for a [fast reply](PacketWriter::fast_status), which announces it up front.
+    pub fn partial(&self) -> &[u8] {
+        &self.buf[..self.pos.min(self.buf.len())]
+    }
+
     /// Fills in length and CRC and returns the encoded packet.
     pub fn finish(self) -> Result<&'a [u8], EncodeError> {
         let total = self.pos + 2;
@@ -194,14 +207,24 @@ pub fn read(buf: &mut [u8], id: u8, address: u16, length: u16) -> Result<&[u8], 
 }
 
 /// Write `data` at `address`.
-pub fn write<'b>(buf: &'b mut [u8], id: u8, address: u16, data: &[u8]) -> Result<&'b [u8], EncodeError> {
+pub fn write<'b>(
+    buf: &'b mut [u8],
+    id: u8,
+    address: u16,
+    data: &[u8],
+) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, id, Instruction::Write);
     w.put_u16(address).put(data);
     w.finish()
 }
 
 /// Stage `data` at `address`, to be applied by [`action`].
-pub fn reg_write<'b>(buf: &'b mut [u8], id: u8, address: u16, data: &[u8]) -> Result<&'b [u8], EncodeError> {
+pub fn reg_write<'b>(
+    buf: &'b mut [u8],
+    id: u8,
+    address: u16,
+    data: &[u8],
+) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, id, Instruction::RegWrite);
     w.put_u16(address).put(data);
     w.finish()
@@ -252,12 +275,22 @@ fn sync_read_with<'b>(
 
 /// Read the same block from each of `ids`; each servo replies with its own status packet,
 /// in the order of `ids`.
-pub fn sync_read<'b>(buf: &'b mut [u8], address: u16, length: u16, ids: &[u8]) -> Result<&'b [u8], EncodeError> {
+pub fn sync_read<'b>(
+    buf: &'b mut [u8],
+    address: u16,
+    length: u16,
+    ids: &[u8],
+) -> Result<&'b [u8], EncodeError> {
     sync_read_with(buf, Instruction::SyncRead, address, length, ids)
 }
 
 /// Read the same block from each of `ids` into one shared reply packet.
-pub fn fast_sync_read<'b>(buf: &'b mut [u8], address: u16, length: u16, ids: &[u8]) -> Result<&'b [u8], EncodeError> {
+pub fn fast_sync_read<'b>(
+    buf: &'b mut [u8],
+    address: u16,
+    length: u16,
+    ids: &[u8],
+) -> Result<&'b [u8], EncodeError> {
     sync_read_with(buf, Instruction::FastSyncRead, address, length, ids)
 }
 
@@ -294,7 +327,11 @@ pub struct BulkReadEntry {
     pub length: u16,
 }
 
-fn bulk_read_with<'b>(buf: &'b mut [u8], instruction: Instruction, entries: &[BulkReadEntry]) -> Result<&'b [u8], EncodeError> {
+fn bulk_read_with<'b>(
+    buf: &'b mut [u8],
+    instruction: Instruction,
+    entries: &[BulkReadEntry],
+) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, BROADCAST_ID, instruction);
     for e in entries {
         w.put_u8(e.id).put_u16(e.address).put_u16(e.length);
@@ -303,12 +340,18 @@ fn bulk_read_with<'b>(buf: &'b mut [u8], instruction: Instruction, entries: &[Bu
 }
 
 /// Read a different block from each servo; each replies with its own status packet.
-pub fn bulk_read<'b>(buf: &'b mut [u8], entries: &[BulkReadEntry]) -> Result<&'b [u8], EncodeError> {
+pub fn bulk_read<'b>(
+    buf: &'b mut [u8],
+    entries: &[BulkReadEntry],
+) -> Result<&'b [u8], EncodeError> {
     bulk_read_with(buf, Instruction::BulkRead, entries)
 }
 
 /// Read a different block from each servo into one shared reply packet.
-pub fn fast_bulk_read<'b>(buf: &'b mut [u8], entries: &[BulkReadEntry]) -> Result<&'b [u8], EncodeError> {
+pub fn fast_bulk_read<'b>(
+    buf: &'b mut [u8],
+    entries: &[BulkReadEntry],
+) -> Result<&'b [u8], EncodeError> {
     bulk_read_with(buf, Instruction::FastBulkRead, entries)
 }
 
@@ -319,20 +362,34 @@ pub fn bulk_write<'b, 'd>(
 ) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, BROADCAST_ID, Instruction::BulkWrite);
     for (id, address, data) in entries {
-        w.put_u8(id).put_u16(address).put_u16(block_len(data.len())?).put(data);
+        w.put_u8(id)
+            .put_u16(address)
+            .put_u16(block_len(data.len())?)
+            .put(data);
     }
     w.finish()
 }
 
 /// A servo's status reply carrying `params`.
-pub fn status<'b>(buf: &'b mut [u8], id: u8, error: StatusError, params: &[u8]) -> Result<&'b [u8], EncodeError> {
+pub fn status<'b>(
+    buf: &'b mut [u8],
+    id: u8,
+    error: StatusError,
+    params: &[u8],
+) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::status(buf, id, error);
     w.put(params);
     w.finish()
 }
 
 /// A servo's reply to ping: model number and firmware version.
-pub fn ping_status(buf: &mut [u8], id: u8, error: StatusError, model: u16, firmware: u8) -> Result<&[u8], EncodeError> {
+pub fn ping_status(
+    buf: &mut [u8],
+    id: u8,
+    error: StatusError,
+    model: u16,
+    firmware: u8,
+) -> Result<&[u8], EncodeError> {
     let mut w = PacketWriter::status(buf, id, error);
     w.put_u16(model).put_u8(firmware);
     w.finish()

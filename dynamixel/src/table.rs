@@ -89,7 +89,8 @@ pub struct Register {
     pub unit: Unit,
     /// Whether the value is two's complement.
     pub signed: bool,
-    /// Smallest value a write may carry (XM430-W350 figures; see [`Model::range`]).
+    /// Smallest value a write may carry (XM430-W350 figures; see [`Model::range`]). Goal
+    /// Position is further held inside the position limits in position mode.
     pub min: i32,
     /// Largest value a write may carry.
     pub max: i32,
@@ -205,7 +206,7 @@ registers! {
     GOAL_VELOCITY = "goal_velocity", 104, 4, ReadWrite, Ram, Velocity, true, -1023, 1023, 0;
     PROFILE_ACCELERATION = "profile_acceleration", 108, 4, ReadWrite, Ram, Acceleration, false, 0, 32767, 0;
     PROFILE_VELOCITY = "profile_velocity", 112, 4, ReadWrite, Ram, Velocity, false, 0, 32767, 0;
-    GOAL_POSITION = "goal_position", 116, 4, ReadWrite, Ram, Position, true, 0, 4095, 0;
+    GOAL_POSITION = "goal_position", 116, 4, ReadWrite, Ram, Position, true, -1_048_575, 1_048_575, 0;
     REALTIME_TICK = "realtime_tick", 120, 2, Read, Ram, Millisecond, false, 0, 32767, 0;
     MOVING = "moving", 122, 1, Read, Ram, Raw, false, 0, 1, 0;
     MOVING_STATUS = "moving_status", 123, 1, Read, Ram, Raw, false, 0, 255, 0;

@@ -49,8 +49,15 @@ pub struct Timing {
 impl Timing {
     /// Deadline offset for a request of `request_bytes` answered by `replies` servos sending
     /// `reply_bytes` in all.
-    pub fn response_window(&self, request_bytes: usize, replies: usize, reply_bytes: usize) -> Duration {
-        wire_time(request_bytes + reply_bytes, self.baud) + self.return_delay * replies as u32 + self.margin
+    pub fn response_window(
+        &self,
+        request_bytes: usize,
+        replies: usize,
+        reply_bytes: usize,
+    ) -> Duration {
+        wire_time(request_bytes + reply_bytes, self.baud)
+            + self.return_delay * replies as u32
+            + self.margin
     }
 }
 
@@ -62,7 +69,10 @@ mod tests {
     fn wire_time_at_one_megabaud_is_ten_microseconds_a_byte() {
         assert_eq!(wire_time(1, 1_000_000), Duration::from_micros(10));
         assert_eq!(wire_time(100, 1_000_000), Duration::from_millis(1));
-        assert_eq!(wire_time(11, 57_600), Duration::from_nanos(110 * 1_000_000_000 / 57_600));
+        assert_eq!(
+            wire_time(11, 57_600),
+            Duration::from_nanos(110 * 1_000_000_000 / 57_600)
+        );
     }
 
     #[test]

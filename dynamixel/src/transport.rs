@@ -157,7 +157,11 @@ impl SerialTransport {
             .timeout(Duration::from_millis(10))
             .open()?;
         let latency = lower_latency_timer(path, Path::new("/sys/bus/usb-serial/devices"));
-        Ok(SerialTransport { port, baud, latency })
+        Ok(SerialTransport {
+            port,
+            baud,
+            latency,
+        })
     }
 
     /// Wraps an already open port (e.g. one end of `serialport::TTYPort::pair`).
@@ -186,7 +190,9 @@ impl Transport for SerialTransport {
         if now >= deadline {
             return Ok(0);
         }
-        self.port.set_timeout(deadline - now).map_err(io::Error::from)?;
+        self.port
+            .set_timeout(deadline - now)
+            .map_err(io::Error::from)?;
         match self.port.read(buf) {
             Ok(n) => Ok(n),
             Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
@@ -195,7 +201,9 @@ impl Transport for SerialTransport {
     }
 
     fn clear_input(&mut self) -> io::Result<()> {
-        self.port.clear(serialport::ClearBuffer::Input).map_err(io::Error::from)
+        self.port
+            .clear(serialport::ClearBuffer::Input)
+            .map_err(io::Error::from)
     }
 
     fn baud_rate(&self) -> u32 {
@@ -248,7 +256,10 @@ impl PipeEnd {
     }
 
     fn disconnected() -> io::Error {
-        io::Error::new(io::ErrorKind::BrokenPipe, "the other end of the pipe is closed")
+        io::Error::new(
+            io::ErrorKind::BrokenPipe,
+            "the other end of the pipe is closed",
+        )
     }
 }
 
@@ -315,15 +326,28 @@ mod tests {
         let (mut a, mut b) = pipe(1_000_000);
         a.write_all(&[1, 2, 3]).unwrap();
         let mut buf = [0u8; 8];
-        let n = b.read_until(&mut buf, Instant::now() + Duration::from_millis(100)).unwrap();
+        let n = b
+            .read_until(&mut buf, Instant::now() + Duration::from_millis(100))
+            .unwrap();
         assert_eq!(&buf[..n], &[1, 2, 3]);
         b.write_all(&[9]).unwrap();
-        assert_eq!(a.read_until(&mut buf, Instant::now() + Duration::from_millis(100)).unwrap(), 1);
+        assert_eq!(
+            a.read_until(&mut buf, Instant::now() + Duration::from_millis(100))
+                .unwrap(),
+            1
+        );
         let t = Instant::now();
-        assert_eq!(a.read_until(&mut buf, t + Duration::from_millis(20)).unwrap(), 0);
+        assert_eq!(
+            a.read_until(&mut buf, t + Duration::from_millis(20))
+                .unwrap(),
+            0
+        );
         assert!(t.elapsed() >= Duration::from_millis(20));
         a.close();
-        assert_eq!(b.read_until(&mut buf, Instant::now()).unwrap_err().kind(), io::ErrorKind::BrokenPipe);
+        assert_eq!(
+            b.read_until(&mut buf, Instant::now()).unwrap_err().kind(),
+            io::ErrorKind::BrokenPipe
+        );
     }
 
     #[test]
@@ -337,13 +361,22 @@ mod tests {
         std::fs::create_dir_all(sysfs.join("ttyUSB7")).unwrap();
         let timer = sysfs.join("ttyUSB7").join("latency_timer");
         std::fs::write(&timer, "16\n").unwrap();
-        assert_eq!(lower_latency_timer(&port, &sysfs), LatencyTimer::Lowered { from_ms: 16 });
+        assert_eq!(
+            lower_latency_timer(&port, &sysfs),
+            LatencyTimer::Lowered { from_ms: 16 }
+        );
         assert_eq!(std::fs::read_to_string(&timer).unwrap(), "1");
-        assert_eq!(lower_latency_timer(&port, &sysfs), LatencyTimer::AlreadyLow { ms: 1 });
+        assert_eq!(
+            lower_latency_timer(&port, &sysfs),
+            LatencyTimer::AlreadyLow { ms: 1 }
+        );
         // Not a USB-serial device.
         let other = dev.join("pts3");
         std::fs::write(&other, "").unwrap();
-        assert_eq!(lower_latency_timer(&other, &sysfs), LatencyTimer::NotApplicable);
+        assert_eq!(
+            lower_latency_timer(&other, &sysfs),
+            LatencyTimer::NotApplicable
+        );
         let unchanged = LatencyTimer::Unchanged {
             ms: 16,
             path: timer.clone(),

@@ -3,7 +3,7 @@
 //! never panic, and must find every well-formed packet that garbage or corrupt packets
 //! surround.
 
-use dynamixel::{Decoder, DecodeError, Instruction, PacketWriter, StatusError, BROADCAST_ID};
+use dynamixel::{DecodeError, Decoder, Instruction, PacketWriter, StatusError, BROADCAST_ID};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -41,13 +41,33 @@ fn random_packet(rng: &mut StdRng, max_params: usize) -> (Vec<u8>, Expected) {
         let mut w = PacketWriter::instruction(&mut buf, id, inst);
         w.put(&params);
         let bytes = w.finish().unwrap().to_vec();
-        (bytes, Expected { id, instruction: inst as u8, error: None, params })
+        (
+            bytes,
+            Expected {
+                id,
+                instruction: inst as u8,
+                error: None,
+                params,
+            },
+        )
     } else {
-        let err: u8 = if rng.random_bool(0.8) { 0 } else { rng.random() };
+        let err: u8 = if rng.random_bool(0.8) {
+            0
+        } else {
+            rng.random()
+        };
         let mut w = PacketWriter::status(&mut buf, id, StatusError(err));
         w.put(&params);
         let bytes = w.finish().unwrap().to_vec();
-        (bytes, Expected { id, instruction: 0x55, error: Some(err), params })
+        (
+            bytes,
+            Expected {
+                id,
+                instruction: 0x55,
+                error: Some(err),
+                params,
+            },
+        )
     }
 }
 
@@ -62,7 +82,11 @@ fn decode_all<const N: usize>(rng: &mut StdRng, stream: &[u8]) -> (Vec<Expected>
             match r {
                 Ok(p) => found.push(Expected {
                     id: p.id(),
-                    instruction: if p.status().is_some() { 0x55 } else { p.kind_code() },
+                    instruction: if p.status().is_some() {
+                        0x55
+                    } else {
+                        p.kind_code()
+                    },
                     error: p.status().map(|e| e.0),
                     params: p.params().to_vec(),
                 }),
@@ -116,7 +140,10 @@ fn round_trip_with_stuffing() {
         assert!(d.decode().is_none());
         assert_eq!(d.garbage_skipped(), 0);
     }
-    assert!(stuffed > 1000, "the generator must exercise stuffing ({stuffed} stuffed packets)");
+    assert!(
+        stuffed > 1000,
+        "the generator must exercise stuffing ({stuffed} stuffed packets)"
+    );
 }
 
 #[test]
@@ -127,7 +154,13 @@ fn fast_reply_round_trip() {
         let lengths: Vec<usize> = (0..n).map(|_| rng.random_range(0..=12)).collect();
         let segs: Vec<(u8, u8, Vec<u8>)> = lengths
             .iter()
-            .map(|&l| (rng.random(), rng.random_range(0..=252), (0..l).map(|_| nasty_byte(&mut rng)).collect()))
+            .map(|&l| {
+                (
+                    rng.random(),
+                    rng.random_range(0..=252),
+                    (0..l).map(|_| nasty_byte(&mut rng)).collect(),
+                )
+            })
             .collect();
         let mut buf = [0u8; 512];
         let mut w = PacketWriter::fast_status(&mut buf, n, lengths.iter().sum());
@@ -140,7 +173,10 @@ fn fast_reply_round_trip() {
         let p = d.decode().unwrap().unwrap();
         assert!(p.is_fast_reply());
         assert_eq!(p.id(), BROADCAST_ID);
-        let got: Vec<_> = p.fast_segments(lengths.iter().copied()).map(|s| s.unwrap()).collect();
+        let got: Vec<_> = p
+            .fast_segments(lengths.iter().copied())
+            .map(|s| s.unwrap())
+            .collect();
         assert_eq!(got.len(), n);
         for (g, (err, id, data)) in got.iter().zip(&segs) {
             assert_eq!((g.error.0, g.id, g.data), (*err, *id, &data[..]));
@@ -166,7 +202,15 @@ fn packets_survive_garbage() {
             stream.extend((0..rng.random_range(0..24)).map(|_| nasty_byte(&mut rng)));
             if rng.random_bool(0.2) {
                 // A fake header with a random length inside the garbage.
-                stream.extend_from_slice(&[0xFF, 0xFF, 0xFD, 0x00, rng.random(), rng.random(), rng.random_range(0..2)]);
+                stream.extend_from_slice(&[
+                    0xFF,
+                    0xFF,
+                    0xFD,
+                    0x00,
+                    rng.random(),
+                    rng.random(),
+                    rng.random_range(0..2),
+                ]);
             }
             let (bytes, e) = random_packet(&mut rng, 24);
             stream.extend(bytes);
@@ -214,21 +258,29 @@ fn mutated_streams_never_panic_and_spare_intact_packets() {
         // the next packet is lost with it. Only a packet decoded from a mutation may cost an
         // intact one; a decoded packet that matches no original is a CRC false positive.
         let extra = found.iter().filter(|f| !intact.contains(f)).count();
-        false_positives += found.iter().filter(|f| !intact.contains(f) && !mutated.contains(f)).count();
+        false_positives += found
+            .iter()
+            .filter(|f| !intact.contains(f) && !mutated.contains(f))
+            .count();
         let lost = intact.iter().filter(|e| !found.contains(e)).count();
         assert!(
             lost <= extra,
             "case {case}: an intact packet was lost\nstream {stream:02X?}\nintact {intact:?}\nfound {found:?}"
         );
     }
-    assert!(false_positives < cases / 1000, "{false_positives} corrupt packets passed as valid");
+    assert!(
+        false_positives < cases / 1000,
+        "{false_positives} corrupt packets passed as valid"
+    );
 }
 
 #[test]
 fn random_bytes_never_panic() {
     let mut rng = StdRng::seed_from_u64(5);
     for _ in 0..20_000 {
-        let stream: Vec<u8> = (0..rng.random_range(0..300)).map(|_| nasty_byte(&mut rng)).collect();
+        let stream: Vec<u8> = (0..rng.random_range(0..300))
+            .map(|_| nasty_byte(&mut rng))
+            .collect();
         decode_all::<64>(&mut rng, &stream);
         let mut scratch = [0u8; 300];
         let _ = dynamixel::Packet::parse(&stream, &mut scratch);
@@ -244,7 +296,10 @@ fn impossible_lengths_are_typed_errors() {
     // Length beyond the buffer: rejected at once instead of waiting for bytes that never fit.
     let mut d: Decoder<64> = Decoder::new();
     d.push(&[0xFF, 0xFF, 0xFD, 0x00, 0x01, 0xFF, 0x00]);
-    assert_eq!(d.decode(), Some(Err(DecodeError::BadLength { length: 255 })));
+    assert_eq!(
+        d.decode(),
+        Some(Err(DecodeError::BadLength { length: 255 }))
+    );
     // A status packet without its error byte.
     let mut buf = [0u8; 16];
     let mut w = PacketWriter::raw_instruction(&mut buf, 1, 0x55);
@@ -252,18 +307,29 @@ fn impossible_lengths_are_typed_errors() {
     let bytes = w.finish().unwrap().to_vec();
     let mut d: Decoder<64> = Decoder::new();
     d.push(&bytes);
-    assert!(matches!(d.decode(), Some(Err(DecodeError::BadLength { length: 3 }))));
+    assert!(matches!(
+        d.decode(),
+        Some(Err(DecodeError::BadLength { length: 3 }))
+    ));
 }
 
 #[test]
 fn crc_error_then_resync() {
     let mut b = [0u8; 32];
-    let good = dynamixel::encode::ping_status(&mut b, 3, StatusError::NONE, 1040, 45).unwrap().to_vec();
+    let good = dynamixel::encode::ping_status(&mut b, 3, StatusError::NONE, 1040, 45)
+        .unwrap()
+        .to_vec();
     let mut bad = good.clone();
     bad[9] ^= 0x10;
     let mut d: Decoder = Decoder::new();
     d.push(&bad);
     d.push(&good);
-    assert!(matches!(d.decode(), Some(Err(DecodeError::Crc { id: 3, .. }))));
-    assert_eq!(d.decode().unwrap().unwrap().ping_reply().unwrap(), (1040, 45));
+    assert!(matches!(
+        d.decode(),
+        Some(Err(DecodeError::Crc { id: 3, .. }))
+    ));
+    assert_eq!(
+        d.decode().unwrap().unwrap().ping_reply().unwrap(),
+        (1040, 45)
+    );
 }

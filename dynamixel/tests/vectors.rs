@@ -4,10 +4,14 @@
 //! e-manual prints; ROBOTIS's Python SDK emits the same bytes for the same calls.
 
 use dynamixel::encode::{self, BulkReadEntry};
-use dynamixel::{BackupOp, ClearOp, Decoder, FactoryResetMode, Instruction, PacketKind, StatusError};
+use dynamixel::{
+    BackupOp, ClearOp, Decoder, FactoryResetMode, Instruction, PacketKind, StatusError,
+};
 
 fn hex(s: &str) -> Vec<u8> {
-    s.split_whitespace().map(|b| u8::from_str_radix(b, 16).unwrap()).collect()
+    s.split_whitespace()
+        .map(|b| u8::from_str_radix(b, 16).unwrap())
+        .collect()
 }
 
 fn check(encoded: Result<&[u8], dynamixel::EncodeError>, expected: &str) {
@@ -32,7 +36,10 @@ fn ping() {
 fn read_write_reg_write_action() {
     let mut b = [0u8; 32];
     // Read 4 bytes of Present Position (132 = 0x84).
-    check(encode::read(&mut b, 1, 132, 4), "FF FF FD 00 01 07 00 02 84 00 04 00 1D 15");
+    check(
+        encode::read(&mut b, 1, 132, 4),
+        "FF FF FD 00 01 07 00 02 84 00 04 00 1D 15",
+    );
     // Write 512 to Goal Position (116 = 0x74).
     check(
         encode::write(&mut b, 1, 116, &512u32.to_le_bytes()),
@@ -59,8 +66,13 @@ fn maintenance_instructions() {
         "FF FF FD 00 01 08 00 10 01 44 58 4C 22 B1 DC",
     );
     // Backup: 0x01 then "CTRL"; length 8 = 5 params + 3.
-    let bytes = encode::control_table_backup(&mut b, 1, BackupOp::Store).unwrap().to_vec();
-    assert_eq!(&bytes[..13], &hex("FF FF FD 00 01 08 00 20 01 43 54 52 4C")[..]);
+    let bytes = encode::control_table_backup(&mut b, 1, BackupOp::Store)
+        .unwrap()
+        .to_vec();
+    assert_eq!(
+        &bytes[..13],
+        &hex("FF FF FD 00 01 08 00 20 01 43 54 52 4C")[..]
+    );
     let crc = dynamixel::crc::checksum(&bytes[..13]);
     assert_eq!(&bytes[13..], &crc.to_le_bytes());
 }
@@ -83,8 +95,16 @@ fn group_instructions() {
         "FF FF FD 00 FE 11 00 83 74 00 04 00 01 96 00 00 00 02 AA 00 00 00 82 87",
     );
     let entries = [
-        BulkReadEntry { id: 1, address: 132, length: 4 },
-        BulkReadEntry { id: 2, address: 124, length: 2 },
+        BulkReadEntry {
+            id: 1,
+            address: 132,
+            length: 4,
+        },
+        BulkReadEntry {
+            id: 2,
+            address: 124,
+            length: 2,
+        },
     ];
     check(
         encode::bulk_read(&mut b, &entries),
@@ -92,8 +112,14 @@ fn group_instructions() {
     );
     // Fast bulk read: same parameters, instruction 0x9A.
     let fast = encode::fast_bulk_read(&mut b, &entries).unwrap().to_vec();
-    assert_eq!(&fast[..18], &hex("FF FF FD 00 FE 0D 00 9A 01 84 00 04 00 02 7C 00 02 00")[..]);
-    assert_eq!(&fast[18..], &dynamixel::crc::checksum(&fast[..18]).to_le_bytes());
+    assert_eq!(
+        &fast[..18],
+        &hex("FF FF FD 00 FE 0D 00 9A 01 84 00 04 00 02 7C 00 02 00")[..]
+    );
+    assert_eq!(
+        &fast[18..],
+        &dynamixel::crc::checksum(&fast[..18]).to_le_bytes()
+    );
     // Bulk write: LED (65... here 32 = 0x20, 1 byte) of ID 1 and 1 byte at 31 of ID 2.
     check(
         encode::bulk_write(&mut b, [(1, 0x20, &[0xFF][..]), (2, 0x1F, &[0xFD][..])]),
@@ -105,7 +131,14 @@ fn group_instructions() {
 fn sync_write_rejects_wrong_lengths() {
     let mut b = [0u8; 64];
     let e = encode::sync_write(&mut b, 116, 4, [(1, &[1u8, 2][..])]).unwrap_err();
-    assert_eq!(e, dynamixel::EncodeError::DataLength { id: 1, expected: 4, actual: 2 });
+    assert_eq!(
+        e,
+        dynamixel::EncodeError::DataLength {
+            id: 1,
+            expected: 4,
+            actual: 2
+        }
+    );
 }
 
 #[test]
@@ -134,7 +167,10 @@ fn status_vectors_decode() {
     let p = d.decode().unwrap().unwrap();
     assert_eq!(p.params(), &[0xA6, 0, 0, 0]);
     let mut b = [0u8; 32];
-    check(encode::ping_status(&mut b, 1, StatusError::NONE, 1030, 0x26), "FF FF FD 00 01 07 00 55 00 06 04 26 65 5D");
+    check(
+        encode::ping_status(&mut b, 1, StatusError::NONE, 1030, 0x26),
+        "FF FF FD 00 01 07 00 55 00 06 04 26 65 5D",
+    );
     check(
         encode::status(&mut b, 1, StatusError::NONE, &166u32.to_le_bytes()),
         "FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0",
@@ -153,7 +189,9 @@ fn instruction_packets_decode_for_the_servo_side() {
         assert_eq!(p.instruction(), Some(i));
         assert_eq!(p.params(), &[1, 2, 3]);
     }
-    let raw = dynamixel::PacketWriter::raw_instruction(&mut b, 7, 0x77).finish().unwrap();
+    let raw = dynamixel::PacketWriter::raw_instruction(&mut b, 7, 0x77)
+        .finish()
+        .unwrap();
     d.push(raw);
     let p = d.decode().unwrap().unwrap();
     assert_eq!(p.kind(), PacketKind::Instruction(0x77));

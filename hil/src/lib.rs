@@ -1,4 +1,26 @@
-//! Virtual Dynamixel servos for hardware-in-the-loop tests.
+//! Hardware in the loop without the hardware: virtual Dynamixel X-series servos that answer
+//! Protocol 2.0 on a pseudo-terminal (or in-process), move a simulated plant, and fail on
+//! demand.
 //!
-//! Not built yet (issue 3). It will reuse the `dynamixel` crate's codec rather than a second
-//! packet implementation, which is why the dependency is already declared.
+//! * [`servo`]: one servo's control table and the rules a real one enforces;
+//! * [`vbus`]: the bus — who answers which instruction, in what order, when — and the
+//!   position-servo model that drives a [`plant::Plant`];
+//! * [`faults`]: the fault spec language and its seeded injector;
+//! * [`inprocess`]: a `dynamixel::transport::Transport` straight into a virtual bus, for fast
+//!   deterministic tests;
+//! * [`serve`]: the pseudo-terminal server behind `hil serve`.
+//!
+//! Packets are encoded and decoded with the `dynamixel` crate's codec: the harness has no
+//! packet code of its own, so it tests the client against the specification, not against a
+//! second reading of it.
+
+pub mod faults;
+pub mod inprocess;
+pub mod plant;
+pub mod serve;
+pub mod servo;
+pub mod vbus;
+
+pub use faults::{FaultSpec, Injector};
+pub use inprocess::InProcess;
+pub use vbus::VirtualBus;

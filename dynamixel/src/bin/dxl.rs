@@ -120,7 +120,9 @@ fn parse_ids(spec: &str) -> Result<Vec<u8>> {
             None => (part, part),
         };
         let parse = |s: &str| -> Result<u8> {
-            let v: u16 = s.parse().with_context(|| format!("`{s}` in `{spec}` is not a servo ID"))?;
+            let v: u16 = s
+                .parse()
+                .with_context(|| format!("`{s}` in `{spec}` is not a servo ID"))?;
             if v > MAX_ID as u16 {
                 bail!("servo ID {v} in `{spec}` is above {MAX_ID}");
             }
@@ -150,10 +152,17 @@ enum Target {
 impl Target {
     fn parse(s: &str) -> Result<Target> {
         if let Some((a, l)) = s.split_once(':') {
-            let address = a.parse().with_context(|| format!("address `{a}` is not a number"))?;
-            let len: u16 = l.parse().with_context(|| format!("length `{l}` is not a number"))?;
+            let address = a
+                .parse()
+                .with_context(|| format!("address `{a}` is not a number"))?;
+            let len: u16 = l
+                .parse()
+                .with_context(|| format!("length `{l}` is not a number"))?;
             if len == 0 || address as usize + len as usize > table::CONTROL_TABLE_SIZE {
-                bail!("{address}:{len} is outside the {}-byte control table", table::CONTROL_TABLE_SIZE);
+                bail!(
+                    "{address}:{len} is outside the {}-byte control table",
+                    table::CONTROL_TABLE_SIZE
+                );
             }
             // A raw span that is exactly a known register is that register.
             return Ok(match table::by_address(address) {
@@ -209,7 +218,13 @@ fn model_name(number: u16) -> Option<&'static str> {
     Model::from_number(number).map(Model::name)
 }
 
-fn scan(bus: &mut Bus<SerialTransport>, port: &std::path::Path, ids: &str, sequential: bool, json: bool) -> Result<()> {
+fn scan(
+    bus: &mut Bus<SerialTransport>,
+    port: &std::path::Path,
+    ids: &str,
+    sequential: bool,
+    json: bool,
+) -> Result<()> {
     let wanted = parse_ids(ids)?;
     let mut found = Vec::new();
     if sequential {
@@ -230,11 +245,20 @@ fn scan(bus: &mut Bus<SerialTransport>, port: &std::path::Path, ids: &str, seque
     if json {
         let v: Vec<ServoJson> = found
             .iter()
-            .map(|r| ServoJson { id: r.id, model: r.model, model_name: model_name(r.model), firmware: r.firmware, alert: r.status.alert() })
+            .map(|r| ServoJson {
+                id: r.id,
+                model: r.model,
+                model_name: model_name(r.model),
+                firmware: r.firmware,
+                alert: r.status.alert(),
+            })
             .collect();
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!("{:>4}  {:>6}  {:<12} {:>8}  alert", "id", "model", "name", "firmware");
+        println!(
+            "{:>4}  {:>6}  {:<12} {:>8}  alert",
+            "id", "model", "name", "firmware"
+        );
         for r in &found {
             println!(
                 "{:>4}  {:>6}  {:<12} {:>8}  {}",
@@ -247,7 +271,11 @@ fn scan(bus: &mut Bus<SerialTransport>, port: &std::path::Path, ids: &str, seque
         }
     }
     if found.is_empty() {
-        bail!("no servo answered on {} at {} baud (IDs {ids})", port.display(), bus.timing().baud);
+        bail!(
+            "no servo answered on {} at {} baud (IDs {ids})",
+            port.display(),
+            bus.timing().baud
+        );
     }
     Ok(())
 }
@@ -278,7 +306,9 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
     let target = Target::parse(register)?;
     let (address, len) = target.span();
     let mut bytes = vec![0u8; len as usize];
-    let status = bus.read(id, address, &mut bytes).with_context(|| format!("read {register} from servo {id}"))?;
+    let status = bus
+        .read(id, address, &mut bytes)
+        .with_context(|| format!("read {register} from servo {id}"))?;
     let (name, raw, converted) = match target {
         Target::Named(reg) => {
             let raw = reg.decode(&bytes).context("register decode")?;
@@ -317,7 +347,13 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
         let mut line = format!("servo {id} {label} = ");
         match raw {
             Some(r) => line += &r.to_string(),
-            None => line += &bytes.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>().join(" "),
+            None => {
+                line += &bytes
+                    .iter()
+                    .map(|b| format!("{b:02X}"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            }
         }
         if let Some((v, unit)) = converted {
             line += &format!(" ({v:.4} {unit})");
@@ -330,7 +366,9 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
         println!("{line}");
     }
     if status.alert() {
-        eprintln!("warning: servo {id} reports a hardware error (alert bit); read hardware_error_status");
+        eprintln!(
+            "warning: servo {id} reports a hardware error (alert bit); read hardware_error_status"
+        );
     }
     Ok(())
 }
@@ -349,7 +387,10 @@ fn write(bus: &mut Bus<SerialTransport>, id: u8, register: &str, value: i64) -> 
         }
     };
     if !fits {
-        bail!("{value} does not fit {register} ({len} byte{})", if len == 1 { "" } else { "s" });
+        bail!(
+            "{value} does not fit {register} ({len} byte{})",
+            if len == 1 { "" } else { "s" }
+        );
     }
     if let Target::Named(reg) = target {
         if reg.access == table::Access::Read {
@@ -357,10 +398,14 @@ fn write(bus: &mut Bus<SerialTransport>, id: u8, register: &str, value: i64) -> 
         }
     }
     let bytes = value.to_le_bytes();
-    let status = bus.write(id, address, &bytes[..len as usize]).with_context(|| format!("write {register} = {value} to servo {id}"))?;
+    let status = bus
+        .write(id, address, &bytes[..len as usize])
+        .with_context(|| format!("write {register} = {value} to servo {id}"))?;
     println!("servo {id} {register} <- {value}");
     if status.alert() {
-        eprintln!("warning: servo {id} reports a hardware error (alert bit); read hardware_error_status");
+        eprintln!(
+            "warning: servo {id} reports a hardware error (alert bit); read hardware_error_status"
+        );
     }
     Ok(())
 }
@@ -381,19 +426,28 @@ fn monitor(bus: &mut Bus<SerialTransport>, ids: &str, rate: f64, count: Option<u
     if !(rate > 0.0 && rate <= 1000.0) {
         bail!("--rate must be in (0, 1000] Hz");
     }
-    let models: Vec<Option<Model>> = ids.iter().map(|&id| bus.ping(id).ok().and_then(|p| Model::from_number(p.model))).collect();
+    let models: Vec<Option<Model>> = ids
+        .iter()
+        .map(|&id| bus.ping(id).ok().and_then(|p| Model::from_number(p.model)))
+        .collect();
     let period = Duration::from_secs_f64(1.0 / rate);
     let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
     let mut next = Instant::now();
     let mut tick = 0u64;
     // Present Current .. Present Temperature: 126..147.
-    let (start, len) = (table::PRESENT_CURRENT.address, table::PRESENT_TEMPERATURE.span().end - table::PRESENT_CURRENT.address);
+    let (start, len) = (
+        table::PRESENT_CURRENT.address,
+        table::PRESENT_TEMPERATURE.span().end - table::PRESENT_CURRENT.address,
+    );
     loop {
         let mut rows: Vec<Option<Row>> = ids.iter().map(|_| None).collect();
         let mut problem = None;
         let t = Instant::now();
         let r = bus.sync_read(start, len, &ids, |id, status, d| {
-            let at = |reg: &Register| reg.decode(&d[(reg.address - start) as usize..][..reg.size as usize]).unwrap_or(0);
+            let at = |reg: &Register| {
+                reg.decode(&d[(reg.address - start) as usize..][..reg.size as usize])
+                    .unwrap_or(0)
+            };
             if let Ok(i) = ids.binary_search(&id) {
                 rows[i] = Some(Row {
                     current: at(&table::PRESENT_CURRENT) as i16,
@@ -413,32 +467,53 @@ fn monitor(bus: &mut Bus<SerialTransport>, ids: &str, rate: f64, count: Option<u
         // Hardware Error Status only for servos that raised the alert.
         for (i, &id) in ids.iter().enumerate() {
             if let Some(row) = rows[i].as_mut().filter(|r| r.alert) {
-                row.hardware = bus.read_register(id, &table::HARDWARE_ERROR_STATUS).map_or(0xFF, |v| v.0 as u8);
+                row.hardware = bus
+                    .read_register(id, &table::HARDWARE_ERROR_STATUS)
+                    .map_or(0xFF, |v| v.0 as u8);
             }
         }
         let mut out = String::new();
         if tty {
             out += "\x1b[H\x1b[2J";
         }
-        out += &format!("dxl monitor  tick {tick}  sync read {:.2} ms  ({rate} Hz; Ctrl-C to stop)\n", cycle.as_secs_f64() * 1e3);
-        out += &format!("{:>4} {:>10} {:>10} {:>10} {:>8} {:>7}  errors\n", "id", "pos (rad)", "vel (r/s)", "cur (mA)", "volt (V)", "temp");
+        out += &format!(
+            "dxl monitor  tick {tick}  sync read {:.2} ms  ({rate} Hz; Ctrl-C to stop)\n",
+            cycle.as_secs_f64() * 1e3
+        );
+        out += &format!(
+            "{:>4} {:>10} {:>10} {:>10} {:>8} {:>7}  errors\n",
+            "id", "pos (rad)", "vel (r/s)", "cur (mA)", "volt (V)", "temp"
+        );
         for (i, &id) in ids.iter().enumerate() {
             match &rows[i] {
                 Some(r) => {
-                    let cur = models[i].map_or(f64::NAN, |m| r.current as f64 * m.milliamps_per_unit() as f64);
-                    let errors = if r.alert { HardwareErrorStatus(r.hardware).to_string() } else { "-".into() };
+                    let cur = models[i].map_or(f64::NAN, |m| {
+                        r.current as f64 * m.milliamps_per_unit() as f64
+                    });
+                    let errors = if r.alert {
+                        HardwareErrorStatus(r.hardware).to_string()
+                    } else {
+                        "-".into()
+                    };
                     out += &format!(
                         "{:>4} {:>10.4} {:>10.3} {:>10.1} {:>8.1} {:>5} °C  {}\n",
                         id,
                         dynamixel::units::Ticks(r.position).to_radians().0,
-                        dynamixel::units::VelocityUnits(r.velocity).to_rad_per_sec().0,
+                        dynamixel::units::VelocityUnits(r.velocity)
+                            .to_rad_per_sec()
+                            .0,
                         cur,
                         r.voltage as f64 * 0.1,
                         r.temperature,
                         errors
                     );
                 }
-                None => out += &format!("{id:>4} {:>10} {:>10} {:>10} {:>8} {:>7}  no reply\n", "-", "-", "-", "-", "-"),
+                None => {
+                    out += &format!(
+                        "{id:>4} {:>10} {:>10} {:>10} {:>8} {:>7}  no reply\n",
+                        "-", "-", "-", "-", "-"
+                    )
+                }
             }
         }
         if let Some(p) = problem {
@@ -463,11 +538,21 @@ fn monitor(bus: &mut Bus<SerialTransport>, ids: &str, rate: f64, count: Option<u
 fn run(cli: Cli) -> Result<()> {
     let mut bus = open(&cli)?;
     match cli.command {
-        Command::Scan { ref ids, sequential, json } => scan(&mut bus, &cli.port, ids, sequential, json),
+        Command::Scan {
+            ref ids,
+            sequential,
+            json,
+        } => scan(&mut bus, &cli.port, ids, sequential, json),
         Command::Ping { id, json } => {
             let r = bus.ping(id).with_context(|| format!("ping servo {id}"))?;
             if json {
-                let v = ServoJson { id, model: r.model, model_name: model_name(r.model), firmware: r.firmware, alert: r.status.alert() };
+                let v = ServoJson {
+                    id,
+                    model: r.model,
+                    model_name: model_name(r.model),
+                    firmware: r.firmware,
+                    alert: r.status.alert(),
+                };
                 println!("{}", serde_json::to_string_pretty(&v)?);
             } else {
                 println!(
@@ -475,19 +560,36 @@ fn run(cli: Cli) -> Result<()> {
                     r.model,
                     model_name(r.model).unwrap_or("unknown model"),
                     r.firmware,
-                    if r.status.alert() { ", HARDWARE ALERT" } else { "" }
+                    if r.status.alert() {
+                        ", HARDWARE ALERT"
+                    } else {
+                        ""
+                    }
                 );
             }
             Ok(())
         }
-        Command::Read { id, ref register, json } => read(&mut bus, id, register, json),
-        Command::Write { id, ref register, value } => write(&mut bus, id, register, value),
+        Command::Read {
+            id,
+            ref register,
+            json,
+        } => read(&mut bus, id, register, json),
+        Command::Write {
+            id,
+            ref register,
+            value,
+        } => write(&mut bus, id, register, value),
         Command::Reboot { id } => {
-            bus.reboot(id).with_context(|| format!("reboot servo {id}"))?;
+            bus.reboot(id)
+                .with_context(|| format!("reboot servo {id}"))?;
             println!("servo {id} rebooting");
             Ok(())
         }
-        Command::Monitor { ref ids, rate, count } => monitor(&mut bus, ids, rate, count),
+        Command::Monitor {
+            ref ids,
+            rate,
+            count,
+        } => monitor(&mut bus, ids, rate, count),
     }
 }
 
@@ -510,19 +612,35 @@ mod tests {
         assert_eq!(parse_ids("10-12,20,50").unwrap(), vec![10, 11, 12, 20, 50]);
         assert_eq!(parse_ids(" 3 , 1-2 ").unwrap(), vec![1, 2, 3]);
         assert!(parse_ids("5-3").is_err());
-        assert!(parse_ids("300").unwrap_err().to_string().contains("above 252"));
+        assert!(parse_ids("300")
+            .unwrap_err()
+            .to_string()
+            .contains("above 252"));
         assert!(parse_ids("x").is_err());
         assert!(parse_ids("").is_err());
     }
 
     #[test]
     fn targets() {
-        assert!(matches!(Target::parse("present_position").unwrap(), Target::Named(r) if r.address == 132));
-        assert!(matches!(Target::parse("132:4").unwrap(), Target::Named(r) if r.name == "present_position"));
-        assert!(matches!(Target::parse("126:10").unwrap(), Target::Raw { address: 126, len: 10 }));
+        assert!(
+            matches!(Target::parse("present_position").unwrap(), Target::Named(r) if r.address == 132)
+        );
+        assert!(
+            matches!(Target::parse("132:4").unwrap(), Target::Named(r) if r.name == "present_position")
+        );
+        assert!(matches!(
+            Target::parse("126:10").unwrap(),
+            Target::Raw {
+                address: 126,
+                len: 10
+            }
+        ));
         assert!(Target::parse("700:4").is_err());
         let e = Target::parse("position").unwrap_err().to_string();
-        assert!(e.contains("did you mean") && e.contains("present_position"), "{e}");
+        assert!(
+            e.contains("did you mean") && e.contains("present_position"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -530,11 +648,31 @@ mod tests {
         Cli::command_check();
         for args in [
             &["dxl", "--port", "/dev/x", "scan", "--ids", "1-20", "--json"][..],
-            &["dxl", "--port", "/dev/x", "--baud", "57600", "ping", "3", "--json"],
-            &["dxl", "--port", "/dev/x", "read", "3", "present_position", "--json"],
-            &["dxl", "--port", "/dev/x", "write", "3", "goal_position", "-5"],
+            &[
+                "dxl", "--port", "/dev/x", "--baud", "57600", "ping", "3", "--json",
+            ],
+            &[
+                "dxl",
+                "--port",
+                "/dev/x",
+                "read",
+                "3",
+                "present_position",
+                "--json",
+            ],
+            &[
+                "dxl",
+                "--port",
+                "/dev/x",
+                "write",
+                "3",
+                "goal_position",
+                "-5",
+            ],
             &["dxl", "--port", "/dev/x", "reboot", "3"],
-            &["dxl", "--port", "/dev/x", "monitor", "--ids", "10-12", "--rate", "20"],
+            &[
+                "dxl", "--port", "/dev/x", "monitor", "--ids", "10-12", "--rate", "20",
+            ],
         ] {
             Cli::try_parse_from(args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
         }

@@ -8,9 +8,11 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use dynamixel::transport::Transport;
 use dynamixel::table;
-use dynamixel::{encode, Decoder, ErrorNumber, Instruction, Packet, PacketWriter, StatusError, BROADCAST_ID};
+use dynamixel::transport::Transport;
+use dynamixel::{
+    encode, Decoder, ErrorNumber, Instruction, Packet, PacketWriter, StatusError, BROADCAST_ID,
+};
 
 /// Runs `handler` on every instruction packet arriving on `end`; the byte strings it returns
 /// are written back in order, each after `delay`. Stops when the link closes or on drop.
@@ -48,7 +50,8 @@ impl Responder {
         let thread = std::thread::spawn(move || {
             let mut d: Decoder = Decoder::new();
             while !flag.load(Ordering::Relaxed) {
-                let n = match end.read_until(d.space(), Instant::now() + Duration::from_millis(20)) {
+                let n = match end.read_until(d.space(), Instant::now() + Duration::from_millis(20))
+                {
                     Ok(n) => n,
                     Err(_) if persistent => {
                         std::thread::sleep(Duration::from_millis(1));
@@ -57,7 +60,13 @@ impl Responder {
                     Err(_) => return,
                 };
                 d.commit(n);
-                while let Some(r) = d.decode_with(|p| if p.status().is_none() { handler(p) } else { Vec::new() }) {
+                while let Some(r) = d.decode_with(|p| {
+                    if p.status().is_none() {
+                        handler(p)
+                    } else {
+                        Vec::new()
+                    }
+                }) {
                     let Ok(replies) = r else { continue };
                     for reply in replies {
                         if !delay.is_zero() {
@@ -70,7 +79,10 @@ impl Responder {
                 }
             }
         });
-        Responder { stop, thread: Some(thread) }
+        Responder {
+            stop,
+            thread: Some(thread),
+        }
     }
 }
 
@@ -86,7 +98,9 @@ impl Drop for Responder {
 /// A status reply.
 pub fn status(id: u8, error: StatusError, params: &[u8]) -> Vec<u8> {
     let mut buf = [0u8; 512];
-    encode::status(&mut buf, id, error, params).unwrap().to_vec()
+    encode::status(&mut buf, id, error, params)
+        .unwrap()
+        .to_vec()
 }
 
 /// The 10-byte present-state block (current, velocity, position) a servo `id` reports.
@@ -118,25 +132,39 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
                 .iter()
                 .map(|&id| {
                     let mut b = [0u8; 32];
-                    dynamixel::encode::ping_status(&mut b, id, StatusError::NONE, 1040, 45).unwrap().to_vec()
+                    dynamixel::encode::ping_status(&mut b, id, StatusError::NONE, 1040, 45)
+                        .unwrap()
+                        .to_vec()
                 })
                 .collect(),
             Some(Instruction::Ping) if here(p.id()) => {
                 let mut b = [0u8; 32];
-                vec![dynamixel::encode::ping_status(&mut b, p.id(), StatusError::NONE, 1040, 45).unwrap().to_vec()]
+                vec![
+                    dynamixel::encode::ping_status(&mut b, p.id(), StatusError::NONE, 1040, 45)
+                        .unwrap()
+                        .to_vec(),
+                ]
             }
             Some(Instruction::Read) if here(p.id()) => {
                 let (addr, len) = (u16_at(0), u16_at(2));
                 let state = present_state(p.id());
                 if (126..136).contains(&addr) && addr + len <= 136 {
-                    vec![status(p.id(), StatusError::NONE, &state[(addr - 126) as usize..][..len as usize])]
+                    vec![status(
+                        p.id(),
+                        StatusError::NONE,
+                        &state[(addr - 126) as usize..][..len as usize],
+                    )]
                 } else if addr == 70 {
                     // Hardware Error Status of an overheating servo 12: alert bit set.
                     let alert = p.id() == 12;
                     let hw = if alert { 0x04 } else { 0 };
                     vec![status(p.id(), StatusError::new(alert, None), &[hw])]
                 } else {
-                    vec![status(p.id(), StatusError::new(false, Some(ErrorNumber::DataRange)), &[])]
+                    vec![status(
+                        p.id(),
+                        StatusError::new(false, Some(ErrorNumber::DataRange)),
+                        &[],
+                    )]
                 }
             }
             Some(Instruction::Write) if here(p.id()) => {
@@ -147,9 +175,14 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
                 };
                 vec![status(p.id(), StatusError::new(false, err), &[])]
             }
-            Some(Instruction::Reboot | Instruction::Action | Instruction::Clear | Instruction::FactoryReset | Instruction::RegWrite | Instruction::ControlTableBackup)
-                if here(p.id()) =>
-            {
+            Some(
+                Instruction::Reboot
+                | Instruction::Action
+                | Instruction::Clear
+                | Instruction::FactoryReset
+                | Instruction::RegWrite
+                | Instruction::ControlTableBackup,
+            ) if here(p.id()) => {
                 vec![status(p.id(), StatusError::NONE, &[])]
             }
             Some(Instruction::SyncRead) => {
@@ -170,22 +203,46 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
                 let mut buf = [0u8; 512];
                 let mut w = PacketWriter::fast_status(&mut buf, req.len(), req.len() * len);
                 for (i, &id) in req.iter().enumerate() {
-                    w.fast_segment(StatusError::NONE, id, &present_state(id)[..len], i + 1 == req.len());
+                    w.fast_segment(
+                        StatusError::NONE,
+                        id,
+                        &present_state(id)[..len],
+                        i + 1 == req.len(),
+                    );
                 }
                 vec![w.finish().unwrap().to_vec()]
             }
             Some(Instruction::BulkRead | Instruction::FastBulkRead) => {
-                let entries: Vec<(u8, u16, usize)> =
-                    params.chunks(5).map(|c| (c[0], u16::from_le_bytes([c[1], c[2]]), u16::from_le_bytes([c[3], c[4]]) as usize)).collect();
-                let block = |id: u8, addr: u16, len: usize| present_state(id)[(addr - 126) as usize..][..len].to_vec();
+                let entries: Vec<(u8, u16, usize)> = params
+                    .chunks(5)
+                    .map(|c| {
+                        (
+                            c[0],
+                            u16::from_le_bytes([c[1], c[2]]),
+                            u16::from_le_bytes([c[3], c[4]]) as usize,
+                        )
+                    })
+                    .collect();
+                let block = |id: u8, addr: u16, len: usize| {
+                    present_state(id)[(addr - 126) as usize..][..len].to_vec()
+                };
                 if p.instruction() == Some(Instruction::BulkRead) {
-                    entries.iter().filter(|e| here(e.0)).map(|&(id, a, l)| status(id, StatusError::NONE, &block(id, a, l))).collect()
+                    entries
+                        .iter()
+                        .filter(|e| here(e.0))
+                        .map(|&(id, a, l)| status(id, StatusError::NONE, &block(id, a, l)))
+                        .collect()
                 } else {
                     let mut buf = [0u8; 512];
                     let total = entries.iter().map(|e| e.2).sum();
                     let mut w = PacketWriter::fast_status(&mut buf, entries.len(), total);
                     for (i, &(id, a, l)) in entries.iter().enumerate() {
-                        w.fast_segment(StatusError::NONE, id, &block(id, a, l), i + 1 == entries.len());
+                        w.fast_segment(
+                            StatusError::NONE,
+                            id,
+                            &block(id, a, l),
+                            i + 1 == entries.len(),
+                        );
                     }
                     vec![w.finish().unwrap().to_vec()]
                 }
@@ -194,4 +251,3 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
         }
     }
 }
-
