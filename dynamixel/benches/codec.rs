@@ -95,8 +95,7 @@ fn paced_pty(return_delay_register: u8) {
         let mut d: Decoder = Decoder::new();
         let mut out = Vec::new();
         loop {
-            let n = match device.read_until(d.space(), Instant::now() + Duration::from_millis(200))
-            {
+            let n = match device.read_until(d.space(), Instant::now() + Duration::from_millis(200)) {
                 Ok(0) | Err(_) => return,
                 Ok(n) => n,
             };

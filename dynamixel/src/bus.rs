@@ -321,9 +321,7 @@ impl<T: Transport> Bus<T> {
         reply_params: usize,
         mut on_params: impl FnMut(&[u8]) -> Result<(), BusError>,
     ) -> Result<StatusError, BusError> {
-        let window = self
-            .timing()
-            .response_window(len, 1, timing::status_len(reply_params));
+        let window = self.timing().response_window(len, 1, timing::status_len(reply_params));
         let start = self.send(len)?;
         let mut status = StatusError::NONE;
         let outcome = self.receive(start + window, |p| {
@@ -390,11 +388,7 @@ impl<T: Transport> Bus<T> {
 
     /// Pings every servo and hands each reply to `on_reply`, listening for `window`
     /// ([`BROADCAST_PING_WINDOW`] is a safe default). Returns how many answered.
-    pub fn broadcast_ping(
-        &mut self,
-        window: Duration,
-        mut on_reply: impl FnMut(PingReply),
-    ) -> Result<usize, BusError> {
+    pub fn broadcast_ping(&mut self, window: Duration, mut on_reply: impl FnMut(PingReply)) -> Result<usize, BusError> {
         let len = encode::ping(&mut self.tx, BROADCAST_ID)?.len();
         let start = self.send(len)?;
         let mut seen = IdSet::new();
@@ -439,11 +433,7 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Reads a register's value.
-    pub fn read_register(
-        &mut self,
-        id: u8,
-        reg: &Register,
-    ) -> Result<(i32, StatusError), BusError> {
+    pub fn read_register(&mut self, id: u8, reg: &Register) -> Result<(i32, StatusError), BusError> {
         let mut bytes = [0u8; 4];
         let buf = &mut bytes[..reg.size as usize];
         let status = self.read(id, reg.address, buf)?;
@@ -461,16 +451,9 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Writes a register's value.
-    pub fn write_register(
-        &mut self,
-        id: u8,
-        reg: &Register,
-        value: i32,
-    ) -> Result<StatusError, BusError> {
+    pub fn write_register(&mut self, id: u8, reg: &Register, value: i32) -> Result<StatusError, BusError> {
         if !reg.representable(value as i64) {
-            return Err(BusError::InvalidRequest(
-                "value does not fit the register's size",
-            ));
+            return Err(BusError::InvalidRequest("value does not fit the register's size"));
         }
         let mut bytes = [0u8; 4];
         let data = reg.encode_into(value, &mut bytes);
@@ -479,12 +462,7 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Stages `data` at `address` for [`Bus::action`].
-    pub fn reg_write(
-        &mut self,
-        id: u8,
-        address: u16,
-        data: &[u8],
-    ) -> Result<StatusError, BusError> {
+    pub fn reg_write(&mut self, id: u8, address: u16, data: &[u8]) -> Result<StatusError, BusError> {
         let len = encode::reg_write(&mut self.tx, id, address, data)?.len();
         self.command(id, len)
     }
@@ -496,11 +474,7 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Restores factory settings.
-    pub fn factory_reset(
-        &mut self,
-        id: u8,
-        mode: FactoryResetMode,
-    ) -> Result<StatusError, BusError> {
+    pub fn factory_reset(&mut self, id: u8, mode: FactoryResetMode) -> Result<StatusError, BusError> {
         let len = encode::factory_reset(&mut self.tx, id, mode)?.len();
         self.command(id, len)
     }
@@ -536,10 +510,7 @@ impl<T: Transport> Bus<T> {
     }
 
     /// Writes a different block to each `(id, address, data)`. No reply.
-    pub fn bulk_write<'d>(
-        &mut self,
-        entries: impl IntoIterator<Item = (u8, u16, &'d [u8])>,
-    ) -> Result<(), BusError> {
+    pub fn bulk_write<'d>(&mut self, entries: impl IntoIterator<Item = (u8, u16, &'d [u8])>) -> Result<(), BusError> {
         let len = encode::bulk_write(&mut self.tx, entries)?.len();
         self.send(len)?;
         Ok(())
@@ -555,9 +526,7 @@ impl<T: Transport> Bus<T> {
         length_of: impl Fn(u8) -> usize,
         mut on_reply: impl FnMut(u8, StatusError, &[u8]),
     ) -> Result<(), BusError> {
-        let window = self
-            .timing()
-            .response_window(len, expected.len(), reply_bytes);
+        let window = self.timing().response_window(len, expected.len(), reply_bytes);
         let start = self.send(len)?;
         let mut pending = expected;
         let mut refused: Option<BusError> = None;
@@ -577,11 +546,7 @@ impl<T: Transport> Bus<T> {
                     .map_err(|source| BusError::Malformed { id, source })?;
                 on_reply(id, status, data);
             }
-            Ok(if pending.is_empty() {
-                Flow::Done
-            } else {
-                Flow::More
-            })
+            Ok(if pending.is_empty() { Flow::Done } else { Flow::More })
         })?;
         if let Err(garbled) = outcome {
             return Err(BusError::NoReply {
@@ -668,13 +633,7 @@ impl<T: Transport> Bus<T> {
         Self::check_group(ids)?;
         let len = encode::sync_read(&mut self.tx, address, length, ids)?.len();
         let reply_bytes = ids.len() * timing::status_len(length as usize);
-        self.collect_replies(
-            len,
-            IdSet::of(ids),
-            reply_bytes,
-            |_| length as usize,
-            on_reply,
-        )
+        self.collect_replies(len, IdSet::of(ids), reply_bytes, |_| length as usize, on_reply)
     }
 
     /// Like [`Bus::sync_read`], with one shared reply packet: fewer headers on the wire and
@@ -688,12 +647,7 @@ impl<T: Transport> Bus<T> {
     ) -> Result<(), BusError> {
         Self::check_group(ids)?;
         let len = encode::fast_sync_read(&mut self.tx, address, length, ids)?.len();
-        self.collect_fast(
-            len,
-            ids,
-            std::iter::repeat_n(length as usize, ids.len()),
-            on_reply,
-        )
+        self.collect_fast(len, ids, std::iter::repeat_n(length as usize, ids.len()), on_reply)
     }
 
     /// Reads a different block from each servo; replies go to `on_reply(id, status, data)`.
@@ -705,16 +659,8 @@ impl<T: Transport> Bus<T> {
         let (ids, n) = bulk_ids(entries)?;
         Self::check_group(&ids[..n])?;
         let len = encode::bulk_read(&mut self.tx, entries)?.len();
-        let reply_bytes = entries
-            .iter()
-            .map(|e| timing::status_len(e.length as usize))
-            .sum();
-        let length_of = |id: u8| {
-            entries
-                .iter()
-                .find(|e| e.id == id)
-                .map_or(0, |e| e.length as usize)
-        };
+        let reply_bytes = entries.iter().map(|e| timing::status_len(e.length as usize)).sum();
+        let length_of = |id: u8| entries.iter().find(|e| e.id == id).map_or(0, |e| e.length as usize);
         self.collect_replies(len, IdSet::of(&ids[..n]), reply_bytes, length_of, on_reply)
     }
 
@@ -727,12 +673,7 @@ impl<T: Transport> Bus<T> {
         let (ids, n) = bulk_ids(entries)?;
         Self::check_group(&ids[..n])?;
         let len = encode::fast_bulk_read(&mut self.tx, entries)?.len();
-        self.collect_fast(
-            len,
-            &ids[..n],
-            entries.iter().map(|e| e.length as usize),
-            on_reply,
-        )
+        self.collect_fast(len, &ids[..n], entries.iter().map(|e| e.length as usize), on_reply)
     }
 
     /// Sends a raw instruction with `params` and returns the reply's error byte and
@@ -802,9 +743,9 @@ mod tests {
                 computed: 2,
             }),
         };
-        assert!(e.to_string().starts_with(
-            "servos 12, 31 did not answer within 2.0 ms (a corrupt reply arrived: CRC"
-        ));
+        assert!(e
+            .to_string()
+            .starts_with("servos 12, 31 did not answer within 2.0 ms (a corrupt reply arrived: CRC"));
         assert!(e.is_transient());
     }
 }

@@ -19,9 +19,7 @@ pub enum DecodeError {
         length: u16,
     },
     /// The CRC did not match: the packet was corrupted on the wire. Its header is skipped.
-    #[error(
-        "CRC mismatch in packet from ID {id}: received 0x{received:04X}, computed 0x{computed:04X}"
-    )]
+    #[error("CRC mismatch in packet from ID {id}: received 0x{received:04X}, computed 0x{computed:04X}")]
     Crc {
         /// The packet's ID field, as received (it may be the corrupted byte).
         id: u8,
@@ -152,10 +150,7 @@ impl<'a> Packet<'a> {
 
     /// The segments of a fast reply, given each segment's data length in order
     /// (the same length for every servo of a fast sync read).
-    pub fn fast_segments<I: IntoIterator<Item = usize>>(
-        &self,
-        lengths: I,
-    ) -> FastSegments<'a, I::IntoIter> {
+    pub fn fast_segments<I: IntoIterator<Item = usize>>(&self, lengths: I) -> FastSegments<'a, I::IntoIter> {
         FastSegments {
             body: if self.is_fast_reply() { self.body } else { &[] },
             lengths: lengths.into_iter(),
@@ -263,11 +258,7 @@ fn frame(bytes: &mut [u8]) -> Result<Option<(Packet<'_>, usize)>, DecodeError> {
     let computed = crc::checksum(&bytes[..total - 2]);
     let id = bytes[4];
     if received != computed {
-        return Err(DecodeError::Crc {
-            id,
-            received,
-            computed,
-        });
+        return Err(DecodeError::Crc { id, received, computed });
     }
     let instruction = bytes[PREFIX_LEN];
     let body = &mut bytes[PREFIX_LEN + 1..total - 2];
@@ -400,10 +391,7 @@ impl<const N: usize> Decoder<N> {
             }
             // A header at `start`. Probe it without committing to it.
             let length = if self.end - self.start >= PREFIX_LEN {
-                Some(u16::from_le_bytes([
-                    self.buf[self.start + 5],
-                    self.buf[self.start + 6],
-                ]))
+                Some(u16::from_le_bytes([self.buf[self.start + 5], self.buf[self.start + 6]]))
             } else {
                 None
             };
@@ -444,10 +432,7 @@ impl<const N: usize> Decoder<N> {
 
     /// Like [`Decoder::decode`], handing the packet to `f`. Loops that also read into the
     /// decoder use this: `f`'s result owns nothing of the buffer, so the borrow ends here.
-    pub fn decode_with<R>(
-        &mut self,
-        f: impl FnOnce(Packet<'_>) -> R,
-    ) -> Option<Result<R, DecodeError>> {
+    pub fn decode_with<R>(&mut self, f: impl FnOnce(Packet<'_>) -> R) -> Option<Result<R, DecodeError>> {
         Some(self.decode()?.map(f))
     }
 

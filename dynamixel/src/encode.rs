@@ -113,13 +113,7 @@ impl<'a> PacketWriter<'a> {
 
     /// Appends one servo's segment of a fast reply: error, ID, data, then — unless it is the
     /// last segment, whose CRC is the packet's — the CRC of the packet so far.
-    pub fn fast_segment(
-        &mut self,
-        error: StatusError,
-        id: u8,
-        data: &[u8],
-        last: bool,
-    ) -> &mut Self {
+    pub fn fast_segment(&mut self, error: StatusError, id: u8, data: &[u8], last: bool) -> &mut Self {
         self.put_u8(error.0).put_u8(id).put(data);
         if !last {
             let c = crc::checksum(&self.buf[..self.pos.min(self.buf.len())]);
@@ -207,24 +201,14 @@ pub fn read(buf: &mut [u8], id: u8, address: u16, length: u16) -> Result<&[u8], 
 }
 
 /// Write `data` at `address`.
-pub fn write<'b>(
-    buf: &'b mut [u8],
-    id: u8,
-    address: u16,
-    data: &[u8],
-) -> Result<&'b [u8], EncodeError> {
+pub fn write<'b>(buf: &'b mut [u8], id: u8, address: u16, data: &[u8]) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, id, Instruction::Write);
     w.put_u16(address).put(data);
     w.finish()
 }
 
 /// Stage `data` at `address`, to be applied by [`action`].
-pub fn reg_write<'b>(
-    buf: &'b mut [u8],
-    id: u8,
-    address: u16,
-    data: &[u8],
-) -> Result<&'b [u8], EncodeError> {
+pub fn reg_write<'b>(buf: &'b mut [u8], id: u8, address: u16, data: &[u8]) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, id, Instruction::RegWrite);
     w.put_u16(address).put(data);
     w.finish()
@@ -275,22 +259,12 @@ fn sync_read_with<'b>(
 
 /// Read the same block from each of `ids`; each servo replies with its own status packet,
 /// in the order of `ids`.
-pub fn sync_read<'b>(
-    buf: &'b mut [u8],
-    address: u16,
-    length: u16,
-    ids: &[u8],
-) -> Result<&'b [u8], EncodeError> {
+pub fn sync_read<'b>(buf: &'b mut [u8], address: u16, length: u16, ids: &[u8]) -> Result<&'b [u8], EncodeError> {
     sync_read_with(buf, Instruction::SyncRead, address, length, ids)
 }
 
 /// Read the same block from each of `ids` into one shared reply packet.
-pub fn fast_sync_read<'b>(
-    buf: &'b mut [u8],
-    address: u16,
-    length: u16,
-    ids: &[u8],
-) -> Result<&'b [u8], EncodeError> {
+pub fn fast_sync_read<'b>(buf: &'b mut [u8], address: u16, length: u16, ids: &[u8]) -> Result<&'b [u8], EncodeError> {
     sync_read_with(buf, Instruction::FastSyncRead, address, length, ids)
 }
 
@@ -340,18 +314,12 @@ fn bulk_read_with<'b>(
 }
 
 /// Read a different block from each servo; each replies with its own status packet.
-pub fn bulk_read<'b>(
-    buf: &'b mut [u8],
-    entries: &[BulkReadEntry],
-) -> Result<&'b [u8], EncodeError> {
+pub fn bulk_read<'b>(buf: &'b mut [u8], entries: &[BulkReadEntry]) -> Result<&'b [u8], EncodeError> {
     bulk_read_with(buf, Instruction::BulkRead, entries)
 }
 
 /// Read a different block from each servo into one shared reply packet.
-pub fn fast_bulk_read<'b>(
-    buf: &'b mut [u8],
-    entries: &[BulkReadEntry],
-) -> Result<&'b [u8], EncodeError> {
+pub fn fast_bulk_read<'b>(buf: &'b mut [u8], entries: &[BulkReadEntry]) -> Result<&'b [u8], EncodeError> {
     bulk_read_with(buf, Instruction::FastBulkRead, entries)
 }
 
@@ -362,34 +330,20 @@ pub fn bulk_write<'b, 'd>(
 ) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::instruction(buf, BROADCAST_ID, Instruction::BulkWrite);
     for (id, address, data) in entries {
-        w.put_u8(id)
-            .put_u16(address)
-            .put_u16(block_len(data.len())?)
-            .put(data);
+        w.put_u8(id).put_u16(address).put_u16(block_len(data.len())?).put(data);
     }
     w.finish()
 }
 
 /// A servo's status reply carrying `params`.
-pub fn status<'b>(
-    buf: &'b mut [u8],
-    id: u8,
-    error: StatusError,
-    params: &[u8],
-) -> Result<&'b [u8], EncodeError> {
+pub fn status<'b>(buf: &'b mut [u8], id: u8, error: StatusError, params: &[u8]) -> Result<&'b [u8], EncodeError> {
     let mut w = PacketWriter::status(buf, id, error);
     w.put(params);
     w.finish()
 }
 
 /// A servo's reply to ping: model number and firmware version.
-pub fn ping_status(
-    buf: &mut [u8],
-    id: u8,
-    error: StatusError,
-    model: u16,
-    firmware: u8,
-) -> Result<&[u8], EncodeError> {
+pub fn ping_status(buf: &mut [u8], id: u8, error: StatusError, model: u16, firmware: u8) -> Result<&[u8], EncodeError> {
     let mut w = PacketWriter::status(buf, id, error);
     w.put_u16(model).put_u8(firmware);
     w.finish()

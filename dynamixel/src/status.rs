@@ -202,8 +202,7 @@ mod tests {
 
     #[test]
     fn hardware_bits() {
-        let h =
-            HardwareErrorStatus(HardwareErrorStatus::OVERHEATING | HardwareErrorStatus::OVERLOAD);
+        let h = HardwareErrorStatus(HardwareErrorStatus::OVERHEATING | HardwareErrorStatus::OVERLOAD);
         assert!(h.contains(HardwareErrorStatus::OVERLOAD));
         assert!(!h.contains(HardwareErrorStatus::INPUT_VOLTAGE));
         let names: [&str; 2] = {

@@ -49,15 +49,8 @@ pub struct Timing {
 impl Timing {
     /// Deadline offset for a request of `request_bytes` answered by `replies` servos sending
     /// `reply_bytes` in all.
-    pub fn response_window(
-        &self,
-        request_bytes: usize,
-        replies: usize,
-        reply_bytes: usize,
-    ) -> Duration {
-        wire_time(request_bytes + reply_bytes, self.baud)
-            + self.return_delay * replies as u32
-            + self.margin
+    pub fn response_window(&self, request_bytes: usize, replies: usize, reply_bytes: usize) -> Duration {
+        wire_time(request_bytes + reply_bytes, self.baud) + self.return_delay * replies as u32 + self.margin
     }
 }
 

@@ -157,11 +157,7 @@ impl SerialTransport {
             .timeout(Duration::from_millis(10))
             .open()?;
         let latency = lower_latency_timer(path, Path::new("/sys/bus/usb-serial/devices"));
-        Ok(SerialTransport {
-            port,
-            baud,
-            latency,
-        })
+        Ok(SerialTransport { port, baud, latency })
     }
 
     /// Wraps an already open port (e.g. one end of `serialport::TTYPort::pair`).
@@ -190,9 +186,7 @@ impl Transport for SerialTransport {
         if now >= deadline {
             return Ok(0);
         }
-        self.port
-            .set_timeout(deadline - now)
-            .map_err(io::Error::from)?;
+        self.port.set_timeout(deadline - now).map_err(io::Error::from)?;
         match self.port.read(buf) {
             Ok(n) => Ok(n),
             Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
@@ -201,9 +195,7 @@ impl Transport for SerialTransport {
     }
 
     fn clear_input(&mut self) -> io::Result<()> {
-        self.port
-            .clear(serialport::ClearBuffer::Input)
-            .map_err(io::Error::from)
+        self.port.clear(serialport::ClearBuffer::Input).map_err(io::Error::from)
     }
 
     fn baud_rate(&self) -> u32 {
@@ -256,10 +248,7 @@ impl PipeEnd {
     }
 
     fn disconnected() -> io::Error {
-        io::Error::new(
-            io::ErrorKind::BrokenPipe,
-            "the other end of the pipe is closed",
-        )
+        io::Error::new(io::ErrorKind::BrokenPipe, "the other end of the pipe is closed")
     }
 }
 
@@ -337,11 +326,7 @@ mod tests {
             1
         );
         let t = Instant::now();
-        assert_eq!(
-            a.read_until(&mut buf, t + Duration::from_millis(20))
-                .unwrap(),
-            0
-        );
+        assert_eq!(a.read_until(&mut buf, t + Duration::from_millis(20)).unwrap(), 0);
         assert!(t.elapsed() >= Duration::from_millis(20));
         a.close();
         assert_eq!(
@@ -366,17 +351,11 @@ mod tests {
             LatencyTimer::Lowered { from_ms: 16 }
         );
         assert_eq!(std::fs::read_to_string(&timer).unwrap(), "1");
-        assert_eq!(
-            lower_latency_timer(&port, &sysfs),
-            LatencyTimer::AlreadyLow { ms: 1 }
-        );
+        assert_eq!(lower_latency_timer(&port, &sysfs), LatencyTimer::AlreadyLow { ms: 1 });
         // Not a USB-serial device.
         let other = dev.join("pts3");
         std::fs::write(&other, "").unwrap();
-        assert_eq!(
-            lower_latency_timer(&other, &sysfs),
-            LatencyTimer::NotApplicable
-        );
+        assert_eq!(lower_latency_timer(&other, &sysfs), LatencyTimer::NotApplicable);
         let unchanged = LatencyTimer::Unchanged {
             ms: 16,
             path: timer.clone(),

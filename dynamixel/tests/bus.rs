@@ -33,10 +33,7 @@ fn ping_read_write_and_commands() {
     let (mut bus, _r) = pipe_bus(&CLAW);
     let p = bus.ping(10).unwrap();
     assert_eq!((p.id, p.model, p.firmware), (10, 1040, 45));
-    assert_eq!(
-        table::Model::from_number(p.model),
-        Some(table::Model::Xh430V350)
-    );
+    assert_eq!(table::Model::from_number(p.model), Some(table::Model::Xh430V350));
 
     let mut out = [0u8; 10];
     assert_eq!(bus.read(21, 126, &mut out).unwrap(), StatusError::NONE);
@@ -70,9 +67,7 @@ fn ping_read_write_and_commands() {
 fn servo_errors_are_typed() {
     let (mut bus, _r) = pipe_bus(&CLAW);
     // Writing a read-only register: Access error, named servo.
-    let e = bus
-        .write_register(11, &table::PRESENT_POSITION, 5)
-        .unwrap_err();
+    let e = bus.write_register(11, &table::PRESENT_POSITION, 5).unwrap_err();
     assert!(
         matches!(e, BusError::Status { id: 11, error } if error.error() == Some(ErrorNumber::Access)),
         "{e}"
@@ -82,21 +77,15 @@ fn servo_errors_are_typed() {
     let e = bus.read(11, 600, &mut out).unwrap_err();
     assert!(matches!(e, BusError::Status { id: 11, .. }));
     // The alert bit alone is not a failure: the data is valid, and the caller sees the flag.
-    let (hw, s) = bus
-        .read_register(12, &table::HARDWARE_ERROR_STATUS)
-        .unwrap();
+    let (hw, s) = bus.read_register(12, &table::HARDWARE_ERROR_STATUS).unwrap();
     assert!(s.alert());
-    assert!(dynamixel::HardwareErrorStatus(hw as u8)
-        .contains(dynamixel::HardwareErrorStatus::OVERHEATING));
+    assert!(dynamixel::HardwareErrorStatus(hw as u8).contains(dynamixel::HardwareErrorStatus::OVERHEATING));
     // Out-of-range values never reach the wire.
     assert!(matches!(
         bus.write_register(11, &table::LED, 300),
         Err(BusError::InvalidRequest(_))
     ));
-    assert!(matches!(
-        bus.ping(BROADCAST_ID),
-        Err(BusError::InvalidRequest(_))
-    ));
+    assert!(matches!(bus.ping(BROADCAST_ID), Err(BusError::InvalidRequest(_))));
 }
 
 #[test]
@@ -175,27 +164,19 @@ fn silent_servos_are_named_and_cost_only_the_deadline() {
     let waited = t.elapsed();
     match e {
         Err(BusError::NoReply {
-            missing,
-            garbled: None,
-            ..
+            missing, garbled: None, ..
         }) => assert_eq!(missing, IdSet::of(&[31])),
         other => panic!("expected NoReply, got {other:?}"),
     }
     assert_eq!(got, IdSet::of(&PRESENT));
     let window = bus.timing().response_window(24, 10, 10 * 21);
-    assert!(
-        waited >= window,
-        "gave up before the deadline: {waited:?} < {window:?}"
-    );
+    assert!(waited >= window, "gave up before the deadline: {waited:?} < {window:?}");
     assert!(
         waited < window + Duration::from_millis(100),
         "waited {waited:?} for a {window:?} window"
     );
     let e = bus.ping(31).unwrap_err();
-    assert!(
-        e.to_string().starts_with("servo 31 did not answer within"),
-        "{e}"
-    );
+    assert!(e.to_string().starts_with("servo 31 did not answer within"), "{e}");
 }
 
 #[test]
@@ -237,16 +218,9 @@ fn a_dropped_link_is_an_io_error_not_a_hang() {
 fn sync_write_reaches_the_wire_unchanged() {
     let (host, mut device) = pipe(1_000_000);
     let mut bus = Bus::with_config(host, quick());
-    let goals: Vec<[u8; 4]> = CLAW
-        .iter()
-        .map(|&id| (1000 + id as i32).to_le_bytes())
-        .collect();
-    bus.sync_write(
-        116,
-        4,
-        CLAW.iter().copied().zip(goals.iter().map(|g| &g[..])),
-    )
-    .unwrap();
+    let goals: Vec<[u8; 4]> = CLAW.iter().map(|&id| (1000 + id as i32).to_le_bytes()).collect();
+    bus.sync_write(116, 4, CLAW.iter().copied().zip(goals.iter().map(|g| &g[..])))
+        .unwrap();
     let mut buf = [0u8; 128];
     let n = device
         .read_until(&mut buf, Instant::now() + Duration::from_millis(100))
@@ -259,10 +233,7 @@ fn sync_write_reaches_the_wire_unchanged() {
     assert_eq!(&params[..4], &[116, 0, 4, 0]);
     for (chunk, &id) in params[4..].chunks(5).zip(&CLAW) {
         assert_eq!(chunk[0], id);
-        assert_eq!(
-            i32::from_le_bytes(chunk[1..5].try_into().unwrap()),
-            1000 + id as i32
-        );
+        assert_eq!(i32::from_le_bytes(chunk[1..5].try_into().unwrap()), 1000 + id as i32);
     }
 }
 
@@ -273,10 +244,7 @@ fn pseudo_terminal_loopback() {
     let (master, slave) = serialport::TTYPort::pair().expect("open a pty pair");
     let device = SerialTransport::from_port(Box::new(master), 1_000_000);
     let _r = Responder::spawn(device, Duration::ZERO, claw_handler(&CLAW));
-    let mut bus = Bus::with_config(
-        SerialTransport::from_port(Box::new(slave), 1_000_000),
-        quick(),
-    );
+    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), quick());
     for _ in 0..20 {
         let mut n = 0;
         bus.sync_read(126, 10, &CLAW, |id, _, d| {
@@ -286,8 +254,7 @@ fn pseudo_terminal_loopback() {
         .unwrap();
         assert_eq!(n, 10);
         let mut m = 0;
-        bus.fast_sync_read(126, 10, &CLAW, |_, _, _| m += 1)
-            .unwrap();
+        bus.fast_sync_read(126, 10, &CLAW, |_, _, _| m += 1).unwrap();
         assert_eq!(m, 10);
     }
     // With a 2 s margin, replies that arrive at once must end the wait at once: no padding.
@@ -308,10 +275,7 @@ fn pseudo_terminal_loopback() {
 #[test]
 fn pseudo_terminal_hangup_is_an_io_error() {
     let (master, slave) = serialport::TTYPort::pair().expect("open a pty pair");
-    let mut bus = Bus::with_config(
-        SerialTransport::from_port(Box::new(slave), 1_000_000),
-        quick(),
-    );
+    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), quick());
     drop(master);
     let t = Instant::now();
     let e = bus.ping(1).unwrap_err();

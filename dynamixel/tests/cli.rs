@@ -45,10 +45,7 @@ fn ping_read_write_reboot() {
     let (_r, path) = bus();
     let o = dxl(&path, &["ping", "10"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(
-        stdout(&o).trim(),
-        "servo 10: model 1040 (XH430-V350), firmware 45"
-    );
+    assert_eq!(stdout(&o).trim(), "servo 10: model 1040 (XH430-V350), firmware 45");
 
     let o = dxl(&path, &["ping", "21", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -87,10 +84,7 @@ fn failures_are_one_line_and_non_zero() {
     let (_r, path) = bus();
     for (args, needle) in [
         (&["ping", "99"][..], "servo 99 did not answer"),
-        (
-            &["read", "99", "present_position"],
-            "servo 99 did not answer",
-        ),
+        (&["read", "99", "present_position"], "servo 99 did not answer"),
         (&["write", "11", "116:4", "5"], ""),
         (&["write", "11", "present_position", "5"], "read-only"),
         (&["write", "11", "led", "300"], "does not fit"),
@@ -135,15 +129,7 @@ fn monitor_prints_a_table() {
     let (_r, path) = bus();
     let o = dxl(
         &path,
-        &[
-            "monitor",
-            "--ids",
-            "10-12,50,99",
-            "--rate",
-            "50",
-            "--count",
-            "3",
-        ],
+        &["monitor", "--ids", "10-12,50,99", "--rate", "50", "--count", "3"],
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
@@ -151,16 +137,10 @@ fn monitor_prints_a_table() {
     let last = out.rsplit("dxl monitor").next().unwrap();
     assert!(last.contains("no reply"), "{last}");
     assert!(last.contains("servo 99 did not answer"), "{last}");
-    let row = last
-        .lines()
-        .find(|l| l.trim_start().starts_with("50 "))
-        .unwrap();
+    let row = last.lines().find(|l| l.trim_start().starts_with("50 ")).unwrap();
     let cols: Vec<&str> = row.split_whitespace().collect();
     let pos: f64 = cols[1].parse().unwrap();
-    assert!(
-        (pos - 2098.0 * std::f64::consts::TAU / 4096.0).abs() < 1e-3,
-        "{row}"
-    );
+    assert!((pos - 2098.0 * std::f64::consts::TAU / 4096.0).abs() < 1e-3, "{row}");
     assert_eq!(cols[4], "12.0", "{row}");
     assert_eq!(cols[5], "30", "{row}");
 }

@@ -51,11 +51,7 @@ fn random_packet(rng: &mut StdRng, max_params: usize) -> (Vec<u8>, Expected) {
             },
         )
     } else {
-        let err: u8 = if rng.random_bool(0.8) {
-            0
-        } else {
-            rng.random()
-        };
+        let err: u8 = if rng.random_bool(0.8) { 0 } else { rng.random() };
         let mut w = PacketWriter::status(&mut buf, id, StatusError(err));
         w.put(&params);
         let bytes = w.finish().unwrap().to_vec();
@@ -82,11 +78,7 @@ fn decode_all<const N: usize>(rng: &mut StdRng, stream: &[u8]) -> (Vec<Expected>
             match r {
                 Ok(p) => found.push(Expected {
                     id: p.id(),
-                    instruction: if p.status().is_some() {
-                        0x55
-                    } else {
-                        p.kind_code()
-                    },
+                    instruction: if p.status().is_some() { 0x55 } else { p.kind_code() },
                     error: p.status().map(|e| e.0),
                     params: p.params().to_vec(),
                 }),
@@ -173,10 +165,7 @@ fn fast_reply_round_trip() {
         let p = d.decode().unwrap().unwrap();
         assert!(p.is_fast_reply());
         assert_eq!(p.id(), BROADCAST_ID);
-        let got: Vec<_> = p
-            .fast_segments(lengths.iter().copied())
-            .map(|s| s.unwrap())
-            .collect();
+        let got: Vec<_> = p.fast_segments(lengths.iter().copied()).map(|s| s.unwrap()).collect();
         assert_eq!(got.len(), n);
         for (g, (err, id, data)) in got.iter().zip(&segs) {
             assert_eq!((g.error.0, g.id, g.data), (*err, *id, &data[..]));
@@ -278,9 +267,7 @@ fn mutated_streams_never_panic_and_spare_intact_packets() {
 fn random_bytes_never_panic() {
     let mut rng = StdRng::seed_from_u64(5);
     for _ in 0..20_000 {
-        let stream: Vec<u8> = (0..rng.random_range(0..300))
-            .map(|_| nasty_byte(&mut rng))
-            .collect();
+        let stream: Vec<u8> = (0..rng.random_range(0..300)).map(|_| nasty_byte(&mut rng)).collect();
         decode_all::<64>(&mut rng, &stream);
         let mut scratch = [0u8; 300];
         let _ = dynamixel::Packet::parse(&stream, &mut scratch);
@@ -296,10 +283,7 @@ fn impossible_lengths_are_typed_errors() {
     // Length beyond the buffer: rejected at once instead of waiting for bytes that never fit.
     let mut d: Decoder<64> = Decoder::new();
     d.push(&[0xFF, 0xFF, 0xFD, 0x00, 0x01, 0xFF, 0x00]);
-    assert_eq!(
-        d.decode(),
-        Some(Err(DecodeError::BadLength { length: 255 }))
-    );
+    assert_eq!(d.decode(), Some(Err(DecodeError::BadLength { length: 255 })));
     // A status packet without its error byte.
     let mut buf = [0u8; 16];
     let mut w = PacketWriter::raw_instruction(&mut buf, 1, 0x55);
@@ -307,10 +291,7 @@ fn impossible_lengths_are_typed_errors() {
     let bytes = w.finish().unwrap().to_vec();
     let mut d: Decoder<64> = Decoder::new();
     d.push(&bytes);
-    assert!(matches!(
-        d.decode(),
-        Some(Err(DecodeError::BadLength { length: 3 }))
-    ));
+    assert!(matches!(d.decode(), Some(Err(DecodeError::BadLength { length: 3 }))));
 }
 
 #[test]
@@ -324,12 +305,6 @@ fn crc_error_then_resync() {
     let mut d: Decoder = Decoder::new();
     d.push(&bad);
     d.push(&good);
-    assert!(matches!(
-        d.decode(),
-        Some(Err(DecodeError::Crc { id: 3, .. }))
-    ));
-    assert_eq!(
-        d.decode().unwrap().unwrap().ping_reply().unwrap(),
-        (1040, 45)
-    );
+    assert!(matches!(d.decode(), Some(Err(DecodeError::Crc { id: 3, .. }))));
+    assert_eq!(d.decode().unwrap().unwrap().ping_reply().unwrap(), (1040, 45));
 }

@@ -59,13 +59,8 @@ fn codec_cycle_allocates_nothing() {
         for _ in 0..100 {
             let mut tx = [0u8; 128];
             let goals = [[0u8, 8, 0, 0]; 10];
-            let sw = encode::sync_write(
-                &mut tx,
-                116,
-                4,
-                IDS.iter().copied().zip(goals.iter().map(|g| &g[..])),
-            )
-            .unwrap();
+            let sw =
+                encode::sync_write(&mut tx, 116, 4, IDS.iter().copied().zip(goals.iter().map(|g| &g[..]))).unwrap();
             assert_eq!(sw.len(), 7 + 1 + 4 + 10 * 5 + 2);
             let mut w = PacketWriter::instruction(&mut tx, 0xFE, Instruction::SyncRead);
             w.put_u16(126).put_u16(10).put(&IDS);
@@ -101,10 +96,7 @@ fn bus_cycle_over_a_pty_allocates_nothing_after_warm_up() {
         margin: Duration::from_millis(500),
         status_return_level: 2,
     };
-    let mut bus = Bus::with_config(
-        SerialTransport::from_port(Box::new(slave), 1_000_000),
-        config,
-    );
+    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), config);
     let goals = [[0u8, 8, 0, 0]; 10];
     let mut cycle = || {
         let mut positions = [0i32; 10];
@@ -114,12 +106,8 @@ fn bus_cycle_over_a_pty_allocates_nothing_after_warm_up() {
         })
         .unwrap();
         assert_eq!(positions[0], 2048 + 10);
-        bus.sync_write(
-            116,
-            4,
-            IDS.iter().copied().zip(goals.iter().map(|g| &g[..])),
-        )
-        .unwrap();
+        bus.sync_write(116, 4, IDS.iter().copied().zip(goals.iter().map(|g| &g[..])))
+            .unwrap();
     };
     cycle();
     let count = allocations_during(|| {
@@ -127,8 +115,5 @@ fn bus_cycle_over_a_pty_allocates_nothing_after_warm_up() {
             cycle();
         }
     });
-    assert_eq!(
-        count, 0,
-        "the bus client allocated {count} times in 50 cycles"
-    );
+    assert_eq!(count, 0, "the bus client allocated {count} times in 50 cycles");
 }

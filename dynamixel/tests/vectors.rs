@@ -4,9 +4,7 @@
 //! e-manual prints; ROBOTIS's Python SDK emits the same bytes for the same calls.
 
 use dynamixel::encode::{self, BulkReadEntry};
-use dynamixel::{
-    BackupOp, ClearOp, Decoder, FactoryResetMode, Instruction, PacketKind, StatusError,
-};
+use dynamixel::{BackupOp, ClearOp, Decoder, FactoryResetMode, Instruction, PacketKind, StatusError};
 
 fn hex(s: &str) -> Vec<u8> {
     s.split_whitespace()
@@ -69,10 +67,7 @@ fn maintenance_instructions() {
     let bytes = encode::control_table_backup(&mut b, 1, BackupOp::Store)
         .unwrap()
         .to_vec();
-    assert_eq!(
-        &bytes[..13],
-        &hex("FF FF FD 00 01 08 00 20 01 43 54 52 4C")[..]
-    );
+    assert_eq!(&bytes[..13], &hex("FF FF FD 00 01 08 00 20 01 43 54 52 4C")[..]);
     let crc = dynamixel::crc::checksum(&bytes[..13]);
     assert_eq!(&bytes[13..], &crc.to_le_bytes());
 }
@@ -116,10 +111,7 @@ fn group_instructions() {
         &fast[..18],
         &hex("FF FF FD 00 FE 0D 00 9A 01 84 00 04 00 02 7C 00 02 00")[..]
     );
-    assert_eq!(
-        &fast[18..],
-        &dynamixel::crc::checksum(&fast[..18]).to_le_bytes()
-    );
+    assert_eq!(&fast[18..], &dynamixel::crc::checksum(&fast[..18]).to_le_bytes());
     // Bulk write: LED (65... here 32 = 0x20, 1 byte) of ID 1 and 1 byte at 31 of ID 2.
     check(
         encode::bulk_write(&mut b, [(1, 0x20, &[0xFF][..]), (2, 0x1F, &[0xFD][..])]),

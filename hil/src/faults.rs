@@ -115,10 +115,7 @@ fn parse_time(s: &str) -> Result<Duration, String> {
 }
 
 fn parse_prob(s: &str) -> Result<f64, String> {
-    let p: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a probability"))?;
+    let p: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a probability"))?;
     if !(0.0..=1.0).contains(&p) {
         return Err(format!("probability {p} is outside [0, 1]"));
     }
@@ -126,14 +123,11 @@ fn parse_prob(s: &str) -> Result<f64, String> {
 }
 
 fn parse_id(s: &str) -> Result<u8, String> {
-    let id: u8 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a servo ID"))?;
-    if id > dynamixel::MAX_ID {
+    let id: u16 = s.trim().parse().map_err(|_| format!("`{s}` is not a servo ID"))?;
+    if id > dynamixel::MAX_ID as u16 {
         return Err(format!("servo ID {id} is above {}", dynamixel::MAX_ID));
     }
-    Ok(id)
+    Ok(id as u8)
 }
 
 fn parse_item(item: &str) -> Result<Fault, String> {
@@ -206,7 +200,11 @@ fn parse_item(item: &str) -> Result<Fault, String> {
                 "voltage" => HardwareErrorStatus::INPUT_VOLTAGE,
                 "encoder" => HardwareErrorStatus::MOTOR_ENCODER,
                 "shock" => HardwareErrorStatus::ELECTRICAL_SHOCK,
-                other => return Err(format!("unknown hardware error `{other}` (overload, overheat, voltage, encoder, shock)")),
+                other => {
+                    return Err(format!(
+                        "unknown hardware error `{other}` (overload, overheat, voltage, encoder, shock)"
+                    ))
+                }
             };
             Ok(Fault::Hardware {
                 id: parse_id(id)?,
@@ -216,10 +214,7 @@ fn parse_item(item: &str) -> Result<Fault, String> {
         }
         "heat" => {
             let (id, f) = value.split_once(':').ok_or("expected heat=ID:FACTOR")?;
-            let factor: f64 = f
-                .trim()
-                .parse()
-                .map_err(|_| format!("`{f}` is not a factor"))?;
+            let factor: f64 = f.trim().parse().map_err(|_| format!("`{f}` is not a factor"))?;
             if !(factor.is_finite() && factor >= 0.0) {
                 return Err("heat factor must be finite and non-negative".into());
             }
@@ -245,11 +240,7 @@ impl FaultSpec {
         let mut faults = Vec::new();
         for line in spec.lines() {
             let line = line.split('#').next().unwrap_or("");
-            for item in line
-                .split([',', ';'])
-                .map(str::trim)
-                .filter(|s| !s.is_empty())
-            {
+            for item in line.split([',', ';']).map(str::trim).filter(|s| !s.is_empty()) {
                 faults.push(parse_item(item).map_err(|reason| SpecError {
                     item: item.to_string(),
                     reason,
@@ -376,9 +367,7 @@ impl Injector {
                 ReplyFault::Drop => plan.drop = true,
                 ReplyFault::Crc => plan.corrupt_crc = true,
                 ReplyFault::Delay(d) => plan.delay += d,
-                ReplyFault::Truncate => {
-                    plan.truncate_at = Some(self.rng.random_range(1..len.max(2)))
-                }
+                ReplyFault::Truncate => plan.truncate_at = Some(self.rng.random_range(1..len.max(2))),
                 ReplyFault::Noise => plan.noise = self.rng.random_range(1..=8),
             }
         }
@@ -463,8 +452,7 @@ mod tests {
 
     #[test]
     fn injection_is_seeded_and_scoped() {
-        let spec =
-            FaultSpec::parse("drop=0.5/31,unplug=22@1s,hw=12:overload@2,disconnect@9").unwrap();
+        let spec = FaultSpec::parse("drop=0.5/31,unplug=22@1s,hw=12:overload@2,disconnect@9").unwrap();
         let run = |seed| {
             let mut i = Injector::new(spec.clone(), seed);
             (0..64).map(|_| i.reply(31, 20).drop).collect::<Vec<_>>()
@@ -472,18 +460,10 @@ mod tests {
         assert_eq!(run(7), run(7));
         assert_ne!(run(7), run(8));
         let mut i = Injector::new(spec, 1);
-        assert!(
-            (0..100).all(|_| !i.reply(30, 20).drop),
-            "other servos untouched"
-        );
-        assert!(
-            i.answers(22, Duration::from_millis(999)) && !i.answers(22, Duration::from_secs(1))
-        );
+        assert!((0..100).all(|_| !i.reply(30, 20).drop), "other servos untouched");
+        assert!(i.answers(22, Duration::from_millis(999)) && !i.answers(22, Duration::from_secs(1)));
         assert_eq!(i.hardware(12, Duration::from_secs(1)), 0);
-        assert_eq!(
-            i.hardware(12, Duration::from_secs(2)),
-            HardwareErrorStatus::OVERLOAD
-        );
+        assert_eq!(i.hardware(12, Duration::from_secs(2)), HardwareErrorStatus::OVERLOAD);
         assert!(!i.answers(10, Duration::from_secs(9)));
     }
 }

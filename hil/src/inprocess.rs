@@ -81,9 +81,7 @@ impl Transport for InProcess {
                         let len = PREFIX_LEN + 1 + p.params().len() + 2;
                         self.bus.handle(&p, len)
                     }
-                    Some(Err(DecodeError::Crc { id, .. })) => {
-                        self.bus.handle_corrupt(id, bytes.len())
-                    }
+                    Some(Err(DecodeError::Crc { id, .. })) => self.bus.handle_corrupt(id, bytes.len()),
                     Some(Err(_)) => Vec::new(),
                 };
                 for r in replies {
@@ -112,20 +110,12 @@ impl Transport for InProcess {
                 }
                 return Ok(n);
             }
-            let wake = self
-                .in_flight
-                .front()
-                .map_or(deadline, |(due, _)| (*due).min(deadline));
+            let wake = self.in_flight.front().map_or(deadline, |(due, _)| (*due).min(deadline));
             if wake <= now {
                 return Ok(0);
             }
             std::thread::sleep(wake - now);
-            if wake == deadline
-                && self
-                    .in_flight
-                    .front()
-                    .is_none_or(|(due, _)| *due > deadline)
-            {
+            if wake == deadline && self.in_flight.front().is_none_or(|(due, _)| *due > deadline) {
                 return Ok(0);
             }
         }

@@ -103,12 +103,9 @@ pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBo
             std::thread::sleep(Duration::from_millis(5));
             continue;
         };
-        let wait = in_flight
-            .front()
-            .map_or(Duration::from_millis(1), |(due, _)| {
-                due.saturating_duration_since(now)
-                    .min(Duration::from_millis(1))
-            });
+        let wait = in_flight.front().map_or(Duration::from_millis(1), |(due, _)| {
+            due.saturating_duration_since(now).min(Duration::from_millis(1))
+        });
         let _ = link.master.set_timeout(wait.max(Duration::from_micros(50)));
         match link.master.read(decoder.space()) {
             Ok(n) => {

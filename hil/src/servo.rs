@@ -105,8 +105,7 @@ impl VirtualServo {
     /// Sets a register's value directly (the servo's own firmware writing its RAM).
     pub fn set(&mut self, reg: &Register, value: i32) {
         let bytes = value.to_le_bytes();
-        self.mem[reg.address as usize..][..reg.size as usize]
-            .copy_from_slice(&bytes[..reg.size as usize]);
+        self.mem[reg.address as usize..][..reg.size as usize].copy_from_slice(&bytes[..reg.size as usize]);
     }
 
     /// Whether torque is on.
@@ -154,9 +153,7 @@ impl VirtualServo {
             let b = match slot(a) {
                 Some((_, Slot::IndirectData)) => {
                     let target = self.indirect_target(a);
-                    if target as usize >= CONTROL_TABLE_SIZE
-                        || matches!(slot(target), Some((_, Slot::IndirectData)))
-                    {
+                    if target as usize >= CONTROL_TABLE_SIZE || matches!(slot(target), Some((_, Slot::IndirectData))) {
                         0
                     } else {
                         self.mem[target as usize]
@@ -229,8 +226,7 @@ impl VirtualServo {
                 Slot::IndirectData => {
                     let target = self.indirect_target(a);
                     match slot(target) {
-                        Some((_, Slot::Register(r)))
-                            if r.access == Access::ReadWrite && r.area == Area::Ram => {}
+                        Some((_, Slot::Register(r))) if r.access == Access::ReadWrite && r.area == Area::Ram => {}
                         _ => return Err(ErrorNumber::Access),
                     }
                     a += 1;
@@ -264,8 +260,7 @@ impl VirtualServo {
         let exceeds = match r.address {
             a if a == table::GOAL_POSITION.address => {
                 self.get(&table::OPERATING_MODE) == table::operating_mode::POSITION as i32
-                    && (value < limit(&table::MIN_POSITION_LIMIT)
-                        || value > limit(&table::MAX_POSITION_LIMIT))
+                    && (value < limit(&table::MIN_POSITION_LIMIT) || value > limit(&table::MAX_POSITION_LIMIT))
             }
             a if a == table::GOAL_VELOCITY.address => value.abs() > limit(&table::VELOCITY_LIMIT),
             a if a == table::GOAL_CURRENT.address => value.abs() > limit(&table::CURRENT_LIMIT),
@@ -358,10 +353,7 @@ impl VirtualServo {
         if restore {
             let b = self.backup.as_ref().ok_or(ErrorNumber::ResultFail)?;
             let eeprom_end = table::TORQUE_ENABLE.address as usize;
-            let (model, fw) = (
-                self.get(&table::MODEL_NUMBER),
-                self.get(&table::FIRMWARE_VERSION),
-            );
+            let (model, fw) = (self.get(&table::MODEL_NUMBER), self.get(&table::FIRMWARE_VERSION));
             self.mem[..eeprom_end].copy_from_slice(&b[..eeprom_end]);
             self.set(&table::MODEL_NUMBER, model);
             self.set(&table::FIRMWARE_VERSION, fw);
@@ -427,21 +419,12 @@ mod tests {
         assert_eq!(s.write(11, &[2]), Err(ErrorNumber::DataRange));
         // Goal Position outside the position limits in position mode: data limit.
         s.write(48, &3000i32.to_le_bytes()).unwrap();
-        assert_eq!(
-            s.write(116, &3500i32.to_le_bytes()),
-            Err(ErrorNumber::DataLimit)
-        );
+        assert_eq!(s.write(116, &3500i32.to_le_bytes()), Err(ErrorNumber::DataLimit));
         assert_eq!(s.write(116, &2500i32.to_le_bytes()), Ok(()));
         // Goal Current above Current Limit.
-        assert_eq!(
-            s.write(102, &700i16.to_le_bytes()),
-            Err(ErrorNumber::DataRange)
-        );
+        assert_eq!(s.write(102, &700i16.to_le_bytes()), Err(ErrorNumber::DataRange));
         s.write(38, &500u16.to_le_bytes()).unwrap();
-        assert_eq!(
-            s.write(102, &600i16.to_le_bytes()),
-            Err(ErrorNumber::DataLimit)
-        );
+        assert_eq!(s.write(102, &600i16.to_le_bytes()), Err(ErrorNumber::DataLimit));
         // A failed multi-register write changes nothing.
         assert_eq!(s.write(64, &[1, 9]), Err(ErrorNumber::DataRange));
         assert!(!s.torque_enabled());
@@ -455,10 +438,7 @@ mod tests {
         assert!(!s.torque_enabled());
         assert!(s.status(None).alert());
         s.write(64, &[1]).unwrap();
-        assert!(
-            !s.torque_enabled(),
-            "torque must stay off while the error stands"
-        );
+        assert!(!s.torque_enabled(), "torque must stay off while the error stands");
         s.reboot();
         assert!(!s.status(None).alert());
         s.write(64, &[1]).unwrap();

@@ -8,8 +8,8 @@ use dynamixel::table::{self, Model};
 use dynamixel::timing::{return_delay, wire_time};
 use dynamixel::units::{Ticks, RAD_S_PER_VELOCITY_UNIT};
 use dynamixel::{
-    encode, BackupOp, ClearOp, ErrorNumber, HardwareErrorStatus, Instruction, Packet, PacketKind,
-    PacketWriter, BROADCAST_ID,
+    encode, BackupOp, ClearOp, ErrorNumber, HardwareErrorStatus, Instruction, Packet, PacketKind, PacketWriter,
+    BROADCAST_ID,
 };
 
 use crate::faults::Injector;
@@ -121,11 +121,7 @@ impl VirtualBus {
     /// The D'Claw: XH430-V350 servos 10-12, 20-22, 30-32 and the valve motor 50, mapped with
     /// `calib`, the fingers starting at ROBEL's reset pose (0, −π/3, π/3) and the valve at 0.
     pub fn dclaw(calib: &Calibration, baud: u32, faults: Injector) -> VirtualBus {
-        let reset = [
-            0.0,
-            -std::f64::consts::FRAC_PI_3,
-            std::f64::consts::FRAC_PI_3,
-        ];
+        let reset = [0.0, -std::f64::consts::FRAC_PI_3, std::f64::consts::FRAC_PI_3];
         let mut params: Vec<JointParams> = calib
             .joints
             .iter()
@@ -134,10 +130,7 @@ impl VirtualBus {
         params.push(JointParams::dclaw_valve());
         let mut q0: Vec<f64> = (0..9).map(|i| reset[i % 3]).collect();
         q0.push(0.0);
-        let servos = calib
-            .all()
-            .map(|j| VirtualServo::new(j.id, Model::Xh430V350))
-            .collect();
+        let servos = calib.all().map(|j| VirtualServo::new(j.id, Model::Xh430V350)).collect();
         Self::new(
             servos,
             calib.all().copied().collect(),
@@ -191,10 +184,7 @@ impl VirtualBus {
 
     /// Servo `id`.
     pub fn servo(&self, id: u8) -> Option<&VirtualServo> {
-        self.motors
-            .iter()
-            .find(|m| m.servo.id() == id)
-            .map(|m| &m.servo)
+        self.motors.iter().find(|m| m.servo.id() == id).map(|m| &m.servo)
     }
 
     /// Servo `id`, mutably (test fixtures).
@@ -218,10 +208,7 @@ impl VirtualBus {
 
     /// Servo `id`'s temperature, °C.
     pub fn temperature(&self, id: u8) -> Option<f64> {
-        self.motors
-            .iter()
-            .find(|m| m.servo.id() == id)
-            .map(|m| m.temperature)
+        self.motors.iter().find(|m| m.servo.id() == id).map(|m| m.temperature)
     }
 
     /// Whether the adapter has disappeared (fault `hangup`).
@@ -252,17 +239,13 @@ impl VirtualBus {
             let ma = m.servo.model().milliamps_per_unit() as f64;
             let tau_max = m.servo.get(&table::CURRENT_LIMIT) as f64 * ma / 1000.0 * TORQUE_CONSTANT;
             m.torque = if m.servo.torque_enabled() {
-                let goal = m
-                    .calib
-                    .to_radians(Ticks(m.servo.get(&table::GOAL_POSITION)));
+                let goal = m.calib.to_radians(Ticks(m.servo.get(&table::GOAL_POSITION)));
                 let p_gain = m.servo.get(&table::POSITION_P_GAIN) as f64;
-                let kp = NOMINAL_KP * p_gain
-                    / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
+                let kp = NOMINAL_KP * p_gain / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
                 let kd = KD_PER_UNIT * m.servo.get(&table::POSITION_D_GAIN) as f64;
                 let mut tau = (kp * (goal - q) - kd * v).clamp(-tau_max, tau_max);
                 // At the velocity limit the servo stops pushing further.
-                let v_limit =
-                    m.servo.get(&table::VELOCITY_LIMIT) as f64 * RAD_S_PER_VELOCITY_UNIT as f64;
+                let v_limit = m.servo.get(&table::VELOCITY_LIMIT) as f64 * RAD_S_PER_VELOCITY_UNIT as f64;
                 if v.abs() >= v_limit && tau * v > 0.0 {
                     tau = 0.0;
                 }
@@ -275,8 +258,7 @@ impl VirtualBus {
             let heat = HEATING_C_PER_S_A2 * self.faults.heat_factor(id) * amps * amps;
             m.temperature += (heat - (m.temperature - AMBIENT_C) / THERMAL_TAU_S) * h;
             if m.temperature > m.servo.get(&table::TEMPERATURE_LIMIT) as f64 {
-                m.servo
-                    .raise_hardware_error(HardwareErrorStatus::OVERHEATING);
+                m.servo.raise_hardware_error(HardwareErrorStatus::OVERHEATING);
             }
             m.saturated_for = if tau_max > 0.0 && m.torque.abs() >= 0.999 * tau_max {
                 m.saturated_for + h
@@ -313,10 +295,7 @@ impl VirtualBus {
             s.set(&table::PRESENT_VELOCITY, vel_units);
             s.set(&table::PRESENT_CURRENT, current);
             s.set(&table::PRESENT_PWM, pwm.clamp(-885, 885));
-            s.set(
-                &table::PRESENT_INPUT_VOLTAGE,
-                (SUPPLY_V * 10.0).round() as i32,
-            );
+            s.set(&table::PRESENT_INPUT_VOLTAGE, (SUPPLY_V * 10.0).round() as i32);
             s.set(
                 &table::PRESENT_TEMPERATURE,
                 m.temperature.round().clamp(0.0, 255.0) as i32,
@@ -339,10 +318,7 @@ impl VirtualBus {
         self.motors
             .iter()
             .enumerate()
-            .filter(|(_, m)| {
-                (id == BROADCAST_ID || m.servo.id() == id)
-                    && self.faults.answers(m.servo.id(), self.time)
-            })
+            .filter(|(_, m)| (id == BROADCAST_ID || m.servo.id() == id) && self.faults.answers(m.servo.id(), self.time))
             .map(|(i, _)| i)
             .collect()
     }
@@ -365,19 +341,9 @@ impl VirtualBus {
         out
     }
 
-    fn push_bytes(
-        &mut self,
-        out: &mut Vec<Reply>,
-        t: &mut Duration,
-        i: usize,
-        mut bytes: Vec<u8>,
-        fault_ids: &[u8],
-    ) {
+    fn push_bytes(&mut self, out: &mut Vec<Reply>, t: &mut Duration, i: usize, mut bytes: Vec<u8>, fault_ids: &[u8]) {
         let rd = return_delay(self.motors[i].servo.get(&table::RETURN_DELAY_TIME) as u8);
-        let id = fault_ids
-            .first()
-            .copied()
-            .unwrap_or(self.motors[i].servo.id());
+        let id = fault_ids.first().copied().unwrap_or(self.motors[i].servo.id());
         let mut plan = self.faults.reply(id, bytes.len());
         for &other in fault_ids.iter().skip(1) {
             let p = self.faults.reply(other, bytes.len());
@@ -452,11 +418,7 @@ impl VirtualBus {
         };
 
         // Instructions with one status per addressed servo.
-        let answer = |bus: &mut Self,
-                      out: &mut Vec<Reply>,
-                      t: &mut Duration,
-                      i: usize,
-                      r: Result<(), ErrorNumber>| {
+        let answer = |bus: &mut Self, out: &mut Vec<Reply>, t: &mut Duration, i: usize, r: Result<(), ErrorNumber>| {
             if unicast && srl(bus, i) == 2 {
                 bus.push_status(out, t, i, r.err(), &[]);
             }
@@ -592,14 +554,8 @@ impl VirtualBus {
                     return out;
                 }
                 let (address, len) = (u16_at(0), u16_at(2));
-                let entries: Vec<(u8, u16, u16)> =
-                    params[4..].iter().map(|&sid| (sid, address, len)).collect();
-                self.group_read(
-                    &mut out,
-                    &mut t,
-                    &entries,
-                    instruction == Instruction::FastSyncRead,
-                );
+                let entries: Vec<(u8, u16, u16)> = params[4..].iter().map(|&sid| (sid, address, len)).collect();
+                self.group_read(&mut out, &mut t, &entries, instruction == Instruction::FastSyncRead);
             }
             Instruction::BulkRead | Instruction::FastBulkRead => {
                 if unicast || params.is_empty() || params.len() % 5 != 0 {
@@ -607,20 +563,9 @@ impl VirtualBus {
                 }
                 let entries: Vec<(u8, u16, u16)> = params
                     .chunks(5)
-                    .map(|c| {
-                        (
-                            c[0],
-                            u16::from_le_bytes([c[1], c[2]]),
-                            u16::from_le_bytes([c[3], c[4]]),
-                        )
-                    })
+                    .map(|c| (c[0], u16::from_le_bytes([c[1], c[2]]), u16::from_le_bytes([c[3], c[4]])))
                     .collect();
-                self.group_read(
-                    &mut out,
-                    &mut t,
-                    &entries,
-                    instruction == Instruction::FastBulkRead,
-                );
+                self.group_read(&mut out, &mut t, &entries, instruction == Instruction::FastBulkRead);
             }
         }
         out
@@ -629,13 +574,7 @@ impl VirtualBus {
     /// Sync, bulk and their fast variants: each listed servo reads its block; plain variants
     /// answer one packet each, in list order; fast variants share one packet, which breaks off
     /// at the first servo that does not answer.
-    fn group_read(
-        &mut self,
-        out: &mut Vec<Reply>,
-        t: &mut Duration,
-        entries: &[(u8, u16, u16)],
-        fast: bool,
-    ) {
+    fn group_read(&mut self, out: &mut Vec<Reply>, t: &mut Duration, entries: &[(u8, u16, u16)], fast: bool) {
         let mut data = Vec::new();
         if !fast {
             for &(sid, address, len) in entries {

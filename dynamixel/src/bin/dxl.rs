@@ -152,12 +152,8 @@ enum Target {
 impl Target {
     fn parse(s: &str) -> Result<Target> {
         if let Some((a, l)) = s.split_once(':') {
-            let address = a
-                .parse()
-                .with_context(|| format!("address `{a}` is not a number"))?;
-            let len: u16 = l
-                .parse()
-                .with_context(|| format!("length `{l}` is not a number"))?;
+            let address = a.parse().with_context(|| format!("address `{a}` is not a number"))?;
+            let len: u16 = l.parse().with_context(|| format!("length `{l}` is not a number"))?;
             if len == 0 || address as usize + len as usize > table::CONTROL_TABLE_SIZE {
                 bail!(
                     "{address}:{len} is outside the {}-byte control table",
@@ -171,7 +167,11 @@ impl Target {
             });
         }
         table::by_name(s).map(Target::Named).with_context(|| {
-            let close: Vec<&str> = table::X_SERIES.iter().map(|r| r.name).filter(|n| n.contains(&s.to_ascii_lowercase().replace('-', "_"))).collect();
+            let close: Vec<&str> = table::X_SERIES
+                .iter()
+                .map(|r| r.name)
+                .filter(|n| n.contains(&s.to_ascii_lowercase().replace('-', "_")))
+                .collect();
             if close.is_empty() {
                 format!("unknown register `{s}`; use a control-table name (e.g. present_position) or ADDRESS:LEN")
             } else {
@@ -218,13 +218,7 @@ fn model_name(number: u16) -> Option<&'static str> {
     Model::from_number(number).map(Model::name)
 }
 
-fn scan(
-    bus: &mut Bus<SerialTransport>,
-    port: &std::path::Path,
-    ids: &str,
-    sequential: bool,
-    json: bool,
-) -> Result<()> {
+fn scan(bus: &mut Bus<SerialTransport>, port: &std::path::Path, ids: &str, sequential: bool, json: bool) -> Result<()> {
     let wanted = parse_ids(ids)?;
     let mut found = Vec::new();
     if sequential {
@@ -255,10 +249,7 @@ fn scan(
             .collect();
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!(
-            "{:>4}  {:>6}  {:<12} {:>8}  alert",
-            "id", "model", "name", "firmware"
-        );
+        println!("{:>4}  {:>6}  {:<12} {:>8}  alert", "id", "model", "name", "firmware");
         for r in &found {
             println!(
                 "{:>4}  {:>6}  {:<12} {:>8}  {}",
@@ -347,13 +338,7 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
         let mut line = format!("servo {id} {label} = ");
         match raw {
             Some(r) => line += &r.to_string(),
-            None => {
-                line += &bytes
-                    .iter()
-                    .map(|b| format!("{b:02X}"))
-                    .collect::<Vec<_>>()
-                    .join(" ")
-            }
+            None => line += &bytes.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>().join(" "),
         }
         if let Some((v, unit)) = converted {
             line += &format!(" ({v:.4} {unit})");
@@ -366,9 +351,7 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
         println!("{line}");
     }
     if status.alert() {
-        eprintln!(
-            "warning: servo {id} reports a hardware error (alert bit); read hardware_error_status"
-        );
+        eprintln!("warning: servo {id} reports a hardware error (alert bit); read hardware_error_status");
     }
     Ok(())
 }
@@ -403,9 +386,7 @@ fn write(bus: &mut Bus<SerialTransport>, id: u8, register: &str, value: i64) -> 
         .with_context(|| format!("write {register} = {value} to servo {id}"))?;
     println!("servo {id} {register} <- {value}");
     if status.alert() {
-        eprintln!(
-            "warning: servo {id} reports a hardware error (alert bit); read hardware_error_status"
-        );
+        eprintln!("warning: servo {id} reports a hardware error (alert bit); read hardware_error_status");
     }
     Ok(())
 }
@@ -487,9 +468,7 @@ fn monitor(bus: &mut Bus<SerialTransport>, ids: &str, rate: f64, count: Option<u
         for (i, &id) in ids.iter().enumerate() {
             match &rows[i] {
                 Some(r) => {
-                    let cur = models[i].map_or(f64::NAN, |m| {
-                        r.current as f64 * m.milliamps_per_unit() as f64
-                    });
+                    let cur = models[i].map_or(f64::NAN, |m| r.current as f64 * m.milliamps_per_unit() as f64);
                     let errors = if r.alert {
                         HardwareErrorStatus(r.hardware).to_string()
                     } else {
@@ -499,9 +478,7 @@ fn monitor(bus: &mut Bus<SerialTransport>, ids: &str, rate: f64, count: Option<u
                         "{:>4} {:>10.4} {:>10.3} {:>10.1} {:>8.1} {:>5} °C  {}\n",
                         id,
                         dynamixel::units::Ticks(r.position).to_radians().0,
-                        dynamixel::units::VelocityUnits(r.velocity)
-                            .to_rad_per_sec()
-                            .0,
+                        dynamixel::units::VelocityUnits(r.velocity).to_rad_per_sec().0,
                         cur,
                         r.voltage as f64 * 0.1,
                         r.temperature,
@@ -560,36 +537,23 @@ fn run(cli: Cli) -> Result<()> {
                     r.model,
                     model_name(r.model).unwrap_or("unknown model"),
                     r.firmware,
-                    if r.status.alert() {
-                        ", HARDWARE ALERT"
-                    } else {
-                        ""
-                    }
+                    if r.status.alert() { ", HARDWARE ALERT" } else { "" }
                 );
             }
             Ok(())
         }
-        Command::Read {
-            id,
-            ref register,
-            json,
-        } => read(&mut bus, id, register, json),
+        Command::Read { id, ref register, json } => read(&mut bus, id, register, json),
         Command::Write {
             id,
             ref register,
             value,
         } => write(&mut bus, id, register, value),
         Command::Reboot { id } => {
-            bus.reboot(id)
-                .with_context(|| format!("reboot servo {id}"))?;
+            bus.reboot(id).with_context(|| format!("reboot servo {id}"))?;
             println!("servo {id} rebooting");
             Ok(())
         }
-        Command::Monitor {
-            ref ids,
-            rate,
-            count,
-        } => monitor(&mut bus, ids, rate, count),
+        Command::Monitor { ref ids, rate, count } => monitor(&mut bus, ids, rate, count),
     }
 }
 
@@ -612,35 +576,22 @@ mod tests {
         assert_eq!(parse_ids("10-12,20,50").unwrap(), vec![10, 11, 12, 20, 50]);
         assert_eq!(parse_ids(" 3 , 1-2 ").unwrap(), vec![1, 2, 3]);
         assert!(parse_ids("5-3").is_err());
-        assert!(parse_ids("300")
-            .unwrap_err()
-            .to_string()
-            .contains("above 252"));
+        assert!(parse_ids("300").unwrap_err().to_string().contains("above 252"));
         assert!(parse_ids("x").is_err());
         assert!(parse_ids("").is_err());
     }
 
     #[test]
     fn targets() {
-        assert!(
-            matches!(Target::parse("present_position").unwrap(), Target::Named(r) if r.address == 132)
-        );
-        assert!(
-            matches!(Target::parse("132:4").unwrap(), Target::Named(r) if r.name == "present_position")
-        );
+        assert!(matches!(Target::parse("present_position").unwrap(), Target::Named(r) if r.address == 132));
+        assert!(matches!(Target::parse("132:4").unwrap(), Target::Named(r) if r.name == "present_position"));
         assert!(matches!(
             Target::parse("126:10").unwrap(),
-            Target::Raw {
-                address: 126,
-                len: 10
-            }
+            Target::Raw { address: 126, len: 10 }
         ));
         assert!(Target::parse("700:4").is_err());
         let e = Target::parse("position").unwrap_err().to_string();
-        assert!(
-            e.contains("did you mean") && e.contains("present_position"),
-            "{e}"
-        );
+        assert!(e.contains("did you mean") && e.contains("present_position"), "{e}");
     }
 
     #[test]
@@ -648,31 +599,11 @@ mod tests {
         Cli::command_check();
         for args in [
             &["dxl", "--port", "/dev/x", "scan", "--ids", "1-20", "--json"][..],
-            &[
-                "dxl", "--port", "/dev/x", "--baud", "57600", "ping", "3", "--json",
-            ],
-            &[
-                "dxl",
-                "--port",
-                "/dev/x",
-                "read",
-                "3",
-                "present_position",
-                "--json",
-            ],
-            &[
-                "dxl",
-                "--port",
-                "/dev/x",
-                "write",
-                "3",
-                "goal_position",
-                "-5",
-            ],
+            &["dxl", "--port", "/dev/x", "--baud", "57600", "ping", "3", "--json"],
+            &["dxl", "--port", "/dev/x", "read", "3", "present_position", "--json"],
+            &["dxl", "--port", "/dev/x", "write", "3", "goal_position", "-5"],
             &["dxl", "--port", "/dev/x", "reboot", "3"],
-            &[
-                "dxl", "--port", "/dev/x", "monitor", "--ids", "10-12", "--rate", "20",
-            ],
+            &["dxl", "--port", "/dev/x", "monitor", "--ids", "10-12", "--rate", "20"],
         ] {
             Cli::try_parse_from(args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
         }

@@ -10,9 +10,7 @@ use std::time::{Duration, Instant};
 
 use dynamixel::table;
 use dynamixel::transport::Transport;
-use dynamixel::{
-    encode, Decoder, ErrorNumber, Instruction, Packet, PacketWriter, StatusError, BROADCAST_ID,
-};
+use dynamixel::{encode, Decoder, ErrorNumber, Instruction, Packet, PacketWriter, StatusError, BROADCAST_ID};
 
 /// Runs `handler` on every instruction packet arriving on `end`; the byte strings it returns
 /// are written back in order, each after `delay`. Stops when the link closes or on drop.
@@ -50,8 +48,7 @@ impl Responder {
         let thread = std::thread::spawn(move || {
             let mut d: Decoder = Decoder::new();
             while !flag.load(Ordering::Relaxed) {
-                let n = match end.read_until(d.space(), Instant::now() + Duration::from_millis(20))
-                {
+                let n = match end.read_until(d.space(), Instant::now() + Duration::from_millis(20)) {
                     Ok(n) => n,
                     Err(_) if persistent => {
                         std::thread::sleep(Duration::from_millis(1));
@@ -60,13 +57,7 @@ impl Responder {
                     Err(_) => return,
                 };
                 d.commit(n);
-                while let Some(r) = d.decode_with(|p| {
-                    if p.status().is_none() {
-                        handler(p)
-                    } else {
-                        Vec::new()
-                    }
-                }) {
+                while let Some(r) = d.decode_with(|p| if p.status().is_none() { handler(p) } else { Vec::new() }) {
                     let Ok(replies) = r else { continue };
                     for reply in replies {
                         if !delay.is_zero() {
@@ -98,9 +89,7 @@ impl Drop for Responder {
 /// A status reply.
 pub fn status(id: u8, error: StatusError, params: &[u8]) -> Vec<u8> {
     let mut buf = [0u8; 512];
-    encode::status(&mut buf, id, error, params)
-        .unwrap()
-        .to_vec()
+    encode::status(&mut buf, id, error, params).unwrap().to_vec()
 }
 
 /// The 10-byte present-state block (current, velocity, position) a servo `id` reports.
@@ -203,12 +192,7 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
                 let mut buf = [0u8; 512];
                 let mut w = PacketWriter::fast_status(&mut buf, req.len(), req.len() * len);
                 for (i, &id) in req.iter().enumerate() {
-                    w.fast_segment(
-                        StatusError::NONE,
-                        id,
-                        &present_state(id)[..len],
-                        i + 1 == req.len(),
-                    );
+                    w.fast_segment(StatusError::NONE, id, &present_state(id)[..len], i + 1 == req.len());
                 }
                 vec![w.finish().unwrap().to_vec()]
             }
@@ -223,9 +207,7 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
                         )
                     })
                     .collect();
-                let block = |id: u8, addr: u16, len: usize| {
-                    present_state(id)[(addr - 126) as usize..][..len].to_vec()
-                };
+                let block = |id: u8, addr: u16, len: usize| present_state(id)[(addr - 126) as usize..][..len].to_vec();
                 if p.instruction() == Some(Instruction::BulkRead) {
                     entries
                         .iter()
@@ -237,12 +219,7 @@ pub fn claw_handler(ids: &'static [u8]) -> impl FnMut(Packet<'_>) -> Vec<Vec<u8>
                     let total = entries.iter().map(|e| e.2).sum();
                     let mut w = PacketWriter::fast_status(&mut buf, entries.len(), total);
                     for (i, &(id, a, l)) in entries.iter().enumerate() {
-                        w.fast_segment(
-                            StatusError::NONE,
-                            id,
-                            &block(id, a, l),
-                            i + 1 == entries.len(),
-                        );
+                        w.fast_segment(StatusError::NONE, id, &block(id, a, l), i + 1 == entries.len());
                     }
                     vec![w.finish().unwrap().to_vec()]
                 }

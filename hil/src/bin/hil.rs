@@ -108,23 +108,13 @@ fn parse_ids(spec: &str) -> Result<Vec<u8>> {
     Ok(ids)
 }
 
-fn build_bus(
-    robot: Robot,
-    ids: Option<&str>,
-    model: u16,
-    baud: u32,
-    faults: Injector,
-) -> Result<VirtualBus> {
+fn build_bus(robot: Robot, ids: Option<&str>, model: u16, baud: u32, faults: Injector) -> Result<VirtualBus> {
     match robot {
         Robot::Dclaw => {
             if ids.is_some() {
                 bail!("--ids is for --robot servos; the D'Claw's IDs are fixed (10-12, 20-22, 30-32, 50)");
             }
-            Ok(VirtualBus::dclaw(
-                &Calibration::dclaw_default(),
-                baud,
-                faults,
-            ))
+            Ok(VirtualBus::dclaw(&Calibration::dclaw_default(), baud, faults))
         }
         Robot::Servos => {
             let ids = parse_ids(ids.context("--robot servos needs --ids")?)?;
@@ -154,13 +144,7 @@ fn run_serve(
         Some(s) => FaultSpec::load(&s)?,
         None => FaultSpec::default(),
     };
-    let mut bus = build_bus(
-        robot,
-        ids.as_deref(),
-        model,
-        baud,
-        Injector::new(spec, seed),
-    )?;
+    let mut bus = build_bus(robot, ids.as_deref(), model, baud, Injector::new(spec, seed))?;
     let pty = PtyLink::open(&link, baud)?;
     println!("{}", pty.device().display());
     std::io::stdout().flush()?;
@@ -177,10 +161,7 @@ fn run_serve(
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
         .context("cannot install the SIGINT/SIGTERM handler")?;
     serve(&mut bus, pty, pace, &stop);
-    eprintln!(
-        "hil: stopped after {:.1} s; link removed",
-        bus.time().as_secs_f64()
-    );
+    eprintln!("hil: stopped after {:.1} s; link removed", bus.time().as_secs_f64());
     Ok(())
 }
 
@@ -202,8 +183,7 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
         })
     };
     let result = (|| -> Result<()> {
-        let transport = SerialTransport::open(&link, 1_000_000)
-            .with_context(|| format!("open {}", link.display()))?;
+        let transport = SerialTransport::open(&link, 1_000_000).with_context(|| format!("open {}", link.display()))?;
         let mut bus = Bus::with_config(
             transport,
             BusConfig {
@@ -252,9 +232,7 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
             let mut q = [0.0f64; 10];
             bus.fast_sync_read(table::PRESENT_POSITION.address, 4, &ids, |id, _, d| {
                 if let (Some(i), Some(c)) = (ids.iter().position(|&x| x == id), calib.by_id(id)) {
-                    q[i] = c.to_radians(dynamixel::units::Ticks(i32::from_le_bytes([
-                        d[0], d[1], d[2], d[3],
-                    ])));
+                    q[i] = c.to_radians(dynamixel::units::Ticks(i32::from_le_bytes([d[0], d[1], d[2], d[3]])));
                 }
             })?;
             let goals: Vec<[u8; 4]> = calib
@@ -266,11 +244,7 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
             bus.sync_write(
                 table::GOAL_POSITION.address,
                 4,
-                calib
-                    .joints
-                    .iter()
-                    .map(|j| j.id)
-                    .zip(goals.iter().map(|g| &g[..])),
+                calib.joints.iter().map(|j| j.id).zip(goals.iter().map(|g| &g[..])),
             )?;
             worst_cycle = worst_cycle.max(cycle.elapsed());
             if k > 0 {
