@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use dynamixel::bus::{Bus, BusConfig, BROADCAST_PING_WINDOW};
+use dynamixel::encode::BulkReadEntry;
 use dynamixel::table::{self, Model, Register, Unit};
 use dynamixel::transport::SerialTransport;
 use dynamixel::{HardwareErrorStatus, MAX_ID};
@@ -96,6 +97,46 @@ enum Command {
     Reboot {
         /// Servo ID (0-252).
         id: u8,
+    },
+    /// Read one register from several servos with one Sync Read (or Fast Sync Read).
+    SyncRead {
+        /// Register name or `ADDRESS:LEN`.
+        register: String,
+        /// Servos, e.g. `10-12,20`.
+        #[arg(long)]
+        ids: String,
+        /// Use Fast Sync Read (one shared reply packet).
+        #[arg(long)]
+        fast: bool,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write one register on several servos with one Sync Write: `dxl sync-write goal_position 10=2048 11=1900`.
+    SyncWrite {
+        /// Register name or `ADDRESS:LEN`.
+        register: String,
+        /// `ID=VALUE` pairs.
+        #[arg(required = true, allow_hyphen_values = true)]
+        values: Vec<String>,
+    },
+    /// Read a different register from each servo with one Bulk Read: `dxl bulk-read 10:present_position 50:126:10`.
+    BulkRead {
+        /// `ID:REGISTER` items (REGISTER a name or `ADDRESS:LEN`).
+        #[arg(required = true)]
+        items: Vec<String>,
+        /// Use Fast Bulk Read (one shared reply packet).
+        #[arg(long)]
+        fast: bool,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a different register on each servo with one Bulk Write: `dxl bulk-write 10:led=1 11:goal_position=2048`.
+    BulkWrite {
+        /// `ID:REGISTER=VALUE` items.
+        #[arg(required = true, allow_hyphen_values = true)]
+        items: Vec<String>,
     },
     /// Live table of position, velocity, current, temperature, voltage and errors.
     Monitor {
@@ -186,6 +227,192 @@ impl Target {
             Target::Raw { address, len } => (*address, *len),
         }
     }
+}
+
+/// The little-endian bytes of `value` for `target`, refusing values that do not fit and
+/// read-only registers.
+fn encode_value(target: Target, register: &str, value: i64) -> Result<Vec<u8>> {
+    let (_, len) = target.span();
+    if len > 4 {
+        bail!("writes take 1, 2 or 4 bytes; {register} is {len}");
+    }
+    let fits = match target {
+        Target::Named(reg) => reg.representable(value),
+        Target::Raw { len, .. } => {
+            let bits = 8 * len as u32;
+            value >= -(1i64 << (bits - 1)) && value < (1i64 << bits)
+        }
+    };
+    if !fits {
+        bail!(
+            "{value} does not fit {register} ({len} byte{})",
+            if len == 1 { "" } else { "s" }
+        );
+    }
+    if let Target::Named(reg) = target {
+        if reg.access == table::Access::Read {
+            bail!("{} is read-only", reg.name);
+        }
+    }
+    Ok(value.to_le_bytes()[..len as usize].to_vec())
+}
+
+/// The integer a register's bytes hold (signed per the table; raw spans of up to 4 bytes
+/// unsigned), or `None` for longer raw spans.
+fn decode_value(target: Target, bytes: &[u8]) -> Option<i64> {
+    match target {
+        Target::Named(reg) => reg.decode(bytes).map(i64::from),
+        Target::Raw { .. } => (bytes.len() <= 4).then(|| {
+            let mut b = [0u8; 8];
+            b[..bytes.len()].copy_from_slice(bytes);
+            i64::from_le_bytes(b)
+        }),
+    }
+}
+
+fn format_value(raw: Option<i64>, bytes: &[u8]) -> String {
+    match raw {
+        Some(r) => r.to_string(),
+        None => bytes.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>().join(" "),
+    }
+}
+
+fn parse_value(s: &str) -> Result<i64> {
+    s.trim()
+        .parse()
+        .with_context(|| format!("`{s}` is not an integer value"))
+}
+
+fn parse_servo_id(s: &str) -> Result<u8> {
+    let v: u16 = s.trim().parse().with_context(|| format!("`{s}` is not a servo ID"))?;
+    if v > MAX_ID as u16 {
+        bail!("servo ID {v} is above {MAX_ID}");
+    }
+    Ok(v as u8)
+}
+
+#[derive(Serialize)]
+struct GroupJson {
+    id: u8,
+    register: String,
+    bytes: Vec<u8>,
+    raw: Option<i64>,
+    alert: bool,
+}
+
+fn sync_read(bus: &mut Bus<SerialTransport>, register: &str, ids: &str, fast: bool, json: bool) -> Result<()> {
+    let target = Target::parse(register)?;
+    let ids = parse_ids(ids)?;
+    let (address, len) = target.span();
+    let mut rows = Vec::new();
+    let collect = |id: u8, status: dynamixel::StatusError, d: &[u8]| {
+        rows.push(GroupJson {
+            id,
+            register: register.to_string(),
+            bytes: d.to_vec(),
+            raw: decode_value(target, d),
+            alert: status.alert(),
+        })
+    };
+    let r = if fast {
+        bus.fast_sync_read(address, len, &ids, collect)
+    } else {
+        bus.sync_read(address, len, &ids, collect)
+    };
+    print_group(&rows, json)?;
+    r.with_context(|| format!("{}sync read of {register}", if fast { "fast " } else { "" }))
+}
+
+fn print_group(rows: &[GroupJson], json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(rows)?);
+    } else {
+        for r in rows {
+            let alert = if r.alert { "  (hardware alert)" } else { "" };
+            println!(
+                "servo {} {} = {}{alert}",
+                r.id,
+                r.register,
+                format_value(r.raw, &r.bytes)
+            );
+        }
+    }
+    Ok(())
+}
+
+fn sync_write(bus: &mut Bus<SerialTransport>, register: &str, values: &[String]) -> Result<()> {
+    let target = Target::parse(register)?;
+    let (address, len) = target.span();
+    let mut entries = Vec::new();
+    for v in values {
+        let (id, value) = v.split_once('=').with_context(|| format!("`{v}`: expected ID=VALUE"))?;
+        entries.push((
+            parse_servo_id(id)?,
+            encode_value(target, register, parse_value(value)?)?,
+        ));
+    }
+    bus.sync_write(address, len, entries.iter().map(|(id, d)| (*id, &d[..])))
+        .with_context(|| format!("sync write of {register}"))?;
+    println!("sync write {register} to {} servo(s)", entries.len());
+    Ok(())
+}
+
+fn split_item(item: &str) -> Result<(u8, &str)> {
+    let (id, rest) = item
+        .split_once(':')
+        .with_context(|| format!("`{item}`: expected ID:REGISTER"))?;
+    Ok((parse_servo_id(id)?, rest))
+}
+
+fn bulk_read(bus: &mut Bus<SerialTransport>, items: &[String], fast: bool, json: bool) -> Result<()> {
+    let mut targets = Vec::new();
+    for item in items {
+        let (id, reg) = split_item(item)?;
+        targets.push((id, reg.to_string(), Target::parse(reg)?));
+    }
+    let entries: Vec<BulkReadEntry> = targets
+        .iter()
+        .map(|(id, _, t)| BulkReadEntry {
+            id: *id,
+            address: t.span().0,
+            length: t.span().1,
+        })
+        .collect();
+    let mut rows = Vec::new();
+    let collect = |id: u8, status: dynamixel::StatusError, d: &[u8]| {
+        if let Some((_, name, t)) = targets.iter().find(|(i, _, _)| *i == id) {
+            rows.push(GroupJson {
+                id,
+                register: name.clone(),
+                bytes: d.to_vec(),
+                raw: decode_value(*t, d),
+                alert: status.alert(),
+            });
+        }
+    };
+    let r = if fast {
+        bus.fast_bulk_read(&entries, collect)
+    } else {
+        bus.bulk_read(&entries, collect)
+    };
+    print_group(&rows, json)?;
+    r.with_context(|| format!("{}bulk read", if fast { "fast " } else { "" }))
+}
+
+fn bulk_write(bus: &mut Bus<SerialTransport>, items: &[String]) -> Result<()> {
+    let mut entries = Vec::new();
+    for item in items {
+        let (id, rest) = split_item(item)?;
+        let (reg, value) = rest
+            .split_once('=')
+            .with_context(|| format!("`{item}`: expected ID:REGISTER=VALUE"))?;
+        let target = Target::parse(reg)?;
+        entries.push((id, target.span().0, encode_value(target, reg, parse_value(value)?)?));
+    }
+    bus.bulk_write(entries.iter().map(|(id, a, d)| (*id, *a, &d[..])))
+        .context("bulk write")?;
+    println!("bulk write to {} servo(s)", entries.len());
+    Ok(())
 }
 
 fn open(cli: &Cli) -> Result<Bus<SerialTransport>> {
@@ -311,14 +538,7 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
             };
             (Some(reg.name), Some(raw as i64), si_value(reg, raw, model))
         }
-        Target::Raw { .. } => {
-            let raw = (bytes.len() <= 4).then(|| {
-                let mut b = [0u8; 8];
-                b[..bytes.len()].copy_from_slice(&bytes);
-                i64::from_le_bytes(b)
-            });
-            (None, raw, None)
-        }
+        Target::Raw { .. } => (None, decode_value(target, &bytes), None),
     };
     if json {
         let v = ReadJson {
@@ -335,11 +555,7 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         let label = name.map_or_else(|| format!("{address}:{len}"), str::to_string);
-        let mut line = format!("servo {id} {label} = ");
-        match raw {
-            Some(r) => line += &r.to_string(),
-            None => line += &bytes.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>().join(" "),
-        }
+        let mut line = format!("servo {id} {label} = {}", format_value(raw, &bytes));
         if let Some((v, unit)) = converted {
             line += &format!(" ({v:.4} {unit})");
         }
@@ -358,31 +574,9 @@ fn read(bus: &mut Bus<SerialTransport>, id: u8, register: &str, json: bool) -> R
 
 fn write(bus: &mut Bus<SerialTransport>, id: u8, register: &str, value: i64) -> Result<()> {
     let target = Target::parse(register)?;
-    let (address, len) = target.span();
-    if len > 4 {
-        bail!("writes take 1, 2 or 4 bytes; {register} is {len}");
-    }
-    let fits = match target {
-        Target::Named(reg) => reg.representable(value),
-        Target::Raw { len, .. } => {
-            let bits = 8 * len as u32;
-            value >= -(1i64 << (bits - 1)) && value < (1i64 << bits)
-        }
-    };
-    if !fits {
-        bail!(
-            "{value} does not fit {register} ({len} byte{})",
-            if len == 1 { "" } else { "s" }
-        );
-    }
-    if let Target::Named(reg) = target {
-        if reg.access == table::Access::Read {
-            bail!("{} is read-only", reg.name);
-        }
-    }
-    let bytes = value.to_le_bytes();
+    let bytes = encode_value(target, register, value)?;
     let status = bus
-        .write(id, address, &bytes[..len as usize])
+        .write(id, target.span().0, &bytes)
         .with_context(|| format!("write {register} = {value} to servo {id}"))?;
     println!("servo {id} {register} <- {value}");
     if status.alert() {
@@ -553,6 +747,18 @@ fn run(cli: Cli) -> Result<()> {
             println!("servo {id} rebooting");
             Ok(())
         }
+        Command::SyncRead {
+            ref register,
+            ref ids,
+            fast,
+            json,
+        } => sync_read(&mut bus, register, ids, fast, json),
+        Command::SyncWrite {
+            ref register,
+            ref values,
+        } => sync_write(&mut bus, register, values),
+        Command::BulkRead { ref items, fast, json } => bulk_read(&mut bus, items, fast, json),
+        Command::BulkWrite { ref items } => bulk_write(&mut bus, items),
         Command::Monitor { ref ids, rate, count } => monitor(&mut bus, ids, rate, count),
     }
 }
