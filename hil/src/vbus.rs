@@ -22,6 +22,8 @@ pub const TORQUE_CONSTANT: f64 = 1.5;
 pub const NOMINAL_KP: f64 = 2.0;
 /// Damping per unit of Position D Gain, N·m·s/rad.
 pub const KD_PER_UNIT: f64 = 1e-4;
+/// How steeply the drive tapers as the speed nears Velocity Limit, N·m·s/rad.
+pub const VELOCITY_LIMIT_GAIN: f64 = 0.5;
 /// Ambient temperature, °C.
 pub const AMBIENT_C: f64 = 30.0;
 /// Thermal time constant, s.
@@ -244,10 +246,12 @@ impl VirtualBus {
                 let kp = NOMINAL_KP * p_gain / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
                 let kd = KD_PER_UNIT * m.servo.get(&table::POSITION_D_GAIN) as f64;
                 let mut tau = (kp * (goal - q) - kd * v).clamp(-tau_max, tau_max);
-                // At the velocity limit the servo stops pushing further.
+                // Near the velocity limit the drive in the direction of motion tapers off, so
+                // that the servo holds the limit instead of exceeding it.
                 let v_limit = m.servo.get(&table::VELOCITY_LIMIT) as f64 * RAD_S_PER_VELOCITY_UNIT as f64;
-                if v.abs() >= v_limit && tau * v > 0.0 {
-                    tau = 0.0;
+                if tau * v > 0.0 {
+                    let cap = (VELOCITY_LIMIT_GAIN * (v_limit - v.abs())).max(0.0);
+                    tau = tau.signum() * tau.abs().min(cap);
                 }
                 tau
             } else {

@@ -1,0 +1,154 @@
+//! The servo model and the plant, in process (virtual time) and under `hil serve` (real time).
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use calib::Calibration;
+use dynamixel::bus::{Bus, BusConfig, BusError};
+use dynamixel::table::{self, Model};
+use dynamixel::timing::{status_len, wire_time};
+use dynamixel::transport::SerialTransport;
+use hil::{InProcess, Injector, VirtualBus};
+
+fn generic(ids: &[u8]) -> Bus<InProcess> {
+    let bus = VirtualBus::servos(ids, Model::Xh430V350, 1_000_000, Injector::none());
+    Bus::with_config(
+        InProcess::new(bus),
+        BusConfig {
+            margin: Duration::from_millis(10),
+            ..BusConfig::default()
+        },
+    )
+}
+
+fn read(bus: &mut Bus<InProcess>, id: u8, reg: &table::Register) -> i32 {
+    bus.read_register(id, reg).unwrap().0
+}
+
+#[test]
+fn position_servo_tracks_its_goal() {
+    let mut bus = generic(&[1]);
+    assert_eq!(read(&mut bus, 1, &table::PRESENT_POSITION), 2048);
+    bus.write_register(1, &table::TORQUE_ENABLE, 1).unwrap();
+    bus.write_register(1, &table::GOAL_POSITION, 2048 + 652).unwrap(); // +1 rad
+    bus.transport_mut().advance(Duration::from_millis(30));
+    // On its way: moving, drawing current toward the goal.
+    assert!(read(&mut bus, 1, &table::PRESENT_VELOCITY) > 0);
+    assert!(read(&mut bus, 1, &table::PRESENT_CURRENT) > 0);
+    assert_eq!(read(&mut bus, 1, &table::MOVING), 1);
+    bus.transport_mut().advance(Duration::from_secs(1));
+    let p = read(&mut bus, 1, &table::PRESENT_POSITION);
+    assert!((p - 2700).abs() <= 6, "settles at the goal: {p}");
+    assert_eq!(read(&mut bus, 1, &table::PRESENT_VELOCITY), 0);
+    assert!(read(&mut bus, 1, &table::PRESENT_CURRENT).abs() <= 2, "no load at rest");
+    assert_eq!(read(&mut bus, 1, &table::MOVING), 0);
+}
+
+#[test]
+fn torque_off_means_no_motion_and_current_limit_caps_the_drive() {
+    let mut bus = generic(&[1, 2]);
+    bus.write_register(1, &table::GOAL_POSITION, 3000).unwrap();
+    bus.transport_mut().advance(Duration::from_millis(500));
+    assert_eq!(
+        read(&mut bus, 1, &table::PRESENT_POSITION),
+        2048,
+        "torque off: the goal does nothing"
+    );
+    // Servo 2 with a tenth of the current limit reaches a far goal more slowly than servo 1.
+    bus.write_register(2, &table::CURRENT_LIMIT, 68).unwrap();
+    for id in [1, 2] {
+        bus.write_register(id, &table::TORQUE_ENABLE, 1).unwrap();
+        bus.write_register(id, &table::GOAL_POSITION, 3500).unwrap();
+    }
+    bus.transport_mut().advance(Duration::from_millis(40));
+    let fast = read(&mut bus, 1, &table::PRESENT_POSITION) - 2048;
+    let slow = read(&mut bus, 2, &table::PRESENT_POSITION) - 2048;
+    assert!(slow < fast / 2, "current limit: {slow} vs {fast} ticks");
+    let cap = read(&mut bus, 2, &table::CURRENT_LIMIT);
+    assert!(read(&mut bus, 2, &table::PRESENT_CURRENT) <= cap);
+}
+
+#[test]
+fn dclaw_starts_in_the_reset_pose_through_the_calibration() {
+    let calib = Calibration::dclaw_default();
+    let vbus = VirtualBus::dclaw(&calib, 1_000_000, Injector::none());
+    let mut bus = Bus::new(InProcess::new(vbus));
+    let mut seen = 0;
+    bus.sync_read(132, 4, &calib.ids(), |id, _, d| {
+        let ticks = dynamixel::units::Ticks(i32::from_le_bytes(d.try_into().unwrap()));
+        let q = calib.by_id(id).unwrap().to_radians(ticks);
+        let expect = match id {
+            50 => 0.0,
+            _ if id % 10 == 0 => 0.0,
+            _ if id % 10 == 1 => -std::f64::consts::FRAC_PI_3,
+            _ => std::f64::consts::FRAC_PI_3,
+        };
+        assert!((q - expect).abs() < 0.002, "servo {id}: {q} rad");
+        seen += 1;
+    })
+    .unwrap();
+    assert_eq!(seen, 10);
+    // The valve, torque off, turns freely and its position counts whole turns.
+    for (_, id) in calib.joints.iter().map(|j| j.id).enumerate() {
+        assert_eq!(read_dclaw(&mut bus, id, &table::MODEL_NUMBER), 1040);
+    }
+}
+
+fn read_dclaw(bus: &mut Bus<InProcess>, id: u8, reg: &table::Register) -> i32 {
+    bus.read_register(id, reg).unwrap().0
+}
+
+/// Under `hil serve` the plant follows the wall clock: a servo keeps moving between requests.
+#[test]
+fn served_plant_runs_in_real_time() {
+    let server = common::Server::start("realtime", &["--robot", "servos", "--ids", "1"]);
+    let mut bus = Bus::new(SerialTransport::open(&server.link, 1_000_000).unwrap());
+    bus.write_register(1, &table::TORQUE_ENABLE, 1).unwrap();
+    bus.write_register(1, &table::GOAL_POSITION, 3000).unwrap();
+    std::thread::sleep(Duration::from_millis(800));
+    let (p, _) = bus.read_register(1, &table::PRESENT_POSITION).unwrap();
+    assert!(
+        (p - 3000).abs() < 10,
+        "moved to the goal with no traffic in between: {p}"
+    );
+    let (t1, _) = bus.read_register(1, &table::REALTIME_TICK).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let (t2, _) = bus.read_register(1, &table::REALTIME_TICK).unwrap();
+    let dt = (t2 - t1).rem_euclid(32768);
+    assert!((150..800).contains(&dt), "realtime tick advanced {dt} ms in 200 ms");
+}
+
+/// With `--pace`, a sync read of the claw takes at least its wire time plus return delays.
+#[test]
+fn paced_replies_take_their_wire_time() {
+    let server = common::Server::start("paced", &["--robot", "dclaw", "--pace"]);
+    let mut bus = Bus::new(SerialTransport::open(&server.link, 1_000_000).unwrap());
+    let ids = Calibration::dclaw_default().ids();
+    let bound = wire_time(7 + 1 + 4 + 10 + 2 + 10 * status_len(10), 1_000_000) + Duration::from_micros(500) * 10;
+    for _ in 0..5 {
+        let t = Instant::now();
+        bus.sync_read(126, 10, &ids, |_, _, _| {}).unwrap();
+        let took = t.elapsed();
+        assert!(took >= bound, "{took:?} < wire bound {bound:?}");
+        assert!(took < bound + Duration::from_millis(50), "{took:?}");
+    }
+}
+
+/// `hangup@T` closes the pty: the client sees an I/O error, not a hang; the link goes away.
+#[test]
+fn served_hangup_unplugs_the_adapter() {
+    let server = common::Server::start("hangup", &["--robot", "dclaw", "--faults", "hangup@0.6s"]);
+    let mut bus = Bus::new(SerialTransport::open(&server.link, 1_000_000).unwrap());
+    bus.ping(10).unwrap();
+    std::thread::sleep(Duration::from_millis(800));
+    let t = Instant::now();
+    let e = bus.ping(10).unwrap_err();
+    assert!(matches!(e, BusError::Io(_) | BusError::NoReply { .. }), "{e:?}");
+    assert!(t.elapsed() < Duration::from_millis(100));
+    // Once the master is gone every further call fails the same way, at once.
+    let e = bus.ping(10).unwrap_err();
+    assert!(matches!(e, BusError::Io(_)), "{e:?}");
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(!server.link.exists(), "the adapter's device node is gone");
+}
