@@ -1,0 +1,207 @@
+//! Protocol semantics of the virtual bus, request by request: who answers, with what error,
+//! and when.
+
+use std::time::Duration;
+
+use dynamixel::bus::{Bus, BusConfig, BusError};
+use dynamixel::table::{self, Model};
+use dynamixel::timing::{return_delay, status_len, wire_time};
+use dynamixel::{encode, Decoder, ErrorNumber, PacketWriter, StatusError, BROADCAST_ID};
+use hil::vbus::Reply;
+use hil::{InProcess, Injector, VirtualBus};
+
+fn vbus(ids: &[u8]) -> VirtualBus {
+    VirtualBus::servos(ids, Model::Xh430V350, 1_000_000, Injector::none())
+}
+
+/// Feeds raw request bytes to the bus the way a server does.
+fn request(bus: &mut VirtualBus, bytes: &[u8]) -> Vec<Reply> {
+    let mut d: Decoder = Decoder::new();
+    d.push(bytes);
+    match d.decode().expect("one packet") {
+        Ok(p) => bus.handle(&p, bytes.len()),
+        Err(dynamixel::DecodeError::Crc { id, .. }) => bus.handle_corrupt(id, bytes.len()),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+fn status_of(reply: &Reply) -> (u8, StatusError, Vec<u8>) {
+    let mut d: Decoder = Decoder::new();
+    d.push(&reply.bytes);
+    let p = d.decode().unwrap().unwrap();
+    (p.id(), p.status().unwrap(), p.params().to_vec())
+}
+
+#[test]
+fn replies_are_due_after_wire_time_and_return_delay() {
+    let mut bus = vbus(&[1, 2]);
+    let mut b = [0u8; 64];
+    let req = encode::read(&mut b, 1, 132, 4).unwrap().to_vec();
+    let r = request(&mut bus, &req);
+    let expect = wire_time(req.len(), 1_000_000) + return_delay(250) + wire_time(status_len(4), 1_000_000);
+    assert_eq!(r.len(), 1);
+    assert_eq!(r[0].after, expect);
+    // Return Delay Time 0.
+    let w = encode::write(&mut b, 1, 9, &[0]).unwrap().to_vec();
+    request(&mut bus, &w);
+    let r = request(&mut bus, &req);
+    assert_eq!(
+        r[0].after,
+        wire_time(req.len(), 1_000_000) + wire_time(status_len(4), 1_000_000)
+    );
+    // Sync read: replies follow one another, each with its servo's delay.
+    let sr = encode::sync_read(&mut b, 132, 4, &[1, 2]).unwrap().to_vec();
+    let r = request(&mut bus, &sr);
+    assert_eq!(r.len(), 2);
+    let first = wire_time(sr.len(), 1_000_000) + wire_time(status_len(4), 1_000_000);
+    assert_eq!(r[0].after, first);
+    assert_eq!(
+        r[1].after,
+        first + return_delay(250) + wire_time(status_len(4), 1_000_000)
+    );
+    assert_eq!((status_of(&r[0]).0, status_of(&r[1]).0), (1, 2));
+}
+
+#[test]
+fn status_return_level_decides_who_answers() {
+    let mut bus = vbus(&[1]);
+    let mut b = [0u8; 64];
+    let ping = encode::ping(&mut b, 1).unwrap().to_vec();
+    let read = encode::read(&mut b, 1, 132, 4).unwrap().to_vec();
+    let write = encode::write(&mut b, 1, 65, &[1]).unwrap().to_vec();
+    assert_eq!(request(&mut bus, &write).len(), 1);
+    request(&mut bus, &encode::write(&mut b, 1, 68, &[1]).unwrap().to_vec());
+    assert_eq!(request(&mut bus, &write).len(), 0, "level 1: no reply to a write");
+    assert_eq!(request(&mut bus, &read).len(), 1, "level 1: reads answer");
+    request(&mut bus, &encode::write(&mut b, 1, 68, &[0]).unwrap().to_vec());
+    assert_eq!(request(&mut bus, &read).len(), 0, "level 0: reads are silent");
+    assert_eq!(request(&mut bus, &ping).len(), 1, "ping always answers");
+    // The client knows: configured for level 1, a write does not wait for a reply.
+    let mut client = Bus::with_config(InProcess::new(vbus(&[1])), BusConfig::default());
+    // The write that lowers the level is already answered at the new level: not at all.
+    let r = client.write_register(1, &table::STATUS_RETURN_LEVEL, 1);
+    assert!(matches!(r, Err(BusError::NoReply { .. })), "{r:?}");
+    client.set_config(BusConfig {
+        status_return_level: 1,
+        ..client.config()
+    });
+    client.write_register(1, &table::LED, 1).unwrap();
+    assert_eq!(client.read_register(1, &table::LED).unwrap().0, 1);
+}
+
+#[test]
+fn broadcast_semantics() {
+    let mut bus = vbus(&[1, 2, 3]);
+    let mut b = [0u8; 64];
+    // A broadcast write reaches everyone and nobody answers.
+    assert!(request(
+        &mut bus,
+        &encode::write(&mut b, BROADCAST_ID, 65, &[1]).unwrap().to_vec()
+    )
+    .is_empty());
+    assert!([1, 2, 3].iter().all(|&id| bus.servo(id).unwrap().get(&table::LED) == 1));
+    // Broadcast Reg Write, then broadcast Action.
+    request(
+        &mut bus,
+        &encode::reg_write(&mut b, BROADCAST_ID, 65, &[0]).unwrap().to_vec(),
+    );
+    assert_eq!(bus.servo(2).unwrap().get(&table::LED), 1);
+    assert!(request(&mut bus, &encode::action(&mut b, BROADCAST_ID).unwrap().to_vec()).is_empty());
+    assert!([1, 2, 3].iter().all(|&id| bus.servo(id).unwrap().get(&table::LED) == 0));
+    // A broadcast ping: everyone, in ID order.
+    let r = request(&mut bus, &encode::ping(&mut b, BROADCAST_ID).unwrap().to_vec());
+    assert_eq!(r.iter().map(|r| status_of(r).0).collect::<Vec<_>>(), vec![1, 2, 3]);
+    assert!(r.windows(2).all(|w| w[0].after < w[1].after));
+    // A broadcast factory reset of everything is ignored (it would give every servo ID 1).
+    request(&mut bus, &encode::write(&mut b, 2, 9, &[7]).unwrap().to_vec());
+    request(
+        &mut bus,
+        &encode::factory_reset(&mut b, BROADCAST_ID, dynamixel::FactoryResetMode::All)
+            .unwrap()
+            .to_vec(),
+    );
+    assert_eq!(bus.ids(), vec![1, 2, 3]);
+    assert_eq!(bus.servo(2).unwrap().get(&table::RETURN_DELAY_TIME), 7);
+    // Broadcast reads make no sense and get no reply.
+    assert!(request(&mut bus, &encode::read(&mut b, BROADCAST_ID, 132, 4).unwrap().to_vec()).is_empty());
+}
+
+#[test]
+fn bad_requests_get_the_right_error_numbers() {
+    let mut bus = vbus(&[1]);
+    let mut b = [0u8; 64];
+    let err = |r: &[Reply]| status_of(&r[0]).1.error();
+    // An instruction the protocol does not define.
+    let r = request(
+        &mut bus,
+        PacketWriter::raw_instruction(&mut b, 1, 0x77).finish().unwrap(),
+    );
+    assert_eq!(err(&r), Some(ErrorNumber::Instruction));
+    // A request damaged on the wire: CRC error.
+    let mut bad = encode::ping(&mut b, 1).unwrap().to_vec();
+    let n = bad.len();
+    bad[n - 1] ^= 1;
+    assert_eq!(err(&request(&mut bus, &bad)), Some(ErrorNumber::Crc));
+    // A Read without its length field.
+    let mut w = PacketWriter::instruction(&mut b, 1, dynamixel::Instruction::Read);
+    w.put_u16(132);
+    let short = w.finish().unwrap().to_vec();
+    assert_eq!(err(&request(&mut bus, &short)), Some(ErrorNumber::DataLength));
+    // Action with nothing registered.
+    assert_eq!(
+        err(&request(&mut bus, &encode::action(&mut b, 1).unwrap().to_vec())),
+        Some(ErrorNumber::Instruction)
+    );
+    // Clear errors is not an X430 feature; a bad key is a range error.
+    let r = request(
+        &mut bus,
+        &encode::clear(&mut b, 1, dynamixel::ClearOp::Errors).unwrap().to_vec(),
+    );
+    assert_eq!(err(&r), Some(ErrorNumber::Instruction));
+    let r = request(
+        &mut bus,
+        &encode::clear(&mut b, 1, dynamixel::ClearOp::MultiTurn)
+            .unwrap()
+            .to_vec(),
+    );
+    assert_eq!(err(&r), None);
+    // Goal beyond the position limits in position mode.
+    let r = request(
+        &mut bus,
+        &encode::write(&mut b, 1, 116, &5000i32.to_le_bytes()).unwrap().to_vec(),
+    );
+    assert_eq!(err(&r), Some(ErrorNumber::DataLimit));
+    // A servo that is not there says nothing.
+    assert!(request(&mut bus, &encode::ping(&mut b, 9).unwrap().to_vec()).is_empty());
+}
+
+#[test]
+fn reboot_and_backup_over_the_bus() {
+    let mut client = Bus::new(InProcess::new(vbus(&[4])));
+    client.write_register(4, &table::RETURN_DELAY_TIME, 10).unwrap();
+    client.control_table_backup(4, dynamixel::BackupOp::Store).unwrap();
+    client.write_register(4, &table::RETURN_DELAY_TIME, 200).unwrap();
+    client.control_table_backup(4, dynamixel::BackupOp::Restore).unwrap();
+    assert_eq!(client.read_register(4, &table::RETURN_DELAY_TIME).unwrap().0, 10);
+    client.set_config(BusConfig {
+        return_delay: Duration::from_micros(20),
+        ..client.config()
+    });
+    client.write_register(4, &table::TORQUE_ENABLE, 1).unwrap();
+    // EEPROM is locked with torque on; restore needs torque off.
+    let e = client
+        .control_table_backup(4, dynamixel::BackupOp::Restore)
+        .unwrap_err();
+    assert!(matches!(e, BusError::Status { id: 4, error } if error.error() == Some(ErrorNumber::Access)));
+    client.reboot(4).unwrap();
+    assert_eq!(
+        client.read_register(4, &table::TORQUE_ENABLE).unwrap().0,
+        0,
+        "reboot turns torque off"
+    );
+    assert_eq!(
+        client.read_register(4, &table::RETURN_DELAY_TIME).unwrap().0,
+        10,
+        "EEPROM survives a reboot"
+    );
+}
