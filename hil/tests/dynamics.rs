@@ -90,7 +90,7 @@ fn dclaw_starts_in_the_reset_pose_through_the_calibration() {
     .unwrap();
     assert_eq!(seen, 10);
     // The valve, torque off, turns freely and its position counts whole turns.
-    for (_, id) in calib.joints.iter().map(|j| j.id).enumerate() {
+    for id in calib.joints.iter().map(|j| j.id) {
         assert_eq!(read_dclaw(&mut bus, id, &table::MODEL_NUMBER), 1040);
     }
 }

@@ -70,10 +70,10 @@ fn status_return_level_decides_who_answers() {
     let read = encode::read(&mut b, 1, 132, 4).unwrap().to_vec();
     let write = encode::write(&mut b, 1, 65, &[1]).unwrap().to_vec();
     assert_eq!(request(&mut bus, &write).len(), 1);
-    request(&mut bus, &encode::write(&mut b, 1, 68, &[1]).unwrap().to_vec());
+    request(&mut bus, encode::write(&mut b, 1, 68, &[1]).unwrap());
     assert_eq!(request(&mut bus, &write).len(), 0, "level 1: no reply to a write");
     assert_eq!(request(&mut bus, &read).len(), 1, "level 1: reads answer");
-    request(&mut bus, &encode::write(&mut b, 1, 68, &[0]).unwrap().to_vec());
+    request(&mut bus, encode::write(&mut b, 1, 68, &[0]).unwrap());
     assert_eq!(request(&mut bus, &read).len(), 0, "level 0: reads are silent");
     assert_eq!(request(&mut bus, &ping).len(), 1, "ping always answers");
     // The client knows: configured for level 1, a write does not wait for a reply.
@@ -94,36 +94,27 @@ fn broadcast_semantics() {
     let mut bus = vbus(&[1, 2, 3]);
     let mut b = [0u8; 64];
     // A broadcast write reaches everyone and nobody answers.
-    assert!(request(
-        &mut bus,
-        &encode::write(&mut b, BROADCAST_ID, 65, &[1]).unwrap().to_vec()
-    )
-    .is_empty());
+    assert!(request(&mut bus, encode::write(&mut b, BROADCAST_ID, 65, &[1]).unwrap()).is_empty());
     assert!([1, 2, 3].iter().all(|&id| bus.servo(id).unwrap().get(&table::LED) == 1));
     // Broadcast Reg Write, then broadcast Action.
-    request(
-        &mut bus,
-        &encode::reg_write(&mut b, BROADCAST_ID, 65, &[0]).unwrap().to_vec(),
-    );
+    request(&mut bus, encode::reg_write(&mut b, BROADCAST_ID, 65, &[0]).unwrap());
     assert_eq!(bus.servo(2).unwrap().get(&table::LED), 1);
-    assert!(request(&mut bus, &encode::action(&mut b, BROADCAST_ID).unwrap().to_vec()).is_empty());
+    assert!(request(&mut bus, encode::action(&mut b, BROADCAST_ID).unwrap()).is_empty());
     assert!([1, 2, 3].iter().all(|&id| bus.servo(id).unwrap().get(&table::LED) == 0));
     // A broadcast ping: everyone, in ID order.
-    let r = request(&mut bus, &encode::ping(&mut b, BROADCAST_ID).unwrap().to_vec());
+    let r = request(&mut bus, encode::ping(&mut b, BROADCAST_ID).unwrap());
     assert_eq!(r.iter().map(|r| status_of(r).0).collect::<Vec<_>>(), vec![1, 2, 3]);
     assert!(r.windows(2).all(|w| w[0].after < w[1].after));
     // A broadcast factory reset of everything is ignored (it would give every servo ID 1).
-    request(&mut bus, &encode::write(&mut b, 2, 9, &[7]).unwrap().to_vec());
+    request(&mut bus, encode::write(&mut b, 2, 9, &[7]).unwrap());
     request(
         &mut bus,
-        &encode::factory_reset(&mut b, BROADCAST_ID, dynamixel::FactoryResetMode::All)
-            .unwrap()
-            .to_vec(),
+        encode::factory_reset(&mut b, BROADCAST_ID, dynamixel::FactoryResetMode::All).unwrap(),
     );
     assert_eq!(bus.ids(), vec![1, 2, 3]);
     assert_eq!(bus.servo(2).unwrap().get(&table::RETURN_DELAY_TIME), 7);
     // Broadcast reads make no sense and get no reply.
-    assert!(request(&mut bus, &encode::read(&mut b, BROADCAST_ID, 132, 4).unwrap().to_vec()).is_empty());
+    assert!(request(&mut bus, encode::read(&mut b, BROADCAST_ID, 132, 4).unwrap()).is_empty());
 }
 
 #[test]
@@ -149,30 +140,22 @@ fn bad_requests_get_the_right_error_numbers() {
     assert_eq!(err(&request(&mut bus, &short)), Some(ErrorNumber::DataLength));
     // Action with nothing registered.
     assert_eq!(
-        err(&request(&mut bus, &encode::action(&mut b, 1).unwrap().to_vec())),
+        err(&request(&mut bus, encode::action(&mut b, 1).unwrap())),
         Some(ErrorNumber::Instruction)
     );
     // Clear errors is not an X430 feature; a bad key is a range error.
-    let r = request(
-        &mut bus,
-        &encode::clear(&mut b, 1, dynamixel::ClearOp::Errors).unwrap().to_vec(),
-    );
+    let r = request(&mut bus, encode::clear(&mut b, 1, dynamixel::ClearOp::Errors).unwrap());
     assert_eq!(err(&r), Some(ErrorNumber::Instruction));
     let r = request(
         &mut bus,
-        &encode::clear(&mut b, 1, dynamixel::ClearOp::MultiTurn)
-            .unwrap()
-            .to_vec(),
+        encode::clear(&mut b, 1, dynamixel::ClearOp::MultiTurn).unwrap(),
     );
     assert_eq!(err(&r), None);
     // Goal beyond the position limits in position mode.
-    let r = request(
-        &mut bus,
-        &encode::write(&mut b, 1, 116, &5000i32.to_le_bytes()).unwrap().to_vec(),
-    );
+    let r = request(&mut bus, encode::write(&mut b, 1, 116, &5000i32.to_le_bytes()).unwrap());
     assert_eq!(err(&r), Some(ErrorNumber::DataLimit));
     // A servo that is not there says nothing.
-    assert!(request(&mut bus, &encode::ping(&mut b, 9).unwrap().to_vec()).is_empty());
+    assert!(request(&mut bus, encode::ping(&mut b, 9).unwrap()).is_empty());
 }
 
 #[test]

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use calib::Calibration;
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use dynamixel::bus::{Bus, BusConfig};
 use dynamixel::table::{self, Model};
 use dynamixel::transport::SerialTransport;
@@ -45,32 +45,8 @@ enum Command {
     /// Serve a virtual bus on a pseudo-terminal until SIGINT or SIGTERM.
     ///
     /// Prints the pty device path on the first line of stdout, then serves; on exit removes the link.
-    Serve {
-        /// Which robot to emulate.
-        #[arg(long, value_enum)]
-        robot: Robot,
-        /// Servo IDs for `--robot servos`, e.g. `1-3,7`.
-        #[arg(long)]
-        ids: Option<String>,
-        /// Model for `--robot servos`: its model number (1040 = XH430-V350, 1020 = XM430-W350, ...).
-        #[arg(long, default_value_t = 1040)]
-        model: u16,
-        /// Where to symlink the pty device (what clients pass as --port).
-        #[arg(long)]
-        link: PathBuf,
-        /// Baud rate replies are timed at.
-        #[arg(long, default_value_t = 1_000_000)]
-        baud: u32,
-        /// Hold each reply back until a real bus would have delivered it.
-        #[arg(long)]
-        pace: bool,
-        /// Faults to inject (see below), or @FILE.
-        #[arg(long)]
-        faults: Option<String>,
-        /// Seed for the fault injector.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-    },
+    #[command(after_help = SPEC_HELP)]
+    Serve(ServeArgs),
     /// Run a short closed loop against a virtual D'Claw through the real bus client and print
     /// what the controller sees (no hardware needed).
     Demo {
@@ -81,6 +57,34 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         rate: f64,
     },
+}
+
+#[derive(Args, Debug)]
+struct ServeArgs {
+    /// Which robot to emulate.
+    #[arg(long, value_enum)]
+    robot: Robot,
+    /// Servo IDs for `--robot servos`, e.g. `1-3,7`.
+    #[arg(long)]
+    ids: Option<String>,
+    /// Model for `--robot servos`: its model number (1040 = XH430-V350, 1020 = XM430-W350, ...).
+    #[arg(long, default_value_t = 1040)]
+    model: u16,
+    /// Where to symlink the pty device (what clients pass as --port).
+    #[arg(long)]
+    link: PathBuf,
+    /// Baud rate replies are timed at.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// Hold each reply back until a real bus would have delivered it.
+    #[arg(long)]
+    pace: bool,
+    /// Faults to inject (see below), or @FILE.
+    #[arg(long)]
+    faults: Option<String>,
+    /// Seed for the fault injector.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 fn parse_ids(spec: &str) -> Result<Vec<u8>> {
@@ -130,16 +134,17 @@ fn build_bus(robot: Robot, ids: Option<&str>, model: u16, baud: u32, faults: Inj
     }
 }
 
-fn run_serve(
-    robot: Robot,
-    ids: Option<String>,
-    model: u16,
-    link: PathBuf,
-    baud: u32,
-    pace: bool,
-    faults: Option<String>,
-    seed: u64,
-) -> Result<()> {
+fn run_serve(args: ServeArgs) -> Result<()> {
+    let ServeArgs {
+        robot,
+        ids,
+        model,
+        link,
+        baud,
+        pace,
+        faults,
+        seed,
+    } = args;
     let spec = match faults {
         Some(s) => FaultSpec::load(&s)?,
         None => FaultSpec::default(),
@@ -167,7 +172,7 @@ fn run_serve(
 
 /// The closed loop of `hil demo`: the same bus calls the runtime makes, on a virtual claw.
 fn run_demo(seconds: f64, rate: f64) -> Result<()> {
-    if !(rate > 0.0 && rate <= 200.0) || !(seconds > 0.0 && seconds <= 600.0) {
+    if !(rate > 0.0 && rate <= 200.0 && seconds > 0.0 && seconds <= 600.0) {
         bail!("--rate must be in (0, 200] Hz and --seconds in (0, 600]");
     }
     let calib = Calibration::dclaw_default();
@@ -207,7 +212,11 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
             return_delay: Duration::ZERO,
             ..bus.config()
         });
+        // Hold where they are: Goal Position := Present Position before torque on, or each servo
+        // would jump to whatever goal it last had.
         for j in &calib.joints {
+            let (present, _) = bus.read_register(j.id, &table::PRESENT_POSITION)?;
+            bus.write_register(j.id, &table::GOAL_POSITION, present)?;
             bus.write_register(j.id, &table::TORQUE_ENABLE, 1)?;
         }
         let period = Duration::from_secs_f64(1.0 / rate);
@@ -215,6 +224,7 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
         let start = Instant::now();
         let mut worst_cycle = Duration::ZERO;
         let mut errors = [0.0f64; 9];
+        let mut last_goal: Option<[f64; 9]> = None;
         println!(
             "{:>5} {:>9} {:>9} {:>9} {:>9}  (finger 1 base/middle/distal angles, rad; bus cycle)",
             "t(s)", "q0", "q1", "q2", "cycle"
@@ -235,11 +245,13 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
                     q[i] = c.to_radians(dynamixel::units::Ticks(i32::from_le_bytes([d[0], d[1], d[2], d[3]])));
                 }
             })?;
+            // Inside the calibrated limits, as the runtime's action transform will keep them.
+            let goal: [f64; 9] = std::array::from_fn(|i| goal[i % 3].clamp(calib.joints[i].min, calib.joints[i].max));
             let goals: Vec<[u8; 4]> = calib
                 .joints
                 .iter()
-                .enumerate()
-                .map(|(i, j)| j.to_ticks(goal[i % 3].clamp(j.min, j.max)).0.to_le_bytes())
+                .zip(goal)
+                .map(|(j, g)| j.to_ticks(g).0.to_le_bytes())
                 .collect();
             bus.sync_write(
                 table::GOAL_POSITION.address,
@@ -247,11 +259,13 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
                 calib.joints.iter().map(|j| j.id).zip(goals.iter().map(|g| &g[..])),
             )?;
             worst_cycle = worst_cycle.max(cycle.elapsed());
-            if k > 0 {
+            // What the servos reached after one tick, against what they were sent a tick ago.
+            if let Some(prev) = last_goal {
                 for (i, e) in errors.iter_mut().enumerate() {
-                    *e = e.max((q[i] - goal[i % 3]).abs());
+                    *e = e.max((q[i] - prev[i]).abs());
                 }
             }
+            last_goal = Some(goal);
             if k % (rate as usize).max(1) == 0 {
                 println!(
                     "{:>5.1} {:>9.3} {:>9.3} {:>9.3} {:>7.2}ms",
@@ -275,7 +289,7 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
             }
         }
         println!(
-            "{ticks} ticks at {rate} Hz; worst bus cycle {:.2} ms; largest tracking lag {:.3} rad (the goal moves during each 1/{rate} s tick); hardware errors: {}",
+            "{ticks} ticks at {rate} Hz; worst bus cycle {:.2} ms; largest error one tick after a goal {:.3} rad; hardware errors: {}",
             worst_cycle.as_secs_f64() * 1e3,
             errors.iter().fold(0.0f64, |a, &b| a.max(b)),
             if hw.is_empty() { "none".to_string() } else { hw.join(", ") }
@@ -290,16 +304,7 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Serve {
-            robot,
-            ids,
-            model,
-            link,
-            baud,
-            pace,
-            faults,
-            seed,
-        } => run_serve(robot, ids, model, link, baud, pace, faults, seed),
+        Command::Serve(args) => run_serve(args),
         Command::Demo { seconds, rate } => run_demo(seconds, rate),
     };
     match r {
