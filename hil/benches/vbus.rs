@@ -39,7 +39,10 @@ fn main() {
     let tick = Duration::from_millis(100);
     let advance = per_call(|| bus.advance(black_box(tick)));
     println!("virtual D'Claw (10 servos, 0.5 ms physics step)");
-    println!("  answer one sync read of 10 × 10 bytes   {:>8.2} µs", handle.as_secs_f64() * 1e6);
+    println!(
+        "  answer one sync read of 10 × 10 bytes   {:>8.2} µs",
+        handle.as_secs_f64() * 1e6
+    );
     println!(
         "  advance 100 ms of plant time            {:>8.2} µs  ({:.0}× real time)",
         advance.as_secs_f64() * 1e6,
@@ -53,17 +56,31 @@ fn main() {
     let server = {
         let stop = stop.clone();
         let calib = calib.clone();
-        std::thread::spawn(move || serve(&mut VirtualBus::dclaw(&calib, 1_000_000, Injector::none()), pty, false, &stop))
+        std::thread::spawn(move || {
+            serve(
+                &mut VirtualBus::dclaw(&calib, 1_000_000, Injector::none()),
+                pty,
+                false,
+                &stop,
+            )
+        })
     };
     let transport = dynamixel::transport::SerialTransport::open(&link, 1_000_000).unwrap();
-    let mut client = Bus::with_config(transport, BusConfig { margin: Duration::from_millis(50), ..BusConfig::default() });
+    let mut client = Bus::with_config(
+        transport,
+        BusConfig {
+            margin: Duration::from_millis(50),
+            ..BusConfig::default()
+        },
+    );
     let mut times = Vec::new();
     for _ in 0..500 {
         let t = Instant::now();
-        client.sync_read(126, 10, &ids, |_, _, d| {
-            black_box(d);
-        })
-        .unwrap();
+        client
+            .sync_read(126, 10, &ids, |_, _, d| {
+                black_box(d);
+            })
+            .unwrap();
         times.push(t.elapsed());
     }
     times.sort();

@@ -1,6 +1,11 @@
-//! The robot-side contract and inference core: observation, action transform and model
-//! format, `#![no_std]` without `alloc` so that the simulator, the trainer and the controller
-//! share one definition.
+//! The robot-side contract and inference core, `#![no_std]` without `alloc`.
 //!
-//! Not built yet (issue 6): the crate reserves its place and its `no_std` shape.
+//! The observation a policy sees and the transform from its action to servo goals have one
+//! definition, here, which the simulator, the trainer and the controller all call — so the
+//! robot cannot drift from what was trained. (The model format and inference land with
+//! issue 6.)
 #![cfg_attr(not(feature = "std"), no_std)]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod contract;
