@@ -19,7 +19,7 @@ const IMP_MIN: f64 = 0.9;
 const IMP_MAX: f64 = 0.95;
 const IMP_WIDTH: f64 = 0.001;
 /// Gauss–Seidel sweeps per step.
-const SWEEPS: usize = 6;
+const SWEEPS: usize = 8;
 
 /// The dynamics parameters that domain randomisation varies.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,6 +70,10 @@ struct Row {
     a_ref: f64,
     /// Impedance.
     d: f64,
+    /// Regulariser R = (1 − d)/d · Â, with Â MuJoCo's configuration-independent estimate of
+    /// the row's inverse inertia (from the reference pose): this, not the exact J M⁻¹ Jᵀ, sets
+    /// how soft a constraint is.
+    reg: f64,
     /// Current force.
     force: f64,
 }
@@ -98,6 +102,8 @@ pub struct ContactPoint {
     pub at: Vector3<f64>,
     /// Normal force, N.
     pub normal_force: f64,
+    /// Magnitude of the friction force, N.
+    pub friction_force: f64,
 }
 
 /// The simulated claw and valve.
@@ -114,6 +120,15 @@ pub struct Sim {
     ctrl: [f64; 9],
     contacts: Vec<ContactPoint>,
     constraints: Vec<Constraint>,
+    /// Translational inverse inertia of each fingertip body at the reference pose (MuJoCo's
+    /// `body_invweight0`), for the constraint regulariser.
+    tip_invweight: [f64; 3],
+    /// Inverse joint inertia at the reference pose (`dof_invweight0`).
+    dof_invweight: [f64; 9],
+}
+
+fn regulariser(d: f64, approx_inv_mass: f64) -> f64 {
+    ((1.0 - d) / d * approx_inv_mass).max(1e-15)
 }
 
 fn rows_dot(r: &Row, fingers: &[[f64; 3]; 3], valve: f64) -> f64 {
@@ -127,7 +142,24 @@ fn rows_dot(r: &Row, fingers: &[[f64; 3]; 3], valve: f64) -> f64 {
 impl Sim {
     /// A simulator at rest with the fingers at `q` and the valve at `valve`.
     pub fn new(model: DClawModel, params: Params, dt: f64) -> Sim {
+        let mut tip_invweight = [0.0; 3];
+        let mut dof_invweight = [0.0; 9];
+        for (f, finger) in model.fingers.iter().enumerate() {
+            let pose = FingerPose::at(finger, &[0.0; 3]);
+            let mut m = pose.mass_matrix(finger);
+            for i in 0..3 {
+                m[(i, i)] += model.armature;
+            }
+            let minv = m.try_inverse().unwrap_or_else(Matrix3::zeros);
+            let jac = Matrix3::from_columns(&core::array::from_fn::<_, 3, _>(|i| pose.axis[i].cross(&(pose.com[2] - pose.origin[i]))));
+            tip_invweight[f] = (jac * minv * jac.transpose()).trace() / 3.0;
+            for i in 0..3 {
+                dof_invweight[3 * f + i] = minv[(i, i)];
+            }
+        }
         Sim {
+            tip_invweight,
+            dof_invweight,
             model,
             params,
             dt,
@@ -298,7 +330,7 @@ impl Sim {
                     Kind::Contact { mu } => {
                         let r = &mut c.rows[0];
                         let a_free = rows_dot(r, &acc, valve_acc) - r.inv_mass * r.force;
-                        let f_new = (r.d * (r.a_ref - a_free) / r.inv_mass).max(0.0);
+                        let f_new = ((r.a_ref - a_free) / (r.inv_mass + r.reg)).max(0.0);
                         let df = f_new - r.force;
                         r.force = f_new;
                         apply(r, df, &mut acc, &mut valve_acc);
@@ -307,7 +339,7 @@ impl Sim {
                         for (k, w) in want.iter_mut().enumerate() {
                             let r = &c.rows[1 + k];
                             let a_free = rows_dot(r, &acc, valve_acc) - r.inv_mass * r.force;
-                            *w = r.d * (r.a_ref - a_free) / r.inv_mass;
+                            *w = (r.a_ref - a_free) / (r.inv_mass + r.reg);
                         }
                         let norm = (want[0] * want[0] + want[1] * want[1]).sqrt();
                         let scale = if norm > limit && norm > 0.0 { limit / norm } else { 1.0 };
@@ -321,7 +353,7 @@ impl Sim {
                     Kind::Limit | Kind::Loss { .. } => {
                         let r = &mut c.rows[0];
                         let a_free = rows_dot(r, &acc, valve_acc) - r.inv_mass * r.force;
-                        let f = r.d * (r.a_ref - a_free) / r.inv_mass;
+                        let f = (r.a_ref - a_free) / (r.inv_mass + r.reg);
                         let f_new = match c.kind {
                             Kind::Limit => f.max(0.0),
                             Kind::Loss { loss } => f.clamp(-loss, loss),
@@ -336,6 +368,7 @@ impl Sim {
         }
         for (c, p) in constraints.iter().zip(self.contacts.iter_mut()) {
             p.normal_force = c.rows[0].force;
+            p.friction_force = c.rows[1].force.hypot(c.rows[2].force);
         }
         self.constraints = constraints;
 
@@ -440,10 +473,13 @@ impl Sim {
             };
             let t2 = n.cross(&t1);
             let d = Self::impedance(depth);
+            // The valve's centre of mass is on its axis: it adds nothing to the estimate.
+            let approx = self.tip_invweight[f] + other.map_or(0.0, |g| self.tip_invweight[g]);
             let mut rows = [jac(&n), jac(&t1), jac(&t2)];
             for (row, (dir, stiff)) in rows.iter_mut().zip([(n, true), (t1, false), (t2, false)]) {
                 row.inv_mass = inv_mass(row);
                 row.d = d;
+                row.reg = regulariser(d, approx);
                 let v = rel_vel.dot(&dir);
                 row.a_ref = if stiff { k * d * depth - b * v } else { -b * v };
             }
@@ -453,7 +489,7 @@ impl Sim {
                 kind: Kind::Contact { mu },
                 rows,
             });
-            self.contacts.push(ContactPoint { at, normal_force: 0.0 });
+            self.contacts.push(ContactPoint { at, normal_force: 0.0, friction_force: 0.0 });
         }
         // Joint limits of the model (one-sided), and friction losses.
         for f in 0..3 {
@@ -471,6 +507,7 @@ impl Sim {
                         };
                         row.inv_mass = inv_mass(&row);
                         row.d = Self::impedance(violation);
+                        row.reg = regulariser(row.d, self.dof_invweight[j]);
                         row.a_ref = k * row.d * violation - b * sign * self.qd[j];
                         self.constraints.push(Constraint {
                             kind: Kind::Limit,
@@ -486,6 +523,7 @@ impl Sim {
                     };
                     row.inv_mass = inv_mass(&row);
                     row.d = IMP_MIN;
+                    row.reg = regulariser(row.d, self.dof_invweight[j]);
                     row.a_ref = -b * self.qd[j];
                     self.constraints.push(Constraint {
                         kind: Kind::Loss { loss },
@@ -501,6 +539,7 @@ impl Sim {
             };
             row.inv_mass = inv_mass(&row);
             row.d = IMP_MIN;
+            row.reg = regulariser(row.d, 1.0 / self.model.valve.inertia);
             row.a_ref = -b * self.valve_vel;
             let loss = self.params.valve_friction;
             self.constraints.push(Constraint {

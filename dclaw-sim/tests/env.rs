@@ -1,0 +1,152 @@
+//! The environment API: determinism, episode structure, refusal of bad input, and stability
+//! under a million random actions.
+
+use dclaw_sim::{Env, EnvConfig, EnvError, Task, VecEnv};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+fn random_action(rng: &mut StdRng) -> [f32; 9] {
+    core::array::from_fn(|_| rng.random_range(-1.0f32..=1.0))
+}
+
+fn rollout(config: EnvConfig, seed: u64) -> Vec<(Vec<f32>, f64, bool)> {
+    let mut env = Env::new(config);
+    let mut rng = StdRng::seed_from_u64(seed ^ 0xABCD);
+    let mut out = vec![(env.reset(seed).state.to_vec(), 0.0, false)];
+    loop {
+        let r = env.step(&random_action(&mut rng)).unwrap();
+        out.push((r.observation.state.to_vec(), r.reward, r.success));
+        if r.done {
+            return out;
+        }
+    }
+}
+
+#[test]
+fn same_seed_same_episode_bit_for_bit() {
+    for task in Task::ALL {
+        for random_dynamics in [false, true] {
+            let config = EnvConfig { random_dynamics, ..EnvConfig::new(task) };
+            let a = rollout(config, 7);
+            let b = rollout(config, 7);
+            assert_eq!(a.len(), task.episode_len() + 1);
+            // Compare bits, not values: NaN-free and identical.
+            let bits = |v: &Vec<(Vec<f32>, f64, bool)>| -> Vec<u64> {
+                v.iter().flat_map(|(s, r, _)| s.iter().map(|x| x.to_bits() as u64).chain([r.to_bits()])).collect()
+            };
+            assert_eq!(bits(&a), bits(&b), "{task} random_dynamics={random_dynamics}");
+            assert_ne!(bits(&a), bits(&rollout(config, 8)));
+        }
+    }
+}
+
+#[test]
+fn batch_matches_sequential() {
+    let config = EnvConfig::new(Task::TurnUniform);
+    let mut batch = VecEnv::new(config, 4);
+    let seeds = [1, 2, 3, 4];
+    let obs = batch.reset_all(&seeds);
+    let mut singles: Vec<Env> = seeds
+        .iter()
+        .map(|&s| {
+            let mut e = Env::new(config);
+            e.reset(s);
+            e
+        })
+        .collect();
+    for (o, s) in obs.iter().zip(&seeds) {
+        assert_eq!(o, &Env::new(config).reset(*s));
+    }
+    let mut rng = StdRng::seed_from_u64(5);
+    for _ in 0..10 {
+        let actions: Vec<[f32; 9]> = (0..4).map(|_| random_action(&mut rng)).collect();
+        let results = batch.step(&actions);
+        for ((r, e), a) in results.iter().zip(singles.iter_mut()).zip(&actions) {
+            assert_eq!(r.as_ref().unwrap(), &e.step(a).unwrap());
+        }
+    }
+}
+
+#[test]
+fn bad_input_is_refused_clearly() {
+    let mut env = Env::new(EnvConfig::new(Task::TurnFixed));
+    assert_eq!(env.step(&[0.0; 9]), Err(EnvError::NeedsReset));
+    env.reset(0);
+    assert_eq!(env.step(&[0.0; 8]), Err(EnvError::WrongLength { expected: 9, actual: 8 }));
+    let mut nan = [0.0f32; 9];
+    nan[3] = f32::NAN;
+    let e = env.step(&nan).unwrap_err();
+    assert_eq!(e.to_string(), "action component 3 is not finite");
+    let mut big = [0.0f32; 9];
+    big[8] = 1.5;
+    assert!(env.step(&big).unwrap_err().to_string().contains("outside [-1, 1]"));
+    // Refused actions do not advance the episode.
+    assert_eq!(env.steps(), 0);
+    for _ in 0..40 {
+        env.step(&[0.0; 9]).unwrap();
+    }
+    assert_eq!(env.step(&[0.0; 9]), Err(EnvError::NeedsReset), "no stepping past the end");
+}
+
+#[test]
+fn screw_target_advances_before_each_action() {
+    let mut env = Env::new(EnvConfig::new(Task::ScrewFixed));
+    env.reset(0);
+    for k in 1..=5 {
+        env.step(&[0.0; 9]).unwrap();
+        assert!((env.goal() - 0.05 * k as f64).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn fixed_turn_starts_where_robel_does() {
+    let mut env = Env::new(EnvConfig::new(Task::TurnFixed));
+    let o = env.reset(3);
+    assert_eq!(&o.state[..3], &[0.0, -std::f64::consts::FRAC_PI_3 as f32, std::f64::consts::FRAC_PI_3 as f32]);
+    assert_eq!(o.achieved_goal, [1.0, 0.0]);
+    assert!((o.desired_goal[0] + 1.0).abs() < 1e-6);
+    assert!((o.robel[20] - std::f32::consts::PI).abs() < 1e-6);
+}
+
+/// 10⁶ random-action control steps across every task, nominal and randomised dynamics: no
+/// panic, no NaN, and every divergence (if any) is counted and ends its episode.
+#[test]
+fn a_million_random_steps_stay_finite() {
+    let per_config = 1_000_000 / (Task::ALL.len() * 2) + 1;
+    let mut total = 0usize;
+    for task in Task::ALL {
+        for random_dynamics in [false, true] {
+            let config = EnvConfig { random_dynamics, ..EnvConfig::new(task) };
+            let n = 16;
+            let mut batch = VecEnv::new(config, n);
+            let mut seeds = 0u64..;
+            let mut rng = StdRng::seed_from_u64(task as u64);
+            let init: Vec<u64> = (0..n).map(|_| seeds.next().unwrap()).collect();
+            batch.reset_all(&init);
+            let mut steps = 0;
+            let mut diverged = 0;
+            while steps < per_config {
+                let actions: Vec<[f32; 9]> = (0..n).map(|_| random_action(&mut rng)).collect();
+                let results = batch.step(&actions);
+                for (i, r) in results.into_iter().enumerate() {
+                    let r = r.unwrap();
+                    if r.diverged {
+                        diverged += 1;
+                    } else {
+                        assert!(r.observation.state.iter().all(|x| x.is_finite()), "{task}");
+                        assert!(r.reward.is_finite() && r.angle_error.is_finite());
+                    }
+                    if r.done {
+                        batch.reset(i, seeds.next().unwrap());
+                    }
+                }
+                steps += n;
+            }
+            let counted: u64 = batch.envs().iter().map(|e| e.diverged_episodes()).sum();
+            assert_eq!(counted, diverged, "every divergence is counted");
+            assert_eq!(diverged, 0, "{task} (random dynamics {random_dynamics}) diverged {diverged} times");
+            total += steps;
+        }
+    }
+    assert!(total >= 1_000_000);
+}
