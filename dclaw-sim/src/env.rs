@@ -30,7 +30,12 @@ pub struct EnvConfig {
 impl EnvConfig {
     /// `task` with ROBEL's timing and nominal dynamics.
     pub fn new(task: Task) -> EnvConfig {
-        EnvConfig { task, random_dynamics: false, dt: 0.0025, substeps: 40 }
+        EnvConfig {
+            task,
+            random_dynamics: false,
+            dt: 0.0025,
+            substeps: 40,
+        }
     }
 }
 
@@ -163,7 +168,11 @@ impl Env {
     /// Starts an episode from `seed`; bit-for-bit reproducible on one machine.
     pub fn reset(&mut self, seed: u64) -> Observation {
         self.rng = StdRng::seed_from_u64(seed);
-        let params = if self.config.random_dynamics { self.randomise() } else { Params::default() };
+        let params = if self.config.random_dynamics {
+            self.randomise()
+        } else {
+            Params::default()
+        };
         self.sim.set_params(params);
         let limits: [(f64, f64); JOINTS] = core::array::from_fn(|i| (self.transform.min[i], self.transform.max[i]));
         let start = self.config.task.sample_start(&mut self.rng, &limits);
@@ -171,7 +180,11 @@ impl Env {
         if self.config.random_dynamics {
             // 0.05 × range × U(−0.5, 0.5), per joint and for the valve (range 2π).
             for (i, n) in self.noise.iter_mut().enumerate() {
-                let range = if i < JOINTS { limits[i].1 - limits[i].0 } else { 2.0 * core::f64::consts::PI };
+                let range = if i < JOINTS {
+                    limits[i].1 - limits[i].0
+                } else {
+                    2.0 * core::f64::consts::PI
+                };
                 *n = 0.05 * range;
             }
         }
@@ -193,7 +206,12 @@ impl Env {
             }
             valve += self.noise[JOINTS] * (self.rng.random::<f64>() - 0.5);
         }
-        let input = ObservationInput { joints, valve, last_action: self.last_action, goal: self.goal };
+        let input = ObservationInput {
+            joints,
+            valve,
+            last_action: self.last_action,
+            goal: self.goal,
+        };
         Observation {
             state: input.state(),
             robel: input.robel(),
@@ -207,8 +225,10 @@ impl Env {
         if !self.active {
             return Err(EnvError::NeedsReset);
         }
-        let action: [f32; JOINTS] =
-            action.try_into().map_err(|_| EnvError::WrongLength { expected: JOINTS, actual: action.len() })?;
+        let action: [f32; JOINTS] = action.try_into().map_err(|_| EnvError::WrongLength {
+            expected: JOINTS,
+            actual: action.len(),
+        })?;
         if self.config.task.is_screw() {
             self.goal += self.goal_velocity * CONTROL_PERIOD_S;
         }
@@ -265,7 +285,9 @@ pub struct VecEnv {
 impl VecEnv {
     /// `n` environments of `config`.
     pub fn new(config: EnvConfig, n: usize) -> VecEnv {
-        VecEnv { envs: (0..n).map(|_| Env::new(config)).collect() }
+        VecEnv {
+            envs: (0..n).map(|_| Env::new(config)).collect(),
+        }
     }
 
     /// The environments.
@@ -290,11 +312,19 @@ impl VecEnv {
 
     /// Resets all, environment `i` with `seeds[i]`.
     pub fn reset_all(&mut self, seeds: &[u64]) -> Vec<Observation> {
-        self.envs.par_iter_mut().zip(seeds.par_iter()).map(|(e, &s)| e.reset(s)).collect()
+        self.envs
+            .par_iter_mut()
+            .zip(seeds.par_iter())
+            .map(|(e, &s)| e.reset(s))
+            .collect()
     }
 
     /// Steps every environment with its action, in parallel.
     pub fn step(&mut self, actions: &[[f32; JOINTS]]) -> Vec<Result<StepResult, EnvError>> {
-        self.envs.par_iter_mut().zip(actions.par_iter()).map(|(e, a)| e.step(a)).collect()
+        self.envs
+            .par_iter_mut()
+            .zip(actions.par_iter())
+            .map(|(e, a)| e.step(a))
+            .collect()
     }
 }

@@ -151,7 +151,9 @@ impl Sim {
                 m[(i, i)] += model.armature;
             }
             let minv = m.try_inverse().unwrap_or_else(Matrix3::zeros);
-            let jac = Matrix3::from_columns(&core::array::from_fn::<_, 3, _>(|i| pose.axis[i].cross(&(pose.com[2] - pose.origin[i]))));
+            let jac = Matrix3::from_columns(&core::array::from_fn::<_, 3, _>(|i| {
+                pose.axis[i].cross(&(pose.com[2] - pose.origin[i]))
+            }));
             tip_invweight[f] = (jac * minv * jac.transpose()).trace() / 3.0;
             for i in 0..3 {
                 dof_invweight[3 * f + i] = minv[(i, i)];
@@ -489,7 +491,11 @@ impl Sim {
                 kind: Kind::Contact { mu },
                 rows,
             });
-            self.contacts.push(ContactPoint { at, normal_force: 0.0, friction_force: 0.0 });
+            self.contacts.push(ContactPoint {
+                at,
+                normal_force: 0.0,
+                friction_force: 0.0,
+            });
         }
         // Joint limits of the model (one-sided), and friction losses.
         for f in 0..3 {

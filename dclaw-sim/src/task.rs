@@ -8,7 +8,9 @@ use rand::Rng;
 use visa_runtime::contract::wrap_angle;
 
 /// ROBEL's reset pose: (0, −π/3, π/3) for each finger.
-pub const RESET_POSE: [f64; 9] = [0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3];
+pub const RESET_POSE: [f64; 9] = [
+    0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3,
+];
 
 /// The tasks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -27,7 +29,13 @@ pub enum Task {
 
 impl Task {
     /// Every task.
-    pub const ALL: [Task; 5] = [Task::TurnFixed, Task::TurnRandom, Task::TurnUniform, Task::ScrewFixed, Task::ScrewRandom];
+    pub const ALL: [Task; 5] = [
+        Task::TurnFixed,
+        Task::TurnRandom,
+        Task::TurnUniform,
+        Task::ScrewFixed,
+        Task::ScrewRandom,
+    ];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {
@@ -66,7 +74,12 @@ impl Task {
     /// Draws an episode's start: finger pose, valve angle, goal angle and goal velocity.
     pub fn sample_start(self, rng: &mut impl Rng, limits: &[(f64, f64); 9]) -> Start {
         let u = |rng: &mut dyn rand::RngCore, lo: f64, hi: f64| lo + (hi - lo) * rng.random::<f64>();
-        let mut s = Start { joints: RESET_POSE, valve: 0.0, goal: PI, goal_velocity: 0.0 };
+        let mut s = Start {
+            joints: RESET_POSE,
+            valve: 0.0,
+            goal: PI,
+            goal_velocity: 0.0,
+        };
         match self {
             Task::TurnFixed => {}
             Task::TurnRandom => {
@@ -108,7 +121,10 @@ pub struct UnknownTask(pub String);
 impl FromStr for Task {
     type Err = UnknownTask;
     fn from_str(s: &str) -> Result<Task, UnknownTask> {
-        Task::ALL.into_iter().find(|t| t.name() == s).ok_or_else(|| UnknownTask(s.to_string()))
+        Task::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| UnknownTask(s.to_string()))
     }
 }
 
@@ -128,8 +144,18 @@ pub struct Start {
 /// ROBEL's dense reward (for the baselines that need one): −5|err| − ‖q − reset‖ −
 /// ‖v where |v| ≥ 0.5‖ + 10·[|err| < 0.25] + 50·[|err| < 0.10].
 pub fn dense_reward(err: f64, joints: &[f64; 9], velocities: &[f64; 9]) -> f64 {
-    let pose: f64 = joints.iter().zip(RESET_POSE).map(|(q, r)| (q - r).powi(2)).sum::<f64>().sqrt();
-    let fast: f64 = velocities.iter().filter(|v| v.abs() >= 0.5).map(|v| v * v).sum::<f64>().sqrt();
+    let pose: f64 = joints
+        .iter()
+        .zip(RESET_POSE)
+        .map(|(q, r)| (q - r).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let fast: f64 = velocities
+        .iter()
+        .filter(|v| v.abs() >= 0.5)
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt();
     let e = err.abs();
     -5.0 * e - pose - fast + if e < 0.25 { 10.0 } else { 0.0 } + if e < 0.10 { 50.0 } else { 0.0 }
 }
@@ -155,7 +181,11 @@ mod tests {
         for t in Task::ALL {
             assert_eq!(t.name().parse::<Task>().unwrap(), t);
         }
-        assert!("dclaw-spin".parse::<Task>().unwrap_err().to_string().contains("unknown task"));
+        assert!("dclaw-spin"
+            .parse::<Task>()
+            .unwrap_err()
+            .to_string()
+            .contains("unknown task"));
         assert_eq!(Task::TurnFixed.episode_len(), 40);
         assert_eq!(Task::ScrewRandom.episode_len(), 80);
     }
@@ -163,7 +193,10 @@ mod tests {
     #[test]
     fn start_distributions() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-        let limits = [(-0.48, 0.48), (-FRAC_PI_3, FRAC_PI_3), (-1.57, 1.57)].repeat(3).try_into().unwrap();
+        let limits = [(-0.48, 0.48), (-FRAC_PI_3, FRAC_PI_3), (-1.57, 1.57)]
+            .repeat(3)
+            .try_into()
+            .unwrap();
         for _ in 0..200 {
             let s = Task::TurnRandom.sample_start(&mut rng, &limits);
             assert!(s.valve.abs() <= FRAC_PI_3 && (s.goal - PI).abs() <= FRAC_PI_3);

@@ -26,13 +26,18 @@ fn rollout(config: EnvConfig, seed: u64) -> Vec<(Vec<f32>, f64, bool)> {
 fn same_seed_same_episode_bit_for_bit() {
     for task in Task::ALL {
         for random_dynamics in [false, true] {
-            let config = EnvConfig { random_dynamics, ..EnvConfig::new(task) };
+            let config = EnvConfig {
+                random_dynamics,
+                ..EnvConfig::new(task)
+            };
             let a = rollout(config, 7);
             let b = rollout(config, 7);
             assert_eq!(a.len(), task.episode_len() + 1);
             // Compare bits, not values: NaN-free and identical.
             let bits = |v: &Vec<(Vec<f32>, f64, bool)>| -> Vec<u64> {
-                v.iter().flat_map(|(s, r, _)| s.iter().map(|x| x.to_bits() as u64).chain([r.to_bits()])).collect()
+                v.iter()
+                    .flat_map(|(s, r, _)| s.iter().map(|x| x.to_bits() as u64).chain([r.to_bits()]))
+                    .collect()
             };
             assert_eq!(bits(&a), bits(&b), "{task} random_dynamics={random_dynamics}");
             assert_ne!(bits(&a), bits(&rollout(config, 8)));
@@ -72,7 +77,10 @@ fn bad_input_is_refused_clearly() {
     let mut env = Env::new(EnvConfig::new(Task::TurnFixed));
     assert_eq!(env.step(&[0.0; 9]), Err(EnvError::NeedsReset));
     env.reset(0);
-    assert_eq!(env.step(&[0.0; 8]), Err(EnvError::WrongLength { expected: 9, actual: 8 }));
+    assert_eq!(
+        env.step(&[0.0; 8]),
+        Err(EnvError::WrongLength { expected: 9, actual: 8 })
+    );
     let mut nan = [0.0f32; 9];
     nan[3] = f32::NAN;
     let e = env.step(&nan).unwrap_err();
@@ -85,7 +93,11 @@ fn bad_input_is_refused_clearly() {
     for _ in 0..40 {
         env.step(&[0.0; 9]).unwrap();
     }
-    assert_eq!(env.step(&[0.0; 9]), Err(EnvError::NeedsReset), "no stepping past the end");
+    assert_eq!(
+        env.step(&[0.0; 9]),
+        Err(EnvError::NeedsReset),
+        "no stepping past the end"
+    );
 }
 
 #[test]
@@ -102,7 +114,14 @@ fn screw_target_advances_before_each_action() {
 fn fixed_turn_starts_where_robel_does() {
     let mut env = Env::new(EnvConfig::new(Task::TurnFixed));
     let o = env.reset(3);
-    assert_eq!(&o.state[..3], &[0.0, -std::f64::consts::FRAC_PI_3 as f32, std::f64::consts::FRAC_PI_3 as f32]);
+    assert_eq!(
+        &o.state[..3],
+        &[
+            0.0,
+            -std::f64::consts::FRAC_PI_3 as f32,
+            std::f64::consts::FRAC_PI_3 as f32
+        ]
+    );
     assert_eq!(o.achieved_goal, [1.0, 0.0]);
     assert!((o.desired_goal[0] + 1.0).abs() < 1e-6);
     assert!((o.robel[20] - std::f32::consts::PI).abs() < 1e-6);
@@ -116,7 +135,10 @@ fn a_million_random_steps_stay_finite() {
     let mut total = 0usize;
     for task in Task::ALL {
         for random_dynamics in [false, true] {
-            let config = EnvConfig { random_dynamics, ..EnvConfig::new(task) };
+            let config = EnvConfig {
+                random_dynamics,
+                ..EnvConfig::new(task)
+            };
             let n = 16;
             let mut batch = VecEnv::new(config, n);
             let mut seeds = 0u64..;
@@ -144,7 +166,10 @@ fn a_million_random_steps_stay_finite() {
             }
             let counted: u64 = batch.envs().iter().map(|e| e.diverged_episodes()).sum();
             assert_eq!(counted, diverged, "every divergence is counted");
-            assert_eq!(diverged, 0, "{task} (random dynamics {random_dynamics}) diverged {diverged} times");
+            assert_eq!(
+                diverged, 0,
+                "{task} (random dynamics {random_dynamics}) diverged {diverged} times"
+            );
             total += steps;
         }
     }

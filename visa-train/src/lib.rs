@@ -1,3 +1,9 @@
-//! The offline ViSA / CRL trainer.
+//! The offline trainer and its tools.
 //!
-//! Not built yet (issue 5): the crate reserves its place in the workspace.
+//! Landed so far: the simulator's checks against MuJoCo (`sim-check`), its benchmark
+//! (`bench-sim`) and episode pictures (`render`). The learners (CRL, ViSA, baselines) are
+//! issue 5.
+
+pub mod bench;
+pub mod render;
+pub mod simcheck;

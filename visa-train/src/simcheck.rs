@@ -1,0 +1,128 @@
+//! `visa-train sim-check`: our simulator against MuJoCo's recorded response.
+
+use dclaw_sim::traces::{replay, Report, TraceEpisode, ValveStats};
+use dclaw_sim::Params;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Replays every episode (in parallel) with ROBEL's timing and nominal dynamics.
+pub fn replay_all(reference: &[TraceEpisode]) -> Vec<TraceEpisode> {
+    let params = Params::default();
+    reference.par_iter().map(|e| replay(e, &params, 0.0025, 40)).collect()
+}
+
+#[derive(Debug, Serialize)]
+struct StatsJson {
+    mean_abs_displacement: f64,
+    median_abs_displacement: f64,
+    fraction_above_0_5_rad: f64,
+    mean_total_travel: f64,
+}
+
+impl From<ValveStats> for StatsJson {
+    fn from(s: ValveStats) -> Self {
+        StatsJson {
+            mean_abs_displacement: s.mean_displacement,
+            median_abs_displacement: s.median_displacement,
+            fraction_above_0_5_rad: s.fraction_above_half,
+            mean_total_travel: s.mean_travel,
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct KindJson {
+    kind: String,
+    mujoco: StatsJson,
+    ours: StatsJson,
+    /// ours / mujoco − 1 per statistic, in the order above.
+    relative_error: [f64; 4],
+}
+
+#[derive(Debug, Serialize)]
+struct ReportJson {
+    episodes: usize,
+    joint_rms_error: f64,
+    perfect_tracker_rms_error: f64,
+    valve: Vec<KindJson>,
+}
+
+fn rel(ours: f64, reference: f64) -> f64 {
+    if reference == 0.0 {
+        if ours == 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        }
+    } else {
+        ours / reference - 1.0
+    }
+}
+
+fn relative(ours: &ValveStats, reference: &ValveStats) -> [f64; 4] {
+    [
+        rel(ours.mean_displacement, reference.mean_displacement),
+        rel(ours.median_displacement, reference.median_displacement),
+        rel(ours.fraction_above_half, reference.fraction_above_half),
+        rel(ours.mean_travel, reference.mean_travel),
+    ]
+}
+
+/// The report as one JSON object.
+pub fn to_json(report: &Report) -> String {
+    let j = ReportJson {
+        episodes: report.episodes,
+        joint_rms_error: report.joint_rms,
+        perfect_tracker_rms_error: report.tracking_lag_rms,
+        valve: report
+            .valve
+            .iter()
+            .map(|(k, reference, ours)| KindJson {
+                kind: k.clone(),
+                mujoco: (*reference).into(),
+                ours: (*ours).into(),
+                relative_error: relative(ours, reference),
+            })
+            .collect(),
+    };
+    serde_json::to_string(&j).expect("serialisable")
+}
+
+/// The report as a table.
+pub fn to_text(report: &Report) -> String {
+    let mut s = format!(
+        "{} episodes replayed from the reference's initial valve angles and actions\n\
+         joint position RMS error vs MuJoCo: {:.4} rad per step (target <= 0.025; a model that tracks its \
+         targets perfectly scores {:.4})\n\n\
+         valve statistic                    MuJoCo     ours   ours/MuJoCo-1 (target within +-35%)\n",
+        report.episodes, report.joint_rms, report.tracking_lag_rms
+    );
+    for (k, r, o) in &report.valve {
+        let e = relative(o, r);
+        let rows = [
+            (
+                "mean |displacement| per episode",
+                r.mean_displacement,
+                o.mean_displacement,
+                e[0],
+            ),
+            (
+                "median |displacement|",
+                r.median_displacement,
+                o.median_displacement,
+                e[1],
+            ),
+            (
+                "fraction above 0.5 rad",
+                r.fraction_above_half,
+                o.fraction_above_half,
+                e[2],
+            ),
+            ("mean total travel", r.mean_travel, o.mean_travel, e[3]),
+        ];
+        for (name, a, b, err) in rows {
+            s += &format!("{k:>8} {name:<32} {a:>7.3}  {b:>7.3}   {:>+6.1}%\n", err * 100.0);
+        }
+    }
+    s
+}

@@ -1,0 +1,128 @@
+//! The simulator tools through the real `visa-train` binary.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn traces() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/mujoco-dclaw-traces.csv")
+}
+
+fn run(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_visa-train"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("visa-train-test-{}-{name}", std::process::id()))
+}
+
+#[test]
+fn sim_check_on_the_shipped_traces() {
+    let written = tmp("ours.csv");
+    let out = run(&[
+        "sim-check",
+        "--traces",
+        traces().to_str().unwrap(),
+        "--json",
+        "--write",
+        written.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["episodes"], 200);
+    // The reference itself lags its targets by 0.063 rad RMS (docs/dclaw.md).
+    let lag = v["perfect_tracker_rms_error"].as_f64().unwrap();
+    assert!((lag - 0.063).abs() < 0.001, "{lag}");
+    // Where we stand today (target ≤ 0.025, not yet met): a guard against regressions.
+    let rms = v["joint_rms_error"].as_f64().unwrap();
+    assert!(rms > 0.0 && rms < 0.1, "joint RMS {rms}");
+    // Valve statistics within ±35% of MuJoCo's, per kind.
+    let kinds = v["valve"].as_array().unwrap();
+    assert_eq!(kinds.len(), 2);
+    for k in kinds {
+        assert!(
+            (k["mujoco"]["mean_abs_displacement"].as_f64().unwrap()
+                - if k["kind"] == "uniform" { 0.491 } else { 0.457 })
+            .abs()
+                < 1e-3
+        );
+        for e in k["relative_error"].as_array().unwrap() {
+            assert!(e.as_f64().unwrap().abs() <= 0.35, "{k}");
+        }
+    }
+    // --write: our trajectories in the input's columns, which parse back.
+    let text = std::fs::read_to_string(&written).unwrap();
+    let reference = std::fs::read_to_string(traces()).unwrap();
+    assert_eq!(text.lines().next(), reference.lines().next(), "same header");
+    let ours = dclaw_sim::traces::parse(&text).unwrap();
+    assert_eq!(ours.len(), 200);
+    std::fs::remove_file(written).unwrap();
+}
+
+#[test]
+fn sim_check_rejects_bad_files() {
+    let bad = tmp("bad.csv");
+    std::fs::write(&bad, "episode,step,kind\n0,0,uniform\n").unwrap();
+    let out = run(&["sim-check", "--traces", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no `theta0` column"), "{err}");
+    let out = run(&["sim-check", "--traces", "/nonexistent.csv"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("read /nonexistent.csv"));
+    std::fs::remove_file(bad).unwrap();
+}
+
+#[test]
+fn bench_sim_prints_both_figures_as_json() {
+    let out = run(&[
+        "bench-sim",
+        "--task",
+        "dclaw-screw-random",
+        "--seconds",
+        "0.3",
+        "--threads",
+        "2",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert!(v["env_steps_per_s_one_core"].as_f64().unwrap() > 100.0);
+    assert!(v["env_steps_per_s_all_cores"].as_f64().unwrap() > 100.0);
+    let out = run(&["bench-sim", "--task", "dclaw-spin"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown task `dclaw-spin`"));
+}
+
+#[test]
+fn render_writes_pictures() {
+    let png = tmp("ep.png");
+    let out = run(&["render", "--task", "dclaw-turn-random", "--out", png.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (960, 480));
+    // Not blank: the goal line is drawn in green somewhere.
+    let rgb = img.to_rgb8();
+    assert!(rgb.pixels().any(|p| p.0 == [30, 160, 60]));
+    let gif = tmp("ep.gif");
+    let out = run(&[
+        "render",
+        "--task",
+        "dclaw-screw-fixed",
+        "--actions",
+        "zero",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let decoder =
+        image::codecs::gif::GifDecoder::new(std::io::BufReader::new(std::fs::File::open(&gif).unwrap())).unwrap();
+    use image::AnimationDecoder;
+    assert_eq!(decoder.into_frames().count(), 81, "one frame per step plus the start");
+    let out = run(&["render", "--out", tmp("ep.bmp").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("must end in .png or .gif"));
+    for f in [png, gif] {
+        std::fs::remove_file(f).unwrap();
+    }
+}
