@@ -118,6 +118,8 @@ pub struct Sim {
     valve: f64,
     valve_vel: f64,
     ctrl: [f64; 9],
+    /// Motor torques applied on top of (or, with kp = 0, instead of) the position servos.
+    external: [f64; 10],
     contacts: Vec<ContactPoint>,
     constraints: Vec<Constraint>,
     /// Translational inverse inertia of each fingertip body at the reference pose (MuJoCo's
@@ -170,6 +172,7 @@ impl Sim {
             valve: 0.0,
             valve_vel: 0.0,
             ctrl: [0.0; 9],
+            external: [0.0; 10],
             contacts: Vec::new(),
             constraints: Vec::new(),
         }
@@ -206,6 +209,13 @@ impl Sim {
             let (lo, hi) = self.model.ctrl_range[i % 3];
             self.ctrl[i] = c.clamp(lo, hi);
         }
+    }
+
+    /// Motor torques on the nine joints and the valve, N·m, added every step until changed.
+    /// With the servo gains set to zero this turns the simulator into a torque-driven plant,
+    /// which is how the HIL harness's own servo model drives it.
+    pub fn set_external_torque(&mut self, torque: [f64; 10]) {
+        self.external = torque;
     }
 
     /// Finger joint angles, rad.
@@ -299,7 +309,7 @@ impl Sim {
             minv[f] = m.try_inverse().unwrap_or_else(Matrix3::zeros);
             let bias = poses[f].inverse_dynamics(finger, &qd, &[0.0; 3], &gravity_up);
             tau_free[f] = Vector3::from_fn(|i, _| {
-                self.params.kp[j + i] * (self.ctrl[j + i] - self.q[j + i])
+                self.params.kp[j + i] * (self.ctrl[j + i] - self.q[j + i]) + self.external[j + i]
                     - bias[i]
                     - self.params.joint_damping[j + i] * qd[i]
             });
@@ -307,7 +317,7 @@ impl Sim {
             acc[f] = [a.x, a.y, a.z];
         }
         let valve_inertia = self.model.valve.inertia;
-        let valve_tau_free = -self.params.valve_damping * self.valve_vel;
+        let valve_tau_free = self.external[9] - self.params.valve_damping * self.valve_vel;
         let mut valve_acc = valve_tau_free / valve_inertia;
 
         self.collect_constraints(&poses, &msolve, valve_inertia);

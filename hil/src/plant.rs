@@ -30,30 +30,19 @@ pub struct JointParams {
 }
 
 impl JointParams {
-    /// A D'Claw finger joint: armature 0.001 plus about 0.0005 of link, damping 0.1 (the
-    /// ROBEL model's numbers), stops at the given limits.
-    pub fn dclaw_finger(min: f64, max: f64) -> JointParams {
+    /// A small servo horn: armature 0.001 plus a little load, damping 0.1, light friction.
+    pub fn servo_horn(limits: Option<(f64, f64)>) -> JointParams {
         JointParams {
             inertia: 0.0015,
             damping: 0.1,
             friction: 0.003,
-            limits: Some((min, max)),
-        }
-    }
-
-    /// The valve: Izz about 0.001 plus armature 0.001, hinge damping 0.1, free to spin.
-    pub fn dclaw_valve() -> JointParams {
-        JointParams {
-            inertia: 0.002,
-            damping: 0.1,
-            friction: 0.003,
-            limits: None,
+            limits,
         }
     }
 }
 
 /// Independent joints, each an inertia with damping, friction and stops: enough for generic
-/// servos and for the claw until the simulator lands.
+/// servos (`hil serve --robot servos`).
 #[derive(Debug, Clone)]
 pub struct InertiaPlant {
     params: Vec<JointParams>,
@@ -120,24 +109,94 @@ impl Plant for InertiaPlant {
     }
 }
 
+/// The D'Claw simulator as a plant: nine finger joints and the valve, in bus order
+/// (10-12, 20-22, 30-32, 50). The simulator's own position servos are switched off (kp = 0):
+/// the harness's servo model supplies the motor torques, as the real servos would.
+#[derive(Debug, Clone)]
+pub struct DClawPlant {
+    sim: dclaw_sim::Sim,
+}
+
+impl DClawPlant {
+    /// The nominal claw with the fingers at `joints` and the valve at `valve`.
+    pub fn new(joints: [f64; 9], valve: f64) -> DClawPlant {
+        let params = dclaw_sim::Params {
+            kp: [0.0; 9],
+            ..dclaw_sim::Params::default()
+        };
+        let mut sim = dclaw_sim::Sim::new(dclaw_sim::DClawModel::robel(), params, 0.0005);
+        sim.reset(joints, valve);
+        DClawPlant { sim }
+    }
+
+    /// The simulator (for inspection and tests).
+    pub fn sim(&self) -> &dclaw_sim::Sim {
+        &self.sim
+    }
+}
+
+impl Plant for DClawPlant {
+    fn joints(&self) -> usize {
+        10
+    }
+
+    fn position(&self, joint: usize) -> f64 {
+        if joint < 9 {
+            self.sim.joints()[joint]
+        } else {
+            self.sim.valve()
+        }
+    }
+
+    fn velocity(&self, joint: usize) -> f64 {
+        if joint < 9 {
+            self.sim.joint_velocities()[joint]
+        } else {
+            self.sim.valve_velocity()
+        }
+    }
+
+    fn step(&mut self, torque: &[f64], dt: f64) {
+        let mut t = [0.0; 10];
+        for (dst, src) in t.iter_mut().zip(torque) {
+            *dst = *src;
+        }
+        self.sim.set_external_torque(t);
+        self.sim.dt = dt;
+        self.sim.step();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn torque_accelerates_and_stops_hold() {
-        let mut p = InertiaPlant::new(vec![JointParams::dclaw_finger(-0.5, 0.5)], vec![0.0]);
+        let mut p = InertiaPlant::new(vec![JointParams::servo_horn(Some((-0.5, 0.5)))], vec![0.0]);
         for _ in 0..2000 {
             p.step(&[0.2], 0.0005);
         }
         assert_eq!(p.position(0), 0.5, "the stop holds");
         assert_eq!(p.velocity(0), 0.0);
         // Below friction, a resting joint stays put.
-        let mut p = InertiaPlant::new(vec![JointParams::dclaw_valve()], vec![1.0]);
+        let mut p = InertiaPlant::new(
+            vec![JointParams {
+                inertia: 0.002,
+                ..JointParams::servo_horn(None)
+            }],
+            vec![1.0],
+        );
         p.step(&[0.001], 0.001);
         assert_eq!(p.position(0), 1.0);
         // A spun valve coasts down under damping.
-        let mut p = InertiaPlant::new(vec![JointParams::dclaw_valve()], vec![0.0]);
+        let mut p = InertiaPlant::new(
+            vec![JointParams {
+                inertia: 0.002,
+                ..JointParams::servo_horn(None)
+            }],
+            vec![0.0],
+        );
         for _ in 0..100 {
             p.step(&[0.05], 0.001);
         }

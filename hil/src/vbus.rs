@@ -13,7 +13,7 @@ use dynamixel::{
 };
 
 use crate::faults::Injector;
-use crate::plant::{InertiaPlant, JointParams, Plant};
+use crate::plant::{DClawPlant, InertiaPlant, JointParams, Plant};
 use crate::servo::VirtualServo;
 
 /// Torque constant of the XH430 class, N·m/A (stall torque over stall current).
@@ -121,25 +121,12 @@ impl VirtualBus {
     }
 
     /// The D'Claw: XH430-V350 servos 10-12, 20-22, 30-32 and the valve motor 50, mapped with
-    /// `calib`, the fingers starting at ROBEL's reset pose (0, −π/3, π/3) and the valve at 0.
+    /// `calib`, driving the D'Claw simulator (fingers, valve, contacts) with the fingers at
+    /// ROBEL's reset pose (0, −π/3, π/3) and the valve at 0.
     pub fn dclaw(calib: &Calibration, baud: u32, faults: Injector) -> VirtualBus {
-        let reset = [0.0, -std::f64::consts::FRAC_PI_3, std::f64::consts::FRAC_PI_3];
-        let mut params: Vec<JointParams> = calib
-            .joints
-            .iter()
-            .map(|j| JointParams::dclaw_finger(j.min - 0.1, j.max + 0.1))
-            .collect();
-        params.push(JointParams::dclaw_valve());
-        let mut q0: Vec<f64> = (0..9).map(|i| reset[i % 3]).collect();
-        q0.push(0.0);
         let servos = calib.all().map(|j| VirtualServo::new(j.id, Model::Xh430V350)).collect();
-        Self::new(
-            servos,
-            calib.all().copied().collect(),
-            Box::new(InertiaPlant::new(params, q0)),
-            baud,
-            faults,
-        )
+        let plant = DClawPlant::new(dclaw_sim::task::RESET_POSE, 0.0);
+        Self::new(servos, calib.all().copied().collect(), Box::new(plant), baud, faults)
     }
 
     /// Generic servos `ids` of `model`, each moving a small inertia, 0 rad at tick 2048.
