@@ -100,6 +100,8 @@ pub struct ValveModel {
     pub spoke_height: f64,
     /// Spoke centres at θ = 0, in the horizontal plane (x, y), m.
     pub spoke_centres: [(f64, f64); 3],
+    /// Spoke capsule axes at θ = 0 (unit vectors, from the model's euler angles).
+    pub spoke_axes: [Vector3<f64>; 3],
     /// Spoke capsule radius and half-length, m.
     pub spoke_radius: f64,
     /// Half-length of each spoke capsule's segment, m.
@@ -179,6 +181,14 @@ impl DClawModel {
             (c.x, c.y)
         };
         let spoke_centres = [spoke(0.0, 0.038), spoke(-0.034, -0.019), spoke(0.034, -0.019)];
+        // Capsule axes: MuJoCo's intrinsic x-y-z euler (1.57, β, 0) applied to the capsule's z,
+        // then the body's yaw.
+        let axis = |beta: f64| {
+            (yaw * Rotation3::from_axis_angle(&Vector3::x_axis(), 1.57)
+                * Rotation3::from_axis_angle(&Vector3::y_axis(), beta))
+                * Vector3::z()
+        };
+        let spoke_axes = [axis(0.0), axis(2.0944), axis(4.1887)];
         // Spokes: three capsules r 0.021, half-length 0.035 (density 1000: 0.136 kg each), hub
         // cylinder r 0.02, half-height 0.0275 (0.069 kg); plus armature 0.001.
         let rho = 1000.0;
@@ -203,6 +213,7 @@ impl DClawModel {
             valve: ValveModel {
                 spoke_height: 0.0001 + 0.01 + 0.038 + 0.054,
                 spoke_centres,
+                spoke_axes,
                 spoke_radius: r,
                 spoke_half_length: h,
                 inertia,

@@ -263,7 +263,7 @@ impl Sim {
         let (x, y) = v.spoke_centres[k];
         let rot = Rotation3::from_euler_angles(0.0, 0.0, self.valve);
         let c = rot * Vector3::new(x, y, v.spoke_height);
-        let u = Vector3::new(c.x, c.y, 0.0).normalize();
+        let u = rot * v.spoke_axes[k];
         (c - u * v.spoke_half_length, c + u * v.spoke_half_length)
     }
 
