@@ -2,13 +2,13 @@
 
 use std::time::{Duration, Instant};
 
-use dclaw_sim::{Env, EnvConfig, Task, VecEnv};
+use dclaw_sim::{Env, EnvConfig, VecEnv};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 /// Steps per second of one environment on the calling thread, random actions, for `budget`.
-pub fn one_core(task: Task, budget: Duration) -> f64 {
-    let mut env = Env::new(EnvConfig::new(task));
+pub fn one_core(config: EnvConfig, budget: Duration) -> f64 {
+    let mut env = Env::new(config);
     let mut rng = StdRng::seed_from_u64(0);
     let mut seed = 0;
     env.reset(seed);
@@ -25,14 +25,14 @@ pub fn one_core(task: Task, budget: Duration) -> f64 {
 }
 
 /// Steps per second of a batch stepped on `threads` threads.
-pub fn all_cores(task: Task, threads: usize, budget: Duration) -> f64 {
+pub fn all_cores(config: EnvConfig, threads: usize, budget: Duration) -> f64 {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .expect("thread pool");
     pool.install(|| {
         let n_envs = threads * 8;
-        let mut batch = VecEnv::new(EnvConfig::new(task), n_envs);
+        let mut batch = VecEnv::new(config, n_envs);
         let mut next_seed = n_envs as u64;
         batch.reset_all(&(0..n_envs as u64).collect::<Vec<_>>());
         let mut rng = StdRng::seed_from_u64(1);

@@ -9,7 +9,7 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use dclaw_sim::{Env, EnvConfig, Task};
+use dclaw_sim::{Env, EnvConfig};
 use image::{Rgb, RgbImage};
 use nalgebra_like::V3;
 use rand::rngs::StdRng;
@@ -44,8 +44,8 @@ pub struct Frame {
 }
 
 /// An episode from `seed` under `policy`.
-pub fn record(task: Task, policy: Policy, seed: u64) -> Vec<Frame> {
-    let mut env = Env::new(EnvConfig::new(task));
+pub fn record(config: EnvConfig, policy: Policy, seed: u64) -> Vec<Frame> {
+    let mut env = Env::new(config);
     env.reset(seed);
     let mut rng = match policy {
         Policy::Random(s) => StdRng::seed_from_u64(s),

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use dclaw_sim::Task;
+use dclaw_sim::{EnvConfig, Task};
 use visa_train::{bench, render, simcheck};
 
 #[derive(Parser, Debug)]
@@ -52,6 +52,9 @@ enum Command {
         /// Seconds per measurement.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
+        /// Draw new dynamics (damping, friction, gains, mount, observation noise) at each reset.
+        #[arg(long)]
+        random_dynamics: bool,
         /// End with a JSON line: {"env_steps_per_s_one_core": ..., "env_steps_per_s_all_cores": ...}.
         #[arg(long)]
         json: bool,
@@ -74,6 +77,9 @@ enum Command {
         /// Episode seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Draw the episode's dynamics at random (ROBEL's RandomDynamics variant).
+        #[arg(long)]
+        random_dynamics: bool,
         /// Output file, .png or .gif.
         #[arg(long)]
         out: PathBuf,
@@ -98,12 +104,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::BenchSim {
-            task,
-            threads,
-            seconds,
-            json,
-        } => {
+        Command::BenchSim { task, threads, seconds, random_dynamics, json } => {
             if !(seconds > 0.0 && seconds <= 600.0) {
                 bail!("--seconds must be in (0, 600]");
             }
@@ -112,12 +113,13 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--threads must be at least 1");
             }
             let budget = Duration::from_secs_f64(seconds);
-            let one = bench::one_core(task, budget);
+            let config = EnvConfig { random_dynamics, ..EnvConfig::new(task) };
+            let one = bench::one_core(config, budget);
             println!(
                 "{task}: {one:.0} env steps/s on one core ({:.1} µs per 2.5 ms physics step)",
                 1e6 / (one * 40.0)
             );
-            let all = bench::all_cores(task, threads, budget);
+            let all = bench::all_cores(config, threads, budget);
             println!("{task}: {all:.0} env steps/s on {threads} threads");
             if json {
                 println!(
@@ -127,13 +129,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Render {
-            task,
-            policy,
-            actions,
-            seed,
-            out,
-        } => {
+        Command::Render { task, policy, actions, seed, random_dynamics, out } => {
             if let Some(p) = policy {
                 bail!(
                     "cannot load {}: exported policy models arrive with the runtime's model format (issue 6); use --actions random|zero",
@@ -145,7 +141,7 @@ fn run(cli: Cli) -> Result<()> {
                 "zero" => render::Policy::Zero,
                 other => bail!("unknown --actions `{other}`: use random or zero"),
             };
-            let frames = render::record(task, policy, seed);
+            let frames = render::record(EnvConfig { random_dynamics, ..EnvConfig::new(task) }, policy, seed);
             render::write(&frames, &out)?;
             println!("wrote {} ({} steps of {task})", out.display(), frames.len() - 1);
             Ok(())
