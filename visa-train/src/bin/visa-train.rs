@@ -104,7 +104,13 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::BenchSim { task, threads, seconds, random_dynamics, json } => {
+        Command::BenchSim {
+            task,
+            threads,
+            seconds,
+            random_dynamics,
+            json,
+        } => {
             if !(seconds > 0.0 && seconds <= 600.0) {
                 bail!("--seconds must be in (0, 600]");
             }
@@ -113,7 +119,10 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--threads must be at least 1");
             }
             let budget = Duration::from_secs_f64(seconds);
-            let config = EnvConfig { random_dynamics, ..EnvConfig::new(task) };
+            let config = EnvConfig {
+                random_dynamics,
+                ..EnvConfig::new(task)
+            };
             let one = bench::one_core(config, budget);
             println!(
                 "{task}: {one:.0} env steps/s on one core ({:.1} µs per 2.5 ms physics step)",
@@ -129,7 +138,14 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Render { task, policy, actions, seed, random_dynamics, out } => {
+        Command::Render {
+            task,
+            policy,
+            actions,
+            seed,
+            random_dynamics,
+            out,
+        } => {
             if let Some(p) = policy {
                 bail!(
                     "cannot load {}: exported policy models arrive with the runtime's model format (issue 6); use --actions random|zero",
@@ -141,7 +157,14 @@ fn run(cli: Cli) -> Result<()> {
                 "zero" => render::Policy::Zero,
                 other => bail!("unknown --actions `{other}`: use random or zero"),
             };
-            let frames = render::record(EnvConfig { random_dynamics, ..EnvConfig::new(task) }, policy, seed);
+            let frames = render::record(
+                EnvConfig {
+                    random_dynamics,
+                    ..EnvConfig::new(task)
+                },
+                policy,
+                seed,
+            );
             render::write(&frames, &out)?;
             println!("wrote {} ({} steps of {task})", out.display(), frames.len() - 1);
             Ok(())

@@ -1,0 +1,260 @@
+//! The model format and inference core: round trips, an independent f64 forward pass,
+//! quantisation error, and refusal of every kind of bad file.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use visa_runtime::contract::ActionTransform;
+use visa_runtime::export::{write_model, DenseF32, ExportMeta};
+use visa_runtime::model::{Activation, DType, ModelError, NoiseRng, Policy, Sampling, Scratch};
+
+fn layer(rng: &mut StdRng, inputs: usize, outputs: usize, activation: Activation) -> DenseF32 {
+    let bound = (6.0 / (inputs + outputs) as f32).sqrt();
+    DenseF32 {
+        inputs,
+        outputs,
+        weights: (0..inputs * outputs).map(|_| rng.random_range(-bound..bound)).collect(),
+        bias: (0..outputs).map(|_| rng.random_range(-0.1..0.1)).collect(),
+        activation,
+    }
+}
+
+fn actor(seed: u64) -> (ExportMeta, Vec<DenseF32>) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let layers = vec![
+        layer(&mut rng, 22, 256, Activation::Relu),
+        layer(&mut rng, 256, 256, Activation::Relu),
+        layer(&mut rng, 256, 18, Activation::Linear),
+    ];
+    let meta = ExportMeta {
+        task: "dclaw-turn-uniform".into(),
+        control_rate_hz: 10.0,
+        episode_len: 40,
+        input_mean: (0..22).map(|_| rng.random_range(-0.2..0.2)).collect(),
+        input_std: (0..22).map(|_| rng.random_range(0.5..1.5)).collect(),
+        action: ActionTransform::dclaw(),
+    };
+    (meta, layers)
+}
+
+/// The forward pass written out again in f64, as the reference.
+fn reference(meta: &ExportMeta, layers: &[DenseF32], state: &[f32; 20], goal: &[f32; 2]) -> [f64; 9] {
+    let mut x: Vec<f64> = state
+        .iter()
+        .chain(goal)
+        .enumerate()
+        .map(|(i, &v)| (v as f64 - meta.input_mean[i] as f64) / meta.input_std[i] as f64)
+        .collect();
+    for l in layers {
+        x = (0..l.outputs)
+            .map(|o| {
+                let v: f64 = (0..l.inputs)
+                    .map(|i| l.weights[o * l.inputs + i] as f64 * x[i])
+                    .sum::<f64>()
+                    + l.bias[o] as f64;
+                if l.activation == Activation::Relu {
+                    v.max(0.0)
+                } else {
+                    v
+                }
+            })
+            .collect();
+    }
+    core::array::from_fn(|i| x[i].tanh())
+}
+
+fn random_input(rng: &mut StdRng) -> ([f32; 20], [f32; 2]) {
+    let a: f32 = rng.random_range(-3.2..3.2);
+    (
+        core::array::from_fn(|_| rng.random_range(-1.5..1.5)),
+        [a.cos(), a.sin()],
+    )
+}
+
+#[test]
+fn inference_matches_an_independent_forward_pass() {
+    let (meta, layers) = actor(1);
+    let file = write_model(&meta, &layers, DType::F32).unwrap();
+    let mut storage = vec![0f32; 100_000];
+    let policy = Policy::load(&file, &mut storage).unwrap();
+    assert_eq!(policy.parameters(), 22 * 256 + 256 + 256 * 256 + 256 + 256 * 18 + 18);
+    assert_eq!((policy.control_rate_hz, policy.episode_len), (10.0, 40));
+    let mut scratch = Scratch::default();
+    let mut rng = StdRng::seed_from_u64(2);
+    let mut worst = 0f64;
+    for _ in 0..500 {
+        let (s, g) = random_input(&mut rng);
+        let a = policy.act(&s, &g, &mut scratch, Sampling::Deterministic);
+        let r = reference(&meta, &layers, &s, &g);
+        for i in 0..9 {
+            worst = worst.max((a[i] as f64 - r[i]).abs());
+        }
+    }
+    assert!(worst < 1e-5, "max |error| {worst}");
+}
+
+#[test]
+fn quantised_weights_stay_close() {
+    let (meta, layers) = actor(3);
+    let mut storage = vec![0f32; 100_000];
+    let mut rng = StdRng::seed_from_u64(4);
+    let inputs: Vec<_> = (0..200).map(|_| random_input(&mut rng)).collect();
+    let mut errors = Vec::new();
+    let mut sizes = Vec::new();
+    for dtype in [DType::F16, DType::I8] {
+        let file = write_model(&meta, &layers, dtype).unwrap();
+        sizes.push(file.len());
+        let policy = Policy::load(&file, &mut storage).unwrap();
+        let mut scratch = Scratch::default();
+        let worst = inputs
+            .iter()
+            .map(|(s, g)| {
+                let a = policy.act(s, g, &mut scratch, Sampling::Deterministic);
+                let r = reference(&meta, &layers, s, g);
+                (0..9).map(|i| (a[i] as f64 - r[i]).abs()).fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max);
+        errors.push(worst);
+    }
+    assert!(errors[0] < 5e-3, "f16 action error {}", errors[0]);
+    assert!(errors[1] < 0.1, "int8 action error {}", errors[1]);
+    let f32_size = write_model(&meta, &layers, DType::F32).unwrap().len();
+    assert!(
+        sizes[0] < f32_size * 6 / 10 && sizes[1] < f32_size * 4 / 10,
+        "{sizes:?} vs {f32_size}"
+    );
+}
+
+#[test]
+fn stochastic_actions_are_seeded_and_bounded() {
+    let (meta, layers) = actor(5);
+    let file = write_model(&meta, &layers, DType::F32).unwrap();
+    let mut storage = vec![0f32; 100_000];
+    let policy = Policy::load(&file, &mut storage).unwrap();
+    let mut scratch = Scratch::default();
+    let (s, g) = random_input(&mut StdRng::seed_from_u64(6));
+    let run = |seed| {
+        let mut rng = NoiseRng::new(seed);
+        let mut scratch = Scratch::default();
+        (0..20)
+            .map(|_| {
+                policy.act(
+                    &s,
+                    &g,
+                    &mut scratch,
+                    Sampling::Stochastic {
+                        rng: &mut rng,
+                        scale: 1.0,
+                    },
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(1), run(1));
+    assert_ne!(run(1), run(2));
+    assert!(run(3).iter().flatten().all(|a| a.abs() <= 1.0));
+    // Zero noise scale is the deterministic action.
+    let mut rng = NoiseRng::new(0);
+    let det = policy.act(&s, &g, &mut scratch, Sampling::Deterministic);
+    assert_eq!(
+        policy.act(
+            &s,
+            &g,
+            &mut scratch,
+            Sampling::Stochastic {
+                rng: &mut rng,
+                scale: 0.0
+            }
+        ),
+        det
+    );
+    // The noise is standard normal.
+    let mut rng = NoiseRng::new(9);
+    let xs: Vec<f32> = (0..20000).map(|_| rng.normal()).collect();
+    let mean = xs.iter().sum::<f32>() / xs.len() as f32;
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / xs.len() as f32;
+    assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+}
+
+#[test]
+fn bad_files_are_refused_with_the_reason() {
+    let (meta, layers) = actor(7);
+    let good = write_model(&meta, &layers, DType::F32).unwrap();
+    let mut storage = vec![0f32; 100_000];
+    let load = |bytes: &[u8], storage: &mut [f32]| Policy::load(bytes, storage).map(|_| ()).unwrap_err();
+    assert_eq!(load(&good[..10], &mut storage), ModelError::Truncated(10));
+    assert_eq!(load(&good[..good.len() - 1], &mut storage), ModelError::Hash);
+    let mut bad = good.clone();
+    bad[0] = b'X';
+    assert_eq!(load(&bad, &mut storage), ModelError::BadMagic);
+    let mut flipped = good.clone();
+    flipped[500] ^= 0x40;
+    assert_eq!(load(&flipped, &mut storage), ModelError::Hash);
+    // A newer format version, correctly hashed.
+    let mut newer = good[..good.len() - 32].to_vec();
+    newer[4] = 2;
+    let h = visa_runtime::model::content_hash(&newer);
+    newer.extend_from_slice(&h);
+    assert_eq!(
+        load(&newer, &mut storage),
+        ModelError::Version { found: 2, expected: 1 }
+    );
+    // Layers that do not chain, and an output layer of the wrong width.
+    let mut broken = layers.clone();
+    broken[1].inputs = 128;
+    broken[1].weights.truncate(128 * 256);
+    assert!(matches!(
+        load(&write_model(&meta, &broken, DType::F32).unwrap(), &mut storage),
+        ModelError::Shape(_)
+    ));
+    let mut narrow = layers.clone();
+    narrow[2].outputs = 9;
+    narrow[2].weights.truncate(9 * 256);
+    narrow[2].bias.truncate(9);
+    assert!(matches!(
+        load(&write_model(&meta, &narrow, DType::F32).unwrap(), &mut storage),
+        ModelError::Shape(_)
+    ));
+    // A NaN weight.
+    let mut nan = layers.clone();
+    nan[0].weights[17] = f32::NAN;
+    assert_eq!(
+        load(&write_model(&meta, &nan, DType::F32).unwrap(), &mut storage),
+        ModelError::NotFinite
+    );
+    // Too little storage.
+    let e = load(&good, &mut storage[..1000]);
+    assert!(matches!(e, ModelError::Storage { available: 1000, .. }), "{e}");
+    assert!(e.to_string().contains("storage"));
+}
+
+#[test]
+fn random_corruption_never_panics() {
+    let (meta, layers) = actor(8);
+    let good = write_model(&meta, &layers, DType::I8).unwrap();
+    let mut storage = vec![0f32; 100_000];
+    let mut rng = StdRng::seed_from_u64(9);
+    for _ in 0..20_000 {
+        let mut b = good.clone();
+        match rng.random_range(0..3) {
+            0 => {
+                let n = rng.random_range(0..b.len());
+                b.truncate(n)
+            }
+            1 => {
+                let i = rng.random_range(0..b.len());
+                b[i] = rng.random()
+            }
+            _ => {
+                // Corrupt the body and re-hash, so the decoder itself is exercised.
+                let body_len = b.len() - 32;
+                for _ in 0..rng.random_range(1..4) {
+                    let i = rng.random_range(0..body_len);
+                    b[i] = rng.random();
+                }
+                let h = visa_runtime::model::content_hash(&b[..body_len]);
+                b[body_len..].copy_from_slice(&h);
+            }
+        }
+        let _ = Policy::load(&b, &mut storage);
+    }
+}
