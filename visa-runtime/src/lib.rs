@@ -9,6 +9,8 @@
 #![warn(missing_docs)]
 
 pub mod contract;
+#[cfg(feature = "controller")]
+pub mod controller;
 #[cfg(feature = "std")]
 pub mod export;
 pub mod model;

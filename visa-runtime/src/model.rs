@@ -260,7 +260,7 @@ impl NoiseRng {
     }
 
     /// Uniform in (0, 1].
-    fn uniform(&mut self) -> f32 {
+    pub fn uniform(&mut self) -> f32 {
         ((self.next_u32() >> 8) as f32 + 1.0) / (1u32 << 24) as f32
     }
 

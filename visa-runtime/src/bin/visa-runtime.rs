@@ -1,0 +1,221 @@
+//! `visa-runtime`: run an exported policy on the D'Claw's Dynamixel bus at a fixed rate.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use calib::Calibration;
+use clap::{Parser, ValueEnum};
+use dynamixel::transport::SerialTransport;
+use visa_runtime::controller::log::Logger;
+use visa_runtime::controller::{Abort, Config, Controller, GoalMode, TaskKind};
+use visa_runtime::model::Policy;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum TaskArg {
+    /// Turn the valve to a goal and hold it (success within 0.1 rad at the end).
+    Turn,
+    /// Follow a goal that advances at 0.5 rad/s (success within 0.2 rad).
+    Screw,
+}
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "visa-runtime",
+    version,
+    about = "Run an exported ViSA/CRL policy on the D'Claw at a fixed rate, safely, logging MCAP",
+    long_about = "Run an exported ViSA/CRL policy on the D'Claw's Dynamixel bus at a fixed rate.\n\n\
+                  Start-up pings every servo and checks models, operating mode and calibration; it sets \
+                  Return Delay Time 0 and the bus watchdog, holds the present pose and enables torque. Each \
+                  tick reads all servos with one fast sync read, builds the trainer's observation, runs the \
+                  policy, applies ROBEL's action transform and the calibrated limits, and writes goals with \
+                  one sync write, on absolute deadlines.\n\n\
+                  Faults turn torque off and exit with a distinct code: 2 start-up, 3 bus failure (after \
+                  --max-failed-ticks), 4 a hardware error or alert, 5 over-temperature or under-voltage. \
+                  SIGINT/SIGTERM turn torque off, finish the log and exit 0.",
+    after_help = "Example (against the HIL harness):\n  hil serve --robot dclaw --link /tmp/dclaw --pace &\n  \
+                  visa-runtime --port /tmp/dclaw --model policy.visa --episodes 5 --log logs/"
+)]
+struct Cli {
+    /// Serial device of the bus.
+    #[arg(long, default_value = "/dev/ttyUSB0")]
+    port: PathBuf,
+    /// Exported policy model (`visa-train export`).
+    #[arg(long)]
+    model: PathBuf,
+    /// Calibration file (default: ROBEL's calibration).
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// Bus baud rate.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+    /// Control rate, Hz (default: the model's).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Task.
+    #[arg(long, value_enum, default_value = "turn")]
+    task: TaskArg,
+    /// Goal: an angle in rad, `random`, or `guide` (read from guide motor 60).
+    #[arg(long, default_value = "random", allow_hyphen_values = true)]
+    goal: String,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 1)]
+    episodes: u32,
+    /// Exploration: sample the policy with its σ times this (0 = deterministic).
+    #[arg(long, default_value_t = 0.0)]
+    explore: f32,
+    /// Directory for the run's MCAP log.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Seed for goals and exploration.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Consecutive failed ticks before giving up.
+    #[arg(long, default_value_t = 3)]
+    max_failed_ticks: u32,
+    /// Hottest a servo may get, °C.
+    #[arg(long, default_value_t = 70)]
+    max_temperature: i32,
+    /// Lowest supply voltage, V.
+    #[arg(long, default_value_t = 10.0)]
+    min_voltage: f64,
+}
+
+enum Failure {
+    Setup(anyhow::Error),
+    Abort(Abort),
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    let setup = Failure::Setup;
+    if cli.calib.is_some() {
+        return Err(setup(anyhow::anyhow!(
+            "calibration files arrive with `calib` (issue 7); omit --calib to use ROBEL's defaults"
+        )));
+    }
+    let calib = Calibration::dclaw_default();
+    let bytes = std::fs::read(&cli.model)
+        .with_context(|| format!("read model {}", cli.model.display()))
+        .map_err(setup)?;
+    // At most one weight per byte (int8), plus normalisation.
+    let mut storage = vec![0f32; bytes.len() + 1024];
+    let policy = Policy::load(&bytes, &mut storage)
+        .with_context(|| format!("load model {}", cli.model.display()))
+        .map_err(setup)?;
+    let goal = match cli.goal.as_str() {
+        "random" => GoalMode::Random,
+        "guide" => GoalMode::Guide,
+        g => GoalMode::Fixed(
+            g.parse()
+                .with_context(|| format!("--goal `{g}`: expected radians, random or guide"))
+                .map_err(setup)?,
+        ),
+    };
+    if !(cli.explore >= 0.0 && cli.explore.is_finite()) {
+        return Err(setup(anyhow::anyhow!("--explore must be a non-negative number")));
+    }
+    let (task, episode_len) = match cli.task {
+        TaskArg::Turn => (TaskKind::Turn, 40),
+        TaskArg::Screw => (TaskKind::Screw, 80),
+    };
+    let rate = cli.rate.unwrap_or(policy.control_rate_hz as f64);
+    let config = Config {
+        rate_hz: rate,
+        task,
+        goal,
+        episodes: cli.episodes,
+        episode_len: (episode_len as f64 * rate / 10.0).round() as u32,
+        explore: cli.explore,
+        seed: cli.seed,
+        max_failed_ticks: cli.max_failed_ticks.max(1),
+        max_temperature_c: cli.max_temperature,
+        min_voltage_v: cli.min_voltage,
+    };
+    let transport = SerialTransport::open(&cli.port, cli.baud)
+        .with_context(|| format!("open {} at {} baud", cli.port.display(), cli.baud))
+        .map_err(setup)?;
+    if let Some(w) = transport.latency_timer().warning() {
+        eprintln!("visa-runtime: warning: {w}");
+    }
+    let (logger, sender) = match &cli.log {
+        Some(dir) => {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("create {}", dir.display()))
+                .map_err(setup)?;
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            let path = dir.join(format!("run-{stamp}-{}.mcap", std::process::id()));
+            let hash: String = policy.hash.iter().map(|b| format!("{b:02x}")).collect();
+            let meta = BTreeMap::from([
+                ("model_hash".to_string(), hash),
+                ("model_file".to_string(), cli.model.display().to_string()),
+                ("rate_hz".to_string(), rate.to_string()),
+                ("task".to_string(), format!("{:?}", cli.task).to_lowercase()),
+                ("calibration".to_string(), format!("{:?}", calib)),
+                (
+                    "visa_runtime_version".to_string(),
+                    env!("CARGO_PKG_VERSION").to_string(),
+                ),
+                (
+                    "observation_layout".to_string(),
+                    visa_runtime::model::OBSERVATION_LAYOUT.to_string(),
+                ),
+            ]);
+            let (l, s) = Logger::start(&path, meta).map_err(|e| setup(anyhow::anyhow!(e)))?;
+            (Some(l), Some(s))
+        }
+        None => (None, None),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("install the signal handler")
+        .map_err(setup)?;
+    let result = Controller::start(transport, calib, &policy, config, sender, &stop).and_then(|mut c| {
+        let r = c.run();
+        c.torque_off();
+        drop(c.take_log());
+        r
+    });
+    let log_stats = logger.map(|l| (l.path().to_path_buf(), l.finish()));
+    if let Some((path, stats)) = &log_stats {
+        match stats {
+            Ok(s) => eprintln!("visa-runtime: log {} ({} messages)", path.display(), s.messages),
+            Err(e) => eprintln!("visa-runtime: log {} failed: {e}", path.display()),
+        }
+    }
+    let report = result.map_err(Failure::Abort)?;
+    let n = report.successes.len().max(1);
+    let ok = report.successes.iter().filter(|&&s| s).count();
+    let mean_err = report.angle_errors.iter().sum::<f64>() / n as f64;
+    println!(
+        "{} episode(s): success {ok}/{} ({:.0}%), mean final angle error {mean_err:.3} rad; {} ticks, {} overruns, {} failed reads, worst start lateness {:.0} µs{}",
+        report.successes.len(),
+        report.successes.len(),
+        100.0 * ok as f64 / n as f64,
+        report.ticks,
+        report.overruns,
+        report.failed_ticks,
+        report.worst_late_us,
+        if report.interrupted { "; interrupted" } else { "" }
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Setup(e)) => {
+            eprintln!("visa-runtime: {e:#}");
+            ExitCode::from(1)
+        }
+        Err(Failure::Abort(a)) => {
+            eprintln!("visa-runtime: {a}; torque off");
+            ExitCode::from(a.exit_code() as u8)
+        }
+    }
+}

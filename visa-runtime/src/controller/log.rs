@@ -1,0 +1,260 @@
+//! The run log: one MCAP file per run, written by a logger thread.
+//!
+//! The control tick only pushes fixed-size records into a lock-free single-producer queue
+//! (`rtrb`), which never allocates and never blocks: when the queue is full a record is
+//! dropped and counted. The logger thread turns records into JSON messages (JSON-schema
+//! channels, which Foxglove plots directly) and finishes a chunk every second, so a killed
+//! process loses at most the last second.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde_json::json;
+
+use crate::contract::{JOINTS, STATE_DIM};
+
+/// Topics.
+pub const STATE_TOPIC: &str = "/dclaw/state";
+/// Policy inputs and outputs.
+pub const POLICY_TOPIC: &str = "/dclaw/policy";
+/// Tick timing.
+pub const TIMING_TOPIC: &str = "/dclaw/timing";
+/// Episode start and end.
+pub const EPISODE_TOPIC: &str = "/dclaw/episode";
+
+/// One control tick, as the tick records it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickRecord {
+    /// Nanoseconds since the run started.
+    pub time_ns: u64,
+    /// Episode number.
+    pub episode: u32,
+    /// Step within the episode.
+    pub step: u32,
+    /// Joint angles, rad.
+    pub joints: [f32; JOINTS],
+    /// Joint velocities, rad/s.
+    pub velocities: [f32; JOINTS],
+    /// Joint currents, mA.
+    pub currents: [f32; JOINTS],
+    /// Valve angle, rad (counts turns).
+    pub valve: f32,
+    /// Valve velocity, rad/s.
+    pub valve_velocity: f32,
+    /// The state the policy saw.
+    pub state: [f32; STATE_DIM],
+    /// Its action.
+    pub action: [f32; JOINTS],
+    /// The joint targets sent, rad.
+    pub targets: [f32; JOINTS],
+    /// Goal angle, rad.
+    pub goal: f32,
+    /// Bus time of the read, µs.
+    pub read_us: f32,
+    /// Inference time, µs.
+    pub infer_us: f32,
+    /// Whole tick, µs.
+    pub tick_us: f32,
+    /// How late the tick started, µs.
+    pub late_us: f32,
+    /// Overruns so far.
+    pub overruns: u32,
+}
+
+/// An episode event.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EpisodeEvent {
+    /// An episode started.
+    Start {
+        /// Episode number.
+        episode: u32,
+        /// Goal angle, rad.
+        goal: f32,
+        /// Valve angle at the start, rad.
+        valve: f32,
+    },
+    /// An episode ended.
+    End {
+        /// Episode number.
+        episode: u32,
+        /// Final |wrap(goal − valve)|, rad.
+        angle_error: f32,
+        /// The task's success test.
+        success: bool,
+    },
+}
+
+/// The tick's end of the log.
+pub struct LogSender {
+    producer: rtrb::Producer<LogItem>,
+    dropped: Arc<AtomicU64>,
+}
+
+/// Records travel by value: a tick record is a few hundred bytes, copied into the ring.
+#[derive(Debug, Clone, Copy)]
+enum LogItem {
+    Tick(TickRecord),
+    Episode(u64, EpisodeEvent),
+}
+
+impl LogSender {
+    /// Queues a tick record; never blocks or allocates. Returns false if it was dropped.
+    pub fn tick(&mut self, r: &TickRecord) -> bool {
+        self.push(LogItem::Tick(*r))
+    }
+
+    /// Queues an episode event.
+    pub fn episode(&mut self, time_ns: u64, e: EpisodeEvent) -> bool {
+        self.push(LogItem::Episode(time_ns, e))
+    }
+
+    fn push(&mut self, item: LogItem) -> bool {
+        match self.producer.push(item) {
+            Ok(()) => true,
+            Err(_) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Records dropped because the logger fell behind.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+}
+
+/// The logger thread.
+pub struct Logger {
+    thread: Option<JoinHandle<Result<LogStats, String>>>,
+    path: PathBuf,
+}
+
+/// What the logger wrote.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LogStats {
+    /// Messages written.
+    pub messages: u64,
+    /// Chunks finished by the once-a-second flush.
+    pub flushes: u64,
+}
+
+fn schema(properties: serde_json::Value) -> Vec<u8> {
+    serde_json::to_vec(&json!({"type": "object", "properties": properties})).expect("schema")
+}
+
+fn arr(n: usize) -> serde_json::Value {
+    json!({"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n})
+}
+
+impl Logger {
+    /// Creates `path` and starts the logger; `metadata` goes into the file's "run" metadata
+    /// record (model hash, calibration, rate, versions).
+    pub fn start(path: &Path, metadata: BTreeMap<String, String>) -> Result<(Logger, LogSender), String> {
+        let file = File::create(path).map_err(|e| format!("cannot create log {}: {e}", path.display()))?;
+        let (producer, mut consumer) = rtrb::RingBuffer::<LogItem>::new(4096);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let thread = std::thread::Builder::new()
+            .name("mcap-logger".into())
+            .spawn(move || -> Result<LogStats, String> {
+                let err = |e: mcap::McapError| e.to_string();
+                // Uncompressed, small chunks: a reader needs no codec, and a crash loses little.
+                let opts = mcap::WriteOptions::new().compression(None).chunk_size(Some(64 * 1024)).profile("visa");
+                let mut w = mcap::Writer::with_options(BufWriter::new(file), opts).map_err(err)?;
+                w.write_metadata(&mcap::records::Metadata { name: "run".into(), metadata }).map_err(err)?;
+                let none = BTreeMap::new();
+                let channel = |w: &mut mcap::Writer<BufWriter<File>>, topic: &str, name: &str, props: serde_json::Value| {
+                    let s = w.add_schema(name, "jsonschema", &schema(props)).map_err(err)?;
+                    w.add_channel(s, topic, "json", &none).map_err(err)
+                };
+                let state = channel(&mut w, STATE_TOPIC, "visa.ClawState", json!({
+                    "episode": {"type": "integer"}, "step": {"type": "integer"},
+                    "joints": arr(JOINTS), "velocities": arr(JOINTS), "currents_ma": arr(JOINTS),
+                    "valve": {"type": "number"}, "valve_velocity": {"type": "number"}}))?;
+                let policy = channel(&mut w, POLICY_TOPIC, "visa.Policy", json!({
+                    "episode": {"type": "integer"}, "step": {"type": "integer"},
+                    "state": arr(STATE_DIM), "action": arr(JOINTS), "targets": arr(JOINTS),
+                    "goal": {"type": "number"}, "desired_goal": arr(2), "achieved_goal": arr(2)}))?;
+                let timing = channel(&mut w, TIMING_TOPIC, "visa.Timing", json!({
+                    "read_us": {"type": "number"}, "infer_us": {"type": "number"}, "tick_us": {"type": "number"},
+                    "late_us": {"type": "number"}, "overruns": {"type": "integer"}}))?;
+                let episode = channel(&mut w, EPISODE_TOPIC, "visa.Episode", json!({
+                    "event": {"type": "string"}, "episode": {"type": "integer"}, "goal": {"type": "number"},
+                    "valve": {"type": "number"}, "angle_error": {"type": "number"}, "success": {"type": "boolean"}}))?;
+                let mut stats = LogStats::default();
+                let mut seq = 0u32;
+                let mut last_flush = Instant::now();
+                let mut write = |w: &mut mcap::Writer<BufWriter<File>>, ch: u16, t: u64, v: serde_json::Value, stats: &mut LogStats| {
+                    seq = seq.wrapping_add(1);
+                    let header = mcap::records::MessageHeader { channel_id: ch, sequence: seq, log_time: t, publish_time: t };
+                    stats.messages += 1;
+                    w.write_to_known_channel(&header, &serde_json::to_vec(&v).expect("json")).map_err(err)
+                };
+                loop {
+                    let mut idle = true;
+                    while let Ok(item) = consumer.pop() {
+                        idle = false;
+                        match item {
+                            LogItem::Tick(r) => {
+                                write(&mut w, state, r.time_ns, json!({"episode": r.episode, "step": r.step,
+                                    "joints": r.joints, "velocities": r.velocities, "currents_ma": r.currents,
+                                    "valve": r.valve, "valve_velocity": r.valve_velocity}), &mut stats)?;
+                                let g = r.goal as f64;
+                                let v = r.valve as f64;
+                                write(&mut w, policy, r.time_ns, json!({"episode": r.episode, "step": r.step,
+                                    "state": r.state.to_vec(), "action": r.action, "targets": r.targets, "goal": r.goal,
+                                    "desired_goal": [g.cos(), g.sin()], "achieved_goal": [v.cos(), v.sin()]}), &mut stats)?;
+                                write(&mut w, timing, r.time_ns, json!({"read_us": r.read_us, "infer_us": r.infer_us,
+                                    "tick_us": r.tick_us, "late_us": r.late_us, "overruns": r.overruns}), &mut stats)?;
+                            }
+                            LogItem::Episode(t, EpisodeEvent::Start { episode: e, goal, valve }) => {
+                                write(&mut w, episode, t, json!({"event": "start", "episode": e, "goal": goal, "valve": valve}), &mut stats)?;
+                            }
+                            LogItem::Episode(t, EpisodeEvent::End { episode: e, angle_error, success }) => {
+                                write(&mut w, episode, t, json!({"event": "end", "episode": e, "angle_error": angle_error, "success": success}), &mut stats)?;
+                            }
+                        }
+                    }
+                    if last_flush.elapsed() >= Duration::from_secs(1) {
+                        w.flush().map_err(err)?;
+                        stats.flushes += 1;
+                        last_flush = Instant::now();
+                    }
+                    if consumer.is_abandoned() && consumer.is_empty() {
+                        w.finish().map_err(err)?;
+                        return Ok(stats);
+                    }
+                    if idle {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
+            })
+            .map_err(|e| format!("cannot start the logger thread: {e}"))?;
+        Ok((
+            Logger {
+                thread: Some(thread),
+                path: path.to_path_buf(),
+            },
+            LogSender { producer, dropped },
+        ))
+    }
+
+    /// The log file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Waits for the logger to drain and finish the file (drop the sender first).
+    pub fn finish(mut self) -> Result<LogStats, String> {
+        match self.thread.take() {
+            Some(t) => t.join().map_err(|_| "the logger thread panicked".to_string())?,
+            None => Ok(LogStats::default()),
+        }
+    }
+}

@@ -1,0 +1,682 @@
+//! The controller: start-up checks, the fixed-rate tick, ROBEL-style episodes, and the fault
+//! policy, on any [`Transport`] (a serial port, or the HIL harness in process).
+
+pub mod log;
+
+use std::time::{Duration, Instant};
+
+use calib::Calibration;
+use dynamixel::bus::{Bus, BusConfig, BusError};
+use dynamixel::table::{self, Model};
+use dynamixel::transport::Transport;
+use dynamixel::units::Ticks;
+use dynamixel::{HardwareErrorStatus, StatusError};
+
+use crate::contract::{wrap_angle, ActionTransform, ObservationInput, JOINTS};
+use crate::model::{NoiseRng, Policy, Sampling, Scratch};
+use log::{EpisodeEvent, LogSender, TickRecord};
+
+/// Which task the episodes follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskKind {
+    /// Fixed goal per episode; success within 0.1 rad.
+    Turn,
+    /// Goal advancing each step; success within 0.2 rad.
+    Screw,
+}
+
+/// Where each episode's goal comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GoalMode {
+    /// This angle, rad.
+    Fixed(f64),
+    /// Uniform in (−π, π].
+    Random,
+    /// The angle of the guide motor (ID 60), which a person sets by hand.
+    Guide,
+}
+
+/// How the controller runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Task.
+    pub task: TaskKind,
+    /// Goal choice.
+    pub goal: GoalMode,
+    /// Episodes to run.
+    pub episodes: u32,
+    /// Steps per episode.
+    pub episode_len: u32,
+    /// Exploration: scale of the policy's own σ (0 = deterministic).
+    pub explore: f32,
+    /// Seed for goals and exploration.
+    pub seed: u64,
+    /// Consecutive failed ticks before giving up.
+    pub max_failed_ticks: u32,
+    /// Hottest a servo may get, °C.
+    pub max_temperature_c: i32,
+    /// Lowest supply voltage, V.
+    pub min_voltage_v: f64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            rate_hz: 10.0,
+            task: TaskKind::Turn,
+            goal: GoalMode::Random,
+            episodes: 1,
+            episode_len: 40,
+            explore: 0.0,
+            seed: 0,
+            max_failed_ticks: 3,
+            max_temperature_c: 70,
+            min_voltage_v: 10.0,
+        }
+    }
+}
+
+/// Why a run stopped early. Each maps to its own exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum Abort {
+    /// Start-up found a problem; nothing was moved.
+    #[error("start-up: {0}")]
+    Startup(String),
+    /// The bus failed for too many consecutive ticks.
+    #[error("bus failure: {0}")]
+    Bus(String),
+    /// A servo reported a hardware error.
+    #[error("servo {id}: hardware error: {cause}")]
+    Hardware {
+        /// The servo.
+        id: u8,
+        /// What it reported.
+        cause: String,
+    },
+    /// A servo ran too hot or its supply sagged.
+    #[error("servo {id}: {cause}")]
+    Health {
+        /// The servo.
+        id: u8,
+        /// Temperature or voltage, with the limit.
+        cause: String,
+    },
+}
+
+impl Abort {
+    /// The process exit code: 2 start-up, 3 bus, 4 hardware error, 5 temperature or voltage.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Abort::Startup(_) => 2,
+            Abort::Bus(_) => 3,
+            Abort::Hardware { .. } => 4,
+            Abort::Health { .. } => 5,
+        }
+    }
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunReport {
+    /// Final |angle error| per episode, rad.
+    pub angle_errors: Vec<f64>,
+    /// Success per episode.
+    pub successes: Vec<bool>,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that started late by more than half a period.
+    pub overruns: u64,
+    /// Ticks whose bus transaction failed (and were retried or skipped).
+    pub failed_ticks: u64,
+    /// Worst tick start lateness, µs.
+    pub worst_late_us: f64,
+    /// Whether a signal stopped the run.
+    pub interrupted: bool,
+}
+
+/// The guide motor's ID.
+pub const GUIDE_ID: u8 = 60;
+/// The block read every tick: Present Current, Velocity, Position (10 bytes from 126).
+const STATE_BLOCK: (u16, u16) = table::PRESENT_STATE;
+
+/// Servo readings of one tick, in bus order (nine joints, then the valve).
+#[derive(Debug, Clone, Copy, Default)]
+struct Reading {
+    position: [i32; 10],
+    velocity: [i32; 10],
+    current: [i16; 10],
+    alert: [bool; 10],
+}
+
+/// A run of the policy on the bus.
+pub struct Controller<'p, T: Transport> {
+    bus: Bus<T>,
+    calib: Calibration,
+    ids: [u8; 10],
+    models: [Model; 10],
+    policy: &'p Policy<'p>,
+    transform: ActionTransform,
+    config: Config,
+    scratch: Scratch,
+    rng: NoiseRng,
+    log: Option<LogSender>,
+    start: Instant,
+    stop: &'p std::sync::atomic::AtomicBool,
+}
+
+fn startup_err(id: u8, what: impl std::fmt::Display) -> Abort {
+    Abort::Startup(format!("servo {id}: {what}"))
+}
+
+impl<'p, T: Transport> Controller<'p, T> {
+    /// Runs the start-up checks and enables torque. On error nothing has been enabled.
+    pub fn start(
+        transport: T,
+        calib: Calibration,
+        policy: &'p Policy<'p>,
+        config: Config,
+        log: Option<LogSender>,
+        stop: &'p std::sync::atomic::AtomicBool,
+    ) -> Result<Self, Abort> {
+        if !(config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
+            return Err(Abort::Startup(format!(
+                "rate {} Hz is outside (0, 1000]",
+                config.rate_hz
+            )));
+        }
+        let mut bus = Bus::with_config(
+            transport,
+            BusConfig {
+                margin: Duration::from_millis(3),
+                ..BusConfig::default()
+            },
+        );
+        let ids = calib.ids();
+        let mut models = [Model::Xh430V350; 10];
+        // 1. Every servo answers, with a model we know.
+        for (slot, &id) in models.iter_mut().zip(&ids) {
+            let p = bus.ping(id).map_err(|e| startup_err(id, e))?;
+            *slot = Model::from_number(p.model).ok_or_else(|| {
+                startup_err(
+                    id,
+                    format!(
+                        "model number {} is not an X-series servo this runtime supports",
+                        p.model
+                    ),
+                )
+            })?;
+            if p.status.alert() {
+                let (hw, _) = bus
+                    .read_register(id, &table::HARDWARE_ERROR_STATUS)
+                    .map_err(|e| startup_err(id, e))?;
+                return Err(startup_err(
+                    id,
+                    format!(
+                        "reports a hardware error ({}); power-cycle or reboot it",
+                        HardwareErrorStatus(hw as u8)
+                    ),
+                ));
+            }
+        }
+        // 2. Position mode, torque off, Return Delay Time 0, the bus watchdog where allowed.
+        let watchdog = ((3.0 / config.rate_hz) / 0.02).ceil().clamp(1.0, 127.0) as i32;
+        for &id in &ids {
+            let (mode, _) = bus
+                .read_register(id, &table::OPERATING_MODE)
+                .map_err(|e| startup_err(id, e))?;
+            if mode != table::operating_mode::POSITION as i32 {
+                return Err(startup_err(
+                    id,
+                    format!(
+                        "operating mode {mode}, expected 3 (position); set it with `dxl write {id} operating_mode 3`"
+                    ),
+                ));
+            }
+            bus.write_register(id, &table::TORQUE_ENABLE, 0)
+                .map_err(|e| startup_err(id, e))?;
+            bus.write_register(id, &table::RETURN_DELAY_TIME, 0)
+                .map_err(|e| startup_err(id, e))?;
+        }
+        bus.set_config(BusConfig {
+            return_delay: Duration::ZERO,
+            ..bus.config()
+        });
+        for &id in &ids[..9] {
+            match bus.write_register(id, &table::BUS_WATCHDOG, watchdog) {
+                Ok(_) => {}
+                Err(BusError::Status { .. }) => {
+                    eprintln!("visa-runtime: servo {id} has no bus watchdog; continuing without it")
+                }
+                Err(e) => return Err(startup_err(id, e)),
+            }
+        }
+        // 3. The calibration must be the one the policy was trained with.
+        let transform = ActionTransform {
+            half_range: policy.action.half_range.map(f64::from),
+            min: policy.action.min.map(f64::from),
+            max: policy.action.max.map(f64::from),
+            max_step: policy.action.max_step as f64,
+        };
+        for (i, j) in calib.joints.iter().enumerate() {
+            if j.min > transform.min[i] + 1e-3 || j.max < transform.max[i] - 1e-3 {
+                return Err(startup_err(
+                    j.id,
+                    format!(
+                        "calibrated limits [{:.3}, {:.3}] rad are narrower than the model's [{:.3}, {:.3}]",
+                        j.min, j.max, transform.min[i], transform.max[i]
+                    ),
+                ));
+            }
+        }
+        let rate = policy.control_rate_hz as f64;
+        if (rate - config.rate_hz).abs() > 1e-6 {
+            eprintln!(
+                "visa-runtime: running at {} Hz; the model was trained at {rate} Hz",
+                config.rate_hz
+            );
+        }
+        let mut c = Controller {
+            bus,
+            calib,
+            ids,
+            models,
+            policy,
+            transform,
+            rng: NoiseRng::new(config.seed),
+            config,
+            scratch: Scratch::default(),
+            log,
+            start: Instant::now(),
+            stop,
+        };
+        // 4. Hold the present pose, then torque on.
+        let r = c.read().map_err(|e| Abort::Startup(e.to_string()))?;
+        for (k, &id) in c.ids[..9].iter().enumerate() {
+            c.bus
+                .write_register(id, &table::GOAL_POSITION, r.position[k])
+                .map_err(|e| startup_err(id, e))?;
+            c.bus
+                .write_register(id, &table::TORQUE_ENABLE, 1)
+                .map_err(|e| startup_err(id, e))?;
+        }
+        Ok(c)
+    }
+
+    /// The bus (tests and tools).
+    pub fn bus_mut(&mut self) -> &mut Bus<T> {
+        &mut self.bus
+    }
+
+    fn read(&mut self) -> Result<Reading, BusError> {
+        let mut r = Reading::default();
+        let ids = self.ids;
+        self.bus
+            .fast_sync_read(STATE_BLOCK.0, STATE_BLOCK.1, &ids, |id, status: StatusError, d| {
+                if let Some(k) = ids.iter().position(|&x| x == id) {
+                    r.current[k] = i16::from_le_bytes([d[0], d[1]]);
+                    r.velocity[k] = i32::from_le_bytes([d[2], d[3], d[4], d[5]]);
+                    r.position[k] = i32::from_le_bytes([d[6], d[7], d[8], d[9]]);
+                    r.alert[k] = status.alert();
+                }
+            })?;
+        Ok(r)
+    }
+
+    fn angles(&self, r: &Reading) -> ([f64; JOINTS], f64) {
+        let joints = core::array::from_fn(|k| self.calib.joints[k].to_radians(Ticks(r.position[k])));
+        (joints, self.calib.valve.to_radians(Ticks(r.position[9])))
+    }
+
+    /// Turns torque off everywhere (best effort: on a dead bus there is nothing to tell).
+    pub fn torque_off(&mut self) {
+        for &id in &self.ids {
+            let _ = self.bus.write_register(id, &table::TORQUE_ENABLE, 0);
+        }
+    }
+
+    fn hardware_abort(&mut self, k: usize) -> Abort {
+        let id = self.ids[k];
+        let cause = match self.bus.read_register(id, &table::HARDWARE_ERROR_STATUS) {
+            Ok((hw, _)) => HardwareErrorStatus(hw as u8).to_string(),
+            Err(e) => format!("alert bit set, status unreadable ({e})"),
+        };
+        Abort::Hardware { id, cause }
+    }
+
+    /// Temperature and voltage of every servo, once a second.
+    fn health(&mut self) -> Result<(), Abort> {
+        let mut worst: Option<Abort> = None;
+        let (max_t, min_v) = (self.config.max_temperature_c, self.config.min_voltage_v);
+        let _ = self
+            .bus
+            .sync_read(table::PRESENT_INPUT_VOLTAGE.address, 3, &self.ids, |id, _, d| {
+                let volts = u16::from_le_bytes([d[0], d[1]]) as f64 * 0.1;
+                let temp = d[2] as i32;
+                if temp > max_t {
+                    worst.get_or_insert(Abort::Health {
+                        id,
+                        cause: format!("temperature {temp} °C above the {max_t} °C limit"),
+                    });
+                } else if volts < min_v {
+                    worst.get_or_insert(Abort::Health {
+                        id,
+                        cause: format!("supply {volts:.1} V below the {min_v:.1} V limit"),
+                    });
+                }
+            });
+        worst.map_or(Ok(()), Err)
+    }
+
+    fn elapsed_ns(&self) -> u64 {
+        self.start.elapsed().as_nanos() as u64
+    }
+
+    /// Moves the listed servos to `targets` (rad, bus order for the nine joints) and waits up
+    /// to `timeout` for them to arrive within `tol`.
+    fn move_joints(
+        &mut self,
+        which: &[usize],
+        targets: &[f64; JOINTS],
+        timeout: Duration,
+        tol: f64,
+    ) -> Result<bool, Abort> {
+        let mut goals = [[0u8; 4]; JOINTS];
+        for &k in which {
+            goals[k] = self.calib.joints[k].to_ticks(targets[k]).0.to_le_bytes();
+        }
+        let ids = self.ids;
+        self.bus
+            .sync_write(
+                table::GOAL_POSITION.address,
+                4,
+                which.iter().map(|&k| (ids[k], &goals[k][..])),
+            )
+            .map_err(|e| Abort::Bus(e.to_string()))?;
+        let t = Instant::now();
+        while t.elapsed() < timeout {
+            std::thread::sleep(Duration::from_millis(20));
+            if let Ok(r) = self.read() {
+                let (q, _) = self.angles(&r);
+                if which.iter().all(|&k| (q[k] - targets[k]).abs() < tol) {
+                    return Ok(true);
+                }
+            }
+        }
+        Ok(false)
+    }
+
+    /// ROBEL's reset: turn the valve back with its motor, then the claw's middle joints, then
+    /// all joints to the reset pose, with up to three tries.
+    fn reset(&mut self, valve_start: Option<f64>) -> Result<(), Abort> {
+        let reset = crate::contract::reset_pose();
+        let middles = [1, 4, 7];
+        let all: [usize; 9] = core::array::from_fn(|k| k);
+        let mut ok = false;
+        for _ in 0..3 {
+            self.move_joints(&middles, &reset, Duration::from_millis(1000), 0.1)?;
+            if self.move_joints(&all, &reset, Duration::from_millis(1500), 0.1)? {
+                ok = true;
+                break;
+            }
+        }
+        if !ok {
+            eprintln!("visa-runtime: the claw did not reach its reset pose after 3 tries; continuing");
+        }
+        // Valve: torque on, drive to the start angle (shortest way), torque off again so it spins freely.
+        let Some(valve_start) = valve_start else { return Ok(()) };
+        let v = self.calib.valve;
+        let r = self.read().map_err(|e| Abort::Bus(e.to_string()))?;
+        let now = v.to_radians(Ticks(r.position[9]));
+        let target = now + wrap_angle(valve_start - now);
+        let id = v.id;
+        let bus = &mut self.bus;
+        let step = |b: &mut Bus<T>| -> Result<(), BusError> {
+            b.write_register(
+                id,
+                &table::OPERATING_MODE,
+                table::operating_mode::EXTENDED_POSITION as i32,
+            )?;
+            b.write_register(id, &table::GOAL_POSITION, v.to_ticks(target).0)?;
+            b.write_register(id, &table::TORQUE_ENABLE, 1)?;
+            Ok(())
+        };
+        step(bus).map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(20));
+            if let Ok((p, _)) = self.bus.read_register(id, &table::PRESENT_POSITION) {
+                if (v.to_radians(Ticks(p)) - target).abs() < 0.05 {
+                    break;
+                }
+            }
+        }
+        let b = &mut self.bus;
+        let _ = b.write_register(id, &table::TORQUE_ENABLE, 0);
+        let _ = b.write_register(id, &table::OPERATING_MODE, table::operating_mode::POSITION as i32);
+        Ok(())
+    }
+
+    fn choose_goal(&mut self) -> f64 {
+        match self.config.goal {
+            GoalMode::Fixed(g) => g,
+            GoalMode::Random => core::f64::consts::PI * (2.0 * self.rng.uniform() as f64 - 1.0),
+            GoalMode::Guide => match self.bus.read_register(GUIDE_ID, &table::PRESENT_POSITION) {
+                Ok((p, _)) => wrap_angle(Ticks(p).to_radians().0 as f64 - core::f64::consts::PI),
+                Err(e) => {
+                    eprintln!("visa-runtime: guide motor {GUIDE_ID} unreadable ({e}); goal 0");
+                    0.0
+                }
+            },
+        }
+    }
+
+    /// Runs the configured episodes.
+    pub fn run(&mut self) -> Result<RunReport, Abort> {
+        let mut report = RunReport::default();
+        let period = Duration::from_secs_f64(1.0 / self.config.rate_hz);
+        let mut consecutive_failures = 0u32;
+        for episode in 0..self.config.episodes {
+            if self.stop.load(std::sync::atomic::Ordering::Relaxed) {
+                report.interrupted = true;
+                break;
+            }
+            // Start as ROBEL's Turn does: a fixed goal starts the valve at 0; a random goal
+            // starts it anywhere; a hand-set goal leaves it where it is.
+            let valve_start = match self.config.goal {
+                GoalMode::Fixed(_) => Some(0.0),
+                GoalMode::Random => Some(core::f64::consts::PI * (2.0 * self.rng.uniform() as f64 - 1.0)),
+                GoalMode::Guide => None,
+            };
+            self.reset(valve_start)?;
+            let mut goal = self.choose_goal();
+            let goal_velocity = match self.config.task {
+                TaskKind::Turn => 0.0,
+                TaskKind::Screw => 0.5,
+            };
+            let r0 = self.read().map_err(|e| Abort::Bus(e.to_string()))?;
+            let (_, v0) = self.angles(&r0);
+            let t = self.elapsed_ns();
+            if let Some(l) = self.log.as_mut() {
+                l.episode(
+                    t,
+                    EpisodeEvent::Start {
+                        episode,
+                        goal: goal as f32,
+                        valve: v0 as f32,
+                    },
+                );
+            }
+            let mut last_action = [0f32; JOINTS];
+            let mut last_valve = v0;
+            let t0 = Instant::now();
+            for step in 0..self.config.episode_len {
+                if self.stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    report.interrupted = true;
+                    break;
+                }
+                // Absolute deadlines: tick k starts at t0 + k·period, however long the last took.
+                let due = t0 + period * step;
+                let now = Instant::now();
+                if due > now {
+                    let wait = due - now;
+                    if wait > Duration::from_micros(300) {
+                        std::thread::sleep(wait - Duration::from_micros(200));
+                    }
+                    while Instant::now() < due {
+                        std::hint::spin_loop();
+                    }
+                }
+                let started = Instant::now();
+                let late = started.saturating_duration_since(due);
+                if late > period / 2 {
+                    report.overruns += 1;
+                }
+                report.worst_late_us = report.worst_late_us.max(late.as_secs_f64() * 1e6);
+                goal += goal_velocity / self.config.rate_hz;
+                // Read, retrying inside the tick budget.
+                let mut reading = self.read();
+                while reading.as_ref().is_err_and(BusError::is_transient) && started.elapsed() < period / 2 {
+                    reading = self.read();
+                }
+                let read_done = Instant::now();
+                let r = match reading {
+                    Ok(r) => {
+                        consecutive_failures = 0;
+                        r
+                    }
+                    Err(e) => {
+                        report.failed_ticks += 1;
+                        consecutive_failures += 1;
+                        if matches!(e, BusError::Io(_)) || consecutive_failures >= self.config.max_failed_ticks {
+                            self.torque_off();
+                            return Err(Abort::Bus(format!(
+                                "{consecutive_failures} consecutive failed ticks; last: {e}"
+                            )));
+                        }
+                        continue;
+                    }
+                };
+                if let Some(k) = r.alert.iter().position(|&a| a) {
+                    let abort = self.hardware_abort(k);
+                    self.torque_off();
+                    return Err(abort);
+                }
+                let (joints, valve) = self.angles(&r);
+                let input = ObservationInput {
+                    joints,
+                    valve,
+                    last_action,
+                    goal,
+                };
+                let state = input.state();
+                let g = input.goal();
+                let t_infer = Instant::now();
+                let action = if self.config.explore > 0.0 {
+                    let scale = self.config.explore;
+                    self.policy.act(
+                        &state,
+                        &g,
+                        &mut self.scratch,
+                        Sampling::Stochastic {
+                            rng: &mut self.rng,
+                            scale,
+                        },
+                    )
+                } else {
+                    self.policy.act(&state, &g, &mut self.scratch, Sampling::Deterministic)
+                };
+                let infer_us = t_infer.elapsed().as_secs_f64() * 1e6;
+                let targets = match self.transform.apply(&action, &joints) {
+                    Ok(t) => t,
+                    Err(e) => {
+                        self.torque_off();
+                        return Err(Abort::Bus(format!("the policy produced a bad action: {e}")));
+                    }
+                };
+                let mut goals = [[0u8; 4]; JOINTS];
+                for (k, slot) in goals.iter_mut().enumerate() {
+                    let j = &self.calib.joints[k];
+                    *slot = j.to_ticks(targets[k].clamp(j.min, j.max)).0.to_le_bytes();
+                }
+                let ids = self.ids;
+                if let Err(e) = self.bus.sync_write(
+                    table::GOAL_POSITION.address,
+                    4,
+                    ids[..9].iter().copied().zip(goals.iter().map(|g| &g[..])),
+                ) {
+                    self.torque_off();
+                    return Err(Abort::Bus(format!("sync write: {e}")));
+                }
+                last_action = action;
+                report.ticks += 1;
+                if report.ticks % (self.config.rate_hz.ceil() as u64).max(1) == 0 {
+                    if let Err(a) = self.health() {
+                        self.torque_off();
+                        return Err(a);
+                    }
+                }
+                let dt = 1.0 / self.config.rate_hz;
+                let valve_velocity = (valve - last_valve) / dt;
+                last_valve = valve;
+                if self.log.is_some() {
+                    let models = self.models;
+                    let rec = TickRecord {
+                        time_ns: self.elapsed_ns(),
+                        episode,
+                        step,
+                        joints: joints.map(|x| x as f32),
+                        velocities: core::array::from_fn(|k| {
+                            dynamixel::units::VelocityUnits(r.velocity[k]).to_rad_per_sec().0
+                        }),
+                        currents: core::array::from_fn(|k| r.current[k] as f32 * models[k].milliamps_per_unit()),
+                        valve: valve as f32,
+                        valve_velocity: valve_velocity as f32,
+                        state,
+                        action,
+                        targets: targets.map(|x| x as f32),
+                        goal: goal as f32,
+                        read_us: (read_done - started).as_secs_f64() as f32 * 1e6,
+                        infer_us: infer_us as f32,
+                        tick_us: started.elapsed().as_secs_f64() as f32 * 1e6,
+                        late_us: late.as_secs_f64() as f32 * 1e6,
+                        overruns: report.overruns as u32,
+                    };
+                    if let Some(l) = self.log.as_mut() {
+                        l.tick(&rec);
+                    }
+                }
+            }
+            let r = self.read().map_err(|e| Abort::Bus(e.to_string()))?;
+            let (_, valve) = self.angles(&r);
+            let err = wrap_angle(goal - valve).abs();
+            let threshold = match self.config.task {
+                TaskKind::Turn => 0.1,
+                TaskKind::Screw => 0.2,
+            };
+            report.angle_errors.push(err);
+            report.successes.push(err < threshold);
+            let t = self.elapsed_ns();
+            if let Some(l) = self.log.as_mut() {
+                l.episode(
+                    t,
+                    EpisodeEvent::End {
+                        episode,
+                        angle_error: err as f32,
+                        success: err < threshold,
+                    },
+                );
+            }
+            if report.interrupted {
+                break;
+            }
+        }
+        Ok(report)
+    }
+
+    /// Takes the log sender back (to drop it and let the logger finish).
+    pub fn take_log(&mut self) -> Option<LogSender> {
+        self.log.take()
+    }
+}
