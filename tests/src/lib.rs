@@ -1,2 +1,118 @@
-//! Cross-crate end-to-end tests live in `tests/`; this library holds their shared helpers as
-//! the pipeline's stages land (issue 8).
+//! Helpers for the cross-crate end-to-end tests: the workspace's binaries, a HIL server
+//! process, and a policy model file.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use visa_runtime::contract::ActionTransform;
+use visa_runtime::export::{write_model, DenseF32, ExportMeta};
+use visa_runtime::model::{Activation, DType};
+
+/// The workspace's target directory for this build profile.
+fn target_dir() -> PathBuf {
+    // This test binary lives in target/<profile>/deps/.
+    let exe = std::env::current_exe().expect("test binary path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>")
+        .to_path_buf()
+}
+
+/// Path of workspace binary `name` from package `package`, built once per test process
+/// (cargo builds only the tested package's own binaries).
+pub fn binary(package: &str, name: &str) -> PathBuf {
+    static BUILT: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    let path = target_dir().join(name);
+    let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
+    if built.iter().any(|b| b == name) {
+        return path;
+    }
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let release = target_dir().file_name().is_some_and(|n| n == "release");
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-q", "-p", package, "--bin", name]);
+    if release {
+        cmd.arg("--release");
+    }
+    // Always ask cargo: it is a no-op when up to date, and never runs a stale binary.
+    let ok = cmd.status().expect("run cargo").success();
+    assert!(ok && path.exists(), "could not build {name} at {}", path.display());
+    built.push(name.to_string());
+    path
+}
+
+/// A unique temporary path.
+pub fn temp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("visa-e2e-{}-{name}", std::process::id()))
+}
+
+/// A running `hil serve`, stopped with SIGTERM on drop.
+pub struct Hil {
+    /// The process.
+    pub child: Child,
+    /// The link clients open.
+    pub link: PathBuf,
+}
+
+impl Hil {
+    /// `hil serve --robot dclaw --link <tmp> ARGS`, once its device line is printed.
+    pub fn dclaw(name: &str, args: &[&str]) -> Hil {
+        let link = temp(&format!("{name}.pty"));
+        let mut child = Command::new(binary("hil", "hil"))
+            .args(["serve", "--robot", "dclaw", "--link"])
+            .arg(&link)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn hil");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().expect("stdout"))
+            .read_line(&mut line)
+            .expect("device line");
+        assert!(line.starts_with("/dev/"), "hil printed {line:?}");
+        Hil { child, link }
+    }
+}
+
+impl Drop for Hil {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status();
+        let _ = self.child.wait();
+    }
+}
+
+/// A 22-256-256-18 actor with random weights (small output weights, so that its actions
+/// are moderate), written as a model file.
+pub fn random_policy(path: &Path, seed: u64, dtype: DType) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut layer = |i: usize, o: usize, act: Activation, scale: f32| DenseF32 {
+        inputs: i,
+        outputs: o,
+        weights: (0..i * o)
+            .map(|_| rng.random_range(-1.0..1.0) * scale / (i as f32).sqrt())
+            .collect(),
+        bias: vec![0.0; o],
+        activation: act,
+    };
+    let layers = vec![
+        layer(22, 256, Activation::Relu, 1.0),
+        layer(256, 256, Activation::Relu, 1.0),
+        layer(256, 18, Activation::Linear, 0.5),
+    ];
+    let meta = ExportMeta {
+        task: "dclaw-turn-uniform".into(),
+        control_rate_hz: 10.0,
+        episode_len: 40,
+        input_mean: vec![0.0; 22],
+        input_std: vec![1.0; 22],
+        action: ActionTransform::dclaw(),
+    };
+    std::fs::write(path, write_model(&meta, &layers, dtype).expect("serialise")).expect("write model");
+}

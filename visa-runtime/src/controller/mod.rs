@@ -166,6 +166,21 @@ pub struct Controller<'p, T: Transport> {
     stop: &'p std::sync::atomic::AtomicBool,
 }
 
+/// Retries a transaction whose reply was lost or damaged, up to three times in all. Start-up
+/// and resets use it; the tick has its own budget-bound retry.
+fn retry<T: Transport, R>(
+    bus: &mut Bus<T>,
+    mut f: impl FnMut(&mut Bus<T>) -> Result<R, BusError>,
+) -> Result<R, BusError> {
+    let mut tries = 0;
+    loop {
+        match f(bus) {
+            Err(e) if e.is_transient() && tries < 2 => tries += 1,
+            r => return r,
+        }
+    }
+}
+
 fn startup_err(id: u8, what: impl std::fmt::Display) -> Abort {
     Abort::Startup(format!("servo {id}: {what}"))
 }
@@ -197,7 +212,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         let mut models = [Model::Xh430V350; 10];
         // 1. Every servo answers, with a model we know.
         for (slot, &id) in models.iter_mut().zip(&ids) {
-            let p = bus.ping(id).map_err(|e| startup_err(id, e))?;
+            let p = retry(&mut bus, |b| b.ping(id)).map_err(|e| startup_err(id, e))?;
             *slot = Model::from_number(p.model).ok_or_else(|| {
                 startup_err(
                     id,
@@ -208,8 +223,7 @@ impl<'p, T: Transport> Controller<'p, T> {
                 )
             })?;
             if p.status.alert() {
-                let (hw, _) = bus
-                    .read_register(id, &table::HARDWARE_ERROR_STATUS)
+                let (hw, _) = retry(&mut bus, |b| b.read_register(id, &table::HARDWARE_ERROR_STATUS))
                     .map_err(|e| startup_err(id, e))?;
                 return Err(startup_err(
                     id,
@@ -223,9 +237,8 @@ impl<'p, T: Transport> Controller<'p, T> {
         // 2. Position mode, torque off, Return Delay Time 0, the bus watchdog where allowed.
         let watchdog = ((3.0 / config.rate_hz) / 0.02).ceil().clamp(1.0, 127.0) as i32;
         for &id in &ids {
-            let (mode, _) = bus
-                .read_register(id, &table::OPERATING_MODE)
-                .map_err(|e| startup_err(id, e))?;
+            let (mode, _) =
+                retry(&mut bus, |b| b.read_register(id, &table::OPERATING_MODE)).map_err(|e| startup_err(id, e))?;
             if mode != table::operating_mode::POSITION as i32 {
                 return Err(startup_err(
                     id,
@@ -234,17 +247,15 @@ impl<'p, T: Transport> Controller<'p, T> {
                     ),
                 ));
             }
-            bus.write_register(id, &table::TORQUE_ENABLE, 0)
-                .map_err(|e| startup_err(id, e))?;
-            bus.write_register(id, &table::RETURN_DELAY_TIME, 0)
-                .map_err(|e| startup_err(id, e))?;
+            retry(&mut bus, |b| b.write_register(id, &table::TORQUE_ENABLE, 0)).map_err(|e| startup_err(id, e))?;
+            retry(&mut bus, |b| b.write_register(id, &table::RETURN_DELAY_TIME, 0)).map_err(|e| startup_err(id, e))?;
         }
         bus.set_config(BusConfig {
             return_delay: Duration::ZERO,
             ..bus.config()
         });
         for &id in &ids[..9] {
-            match bus.write_register(id, &table::BUS_WATCHDOG, watchdog) {
+            match retry(&mut bus, |b| b.write_register(id, &table::BUS_WATCHDOG, watchdog)) {
                 Ok(_) => {}
                 Err(BusError::Status { .. }) => {
                     eprintln!("visa-runtime: servo {id} has no bus watchdog; continuing without it")
@@ -292,14 +303,11 @@ impl<'p, T: Transport> Controller<'p, T> {
             stop,
         };
         // 4. Hold the present pose, then torque on.
-        let r = c.read().map_err(|e| Abort::Startup(e.to_string()))?;
+        let r = c.read_retrying().map_err(|e| Abort::Startup(e.to_string()))?;
         for (k, &id) in c.ids[..9].iter().enumerate() {
-            c.bus
-                .write_register(id, &table::GOAL_POSITION, r.position[k])
-                .map_err(|e| startup_err(id, e))?;
-            c.bus
-                .write_register(id, &table::TORQUE_ENABLE, 1)
-                .map_err(|e| startup_err(id, e))?;
+            let goal = r.position[k];
+            retry(&mut c.bus, |b| b.write_register(id, &table::GOAL_POSITION, goal)).map_err(|e| startup_err(id, e))?;
+            retry(&mut c.bus, |b| b.write_register(id, &table::TORQUE_ENABLE, 1)).map_err(|e| startup_err(id, e))?;
         }
         Ok(c)
     }
@@ -324,6 +332,16 @@ impl<'p, T: Transport> Controller<'p, T> {
         Ok(r)
     }
 
+    fn read_retrying(&mut self) -> Result<Reading, BusError> {
+        let mut tries = 0;
+        loop {
+            match self.read() {
+                Err(e) if e.is_transient() && tries < 2 => tries += 1,
+                r => return r,
+            }
+        }
+    }
+
     fn angles(&self, r: &Reading) -> ([f64; JOINTS], f64) {
         let joints = core::array::from_fn(|k| self.calib.joints[k].to_radians(Ticks(r.position[k])));
         (joints, self.calib.valve.to_radians(Ticks(r.position[9])))
@@ -332,7 +350,7 @@ impl<'p, T: Transport> Controller<'p, T> {
     /// Turns torque off everywhere (best effort: on a dead bus there is nothing to tell).
     pub fn torque_off(&mut self) {
         for &id in &self.ids {
-            let _ = self.bus.write_register(id, &table::TORQUE_ENABLE, 0);
+            let _ = retry(&mut self.bus, |b| b.write_register(id, &table::TORQUE_ENABLE, 0));
         }
     }
 
@@ -427,19 +445,16 @@ impl<'p, T: Transport> Controller<'p, T> {
         // Valve: torque on, drive to the start angle (shortest way), torque off again so it spins freely.
         let Some(valve_start) = valve_start else { return Ok(()) };
         let v = self.calib.valve;
-        let r = self.read().map_err(|e| Abort::Bus(e.to_string()))?;
+        let r = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
         let now = v.to_radians(Ticks(r.position[9]));
         let target = now + wrap_angle(valve_start - now);
         let id = v.id;
         let bus = &mut self.bus;
         let step = |b: &mut Bus<T>| -> Result<(), BusError> {
-            b.write_register(
-                id,
-                &table::OPERATING_MODE,
-                table::operating_mode::EXTENDED_POSITION as i32,
-            )?;
-            b.write_register(id, &table::GOAL_POSITION, v.to_ticks(target).0)?;
-            b.write_register(id, &table::TORQUE_ENABLE, 1)?;
+            let extended = table::operating_mode::EXTENDED_POSITION as i32;
+            retry(b, |b| b.write_register(id, &table::OPERATING_MODE, extended))?;
+            retry(b, |b| b.write_register(id, &table::GOAL_POSITION, v.to_ticks(target).0))?;
+            retry(b, |b| b.write_register(id, &table::TORQUE_ENABLE, 1))?;
             Ok(())
         };
         step(bus).map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
@@ -453,8 +468,10 @@ impl<'p, T: Transport> Controller<'p, T> {
             }
         }
         let b = &mut self.bus;
-        let _ = b.write_register(id, &table::TORQUE_ENABLE, 0);
-        let _ = b.write_register(id, &table::OPERATING_MODE, table::operating_mode::POSITION as i32);
+        let _ = retry(b, |b| b.write_register(id, &table::TORQUE_ENABLE, 0));
+        let _ = retry(b, |b| {
+            b.write_register(id, &table::OPERATING_MODE, table::operating_mode::POSITION as i32)
+        });
         Ok(())
     }
 
@@ -495,7 +512,7 @@ impl<'p, T: Transport> Controller<'p, T> {
                 TaskKind::Turn => 0.0,
                 TaskKind::Screw => 0.5,
             };
-            let r0 = self.read().map_err(|e| Abort::Bus(e.to_string()))?;
+            let r0 = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
             let (_, v0) = self.angles(&r0);
             let t = self.elapsed_ns();
             if let Some(l) = self.log.as_mut() {
@@ -648,7 +665,7 @@ impl<'p, T: Transport> Controller<'p, T> {
                     }
                 }
             }
-            let r = self.read().map_err(|e| Abort::Bus(e.to_string()))?;
+            let r = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
             let (_, valve) = self.angles(&r);
             let err = wrap_angle(goal - valve).abs();
             let threshold = match self.config.task {

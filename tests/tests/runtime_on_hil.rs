@@ -1,0 +1,208 @@
+//! `visa-runtime` against `hil serve` over a pseudo-terminal, with real serial I/O: runs at
+//! 10 and 100 Hz, every fault the harness can inject, signals, and the MCAP log read back.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Duration;
+
+use visa_e2e::{binary, random_policy, temp, Hil};
+use visa_runtime::model::DType;
+
+fn model(name: &str) -> PathBuf {
+    let p = temp(&format!("{name}.visa"));
+    random_policy(&p, 1, DType::F32);
+    p
+}
+
+fn runtime(hil: &Hil, model: &Path, args: &[&str]) -> Output {
+    Command::new(binary("visa-runtime", "visa-runtime"))
+        .arg("--port")
+        .arg(&hil.link)
+        .arg("--model")
+        .arg(model)
+        .args(args)
+        .output()
+        .expect("run visa-runtime")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// Reads an MCAP log back: (topic → message count, metadata).
+fn read_log(path: &Path) -> (std::collections::BTreeMap<String, usize>, Vec<serde_json::Value>) {
+    let bytes = std::fs::read(path).unwrap();
+    let mut counts = std::collections::BTreeMap::new();
+    let mut episodes = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        *counts.entry(m.channel.topic.clone()).or_insert(0) += 1;
+        if m.channel.topic == "/dclaw/episode" {
+            episodes.push(serde_json::from_slice(&m.data).unwrap());
+        }
+    }
+    (counts, episodes)
+}
+
+fn only_log(dir: &Path) -> PathBuf {
+    let logs: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(logs.len(), 1, "{logs:?}");
+    logs.into_iter().next().unwrap()
+}
+
+#[test]
+fn ten_hertz_episodes_with_a_log() {
+    let hil = Hil::dclaw("10hz", &["--pace"]);
+    let m = model("10hz");
+    let dir = temp("10hz-logs");
+    let o = runtime(
+        &hil,
+        &m,
+        &[
+            "--episodes",
+            "2",
+            "--goal",
+            "random",
+            "--explore",
+            "0.3",
+            "--log",
+            dir.to_str().unwrap(),
+        ],
+    );
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(out.contains("2 episode(s): success"), "{out}");
+    assert!(out.contains("80 ticks"), "{out}");
+    let log = only_log(&dir);
+    let (counts, episodes) = read_log(&log);
+    assert_eq!(counts["/dclaw/state"], 80);
+    assert_eq!(counts["/dclaw/policy"], 80);
+    assert_eq!(counts["/dclaw/timing"], 80);
+    assert_eq!(episodes.len(), 4, "a start and an end per episode");
+    assert_eq!(episodes[1]["event"], "end");
+    // The run's metadata.
+    let bytes = std::fs::read(&log).unwrap();
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("a finished log has a summary");
+    assert!(!summary.metadata_indexes.is_empty());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn hundred_hertz_run() {
+    let hil = Hil::dclaw("100hz", &["--pace"]);
+    let m = model("100hz");
+    let o = runtime(&hil, &m, &["--rate", "100", "--episodes", "1", "--goal", "1.0"]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(out.contains("400 ticks"), "{out}");
+    let overruns: u64 = out
+        .split(" overruns")
+        .next()
+        .unwrap()
+        .rsplit(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(overruns <= 4, "{out}");
+}
+
+/// (fault spec, extra runtime args, expected exit code, text the one-line error must contain)
+const FAULTS: &[(&str, &[&str], i32, &str)] = &[
+    ("drop=0.03", &[], 0, ""),
+    ("noise=0.2", &[], 0, ""),
+    ("crc=0.03", &[], 0, ""),
+    ("truncate=0.03", &[], 0, ""),
+    ("delay=1@0.05", &[], 0, ""),
+    ("unplug=31@10s", &[], 3, "did not answer"),
+    ("disconnect@10s", &[], 3, "did not answer"),
+    ("hangup@10s", &[], 3, "bus failure"),
+    ("hw=12:overheat@10s", &[], 4, "servo 12: hardware error: overheating"),
+    ("hw=21:overload@10s", &[], 4, "servo 21: hardware error: overload"),
+    ("heat=11:2000", &["--max-temperature", "35"], 5, "servo 11: temperature"),
+    ("", &["--min-voltage", "13"], 5, "below the 13.0 V limit"),
+];
+
+#[test]
+fn every_fault_has_its_documented_outcome() {
+    let m = model("faults");
+    // Four at a time: each is a real-time HIL server and a real-time controller.
+    for (batch, group) in FAULTS.chunks(4).enumerate() {
+        std::thread::scope(|s| {
+            for (j, (spec, args, code, needle)) in group.iter().enumerate() {
+                let i = batch * 4 + j;
+                let m = &m;
+                s.spawn(move || {
+                    let mut hil_args = vec!["--seed", "3"];
+                    if !spec.is_empty() {
+                        hil_args.extend(["--faults", spec]);
+                    }
+                    let hil = Hil::dclaw(&format!("fault{i}"), &hil_args);
+                    let mut a = vec!["--episodes", "4", "--goal", "0.5"];
+                    a.extend_from_slice(args);
+                    let o = runtime(&hil, m, &a);
+                    let (out, err) = text(&o);
+                    assert_eq!(o.status.code(), Some(*code), "{spec}: {out}\n{err}");
+                    if !needle.is_empty() {
+                        let last = err.trim().lines().last().unwrap_or("");
+                        assert!(last.contains(needle) && last.contains("torque off"), "{spec}: {err}");
+                    }
+                });
+            }
+        });
+    }
+}
+
+#[test]
+fn sigint_turns_torque_off_and_finishes_the_log() {
+    let hil = Hil::dclaw("sigint", &[]);
+    let m = model("sigint");
+    let dir = temp("sigint-logs");
+    let child = Command::new(binary("visa-runtime", "visa-runtime"))
+        .arg("--port")
+        .arg(&hil.link)
+        .arg("--model")
+        .arg(&m)
+        .args(["--episodes", "100", "--log", dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(5));
+    Command::new("kill")
+        .arg("-INT")
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{out}\n{err}");
+    assert!(out.contains("interrupted"), "{out}");
+    let log = only_log(&dir);
+    let bytes = std::fs::read(&log).unwrap();
+    assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "the log was finished");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn startup_refuses_what_it_cannot_run() {
+    let hil = Hil::dclaw("startup", &["--faults", "unplug=22@0"]);
+    let m = model("startup");
+    let o = runtime(&hil, &m, &[]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
+    assert!(err.trim().lines().last().unwrap().contains("servo 22"), "{err}");
+    // A corrupted model is refused before the bus is touched.
+    let bad = temp("bad.visa");
+    let mut bytes = std::fs::read(&m).unwrap();
+    bytes[100] ^= 1;
+    std::fs::write(&bad, bytes).unwrap();
+    let o = runtime(&hil, &bad, &[]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("content hash mismatch"));
+}
