@@ -134,6 +134,27 @@ pub struct RunReport {
     pub worst_late_us: f64,
     /// Whether a signal stopped the run.
     pub interrupted: bool,
+    /// Start lateness of each tick, µs (for jitter figures).
+    pub lateness_us: Vec<f32>,
+}
+
+/// One episode in progress.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Episode {
+    /// Episode number.
+    pub number: u32,
+    /// Ticks taken.
+    pub step: u32,
+    /// Goal angle now, rad.
+    pub goal: f64,
+    /// Goal velocity (Screw), rad/s.
+    pub goal_velocity: f64,
+    /// The previous action.
+    pub last_action: [f32; JOINTS],
+    /// The previous valve angle, rad.
+    pub last_valve: f64,
+    /// Consecutive failed reads.
+    pub failures: u32,
 }
 
 /// The guide motor's ID.
@@ -489,51 +510,219 @@ impl<'p, T: Transport> Controller<'p, T> {
         }
     }
 
-    /// Runs the configured episodes.
-    pub fn run(&mut self) -> Result<RunReport, Abort> {
-        let mut report = RunReport::default();
+    /// Resets the robot and starts episode `episode`.
+    pub fn begin_episode(&mut self, episode: u32) -> Result<Episode, Abort> {
+        // Start as ROBEL's Turn does: a fixed goal starts the valve at 0; a random goal
+        // starts it anywhere; a hand-set goal leaves it where it is.
+        let valve_start = match self.config.goal {
+            GoalMode::Fixed(_) => Some(0.0),
+            GoalMode::Random => Some(core::f64::consts::PI * (2.0 * self.rng.uniform() as f64 - 1.0)),
+            GoalMode::Guide => None,
+        };
+        self.reset(valve_start)?;
+        let goal = self.choose_goal();
+        let goal_velocity = match self.config.task {
+            TaskKind::Turn => 0.0,
+            TaskKind::Screw => 0.5,
+        };
+        let r0 = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
+        let (_, valve) = self.angles(&r0);
+        let t = self.elapsed_ns();
+        if let Some(l) = self.log.as_mut() {
+            l.episode(
+                t,
+                EpisodeEvent::Start {
+                    episode,
+                    goal: goal as f32,
+                    valve: valve as f32,
+                },
+            );
+        }
+        Ok(Episode {
+            number: episode,
+            step: 0,
+            goal,
+            goal_velocity,
+            last_action: [0.0; JOINTS],
+            last_valve: valve,
+            failures: 0,
+        })
+    }
+
+    /// One control tick: read, observe, infer, transform, write, check, log. Allocation-free.
+    /// `late` is how far past its deadline the tick started.
+    pub fn tick(&mut self, ep: &mut Episode, late: Duration, report: &mut RunReport) -> Result<(), Abort> {
+        let started = Instant::now();
         let period = Duration::from_secs_f64(1.0 / self.config.rate_hz);
-        let mut consecutive_failures = 0u32;
+        if late > period / 2 {
+            report.overruns += 1;
+        }
+        report.worst_late_us = report.worst_late_us.max(late.as_secs_f64() * 1e6);
+        if report.lateness_us.len() < report.lateness_us.capacity() {
+            report.lateness_us.push(late.as_secs_f64() as f32 * 1e6);
+        }
+        ep.goal += ep.goal_velocity / self.config.rate_hz;
+        ep.step += 1;
+        // Read, retrying inside the tick budget.
+        let mut reading = self.read();
+        while reading.as_ref().is_err_and(BusError::is_transient) && started.elapsed() < period / 2 {
+            reading = self.read();
+        }
+        let read_done = Instant::now();
+        let r = match reading {
+            Ok(r) => {
+                ep.failures = 0;
+                r
+            }
+            Err(e) => {
+                report.failed_ticks += 1;
+                ep.failures += 1;
+                if matches!(e, BusError::Io(_)) || ep.failures >= self.config.max_failed_ticks {
+                    self.torque_off();
+                    return Err(Abort::Bus(format!(
+                        "{} consecutive failed ticks; last: {e}",
+                        ep.failures
+                    )));
+                }
+                return Ok(());
+            }
+        };
+        if let Some(k) = r.alert.iter().position(|&a| a) {
+            let abort = self.hardware_abort(k);
+            self.torque_off();
+            return Err(abort);
+        }
+        let (joints, valve) = self.angles(&r);
+        let input = ObservationInput {
+            joints,
+            valve,
+            last_action: ep.last_action,
+            goal: ep.goal,
+        };
+        let state = input.state();
+        let g = input.goal();
+        let t_infer = Instant::now();
+        let action = if self.config.explore > 0.0 {
+            let scale = self.config.explore;
+            self.policy.act(
+                &state,
+                &g,
+                &mut self.scratch,
+                Sampling::Stochastic {
+                    rng: &mut self.rng,
+                    scale,
+                },
+            )
+        } else {
+            self.policy.act(&state, &g, &mut self.scratch, Sampling::Deterministic)
+        };
+        let infer_us = t_infer.elapsed().as_secs_f64() * 1e6;
+        let targets = match self.transform.apply(&action, &joints) {
+            Ok(t) => t,
+            Err(e) => {
+                self.torque_off();
+                return Err(Abort::Bus(format!("the policy produced a bad action: {e}")));
+            }
+        };
+        // ROBEL's transform, then the calibrated limits.
+        let mut goals = [[0u8; 4]; JOINTS];
+        for (k, slot) in goals.iter_mut().enumerate() {
+            let j = &self.calib.joints[k];
+            *slot = j.to_ticks(targets[k].clamp(j.min, j.max)).0.to_le_bytes();
+        }
+        let ids = self.ids;
+        let entries = ids[..9].iter().copied().zip(goals.iter().map(|g| &g[..]));
+        if let Err(e) = self.bus.sync_write(table::GOAL_POSITION.address, 4, entries) {
+            self.torque_off();
+            return Err(Abort::Bus(format!("sync write: {e}")));
+        }
+        ep.last_action = action;
+        report.ticks += 1;
+        if report.ticks % (self.config.rate_hz.ceil() as u64).max(1) == 0 {
+            if let Err(a) = self.health() {
+                self.torque_off();
+                return Err(a);
+            }
+        }
+        let valve_velocity = (valve - ep.last_valve) * self.config.rate_hz;
+        ep.last_valve = valve;
+        if self.log.is_some() {
+            let models = self.models;
+            let rec = TickRecord {
+                time_ns: self.elapsed_ns(),
+                episode: ep.number,
+                step: ep.step - 1,
+                joints: joints.map(|x| x as f32),
+                velocities: core::array::from_fn(|k| dynamixel::units::VelocityUnits(r.velocity[k]).to_rad_per_sec().0),
+                currents: core::array::from_fn(|k| r.current[k] as f32 * models[k].milliamps_per_unit()),
+                valve: valve as f32,
+                valve_velocity: valve_velocity as f32,
+                state,
+                action,
+                targets: targets.map(|x| x as f32),
+                goal: ep.goal as f32,
+                read_us: (read_done - started).as_secs_f64() as f32 * 1e6,
+                infer_us: infer_us as f32,
+                tick_us: started.elapsed().as_secs_f64() as f32 * 1e6,
+                late_us: late.as_secs_f64() as f32 * 1e6,
+                overruns: report.overruns as u32,
+            };
+            if let Some(l) = self.log.as_mut() {
+                l.tick(&rec);
+            }
+        }
+        Ok(())
+    }
+
+    /// Judges the episode's final state.
+    pub fn end_episode(&mut self, ep: &Episode, report: &mut RunReport) -> Result<(), Abort> {
+        let r = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
+        let (_, valve) = self.angles(&r);
+        let err = wrap_angle(ep.goal - valve).abs();
+        let threshold = match self.config.task {
+            TaskKind::Turn => 0.1,
+            TaskKind::Screw => 0.2,
+        };
+        report.angle_errors.push(err);
+        report.successes.push(err < threshold);
+        let t = self.elapsed_ns();
+        if let Some(l) = self.log.as_mut() {
+            l.episode(
+                t,
+                EpisodeEvent::End {
+                    episode: ep.number,
+                    angle_error: err as f32,
+                    success: err < threshold,
+                },
+            );
+        }
+        Ok(())
+    }
+
+    /// Runs the configured episodes, each tick on its absolute deadline.
+    pub fn run(&mut self) -> Result<RunReport, Abort> {
+        let mut report = RunReport {
+            lateness_us: Vec::with_capacity(
+                (self.config.episodes as usize * self.config.episode_len as usize).min(1 << 20),
+            ),
+            ..RunReport::default()
+        };
+        let period = Duration::from_secs_f64(1.0 / self.config.rate_hz);
+        let stopped = |c: &Self| c.stop.load(std::sync::atomic::Ordering::Relaxed);
         for episode in 0..self.config.episodes {
-            if self.stop.load(std::sync::atomic::Ordering::Relaxed) {
+            if stopped(self) {
                 report.interrupted = true;
                 break;
             }
-            // Start as ROBEL's Turn does: a fixed goal starts the valve at 0; a random goal
-            // starts it anywhere; a hand-set goal leaves it where it is.
-            let valve_start = match self.config.goal {
-                GoalMode::Fixed(_) => Some(0.0),
-                GoalMode::Random => Some(core::f64::consts::PI * (2.0 * self.rng.uniform() as f64 - 1.0)),
-                GoalMode::Guide => None,
-            };
-            self.reset(valve_start)?;
-            let mut goal = self.choose_goal();
-            let goal_velocity = match self.config.task {
-                TaskKind::Turn => 0.0,
-                TaskKind::Screw => 0.5,
-            };
-            let r0 = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
-            let (_, v0) = self.angles(&r0);
-            let t = self.elapsed_ns();
-            if let Some(l) = self.log.as_mut() {
-                l.episode(
-                    t,
-                    EpisodeEvent::Start {
-                        episode,
-                        goal: goal as f32,
-                        valve: v0 as f32,
-                    },
-                );
-            }
-            let mut last_action = [0f32; JOINTS];
-            let mut last_valve = v0;
+            let mut ep = self.begin_episode(episode)?;
             let t0 = Instant::now();
             for step in 0..self.config.episode_len {
-                if self.stop.load(std::sync::atomic::Ordering::Relaxed) {
+                if stopped(self) {
                     report.interrupted = true;
                     break;
                 }
                 // Absolute deadlines: tick k starts at t0 + k·period, however long the last took.
+                // Sleep most of the way, then spin, for sub-millisecond jitter.
                 let due = t0 + period * step;
                 let now = Instant::now();
                 if due > now {
@@ -545,146 +734,10 @@ impl<'p, T: Transport> Controller<'p, T> {
                         std::hint::spin_loop();
                     }
                 }
-                let started = Instant::now();
-                let late = started.saturating_duration_since(due);
-                if late > period / 2 {
-                    report.overruns += 1;
-                }
-                report.worst_late_us = report.worst_late_us.max(late.as_secs_f64() * 1e6);
-                goal += goal_velocity / self.config.rate_hz;
-                // Read, retrying inside the tick budget.
-                let mut reading = self.read();
-                while reading.as_ref().is_err_and(BusError::is_transient) && started.elapsed() < period / 2 {
-                    reading = self.read();
-                }
-                let read_done = Instant::now();
-                let r = match reading {
-                    Ok(r) => {
-                        consecutive_failures = 0;
-                        r
-                    }
-                    Err(e) => {
-                        report.failed_ticks += 1;
-                        consecutive_failures += 1;
-                        if matches!(e, BusError::Io(_)) || consecutive_failures >= self.config.max_failed_ticks {
-                            self.torque_off();
-                            return Err(Abort::Bus(format!(
-                                "{consecutive_failures} consecutive failed ticks; last: {e}"
-                            )));
-                        }
-                        continue;
-                    }
-                };
-                if let Some(k) = r.alert.iter().position(|&a| a) {
-                    let abort = self.hardware_abort(k);
-                    self.torque_off();
-                    return Err(abort);
-                }
-                let (joints, valve) = self.angles(&r);
-                let input = ObservationInput {
-                    joints,
-                    valve,
-                    last_action,
-                    goal,
-                };
-                let state = input.state();
-                let g = input.goal();
-                let t_infer = Instant::now();
-                let action = if self.config.explore > 0.0 {
-                    let scale = self.config.explore;
-                    self.policy.act(
-                        &state,
-                        &g,
-                        &mut self.scratch,
-                        Sampling::Stochastic {
-                            rng: &mut self.rng,
-                            scale,
-                        },
-                    )
-                } else {
-                    self.policy.act(&state, &g, &mut self.scratch, Sampling::Deterministic)
-                };
-                let infer_us = t_infer.elapsed().as_secs_f64() * 1e6;
-                let targets = match self.transform.apply(&action, &joints) {
-                    Ok(t) => t,
-                    Err(e) => {
-                        self.torque_off();
-                        return Err(Abort::Bus(format!("the policy produced a bad action: {e}")));
-                    }
-                };
-                let mut goals = [[0u8; 4]; JOINTS];
-                for (k, slot) in goals.iter_mut().enumerate() {
-                    let j = &self.calib.joints[k];
-                    *slot = j.to_ticks(targets[k].clamp(j.min, j.max)).0.to_le_bytes();
-                }
-                let ids = self.ids;
-                if let Err(e) = self.bus.sync_write(
-                    table::GOAL_POSITION.address,
-                    4,
-                    ids[..9].iter().copied().zip(goals.iter().map(|g| &g[..])),
-                ) {
-                    self.torque_off();
-                    return Err(Abort::Bus(format!("sync write: {e}")));
-                }
-                last_action = action;
-                report.ticks += 1;
-                if report.ticks % (self.config.rate_hz.ceil() as u64).max(1) == 0 {
-                    if let Err(a) = self.health() {
-                        self.torque_off();
-                        return Err(a);
-                    }
-                }
-                let dt = 1.0 / self.config.rate_hz;
-                let valve_velocity = (valve - last_valve) / dt;
-                last_valve = valve;
-                if self.log.is_some() {
-                    let models = self.models;
-                    let rec = TickRecord {
-                        time_ns: self.elapsed_ns(),
-                        episode,
-                        step,
-                        joints: joints.map(|x| x as f32),
-                        velocities: core::array::from_fn(|k| {
-                            dynamixel::units::VelocityUnits(r.velocity[k]).to_rad_per_sec().0
-                        }),
-                        currents: core::array::from_fn(|k| r.current[k] as f32 * models[k].milliamps_per_unit()),
-                        valve: valve as f32,
-                        valve_velocity: valve_velocity as f32,
-                        state,
-                        action,
-                        targets: targets.map(|x| x as f32),
-                        goal: goal as f32,
-                        read_us: (read_done - started).as_secs_f64() as f32 * 1e6,
-                        infer_us: infer_us as f32,
-                        tick_us: started.elapsed().as_secs_f64() as f32 * 1e6,
-                        late_us: late.as_secs_f64() as f32 * 1e6,
-                        overruns: report.overruns as u32,
-                    };
-                    if let Some(l) = self.log.as_mut() {
-                        l.tick(&rec);
-                    }
-                }
+                let late = Instant::now().saturating_duration_since(due);
+                self.tick(&mut ep, late, &mut report)?;
             }
-            let r = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
-            let (_, valve) = self.angles(&r);
-            let err = wrap_angle(goal - valve).abs();
-            let threshold = match self.config.task {
-                TaskKind::Turn => 0.1,
-                TaskKind::Screw => 0.2,
-            };
-            report.angle_errors.push(err);
-            report.successes.push(err < threshold);
-            let t = self.elapsed_ns();
-            if let Some(l) = self.log.as_mut() {
-                l.episode(
-                    t,
-                    EpisodeEvent::End {
-                        episode,
-                        angle_error: err as f32,
-                        success: err < threshold,
-                    },
-                );
-            }
+            self.end_episode(&ep, &mut report)?;
             if report.interrupted {
                 break;
             }

@@ -1,0 +1,108 @@
+//! The control tick makes no heap allocation: a counting global allocator watches the
+//! controller's thread through fifty ticks at 100 Hz over a pseudo-terminal to the HIL claw,
+//! with exploration noise and MCAP logging on.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::collections::BTreeMap;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use calib::Calibration;
+use dynamixel::transport::SerialTransport;
+use hil::serve::{serve, PtyLink};
+use hil::{Injector, VirtualBus};
+use visa_e2e::{random_policy, temp};
+use visa_runtime::controller::log::Logger;
+use visa_runtime::controller::{Config, Controller, GoalMode, RunReport};
+use visa_runtime::model::{DType, Policy};
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn ticks_allocate_nothing() {
+    let link = temp("alloc.pty");
+    let pty = PtyLink::open(&link, 1_000_000).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut bus = VirtualBus::dclaw(&Calibration::dclaw_default(), 1_000_000, Injector::none());
+            serve(&mut bus, pty, true, &stop);
+        })
+    };
+    let model = temp("alloc.visa");
+    random_policy(&model, 2, DType::F16);
+    let bytes = std::fs::read(&model).unwrap();
+    let mut storage = vec![0f32; bytes.len() + 1024];
+    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let log_path = temp("alloc.mcap");
+    let (logger, sender) = Logger::start(&log_path, BTreeMap::new()).unwrap();
+    let config = Config {
+        rate_hz: 100.0,
+        explore: 0.3,
+        goal: GoalMode::Fixed(1.0),
+        ..Config::default()
+    };
+    let no_signal = AtomicBool::new(false);
+    let transport = SerialTransport::open(&link, 1_000_000).unwrap();
+    let mut c = Controller::start(
+        transport,
+        Calibration::dclaw_default(),
+        &policy,
+        config,
+        Some(sender),
+        &no_signal,
+    )
+    .unwrap();
+    let mut ep = c.begin_episode(0).unwrap();
+    let mut report = RunReport {
+        lateness_us: Vec::with_capacity(128),
+        ..RunReport::default()
+    };
+    for _ in 0..3 {
+        c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
+    }
+    let before = ALLOCATIONS.with(|a| a.get());
+    for _ in 0..50 {
+        c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let allocations = ALLOCATIONS.with(|a| a.get()) - before;
+    assert_eq!(report.ticks, 53);
+    assert_eq!(allocations, 0, "{allocations} heap allocations in 50 ticks");
+    c.torque_off();
+    drop(c.take_log());
+    drop(c);
+    let stats = logger.finish().unwrap();
+    assert_eq!(
+        stats.messages,
+        3 * 53 + 1,
+        "three messages a tick and the episode start"
+    );
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    server.join().unwrap();
+    let _ = std::fs::remove_file(log_path);
+}
