@@ -83,6 +83,24 @@ fn ten_hertz_episodes_with_a_log() {
     assert_eq!(counts["/dclaw/timing"], 80);
     assert_eq!(episodes.len(), 4, "a start and an end per episode");
     assert_eq!(episodes[1]["event"], "end");
+    // The same file through the `mcap` Python package, an independent reader (CI installs it).
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_mcap.py");
+    let py = Command::new("python3")
+        .arg(script)
+        .arg(&log)
+        .output()
+        .expect("run python3");
+    let (py_out, py_err) = text(&py);
+    assert!(
+        !py_err.contains("ModuleNotFoundError"),
+        "the mcap Python package is missing: pip install mcap\n{py_err}"
+    );
+    assert!(py.status.success(), "{py_err}");
+    let v: serde_json::Value = serde_json::from_str(py_out.trim()).unwrap();
+    assert_eq!(v["counts"]["/dclaw/state"], 80);
+    assert_eq!(v["counts"]["/dclaw/episode"], 4);
+    assert!(v["metadata"].as_array().unwrap().iter().any(|k| k == "model_hash"));
+    assert!(v["valve"].as_f64().unwrap().is_finite());
     // The run's metadata.
     let bytes = std::fs::read(&log).unwrap();
     let summary = mcap::Summary::read(&bytes)
@@ -205,4 +223,47 @@ fn startup_refuses_what_it_cannot_run() {
     let o = runtime(&hil, &bad, &[]);
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o).1.contains("content hash mismatch"));
+}
+
+#[test]
+fn a_killed_run_loses_at_most_a_second_of_log() {
+    let hil = Hil::dclaw("sigkill", &[]);
+    let m = model("sigkill");
+    let dir = temp("sigkill-logs");
+    let spawned = std::time::Instant::now();
+    let mut child = Command::new(binary("visa-runtime", "visa-runtime"))
+        .arg("--port")
+        .arg(&hil.link)
+        .arg("--model")
+        .arg(&m)
+        .args(["--episodes", "100", "--log", dir.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(6500));
+    child.kill().unwrap(); // SIGKILL: no chance to finish the file
+    let killed_after = spawned.elapsed();
+    child.wait().unwrap();
+    let bytes = std::fs::read(only_log(&dir)).unwrap();
+    assert!(
+        mcap::Summary::read(&bytes).map(|s| s.is_none()).unwrap_or(true),
+        "a killed run has no summary"
+    );
+    // Read what is there, as `finetune` must: message by message until the torn tail.
+    let mut last_state_ns = 0u64;
+    let mut states = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let Ok(m) = m else { break };
+        if m.channel.topic == "/dclaw/state" {
+            states += 1;
+            last_state_ns = m.log_time;
+        }
+    }
+    assert!(states > 10, "{states} state messages survived");
+    let lost = killed_after.as_secs_f64() - last_state_ns as f64 / 1e9;
+    // The run started after the spawn (process start, start-up): what is missing is at most the
+    // last second's chunk plus that start-up time.
+    assert!(lost < 1.6, "lost {lost:.2} s of log");
+    std::fs::remove_dir_all(dir).unwrap();
 }
