@@ -131,6 +131,8 @@ pub struct DClawModel {
 
 impl DClawModel {
     /// The ROBEL D'Claw with the three-spoke valve.
+    // 3.14 and 1.57 are the model file's literal angles, not approximations of π to fix.
+    #[allow(clippy::approx_constant)]
     pub fn robel() -> DClawModel {
         // Bodies under the mount at z 0.335, flipped by euler x 3.14 so the fingers hang down.
         let mount = v(0.0, 0.0, 0.335);

@@ -22,12 +22,14 @@ mod nalgebra_like {
 }
 
 /// How actions are chosen.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Policy {
+#[derive(Debug, Clone, Copy)]
+pub enum Policy<'p> {
     /// Uniform random actions from a seed.
     Random(u64),
     /// All zeros: the fingers go to mid-range and stay.
     Zero,
+    /// An exported model, run deterministically (tanh of the mean) by the runtime's own core.
+    Model(&'p visa_runtime::model::Policy<'p>),
 }
 
 /// One recorded control step.
@@ -44,13 +46,14 @@ pub struct Frame {
 }
 
 /// An episode from `seed` under `policy`.
-pub fn record(config: EnvConfig, policy: Policy, seed: u64) -> Vec<Frame> {
+pub fn record(config: EnvConfig, policy: Policy<'_>, seed: u64) -> Vec<Frame> {
     let mut env = Env::new(config);
-    env.reset(seed);
+    let mut obs = env.reset(seed);
     let mut rng = match policy {
         Policy::Random(s) => StdRng::seed_from_u64(s),
-        Policy::Zero => StdRng::seed_from_u64(0),
+        Policy::Zero | Policy::Model(_) => StdRng::seed_from_u64(0),
     };
+    let mut scratch = visa_runtime::model::Scratch::default();
     let frame = |env: &Env| {
         let sim = env.sim();
         let tips = sim.tips().map(|t| [t.x, t.y, t.z]);
@@ -70,8 +73,15 @@ pub fn record(config: EnvConfig, policy: Policy, seed: u64) -> Vec<Frame> {
         let a: [f32; 9] = match policy {
             Policy::Random(_) => core::array::from_fn(|_| rng.random_range(-1.0..=1.0)),
             Policy::Zero => [0.0; 9],
+            Policy::Model(p) => p.act(
+                &obs.state,
+                &obs.desired_goal,
+                &mut scratch,
+                visa_runtime::model::Sampling::Deterministic,
+            ),
         };
-        let r = env.step(&a).expect("generated actions are valid");
+        let r = env.step(&a).expect("tanh actions are in range");
+        obs = r.observation;
         frames.push(frame(&env));
         if r.done {
             return frames;

@@ -126,3 +126,54 @@ fn render_writes_pictures() {
         std::fs::remove_file(f).unwrap();
     }
 }
+
+#[test]
+fn render_runs_an_exported_policy() {
+    use visa_runtime::export::{write_model, DenseF32, ExportMeta};
+    use visa_runtime::model::{Activation, DType};
+    let dense = |i: usize, o: usize, activation| DenseF32 {
+        inputs: i,
+        outputs: o,
+        weights: (0..i * o)
+            .map(|k| ((k * 7919 % 1000) as f32 / 1000.0 - 0.5) * 0.1)
+            .collect(),
+        bias: vec![0.0; o],
+        activation,
+    };
+    let meta = ExportMeta {
+        task: "dclaw-turn-fixed".into(),
+        control_rate_hz: 10.0,
+        episode_len: 40,
+        input_mean: vec![0.0; 22],
+        input_std: vec![1.0; 22],
+        action: visa_runtime::contract::ActionTransform::dclaw(),
+    };
+    let layers = [dense(22, 64, Activation::Relu), dense(64, 18, Activation::Linear)];
+    let model = tmp("policy.visa");
+    std::fs::write(&model, write_model(&meta, &layers, DType::F16).unwrap()).unwrap();
+    let png = tmp("policy.png");
+    let out = run(&[
+        "render",
+        "--policy",
+        model.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(image::open(&png).is_ok());
+    // A corrupted model is refused with the reason.
+    let mut bytes = std::fs::read(&model).unwrap();
+    bytes[40] ^= 0xFF;
+    std::fs::write(&model, bytes).unwrap();
+    let out = run(&[
+        "render",
+        "--policy",
+        model.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("content hash mismatch"));
+    for f in [model, png] {
+        std::fs::remove_file(f).unwrap();
+    }
+}

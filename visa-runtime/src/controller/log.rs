@@ -97,7 +97,9 @@ pub struct LogSender {
 }
 
 /// Records travel by value: a tick record is a few hundred bytes, copied into the ring.
+/// Boxing the large variant would put an allocation on the tick path.
 #[derive(Debug, Clone, Copy)]
+#[allow(clippy::large_enum_variant)]
 enum LogItem {
     Tick(TickRecord),
     Episode(u64, EpisodeEvent),

@@ -67,8 +67,8 @@ enum Command {
         /// Task.
         #[arg(long, default_value = "dclaw-turn-fixed")]
         task: Task,
-        /// Exported policy model (the format lands with visa-runtime's model, issue 6); without it,
-        /// `--actions` chooses a built-in policy.
+        /// Exported policy model to run (deterministically); without it, `--actions` chooses a
+        /// built-in policy.
         #[arg(long)]
         policy: Option<PathBuf>,
         /// Built-in policy when no --policy is given: `random` or `zero`.
@@ -146,16 +146,21 @@ fn run(cli: Cli) -> Result<()> {
             random_dynamics,
             out,
         } => {
-            if let Some(p) = policy {
-                bail!(
-                    "cannot load {}: exported policy models arrive with the runtime's model format (issue 6); use --actions random|zero",
-                    p.display()
-                );
-            }
-            let policy = match actions.as_str() {
-                "random" => render::Policy::Random(seed),
-                "zero" => render::Policy::Zero,
-                other => bail!("unknown --actions `{other}`: use random or zero"),
+            let bytes = match &policy {
+                Some(p) => std::fs::read(p).with_context(|| format!("read {}", p.display()))?,
+                None => Vec::new(),
+            };
+            let mut storage = vec![0f32; bytes.len() + 1024];
+            let model;
+            let policy = match (&policy, actions.as_str()) {
+                (Some(p), _) => {
+                    model = visa_runtime::model::Policy::load(&bytes, &mut storage)
+                        .with_context(|| format!("load model {}", p.display()))?;
+                    render::Policy::Model(&model)
+                }
+                (None, "random") => render::Policy::Random(seed),
+                (None, "zero") => render::Policy::Zero,
+                (None, other) => bail!("unknown --actions `{other}`: use random or zero"),
             };
             let frames = render::record(
                 EnvConfig {
