@@ -230,20 +230,31 @@ fn a_killed_run_loses_at_most_a_second_of_log() {
     let hil = Hil::dclaw("sigkill", &[]);
     let m = model("sigkill");
     let dir = temp("sigkill-logs");
-    let spawned = std::time::Instant::now();
+    // One 8 s Screw episode: the kill lands mid-episode, while ticks are being logged.
     let mut child = Command::new(binary("visa-runtime", "visa-runtime"))
         .arg("--port")
         .arg(&hil.link)
         .arg("--model")
         .arg(&m)
-        .args(["--episodes", "100", "--log", dir.to_str().unwrap()])
+        .args([
+            "--task",
+            "screw",
+            "--goal",
+            "0.0",
+            "--episodes",
+            "1",
+            "--log",
+            dir.to_str().unwrap(),
+        ])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(6500));
+    std::thread::sleep(Duration::from_millis(6000));
     child.kill().unwrap(); // SIGKILL: no chance to finish the file
-    let killed_after = spawned.elapsed();
+    let killed_at = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap();
     child.wait().unwrap();
     let bytes = std::fs::read(only_log(&dir)).unwrap();
     assert!(
@@ -261,9 +272,8 @@ fn a_killed_run_loses_at_most_a_second_of_log() {
         }
     }
     assert!(states > 10, "{states} state messages survived");
-    let lost = killed_after.as_secs_f64() - last_state_ns as f64 / 1e9;
-    // The run started after the spawn (process start, start-up): what is missing is at most the
-    // last second's chunk plus that start-up time.
-    assert!(lost < 1.6, "lost {lost:.2} s of log");
+    // Log times are Unix nanoseconds: what is missing is the span from the last message to the kill.
+    let lost = killed_at.as_secs_f64() - last_state_ns as f64 / 1e9;
+    assert!((0.0..1.2).contains(&lost), "lost {lost:.2} s of log");
     std::fs::remove_dir_all(dir).unwrap();
 }

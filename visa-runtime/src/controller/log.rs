@@ -31,7 +31,7 @@ pub const EPISODE_TOPIC: &str = "/dclaw/episode";
 /// One control tick, as the tick records it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickRecord {
-    /// Nanoseconds since the run started.
+    /// Nanoseconds since the Unix epoch.
     pub time_ns: u64,
     /// Episode number.
     pub episode: u32,

@@ -184,6 +184,7 @@ pub struct Controller<'p, T: Transport> {
     rng: NoiseRng,
     log: Option<LogSender>,
     start: Instant,
+    epoch_ns: u64,
     stop: &'p std::sync::atomic::AtomicBool,
 }
 
@@ -321,6 +322,9 @@ impl<'p, T: Transport> Controller<'p, T> {
             scratch: Scratch::default(),
             log,
             start: Instant::now(),
+            epoch_ns: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
             stop,
         };
         // 4. Hold the present pose, then torque on.
@@ -408,8 +412,10 @@ impl<'p, T: Transport> Controller<'p, T> {
         worst.map_or(Ok(()), Err)
     }
 
+    /// Log time: nanoseconds since the Unix epoch (MCAP's convention), on the monotonic clock
+    /// from the run's start so that a wall-clock jump cannot reorder the log.
     fn elapsed_ns(&self) -> u64 {
-        self.start.elapsed().as_nanos() as u64
+        self.epoch_ns + self.start.elapsed().as_nanos() as u64
     }
 
     /// Moves the listed servos to `targets` (rad, bus order for the nine joints) and waits up
