@@ -96,6 +96,59 @@ impl fmt::Display for IdSet {
     }
 }
 
+/// A list of servo IDs that does not parse.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IdListError {
+    /// A part is not a number.
+    #[error("`{part}` in `{list}` is not a servo ID")]
+    NotAnId {
+        /// The offending part.
+        part: String,
+        /// The whole list.
+        list: String,
+    },
+    /// An ID above 252, or a range that runs backwards.
+    #[error("`{part}` in `{list}` is not a range of servo IDs 0-252")]
+    BadRange {
+        /// The offending part.
+        part: String,
+        /// The whole list.
+        list: String,
+    },
+    /// Nothing listed.
+    #[error("no servo IDs in `{0}`")]
+    Empty(String),
+}
+
+/// Parses `A-B` ranges and comma lists of servo IDs (`10-12,20,50`) into sorted, distinct IDs:
+/// the form `dxl`, `hil` and the runtime's tools all accept.
+pub fn parse_id_list(list: &str) -> Result<Vec<u8>, IdListError> {
+    let mut ids = Vec::new();
+    for part in list.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let (lo, hi) = part.split_once('-').unwrap_or((part, part));
+        let parse = |s: &str| {
+            s.trim().parse::<u16>().map_err(|_| IdListError::NotAnId {
+                part: s.trim().to_string(),
+                list: list.to_string(),
+            })
+        };
+        let (lo, hi) = (parse(lo)?, parse(hi)?);
+        if lo > hi || hi > MAX_ID as u16 {
+            return Err(IdListError::BadRange {
+                part: part.to_string(),
+                list: list.to_string(),
+            });
+        }
+        ids.extend(lo as u8..=hi as u8);
+    }
+    ids.sort_unstable();
+    ids.dedup();
+    if ids.is_empty() {
+        return Err(IdListError::Empty(list.to_string()));
+    }
+    Ok(ids)
+}
+
 /// Why a transaction failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -714,6 +767,19 @@ fn bulk_ids(entries: &[BulkReadEntry]) -> Result<([u8; 253], usize), BusError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn id_lists() {
+        assert_eq!(parse_id_list("10-12,20,50").unwrap(), vec![10, 11, 12, 20, 50]);
+        assert_eq!(parse_id_list(" 3 , 1-2 ,3").unwrap(), vec![1, 2, 3]);
+        assert!(matches!(parse_id_list("5-3"), Err(IdListError::BadRange { .. })));
+        assert!(parse_id_list("300").unwrap_err().to_string().contains("0-252"));
+        assert_eq!(
+            parse_id_list("x").unwrap_err().to_string(),
+            "`x` in `x` is not a servo ID"
+        );
+        assert!(matches!(parse_id_list(" , "), Err(IdListError::Empty(_))));
+    }
 
     #[test]
     fn id_set() {

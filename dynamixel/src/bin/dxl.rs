@@ -152,35 +152,8 @@ enum Command {
     },
 }
 
-/// Parses `A-B` ranges and comma lists of servo IDs.
 fn parse_ids(spec: &str) -> Result<Vec<u8>> {
-    let mut ids = Vec::new();
-    for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let (lo, hi) = match part.split_once('-') {
-            Some((a, b)) => (a.trim(), b.trim()),
-            None => (part, part),
-        };
-        let parse = |s: &str| -> Result<u8> {
-            let v: u16 = s
-                .parse()
-                .with_context(|| format!("`{s}` in `{spec}` is not a servo ID"))?;
-            if v > MAX_ID as u16 {
-                bail!("servo ID {v} in `{spec}` is above {MAX_ID}");
-            }
-            Ok(v as u8)
-        };
-        let (lo, hi) = (parse(lo)?, parse(hi)?);
-        if lo > hi {
-            bail!("range `{part}` runs backwards");
-        }
-        ids.extend(lo..=hi);
-    }
-    ids.sort_unstable();
-    ids.dedup();
-    if ids.is_empty() {
-        bail!("no servo IDs in `{spec}`");
-    }
-    Ok(ids)
+    Ok(dynamixel::bus::parse_id_list(spec)?)
 }
 
 /// A register given by name or as `ADDRESS:LEN`.
@@ -776,16 +749,6 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn id_lists() {
-        assert_eq!(parse_ids("10-12,20,50").unwrap(), vec![10, 11, 12, 20, 50]);
-        assert_eq!(parse_ids(" 3 , 1-2 ").unwrap(), vec![1, 2, 3]);
-        assert!(parse_ids("5-3").is_err());
-        assert!(parse_ids("300").unwrap_err().to_string().contains("above 252"));
-        assert!(parse_ids("x").is_err());
-        assert!(parse_ids("").is_err());
-    }
 
     #[test]
     fn targets() {

@@ -87,31 +87,6 @@ struct ServeArgs {
     seed: u64,
 }
 
-fn parse_ids(spec: &str) -> Result<Vec<u8>> {
-    let mut ids = Vec::new();
-    for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let (a, b) = part.split_once('-').unwrap_or((part, part));
-        let a: u8 = a
-            .trim()
-            .parse()
-            .with_context(|| format!("`{a}` in --ids is not a servo ID"))?;
-        let b: u8 = b
-            .trim()
-            .parse()
-            .with_context(|| format!("`{b}` in --ids is not a servo ID"))?;
-        if a > b || b > dynamixel::MAX_ID {
-            bail!("bad ID range `{part}` in --ids (IDs are 0-252)");
-        }
-        ids.extend(a..=b);
-    }
-    ids.sort_unstable();
-    ids.dedup();
-    if ids.is_empty() {
-        bail!("--ids lists no servo");
-    }
-    Ok(ids)
-}
-
 fn build_bus(robot: Robot, ids: Option<&str>, model: u16, baud: u32, faults: Injector) -> Result<VirtualBus> {
     match robot {
         Robot::Dclaw => {
@@ -121,7 +96,7 @@ fn build_bus(robot: Robot, ids: Option<&str>, model: u16, baud: u32, faults: Inj
             Ok(VirtualBus::dclaw(&Calibration::dclaw_default(), baud, faults))
         }
         Robot::Servos => {
-            let ids = parse_ids(ids.context("--robot servos needs --ids")?)?;
+            let ids = dynamixel::bus::parse_id_list(ids.context("--robot servos needs --ids")?).context("--ids")?;
             let model = Model::from_number(model).with_context(|| {
                 let known: Vec<String> = Model::ALL
                     .iter()
