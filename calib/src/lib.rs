@@ -7,11 +7,16 @@
 //! it was trained on. The defaults reproduce ROBEL's map (`docs/dclaw.md`):
 //! `q = ticks · 2π/4096 · scale + offset`.
 //!
-//! Calibration files, validation and the procedures that measure them are issue 7.
+//! Calibration files are TOML ([`file`]): versioned, validated field by field, and the default
+//! file reproduces ROBEL's map.
 
 use core::f64::consts::{FRAC_PI_2, FRAC_PI_3, PI};
 
+use dynamixel::table::Model;
 use dynamixel::units::Ticks;
+
+pub mod file;
+pub use file::{CalibError, PlantParams};
 
 /// Radians per tick in f64 (the `dynamixel` crate's constant is f32, for no_std targets).
 const RAD_PER_TICK: f64 = 2.0 * PI / 4096.0;
@@ -21,6 +26,8 @@ const RAD_PER_TICK: f64 = 2.0 * PI / 4096.0;
 pub struct JointCalibration {
     /// Servo ID on the bus.
     pub id: u8,
+    /// The servo's model.
+    pub model: Model,
     /// Angle in radians at tick 0 (for scale +1).
     pub offset: f64,
     /// +1, or −1 for a servo mounted reversed.
@@ -57,7 +64,22 @@ pub struct Calibration {
     pub joints: [JointCalibration; 9],
     /// The valve motor.
     pub valve: JointCalibration,
+    /// Identified plant parameters, if a system identification has been run.
+    pub plant: Option<PlantParams>,
 }
+
+/// Joint names in qpos order, as calibration files spell them.
+pub const JOINT_NAMES: [&str; 9] = [
+    "finger1_base",
+    "finger1_middle",
+    "finger1_distal",
+    "finger2_base",
+    "finger2_middle",
+    "finger2_distal",
+    "finger3_base",
+    "finger3_middle",
+    "finger3_distal",
+];
 
 impl Calibration {
     /// ROBEL's defaults: base joints offset −π/2 (0 rad at tick 1024), middle and distal
@@ -72,6 +94,7 @@ impl Calibration {
             };
             JointCalibration {
                 id: 10 * (finger + 1) + k,
+                model: Model::Xh430V350,
                 offset,
                 scale: 1.0,
                 min: -limit,
@@ -83,13 +106,22 @@ impl Calibration {
             joints: core::array::from_fn(|i| joint(i as u8 / 3, i as u8 % 3)),
             valve: JointCalibration {
                 id: 50,
+                model: Model::Xh430V350,
                 offset: -PI,
                 scale: 1.0,
                 min: -PI,
                 max: PI,
                 max_velocity: f64::INFINITY,
             },
+            plant: None,
         }
+    }
+
+    /// A joint angle as the encoder reports it: through ticks and back, so that a simulated
+    /// observation has the resolution the robot's has (2π/4096 rad).
+    pub fn quantize(&self, joint: usize, radians: f64) -> f64 {
+        let j = &self.joints[joint];
+        j.to_radians(j.to_ticks(radians))
     }
 
     /// Every calibrated servo: the nine joints, then the valve.

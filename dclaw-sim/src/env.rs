@@ -104,6 +104,7 @@ pub struct Env {
     noise: [f64; JOINTS + 1],
     active: bool,
     diverged: u64,
+    calib: calib::Calibration,
 }
 
 impl Env {
@@ -121,6 +122,16 @@ impl Env {
             noise: [0.0; JOINTS + 1],
             active: false,
             diverged: 0,
+            calib: calib::Calibration::dclaw_default(),
+        }
+    }
+
+    /// The same environment observed through `calib`: joint and valve angles are reported as
+    /// the robot's encoders would, through ticks and back with that calibration's map.
+    pub fn with_calibration(config: EnvConfig, calib: calib::Calibration) -> Env {
+        Env {
+            calib,
+            ..Env::new(config)
         }
     }
 
@@ -198,8 +209,11 @@ impl Env {
     }
 
     fn observe(&mut self) -> Observation {
-        let mut joints = self.sim.joints();
-        let mut valve = self.sim.valve();
+        // The encoders' view: the one ticks <-> radians map the runtime and the HIL use.
+        let q = self.sim.joints();
+        let mut joints: [f64; JOINTS] = core::array::from_fn(|i| self.calib.quantize(i, q[i]));
+        let v = &self.calib.valve;
+        let mut valve = v.to_radians(v.to_ticks(self.sim.valve()));
         if self.config.random_dynamics {
             for (q, n) in joints.iter_mut().zip(&self.noise) {
                 *q += n * (self.rng.random::<f64>() - 0.5);

@@ -114,14 +114,17 @@ fn screw_target_advances_before_each_action() {
 fn fixed_turn_starts_where_robel_does() {
     let mut env = Env::new(EnvConfig::new(Task::TurnFixed));
     let o = env.reset(3);
-    assert_eq!(
-        &o.state[..3],
-        &[
-            0.0,
-            -std::f64::consts::FRAC_PI_3 as f32,
-            std::f64::consts::FRAC_PI_3 as f32
-        ]
-    );
+    // Observed through the calibration: the reset pose to the encoders' resolution (2π/4096).
+    let calib = calib::Calibration::dclaw_default();
+    let expect: Vec<f32> = dclaw_sim::task::RESET_POSE[..3]
+        .iter()
+        .enumerate()
+        .map(|(i, q)| calib.quantize(i, *q) as f32)
+        .collect();
+    assert_eq!(&o.state[..3], &expect[..]);
+    for (got, truth) in o.state[..3].iter().zip(dclaw_sim::task::RESET_POSE) {
+        assert!((*got as f64 - truth).abs() <= std::f64::consts::PI / 4096.0 + 1e-6);
+    }
     assert_eq!(o.achieved_goal, [1.0, 0.0]);
     assert!((o.desired_goal[0] + 1.0).abs() < 1e-6);
     assert!((o.robel[20] - std::f32::consts::PI).abs() < 1e-6);

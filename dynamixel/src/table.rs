@@ -334,6 +334,11 @@ impl Model {
         }
     }
 
+    /// The model with this product name (case-insensitive, e.g. `XH430-V350`).
+    pub fn from_name(name: &str) -> Option<Model> {
+        Self::ALL.into_iter().find(|m| m.name().eq_ignore_ascii_case(name))
+    }
+
     /// Size of one current unit: 1.34 mA on the V series, 2.69 mA on the W series.
     pub fn milliamps_per_unit(self) -> f32 {
         match self {
@@ -467,6 +472,7 @@ mod tests {
     fn models() {
         for m in Model::ALL {
             assert_eq!(Model::from_number(m.number()), Some(m));
+            assert_eq!(Model::from_name(&m.name().to_lowercase()), Some(m));
             assert_eq!(m.default_value(&MODEL_NUMBER), m.number() as i32);
         }
         assert_eq!(Model::Xh430V350.milliamps_per_unit(), 1.34);

@@ -135,6 +135,7 @@ impl VirtualBus {
             .iter()
             .map(|&id| JointCalibration {
                 id,
+                model,
                 offset: -std::f64::consts::PI,
                 scale: 1.0,
                 min: -std::f64::consts::PI,

@@ -85,17 +85,35 @@ struct ServeArgs {
     /// Seed for the fault injector.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// For `--robot dclaw`: the claw's true calibration (a mis-assembled claw: offsets, signs),
+    /// as a `visa-calib` file. Default: ROBEL's.
+    #[arg(long)]
+    calib: Option<PathBuf>,
 }
 
-fn build_bus(robot: Robot, ids: Option<&str>, model: u16, baud: u32, faults: Injector) -> Result<VirtualBus> {
+fn build_bus(
+    robot: Robot,
+    ids: Option<&str>,
+    model: u16,
+    baud: u32,
+    faults: Injector,
+    calib: Option<&std::path::Path>,
+) -> Result<VirtualBus> {
     match robot {
         Robot::Dclaw => {
             if ids.is_some() {
-                bail!("--ids is for --robot servos; the D'Claw's IDs are fixed (10-12, 20-22, 30-32, 50)");
+                bail!("--ids is for --robot servos; the D'Claw's IDs come from its calibration");
             }
-            Ok(VirtualBus::dclaw(&Calibration::dclaw_default(), baud, faults))
+            let calib = match calib {
+                Some(p) => Calibration::load(p).with_context(|| format!("--calib {}", p.display()))?,
+                None => Calibration::dclaw_default(),
+            };
+            Ok(VirtualBus::dclaw(&calib, baud, faults))
         }
         Robot::Servos => {
+            if calib.is_some() {
+                bail!("--calib is for --robot dclaw");
+            }
             let ids = dynamixel::bus::parse_id_list(ids.context("--robot servos needs --ids")?).context("--ids")?;
             let model = Model::from_number(model).with_context(|| {
                 let known: Vec<String> = Model::ALL
@@ -119,12 +137,20 @@ fn run_serve(args: ServeArgs) -> Result<()> {
         pace,
         faults,
         seed,
+        calib,
     } = args;
     let spec = match faults {
         Some(s) => FaultSpec::load(&s)?,
         None => FaultSpec::default(),
     };
-    let mut bus = build_bus(robot, ids.as_deref(), model, baud, Injector::new(spec, seed))?;
+    let mut bus = build_bus(
+        robot,
+        ids.as_deref(),
+        model,
+        baud,
+        Injector::new(spec, seed),
+        calib.as_deref(),
+    )?;
     let pty = PtyLink::open(&link, baud)?;
     println!("{}", pty.device().display());
     std::io::stdout().flush()?;

@@ -46,7 +46,7 @@ struct Cli {
     /// Exported policy model (`visa-train export`).
     #[arg(long)]
     model: PathBuf,
-    /// Calibration file (default: ROBEL's calibration).
+    /// Calibration file (`visa-calib`; default: ROBEL's calibration).
     #[arg(long)]
     calib: Option<PathBuf>,
     /// Bus baud rate.
@@ -91,12 +91,12 @@ enum Failure {
 
 fn run(cli: Cli) -> Result<(), Failure> {
     let setup = Failure::Setup;
-    if cli.calib.is_some() {
-        return Err(setup(anyhow::anyhow!(
-            "calibration files arrive with `calib` (issue 7); omit --calib to use ROBEL's defaults"
-        )));
-    }
-    let calib = Calibration::dclaw_default();
+    let calib = match &cli.calib {
+        Some(path) => Calibration::load(path)
+            .with_context(|| format!("--calib {}", path.display()))
+            .map_err(setup)?,
+        None => Calibration::dclaw_default(),
+    };
     let bytes = std::fs::read(&cli.model)
         .with_context(|| format!("read model {}", cli.model.display()))
         .map_err(setup)?;

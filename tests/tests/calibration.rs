@@ -1,0 +1,137 @@
+//! One ticks ↔ radians map for every side: the HIL's virtual claw, the runtime's reading and
+//! the simulator's observation agree, and a mis-assembled claw shows up as exactly its offset.
+
+use std::process::Command;
+
+use calib::Calibration;
+use dclaw_sim::{Env, EnvConfig, Task};
+use dynamixel::bus::Bus;
+use dynamixel::units::Ticks;
+use hil::{InProcess, Injector, VirtualBus};
+use visa_e2e::{binary, random_policy, temp, Hil};
+use visa_runtime::model::DType;
+
+const TICK: f64 = 2.0 * std::f64::consts::PI / 4096.0;
+
+/// The claw's joint angles as the runtime computes them from the bus, with `calib`.
+fn runtime_view(bus: &mut Bus<InProcess>, calib: &Calibration) -> [f64; 9] {
+    let ids = calib.ids();
+    let mut q = [0.0; 9];
+    bus.fast_sync_read(132, 4, &ids, |id, _, d| {
+        if let Some(k) = ids[..9].iter().position(|&x| x == id) {
+            q[k] = calib.joints[k].to_radians(Ticks(i32::from_le_bytes(d.try_into().unwrap())));
+        }
+    })
+    .unwrap();
+    q
+}
+
+#[test]
+fn hil_runtime_and_simulator_agree() {
+    let calib = Calibration::dclaw_default();
+    let vbus = VirtualBus::dclaw(&calib, 1_000_000, Injector::none());
+    let truth: [f64; 9] = core::array::from_fn(|k| vbus.joint_angle(calib.joints[k].id).unwrap());
+    let mut bus = Bus::new(InProcess::new(vbus));
+    let seen = runtime_view(&mut bus, &calib);
+    // The simulator's observation of the same pose, through the same map.
+    let mut env = Env::with_calibration(EnvConfig::new(Task::TurnFixed), calib.clone());
+    let obs = env.reset(0);
+    for k in 0..9 {
+        assert!(
+            (seen[k] - truth[k]).abs() <= TICK / 2.0 + 1e-9,
+            "joint {k}: runtime {} vs plant {}",
+            seen[k],
+            truth[k]
+        );
+        assert!(
+            (obs.state[k] as f64 - seen[k]).abs() < 1e-6,
+            "joint {k}: simulator {} vs runtime {}",
+            obs.state[k],
+            seen[k]
+        );
+    }
+}
+
+#[test]
+fn a_mis_assembled_claw_reads_off_by_its_offset() {
+    // The true claw: finger 1's middle servo mounted 0.1 rad off, finger 3's distal reversed.
+    let mut truth = Calibration::dclaw_default();
+    truth.joints[1].offset += 0.1;
+    truth.joints[8].scale = -1.0;
+    truth.joints[8].offset = std::f64::consts::PI;
+    let file = temp("misassembled.toml");
+    truth.save(&file).unwrap();
+    let truth = Calibration::load(&file).unwrap();
+    let vbus = VirtualBus::dclaw(&truth, 1_000_000, Injector::none());
+    let plant: [f64; 9] = core::array::from_fn(|k| vbus.joint_angle(truth.joints[k].id).unwrap());
+    let mut bus = Bus::new(InProcess::new(vbus));
+    // With the right file, the runtime sees the plant.
+    let right = runtime_view(&mut bus, &truth);
+    // With ROBEL's nominal file, joint 1 reads 0.1 rad off and joint 8 mirrored.
+    let nominal = runtime_view(&mut bus, &Calibration::dclaw_default());
+    for k in 0..9 {
+        assert!((right[k] - plant[k]).abs() <= TICK / 2.0 + 1e-9);
+    }
+    assert!(
+        (nominal[1] - (plant[1] - 0.1)).abs() <= TICK,
+        "{} vs {}",
+        nominal[1],
+        plant[1]
+    );
+    assert!((nominal[0] - plant[0]).abs() <= TICK);
+    assert!(
+        (nominal[8] - plant[8]).abs() > 0.5,
+        "a reversed servo is far off: {} vs {}",
+        nominal[8],
+        plant[8]
+    );
+    std::fs::remove_file(file).unwrap();
+}
+
+#[test]
+fn runtime_and_hil_read_the_same_file() {
+    let file = temp("shared.toml");
+    let mut c = Calibration::dclaw_default();
+    c.joints[4].offset += 0.05;
+    c.save(&file).unwrap();
+    let hil = Hil::dclaw("calib", &["--calib", file.to_str().unwrap()]);
+    let model = temp("calib.visa");
+    random_policy(&model, 4, DType::F32);
+    let run = |calib: &std::path::Path| {
+        Command::new(binary("visa-runtime", "visa-runtime"))
+            .arg("--port")
+            .arg(&hil.link)
+            .arg("--model")
+            .arg(&model)
+            .arg("--calib")
+            .arg(calib)
+            .args(["--episodes", "1", "--goal", "0.3"])
+            .output()
+            .unwrap()
+    };
+    let o = run(&file);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Limits narrower than the model was trained with are refused at start-up, naming the joint.
+    c.joints[2].max = 1.0;
+    let narrow = temp("narrow.toml");
+    c.save(&narrow).unwrap();
+    let o = run(&narrow);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("servo 12") && err.contains("narrower than the model"),
+        "{err}"
+    );
+    // A broken file is a one-line error naming the field.
+    std::fs::write(&narrow, "version = 1\n").unwrap();
+    let o = run(&narrow);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--calib"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for f in [file, narrow, model] {
+        let _ = std::fs::remove_file(f);
+    }
+}
