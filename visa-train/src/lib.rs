@@ -1,9 +1,11 @@
 //! The offline trainer and its tools.
 //!
 //! Landed so far: the simulator's checks against MuJoCo (`sim-check`), its benchmark
-//! (`bench-sim`) and episode pictures (`render`). The learners (CRL, ViSA, baselines) are
-//! issue 5.
+//! (`bench-sim`), episode pictures (`render`), and the learners' episode replay buffer with
+//! ViSA's augmented-state distributions ([`replay`]). The networks and losses of CRL, ViSA and
+//! the baselines are issue 5.
 
 pub mod bench;
 pub mod render;
+pub mod replay;
 pub mod simcheck;

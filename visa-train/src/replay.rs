@@ -1,0 +1,330 @@
+//! The episode replay buffer of CRL and ViSA: whole episodes, geometric future sampling
+//! truncated at the episode end, one row per episode in a minibatch, and ViSA's augmented-state
+//! distributions (`../shared/docs/algorithm.md`).
+
+use std::collections::VecDeque;
+
+use rand::Rng;
+use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+
+/// One stored episode: `T + 1` states (and their achieved goals) around `T` actions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// States s_0 … s_T.
+    pub states: Vec<[f32; STATE_DIM]>,
+    /// Achieved goals goal(s_0) … goal(s_T).
+    pub achieved: Vec<[f32; GOAL_DIM]>,
+    /// Actions a_0 … a_{T−1}.
+    pub actions: Vec<[f32; JOINTS]>,
+}
+
+impl Episode {
+    /// Transitions in the episode.
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    /// Whether it has no transition.
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+}
+
+/// How the augmented state s_a = s_{v+k} is drawn relative to the positive s_v.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Augmentation {
+    /// The paper's "Strong Unbias": P(k) ∝ 1 − (1−γ)γ^(k−1), k ≥ 1, truncated at the end.
+    Strong,
+    /// "Weak Unbias": geometric over the future of s_v with the visited-state γ.
+    Weak,
+    /// "Middle Unbias": geometric with a wider spread, γ′ = 0.995.
+    Middle,
+    /// "Random Time": uniform over the whole episode, past states included.
+    RandomTime,
+    /// "Random Goal": a random state of another episode.
+    RandomGoal,
+    /// "Only Augment": Strong Unbias samples (the objective differs, not the sampling).
+    OnlyAugment,
+}
+
+impl Augmentation {
+    /// The command-line names (`--aug`).
+    pub const NAMES: [&'static str; 6] = ["strong", "weak", "middle", "random-time", "random-goal", "only-augment"];
+
+    /// Parses a `--aug` name.
+    pub fn from_name(name: &str) -> Option<Augmentation> {
+        match name {
+            "strong" => Some(Augmentation::Strong),
+            "weak" => Some(Augmentation::Weak),
+            "middle" => Some(Augmentation::Middle),
+            "random-time" => Some(Augmentation::RandomTime),
+            "random-goal" => Some(Augmentation::RandomGoal),
+            "only-augment" => Some(Augmentation::OnlyAugment),
+            _ => None,
+        }
+    }
+}
+
+/// Draws k ∈ [1, max] with P(k) ∝ γ^(k−1) (inverse CDF of the truncated geometric).
+pub fn truncated_geometric(rng: &mut impl Rng, gamma: f64, max: usize) -> usize {
+    debug_assert!(max >= 1);
+    if max == 1 || gamma <= 0.0 {
+        return 1;
+    }
+    if gamma >= 1.0 {
+        return rng.random_range(1..=max);
+    }
+    let u: f64 = rng.random();
+    let mass = 1.0 - gamma.powi(max as i32);
+    let k = 1.0 + ((1.0 - u * mass).ln() / gamma.ln()).floor();
+    (k as usize).clamp(1, max)
+}
+
+/// Draws k ∈ [1, max] with P(k) ∝ 1 − (1−γ)γ^(k−1) (Strong Unbias): close to uniform, favouring
+/// late states.
+pub fn strong_unbias(rng: &mut impl Rng, gamma: f64, max: usize) -> usize {
+    let w = |k: usize| 1.0 - (1.0 - gamma) * gamma.powi(k as i32 - 1);
+    let total: f64 = (1..=max).map(w).sum();
+    let mut u = rng.random::<f64>() * total;
+    for k in 1..=max {
+        u -= w(k);
+        if u <= 0.0 {
+            return k;
+        }
+    }
+    max
+}
+
+/// One minibatch row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// Anchor state s_t.
+    pub state: [f32; STATE_DIM],
+    /// Anchor action a_t.
+    pub action: [f32; JOINTS],
+    /// goal(s_v) of the positive future state.
+    pub future_goal: [f32; GOAL_DIM],
+    /// goal(s_a) of the augmented state.
+    pub augmented_goal: [f32; GOAL_DIM],
+    /// (episode, t, v, a) indices, for coverage statistics.
+    pub indices: (usize, usize, usize, usize),
+}
+
+/// Why a batch cannot be drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SampleError {
+    /// Each row needs its own episode.
+    #[error("a batch of {batch} rows needs {batch} episodes with a transition; the buffer holds {episodes}")]
+    TooFewEpisodes {
+        /// Rows asked for.
+        batch: usize,
+        /// Usable episodes.
+        episodes: usize,
+    },
+}
+
+/// Whole episodes, first in first out, up to a number of transitions.
+#[derive(Debug, Clone)]
+pub struct ReplayBuffer {
+    episodes: VecDeque<Episode>,
+    capacity: usize,
+    transitions: usize,
+}
+
+impl ReplayBuffer {
+    /// A buffer holding up to `capacity` transitions.
+    pub fn new(capacity: usize) -> ReplayBuffer {
+        ReplayBuffer {
+            episodes: VecDeque::new(),
+            capacity,
+            transitions: 0,
+        }
+    }
+
+    /// Transitions stored.
+    pub fn transitions(&self) -> usize {
+        self.transitions
+    }
+
+    /// Episodes stored.
+    pub fn episodes(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// Adds an episode, dropping the oldest ones to stay within capacity. Empty episodes and
+    /// malformed ones (state count ≠ actions + 1) are refused.
+    pub fn push(&mut self, e: Episode) -> bool {
+        if e.is_empty() || e.states.len() != e.actions.len() + 1 || e.achieved.len() != e.states.len() {
+            return false;
+        }
+        self.transitions += e.len();
+        self.episodes.push_back(e);
+        while self.transitions > self.capacity && self.episodes.len() > 1 {
+            let old = self.episodes.pop_front().expect("non-empty");
+            self.transitions -= old.len();
+        }
+        true
+    }
+
+    /// Draws `batch` rows, each from a different episode: anchor t uniform, positive
+    /// v = t + k with k truncated-geometric(γ), augmented a by `aug`.
+    pub fn sample(
+        &self,
+        rng: &mut impl Rng,
+        batch: usize,
+        gamma: f64,
+        aug: Augmentation,
+    ) -> Result<Vec<Row>, SampleError> {
+        let n = self.episodes.len();
+        if n < batch {
+            return Err(SampleError::TooFewEpisodes { batch, episodes: n });
+        }
+        let picks = rand::seq::index::sample(rng, n, batch);
+        let mut rows = Vec::with_capacity(batch);
+        for ei in picks.iter() {
+            let e = &self.episodes[ei];
+            let big_t = e.len();
+            let t = rng.random_range(0..big_t);
+            let v = t + truncated_geometric(rng, gamma, big_t - t);
+            // Future-based distributions draw after v; with v the last index, s_a = s_v.
+            let a = match aug {
+                Augmentation::RandomTime => rng.random_range(0..=big_t),
+                Augmentation::RandomGoal => usize::MAX,
+                _ if v == big_t => v,
+                Augmentation::Strong | Augmentation::OnlyAugment => v + strong_unbias(rng, gamma, big_t - v),
+                Augmentation::Weak => v + truncated_geometric(rng, gamma, big_t - v),
+                Augmentation::Middle => v + truncated_geometric(rng, 0.995, big_t - v),
+            };
+            let augmented_goal = if a == usize::MAX {
+                // Another episode's random state (the same one when it is the only episode).
+                let other = if n > 1 { (ei + rng.random_range(1..n)) % n } else { ei };
+                let o = &self.episodes[other];
+                o.achieved[rng.random_range(0..o.achieved.len())]
+            } else {
+                e.achieved[a]
+            };
+            rows.push(Row {
+                state: e.states[t],
+                action: e.actions[t],
+                future_goal: e.achieved[v],
+                augmented_goal,
+                indices: (ei, t, v, if a == usize::MAX { 0 } else { a }),
+            });
+        }
+        Ok(rows)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::SeedableRng;
+
+    fn episode(id: f32, len: usize) -> Episode {
+        Episode {
+            states: (0..=len).map(|t| [id * 1000.0 + t as f32; STATE_DIM]).collect(),
+            achieved: (0..=len).map(|t| [id, t as f32]).collect(),
+            actions: (0..len).map(|t| [t as f32; JOINTS]).collect(),
+        }
+    }
+
+    fn histogram(draws: impl Iterator<Item = usize>, max: usize) -> Vec<f64> {
+        let mut h = vec![0.0; max + 1];
+        let mut n = 0.0;
+        for k in draws {
+            h[k] += 1.0;
+            n += 1.0;
+        }
+        h.iter().map(|c| c / n).collect()
+    }
+
+    #[test]
+    fn geometric_matches_its_law() {
+        let mut rng = StdRng::seed_from_u64(1);
+        let (gamma, max) = (0.9, 12);
+        let h = histogram((0..200_000).map(|_| truncated_geometric(&mut rng, gamma, max)), max);
+        let z: f64 = (1..=max).map(|k| gamma.powi(k as i32 - 1)).sum();
+        for k in 1..=max {
+            let p = gamma.powi(k as i32 - 1) / z;
+            assert!((h[k] - p).abs() < 0.005, "k={k}: {} vs {p}", h[k]);
+        }
+        assert_eq!(h[0], 0.0);
+        assert_eq!(truncated_geometric(&mut rng, 0.99, 1), 1);
+    }
+
+    #[test]
+    fn strong_unbias_matches_its_law() {
+        let mut rng = StdRng::seed_from_u64(2);
+        let (gamma, max) = (0.5, 6);
+        let h = histogram((0..200_000).map(|_| strong_unbias(&mut rng, gamma, max)), max);
+        let w = |k: usize| 1.0 - (1.0 - gamma) * gamma.powi(k as i32 - 1);
+        let z: f64 = (1..=max).map(w).sum();
+        for k in 1..=max {
+            assert!((h[k] - w(k) / z).abs() < 0.005, "k={k}");
+        }
+        // Late states are favoured.
+        assert!(h[max] > h[1]);
+    }
+
+    #[test]
+    fn rows_come_from_distinct_episodes_and_respect_the_end() {
+        let mut buf = ReplayBuffer::new(10_000);
+        for i in 0..50 {
+            assert!(buf.push(episode(i as f32, 40)));
+        }
+        let mut rng = StdRng::seed_from_u64(3);
+        for aug in [
+            Augmentation::Strong,
+            Augmentation::Weak,
+            Augmentation::Middle,
+            Augmentation::RandomTime,
+            Augmentation::RandomGoal,
+        ] {
+            for _ in 0..50 {
+                let rows = buf.sample(&mut rng, 32, 0.99, aug).unwrap();
+                let mut eps: Vec<usize> = rows.iter().map(|r| r.indices.0).collect();
+                eps.sort_unstable();
+                eps.dedup();
+                assert_eq!(eps.len(), 32, "one row per episode");
+                for r in &rows {
+                    let (e, t, v, a) = r.indices;
+                    assert!(t < 40 && v > t && v <= 40, "{aug:?}: t={t} v={v}");
+                    assert_eq!(r.future_goal, [e as f32, v as f32]);
+                    assert_eq!(r.state[0], e as f32 * 1000.0 + t as f32);
+                    match aug {
+                        Augmentation::RandomTime => assert!(a <= 40),
+                        Augmentation::RandomGoal => assert_ne!(r.augmented_goal[0], e as f32, "from another episode"),
+                        _ => {
+                            assert!(a >= v && a <= 40);
+                            assert!(a > v || v == 40, "strictly later unless v is the last index");
+                            assert_eq!(r.augmented_goal, [e as f32, a as f32]);
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(
+            buf.sample(&mut rng, 64, 0.99, Augmentation::Strong).unwrap_err(),
+            SampleError::TooFewEpisodes {
+                batch: 64,
+                episodes: 50
+            }
+        );
+    }
+
+    #[test]
+    fn capacity_drops_the_oldest_episodes() {
+        let mut buf = ReplayBuffer::new(100);
+        for i in 0..5 {
+            buf.push(episode(i as f32, 40));
+        }
+        assert_eq!((buf.episodes(), buf.transitions()), (2, 80));
+        assert!(!buf.push(episode(9.0, 0)), "empty episodes are refused");
+        let mut bad = episode(9.0, 3);
+        bad.states.pop();
+        assert!(!buf.push(bad), "malformed episodes are refused");
+        assert_eq!(Augmentation::from_name("random-goal"), Some(Augmentation::RandomGoal));
+        assert!(Augmentation::NAMES.iter().all(|n| Augmentation::from_name(n).is_some()));
+    }
+}
