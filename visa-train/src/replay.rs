@@ -245,9 +245,9 @@ mod tests {
         let (gamma, max) = (0.9, 12);
         let h = histogram((0..200_000).map(|_| truncated_geometric(&mut rng, gamma, max)), max);
         let z: f64 = (1..=max).map(|k| gamma.powi(k as i32 - 1)).sum();
-        for k in 1..=max {
+        for (k, hk) in h.iter().enumerate().skip(1) {
             let p = gamma.powi(k as i32 - 1) / z;
-            assert!((h[k] - p).abs() < 0.005, "k={k}: {} vs {p}", h[k]);
+            assert!((hk - p).abs() < 0.005, "k={k}: {hk} vs {p}");
         }
         assert_eq!(h[0], 0.0);
         assert_eq!(truncated_geometric(&mut rng, 0.99, 1), 1);
@@ -260,8 +260,8 @@ mod tests {
         let h = histogram((0..200_000).map(|_| strong_unbias(&mut rng, gamma, max)), max);
         let w = |k: usize| 1.0 - (1.0 - gamma) * gamma.powi(k as i32 - 1);
         let z: f64 = (1..=max).map(w).sum();
-        for k in 1..=max {
-            assert!((h[k] - w(k) / z).abs() < 0.005, "k={k}");
+        for (k, hk) in h.iter().enumerate().skip(1) {
+            assert!((hk - w(k) / z).abs() < 0.005, "k={k}");
         }
         // Late states are favoured.
         assert!(h[max] > h[1]);
