@@ -68,6 +68,13 @@ pub struct Calibration {
     pub plant: Option<PlantParams>,
 }
 
+/// ROBEL's reset pose, (0, −π/3, π/3) per finger: the pose `visa-calib zero` measures in.
+/// (The same pose as `visa_runtime::contract::RESET_POSE`, which this crate cannot depend on;
+/// `tests/tests/calibration.rs` checks that the two agree.)
+pub fn reset_pose() -> [f64; 9] {
+    core::array::from_fn(|i| [0.0, -FRAC_PI_3, FRAC_PI_3][i % 3])
+}
+
 /// Joint names in qpos order, as calibration files spell them.
 pub const JOINT_NAMES: [&str; 9] = [
     "finger1_base",

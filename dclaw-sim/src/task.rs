@@ -7,10 +7,9 @@ use std::str::FromStr;
 use rand::Rng;
 use visa_runtime::contract::wrap_angle;
 
-/// ROBEL's reset pose: (0, −π/3, π/3) for each finger.
-pub const RESET_POSE: [f64; 9] = [
-    0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3,
-];
+/// ROBEL's reset pose, from the runtime's contract: the simulator starts episodes where the
+/// robot does.
+pub use visa_runtime::contract::RESET_POSE;
 
 /// The tasks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

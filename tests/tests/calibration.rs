@@ -135,3 +135,81 @@ fn runtime_and_hil_read_the_same_file() {
         let _ = std::fs::remove_file(f);
     }
 }
+
+#[test]
+fn one_reset_pose_everywhere() {
+    assert_eq!(calib::reset_pose(), visa_runtime::contract::RESET_POSE);
+    assert_eq!(dclaw_sim::task::RESET_POSE, visa_runtime::contract::RESET_POSE);
+}
+
+/// `visa-calib zero` and `valve-zero` on a claw assembled differently from ROBEL's map recover
+/// how it was assembled.
+#[test]
+fn zero_procedures_measure_a_mis_assembled_claw() {
+    let mut truth = Calibration::dclaw_default();
+    truth.joints[1].offset += 0.07;
+    truth.joints[3].offset -= 0.05;
+    truth.joints[8].offset += 0.03;
+    truth.valve.offset += 0.3;
+    let truth_file = temp("zero-truth.toml");
+    truth.save(&truth_file).unwrap();
+    let hil = Hil::dclaw("zero", &["--calib", truth_file.to_str().unwrap()]);
+    // The "user" holds the claw in the reset pose: stiff servos at the true reset angles.
+    {
+        let mut bus = Bus::new(dynamixel::transport::SerialTransport::open(&hil.link, 1_000_000).unwrap());
+        for (k, j) in truth.joints.iter().enumerate() {
+            bus.write_register(j.id, &dynamixel::table::POSITION_P_GAIN, 7200)
+                .unwrap();
+            bus.write_register(
+                j.id,
+                &dynamixel::table::GOAL_POSITION,
+                j.to_ticks(visa_runtime::contract::RESET_POSE[k]).0,
+            )
+            .unwrap();
+            bus.write_register(j.id, &dynamixel::table::TORQUE_ENABLE, 1).unwrap();
+        }
+    }
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    let measured = temp("zero-measured.toml");
+    let calib_bin = binary("calib", "visa-calib");
+    let o = Command::new(&calib_bin)
+        .args(["zero", "--yes", "--port"])
+        .arg(&hil.link)
+        .arg("--out")
+        .arg(&measured)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = Calibration::load(&measured).unwrap();
+    for k in 0..9 {
+        let err = (m.joints[k].offset - truth.joints[k].offset).abs();
+        // The servos hold the pose against gravity to within a few ticks.
+        assert!(
+            err < 8.0 * TICK,
+            "joint {k}: measured offset {} vs true {} ({err} rad)",
+            m.joints[k].offset,
+            truth.joints[k].offset
+        );
+    }
+    // The valve starts with its mark along +x.
+    let o = Command::new(&calib_bin)
+        .args(["valve-zero", "--yes", "--port"])
+        .arg(&hil.link)
+        .arg("--calib")
+        .arg(&measured)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = Calibration::load(&measured).unwrap();
+    assert!(
+        (m.valve.offset - truth.valve.offset).abs() <= TICK,
+        "valve zero {} vs {}",
+        m.valve.offset,
+        truth.valve.offset
+    );
+    let shown = Command::new(&calib_bin).arg("show").arg(&measured).output().unwrap();
+    assert!(String::from_utf8_lossy(&shown.stdout).contains("finger2_base"));
+    for f in [truth_file, measured] {
+        let _ = std::fs::remove_file(f);
+    }
+}

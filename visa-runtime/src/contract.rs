@@ -43,10 +43,11 @@ pub enum ActionError {
     },
 }
 
-/// ROBEL's reset pose: (0, −π/3, π/3) for each finger.
-pub fn reset_pose() -> [f64; JOINTS] {
-    core::array::from_fn(|i| [0.0, -FRAC_PI_3, FRAC_PI_3][i % 3])
-}
+/// ROBEL's reset pose: (0, −π/3, π/3) for each finger. Episodes start here, and the runtime
+/// drives the claw back here between them.
+pub const RESET_POSE: [f64; JOINTS] = [
+    0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3, 0.0, -FRAC_PI_3, FRAC_PI_3,
+];
 
 /// `x` wrapped into (−π, π].
 pub fn wrap_angle(x: f64) -> f64 {

@@ -6,6 +6,10 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use calib::{Calibration, JOINT_NAMES};
 use clap::{Parser, Subcommand};
+use dynamixel::bus::Bus;
+use dynamixel::table;
+use dynamixel::transport::SerialTransport;
+use dynamixel::units::Ticks;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -14,8 +18,8 @@ use clap::{Parser, Subcommand};
     about = "Calibration files for the D'Claw: servo IDs, models, offsets, signs, limits, valve zero, plant parameters",
     long_about = "Calibration files for the D'Claw: servo IDs and models, offsets and signs (q = ticks·2π/4096·sign + \
                   offset), position and velocity limits, the valve zero, and identified plant parameters. The same \
-                  file is read by visa-runtime --calib and hil serve --calib.\n\nThe bus procedures (zero, valve-zero, \
-                  check, excite, sysid) are not in this build yet."
+                  file is read by visa-runtime --calib and hil serve --calib.\n\n`zero` and `valve-zero` measure a \
+                  claw over its bus; `check`, `excite` and `sysid` are not in this build yet."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -28,6 +32,41 @@ enum Command {
     Show {
         /// The file.
         file: PathBuf,
+    },
+    /// Measure joint offsets: with the claw held in the reset pose (0, −π/3, π/3 per finger),
+    /// read every joint servo and write a calibration whose offsets map those ticks to the pose.
+    Zero {
+        /// Serial device of the bus.
+        #[arg(long)]
+        port: PathBuf,
+        /// Bus baud rate.
+        #[arg(long, default_value_t = 1_000_000)]
+        baud: u32,
+        /// Where to write the calibration.
+        #[arg(long)]
+        out: PathBuf,
+        /// Start from this file's IDs, models, signs and limits (default: ROBEL's).
+        #[arg(long)]
+        from: Option<PathBuf>,
+        /// Do not wait for Enter: the claw is already in the reset pose (scripts, tests).
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Measure the valve zero: with the valve's mark aligned with +x, read the valve servo and
+    /// store the offset that makes that angle 0, in place.
+    ValveZero {
+        /// Serial device of the bus.
+        #[arg(long)]
+        port: PathBuf,
+        /// Bus baud rate.
+        #[arg(long, default_value_t = 1_000_000)]
+        baud: u32,
+        /// The calibration file to update.
+        #[arg(long)]
+        calib: PathBuf,
+        /// Do not wait for Enter: the mark is already aligned.
+        #[arg(long)]
+        yes: bool,
     },
     /// Write ROBEL's default calibration (the map of docs/dclaw.md) to a file.
     Default {
@@ -72,8 +111,108 @@ fn show(c: &Calibration) {
     }
 }
 
+/// Waits for Enter after telling the user what to do, unless `yes`.
+fn confirm(what: &str, yes: bool) -> Result<()> {
+    if yes {
+        return Ok(());
+    }
+    eprint!("{what}, then press Enter (Ctrl-C to abort) ");
+    let mut line = String::new();
+    std::io::stdin().read_line(&mut line).context("read stdin")?;
+    Ok(())
+}
+
+fn open_bus(port: &std::path::Path, baud: u32) -> Result<Bus<SerialTransport>> {
+    let t = SerialTransport::open(port, baud).with_context(|| format!("open {} at {baud} baud", port.display()))?;
+    if let Some(w) = t.latency_timer().warning() {
+        eprintln!("visa-calib: warning: {w}");
+    }
+    Ok(Bus::new(t))
+}
+
+fn present_ticks(bus: &mut Bus<SerialTransport>, id: u8) -> Result<Ticks> {
+    let (p, status) = bus
+        .read_register(id, &table::PRESENT_POSITION)
+        .with_context(|| format!("read servo {id}"))?;
+    if status.alert() {
+        eprintln!("visa-calib: warning: servo {id} reports a hardware error");
+    }
+    Ok(Ticks(p))
+}
+
+fn zero(
+    port: &std::path::Path,
+    baud: u32,
+    out: &std::path::Path,
+    from: Option<&std::path::Path>,
+    yes: bool,
+) -> Result<()> {
+    let mut c = match from {
+        Some(p) => Calibration::load(p).with_context(|| format!("{}", p.display()))?,
+        None => Calibration::dclaw_default(),
+    };
+    let mut bus = open_bus(port, baud)?;
+    confirm(
+        "Hold the claw in the reset pose (base 0, middle −60°, distal +60° on every finger)",
+        yes,
+    )?;
+    let reset = calib::reset_pose();
+    let nominal = Calibration::dclaw_default();
+    for (k, j) in c.joints.iter_mut().enumerate() {
+        let ticks = present_ticks(&mut bus, j.id)?;
+        // q = ticks·RAD·sign + offset must be the reset angle.
+        let old = j.offset;
+        j.offset = reset[k] - (j.to_radians(ticks) - j.offset);
+        let shift = j.offset - nominal.joints[k].offset;
+        if shift.abs() > 0.3 {
+            eprintln!(
+                "visa-calib: warning: servo {} ({}) is {:.2} rad from ROBEL's mounting; check the horn",
+                j.id, JOINT_NAMES[k], shift
+            );
+        }
+        println!(
+            "{:<16} servo {:>3}: tick {:>5} -> offset {:+.4} rad (was {:+.4})",
+            JOINT_NAMES[k], j.id, ticks.0, j.offset, old
+        );
+    }
+    let text = c.to_toml();
+    // Validate what we are about to write, so a bad measurement never reaches a file.
+    Calibration::from_toml(&text)
+        .context("the measured calibration does not validate (is the claw in the reset pose?)")?;
+    std::fs::write(out, text).with_context(|| format!("write {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn valve_zero(port: &std::path::Path, baud: u32, file: &std::path::Path, yes: bool) -> Result<()> {
+    let mut c = Calibration::load(file).with_context(|| format!("{}", file.display()))?;
+    let mut bus = open_bus(port, baud)?;
+    confirm("Turn the valve so that its mark points along +x", yes)?;
+    let ticks = present_ticks(&mut bus, c.valve.id)?;
+    let old = c.valve.offset;
+    c.valve.offset -= c.valve.to_radians(ticks);
+    c.save(file)?;
+    println!(
+        "valve servo {}: tick {} -> zero {:+.4} rad (was {:+.4}); updated {}",
+        c.valve.id,
+        ticks.0,
+        c.valve.offset,
+        old,
+        file.display()
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Zero {
+            port,
+            baud,
+            out,
+            from,
+            yes,
+        } => zero(&port, baud, &out, from.as_deref(), yes)?,
+        Command::ValveZero { port, baud, calib, yes } => valve_zero(&port, baud, &calib, yes)?,
         Command::Show { file } => {
             let c = Calibration::load(&file).with_context(|| format!("{}", file.display()))?;
             show(&c);

@@ -455,7 +455,7 @@ impl<'p, T: Transport> Controller<'p, T> {
     /// ROBEL's reset: turn the valve back with its motor, then the claw's middle joints, then
     /// all joints to the reset pose, with up to three tries.
     fn reset(&mut self, valve_start: Option<f64>) -> Result<(), Abort> {
-        let reset = crate::contract::reset_pose();
+        let reset = crate::contract::RESET_POSE;
         let middles = [1, 4, 7];
         let all: [usize; 9] = core::array::from_fn(|k| k);
         let mut ok = false;
