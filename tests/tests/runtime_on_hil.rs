@@ -101,8 +101,22 @@ fn ten_hertz_episodes_with_a_log() {
     assert_eq!(v["counts"]["/dclaw/episode"], 4);
     assert!(v["metadata"].as_array().unwrap().iter().any(|k| k == "model_hash"));
     assert!(v["valve"].as_f64().unwrap().is_finite());
-    // The run's metadata.
+    // The runtime's own reader (what `finetune` uses): episodes rebuilt, metadata present.
     let bytes = std::fs::read(&log).unwrap();
+    let contents = visa_runtime::controller::log::read(&bytes).unwrap();
+    assert!(contents.warnings.is_empty(), "{:?}", contents.warnings);
+    assert_eq!(contents.episodes.len(), 2);
+    for e in &contents.episodes {
+        assert!(e.complete && e.success.is_some());
+        assert_eq!((e.states.len(), e.actions.len(), e.joints.len()), (40, 40, 40));
+        assert!(e.actions.iter().flatten().all(|a| a.abs() <= 1.0));
+    }
+    assert_eq!(
+        contents.metadata["observation_layout"],
+        visa_runtime::model::OBSERVATION_LAYOUT
+    );
+    assert_eq!(contents.metadata["model_hash"].len(), 64);
+    // The run's metadata.
     let summary = mcap::Summary::read(&bytes)
         .unwrap()
         .expect("a finished log has a summary");
@@ -272,6 +286,10 @@ fn a_killed_run_loses_at_most_a_second_of_log() {
         }
     }
     assert!(states > 10, "{states} state messages survived");
+    let contents = visa_runtime::controller::log::read(&bytes).unwrap();
+    assert_eq!(contents.episodes.len(), 1);
+    assert!(!contents.episodes[0].complete, "the killed episode has no end event");
+    assert_eq!(contents.episodes[0].states.len(), states);
     // Log times are Unix nanoseconds: what is missing is the span from the last message to the kill.
     let lost = killed_at.as_secs_f64() - last_state_ns as f64 / 1e9;
     assert!((0.0..1.2).contains(&lost), "lost {lost:.2} s of log");

@@ -260,3 +260,144 @@ impl Logger {
         }
     }
 }
+
+/// One episode as a log holds it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LoggedEpisode {
+    /// Episode number in the run.
+    pub number: u32,
+    /// The states the policy saw, one per tick.
+    pub states: Vec<[f32; STATE_DIM]>,
+    /// The actions it took.
+    pub actions: Vec<[f32; JOINTS]>,
+    /// (cos θ_g, sin θ_g) per tick.
+    pub desired_goals: Vec<[f32; 2]>,
+    /// (cos θ, sin θ) per tick.
+    pub achieved_goals: Vec<[f32; 2]>,
+    /// Joint angles per tick, rad.
+    pub joints: Vec<[f32; JOINTS]>,
+    /// Valve angle per tick, rad.
+    pub valve: Vec<f32>,
+    /// Whether the episode's end event is in the log (a crash can cut an episode short).
+    pub complete: bool,
+    /// Success, if the episode ended.
+    pub success: Option<bool>,
+}
+
+/// What a log file holds.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LogContents {
+    /// The run's metadata (model hash, calibration, rate, versions, layout).
+    pub metadata: BTreeMap<String, String>,
+    /// Episodes in order.
+    pub episodes: Vec<LoggedEpisode>,
+    /// Problems met, with where: a torn tail, malformed messages.
+    pub warnings: Vec<String>,
+}
+
+fn floats<const N: usize>(v: &serde_json::Value) -> Option<[f32; N]> {
+    let a = v.as_array()?;
+    if a.len() != N {
+        return None;
+    }
+    let mut out = [0f32; N];
+    for (o, x) in out.iter_mut().zip(a) {
+        *o = x.as_f64()? as f32;
+    }
+    Some(out)
+}
+
+/// The episode a tick message belongs to: the current one, or a new one when the number moves on.
+fn episode_for<'a>(
+    current: &'a mut Option<LoggedEpisode>,
+    done: &mut Vec<LoggedEpisode>,
+    v: &serde_json::Value,
+) -> &'a mut LoggedEpisode {
+    let number = v["episode"].as_u64().unwrap_or(0) as u32;
+    if current.as_ref().is_some_and(|c| c.number != number) {
+        done.extend(current.take());
+    }
+    current.get_or_insert_with(|| LoggedEpisode {
+        number,
+        ..LoggedEpisode::default()
+    })
+}
+
+/// Reads a run log message by message, without needing its summary section, so that the log
+/// of a crashed run is read up to where it was cut. Malformed messages are skipped with a
+/// warning naming the message.
+pub fn read(bytes: &[u8]) -> Result<LogContents, String> {
+    let mut out = LogContents::default();
+    let stream = mcap::MessageStream::new(bytes).map_err(|e| format!("not an MCAP file: {e}"))?;
+    let mut current: Option<LoggedEpisode> = None;
+    for (i, m) in stream.enumerate() {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                out.warnings
+                    .push(format!("log ends early after message {i}: {e} (a crashed run?)"));
+                break;
+            }
+        };
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(&m.data) else {
+            out.warnings
+                .push(format!("message {i} on {}: not JSON", m.channel.topic));
+            continue;
+        };
+        match m.channel.topic.as_str() {
+            POLICY_TOPIC => {
+                let e = episode_for(&mut current, &mut out.episodes, &v);
+                match (
+                    floats(&v["state"]),
+                    floats(&v["action"]),
+                    floats(&v["desired_goal"]),
+                    floats(&v["achieved_goal"]),
+                ) {
+                    (Some(s), Some(a), Some(d), Some(g)) => {
+                        e.states.push(s);
+                        e.actions.push(a);
+                        e.desired_goals.push(d);
+                        e.achieved_goals.push(g);
+                    }
+                    _ => out
+                        .warnings
+                        .push(format!("message {i} on {POLICY_TOPIC}: missing or malformed fields")),
+                }
+            }
+            STATE_TOPIC => {
+                let e = episode_for(&mut current, &mut out.episodes, &v);
+                match (floats(&v["joints"]), v["valve"].as_f64()) {
+                    (Some(q), Some(valve)) => {
+                        e.joints.push(q);
+                        e.valve.push(valve as f32);
+                    }
+                    _ => out
+                        .warnings
+                        .push(format!("message {i} on {STATE_TOPIC}: missing or malformed fields")),
+                }
+            }
+            EPISODE_TOPIC => {
+                if v["event"] == "end" {
+                    if let Some(e) = current.as_mut() {
+                        e.complete = true;
+                        e.success = v["success"].as_bool();
+                    }
+                    out.episodes.extend(current.take());
+                }
+            }
+            _ => {}
+        }
+    }
+    out.episodes.extend(current.take());
+    // Metadata sits in the data section too; read it the same tolerant way.
+    if let Ok(records) = mcap::read::LinearReader::new(bytes) {
+        for r in records {
+            match r {
+                Ok(mcap::records::Record::Metadata(md)) => out.metadata.extend(md.metadata),
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+    }
+    Ok(out)
+}
