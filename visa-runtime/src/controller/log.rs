@@ -376,14 +376,12 @@ pub fn read(bytes: &[u8]) -> Result<LogContents, String> {
                         .push(format!("message {i} on {STATE_TOPIC}: missing or malformed fields")),
                 }
             }
-            EPISODE_TOPIC => {
-                if v["event"] == "end" {
-                    if let Some(e) = current.as_mut() {
-                        e.complete = true;
-                        e.success = v["success"].as_bool();
-                    }
-                    out.episodes.extend(current.take());
+            EPISODE_TOPIC if v["event"] == "end" => {
+                if let Some(e) = current.as_mut() {
+                    e.complete = true;
+                    e.success = v["success"].as_bool();
                 }
+                out.episodes.extend(current.take());
             }
             _ => {}
         }
