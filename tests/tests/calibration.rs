@@ -213,3 +213,54 @@ fn zero_procedures_measure_a_mis_assembled_claw() {
         let _ = std::fs::remove_file(f);
     }
 }
+
+/// `visa-calib check` passes a claw that matches its file and flags the joint that does not.
+#[test]
+fn check_sweeps_flag_a_wrong_offset() {
+    let calib_bin = binary("calib", "visa-calib");
+    let nominal = temp("check-nominal.toml");
+    Calibration::dclaw_default().save(&nominal).unwrap();
+    // The true claw: finger 2's base joint mounted 0.3 rad off, so its stop at −0.45 rad sits
+    // inside the file's limits.
+    let mut truth = Calibration::dclaw_default();
+    truth.joints[3].offset -= 0.3;
+    let truth_file = temp("check-truth.toml");
+    truth.save(&truth_file).unwrap();
+    for (name, hil_calib, expect_ok) in [("check-good", &nominal, true), ("check-bad", &truth_file, false)] {
+        let hil = Hil::dclaw(name, &["--calib", hil_calib.to_str().unwrap()]);
+        let o = Command::new(&calib_bin)
+            .args([
+                "check",
+                "--yes",
+                "--speed",
+                "2",
+                "--joints",
+                "finger1_base,finger2_base,finger3_middle",
+                "--port",
+            ])
+            .arg(&hil.link)
+            .arg("--calib")
+            .arg(&nominal)
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(
+            o.status.success(),
+            expect_ok,
+            "{name}:\n{out}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert_eq!(out.lines().count(), 3, "{out}");
+        if !expect_ok {
+            let bad: Vec<&str> = out.lines().filter(|l| !l.contains(": ok")).collect();
+            assert_eq!(bad.len(), 1, "{out}");
+            assert!(
+                bad[0].starts_with("finger2_base") && bad[0].contains("HITS SOMETHING"),
+                "{out}"
+            );
+        }
+    }
+    for f in [nominal, truth_file] {
+        let _ = std::fs::remove_file(f);
+    }
+}

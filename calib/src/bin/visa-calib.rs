@@ -18,8 +18,8 @@ use dynamixel::units::Ticks;
     about = "Calibration files for the D'Claw: servo IDs, models, offsets, signs, limits, valve zero, plant parameters",
     long_about = "Calibration files for the D'Claw: servo IDs and models, offsets and signs (q = ticks·2π/4096·sign + \
                   offset), position and velocity limits, the valve zero, and identified plant parameters. The same \
-                  file is read by visa-runtime --calib and hil serve --calib.\n\n`zero` and `valve-zero` measure a \
-                  claw over its bus; `check`, `excite` and `sysid` are not in this build yet."
+                  file is read by visa-runtime --calib and hil serve --calib.\n\n`zero`, `valve-zero` and `check` work \
+                  over the claw's bus; `excite` and `sysid` are not in this build yet."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -65,6 +65,29 @@ enum Command {
         #[arg(long)]
         calib: PathBuf,
         /// Do not wait for Enter: the mark is already aligned.
+        #[arg(long)]
+        yes: bool,
+    },
+    /// A slow, low-torque sweep of each joint inside its calibrated limits, reporting joints that
+    /// do not follow or that hit something (a wrong offset or sign shows up as a stop reached
+    /// inside the limits). Exit status 1 if any joint has a problem.
+    Check {
+        /// Serial device of the bus.
+        #[arg(long)]
+        port: PathBuf,
+        /// Bus baud rate.
+        #[arg(long, default_value_t = 1_000_000)]
+        baud: u32,
+        /// The calibration to check.
+        #[arg(long)]
+        calib: PathBuf,
+        /// Sweep speed, rad/s.
+        #[arg(long, default_value_t = 0.6)]
+        speed: f64,
+        /// Only these joints, comma-separated (`finger2_base,finger1_middle`); default all.
+        #[arg(long)]
+        joints: Option<String>,
+        /// Do not wait for Enter before moving.
         #[arg(long)]
         yes: bool,
     },
@@ -203,6 +226,131 @@ fn valve_zero(port: &std::path::Path, baud: u32, file: &std::path::Path, yes: bo
     Ok(())
 }
 
+/// What one joint's sweep found.
+#[derive(Debug, Clone, PartialEq)]
+enum Finding {
+    Ok,
+    /// Stalled short of the command: something in the way, or a wrong offset or sign.
+    Hit {
+        at: f64,
+        commanded: f64,
+    },
+    /// Did not settle on the command at the end of a leg.
+    NoFollow {
+        reached: f64,
+        commanded: f64,
+    },
+}
+
+fn check(
+    port: &std::path::Path,
+    baud: u32,
+    file: &std::path::Path,
+    speed: f64,
+    joints: Option<&str>,
+    yes: bool,
+) -> Result<bool> {
+    if !(speed > 0.0 && speed <= 2.0) {
+        anyhow::bail!("--speed must be in (0, 2] rad/s");
+    }
+    let selected: Vec<usize> = match joints {
+        None => (0..9).collect(),
+        Some(list) => list
+            .split(',')
+            .map(|n| {
+                JOINT_NAMES.iter().position(|j| *j == n.trim()).with_context(|| {
+                    format!(
+                        "--joints: unknown joint `{}` (joints: {})",
+                        n.trim(),
+                        JOINT_NAMES.join(", ")
+                    )
+                })
+            })
+            .collect::<Result<_>>()?,
+    };
+    let c = Calibration::load(file).with_context(|| format!("{}", file.display()))?;
+    let mut bus = open_bus(port, baud)?;
+    confirm(
+        "The claw will move each joint slowly through its limits; keep clear",
+        yes,
+    )?;
+    // Hold every joint where it is.
+    let mut start = [0.0; 9];
+    for (k, j) in c.joints.iter().enumerate() {
+        let t = present_ticks(&mut bus, j.id)?;
+        start[k] = j.to_radians(t);
+        bus.write_register(j.id, &table::GOAL_POSITION, t.0)
+            .with_context(|| format!("servo {}", j.id))?;
+        bus.write_register(j.id, &table::TORQUE_ENABLE, 1)
+            .with_context(|| format!("servo {}", j.id))?;
+    }
+    let step = std::time::Duration::from_millis(20);
+    let mut all_ok = true;
+    for (k, j) in c.joints.iter().enumerate().filter(|(k, _)| selected.contains(k)) {
+        let gain = bus
+            .read_register(j.id, &table::POSITION_P_GAIN)
+            .with_context(|| format!("servo {}", j.id))?
+            .0;
+        // Low torque: half the position gain for the sweep.
+        bus.write_register(j.id, &table::POSITION_P_GAIN, gain / 2)
+            .with_context(|| format!("servo {}", j.id))?;
+        let margin = 0.02;
+        let legs = [j.min + margin, j.max - margin, start[k]];
+        let mut finding = Finding::Ok;
+        let mut commanded = start[k];
+        'legs: for &target in &legs {
+            while (target - commanded).abs() > 1e-9 {
+                let d = (target - commanded).clamp(-speed * 0.02, speed * 0.02);
+                commanded += d;
+                bus.write_register(j.id, &table::GOAL_POSITION, j.to_ticks(commanded).0)?;
+                std::thread::sleep(step);
+                let q = j.to_radians(present_ticks(&mut bus, j.id)?);
+                if (commanded - q).abs() > 0.25 {
+                    finding = Finding::Hit { at: q, commanded };
+                    break 'legs;
+                }
+            }
+            std::thread::sleep(std::time::Duration::from_millis(300));
+            let q = j.to_radians(present_ticks(&mut bus, j.id)?);
+            if (q - target).abs() > 0.1 {
+                finding = Finding::NoFollow {
+                    reached: q,
+                    commanded: target,
+                };
+                break;
+            }
+        }
+        // Back to the start, full gain.
+        bus.write_register(j.id, &table::GOAL_POSITION, j.to_ticks(start[k]).0)?;
+        std::thread::sleep(std::time::Duration::from_millis(400));
+        bus.write_register(j.id, &table::POSITION_P_GAIN, gain)?;
+        match finding {
+            Finding::Ok => println!(
+                "{:<16} servo {:>3}: ok over [{:.3}, {:.3}] rad",
+                JOINT_NAMES[k], j.id, j.min, j.max
+            ),
+            Finding::Hit { at, commanded } => {
+                all_ok = false;
+                println!(
+                    "{:<16} servo {:>3}: HITS SOMETHING at {at:.3} rad (commanded {commanded:.3}): an obstacle, or a wrong offset or sign",
+                    JOINT_NAMES[k], j.id
+                );
+            }
+            Finding::NoFollow { reached, commanded } => {
+                all_ok = false;
+                println!(
+                    "{:<16} servo {:>3}: DOES NOT FOLLOW: reached {reached:.3} rad of {commanded:.3}",
+                    JOINT_NAMES[k], j.id
+                );
+            }
+        }
+    }
+    for j in &c.joints {
+        let _ = bus.write_register(j.id, &table::TORQUE_ENABLE, 0);
+    }
+    Ok(all_ok)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Zero {
@@ -213,6 +361,18 @@ fn run(cli: Cli) -> Result<()> {
             yes,
         } => zero(&port, baud, &out, from.as_deref(), yes)?,
         Command::ValveZero { port, baud, calib, yes } => valve_zero(&port, baud, &calib, yes)?,
+        Command::Check {
+            port,
+            baud,
+            calib,
+            speed,
+            joints,
+            yes,
+        } => {
+            if !check(&port, baud, &calib, speed, joints.as_deref(), yes)? {
+                anyhow::bail!("some joints failed the check (see above)");
+            }
+        }
         Command::Show { file } => {
             let c = Calibration::load(&file).with_context(|| format!("{}", file.display()))?;
             show(&c);
