@@ -16,6 +16,9 @@ use serialport::SerialPort;
 
 use crate::vbus::VirtualBus;
 
+/// How long a reply may wait for room in the pseudo-terminal before it is given up.
+const WRITE_TIMEOUT: Duration = Duration::from_millis(100);
+
 /// Why the server could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -132,9 +135,15 @@ pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBo
             Err(_) => std::thread::sleep(Duration::from_millis(1)),
         }
         let now = Instant::now();
+        if in_flight.front().is_some_and(|(due, _)| *due <= now) {
+            // The read above left a timeout of as little as 50 µs on the port; a write must not
+            // inherit it, or a moment's back-pressure in the pty would drop the reply.
+            let _ = link.master.set_timeout(WRITE_TIMEOUT);
+        }
         while in_flight.front().is_some_and(|(due, _)| *due <= now) {
             let (_, bytes) = in_flight.pop_front().expect("checked");
             if link.master.write_all(&bytes).is_err() {
+                // No client has the slave open (or it stopped reading): the bytes have nowhere to go.
                 in_flight.clear();
             }
         }

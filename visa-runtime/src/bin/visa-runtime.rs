@@ -82,6 +82,10 @@ struct Cli {
     /// Lowest supply voltage, V.
     #[arg(long, default_value_t = 10.0)]
     min_voltage: f64,
+    /// Slack added to each reply deadline beyond the wire time, ms: cover the adapter's and the
+    /// host's delivery delay (a pseudo-terminal on a loaded machine can take several ms).
+    #[arg(long, default_value_t = 5.0)]
+    margin_ms: f64,
 }
 
 enum Failure {
@@ -133,6 +137,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         max_failed_ticks: cli.max_failed_ticks.max(1),
         max_temperature_c: cli.max_temperature,
         min_voltage_v: cli.min_voltage,
+        margin: std::time::Duration::from_secs_f64(cli.margin_ms.clamp(0.0, 1000.0) / 1e3),
     };
     let transport = SerialTransport::open(&cli.port, cli.baud)
         .with_context(|| format!("open {} at {} baud", cli.port.display(), cli.baud))

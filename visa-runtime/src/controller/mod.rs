@@ -59,6 +59,9 @@ pub struct Config {
     pub max_temperature_c: i32,
     /// Lowest supply voltage, V.
     pub min_voltage_v: f64,
+    /// Slack added to every reply deadline for the host and the adapter. Longer than the
+    /// worst delivery delay of the link, shorter than half a tick.
+    pub margin: Duration,
 }
 
 impl Default for Config {
@@ -74,6 +77,7 @@ impl Default for Config {
             max_failed_ticks: 3,
             max_temperature_c: 70,
             min_voltage_v: 10.0,
+            margin: Duration::from_millis(5),
         }
     }
 }
@@ -226,7 +230,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         let mut bus = Bus::with_config(
             transport,
             BusConfig {
-                margin: Duration::from_millis(3),
+                margin: config.margin,
                 ..BusConfig::default()
             },
         );
