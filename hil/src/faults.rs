@@ -355,12 +355,19 @@ impl Injector {
 
     /// Decides what happens to a `len`-byte reply from servo `id`.
     pub fn reply(&mut self, id: u8, len: usize) -> ReplyPlan {
+        self.reply_from(&[id], len)
+    }
+
+    /// Decides what happens to one reply that carries data of the servos `ids` (one, or a
+    /// fast read's segments): each fault item is drawn once per reply, and a fault scoped to
+    /// one servo applies when that servo is among `ids`.
+    pub fn reply_from(&mut self, ids: &[u8], len: usize) -> ReplyPlan {
         let mut plan = ReplyPlan::default();
         for f in &self.spec.faults {
             let Fault::Reply { fault, p, id: only } = *f else {
                 continue;
             };
-            if only.is_some_and(|o| o != id) || !self.rng.random_bool(p) {
+            if only.is_some_and(|o| !ids.contains(&o)) || !self.rng.random_bool(p) {
                 continue;
             }
             match fault {
@@ -448,6 +455,23 @@ mod tests {
             .unwrap_err()
             .reason
             .contains("cannot read"));
+    }
+
+    #[test]
+    fn a_shared_fast_reply_draws_each_fault_once() {
+        let ids: Vec<u8> = (10..20).collect();
+        let mut i = Injector::new(FaultSpec::parse("drop=0.2").unwrap(), 3);
+        let dropped = (0..10_000).filter(|_| i.reply_from(&ids, 148).drop).count();
+        assert!(
+            (1700..2300).contains(&dropped),
+            "{dropped}: one draw per reply, not one per servo"
+        );
+        let mut i = Injector::new(FaultSpec::parse("crc=1/15").unwrap(), 3);
+        assert!(
+            i.reply_from(&ids, 148).corrupt_crc,
+            "a scoped fault applies when its servo is in the reply"
+        );
+        assert!(!i.reply_from(&[30, 31], 148).corrupt_crc);
     }
 
     #[test]

@@ -335,16 +335,9 @@ impl VirtualBus {
 
     fn push_bytes(&mut self, out: &mut Vec<Reply>, t: &mut Duration, i: usize, mut bytes: Vec<u8>, fault_ids: &[u8]) {
         let rd = return_delay(self.motors[i].servo.get(&table::RETURN_DELAY_TIME) as u8);
-        let id = fault_ids.first().copied().unwrap_or(self.motors[i].servo.id());
-        let mut plan = self.faults.reply(id, bytes.len());
-        for &other in fault_ids.iter().skip(1) {
-            let p = self.faults.reply(other, bytes.len());
-            plan.drop |= p.drop;
-            plan.corrupt_crc |= p.corrupt_crc;
-            plan.truncate_at = plan.truncate_at.or(p.truncate_at);
-            plan.noise = plan.noise.max(p.noise);
-            plan.delay += p.delay;
-        }
+        let own = [self.motors[i].servo.id()];
+        let ids = if fault_ids.is_empty() { &own[..] } else { fault_ids };
+        let plan = self.faults.reply_from(ids, bytes.len());
         // The servo takes its return delay and the wire time whether or not the bytes survive.
         *t += rd + wire_time(bytes.len(), self.baud) + plan.delay;
         self.fault_delay += plan.delay;

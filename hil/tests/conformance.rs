@@ -37,7 +37,14 @@ fn robotis_python_sdk_accepts_the_virtual_servos() {
 }
 
 fn run(link: &std::path::Path, args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(dxl()).arg("--port").arg(link).args(args).output().unwrap();
+    // A generous reply margin: CI machines are loaded, and this tests behaviour, not latency.
+    let out = Command::new(dxl())
+        .arg("--port")
+        .arg(link)
+        .args(["--margin-ms", "100"])
+        .args(args)
+        .output()
+        .unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),

@@ -15,11 +15,18 @@ fn model(name: &str) -> PathBuf {
 }
 
 fn runtime(hil: &Hil, model: &Path, args: &[&str]) -> Output {
+    // At 10 Hz a 20 ms reply margin still leaves most of the tick; CI machines are loaded.
+    let margin: &[&str] = if args.contains(&"--margin-ms") {
+        &[]
+    } else {
+        &["--margin-ms", "20"]
+    };
     Command::new(binary("visa-runtime", "visa-runtime"))
         .arg("--port")
         .arg(&hil.link)
         .arg("--model")
         .arg(model)
+        .args(margin)
         .args(args)
         .output()
         .expect("run visa-runtime")
@@ -128,7 +135,11 @@ fn ten_hertz_episodes_with_a_log() {
 fn hundred_hertz_run() {
     let hil = Hil::dclaw("100hz", &["--pace"]);
     let m = model("100hz");
-    let o = runtime(&hil, &m, &["--rate", "100", "--episodes", "1", "--goal", "1.0"]);
+    let o = runtime(
+        &hil,
+        &m,
+        &["--rate", "100", "--episodes", "1", "--goal", "1.0", "--margin-ms", "5"],
+    );
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
     assert!(out.contains("400 ticks"), "{out}");
