@@ -9,15 +9,12 @@
 
 use std::hint::black_box;
 use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use calib::Calibration;
 use dynamixel::timing::{fast_status_len, wire_time};
 use dynamixel::transport::SerialTransport;
-use hil::serve::{serve, PtyLink};
-use hil::{Injector, VirtualBus};
-use visa_e2e::{random_policy, temp};
+use visa_e2e::{random_policy, temp, InThreadHil};
 use visa_runtime::controller::{Config, Controller, GoalMode, RunReport};
 use visa_runtime::model::{DType, Policy, Sampling, Scratch};
 
@@ -54,16 +51,8 @@ fn main() {
     );
 
     // A paced HIL claw on a pty, in this process.
-    let link = temp("bench.pty");
-    let pty = PtyLink::open(&link, 1_000_000).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let server = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut bus = VirtualBus::dclaw(&Calibration::dclaw_default(), 1_000_000, Injector::none());
-            serve(&mut bus, pty, true, &stop);
-        })
-    };
+    let hil = InThreadHil::dclaw("bench");
+    let link = hil.link.clone();
     let no_signal = AtomicBool::new(false);
 
     // 2. Bus cycle at 10 Hz.
@@ -145,7 +134,6 @@ fn main() {
         .and_then(|s| s.lines().find(|l| l.starts_with("VmRSS")).map(|l| l.to_string()))
         .unwrap_or_default();
     println!("this benchmark process (controller and HIL together): {rss}");
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
     drop(c);
-    let _ = server.join();
+    drop(hil);
 }

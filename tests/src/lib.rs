@@ -88,6 +88,44 @@ impl Drop for Hil {
     }
 }
 
+/// A paced virtual D'Claw served on a pseudo-terminal by a thread of this process; stopped
+/// on drop.
+pub struct InThreadHil {
+    /// The link clients open.
+    pub link: PathBuf,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl InThreadHil {
+    /// Serves ROBEL's claw at 1 Mbaud, paced, on a fresh link named after `name`.
+    pub fn dclaw(name: &str) -> InThreadHil {
+        let link = temp(&format!("{name}.pty"));
+        let pty = hil::serve::PtyLink::open(&link, 1_000_000).expect("open a pty");
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let calib = calib::Calibration::dclaw_default();
+            let mut bus = hil::VirtualBus::dclaw(&calib, 1_000_000, hil::Injector::none());
+            hil::serve::serve(&mut bus, pty, true, &flag);
+        });
+        InThreadHil {
+            link,
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for InThreadHil {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 /// A 22-256-256-18 actor with random weights (small output weights, so that its actions
 /// are moderate), written as a model file.
 pub fn random_policy(path: &Path, seed: u64, dtype: DType) {

@@ -6,14 +6,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::Duration;
 
 use calib::Calibration;
 use dynamixel::transport::SerialTransport;
-use hil::serve::{serve, PtyLink};
-use hil::{Injector, VirtualBus};
-use visa_e2e::{random_policy, temp};
+use visa_e2e::{random_policy, temp, InThreadHil};
 use visa_runtime::controller::log::Logger;
 use visa_runtime::controller::{Config, Controller, GoalMode, RunReport};
 use visa_runtime::model::{DType, Policy};
@@ -43,16 +40,8 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn ticks_allocate_nothing() {
-    let link = temp("alloc.pty");
-    let pty = PtyLink::open(&link, 1_000_000).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let server = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let mut bus = VirtualBus::dclaw(&Calibration::dclaw_default(), 1_000_000, Injector::none());
-            serve(&mut bus, pty, true, &stop);
-        })
-    };
+    let hil = InThreadHil::dclaw("alloc");
+    let link = hil.link.clone();
     let model = temp("alloc.visa");
     random_policy(&model, 2, DType::F16);
     let bytes = std::fs::read(&model).unwrap();
@@ -102,7 +91,6 @@ fn ticks_allocate_nothing() {
         3 * 53 + 1,
         "three messages a tick and the episode start"
     );
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    server.join().unwrap();
+    drop(hil);
     let _ = std::fs::remove_file(log_path);
 }
