@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use calib::{Calibration, JOINT_NAMES};
 use clap::{Parser, Subcommand};
-use dynamixel::bus::Bus;
+use dynamixel::bus::{Bus, BusConfig, BusError};
 use dynamixel::table;
 use dynamixel::transport::SerialTransport;
 use dynamixel::units::Ticks;
@@ -150,13 +150,38 @@ fn open_bus(port: &std::path::Path, baud: u32) -> Result<Bus<SerialTransport>> {
     if let Some(w) = t.latency_timer().warning() {
         eprintln!("visa-calib: warning: {w}");
     }
-    Ok(Bus::new(t))
+    // Calibration is slow work: a generous margin, so a busy host never fails a measurement.
+    Ok(Bus::with_config(
+        t,
+        BusConfig {
+            margin: std::time::Duration::from_millis(20),
+            ..BusConfig::default()
+        },
+    ))
+}
+
+/// A transaction, tried again (three times in all) when its reply was lost or damaged.
+fn retry<R>(
+    bus: &mut Bus<SerialTransport>,
+    mut f: impl FnMut(&mut Bus<SerialTransport>) -> Result<R, BusError>,
+) -> Result<R, BusError> {
+    let mut tries = 0;
+    loop {
+        match f(bus) {
+            Err(e) if e.is_transient() && tries < 2 => tries += 1,
+            r => return r,
+        }
+    }
+}
+
+fn write_reg(bus: &mut Bus<SerialTransport>, id: u8, reg: &table::Register, value: i32) -> Result<()> {
+    retry(bus, |b| b.write_register(id, reg, value)).with_context(|| format!("write {} of servo {id}", reg.name))?;
+    Ok(())
 }
 
 fn present_ticks(bus: &mut Bus<SerialTransport>, id: u8) -> Result<Ticks> {
-    let (p, status) = bus
-        .read_register(id, &table::PRESENT_POSITION)
-        .with_context(|| format!("read servo {id}"))?;
+    let (p, status) =
+        retry(bus, |b| b.read_register(id, &table::PRESENT_POSITION)).with_context(|| format!("read servo {id}"))?;
     if status.alert() {
         eprintln!("visa-calib: warning: servo {id} reports a hardware error");
     }
@@ -279,21 +304,17 @@ fn check(
     for (k, j) in c.joints.iter().enumerate() {
         let t = present_ticks(&mut bus, j.id)?;
         start[k] = j.to_radians(t);
-        bus.write_register(j.id, &table::GOAL_POSITION, t.0)
-            .with_context(|| format!("servo {}", j.id))?;
-        bus.write_register(j.id, &table::TORQUE_ENABLE, 1)
-            .with_context(|| format!("servo {}", j.id))?;
+        write_reg(&mut bus, j.id, &table::GOAL_POSITION, t.0)?;
+        write_reg(&mut bus, j.id, &table::TORQUE_ENABLE, 1)?;
     }
     let step = std::time::Duration::from_millis(20);
     let mut all_ok = true;
     for (k, j) in c.joints.iter().enumerate().filter(|(k, _)| selected.contains(k)) {
-        let gain = bus
-            .read_register(j.id, &table::POSITION_P_GAIN)
-            .with_context(|| format!("servo {}", j.id))?
+        let gain = retry(&mut bus, |b| b.read_register(j.id, &table::POSITION_P_GAIN))
+            .with_context(|| format!("read position_p_gain of servo {}", j.id))?
             .0;
         // Low torque: half the position gain for the sweep.
-        bus.write_register(j.id, &table::POSITION_P_GAIN, gain / 2)
-            .with_context(|| format!("servo {}", j.id))?;
+        write_reg(&mut bus, j.id, &table::POSITION_P_GAIN, gain / 2)?;
         let margin = 0.02;
         let legs = [j.min + margin, j.max - margin, start[k]];
         let mut finding = Finding::Ok;
@@ -302,7 +323,7 @@ fn check(
             while (target - commanded).abs() > 1e-9 {
                 let d = (target - commanded).clamp(-speed * 0.02, speed * 0.02);
                 commanded += d;
-                bus.write_register(j.id, &table::GOAL_POSITION, j.to_ticks(commanded).0)?;
+                write_reg(&mut bus, j.id, &table::GOAL_POSITION, j.to_ticks(commanded).0)?;
                 std::thread::sleep(step);
                 let q = j.to_radians(present_ticks(&mut bus, j.id)?);
                 if (commanded - q).abs() > 0.25 {
@@ -321,9 +342,9 @@ fn check(
             }
         }
         // Back to the start, full gain.
-        bus.write_register(j.id, &table::GOAL_POSITION, j.to_ticks(start[k]).0)?;
+        write_reg(&mut bus, j.id, &table::GOAL_POSITION, j.to_ticks(start[k]).0)?;
         std::thread::sleep(std::time::Duration::from_millis(400));
-        bus.write_register(j.id, &table::POSITION_P_GAIN, gain)?;
+        write_reg(&mut bus, j.id, &table::POSITION_P_GAIN, gain)?;
         match finding {
             Finding::Ok => println!(
                 "{:<16} servo {:>3}: ok over [{:.3}, {:.3}] rad",
@@ -346,7 +367,7 @@ fn check(
         }
     }
     for j in &c.joints {
-        let _ = bus.write_register(j.id, &table::TORQUE_ENABLE, 0);
+        let _ = write_reg(&mut bus, j.id, &table::TORQUE_ENABLE, 0);
     }
     Ok(all_ok)
 }
