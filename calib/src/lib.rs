@@ -7,7 +7,7 @@
 //! it was trained on. The defaults reproduce ROBEL's map (`docs/dclaw.md`):
 //! `q = ticks · 2π/4096 · scale + offset`.
 //!
-//! Calibration files are TOML ([`file`]): versioned, validated field by field, and the default
+//! Calibration files are TOML ([`mod@file`]): versioned, validated field by field, and the default
 //! file reproduces ROBEL's map.
 
 use core::f64::consts::{FRAC_PI_2, FRAC_PI_3, PI};

@@ -25,7 +25,7 @@
 //! # Layout
 //!
 //! [`model`] holds the numbers, [`chain`] a finger's kinematics and dynamics, [`geometry`]
-//! segment distances, [`sim`] the physics step, [`task`] and [`env`] the tasks and the
+//! segment distances, [`sim`] the physics step, [`task`] and [`mod@env`] the tasks and the
 //! environment API, [`traces`] the replay of MuJoCo's recorded episodes.
 
 pub mod chain;
