@@ -211,6 +211,19 @@ impl BusError {
     }
 }
 
+/// Runs `transaction` up to `tries` times while it fails transiently (a lost or damaged
+/// reply); a servo's refusal or a dead link is returned at once.
+pub fn retry_transient<R>(tries: usize, mut transaction: impl FnMut() -> Result<R, BusError>) -> Result<R, BusError> {
+    let mut left = tries.max(1);
+    loop {
+        left -= 1;
+        match transaction() {
+            Err(e) if e.is_transient() && left > 0 => {}
+            r => return r,
+        }
+    }
+}
+
 /// Reply to a ping.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PingReply {
@@ -767,6 +780,37 @@ fn bulk_ids(entries: &[BulkReadEntry]) -> Result<([u8; 253], usize), BusError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn retries_only_transient_failures() {
+        let lost = || BusError::NoReply {
+            missing: IdSet::of(&[1]),
+            waited: Duration::ZERO,
+            garbled: None,
+        };
+        let mut calls = 0;
+        let r: Result<(), _> = retry_transient(3, || {
+            calls += 1;
+            Err(lost())
+        });
+        assert!(r.is_err() && calls == 3);
+        let mut calls = 0;
+        let r = retry_transient(3, || {
+            calls += 1;
+            if calls < 2 {
+                Err(lost())
+            } else {
+                Ok(calls)
+            }
+        });
+        assert_eq!(r.unwrap(), 2);
+        let mut calls = 0;
+        let r: Result<(), _> = retry_transient(3, || {
+            calls += 1;
+            Err(BusError::InvalidRequest("no"))
+        });
+        assert!(r.is_err() && calls == 1, "refusals are not retried");
+    }
 
     #[test]
     fn id_lists() {

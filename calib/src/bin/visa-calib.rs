@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use calib::{Calibration, JOINT_NAMES};
 use clap::{Parser, Subcommand};
-use dynamixel::bus::{Bus, BusConfig, BusError};
+use dynamixel::bus::{retry_transient, Bus, BusConfig};
 use dynamixel::table;
 use dynamixel::transport::SerialTransport;
 use dynamixel::units::Ticks;
@@ -160,28 +160,15 @@ fn open_bus(port: &std::path::Path, baud: u32) -> Result<Bus<SerialTransport>> {
     ))
 }
 
-/// A transaction, tried again (three times in all) when its reply was lost or damaged.
-fn retry<R>(
-    bus: &mut Bus<SerialTransport>,
-    mut f: impl FnMut(&mut Bus<SerialTransport>) -> Result<R, BusError>,
-) -> Result<R, BusError> {
-    let mut tries = 0;
-    loop {
-        match f(bus) {
-            Err(e) if e.is_transient() && tries < 2 => tries += 1,
-            r => return r,
-        }
-    }
-}
-
 fn write_reg(bus: &mut Bus<SerialTransport>, id: u8, reg: &table::Register, value: i32) -> Result<()> {
-    retry(bus, |b| b.write_register(id, reg, value)).with_context(|| format!("write {} of servo {id}", reg.name))?;
+    retry_transient(3, || bus.write_register(id, reg, value))
+        .with_context(|| format!("write {} of servo {id}", reg.name))?;
     Ok(())
 }
 
 fn present_ticks(bus: &mut Bus<SerialTransport>, id: u8) -> Result<Ticks> {
-    let (p, status) =
-        retry(bus, |b| b.read_register(id, &table::PRESENT_POSITION)).with_context(|| format!("read servo {id}"))?;
+    let (p, status) = retry_transient(3, || bus.read_register(id, &table::PRESENT_POSITION))
+        .with_context(|| format!("read servo {id}"))?;
     if status.alert() {
         eprintln!("visa-calib: warning: servo {id} reports a hardware error");
     }
@@ -310,7 +297,7 @@ fn check(
     let step = std::time::Duration::from_millis(20);
     let mut all_ok = true;
     for (k, j) in c.joints.iter().enumerate().filter(|(k, _)| selected.contains(k)) {
-        let gain = retry(&mut bus, |b| b.read_register(j.id, &table::POSITION_P_GAIN))
+        let gain = retry_transient(3, || bus.read_register(j.id, &table::POSITION_P_GAIN))
             .with_context(|| format!("read position_p_gain of servo {}", j.id))?
             .0;
         // Low torque: half the position gain for the sweep.

@@ -6,7 +6,7 @@ pub mod log;
 use std::time::{Duration, Instant};
 
 use calib::Calibration;
-use dynamixel::bus::{Bus, BusConfig, BusError};
+use dynamixel::bus::{retry_transient, Bus, BusConfig, BusError};
 use dynamixel::table::{self, Model};
 use dynamixel::transport::Transport;
 use dynamixel::units::Ticks;
@@ -192,21 +192,6 @@ pub struct Controller<'p, T: Transport> {
     stop: &'p std::sync::atomic::AtomicBool,
 }
 
-/// Retries a transaction whose reply was lost or damaged, up to three times in all. Start-up
-/// and resets use it; the tick has its own budget-bound retry.
-fn retry<T: Transport, R>(
-    bus: &mut Bus<T>,
-    mut f: impl FnMut(&mut Bus<T>) -> Result<R, BusError>,
-) -> Result<R, BusError> {
-    let mut tries = 0;
-    loop {
-        match f(bus) {
-            Err(e) if e.is_transient() && tries < 2 => tries += 1,
-            r => return r,
-        }
-    }
-}
-
 fn startup_err(id: u8, what: impl std::fmt::Display) -> Abort {
     Abort::Startup(format!("servo {id}: {what}"))
 }
@@ -238,7 +223,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         let mut models = [Model::Xh430V350; 10];
         // 1. Every servo answers, with a model we know.
         for (slot, &id) in models.iter_mut().zip(&ids) {
-            let p = retry(&mut bus, |b| b.ping(id)).map_err(|e| startup_err(id, e))?;
+            let p = retry_transient(3, || bus.ping(id)).map_err(|e| startup_err(id, e))?;
             *slot = Model::from_number(p.model).ok_or_else(|| {
                 startup_err(
                     id,
@@ -249,7 +234,7 @@ impl<'p, T: Transport> Controller<'p, T> {
                 )
             })?;
             if p.status.alert() {
-                let (hw, _) = retry(&mut bus, |b| b.read_register(id, &table::HARDWARE_ERROR_STATUS))
+                let (hw, _) = retry_transient(3, || bus.read_register(id, &table::HARDWARE_ERROR_STATUS))
                     .map_err(|e| startup_err(id, e))?;
                 return Err(startup_err(
                     id,
@@ -264,7 +249,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         let watchdog = ((3.0 / config.rate_hz) / 0.02).ceil().clamp(1.0, 127.0) as i32;
         for &id in &ids {
             let (mode, _) =
-                retry(&mut bus, |b| b.read_register(id, &table::OPERATING_MODE)).map_err(|e| startup_err(id, e))?;
+                retry_transient(3, || bus.read_register(id, &table::OPERATING_MODE)).map_err(|e| startup_err(id, e))?;
             if mode != table::operating_mode::POSITION as i32 {
                 return Err(startup_err(
                     id,
@@ -273,15 +258,16 @@ impl<'p, T: Transport> Controller<'p, T> {
                     ),
                 ));
             }
-            retry(&mut bus, |b| b.write_register(id, &table::TORQUE_ENABLE, 0)).map_err(|e| startup_err(id, e))?;
-            retry(&mut bus, |b| b.write_register(id, &table::RETURN_DELAY_TIME, 0)).map_err(|e| startup_err(id, e))?;
+            retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 0)).map_err(|e| startup_err(id, e))?;
+            retry_transient(3, || bus.write_register(id, &table::RETURN_DELAY_TIME, 0))
+                .map_err(|e| startup_err(id, e))?;
         }
         bus.set_config(BusConfig {
             return_delay: Duration::ZERO,
             ..bus.config()
         });
         for &id in &ids[..9] {
-            match retry(&mut bus, |b| b.write_register(id, &table::BUS_WATCHDOG, watchdog)) {
+            match retry_transient(3, || bus.write_register(id, &table::BUS_WATCHDOG, watchdog)) {
                 Ok(_) => {}
                 Err(BusError::Status { .. }) => {
                     eprintln!("visa-runtime: servo {id} has no bus watchdog; continuing without it")
@@ -335,8 +321,10 @@ impl<'p, T: Transport> Controller<'p, T> {
         let r = c.read_retrying().map_err(|e| Abort::Startup(e.to_string()))?;
         for (k, &id) in c.ids[..9].iter().enumerate() {
             let goal = r.position[k];
-            retry(&mut c.bus, |b| b.write_register(id, &table::GOAL_POSITION, goal)).map_err(|e| startup_err(id, e))?;
-            retry(&mut c.bus, |b| b.write_register(id, &table::TORQUE_ENABLE, 1)).map_err(|e| startup_err(id, e))?;
+            retry_transient(3, || c.bus.write_register(id, &table::GOAL_POSITION, goal))
+                .map_err(|e| startup_err(id, e))?;
+            retry_transient(3, || c.bus.write_register(id, &table::TORQUE_ENABLE, 1))
+                .map_err(|e| startup_err(id, e))?;
         }
         Ok(c)
     }
@@ -362,13 +350,7 @@ impl<'p, T: Transport> Controller<'p, T> {
     }
 
     fn read_retrying(&mut self) -> Result<Reading, BusError> {
-        let mut tries = 0;
-        loop {
-            match self.read() {
-                Err(e) if e.is_transient() && tries < 2 => tries += 1,
-                r => return r,
-            }
-        }
+        retry_transient(3, || self.read())
     }
 
     fn angles(&self, r: &Reading) -> ([f64; JOINTS], f64) {
@@ -379,7 +361,7 @@ impl<'p, T: Transport> Controller<'p, T> {
     /// Turns torque off everywhere (best effort: on a dead bus there is nothing to tell).
     pub fn torque_off(&mut self) {
         for &id in &self.ids {
-            let _ = retry(&mut self.bus, |b| b.write_register(id, &table::TORQUE_ENABLE, 0));
+            let _ = retry_transient(3, || self.bus.write_register(id, &table::TORQUE_ENABLE, 0));
         }
     }
 
@@ -483,9 +465,9 @@ impl<'p, T: Transport> Controller<'p, T> {
         let bus = &mut self.bus;
         let step = |b: &mut Bus<T>| -> Result<(), BusError> {
             let extended = table::operating_mode::EXTENDED_POSITION as i32;
-            retry(b, |b| b.write_register(id, &table::OPERATING_MODE, extended))?;
-            retry(b, |b| b.write_register(id, &table::GOAL_POSITION, v.to_ticks(target).0))?;
-            retry(b, |b| b.write_register(id, &table::TORQUE_ENABLE, 1))?;
+            retry_transient(3, || b.write_register(id, &table::OPERATING_MODE, extended))?;
+            retry_transient(3, || b.write_register(id, &table::GOAL_POSITION, v.to_ticks(target).0))?;
+            retry_transient(3, || b.write_register(id, &table::TORQUE_ENABLE, 1))?;
             Ok(())
         };
         step(bus).map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
@@ -499,10 +481,9 @@ impl<'p, T: Transport> Controller<'p, T> {
             }
         }
         let b = &mut self.bus;
-        let _ = retry(b, |b| b.write_register(id, &table::TORQUE_ENABLE, 0));
-        let _ = retry(b, |b| {
-            b.write_register(id, &table::OPERATING_MODE, table::operating_mode::POSITION as i32)
-        });
+        let _ = retry_transient(3, || b.write_register(id, &table::TORQUE_ENABLE, 0));
+        let position = table::operating_mode::POSITION as i32;
+        let _ = retry_transient(3, || b.write_register(id, &table::OPERATING_MODE, position));
         Ok(())
     }
 
