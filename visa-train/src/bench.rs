@@ -52,3 +52,44 @@ pub fn all_cores(config: EnvConfig, threads: usize, budget: Duration) -> f64 {
         n as f64 / t.elapsed().as_secs_f64()
     })
 }
+
+/// Full learner updates (critic, actor, entropy, optimisers) per second at `batch` rows, on a
+/// fixed random batch, after `warmup` untimed updates; runs for about `budget`.
+pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<f64, crate::agent::NonFinite> {
+    let mut rng = StdRng::seed_from_u64(3);
+    let batch = crate::agent::Batch::random(config.batch, &mut rng);
+    let mut agent = crate::agent::Agent::new(config, 0);
+    for _ in 0..10 {
+        agent.update(&batch)?;
+    }
+    let (mut n, t) = (0u64, Instant::now());
+    while t.elapsed() < budget {
+        agent.update(&batch)?;
+        n += 1;
+    }
+    Ok(n as f64 / t.elapsed().as_secs_f64())
+}
+
+/// Multiply-accumulates of one contrastive update per batch row, counted from the shapes
+/// (see `PERF.md`): forward `F(net)` is Σ in·out; a backward with weight and input gradients is
+/// `2F`; the actor's pass through ψ is a forward and an input-gradient backward.
+pub fn macs_per_row(config: &crate::agent::LearnerConfig) -> f64 {
+    use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+    let f = |i: usize, o: usize| {
+        let mut w = vec![i];
+        w.extend(&config.hidden);
+        w.push(o);
+        w.windows(2).map(|p| (p[0] * p[1]) as f64).sum::<f64>()
+    };
+    let psi = f(STATE_DIM + JOINTS, config.repr);
+    let phi = f(GOAL_DIM, config.repr);
+    let hat = f(2 * GOAL_DIM, config.repr);
+    let actor = f(STATE_DIM + GOAL_DIM, 2 * JOINTS);
+    let b = config.batch as f64;
+    let r = config.repr as f64;
+    match config.algo {
+        crate::agent::Algo::Visa => 3.0 * (psi + phi + hat + actor) + 2.0 * psi + 6.0 * b * r,
+        crate::agent::Algo::CrlCpc | crate::agent::Algo::CrlNce => 3.0 * (psi + phi + actor) + 2.0 * psi + 3.0 * b * r,
+        _ => f64::NAN,
+    }
+}

@@ -5,7 +5,10 @@
 //! ViSA's augmented-state distributions ([`replay`]). The networks and losses of CRL, ViSA and
 //! the baselines are issue 5.
 
+pub mod agent;
 pub mod bench;
+pub mod losses;
+pub mod nn;
 pub mod render;
 pub mod replay;
 pub mod simcheck;

@@ -5,10 +5,11 @@
 use std::collections::VecDeque;
 
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
 /// One stored episode: `T + 1` states (and their achieved goals) around `T` actions.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Episode {
     /// States s_0 … s_T.
     pub states: Vec<[f32; STATE_DIM]>,
@@ -31,7 +32,7 @@ impl Episode {
 }
 
 /// How the augmented state s_a = s_{v+k} is drawn relative to the positive s_v.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Augmentation {
     /// The paper's "Strong Unbias": P(k) ∝ 1 − (1−γ)γ^(k−1), k ≥ 1, truncated at the end.
     Strong,
@@ -50,6 +51,11 @@ pub enum Augmentation {
 impl Augmentation {
     /// The command-line names (`--aug`).
     pub const NAMES: [&'static str; 6] = ["strong", "weak", "middle", "random-time", "random-goal", "only-augment"];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
 
     /// Parses a `--aug` name.
     pub fn from_name(name: &str) -> Option<Augmentation> {
@@ -102,6 +108,10 @@ pub struct Row {
     pub state: [f32; STATE_DIM],
     /// Anchor action a_t.
     pub action: [f32; JOINTS],
+    /// The next state s_{t+1} (C-learning's bootstrap).
+    pub next_state: [f32; STATE_DIM],
+    /// goal(s_{t+1}) (C-learning's positive).
+    pub next_goal: [f32; GOAL_DIM],
     /// goal(s_v) of the positive future state.
     pub future_goal: [f32; GOAL_DIM],
     /// goal(s_a) of the augmented state.
@@ -124,7 +134,7 @@ pub enum SampleError {
 }
 
 /// Whole episodes, first in first out, up to a number of transitions.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReplayBuffer {
     episodes: VecDeque<Episode>,
     capacity: usize,
@@ -206,6 +216,8 @@ impl ReplayBuffer {
             rows.push(Row {
                 state: e.states[t],
                 action: e.actions[t],
+                next_state: e.states[t + 1],
+                next_goal: e.achieved[t + 1],
                 future_goal: e.achieved[v],
                 augmented_goal,
                 indices: (ei, t, v, if a == usize::MAX { 0 } else { a }),

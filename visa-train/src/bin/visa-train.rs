@@ -59,6 +59,27 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Time the full learner update (critic, actor, entropy, optimisers) at the standard shapes.
+    ///
+    /// Shapes: obs 20, goal 2, action 9, MLPs 256×256, repr 64. The last line is the figure:
+    /// updates per second, or with --json a JSON object with the key `updates_per_s`.
+    BenchUpdate {
+        /// Learner to time: visa or crl-cpc (also crl-nce, c-learning, gcbc).
+        #[arg(long, default_value = "visa")]
+        algo: visa_train::agent::Algo,
+        /// Minibatch rows.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Seconds to measure.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Threads (default: every core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// End with a JSON line: {"updates_per_s": ...}.
+        #[arg(long)]
+        json: bool,
+    },
     /// Draw an episode: top view of fingertips, spokes and goal, and the valve angle over time.
     ///
     /// `.png` gives a still with the angle plot; `.gif` an animation of the top view.
@@ -135,6 +156,44 @@ fn run(cli: Cli) -> Result<()> {
                     "{}",
                     serde_json::json!({"env_steps_per_s_one_core": one, "env_steps_per_s_all_cores": all, "threads": threads, "task": task.name()})
                 );
+            }
+            Ok(())
+        }
+        Command::BenchUpdate {
+            algo,
+            batch,
+            seconds,
+            threads,
+            json,
+        } => {
+            if !(seconds > 0.0 && seconds <= 600.0) {
+                bail!("--seconds must be in (0, 600]");
+            }
+            if batch < 2 {
+                bail!("--batch must be at least 2 (the other rows are the negatives)");
+            }
+            let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+            let config = visa_train::agent::LearnerConfig {
+                batch,
+                ..visa_train::agent::LearnerConfig::new(algo)
+            };
+            let macs = bench::macs_per_row(&config) * batch as f64;
+            let ups = pool.install(|| bench::updates(config, Duration::from_secs_f64(seconds)))?;
+            if macs.is_finite() {
+                println!(
+                    "{algo} batch {batch}: {:.1} MFLOP per update, {:.1} GFLOP/s on {threads} threads",
+                    2.0 * macs / 1e6,
+                    2.0 * macs * ups / 1e9
+                );
+            }
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "updates_per_s": ups})
+                );
+            } else {
+                println!("{algo} batch {batch}: {ups:.1} updates/s");
             }
             Ok(())
         }

@@ -1,0 +1,1052 @@
+//! The learners: CRL (NCE and CPC), ViSA, C-learning and GCBC, one update each, sharing the
+//! tanh-Gaussian actor with automatic entropy tuning (`../shared/docs/algorithm.md`).
+//!
+//! An update computes every gradient from the same parameters (the actor's pass through the
+//! critic uses the critic before its step, as a joint `jax.grad` would), checks each loss term
+//! and gradient for NaN, and only then steps the optimisers: a bad batch never reaches the
+//! weights. The critic and the actor branches run on both cores.
+
+use std::fmt;
+use std::str::FromStr;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+
+use crate::losses::{self, Softmax};
+use crate::nn::{gemm, Adam, Mlp, Tape};
+use crate::replay::{Augmentation, Row};
+
+/// Which learner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Algo {
+    /// Contrastive RL, binary NCE critic.
+    CrlNce,
+    /// Contrastive RL, InfoNCE critic with the logsumexp² term.
+    CrlCpc,
+    /// ViSA: the SaFE objective over ψ, φ and φ̂.
+    Visa,
+    /// C-learning: a TD classifier with twin critics and Polyak targets.
+    CLearning,
+    /// Goal-conditioned behaviour cloning.
+    Gcbc,
+}
+
+impl Algo {
+    /// Every learner, in `--algo` order.
+    pub const ALL: [Algo; 5] = [Algo::Visa, Algo::CrlNce, Algo::CrlCpc, Algo::CLearning, Algo::Gcbc];
+
+    /// The `--algo` name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::CrlNce => "crl-nce",
+            Algo::CrlCpc => "crl-cpc",
+            Algo::Visa => "visa",
+            Algo::CLearning => "c-learning",
+            Algo::Gcbc => "gcbc",
+        }
+    }
+
+    /// Whether the learner has a contrastive critic ψ(s,a)ᵀφ(g).
+    pub fn is_contrastive(self) -> bool {
+        matches!(self, Algo::CrlNce | Algo::CrlCpc | Algo::Visa)
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// An `--algo` that is not one of ours.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown algo `{0}`: expected one of visa, crl-nce, crl-cpc, c-learning, gcbc")]
+pub struct UnknownAlgo(pub String);
+
+impl FromStr for Algo {
+    type Err = UnknownAlgo;
+    fn from_str(s: &str) -> Result<Algo, UnknownAlgo> {
+        Algo::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| UnknownAlgo(s.to_string()))
+    }
+}
+
+/// Which sign the CLUB and CRL terms of I_SaFE take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SafeSign {
+    /// Our reading: I_BO(L_va) + I_NCE(L_v) − λ·I_CLUB(L_va) (maximised).
+    Ours,
+    /// The paper's eq. (14) taken literally: I_BO(L_va) − I_NCE(L_v) + λ·I_CLUB(L_va).
+    Literal,
+}
+
+impl FromStr for SafeSign {
+    type Err = String;
+    fn from_str(s: &str) -> Result<SafeSign, String> {
+        match s {
+            "ours" => Ok(SafeSign::Ours),
+            "literal" => Ok(SafeSign::Literal),
+            _ => Err(format!("unknown --safe-sign `{s}`: expected ours or literal")),
+        }
+    }
+}
+
+/// Every learner setting; stored in checkpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnerConfig {
+    /// The learner.
+    pub algo: Algo,
+    /// Discount of the future-state distribution.
+    pub gamma: f64,
+    /// Minibatch rows (each from its own episode).
+    pub batch: usize,
+    /// Hidden widths of every MLP.
+    pub hidden: Vec<usize>,
+    /// Representation width of ψ, φ, φ̂.
+    pub repr: usize,
+    /// Critic learning rate.
+    pub lr_critic: f32,
+    /// Actor learning rate.
+    pub lr_actor: f32,
+    /// Entropy-temperature learning rate.
+    pub lr_alpha: f32,
+    /// Fixed entropy temperature; `None` tunes it toward `target_entropy`.
+    pub alpha: Option<f32>,
+    /// Target entropy of the automatic tuning.
+    pub target_entropy: f32,
+    /// Fraction of actor rows whose goal is another row's future goal.
+    pub random_goal_frac: f64,
+    /// λ of the CLUB term.
+    pub lambda_club: f32,
+    /// Weight of CPC's logsumexp² term on L_v (CRL-CPC and ViSA).
+    pub lse_coef: f32,
+    /// Sign reading of I_SaFE.
+    pub safe_sign: SafeSign,
+    /// Augmented-state distribution (ViSA).
+    pub aug: Augmentation,
+    /// Polyak rate of C-learning's target critics.
+    pub tau: f32,
+    /// Upper clip of C-learning's importance weight w.
+    pub w_clip: f32,
+}
+
+impl LearnerConfig {
+    /// The paper's settings for `algo` (`algorithm.md`: Adam 3e-4, MLPs 256×256, repr 64, γ 0.99).
+    pub fn new(algo: Algo) -> LearnerConfig {
+        LearnerConfig {
+            algo,
+            gamma: 0.99,
+            batch: 256,
+            hidden: vec![256, 256],
+            repr: 64,
+            lr_critic: 3e-4,
+            lr_actor: 3e-4,
+            lr_alpha: 3e-4,
+            alpha: None,
+            target_entropy: 0.0,
+            random_goal_frac: 0.5,
+            lambda_club: 1.0,
+            lse_coef: 0.01,
+            safe_sign: SafeSign::Ours,
+            aug: Augmentation::Strong,
+            tau: 0.005,
+            w_clip: 20.0,
+        }
+    }
+
+    fn widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {
+        let mut v = vec![inputs];
+        v.extend(&self.hidden);
+        v.push(outputs);
+        v
+    }
+}
+
+/// One minibatch, column blocks row-major.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Batch {
+    /// Rows.
+    pub rows: usize,
+    /// s_t, `rows × 20`.
+    pub state: Vec<f32>,
+    /// a_t, `rows × 9`.
+    pub action: Vec<f32>,
+    /// goal(s_v), `rows × 2`.
+    pub future_goal: Vec<f32>,
+    /// goal(s_a), `rows × 2`.
+    pub augmented_goal: Vec<f32>,
+    /// s_{t+1}, `rows × 20`.
+    pub next_state: Vec<f32>,
+    /// goal(s_{t+1}), `rows × 2`.
+    pub next_goal: Vec<f32>,
+}
+
+impl Batch {
+    /// Packs replay rows.
+    pub fn from_rows(rows: &[Row]) -> Batch {
+        Batch {
+            rows: rows.len(),
+            state: rows.iter().flat_map(|r| r.state).collect(),
+            action: rows.iter().flat_map(|r| r.action).collect(),
+            future_goal: rows.iter().flat_map(|r| r.future_goal).collect(),
+            augmented_goal: rows.iter().flat_map(|r| r.augmented_goal).collect(),
+            next_state: rows.iter().flat_map(|r| r.next_state).collect(),
+            next_goal: rows.iter().flat_map(|r| r.next_goal).collect(),
+        }
+    }
+
+    /// A batch of random values in the standard shapes (benchmarks and tests).
+    pub fn random(rows: usize, rng: &mut impl Rng) -> Batch {
+        let mut v = |w: usize, lo: f32, hi: f32| (0..rows * w).map(|_| rng.random_range(lo..hi)).collect();
+        Batch {
+            rows,
+            state: v(STATE_DIM, -1.0, 1.0),
+            action: v(JOINTS, -1.0, 1.0),
+            future_goal: v(GOAL_DIM, -1.0, 1.0),
+            augmented_goal: v(GOAL_DIM, -1.0, 1.0),
+            next_state: v(STATE_DIM, -1.0, 1.0),
+            next_goal: v(GOAL_DIM, -1.0, 1.0),
+        }
+    }
+
+    /// Row of the goal the actor is trained toward: its own future goal, or (for the last
+    /// `frac` of the rows) the next row's, i.e. another episode's.
+    fn actor_goal_row(&self, i: usize, frac: f64) -> usize {
+        let own = self.rows - (self.rows as f64 * frac).round() as usize;
+        if i < own {
+            i
+        } else {
+            (i + 1) % self.rows
+        }
+    }
+}
+
+/// A loss term or gradient that stopped being a number.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("update {update}: the {term} is not finite (NaN or infinite); no weights were changed")]
+pub struct NonFinite {
+    /// Updates completed before this one.
+    pub update: u64,
+    /// Which term.
+    pub term: &'static str,
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Critic loss (minimised).
+    pub critic_loss: f32,
+    /// Actor loss.
+    pub actor_loss: f32,
+    /// Entropy temperature.
+    pub alpha: f32,
+    /// Mean log π of the actor's samples (or of the data, for GCBC).
+    pub log_prob: f32,
+    /// Fraction of rows whose positive has the largest logit (contrastive critics).
+    pub accuracy: f32,
+    /// I_NCE(L_v).
+    pub i_nce: f32,
+    /// I_BO(L_va) (ViSA).
+    pub i_bo: f32,
+    /// I_CLUB(L_va) (ViSA).
+    pub i_club: f32,
+}
+
+/// Networks of one learner and their optimisers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Agent {
+    /// Settings.
+    pub config: LearnerConfig,
+    /// π(a | s, g): `[s, g] → [μ, log σ]`.
+    pub actor: Mlp,
+    actor_opt: Adam,
+    /// Critic networks: ψ, φ, φ̂ (contrastive) or C₁, C₂ (C-learning); none for GCBC.
+    critics: Vec<Mlp>,
+    critic_opts: Vec<Adam>,
+    /// C-learning's Polyak targets.
+    targets: Vec<Mlp>,
+    log_alpha: f32,
+    alpha_opt: Adam,
+    rng: ChaCha8Rng,
+    updates: u64,
+    #[serde(skip)]
+    work: Work,
+}
+
+/// Buffers reused by every update.
+#[derive(Debug, Clone, Default)]
+struct Work {
+    tapes: [Tape; 3],
+    actor: Tape,
+    through: Tape,
+    through2: Tape,
+    target: [Tape; 2],
+    grads: [Vec<f32>; 3],
+    actor_grad: Vec<f32>,
+    lv: Vec<f32>,
+    lva: Vec<f32>,
+    dlv: Vec<f32>,
+    dlva: Vec<f32>,
+    sum: Vec<f32>,
+    dz: Vec<f32>,
+    dphi: Vec<f32>,
+    dphihat: Vec<f32>,
+    z_buf: Vec<f32>,
+    phi_buf: Vec<f32>,
+    sm_v: Softmax,
+    sm_va: Softmax,
+}
+
+/// Scratch holds no state between updates, so any two are equal (agents compare by weights,
+/// optimiser state and RNG).
+impl PartialEq for Work {
+    fn eq(&self, _: &Work) -> bool {
+        true
+    }
+}
+
+fn concat(blocks: &[(&[f32], usize)], rows: usize, out: &mut [f32]) {
+    let width: usize = blocks.iter().map(|b| b.1).sum();
+    for r in 0..rows {
+        let mut off = r * width;
+        for (data, w) in blocks {
+            out[off..off + w].copy_from_slice(&data[r * w..(r + 1) * w]);
+            off += w;
+        }
+    }
+}
+
+fn finite(x: &[f32]) -> bool {
+    x.iter().all(|v| v.is_finite())
+}
+
+/// Standard normal draws (Box–Muller), from the agent's own serialisable RNG.
+fn normals(rng: &mut ChaCha8Rng, out: &mut [f32]) {
+    for pair in out.chunks_mut(2) {
+        let u1: f32 = 1.0 - rng.random::<f32>();
+        let u2: f32 = rng.random();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (2.0 * std::f32::consts::PI * u2).sin_cos();
+        pair[0] = r * c;
+        if pair.len() > 1 {
+            pair[1] = r * s;
+        }
+    }
+}
+
+/// The actor's reparameterised samples: actions, log π, and the per-row gradient pieces.
+struct ActorSamples {
+    actions: Vec<f32>,
+    log_prob: Vec<f32>,
+    parts: Vec<losses::TanhSample>,
+}
+
+fn sample_actor(out: &[f32], rows: usize, eps: &[f32]) -> ActorSamples {
+    let mut s = ActorSamples {
+        actions: Vec::with_capacity(rows * JOINTS),
+        log_prob: vec![0.0; rows],
+        parts: Vec::with_capacity(rows * JOINTS),
+    };
+    for r in 0..rows {
+        let o = &out[r * 2 * JOINTS..(r + 1) * 2 * JOINTS];
+        for k in 0..JOINTS {
+            let t = losses::tanh_gaussian(o[k], o[JOINTS + k], eps[r * JOINTS + k]);
+            s.actions.push(t.action);
+            s.log_prob[r] += t.log_prob;
+            s.parts.push(t);
+        }
+    }
+    s
+}
+
+/// The output gradient of the actor for loss `mean(α·log π − Q)`, given ∂(−mean Q)/∂a.
+fn actor_output_grad(s: &ActorSamples, da: &[f32], alpha: f32, rows: usize) -> Vec<f32> {
+    let mut d = vec![0.0; rows * 2 * JOINTS];
+    let inv = 1.0 / rows as f32;
+    for r in 0..rows {
+        for k in 0..JOINTS {
+            let p = &s.parts[r * JOINTS + k];
+            let g = da[r * JOINTS + k];
+            d[r * 2 * JOINTS + k] = alpha * inv * p.dlogp_dmu + g * p.da_dmu;
+            d[r * 2 * JOINTS + JOINTS + k] = alpha * inv * p.dlogp_dlogstd + g * p.da_dlogstd;
+        }
+    }
+    d
+}
+
+impl Agent {
+    /// Fresh networks for `config`, initialised from `seed`.
+    pub fn new(config: LearnerConfig, seed: u64) -> Agent {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let sa = STATE_DIM + JOINTS;
+        let actor = Mlp::new(&config.widths(STATE_DIM + GOAL_DIM, 2 * JOINTS), &mut rng);
+        let critics: Vec<Mlp> = match config.algo {
+            Algo::CrlNce | Algo::CrlCpc => vec![
+                Mlp::new(&config.widths(sa, config.repr), &mut rng),
+                Mlp::new(&config.widths(GOAL_DIM, config.repr), &mut rng),
+            ],
+            Algo::Visa => vec![
+                Mlp::new(&config.widths(sa, config.repr), &mut rng),
+                Mlp::new(&config.widths(GOAL_DIM, config.repr), &mut rng),
+                Mlp::new(&config.widths(2 * GOAL_DIM, config.repr), &mut rng),
+            ],
+            Algo::CLearning => vec![
+                Mlp::new(&config.widths(sa + GOAL_DIM, 1), &mut rng),
+                Mlp::new(&config.widths(sa + GOAL_DIM, 1), &mut rng),
+            ],
+            Algo::Gcbc => vec![],
+        };
+        let targets = if config.algo == Algo::CLearning {
+            critics.clone()
+        } else {
+            vec![]
+        };
+        Agent {
+            actor_opt: Adam::new(actor.params.len(), config.lr_actor),
+            critic_opts: critics
+                .iter()
+                .map(|c| Adam::new(c.params.len(), config.lr_critic))
+                .collect(),
+            alpha_opt: Adam::new(1, config.lr_alpha),
+            log_alpha: 0.0,
+            actor,
+            critics,
+            targets,
+            rng,
+            updates: 0,
+            work: Work::default(),
+            config,
+        }
+    }
+
+    /// Updates completed.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The entropy temperature in use.
+    pub fn alpha(&self) -> f32 {
+        self.config.alpha.unwrap_or(self.log_alpha.exp())
+    }
+
+    /// The critic networks (ψ, φ, φ̂ for the contrastive learners).
+    pub fn critics(&self) -> &[Mlp] {
+        &self.critics
+    }
+
+    /// Weight and bias count of every network.
+    pub fn parameters(&self) -> usize {
+        self.actor.params.len() + self.critics.iter().map(|c| c.params.len()).sum::<usize>()
+    }
+
+    /// One gradient step on `batch`. On a non-finite term nothing is changed.
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, NonFinite> {
+        let b = batch.rows;
+        let mut eps = vec![0.0; 2 * b * JOINTS];
+        normals(&mut self.rng, &mut eps);
+        let (eps1, eps2) = eps.split_at(b * JOINTS);
+        let stats = self.gradients(batch, eps1, eps2)?;
+        self.step(&stats)?;
+        Ok(stats)
+    }
+
+    /// Every loss term's gradient, into the update's buffers, for the given policy noise
+    /// (`eps` for the actor's samples, `eps_next` for C-learning's bootstrap). Checks each term
+    /// and gradient for NaN.
+    fn gradients(&mut self, batch: &Batch, eps: &[f32], eps_next: &[f32]) -> Result<UpdateStats, NonFinite> {
+        let b = batch.rows;
+        assert!(b >= 2, "a contrastive batch needs at least two rows");
+        let alpha = self.alpha();
+        let fail = |term| NonFinite {
+            update: self.updates,
+            term,
+        };
+        let mut stats = UpdateStats {
+            alpha,
+            ..UpdateStats::default()
+        };
+        let work = &mut self.work;
+        for (g, c) in work.grads.iter_mut().zip(&self.critics) {
+            g.clear();
+            g.resize(c.params.len(), 0.0);
+        }
+        work.actor_grad.clear();
+        work.actor_grad.resize(self.actor.params.len(), 0.0);
+        let log_prob_mean = match self.config.algo {
+            Algo::CrlNce | Algo::CrlCpc | Algo::Visa => contrastive(
+                &self.config,
+                &self.critics,
+                &self.actor,
+                batch,
+                eps,
+                alpha,
+                work,
+                &mut stats,
+            ),
+            Algo::CLearning => c_learning(
+                &self.config,
+                &self.critics,
+                &self.targets,
+                &self.actor,
+                batch,
+                [eps, eps_next],
+                alpha,
+                work,
+                &mut stats,
+            ),
+            Algo::Gcbc => gcbc(&self.actor, batch, work, &mut stats),
+        }
+        .map_err(fail)?;
+        stats.log_prob = log_prob_mean;
+        if !stats.critic_loss.is_finite() {
+            return Err(fail("critic loss"));
+        }
+        if !stats.actor_loss.is_finite() {
+            return Err(fail("actor loss"));
+        }
+        for g in &work.grads[..self.critics.len()] {
+            if !finite(g) {
+                return Err(fail("critic gradient"));
+            }
+        }
+        if !finite(&work.actor_grad) {
+            return Err(fail("actor gradient"));
+        }
+        Ok(stats)
+    }
+
+    /// Applies the gradients of the last [`Agent::gradients`]: optimisers, temperature, targets.
+    fn step(&mut self, stats: &UpdateStats) -> Result<(), NonFinite> {
+        let (alpha, log_prob_mean) = (stats.alpha, stats.log_prob);
+        let work = &self.work;
+        let fail = |term| NonFinite {
+            update: self.updates,
+            term,
+        };
+        // Entropy tuning: loss α·mean(−log π − H̄), gradient with respect to log α.
+        let alpha_grad = alpha * (-log_prob_mean - self.config.target_entropy);
+        if self.config.algo != Algo::Gcbc && !alpha_grad.is_finite() {
+            return Err(fail("entropy temperature gradient"));
+        }
+        // Optimiser steps, the networks split over both cores.
+        let (critics, critic_opts, grads) = (&mut self.critics, &mut self.critic_opts, &work.grads);
+        let (actor, actor_opt, actor_grad) = (&mut self.actor, &mut self.actor_opt, &work.actor_grad);
+        let mut jobs: Vec<(&mut Mlp, &mut Adam, &Vec<f32>)> = vec![(actor, actor_opt, actor_grad)];
+        jobs.extend(
+            critics
+                .iter_mut()
+                .zip(critic_opts.iter_mut())
+                .zip(grads)
+                .map(|((c, o), g)| (c, o, g)),
+        );
+        jobs.into_par_iter()
+            .for_each(|(net, opt, g)| opt.step(&mut net.params, g));
+        if self.config.alpha.is_none() && self.config.algo != Algo::Gcbc {
+            let mut la = [self.log_alpha];
+            self.alpha_opt.step(&mut la, &[alpha_grad]);
+            self.log_alpha = la[0];
+        }
+        let tau = self.config.tau;
+        for (t, c) in self.targets.iter_mut().zip(&self.critics) {
+            for (tp, cp) in t.params.iter_mut().zip(&c.params) {
+                *tp += tau * (cp - *tp);
+            }
+        }
+        self.updates += 1;
+        Ok(())
+    }
+
+    /// The actor's Gaussian for one state and goal: `(μ, log σ)` (raw, before the clip).
+    pub fn distribution(&self, state: &[f32; STATE_DIM], goal: &[f32; GOAL_DIM]) -> (Vec<f32>, Vec<f32>) {
+        let mut x = [0.0; STATE_DIM + GOAL_DIM];
+        x[..STATE_DIM].copy_from_slice(state);
+        x[STATE_DIM..].copy_from_slice(goal);
+        let mut t = Tape::default();
+        let out = self.actor.forward(&x, 1, &mut t);
+        (out[..JOINTS].to_vec(), out[JOINTS..].to_vec())
+    }
+
+    /// The contrastive critic's logits `ψ(s_i,a_i)ᵀφ(g_j)` for a batch (`rows × rows`), for
+    /// offline metrics; `None` for learners without one.
+    pub fn logits(&self, batch: &Batch) -> Option<Vec<f32>> {
+        if !self.config.algo.is_contrastive() {
+            return None;
+        }
+        let b = batch.rows;
+        let (mut t0, mut t1) = (Tape::default(), Tape::default());
+        let r = self.config.repr;
+        concat(
+            &[(&batch.state, STATE_DIM), (&batch.action, JOINTS)],
+            b,
+            t0.input_mut(b, STATE_DIM + JOINTS),
+        );
+        let z = self.critics[0].forward_tape(b, &mut t0);
+        let phi = self.critics[1].forward(&batch.future_goal, b, &mut t1);
+        let mut l = vec![0.0; b * b];
+        gemm(b, r, b, 1.0, z, false, phi, true, 0.0, &mut l);
+        Some(l)
+    }
+}
+
+fn accuracy(l: &[f32], b: usize) -> f32 {
+    let hits = (0..b)
+        .filter(|&i| {
+            let row = &l[i * b..(i + 1) * b];
+            row.iter().all(|&x| x <= row[i])
+        })
+        .count();
+    hits as f32 / b as f32
+}
+
+type Outcome = Result<f32, &'static str>;
+
+/// CRL and ViSA: critic gradients into `work.grads`, actor gradient into `work.actor_grad`.
+/// Returns the mean log π of the actor's samples.
+///
+/// Two phases of two balanced branches each (multiply-accumulates per row in brackets, see
+/// `PERF.md`): forwards of ψ and φ [171k] beside φ̂, the actor and the actor's pass through ψ
+/// [248k]; then the backwards of ψ and φ [342k] beside the actor's side and φ̂ [407k].
+#[allow(clippy::too_many_arguments)]
+fn contrastive(
+    cfg: &LearnerConfig,
+    critics: &[Mlp],
+    actor: &Mlp,
+    batch: &Batch,
+    eps: &[f32],
+    alpha: f32,
+    work: &mut Work,
+    stats: &mut UpdateStats,
+) -> Outcome {
+    let b = batch.rows;
+    let r = cfg.repr;
+    let visa = cfg.algo == Algo::Visa;
+    let Work {
+        tapes,
+        actor: actor_tape,
+        through,
+        grads,
+        actor_grad,
+        lv,
+        lva,
+        dlv,
+        dlva,
+        sum,
+        dz,
+        dphi,
+        dphihat,
+        sm_v,
+        sm_va,
+        z_buf,
+        phi_buf,
+        ..
+    } = work;
+    let [t_psi, t_phi, t_hat] = tapes;
+    let goal_rows: Vec<usize> = (0..b).map(|i| batch.actor_goal_row(i, cfg.random_goal_frac)).collect();
+    concat(
+        &[(&batch.state, STATE_DIM), (&batch.action, JOINTS)],
+        b,
+        t_psi.input_mut(b, STATE_DIM + JOINTS),
+    );
+    if visa {
+        concat(
+            &[(&batch.future_goal, GOAL_DIM), (&batch.augmented_goal, GOAL_DIM)],
+            b,
+            t_hat.input_mut(b, 2 * GOAL_DIM),
+        );
+    }
+    {
+        let x = actor_tape.input_mut(b, STATE_DIM + GOAL_DIM);
+        let w = STATE_DIM + GOAL_DIM;
+        for (i, &gi) in goal_rows.iter().enumerate() {
+            x[i * w..i * w + STATE_DIM].copy_from_slice(&batch.state[i * STATE_DIM..(i + 1) * STATE_DIM]);
+            x[i * w + STATE_DIM..(i + 1) * w].copy_from_slice(&batch.future_goal[gi * GOAL_DIM..(gi + 1) * GOAL_DIM]);
+        }
+    }
+    // Phase 1: forwards.
+    let ((), samples) = rayon::join(
+        || {
+            critics[0].forward_tape(b, t_psi);
+            critics[1].forward(&batch.future_goal, b, t_phi);
+        },
+        || {
+            if visa {
+                critics[2].forward_tape(b, t_hat);
+            }
+            let s = sample_actor(actor.forward_tape(b, actor_tape), b, eps);
+            concat(
+                &[(&batch.state, STATE_DIM), (&s.actions, JOINTS)],
+                b,
+                through.input_mut(b, STATE_DIM + JOINTS),
+            );
+            critics[0].forward_tape(b, through);
+            s
+        },
+    );
+    // Copies, because the backward passes below reuse the tapes.
+    z_buf.clear();
+    z_buf.extend_from_slice(t_psi.output());
+    phi_buf.clear();
+    phi_buf.extend_from_slice(t_phi.output());
+    let (z, phi) = (&z_buf[..], &phi_buf[..]);
+
+    // The critic's objective on the logits.
+    lv.resize(b * b, 0.0);
+    gemm(b, r, b, 1.0, z, false, phi, true, 0.0, lv);
+    stats.accuracy = accuracy(lv, b);
+    dlv.clear();
+    dlv.resize(b * b, 0.0);
+    sm_v.compute(lv, b);
+    let mut loss = match cfg.algo {
+        Algo::CrlNce => {
+            stats.i_nce = losses::infonce(lv, sm_v, b, 0.0, dlv);
+            -losses::binary_nce(lv, b, -1.0, dlv)
+        }
+        _ => {
+            stats.i_nce = losses::infonce(lv, sm_v, b, 0.0, dlv);
+            cfg.lse_coef * losses::lse_squared(sm_v, b, cfg.lse_coef, dlv)
+        }
+    };
+    if visa {
+        sum.clear();
+        sum.extend(phi.iter().zip(t_hat.output()).map(|(a, c)| a + c));
+        lva.resize(b * b, 0.0);
+        gemm(b, r, b, 1.0, z, false, sum, true, 0.0, lva);
+        dlva.clear();
+        dlva.resize(b * b, 0.0);
+        // Maximise J + σ·I_NCE(L_v) − σ·λ·I_CLUB(L_va), σ = +1 (ours), −1 (literal), 0 (only J).
+        let sigma = match (cfg.aug, cfg.safe_sign) {
+            (Augmentation::OnlyAugment, _) => 0.0,
+            (_, SafeSign::Ours) => 1.0,
+            (_, SafeSign::Literal) => -1.0,
+        };
+        sm_va.compute(lva, b);
+        stats.i_bo = losses::infonce(lva, sm_va, b, -1.0, dlva);
+        stats.i_club = losses::club(lva, b, sigma * cfg.lambda_club, dlva);
+        if sigma != 0.0 {
+            losses::infonce(lv, sm_v, b, -sigma, dlv);
+        }
+        loss += -stats.i_bo - sigma * stats.i_nce + sigma * cfg.lambda_club * stats.i_club;
+        if !stats.i_bo.is_finite() {
+            return Err("I_BO term");
+        }
+        if !stats.i_club.is_finite() {
+            return Err("I_CLUB term");
+        }
+    } else if cfg.algo == Algo::CrlCpc {
+        losses::infonce(lv, sm_v, b, -1.0, dlv);
+        loss -= stats.i_nce;
+    }
+    if !stats.i_nce.is_finite() {
+        return Err("I_NCE term");
+    }
+    stats.critic_loss = loss;
+    // With D = dL_v + dL_va: dZ = D·Φ + dL_va·Φ̂, dΦ = Dᵀ·Z, dΦ̂ = dL_vaᵀ·Z (L_va = Z(Φ+Φ̂)ᵀ).
+    dz.resize(b * r, 0.0);
+    dphi.resize(b * r, 0.0);
+    if visa {
+        for (d, a) in dlv.iter_mut().zip(dlva.iter()) {
+            *d += a;
+        }
+    }
+    gemm(b, b, r, 1.0, dlv, false, phi, false, 0.0, dz);
+    gemm(b, b, r, 1.0, dlv, true, z, false, 0.0, dphi);
+    if visa {
+        gemm(b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
+        dphihat.resize(b * r, 0.0);
+        gemm(b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
+    }
+    // The actor's loss mean(α·log π(ã|s,g) − ψ(s,ã)ᵀφ(g)) with the critic frozen; φ(g) reuses
+    // the critic's φ rows, because the actor's goals are rows' future goals.
+    let zpi = through.output();
+    let mut q = 0.0;
+    let mut dzpi = vec![0.0; b * r];
+    for (i, &gi) in goal_rows.iter().enumerate() {
+        let pg = &phi[gi * r..(gi + 1) * r];
+        q += zpi[i * r..(i + 1) * r].iter().zip(pg).map(|(a, c)| a * c).sum::<f32>();
+        for (d, p) in dzpi[i * r..(i + 1) * r].iter_mut().zip(pg) {
+            *d = -p / b as f32;
+        }
+    }
+    let lp = samples.log_prob.iter().sum::<f32>() / b as f32;
+    stats.actor_loss = alpha * lp - q / b as f32;
+
+    // Phase 2: backwards.
+    let (g_psi, rest) = grads.split_at_mut(1);
+    let (g_phi, g_hat) = rest.split_at_mut(1);
+    rayon::join(
+        || {
+            critics[0].backward(t_psi, dz, Some(&mut g_psi[0]), None);
+            critics[1].backward(t_phi, dphi, Some(&mut g_phi[0]), None);
+        },
+        || {
+            let mut dx = vec![0.0; b * (STATE_DIM + JOINTS)];
+            critics[0].backward(through, &dzpi, None, Some(&mut dx));
+            let da: Vec<f32> = dx
+                .chunks_exact(STATE_DIM + JOINTS)
+                .flat_map(|row| row[STATE_DIM..].iter().copied())
+                .collect();
+            let dout = actor_output_grad(&samples, &da, alpha, b);
+            actor.backward(actor_tape, &dout, Some(actor_grad), None);
+            if visa {
+                critics[2].backward(t_hat, dphihat, Some(&mut g_hat[0]), None);
+            }
+        },
+    );
+    Ok(lp)
+}
+
+/// GCBC: maximise log π(a_data | s, goal(s_v)). Returns the mean log-likelihood.
+fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) -> Outcome {
+    let b = batch.rows;
+    concat(
+        &[(&batch.state, STATE_DIM), (&batch.future_goal, GOAL_DIM)],
+        b,
+        work.actor.input_mut(b, STATE_DIM + GOAL_DIM),
+    );
+    let out = actor.forward_tape(b, &mut work.actor);
+    let mut dout = vec![0.0; b * 2 * JOINTS];
+    let mut lp = 0.0;
+    let inv = 1.0 / b as f32;
+    for r in 0..b {
+        for k in 0..JOINTS {
+            let o = r * 2 * JOINTS;
+            let (l, dmu, dls) =
+                losses::tanh_gaussian_log_prob(out[o + k], out[o + JOINTS + k], batch.action[r * JOINTS + k]);
+            lp += l;
+            dout[o + k] = -dmu * inv;
+            dout[o + JOINTS + k] = -dls * inv;
+        }
+    }
+    actor.backward(&mut work.actor, &dout, Some(&mut work.actor_grad), None);
+    stats.actor_loss = -lp * inv;
+    Ok(lp * inv)
+}
+
+/// C-learning (TD): twin classifiers C(s,a,g) = σ(f), half the rows with the next state as a
+/// positive (weight 1−γ), half with another row's goal labelled γw/(1+γw) (weight 1+γw), w from
+/// the target critics at (s′, π(s′,g)). The actor maximises min(f₁, f₂), i.e. log w.
+#[allow(clippy::too_many_arguments)]
+fn c_learning(
+    cfg: &LearnerConfig,
+    critics: &[Mlp],
+    targets: &[Mlp],
+    actor: &Mlp,
+    batch: &Batch,
+    eps: [&[f32]; 2],
+    alpha: f32,
+    work: &mut Work,
+    stats: &mut UpdateStats,
+) -> Outcome {
+    let b = batch.rows;
+    let gamma = cfg.gamma as f32;
+    let w_in = STATE_DIM + JOINTS + GOAL_DIM;
+    let half = b / 2;
+    // Goals: positives are goal(s_{t+1}); negatives another row's future goal.
+    let goals: Vec<f32> = (0..b)
+        .flat_map(|i| {
+            let (src, row) = if i < half {
+                (&batch.next_goal, i)
+            } else {
+                (&batch.future_goal, (i + 1) % b)
+            };
+            src[row * GOAL_DIM..(row + 1) * GOAL_DIM].to_vec()
+        })
+        .collect();
+    // w at (s′, π(s′, g)) from the targets.
+    let mut x = vec![0.0; b * (STATE_DIM + GOAL_DIM)];
+    concat(&[(&batch.next_state, STATE_DIM), (&goals, GOAL_DIM)], b, &mut x);
+    let mut t = Tape::default();
+    let next = sample_actor(actor.forward(&x, b, &mut t), b, eps[1]);
+    let mut xn = vec![0.0; b * w_in];
+    concat(
+        &[
+            (&batch.next_state, STATE_DIM),
+            (&next.actions, JOINTS),
+            (&goals, GOAL_DIM),
+        ],
+        b,
+        &mut xn,
+    );
+    let f1 = targets[0].forward(&xn, b, &mut work.target[0]).to_vec();
+    let f2 = targets[1].forward(&xn, b, &mut work.target[1]);
+    let w: Vec<f32> = f1
+        .iter()
+        .zip(f2)
+        .map(|(a, c)| a.min(*c).exp().clamp(0.0, cfg.w_clip))
+        .collect();
+    // Classifier loss on the data.
+    let mut xd = vec![0.0; b * w_in];
+    concat(
+        &[(&batch.state, STATE_DIM), (&batch.action, JOINTS), (&goals, GOAL_DIM)],
+        b,
+        &mut xd,
+    );
+    let mut critic_loss = 0.0;
+    for c in 0..2 {
+        let f = critics[c].forward(&xd, b, &mut work.tapes[c]).to_vec();
+        let mut df = vec![0.0; b];
+        for i in 0..b {
+            let (y, weight) = if i < half {
+                (1.0, 1.0 - gamma)
+            } else {
+                (gamma * w[i] / (1.0 + gamma * w[i]), 1.0 + gamma * w[i])
+            };
+            let x = f[i];
+            critic_loss += weight * (x.max(0.0) - y * x + (-x.abs()).exp().ln_1p()) / b as f32;
+            df[i] = weight * (1.0 / (1.0 + (-x).exp()) - y) / b as f32;
+        }
+        critics[c].backward(&mut work.tapes[c], &df, Some(&mut work.grads[c]), None);
+    }
+    stats.critic_loss = critic_loss;
+    // Actor: mean(α·log π − min(f₁, f₂)) at (s, ã, g) with the actor's goals.
+    let goal_rows: Vec<usize> = (0..b).map(|i| batch.actor_goal_row(i, cfg.random_goal_frac)).collect();
+    let ag: Vec<f32> = goal_rows
+        .iter()
+        .flat_map(|&g| batch.future_goal[g * GOAL_DIM..(g + 1) * GOAL_DIM].to_vec())
+        .collect();
+    concat(
+        &[(&batch.state, STATE_DIM), (&ag, GOAL_DIM)],
+        b,
+        work.actor.input_mut(b, STATE_DIM + GOAL_DIM),
+    );
+    let out = actor.forward_tape(b, &mut work.actor);
+    let s = sample_actor(out, b, eps[0]);
+    let mut xa = vec![0.0; b * w_in];
+    concat(
+        &[(&batch.state, STATE_DIM), (&s.actions, JOINTS), (&ag, GOAL_DIM)],
+        b,
+        &mut xa,
+    );
+    let q1 = critics[0].forward(&xa, b, &mut work.through).to_vec();
+    let q2 = critics[1].forward(&xa, b, &mut work.through2).to_vec();
+    let mut da = vec![0.0; b * JOINTS];
+    let mut q = 0.0;
+    for c in 0..2 {
+        let dq: Vec<f32> = (0..b)
+            .map(|i| {
+                let pick = if c == 0 { q1[i] <= q2[i] } else { q1[i] > q2[i] };
+                if pick {
+                    -1.0 / b as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut dx = vec![0.0; b * w_in];
+        let tape = if c == 0 { &mut work.through } else { &mut work.through2 };
+        critics[c].backward(tape, &dq, None, Some(&mut dx));
+        for i in 0..b {
+            for k in 0..JOINTS {
+                da[i * JOINTS + k] += dx[i * w_in + STATE_DIM + k];
+            }
+        }
+    }
+    for i in 0..b {
+        q += q1[i].min(q2[i]);
+    }
+    let lp = s.log_prob.iter().sum::<f32>() / b as f32;
+    let dout = actor_output_grad(&s, &da, alpha, b);
+    actor.backward(&mut work.actor, &dout, Some(&mut work.actor_grad), None);
+    stats.actor_loss = alpha * lp - q / b as f32;
+    if !w.iter().all(|v| v.is_finite()) {
+        return Err("C-learning importance weight");
+    }
+    Ok(lp)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(algo: Algo) -> Agent {
+        let config = LearnerConfig {
+            batch: 6,
+            hidden: vec![8, 8],
+            repr: 4,
+            ..LearnerConfig::new(algo)
+        };
+        Agent::new(config, 5)
+    }
+
+    /// Every learner's critic and actor gradients against central differences of its own
+    /// losses, along a random direction per network (f32 losses, so a directional check is
+    /// far better conditioned than per-parameter ones).
+    #[test]
+    fn update_gradients_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for algo in Algo::ALL {
+            let mut agent = tiny(algo);
+            let batch = Batch::random(6, &mut rng);
+            let mut eps = vec![0.0; 2 * 6 * JOINTS];
+            normals(&mut rng, &mut eps);
+            let (e1, e2) = eps.split_at(6 * JOINTS);
+            agent.gradients(&batch, e1, e2).expect("finite");
+            let nets = agent.critics.len() + 1;
+            for net in 0..nets {
+                let grad = if net == 0 {
+                    agent.work.actor_grad.clone()
+                } else {
+                    agent.work.grads[net - 1].clone()
+                };
+                let n = grad.len();
+                let mut d: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+                d.iter_mut().for_each(|x| *x /= norm);
+                let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
+                let h = 2e-3;
+                let loss_at = |sign: f32| {
+                    let mut a = agent.clone();
+                    let params = if net == 0 {
+                        &mut a.actor.params
+                    } else {
+                        &mut a.critics[net - 1].params
+                    };
+                    for (p, x) in params.iter_mut().zip(&d) {
+                        *p += sign * h * x;
+                    }
+                    let st = a.gradients(&batch, e1, e2).expect("finite");
+                    if net == 0 {
+                        st.actor_loss
+                    } else {
+                        st.critic_loss
+                    }
+                };
+                let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
+                assert!(
+                    (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
+                    "{algo} network {net}: finite difference {fd} vs analytic {analytic}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_nan_in_the_batch_is_refused_without_touching_the_weights() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for algo in Algo::ALL {
+            let mut agent = tiny(algo);
+            let before = agent.clone();
+            let mut batch = Batch::random(6, &mut rng);
+            batch.state[3] = f32::NAN;
+            let err = agent.update(&batch).expect_err("NaN must be refused");
+            assert_eq!(err.update, 0);
+            assert_eq!(agent.actor, before.actor, "{algo}");
+            assert_eq!(agent.critics, before.critics, "{algo}");
+            assert!(err.to_string().contains("not finite"), "{err}");
+        }
+    }
+
+    #[test]
+    fn algo_names_round_trip_and_unknown_ones_are_named() {
+        for a in Algo::ALL {
+            assert_eq!(a.name().parse::<Algo>(), Ok(a));
+        }
+        let e = "sac".parse::<Algo>().unwrap_err().to_string();
+        assert!(e.contains("sac") && e.contains("visa"), "{e}");
+    }
+}

@@ -1,0 +1,237 @@
+//! The contrastive estimators and the tanh-Gaussian policy terms, as pure functions that return
+//! a value and its gradient (`../shared/docs/algorithm.md`).
+//!
+//! Logits are a row-major `B × B` matrix `L[i, j] = ψ_iᵀ φ_j`: row i's positive sits on the
+//! diagonal and the other rows' targets are its negatives. Each estimator *adds*
+//! `scale · ∂value/∂L` to a gradient buffer, so the objective's terms accumulate into one
+//! matrix per critic with their signs and weights.
+
+/// The row-wise softmax of a `b × b` logit matrix, computed once and shared by every term
+/// on that matrix (one `exp` per entry).
+#[derive(Debug, Clone, Default)]
+pub struct Softmax {
+    /// logsumexp_j L[i, j].
+    pub lse: Vec<f32>,
+    /// exp(L[i, j] − lse_i).
+    pub p: Vec<f32>,
+}
+
+impl Softmax {
+    /// The softmax of `l`.
+    pub fn of(l: &[f32], b: usize) -> Softmax {
+        let mut s = Softmax::default();
+        s.compute(l, b);
+        s
+    }
+
+    /// Recomputes in place for `l`.
+    pub fn compute(&mut self, l: &[f32], b: usize) {
+        self.lse.clear();
+        self.p.resize(b * b, 0.0);
+        for (row, p) in l.chunks_exact(b).zip(self.p.chunks_exact_mut(b)) {
+            let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut sum = 0.0;
+            for (x, q) in row.iter().zip(p.iter_mut()) {
+                *q = (x - m).exp();
+                sum += *q;
+            }
+            let inv = 1.0 / sum;
+            for q in p.iter_mut() {
+                *q *= inv;
+            }
+            self.lse.push(m + sum.ln());
+        }
+    }
+}
+
+/// InfoNCE lower bound, up to + log B: `mean_i (L[i,i] − logsumexp_j L[i,j])`.
+/// Adds `scale · ∂/∂L` to `grad`.
+pub fn infonce(l: &[f32], sm: &Softmax, b: usize, scale: f32, grad: &mut [f32]) -> f32 {
+    let k = scale / b as f32;
+    let mut value = 0.0;
+    for i in 0..b {
+        value += l[i * b + i] - sm.lse[i];
+        if k != 0.0 {
+            for (g, p) in grad[i * b..(i + 1) * b].iter_mut().zip(&sm.p[i * b..(i + 1) * b]) {
+                *g -= k * p;
+            }
+            grad[i * b + i] += k;
+        }
+    }
+    value / b as f32
+}
+
+/// CPC's regulariser `mean_i (logsumexp_j L[i,j])²`, which pins the logits' scale.
+/// Adds `scale · ∂/∂L` to `grad`.
+pub fn lse_squared(sm: &Softmax, b: usize, scale: f32, grad: &mut [f32]) -> f32 {
+    let mut value = 0.0;
+    for i in 0..b {
+        let lse = sm.lse[i];
+        value += lse * lse;
+        let k = scale * 2.0 * lse / b as f32;
+        for (g, p) in grad[i * b..(i + 1) * b].iter_mut().zip(&sm.p[i * b..(i + 1) * b]) {
+            *g += k * p;
+        }
+    }
+    value / b as f32
+}
+
+/// The NCE-CLUB upper bound `mean_i L[i,i] − mean_{i,j} L[i,j]`. Adds `scale · ∂/∂L`.
+pub fn club(l: &[f32], b: usize, scale: f32, grad: &mut [f32]) -> f32 {
+    let n = b as f32;
+    let diag: f32 = (0..b).map(|i| l[i * b + i]).sum::<f32>() / n;
+    let all: f32 = l.iter().sum::<f32>() / (n * n);
+    let off = scale / (n * n);
+    for g in grad.iter_mut() {
+        *g -= off;
+    }
+    for i in 0..b {
+        grad[i * b + i] += scale / n;
+    }
+    diag - all
+}
+
+/// Binary NCE (CRL's NCE variant): the *negative* mean sigmoid cross-entropy of every entry
+/// against the identity, so that larger is better like the other estimators. Adds `scale · ∂/∂L`.
+pub fn binary_nce(l: &[f32], b: usize, scale: f32, grad: &mut [f32]) -> f32 {
+    let n2 = (b * b) as f32;
+    let mut bce = 0.0;
+    for i in 0..b {
+        for j in 0..b {
+            let x = l[i * b + j];
+            let y = if i == j { 1.0 } else { 0.0 };
+            // softplus(x) − y·x, stably.
+            bce += x.max(0.0) - y * x + (-x.abs()).exp().ln_1p();
+            let sig = 1.0 / (1.0 + (-x).exp());
+            grad[i * b + j] -= scale * (sig - y) / n2;
+        }
+    }
+    -bce / n2
+}
+
+/// Log-std bounds of the actor's Gaussian (as CRL's implementation and the runtime clip).
+pub const LOG_STD_MIN: f32 = -5.0;
+/// Upper log-std bound.
+pub const LOG_STD_MAX: f32 = 2.0;
+const HALF_LOG_2PI: f32 = 0.918_938_5;
+
+/// One reparameterised tanh-Gaussian sample and what its gradients need.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TanhSample {
+    /// tanh(μ + σ·ε).
+    pub action: f32,
+    /// log π of this component.
+    pub log_prob: f32,
+    /// ∂ log π / ∂μ.
+    pub dlogp_dmu: f32,
+    /// ∂ log π / ∂(raw log σ), zero where the clip is active.
+    pub dlogp_dlogstd: f32,
+    /// ∂ action / ∂μ.
+    pub da_dmu: f32,
+    /// ∂ action / ∂(raw log σ), zero where the clip is active.
+    pub da_dlogstd: f32,
+}
+
+/// Samples one action component from raw actor outputs `mu`, `log_std` and noise `eps`.
+pub fn tanh_gaussian(mu: f32, raw_log_std: f32, eps: f32) -> TanhSample {
+    let clipped = !(LOG_STD_MIN..=LOG_STD_MAX).contains(&raw_log_std);
+    let log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
+    let sigma = log_std.exp();
+    let a = (mu + sigma * eps).tanh();
+    let one_m = 1.0 - a * a;
+    // log π = −ε²/2 − log σ − ½log 2π − log(1 − a² + 1e-6).
+    let log_prob = -0.5 * eps * eps - log_std - HALF_LOG_2PI - (one_m + 1e-6).ln();
+    // ∂/∂u of −log(1 − tanh²u + 1e-6) = 2a(1 − a²)/(1 − a² + 1e-6).
+    let dsquash = 2.0 * a * one_m / (one_m + 1e-6);
+    let keep = if clipped { 0.0 } else { 1.0 };
+    TanhSample {
+        action: a,
+        log_prob,
+        dlogp_dmu: dsquash,
+        dlogp_dlogstd: keep * (-1.0 + dsquash * sigma * eps),
+        da_dmu: one_m,
+        da_dlogstd: keep * one_m * sigma * eps,
+    }
+}
+
+/// log π(a | μ, σ) of a given action under the tanh-Gaussian, and its gradients with respect
+/// to μ and raw log σ (behaviour cloning). Actions are pulled inside (−1, 1) first.
+pub fn tanh_gaussian_log_prob(mu: f32, raw_log_std: f32, action: f32) -> (f32, f32, f32) {
+    let clipped = !(LOG_STD_MIN..=LOG_STD_MAX).contains(&raw_log_std);
+    let log_std = raw_log_std.clamp(LOG_STD_MIN, LOG_STD_MAX);
+    let a = action.clamp(-0.999_999, 0.999_999);
+    let u = a.atanh();
+    let z = (u - mu) * (-log_std).exp();
+    let lp = -0.5 * z * z - log_std - HALF_LOG_2PI - (1.0 - a * a + 1e-6).ln();
+    let dmu = z * (-log_std).exp();
+    let dls = if clipped { 0.0 } else { z * z - 1.0 };
+    (lp, dmu, dls)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    type Term = fn(&[f32], usize, f32, &mut [f32]) -> f32;
+
+    fn check(name: &str, f: Term) {
+        let b = 5;
+        let mut rng = StdRng::seed_from_u64(7);
+        let l: Vec<f32> = (0..b * b).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let mut grad = vec![0.0; b * b];
+        f(&l, b, 1.0, &mut grad);
+        let h = 1e-2;
+        for k in 0..b * b {
+            let (mut p, mut m) = (l.clone(), l.clone());
+            p[k] += h;
+            m[k] -= h;
+            let mut sink = vec![0.0; b * b];
+            let fd = (f(&p, b, 1.0, &mut sink) - f(&m, b, 1.0, &mut sink)) / (2.0 * h);
+            assert!((fd - grad[k]).abs() < 1e-3, "{name} entry {k}: fd {fd} vs {}", grad[k]);
+        }
+    }
+
+    #[test]
+    fn estimator_gradients_match_finite_differences() {
+        check("infonce", |l, b, k, g| infonce(l, &Softmax::of(l, b), b, k, g));
+        check("lse_squared", |l, b, k, g| lse_squared(&Softmax::of(l, b), b, k, g));
+        check("club", club);
+        check("binary_nce", binary_nce);
+    }
+
+    #[test]
+    fn infonce_is_bounded_by_log_b_and_club_is_zero_for_constant_logits() {
+        let b = 8;
+        let mut g = vec![0.0; b * b];
+        // A perfect critic: the bound approaches 0 (i.e. log B after the + log B).
+        let perfect: Vec<f32> = (0..b * b).map(|k| if k % (b + 1) == 0 { 50.0 } else { 0.0 }).collect();
+        assert!(infonce(&perfect, &Softmax::of(&perfect, b), b, 1.0, &mut g).abs() < 1e-6);
+        let flat = vec![3.0; b * b];
+        assert!((infonce(&flat, &Softmax::of(&flat, b), b, 1.0, &mut g) + (b as f32).ln()).abs() < 1e-5);
+        assert!(club(&flat, b, 1.0, &mut g).abs() < 1e-6);
+    }
+
+    #[test]
+    fn tanh_gaussian_gradients_match_finite_differences() {
+        let h = 1e-3;
+        for (mu, ls, eps) in [(0.3, -0.5, 0.7), (-1.2, 0.4, -1.1), (0.0, -3.0, 2.0)] {
+            let s = tanh_gaussian(mu, ls, eps);
+            let f = |m: f32, l: f32| tanh_gaussian(m, l, eps);
+            let fd = |g: fn(&TanhSample) -> f32, dm: f32, dl: f32| {
+                (g(&f(mu + dm, ls + dl)) - g(&f(mu - dm, ls - dl))) / (2.0 * h)
+            };
+            assert!((fd(|s| s.log_prob, h, 0.0) - s.dlogp_dmu).abs() < 2e-2);
+            assert!((fd(|s| s.log_prob, 0.0, h) - s.dlogp_dlogstd).abs() < 2e-2);
+            assert!((fd(|s| s.action, h, 0.0) - s.da_dmu).abs() < 1e-3);
+            assert!((fd(|s| s.action, 0.0, h) - s.da_dlogstd).abs() < 1e-3);
+            let (_, dmu, dls) = tanh_gaussian_log_prob(mu, ls, 0.4);
+            let lp = |m: f32, l: f32| tanh_gaussian_log_prob(m, l, 0.4).0;
+            assert!(((lp(mu + h, ls) - lp(mu - h, ls)) / (2.0 * h) - dmu).abs() < 1e-2);
+            assert!(((lp(mu, ls + h) - lp(mu, ls - h)) / (2.0 * h) - dls).abs() < 1e-2);
+        }
+        // Clipped log-std passes no gradient.
+        assert_eq!(tanh_gaussian(0.0, 5.0, 1.0).dlogp_dlogstd, 0.0);
+    }
+}

@@ -1,0 +1,366 @@
+//! Multilayer perceptrons with hand-derived reverse-mode gradients, and Adam.
+//!
+//! Every network in CRL and ViSA is the same shape: dense layers, ReLU between them, a linear
+//! output. For that one graph a tape of the layer activations is the whole of reverse-mode
+//! autodiff, and it lets the update reuse buffers, skip weight gradients where the loss stops
+//! them (the actor's pass through the critic) and run independent branches on both cores. The
+//! measurements that chose this over burn and candle are in `visa-train/PERF.md`; the
+//! gradients are checked against finite differences in this crate's tests.
+//!
+//! Layout: a batch is row-major `rows × width`; a layer's weights are `inputs × outputs`
+//! row-major, so `Y = X·W + b` is one GEMM (matrixmultiply's sgemm).
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// `C = alpha·op(A)·op(B) + beta·C` on row-major slices; `op(X)` is `Xᵀ` when its flag is set.
+/// `op(A)` is `m × k`, `op(B)` is `k × n`.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
+    // Row-major X (r × c) has strides (c, 1); its transpose has strides (1, c).
+    let (rsa, csa) = if a_t { (1, m as isize) } else { (k as isize, 1) };
+    let (rsb, csb) = if b_t { (1, k as isize) } else { (n as isize, 1) };
+    // SAFETY: the asserts above keep every index matrixmultiply computes from these shapes and
+    // strides inside the slices; `c` is borrowed mutably and does not alias `a` or `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// A dense ReLU network with a linear output; parameters in one flat vector
+/// (layer by layer: `W` then `b`), which keeps Adam and checkpoints trivial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mlp {
+    /// Widths, input first: `[in, h1, …, out]`.
+    pub sizes: Vec<usize>,
+    /// All weights and biases.
+    pub params: Vec<f32>,
+}
+
+/// The activations of one forward pass, kept for the backward pass.
+#[derive(Debug, Clone, Default)]
+pub struct Tape {
+    rows: usize,
+    /// `acts[0]` is the input; `acts[l]` the output of layer `l` (after ReLU, linear for the last).
+    acts: Vec<Vec<f32>>,
+    /// Scratch for the gradient flowing back.
+    grad: [Vec<f32>; 2],
+}
+
+impl Tape {
+    /// The network's output of the last forward pass, `rows × out`.
+    pub fn output(&self) -> &[f32] {
+        self.acts.last().map(Vec::as_slice).unwrap_or(&[])
+    }
+
+    /// The input of the last forward pass, for writing it in place before [`Mlp::forward_tape`].
+    pub fn input_mut(&mut self, rows: usize, width: usize) -> &mut [f32] {
+        if self.acts.is_empty() {
+            self.acts.push(Vec::new());
+        }
+        self.acts[0].resize(rows * width, 0.0);
+        &mut self.acts[0]
+    }
+}
+
+impl Mlp {
+    /// Glorot-uniform weights and zero biases.
+    pub fn new(sizes: &[usize], rng: &mut impl Rng) -> Mlp {
+        let mut params = Vec::with_capacity(Self::count(sizes));
+        for w in sizes.windows(2) {
+            let (i, o) = (w[0], w[1]);
+            let lim = (6.0 / (i + o) as f32).sqrt();
+            params.extend((0..i * o).map(|_| rng.random_range(-lim..lim)));
+            params.extend(std::iter::repeat_n(0.0, o));
+        }
+        Mlp {
+            sizes: sizes.to_vec(),
+            params,
+        }
+    }
+
+    /// Parameters of a network of these widths.
+    pub fn count(sizes: &[usize]) -> usize {
+        sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+    }
+
+    /// Input width.
+    pub fn inputs(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width.
+    pub fn outputs(&self) -> usize {
+        *self.sizes.last().expect("an MLP has widths")
+    }
+
+    /// `(W, b)` of each layer, as slices of `params`.
+    pub fn layers(&self) -> impl Iterator<Item = (usize, usize, &[f32], &[f32])> {
+        let mut off = 0;
+        self.sizes.windows(2).map(move |w| {
+            let (i, o) = (w[0], w[1]);
+            let wt = &self.params[off..off + i * o];
+            let b = &self.params[off + i * o..off + i * o + o];
+            off += i * o + o;
+            (i, o, wt, b)
+        })
+    }
+
+    /// Forward pass of `rows` inputs already written with [`Tape::input_mut`].
+    pub fn forward_tape<'t>(&self, rows: usize, tape: &'t mut Tape) -> &'t [f32] {
+        let layers = self.sizes.len() - 1;
+        tape.rows = rows;
+        tape.acts.resize_with(layers + 1, Vec::new);
+        assert_eq!(tape.acts[0].len(), rows * self.inputs(), "input width");
+        for (l, (i, o, w, b)) in self.layers().enumerate() {
+            let (prev, next) = tape.acts.split_at_mut(l + 1);
+            let x = &prev[l];
+            let y = &mut next[0];
+            y.resize(rows * o, 0.0);
+            for row in y.chunks_exact_mut(o) {
+                row.copy_from_slice(b);
+            }
+            gemm(rows, i, o, 1.0, x, false, w, false, 1.0, y);
+            if l + 1 < layers {
+                for v in y.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+        tape.output()
+    }
+
+    /// Forward pass of `x` (`rows × inputs`), recording the tape.
+    pub fn forward<'t>(&self, x: &[f32], rows: usize, tape: &'t mut Tape) -> &'t [f32] {
+        tape.input_mut(rows, self.inputs()).copy_from_slice(x);
+        self.forward_tape(rows, tape)
+    }
+
+    /// Backward pass of the tape's forward pass with output gradient `dy` (`rows × out`).
+    ///
+    /// Adds the parameter gradient to `grad` when given (a loss that stops gradients into this
+    /// network passes `None` and skips the weight GEMMs), and writes the input gradient to `dx`
+    /// when given.
+    pub fn backward(&self, tape: &mut Tape, dy: &[f32], mut grad: Option<&mut [f32]>, dx: Option<&mut [f32]>) {
+        let rows = tape.rows;
+        let layers = self.sizes.len() - 1;
+        assert_eq!(dy.len(), rows * self.outputs(), "output gradient width");
+        let [mut cur, mut prev] = std::mem::take(&mut tape.grad);
+        cur.clear();
+        cur.extend_from_slice(dy);
+        let offsets: Vec<usize> = self
+            .sizes
+            .windows(2)
+            .scan(0, |off, w| {
+                let o = *off;
+                *off += w[0] * w[1] + w[1];
+                Some(o)
+            })
+            .collect();
+        let want_dx = dx.is_some();
+        for l in (0..layers).rev() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            let off = offsets[l];
+            let x = &tape.acts[l];
+            if let Some(g) = grad.as_deref_mut() {
+                let (gw, gb) = g[off..off + i * o + o].split_at_mut(i * o);
+                gemm(i, rows, o, 1.0, x, true, &cur, false, 1.0, gw);
+                for row in cur.chunks_exact(o) {
+                    for (b, d) in gb.iter_mut().zip(row) {
+                        *b += d;
+                    }
+                }
+            }
+            if l == 0 && !want_dx {
+                break;
+            }
+            let w = &self.params[off..off + i * o];
+            prev.resize(rows * i, 0.0);
+            gemm(rows, o, i, 1.0, &cur, false, w, true, 0.0, &mut prev);
+            if l > 0 {
+                // Through the ReLU that produced this layer's input (branch-free, so it
+                // vectorises).
+                for (d, a) in prev.iter_mut().zip(x) {
+                    let keep = ((*a > 0.0) as u32).wrapping_neg();
+                    *d = f32::from_bits(d.to_bits() & keep);
+                }
+            }
+            std::mem::swap(&mut cur, &mut prev);
+        }
+        if let Some(dx) = dx {
+            dx.copy_from_slice(&cur[..rows * self.inputs()]);
+        }
+        tape.grad = [cur, prev];
+    }
+}
+
+/// Adam (Kingma & Ba) over one flat parameter vector, as optax's `adam` (eps outside the root).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    /// Learning rate.
+    pub lr: f32,
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: u64,
+}
+
+impl Adam {
+    /// First-moment decay.
+    const B1: f32 = 0.9;
+    /// Second-moment decay.
+    const B2: f32 = 0.999;
+    /// Denominator floor.
+    const EPS: f32 = 1e-8;
+
+    /// State for `n` parameters.
+    pub fn new(n: usize, lr: f32) -> Adam {
+        Adam {
+            lr,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// One descent step of `params` along `grad`.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        assert_eq!(params.len(), self.m.len(), "Adam state size");
+        self.t += 1;
+        let c1 = 1.0 - Self::B1.powi(self.t.min(i32::MAX as u64) as i32);
+        let c2 = 1.0 - Self::B2.powi(self.t.min(i32::MAX as u64) as i32);
+        let lr = self.lr;
+        for (((p, g), m), v) in params.iter_mut().zip(grad).zip(&mut self.m).zip(&mut self.v) {
+            *m = Self::B1 * *m + (1.0 - Self::B1) * g;
+            *v = Self::B2 * *v + (1.0 - Self::B2) * g * g;
+            *p -= lr * (*m / c1) / ((*v / c2).sqrt() + Self::EPS);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::SeedableRng;
+
+    #[test]
+    fn gemm_matches_naive_with_every_transpose() {
+        let mut rng = StdRng::seed_from_u64(1);
+        let (m, k, n) = (5, 7, 3);
+        let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let at = |i: usize, j: usize| a[i * k + j];
+        let bt = |i: usize, j: usize| b[i * n + j];
+        let want: Vec<f32> = (0..m * n)
+            .map(|ij| (0..k).map(|p| at(ij / n, p) * bt(p, ij % n)).sum())
+            .collect();
+        let tr =
+            |x: &[f32], r: usize, c: usize| -> Vec<f32> { (0..r * c).map(|ij| x[(ij % r) * c + ij / r]).collect() };
+        let (a_t, b_t) = (tr(&a, m, k), tr(&b, k, n));
+        for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
+            let mut c = vec![0.0; m * n];
+            gemm(
+                m,
+                k,
+                n,
+                1.0,
+                if ta { &a_t } else { &a },
+                ta,
+                if tb { &b_t } else { &b },
+                tb,
+                0.0,
+                &mut c,
+            );
+            for (x, y) in c.iter().zip(&want) {
+                assert!((x - y).abs() < 1e-5, "{ta} {tb}");
+            }
+        }
+    }
+
+    /// The loss Σ y·r for a fixed random r: its gradients against central differences in f64
+    /// terms (f32 parameters, so the tolerance is relative 1e-2 on a well-scaled step).
+    #[test]
+    fn backward_matches_finite_differences() {
+        let mut rng = StdRng::seed_from_u64(2);
+        let net = Mlp::new(&[4, 6, 5, 3], &mut rng);
+        let rows = 3;
+        let x: Vec<f32> = (0..rows * 4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let r: Vec<f32> = (0..rows * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let loss = |n: &Mlp, x: &[f32]| -> f64 {
+            let mut t = Tape::default();
+            n.forward(x, rows, &mut t)
+                .iter()
+                .zip(&r)
+                .map(|(y, r)| (*y as f64) * (*r as f64))
+                .sum()
+        };
+        let mut tape = Tape::default();
+        net.forward(&x, rows, &mut tape);
+        let mut grad = vec![0.0; net.params.len()];
+        let mut dx = vec![0.0; x.len()];
+        net.backward(&mut tape, &r, Some(&mut grad), Some(&mut dx));
+        let h = 1e-3;
+        for p in 0..net.params.len() {
+            let (mut a, mut b) = (net.clone(), net.clone());
+            a.params[p] += h;
+            b.params[p] -= h;
+            let fd = (loss(&a, &x) - loss(&b, &x)) / (2.0 * h as f64);
+            assert!(
+                (fd - grad[p] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
+                "param {p}: fd {fd} vs {}",
+                grad[p]
+            );
+        }
+        for i in 0..x.len() {
+            let (mut a, mut b) = (x.clone(), x.clone());
+            a[i] += h;
+            b[i] -= h;
+            let fd = (loss(&net, &a) - loss(&net, &b)) / (2.0 * h as f64);
+            assert!((fd - dx[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "input {i}");
+        }
+    }
+
+    #[test]
+    fn adam_minimises_a_quadratic() {
+        let mut p = vec![3.0f32, -2.0];
+        let mut opt = Adam::new(2, 0.1);
+        for _ in 0..500 {
+            let g: Vec<f32> = p.iter().map(|x| 2.0 * x).collect();
+            opt.step(&mut p, &g);
+        }
+        assert!(p.iter().all(|x| x.abs() < 1e-2), "{p:?}");
+        assert_eq!(opt.steps(), 500);
+    }
+}
