@@ -18,6 +18,10 @@ pub const MAGIC: [u8; 4] = *b"VISA";
 pub const FORMAT_VERSION: u16 = 1;
 /// The observation layout of the D'Claw contract ([`crate::contract`]): state (20) then goal (2).
 pub const OBSERVATION_LAYOUT: &str = "dclaw-state20-goal2-v1";
+/// Lower clip of the actor's log σ, as the trainer applies it (CRL's bounds).
+pub const LOG_STD_MIN: f32 = -5.0;
+/// Upper clip of the actor's log σ.
+pub const LOG_STD_MAX: f32 = 2.0;
 /// Most layers a model may have.
 pub const MAX_LAYERS: usize = 8;
 /// Widest layer a model may have (inference scratch is sized by it).
@@ -467,7 +471,7 @@ impl<'s> Policy<'s> {
         match sampling {
             Sampling::Deterministic => mean.map(libm::tanhf),
             Sampling::Stochastic { rng, scale } => core::array::from_fn(|i| {
-                let sigma = libm::expf(log_std[i].clamp(-20.0, 2.0)) * scale;
+                let sigma = libm::expf(log_std[i].clamp(LOG_STD_MIN, LOG_STD_MAX)) * scale;
                 libm::tanhf(mean[i] + sigma * rng.normal())
             }),
         }

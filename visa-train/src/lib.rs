@@ -7,8 +7,11 @@
 
 pub mod agent;
 pub mod bench;
+pub mod export;
 pub mod losses;
 pub mod nn;
+pub mod plot;
 pub mod render;
 pub mod replay;
 pub mod simcheck;
+pub mod train;

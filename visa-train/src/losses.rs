@@ -109,10 +109,9 @@ pub fn binary_nce(l: &[f32], b: usize, scale: f32, grad: &mut [f32]) -> f32 {
     -bce / n2
 }
 
-/// Log-std bounds of the actor's Gaussian (as CRL's implementation and the runtime clip).
-pub const LOG_STD_MIN: f32 = -5.0;
-/// Upper log-std bound.
-pub const LOG_STD_MAX: f32 = 2.0;
+/// The actor's log-std bounds: the runtime's, so collection on the robot samples the
+/// distribution that was trained.
+pub use visa_runtime::model::{LOG_STD_MAX, LOG_STD_MIN};
 const HALF_LOG_2PI: f32 = 0.918_938_5;
 
 /// One reparameterised tanh-Gaussian sample and what its gradients need.

@@ -176,6 +176,23 @@ impl ReplayBuffer {
         true
     }
 
+    /// Up to `n` stored (state, desired goal) pairs, spread over the buffer, with the goal of
+    /// each taken from its episode's final achieved goal (inputs for measuring a policy).
+    pub fn sample_inputs(&self, n: usize, seed: u64) -> Vec<([f32; STATE_DIM], [f32; GOAL_DIM])> {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        if self.episodes.is_empty() {
+            return Vec::new();
+        }
+        (0..n)
+            .map(|_| {
+                let e = &self.episodes[rng.random_range(0..self.episodes.len())];
+                let t = rng.random_range(0..e.states.len());
+                (e.states[t], *e.achieved.last().expect("non-empty episode"))
+            })
+            .collect()
+    }
+
     /// Draws `batch` rows, each from a different episode: anchor t uniform, positive
     /// v = t + k with k truncated-geometric(γ), augmented a by `aug`.
     pub fn sample(

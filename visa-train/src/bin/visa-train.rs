@@ -7,6 +7,10 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use dclaw_sim::{EnvConfig, Task};
+use visa_runtime::model::DType;
+use visa_train::agent::{Algo, LearnerConfig, SafeSign};
+use visa_train::replay::Augmentation;
+use visa_train::train::{self, TrainConfig};
 use visa_train::{bench, render, simcheck};
 
 #[derive(Parser, Debug)]
@@ -25,6 +29,56 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Train a goal-conditioned policy in simulation.
+    ///
+    /// With no arguments: ViSA on dclaw-turn-uniform into runs/dclaw-turn-uniform-visa-s0.
+    /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
+    /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
+    /// continues it exactly), and DIR/policy.visa, the exported actor.
+    Train(Box<TrainArgs>),
+    /// Evaluate a run's deterministic policy: success rate and final angle error.
+    Eval {
+        /// Run directory (holds checkpoint.bin).
+        dir: PathBuf,
+        /// Episodes.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Task (default: the run's own).
+        #[arg(long)]
+        task: Option<Task>,
+        /// Draw new dynamics at each reset.
+        #[arg(long)]
+        random_dynamics: bool,
+        /// Seed of the evaluation episodes.
+        #[arg(long, default_value_t = 12345)]
+        seed: u64,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Overlay learning curves of runs: success against env steps, runs that differ only in
+    /// seed merged into a mean with a ±1 std band.
+    Curves {
+        /// Run directories (each holds config.json and metrics.csv).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Write a run's actor as the runtime's compact postcard model.
+    ///
+    /// Reports the action error of f16 and int8 weights against f32 on the run's replayed states.
+    Export {
+        /// Run directory (holds checkpoint.bin).
+        dir: PathBuf,
+        /// Output model file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Weight storage: f32, f16 or int8.
+        #[arg(long, default_value = "f32")]
+        dtype: String,
+    },
     /// Replay MuJoCo's recorded open-loop episodes in our simulator and compare.
     ///
     /// Prints the per-step joint-position RMS error against MuJoCo and, per action kind,
@@ -107,8 +161,313 @@ enum Command {
     },
 }
 
+/// `visa-train train` settings; every learner setting of `algorithm.md` has a flag.
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Task: dclaw-turn-uniform, dclaw-turn-fixed, dclaw-turn-random, dclaw-screw-fixed, dclaw-screw-random.
+    #[arg(long, default_value = "dclaw-turn-uniform")]
+    task: Task,
+    /// Learner: visa, crl-nce, crl-cpc, c-learning, gcbc.
+    #[arg(long, default_value = "visa")]
+    algo: Algo,
+    /// Environment steps to train for (with --resume: the new total).
+    #[arg(long)]
+    env_steps: Option<u64>,
+    /// Seed of networks, collection and evaluation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run directory (default: runs/<task>-<algo>-s<seed>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this directory exactly where its checkpoint left it.
+    #[arg(long, conflicts_with = "out")]
+    resume: Option<PathBuf>,
+    /// Draw new dynamics at each reset (ROBEL's RandomDynamics).
+    #[arg(long)]
+    random_dynamics: bool,
+    /// Environments collected in parallel per iteration.
+    #[arg(long, default_value_t = 16)]
+    envs: usize,
+    /// Random-action transitions before learning starts.
+    #[arg(long, default_value_t = 10_000)]
+    warmup: u64,
+    /// Gradient updates per environment step (update-to-data ratio).
+    #[arg(long, default_value_t = 0.5)]
+    utd: f64,
+    /// Environment steps between evaluations and checkpoints.
+    #[arg(long, default_value_t = 10_000)]
+    eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 20)]
+    eval_episodes: usize,
+    /// Replay capacity, transitions.
+    #[arg(long, default_value_t = 1_000_000)]
+    buffer: usize,
+    /// Discount of the future-state distribution.
+    #[arg(long, default_value_t = 0.99)]
+    gamma: f64,
+    /// Minibatch rows (default: 128 for visa, 256 otherwise, as in the paper).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Hidden widths of every MLP, comma-separated.
+    #[arg(long, default_value = "256,256", value_delimiter = ',')]
+    hidden: Vec<usize>,
+    /// Representation width of ψ, φ, φ̂.
+    #[arg(long, default_value_t = 64)]
+    repr: usize,
+    /// Learning rate of every network (overridden per network below).
+    #[arg(long, default_value_t = 3e-4)]
+    lr: f32,
+    /// Critic learning rate.
+    #[arg(long)]
+    lr_critic: Option<f32>,
+    /// Actor learning rate.
+    #[arg(long)]
+    lr_actor: Option<f32>,
+    /// Entropy-temperature learning rate.
+    #[arg(long)]
+    lr_alpha: Option<f32>,
+    /// Entropy temperature: `auto` tunes it toward --target-entropy, a number fixes it (CRL's original: 0).
+    #[arg(long, default_value = "auto")]
+    alpha: String,
+    /// Target entropy of the automatic tuning.
+    #[arg(long, default_value_t = 0.0)]
+    target_entropy: f32,
+    /// Fraction of the actor's goals taken from other episodes.
+    #[arg(long, default_value_t = 0.5)]
+    random_goal_frac: f64,
+    /// λ of ViSA's CLUB term.
+    #[arg(long, default_value_t = 1.0)]
+    lambda: f32,
+    /// Weight of CPC's logsumexp² term (crl-cpc, visa).
+    #[arg(long, default_value_t = 0.01)]
+    lse_coef: f32,
+    /// Sign reading of I_SaFE: `ours` (algorithm.md) or `literal` (the paper's eq. 14).
+    #[arg(long, default_value = "ours")]
+    safe_sign: SafeSign,
+    /// Augmented-state distribution: strong, weak, middle, random-time, random-goal, only-augment.
+    #[arg(long, default_value = "strong", value_parser = parse_aug)]
+    aug: Augmentation,
+}
+
+fn parse_aug(s: &str) -> Result<Augmentation, String> {
+    Augmentation::from_name(s).ok_or_else(|| format!("unknown --aug `{s}`: expected one of {}", Augmentation::NAMES.join(", ")))
+}
+
+impl TrainArgs {
+    fn config(&self) -> Result<TrainConfig> {
+        let alpha = match self.alpha.as_str() {
+            "auto" => None,
+            v => Some(v.parse::<f32>().map_err(|_| anyhow::anyhow!("--alpha must be `auto` or a number, got `{v}`"))?),
+        };
+        let learner = LearnerConfig {
+            gamma: self.gamma,
+            batch: self.batch.unwrap_or(if self.algo == Algo::Visa { 128 } else { 256 }),
+            hidden: self.hidden.clone(),
+            repr: self.repr,
+            lr_critic: self.lr_critic.unwrap_or(self.lr),
+            lr_actor: self.lr_actor.unwrap_or(self.lr),
+            lr_alpha: self.lr_alpha.unwrap_or(self.lr),
+            alpha,
+            target_entropy: self.target_entropy,
+            random_goal_frac: self.random_goal_frac,
+            lambda_club: self.lambda,
+            lse_coef: self.lse_coef,
+            safe_sign: self.safe_sign,
+            aug: self.aug,
+            ..LearnerConfig::new(self.algo)
+        };
+        let mut c = TrainConfig::new(self.task, learner);
+        c.random_dynamics = self.random_dynamics;
+        c.env_steps = self.env_steps.unwrap_or(c.env_steps);
+        c.seed = self.seed;
+        c.envs = self.envs;
+        c.warmup = self.warmup;
+        c.utd = self.utd;
+        c.eval_every = self.eval_every;
+        c.eval_episodes = self.eval_episodes;
+        c.buffer = self.buffer;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// The progress bar: env steps, updates/s, last evaluation and losses; one line per evaluation.
+struct Bar {
+    bar: indicatif::ProgressBar,
+    last_eval: String,
+}
+
+impl Bar {
+    fn new(total: u64, done: u64) -> Bar {
+        let bar = indicatif::ProgressBar::new(total);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{wide_bar}] {pos}/{len} env steps ({eta} left) {msg}",
+            )
+            .expect("template")
+            .progress_chars("=> "),
+        );
+        bar.set_position(done);
+        Bar {
+            bar,
+            last_eval: "eval –".into(),
+        }
+    }
+}
+
+impl train::Progress for Bar {
+    fn iteration(&mut self, env_steps: u64, _: u64, ups: f64, s: &visa_train::agent::UpdateStats) {
+        self.bar.set_position(env_steps);
+        self.bar.set_message(format!(
+            "| {ups:.0} upd/s | {} | critic {:.3} actor {:.3} α {:.3}",
+            self.last_eval, s.critic_loss, s.actor_loss, s.alpha
+        ));
+    }
+
+    fn evaluation(&mut self, row: &train::MetricsRow) {
+        self.last_eval = format!("eval {:.0}%", 100.0 * row.eval.success);
+        self.bar.println(format!(
+            "env steps {:>8}  updates {:>8}  {:>6.0} s  success {:>5.1}% (unit circle {:>5.1}%)  final error {:.3} rad  critic acc {:.2}",
+            row.env_steps,
+            row.updates,
+            row.wall_s,
+            100.0 * row.eval.success,
+            100.0 * row.eval.success_unit_circle,
+            row.eval.final_error,
+            row.stats.accuracy
+        ));
+    }
+}
+
+fn train_command(args: &TrainArgs) -> Result<()> {
+    let mut run = match &args.resume {
+        Some(dir) => {
+            let mut run = train::Run::resume(dir)?;
+            if let Some(n) = args.env_steps {
+                run.state.config.env_steps = n;
+            }
+            eprintln!(
+                "resuming {} at {} env steps, {} updates",
+                dir.display(),
+                run.state.env_steps,
+                run.state.agent.updates()
+            );
+            run
+        }
+        None => {
+            let config = args.config()?;
+            let out = args
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-s{}", args.task, args.algo, args.seed)));
+            eprintln!(
+                "training {} on {} for {} env steps into {} (batch {}, utd {})",
+                config.learner.algo,
+                config.task,
+                config.env_steps,
+                out.display(),
+                config.learner.batch,
+                config.utd
+            );
+            train::Run::create(config, &out)?
+        }
+    };
+    let mut bar = Bar::new(run.state.config.env_steps, run.state.env_steps);
+    let result = run.train(&mut bar);
+    bar.bar.finish_and_clear();
+    result?;
+    let dir = run.dir().to_path_buf();
+    let curve = dir.join("curve.png");
+    visa_train::plot::curves(&[dir.clone()], &curve).context("draw the learning curve")?;
+    let task = run.state.config.task()?;
+    let model = visa_train::export::model_bytes(&run.state.agent, task, DType::F32)?;
+    std::fs::write(dir.join("policy.visa"), model).context("write policy.visa")?;
+    if let Some(e) = run.state.last_eval {
+        println!(
+            "final: success {:.1}% (unit circle {:.1}%), final error {:.3} rad over {} episodes; {} env steps, {} updates",
+            100.0 * e.success,
+            100.0 * e.success_unit_circle,
+            e.final_error,
+            e.episodes,
+            run.state.env_steps,
+            run.state.agent.updates()
+        );
+    }
+    println!("wrote {}, {} and {}", dir.join("metrics.csv").display(), curve.display(), dir.join("policy.visa").display());
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Train(args) => train_command(&args),
+        Command::Eval {
+            dir,
+            episodes,
+            task,
+            random_dynamics,
+            seed,
+            json,
+        } => {
+            if episodes == 0 {
+                bail!("--episodes must be at least 1");
+            }
+            let ck = train::Checkpoint::load(&dir)?;
+            let task = match task {
+                Some(t) => t,
+                None => ck.config.task()?,
+            };
+            let env = EnvConfig {
+                random_dynamics,
+                ..EnvConfig::new(task)
+            };
+            let e = train::evaluate(&ck.agent, env, episodes, seed)?;
+            if json {
+                println!("{}", serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error}));
+            } else {
+                println!(
+                    "{task}: success {:.1}% (unit circle {:.1}%), mean final error {:.3} rad over {episodes} episodes",
+                    100.0 * e.success,
+                    100.0 * e.success_unit_circle,
+                    e.final_error
+                );
+            }
+            Ok(())
+        }
+        Command::Curves { dirs, out } => {
+            visa_train::plot::curves(&dirs, &out)?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+        Command::Export { dir, out, dtype } => {
+            let dtype = match dtype.as_str() {
+                "f32" => DType::F32,
+                "f16" => DType::F16,
+                "int8" | "i8" => DType::I8,
+                other => bail!("unknown --dtype `{other}`: expected f32, f16 or int8"),
+            };
+            let ck = train::Checkpoint::load(&dir)?;
+            let task = ck.config.task()?;
+            let reference = visa_train::export::model_bytes(&ck.agent, task, DType::F32)?;
+            let bytes = visa_train::export::model_bytes(&ck.agent, task, dtype)?;
+            std::fs::write(&out, &bytes).with_context(|| format!("write {}", out.display()))?;
+            println!("wrote {} ({} bytes, {dtype:?} weights, task {task})", out.display(), bytes.len());
+            let inputs = ck.buffer.sample_inputs(2000, ck.config.seed);
+            if inputs.is_empty() {
+                println!("the run's buffer is empty: no states to measure the reduced-precision error on");
+            } else {
+                for (name, d) in [("f16", DType::F16), ("int8", DType::I8)] {
+                    let reduced = visa_train::export::model_bytes(&ck.agent, task, d)?;
+                    let (max, mean) = visa_train::export::action_error(&reference, &reduced, &inputs)?;
+                    println!(
+                        "{name} weights: {} bytes, action error vs f32 on {} replayed states: max {max:.2e}, mean {mean:.2e}",
+                        reduced.len(),
+                        inputs.len()
+                    );
+                }
+            }
+            Ok(())
+        }
         Command::SimCheck { traces, json, write } => {
             let text = std::fs::read_to_string(&traces).with_context(|| format!("read {}", traces.display()))?;
             let reference = dclaw_sim::traces::parse(&text).with_context(|| format!("parse {}", traces.display()))?;

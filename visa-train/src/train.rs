@@ -1,0 +1,582 @@
+//! The training loop: parallel collection beside learning, periodic evaluation, metrics,
+//! checkpoints that resume exactly.
+//!
+//! Each iteration collects whole episodes on every core with the actor as it stood at the start
+//! of the iteration while the learner runs its updates on the buffer of the previous
+//! iterations; the two join, and the new episodes enter the buffer. A fixed lag of one
+//! iteration makes the concurrency deterministic, and iterations end on episode boundaries,
+//! so a checkpoint (networks, optimisers, RNG, buffer, counters) continues bit for bit.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use dclaw_sim::{EnvConfig, Task, VecEnv};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+
+use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
+use crate::losses;
+use crate::nn::Tape;
+use crate::replay::{Episode, ReplayBuffer};
+
+/// Everything that defines a run; stored in its checkpoint and `config.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Task name (`dclaw-turn-uniform`, …).
+    pub task: String,
+    /// Draw new dynamics at each reset.
+    pub random_dynamics: bool,
+    /// Environment steps to train for.
+    pub env_steps: u64,
+    /// Seed of networks, collection and evaluation.
+    pub seed: u64,
+    /// Environments collected in parallel per iteration.
+    pub envs: usize,
+    /// Random-action transitions before learning starts.
+    pub warmup: u64,
+    /// Gradient updates per environment step.
+    pub utd: f64,
+    /// Environment steps between evaluations (and checkpoints).
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Replay capacity, transitions.
+    pub buffer: usize,
+    /// The learner.
+    pub learner: LearnerConfig,
+}
+
+impl TrainConfig {
+    /// Defaults for `task` and `learner`.
+    pub fn new(task: Task, learner: LearnerConfig) -> TrainConfig {
+        TrainConfig {
+            task: task.name().to_string(),
+            random_dynamics: false,
+            env_steps: 200_000,
+            seed: 0,
+            envs: 16,
+            warmup: 10_000,
+            utd: 0.5,
+            eval_every: 10_000,
+            eval_episodes: 20,
+            buffer: 1_000_000,
+            learner,
+        }
+    }
+
+    /// The task, parsed.
+    pub fn task(&self) -> Result<Task> {
+        self.task.parse::<Task>().map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    fn env(&self) -> Result<EnvConfig> {
+        Ok(EnvConfig {
+            random_dynamics: self.random_dynamics,
+            ..EnvConfig::new(self.task()?)
+        })
+    }
+
+    /// Checks settings that would otherwise fail deep inside the loop.
+    pub fn validate(&self) -> Result<()> {
+        self.task()?;
+        let l = &self.learner;
+        if l.batch < 2 {
+            bail!("--batch must be at least 2: the other rows are each row's negatives");
+        }
+        if !(0.0..1.0).contains(&l.gamma) {
+            bail!("--gamma must be in [0, 1), got {}", l.gamma);
+        }
+        if !(self.utd > 0.0 && self.utd.is_finite()) {
+            bail!("--utd must be positive, got {}", self.utd);
+        }
+        if self.envs == 0 || self.eval_episodes == 0 {
+            bail!("--envs and --eval-episodes must be at least 1");
+        }
+        if l.hidden.is_empty() || l.hidden.contains(&0) || l.repr == 0 {
+            bail!("network widths must be positive");
+        }
+        if (self.buffer as u64) < self.warmup {
+            bail!("--buffer ({}) must hold the warm-up ({})", self.buffer, self.warmup);
+        }
+        Ok(())
+    }
+}
+
+/// One evaluation: the deterministic policy on fresh episodes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    /// ROBEL's final-step success rate.
+    pub success: f64,
+    /// The paper's unit-circle (< 0.35) success rate.
+    pub success_unit_circle: f64,
+    /// Mean final |angle error|, rad.
+    pub final_error: f64,
+    /// Episodes evaluated.
+    pub episodes: usize,
+}
+
+/// How actions are chosen while collecting.
+#[derive(Debug, Clone, Copy)]
+enum Acting<'a> {
+    Random,
+    Stochastic(&'a crate::nn::Mlp),
+    Deterministic(&'a crate::nn::Mlp),
+}
+
+/// Runs one episode in each environment with `seeds`, in parallel; returns the episodes and
+/// the final-step outcomes.
+fn run_episodes(
+    env: EnvConfig,
+    seeds: &[u64],
+    acting: Acting<'_>,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Vec<Episode>, Evaluation)> {
+    let n = seeds.len();
+    let mut envs = VecEnv::new(env, n);
+    let obs = envs.reset_all(seeds);
+    let mut episodes: Vec<Episode> = obs
+        .iter()
+        .map(|o| Episode {
+            states: vec![o.state],
+            achieved: vec![o.achieved_goal],
+            actions: Vec::new(),
+        })
+        .collect();
+    let goals: Vec<[f32; GOAL_DIM]> = obs.iter().map(|o| o.desired_goal).collect();
+    let mut done = vec![false; n];
+    let mut eval = Evaluation {
+        episodes: n,
+        ..Evaluation::default()
+    };
+    let mut tape = Tape::default();
+    let mut x = vec![0.0; n * (STATE_DIM + GOAL_DIM)];
+    while !done.iter().all(|d| *d) {
+        let actions: Vec<[f32; JOINTS]> = match acting {
+            Acting::Random => (0..n)
+                .map(|_| core::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
+                .collect(),
+            Acting::Stochastic(actor) | Acting::Deterministic(actor) => {
+                for (i, e) in episodes.iter().enumerate() {
+                    let w = STATE_DIM + GOAL_DIM;
+                    x[i * w..i * w + STATE_DIM].copy_from_slice(e.states.last().expect("reset state"));
+                    x[i * w + STATE_DIM..(i + 1) * w].copy_from_slice(&goals[i]);
+                }
+                let out = actor.forward(&x, n, &mut tape);
+                let deterministic = matches!(acting, Acting::Deterministic(_));
+                (0..n)
+                    .map(|i| {
+                        let o = &out[i * 2 * JOINTS..(i + 1) * 2 * JOINTS];
+                        core::array::from_fn(|k| {
+                            if deterministic {
+                                o[k].tanh()
+                            } else {
+                                let eps = normal(rng);
+                                losses::tanh_gaussian(o[k], o[JOINTS + k], eps).action
+                            }
+                        })
+                    })
+                    .collect()
+            }
+        };
+        let results = envs.step(&actions);
+        for (i, r) in results.into_iter().enumerate() {
+            if done[i] {
+                continue;
+            }
+            let r = r.context("environment step")?;
+            let e = &mut episodes[i];
+            e.actions.push(actions[i]);
+            e.states.push(r.observation.state);
+            e.achieved.push(r.observation.achieved_goal);
+            if r.done {
+                done[i] = true;
+                if !r.diverged {
+                    eval.success += r.success as u8 as f64;
+                    eval.success_unit_circle += r.success_unit_circle as u8 as f64;
+                    eval.final_error += r.angle_error;
+                } else {
+                    eval.final_error += std::f64::consts::PI;
+                }
+            }
+        }
+        // A finished environment (a diverged one ends early) refuses further steps; its
+        // results are skipped above.
+    }
+    eval.success /= n as f64;
+    eval.success_unit_circle /= n as f64;
+    eval.final_error /= n as f64;
+    Ok((episodes, eval))
+}
+
+fn normal(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f32 = 1.0 - rng.random::<f32>();
+    let u2: f32 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos()
+}
+
+/// Seeds of evaluation episodes: disjoint from the training seeds.
+fn eval_seeds(seed: u64, n: usize) -> Vec<u64> {
+    (0..n as u64).map(|i| (seed << 32) ^ (0xE0A1_0000_0000_0000 | i)).collect()
+}
+
+/// Evaluates `agent`'s deterministic policy for `episodes` episodes of `env`.
+pub fn evaluate(agent: &Agent, env: EnvConfig, episodes: usize, seed: u64) -> Result<Evaluation> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (_, e) = run_episodes(env, &eval_seeds(seed, episodes), Acting::Deterministic(&agent.actor), &mut rng)?;
+    Ok(e)
+}
+
+/// The on-disk checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// Format tag, checked on load.
+    pub format: String,
+    /// The run's settings.
+    pub config: TrainConfig,
+    /// Networks, optimisers, learner RNG.
+    pub agent: Agent,
+    /// The replay buffer.
+    pub buffer: ReplayBuffer,
+    /// Environment steps collected.
+    pub env_steps: u64,
+    /// Episodes started (their seeds are derived from it).
+    pub episodes: u64,
+    /// Iterations completed.
+    pub iteration: u64,
+    /// Last evaluation.
+    pub last_eval: Option<Evaluation>,
+}
+
+/// The checkpoint format this build reads and writes.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v1";
+
+impl Checkpoint {
+    /// Reads `DIR/checkpoint.bin`.
+    pub fn load(dir: &Path) -> Result<Checkpoint> {
+        let path = dir.join("checkpoint.bin");
+        let bytes = fs::read(&path).with_context(|| format!("read checkpoint {}", path.display()))?;
+        let ck: Checkpoint = postcard::from_bytes(&bytes).with_context(|| {
+            format!(
+                "{} is not a {CHECKPOINT_FORMAT} checkpoint (truncated, corrupted, or from another version)",
+                path.display()
+            )
+        })?;
+        if ck.format != CHECKPOINT_FORMAT {
+            bail!("{} is a `{}` checkpoint; this build reads {CHECKPOINT_FORMAT}", path.display(), ck.format);
+        }
+        ck.config.validate().with_context(|| format!("checkpoint {}", path.display()))?;
+        Ok(ck)
+    }
+
+    /// Writes `DIR/checkpoint.bin` atomically (a crash leaves the previous one).
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let bytes = postcard::to_allocvec(self).context("encode checkpoint")?;
+        let tmp = dir.join("checkpoint.bin.tmp");
+        let mut f = fs::File::create(&tmp).with_context(|| format!("create {}", tmp.display()))?;
+        f.write_all(&bytes).and_then(|_| f.sync_all()).with_context(|| format!("write {}", tmp.display()))?;
+        fs::rename(&tmp, dir.join("checkpoint.bin")).context("move the checkpoint into place")?;
+        Ok(())
+    }
+}
+
+/// One `metrics.csv` row.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MetricsRow {
+    /// Environment steps.
+    pub env_steps: u64,
+    /// Updates.
+    pub updates: u64,
+    /// Wall time of the run so far, s.
+    pub wall_s: f64,
+    /// The evaluation.
+    pub eval: Evaluation,
+    /// Success rate of the iteration's collected (stochastic) episodes.
+    pub train_success: f64,
+    /// Mean of the update statistics since the previous row.
+    pub stats: UpdateStats,
+    /// Updates per second since the previous row.
+    pub updates_per_s: f64,
+}
+
+/// The CSV header of `metrics.csv`.
+pub const METRICS_HEADER: &str = "env_steps,updates,wall_s,success,success_unit_circle,final_error,train_success,\
+critic_loss,actor_loss,alpha,log_prob,accuracy,i_nce,i_bo,i_club,updates_per_s";
+
+impl MetricsRow {
+    fn csv(&self) -> String {
+        let s = &self.stats;
+        format!(
+            "{},{},{:.2},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.4},{:.4},{:.5},{:.5},{:.5},{:.1}",
+            self.env_steps,
+            self.updates,
+            self.wall_s,
+            self.eval.success,
+            self.eval.success_unit_circle,
+            self.eval.final_error,
+            self.train_success,
+            s.critic_loss,
+            s.actor_loss,
+            s.alpha,
+            s.log_prob,
+            s.accuracy,
+            s.i_nce,
+            s.i_bo,
+            s.i_club,
+            self.updates_per_s
+        )
+    }
+}
+
+/// Reads a run's `metrics.csv` into (header, rows of numbers).
+pub fn read_metrics(dir: &Path) -> Result<Vec<Vec<f64>>> {
+    let path = dir.join("metrics.csv");
+    let text = fs::read_to_string(&path).with_context(|| format!("read {}", path.display()))?;
+    let mut lines = text.lines();
+    match lines.next() {
+        Some(h) if h == METRICS_HEADER => {}
+        _ => bail!("{} does not start with the metrics header", path.display()),
+    }
+    lines
+        .enumerate()
+        .map(|(i, l)| {
+            l.split(',')
+                .map(|v| v.parse::<f64>())
+                .collect::<Result<Vec<f64>, _>>()
+                .with_context(|| format!("{} line {}", path.display(), i + 2))
+        })
+        .collect()
+}
+
+/// Column index of `name` in `metrics.csv`.
+pub fn metrics_column(name: &str) -> Option<usize> {
+    METRICS_HEADER.split(',').position(|c| c == name)
+}
+
+/// What the caller sees of progress.
+pub trait Progress {
+    /// After each iteration.
+    fn iteration(&mut self, env_steps: u64, total: u64, updates_per_s: f64, stats: &UpdateStats);
+    /// After each evaluation.
+    fn evaluation(&mut self, row: &MetricsRow);
+}
+
+/// No output (tests).
+pub struct Quiet;
+
+impl Progress for Quiet {
+    fn iteration(&mut self, _: u64, _: u64, _: f64, _: &UpdateStats) {}
+    fn evaluation(&mut self, _: &MetricsRow) {}
+}
+
+/// A run in progress: its state and directory.
+pub struct Run {
+    /// The state a checkpoint holds.
+    pub state: Checkpoint,
+    dir: PathBuf,
+    started: Instant,
+    wall_before: f64,
+}
+
+impl Run {
+    /// A fresh run writing into `dir` (created; refused if it already holds a run).
+    pub fn create(config: TrainConfig, dir: &Path) -> Result<Run> {
+        config.validate()?;
+        if dir.join("checkpoint.bin").exists() {
+            bail!(
+                "{} already holds a run: use --resume {} to continue it, or choose another --out",
+                dir.display(),
+                dir.display()
+            );
+        }
+        fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+        fs::write(dir.join("config.json"), serde_json::to_string_pretty(&config)?)
+            .with_context(|| format!("write {}", dir.join("config.json").display()))?;
+        fs::write(dir.join("metrics.csv"), format!("{METRICS_HEADER}\n"))
+            .with_context(|| format!("write {}", dir.join("metrics.csv").display()))?;
+        let agent = Agent::new(config.learner.clone(), config.seed);
+        let buffer = ReplayBuffer::new(config.buffer);
+        Ok(Run {
+            state: Checkpoint {
+                format: CHECKPOINT_FORMAT.to_string(),
+                config,
+                agent,
+                buffer,
+                env_steps: 0,
+                episodes: 0,
+                iteration: 0,
+                last_eval: None,
+            },
+            dir: dir.to_path_buf(),
+            started: Instant::now(),
+            wall_before: 0.0,
+        })
+    }
+
+    /// Continues the run in `dir`; metrics rows written after its checkpoint are dropped, so
+    /// the CSV matches the resumed state.
+    pub fn resume(dir: &Path) -> Result<Run> {
+        let state = Checkpoint::load(dir)?;
+        let rows = read_metrics(dir).unwrap_or_default();
+        let steps_col = 0;
+        let wall_col = metrics_column("wall_s").expect("wall_s column");
+        let kept: Vec<&Vec<f64>> = rows.iter().filter(|r| r[steps_col] as u64 <= state.env_steps).collect();
+        let mut csv = format!("{METRICS_HEADER}\n");
+        let text = fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default();
+        for line in text.lines().skip(1).take(kept.len()) {
+            csv.push_str(line);
+            csv.push('\n');
+        }
+        fs::write(dir.join("metrics.csv"), csv).context("rewrite metrics.csv")?;
+        Ok(Run {
+            wall_before: kept.last().map_or(0.0, |r| r[wall_col]),
+            state,
+            dir: dir.to_path_buf(),
+            started: Instant::now(),
+        })
+    }
+
+    /// The run directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn seeds(&self, n: usize) -> Vec<u64> {
+        let base = self.state.config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        (0..n as u64).map(|i| base ^ (self.state.episodes + i)).collect()
+    }
+
+    /// Trains until `config.env_steps`, checkpointing at every evaluation and at the end.
+    pub fn train(&mut self, progress: &mut dyn Progress) -> Result<()> {
+        let cfg = self.state.config.clone();
+        let env = cfg.env()?;
+        let ep_len = env.task.episode_len() as u64;
+        let mut stats_sum = UpdateStats::default();
+        let mut stats_n = 0u64;
+        let mut since_row = (Instant::now(), self.state.agent.updates());
+        let mut last_train_success = 0.0;
+        while self.state.env_steps < cfg.env_steps {
+            let remaining = cfg.env_steps - self.state.env_steps;
+            let n_envs = (cfg.envs as u64).min(remaining.div_ceil(ep_len)).max(1) as usize;
+            let seeds = self.seeds(n_envs);
+            let learning = self.state.env_steps >= cfg.warmup && self.state.buffer.episodes() >= cfg.learner.batch;
+            let random = self.state.env_steps < cfg.warmup;
+            let n_updates = if learning {
+                (cfg.utd * (n_envs as u64 * ep_len) as f64).round() as u64
+            } else {
+                0
+            };
+            let actor_snapshot = self.state.agent.actor.clone();
+            let mut collect_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xC011_EC70);
+            collect_rng.set_stream(self.state.iteration);
+            let mut learn_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x1EA2_0000);
+            learn_rng.set_stream(self.state.iteration);
+            let t0 = Instant::now();
+            let (collected, learned) = std::thread::scope(|scope| {
+                let collector = scope.spawn(|| {
+                    let acting = if random {
+                        Acting::Random
+                    } else {
+                        Acting::Stochastic(&actor_snapshot)
+                    };
+                    run_episodes(env, &seeds, acting, &mut collect_rng)
+                });
+                let learned = (|| -> Result<Vec<UpdateStats>> {
+                    let mut out = Vec::with_capacity(n_updates as usize);
+                    let mut batch;
+                    for _ in 0..n_updates {
+                        let rows = self.state.buffer.sample(
+                            &mut learn_rng,
+                            cfg.learner.batch,
+                            cfg.learner.gamma,
+                            cfg.learner.aug,
+                        )?;
+                        batch = Batch::from_rows(&rows);
+                        out.push(self.state.agent.update(&batch)?);
+                    }
+                    Ok(out)
+                })();
+                (collector.join().expect("collector thread"), learned)
+            });
+            let (episodes, train_eval) = collected?;
+            let learned = learned?;
+            let dt = t0.elapsed().as_secs_f64();
+            for s in &learned {
+                accumulate(&mut stats_sum, s);
+            }
+            stats_n += learned.len() as u64;
+            for e in episodes {
+                self.state.env_steps += e.len() as u64;
+                self.state.buffer.push(e);
+            }
+            self.state.episodes += n_envs as u64;
+            self.state.iteration += 1;
+            last_train_success = if random { last_train_success } else { train_eval.success };
+            let ups = learned.len() as f64 / dt.max(1e-9);
+            progress.iteration(
+                self.state.env_steps,
+                cfg.env_steps,
+                ups,
+                &learned.last().copied().unwrap_or_default(),
+            );
+            let due = self.state.env_steps / cfg.eval_every != (self.state.env_steps - n_envs as u64 * ep_len) / cfg.eval_every;
+            if due || self.state.env_steps >= cfg.env_steps {
+                let eval = evaluate(&self.state.agent, env, cfg.eval_episodes, cfg.seed)?;
+                let (t_row, u_row) = since_row;
+                let row = MetricsRow {
+                    env_steps: self.state.env_steps,
+                    updates: self.state.agent.updates(),
+                    wall_s: self.wall_before + self.started.elapsed().as_secs_f64(),
+                    eval,
+                    train_success: last_train_success,
+                    stats: mean(&stats_sum, stats_n),
+                    updates_per_s: (self.state.agent.updates() - u_row) as f64 / t_row.elapsed().as_secs_f64(),
+                };
+                since_row = (Instant::now(), self.state.agent.updates());
+                stats_sum = UpdateStats::default();
+                stats_n = 0;
+                self.state.last_eval = Some(eval);
+                let mut f = fs::OpenOptions::new()
+                    .append(true)
+                    .open(self.dir.join("metrics.csv"))
+                    .context("open metrics.csv")?;
+                writeln!(f, "{}", row.csv()).context("append to metrics.csv")?;
+                self.state.save(&self.dir)?;
+                progress.evaluation(&row);
+            }
+        }
+        Ok(())
+    }
+}
+
+fn accumulate(sum: &mut UpdateStats, s: &UpdateStats) {
+    sum.critic_loss += s.critic_loss;
+    sum.actor_loss += s.actor_loss;
+    sum.alpha += s.alpha;
+    sum.log_prob += s.log_prob;
+    sum.accuracy += s.accuracy;
+    sum.i_nce += s.i_nce;
+    sum.i_bo += s.i_bo;
+    sum.i_club += s.i_club;
+}
+
+fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
+    if n == 0 {
+        return UpdateStats::default();
+    }
+    let k = 1.0 / n as f32;
+    UpdateStats {
+        critic_loss: sum.critic_loss * k,
+        actor_loss: sum.actor_loss * k,
+        alpha: sum.alpha * k,
+        log_prob: sum.log_prob * k,
+        accuracy: sum.accuracy * k,
+        i_nce: sum.i_nce * k,
+        i_bo: sum.i_bo * k,
+        i_club: sum.i_club * k,
+    }
+}
