@@ -22,7 +22,11 @@ pub fn dense_layers(actor: &Mlp) -> Vec<DenseF32> {
             outputs: o,
             weights: (0..o * i).map(|k| w[(k % i) * o + k / i]).collect(),
             bias: b.to_vec(),
-            activation: if l + 1 < n { Activation::Relu } else { Activation::Linear },
+            activation: if l + 1 < n {
+                Activation::Relu
+            } else {
+                Activation::Linear
+            },
         })
         .collect()
 }

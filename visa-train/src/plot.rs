@@ -112,7 +112,12 @@ pub fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, color: Rgb<u8>, scale: 
                 if bits & (16 >> col) != 0 {
                     for dy in 0..scale {
                         for dx in 0..scale {
-                            put(img, x + (i as i64 * 6 + col) * scale + dx, y + row as i64 * scale + dy, color);
+                            put(
+                                img,
+                                x + (i as i64 * 6 + col) * scale + dx,
+                                y + row as i64 * scale + dy,
+                                color,
+                            );
                         }
                     }
                 }
@@ -133,7 +138,9 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
 }
 
 fn mix(a: Rgb<u8>, b: [u8; 3], t: f64) -> Rgb<u8> {
-    Rgb(core::array::from_fn(|i| (a.0[i] as f64 * (1.0 - t) + b[i] as f64 * t).round() as u8))
+    Rgb(core::array::from_fn(|i| {
+        (a.0[i] as f64 * (1.0 - t) + b[i] as f64 * t).round() as u8
+    }))
 }
 
 fn line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: Rgb<u8>, width: f64) {
@@ -200,9 +207,10 @@ impl Plot {
             x1 = x0 + 1.0;
         }
         let (y0, y1) = self.y_range.unwrap_or_else(|| {
-            let ys = self.series.iter().flat_map(|s| {
-                s.y.iter().copied().chain(s.band.iter().flat_map(|(a, b)| [*a, *b]))
-            });
+            let ys = self
+                .series
+                .iter()
+                .flat_map(|s| s.y.iter().copied().chain(s.band.iter().flat_map(|(a, b)| [*a, *b])));
             let (a, b) = ys
                 .filter(|v| v.is_finite())
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
@@ -264,13 +272,12 @@ impl Plot {
         }
         for (k, s) in self.series.iter().enumerate() {
             let c = Rgb(PALETTE[k % PALETTE.len()]);
-            let pts: Vec<(f64, f64)> = s
-                .x
-                .iter()
-                .zip(&s.y)
-                .filter(|(_, y)| y.is_finite())
-                .map(|(x, y)| (sx(*x), sy(y.clamp(y0, y1))))
-                .collect();
+            let pts: Vec<(f64, f64)> =
+                s.x.iter()
+                    .zip(&s.y)
+                    .filter(|(_, y)| y.is_finite())
+                    .map(|(x, y)| (sx(*x), sy(y.clamp(y0, y1))))
+                    .collect();
             for w in pts.windows(2) {
                 line(img, w[0], w[1], c, 2.0);
             }
@@ -279,16 +286,42 @@ impl Plot {
             }
         }
         // Axes, labels, legend.
-        line(img, (ax as f64, (ay + ah) as f64), ((ax + aw) as f64, (ay + ah) as f64), black, 1.0);
+        line(
+            img,
+            (ax as f64, (ay + ah) as f64),
+            ((ax + aw) as f64, (ay + ah) as f64),
+            black,
+            1.0,
+        );
         line(img, (ax as f64, ay as f64), (ax as f64, (ay + ah) as f64), black, 1.0);
-        text(img, px + (pw - text_width(&self.title, 2)) / 2, py + 6, &self.title, black, 2);
-        text(img, ax + (aw - text_width(&self.x_label, 1)) / 2, ay + ah + 24, &self.x_label, black, 1);
+        text(
+            img,
+            px + (pw - text_width(&self.title, 2)) / 2,
+            py + 6,
+            &self.title,
+            black,
+            2,
+        );
+        text(
+            img,
+            ax + (aw - text_width(&self.x_label, 1)) / 2,
+            ay + ah + 24,
+            &self.x_label,
+            black,
+            1,
+        );
         text(img, px + 4, ay - 14, &self.y_label, black, 1);
         for (k, s) in self.series.iter().enumerate() {
             let c = Rgb(PALETTE[k % PALETTE.len()]);
             let y = ay + 8 + k as i64 * 14;
             let x = ax + 10;
-            line(img, (x as f64, (y + 3) as f64), ((x + 18) as f64, (y + 3) as f64), c, 3.0);
+            line(
+                img,
+                (x as f64, (y + 3) as f64),
+                ((x + 18) as f64, (y + 3) as f64),
+                c,
+                3.0,
+            );
             text(img, x + 24, y, &s.label, black, 1);
         }
     }
@@ -389,7 +422,11 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
         })
         .collect();
     let plot = Plot {
-        title: if tasks.len() == 1 { tasks[0].clone() } else { "success".into() },
+        title: if tasks.len() == 1 {
+            tasks[0].clone()
+        } else {
+            "success".into()
+        },
         x_label: "environment steps".into(),
         y_label: "success % (final step)".into(),
         y_range: Some((0.0, 100.0)),

@@ -221,13 +221,20 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
 
 /// Seeds of evaluation episodes: disjoint from the training seeds.
 fn eval_seeds(seed: u64, n: usize) -> Vec<u64> {
-    (0..n as u64).map(|i| (seed << 32) ^ (0xE0A1_0000_0000_0000 | i)).collect()
+    (0..n as u64)
+        .map(|i| (seed << 32) ^ (0xE0A1_0000_0000_0000 | i))
+        .collect()
 }
 
 /// Evaluates `agent`'s deterministic policy for `episodes` episodes of `env`.
 pub fn evaluate(agent: &Agent, env: EnvConfig, episodes: usize, seed: u64) -> Result<Evaluation> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (_, e) = run_episodes(env, &eval_seeds(seed, episodes), Acting::Deterministic(&agent.actor), &mut rng)?;
+    let (_, e) = run_episodes(
+        env,
+        &eval_seeds(seed, episodes),
+        Acting::Deterministic(&agent.actor),
+        &mut rng,
+    )?;
     Ok(e)
 }
 
@@ -267,9 +274,15 @@ impl Checkpoint {
             )
         })?;
         if ck.format != CHECKPOINT_FORMAT {
-            bail!("{} is a `{}` checkpoint; this build reads {CHECKPOINT_FORMAT}", path.display(), ck.format);
+            bail!(
+                "{} is a `{}` checkpoint; this build reads {CHECKPOINT_FORMAT}",
+                path.display(),
+                ck.format
+            );
         }
-        ck.config.validate().with_context(|| format!("checkpoint {}", path.display()))?;
+        ck.config
+            .validate()
+            .with_context(|| format!("checkpoint {}", path.display()))?;
         Ok(ck)
     }
 
@@ -278,7 +291,9 @@ impl Checkpoint {
         let bytes = postcard::to_allocvec(self).context("encode checkpoint")?;
         let tmp = dir.join("checkpoint.bin.tmp");
         let mut f = fs::File::create(&tmp).with_context(|| format!("create {}", tmp.display()))?;
-        f.write_all(&bytes).and_then(|_| f.sync_all()).with_context(|| format!("write {}", tmp.display()))?;
+        f.write_all(&bytes)
+            .and_then(|_| f.sync_all())
+            .with_context(|| format!("write {}", tmp.display()))?;
         fs::rename(&tmp, dir.join("checkpoint.bin")).context("move the checkpoint into place")?;
         Ok(())
     }
@@ -523,7 +538,8 @@ impl Run {
                 ups,
                 &learned.last().copied().unwrap_or_default(),
             );
-            let due = self.state.env_steps / cfg.eval_every != (self.state.env_steps - n_envs as u64 * ep_len) / cfg.eval_every;
+            let due = self.state.env_steps / cfg.eval_every
+                != (self.state.env_steps - n_envs as u64 * ep_len) / cfg.eval_every;
             if due || self.state.env_steps >= cfg.env_steps {
                 let eval = evaluate(&self.state.agent, env, cfg.eval_episodes, cfg.seed)?;
                 let (t_row, u_row) = since_row;

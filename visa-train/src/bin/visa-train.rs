@@ -251,14 +251,22 @@ struct TrainArgs {
 }
 
 fn parse_aug(s: &str) -> Result<Augmentation, String> {
-    Augmentation::from_name(s).ok_or_else(|| format!("unknown --aug `{s}`: expected one of {}", Augmentation::NAMES.join(", ")))
+    Augmentation::from_name(s).ok_or_else(|| {
+        format!(
+            "unknown --aug `{s}`: expected one of {}",
+            Augmentation::NAMES.join(", ")
+        )
+    })
 }
 
 impl TrainArgs {
     fn config(&self) -> Result<TrainConfig> {
         let alpha = match self.alpha.as_str() {
             "auto" => None,
-            v => Some(v.parse::<f32>().map_err(|_| anyhow::anyhow!("--alpha must be `auto` or a number, got `{v}`"))?),
+            v => Some(
+                v.parse::<f32>()
+                    .map_err(|_| anyhow::anyhow!("--alpha must be `auto` or a number, got `{v}`"))?,
+            ),
         };
         let learner = LearnerConfig {
             gamma: self.gamma,
@@ -394,7 +402,12 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             run.state.agent.updates()
         );
     }
-    println!("wrote {}, {} and {}", dir.join("metrics.csv").display(), curve.display(), dir.join("policy.visa").display());
+    println!(
+        "wrote {}, {} and {}",
+        dir.join("metrics.csv").display(),
+        curve.display(),
+        dir.join("policy.visa").display()
+    );
     Ok(())
 }
 
@@ -423,7 +436,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             let e = train::evaluate(&ck.agent, env, episodes, seed)?;
             if json {
-                println!("{}", serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error}));
+                println!(
+                    "{}",
+                    serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error})
+                );
             } else {
                 println!(
                     "{task}: success {:.1}% (unit circle {:.1}%), mean final error {:.3} rad over {episodes} episodes",
@@ -451,7 +467,11 @@ fn run(cli: Cli) -> Result<()> {
             let reference = visa_train::export::model_bytes(&ck.agent, task, DType::F32)?;
             let bytes = visa_train::export::model_bytes(&ck.agent, task, dtype)?;
             std::fs::write(&out, &bytes).with_context(|| format!("write {}", out.display()))?;
-            println!("wrote {} ({} bytes, {dtype:?} weights, task {task})", out.display(), bytes.len());
+            println!(
+                "wrote {} ({} bytes, {dtype:?} weights, task {task})",
+                out.display(),
+                bytes.len()
+            );
             let inputs = ck.buffer.sample_inputs(2000, ck.config.seed);
             if inputs.is_empty() {
                 println!("the run's buffer is empty: no states to measure the reduced-precision error on");

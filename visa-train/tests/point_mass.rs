@@ -1,0 +1,109 @@
+//! Smoke test of the learners on a task small enough for CI: a point mass on a plane, steered
+//! by two of the action components toward a goal position. ViSA (and CRL) must learn it to
+//! high success from goal-conditioned contrastive learning alone: no reward is ever seen.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+use visa_train::agent::{Agent, Algo, Batch, LearnerConfig};
+use visa_train::losses::tanh_gaussian;
+use visa_train::nn::Tape;
+use visa_train::replay::{Episode, ReplayBuffer};
+
+const LEN: usize = 25;
+const STEP: f32 = 0.15;
+const SUCCESS: f32 = 0.15;
+
+fn state(p: [f32; 2]) -> [f32; STATE_DIM] {
+    let mut s = [0.0; STATE_DIM];
+    s[0] = p[0];
+    s[1] = p[1];
+    s
+}
+
+/// One episode; `None` policy acts at random. Returns the episode and the final distance.
+fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> (Episode, f32) {
+    let mut p = [rng.random_range(-1.0..1.0f32), rng.random_range(-1.0..1.0f32)];
+    let goal = [rng.random_range(-1.0..1.0f32), rng.random_range(-1.0..1.0f32)];
+    let mut e = Episode {
+        states: vec![state(p)],
+        achieved: vec![p],
+        actions: vec![],
+    };
+    let mut tape = Tape::default();
+    for _ in 0..LEN {
+        let a: [f32; JOINTS] = match agent {
+            None => core::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+            Some(agent) => {
+                let mut x = [0.0; STATE_DIM + GOAL_DIM];
+                x[..STATE_DIM].copy_from_slice(&state(p));
+                x[STATE_DIM..].copy_from_slice(&goal);
+                let out = agent.actor.forward(&x, 1, &mut tape).to_vec();
+                core::array::from_fn(|k| {
+                    if deterministic {
+                        out[k].tanh()
+                    } else {
+                        let u1: f32 = 1.0 - rng.random::<f32>();
+                        let eps = (-2.0 * u1.ln()).sqrt() * (6.283_185 * rng.random::<f32>()).cos();
+                        tanh_gaussian(out[k], out[JOINTS + k], eps).action
+                    }
+                })
+            }
+        };
+        p = [
+            (p[0] + STEP * a[0]).clamp(-1.0, 1.0),
+            (p[1] + STEP * a[1]).clamp(-1.0, 1.0),
+        ];
+        e.actions.push(a);
+        e.states.push(state(p));
+        e.achieved.push(p);
+    }
+    let d = ((p[0] - goal[0]).powi(2) + (p[1] - goal[1]).powi(2)).sqrt();
+    (e, d)
+}
+
+fn success_after_training(algo: Algo, seed: u64) -> f64 {
+    let config = LearnerConfig {
+        batch: 64,
+        hidden: vec![64, 64],
+        repr: 16,
+        lr_critic: 1e-3,
+        lr_actor: 1e-3,
+        lr_alpha: 1e-3,
+        ..LearnerConfig::new(algo)
+    };
+    let (batch, gamma, aug) = (config.batch, config.gamma, config.aug);
+    let mut agent = Agent::new(config, seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut buffer = ReplayBuffer::new(100_000);
+    for _ in 0..160 {
+        buffer.push(episode(None, false, &mut rng).0);
+    }
+    for _ in 0..160 {
+        for _ in 0..50 {
+            let rows = buffer.sample(&mut rng, batch, gamma, aug).expect("enough episodes");
+            agent.update(&Batch::from_rows(&rows)).expect("finite update");
+        }
+        for _ in 0..4 {
+            buffer.push(episode(Some(&agent), false, &mut rng).0);
+        }
+    }
+    let n = 100;
+    let hits = (0..n)
+        .filter(|_| episode(Some(&agent), true, &mut rng).1 < SUCCESS)
+        .count();
+    hits as f64 / n as f64
+}
+
+#[test]
+fn visa_learns_to_reach_goals_on_a_plane() {
+    // A random policy ends within 0.15 of the goal about 2% of the time.
+    let s = success_after_training(Algo::Visa, 1);
+    assert!(s >= 0.8, "ViSA success {s}");
+}
+
+#[test]
+fn crl_learns_to_reach_goals_on_a_plane() {
+    let s = success_after_training(Algo::CrlCpc, 1);
+    assert!(s >= 0.8, "CRL (CPC) success {s}");
+}

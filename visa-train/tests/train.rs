@@ -1,0 +1,135 @@
+//! The training loop end to end on the simulator at toy scale: exact resumption, the export
+//! against the trainer's own forward pass, and refusals of bad checkpoints.
+
+use std::path::PathBuf;
+
+use dclaw_sim::Task;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use visa_runtime::contract::{GOAL_DIM, STATE_DIM};
+use visa_runtime::model::{DType, Policy, Scratch};
+use visa_train::agent::{Algo, LearnerConfig};
+use visa_train::train::{read_metrics, Checkpoint, Quiet, Run, TrainConfig};
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("visa-train-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn toy(algo: Algo, env_steps: u64) -> TrainConfig {
+    let learner = LearnerConfig {
+        batch: 8,
+        hidden: vec![16, 16],
+        repr: 8,
+        ..LearnerConfig::new(algo)
+    };
+    let mut c = TrainConfig::new(Task::TurnFixed, learner);
+    c.env_steps = env_steps;
+    c.envs = 4;
+    c.warmup = 320;
+    c.utd = 0.25;
+    c.eval_every = 320;
+    c.eval_episodes = 2;
+    c.seed = 3;
+    c
+}
+
+#[test]
+fn a_resumed_run_continues_bit_for_bit() {
+    for algo in [Algo::Visa, Algo::CLearning] {
+        let (a, b) = (temp(&format!("straight-{algo}")), temp(&format!("resumed-{algo}")));
+        let mut run = Run::create(toy(algo, 960), &a).unwrap();
+        run.train(&mut Quiet).unwrap();
+        let mut first = Run::create(toy(algo, 480), &b).unwrap();
+        first.train(&mut Quiet).unwrap();
+        drop(first);
+        let mut resumed = Run::resume(&b).unwrap();
+        resumed.state.config.env_steps = 960;
+        resumed.train(&mut Quiet).unwrap();
+        let (ca, cb) = (Checkpoint::load(&a).unwrap(), Checkpoint::load(&b).unwrap());
+        assert!(ca.agent.updates() > 0, "{algo}: the toy run learns");
+        assert_eq!(ca.env_steps, 960);
+        assert_eq!(ca.agent, cb.agent, "{algo}: networks, optimisers and RNG");
+        assert_eq!(ca.buffer, cb.buffer, "{algo}: replay buffer");
+        assert_eq!((ca.episodes, ca.iteration), (cb.episodes, cb.iteration));
+        // The evaluations agree (loss means cover the rows' intervals, and the stopped run
+        // also evaluated at its end, 480 steps, which changes nothing else).
+        let (ma, mb) = (read_metrics(&a).unwrap(), read_metrics(&b).unwrap());
+        let steps = |m: &[Vec<f64>]| m.iter().map(|r| r[0] as u64).collect::<Vec<_>>();
+        assert_eq!(steps(&ma), vec![320, 640, 960]);
+        assert_eq!(steps(&mb), vec![320, 480, 640, 960]);
+        let mb: Vec<Vec<f64>> = mb.into_iter().filter(|r| r[0] != 480.0).collect();
+        for (ra, rb) in ma.iter().zip(&mb) {
+            let strip = |r: &Vec<f64>| -> Vec<f64> {
+                r.iter()
+                    .enumerate()
+                    .filter(|(i, _)| [0, 1, 3, 4, 5, 6].contains(i))
+                    .map(|(_, v)| *v)
+                    .collect()
+            };
+            assert_eq!(strip(ra), strip(rb), "{algo}");
+        }
+    }
+}
+
+#[test]
+fn the_exported_model_matches_the_trainers_forward_pass() {
+    let dir = temp("export");
+    let mut run = Run::create(toy(Algo::Visa, 480), &dir).unwrap();
+    run.train(&mut Quiet).unwrap();
+    let agent = &run.state.agent;
+    let bytes = visa_train::export::model_bytes(agent, Task::TurnFixed, DType::F32).unwrap();
+    let mut storage = vec![0f32; bytes.len() + 1024];
+    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let mut scratch = Scratch::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut worst = 0f32;
+    for _ in 0..500 {
+        let s: [f32; STATE_DIM] = core::array::from_fn(|_| rng.random_range(-2.0..2.0));
+        let g: [f32; GOAL_DIM] = core::array::from_fn(|_| rng.random_range(-1.0..1.0));
+        let (mu, ls) = agent.distribution(&s, &g);
+        let (rmu, rls) = policy.distribution(&s, &g, &mut scratch);
+        for (a, b) in mu.iter().zip(&rmu).chain(ls.iter().zip(&rls)) {
+            worst = worst.max((a - b).abs());
+        }
+    }
+    assert!(worst <= 1e-5, "runtime and trainer differ by {worst}");
+    // Reduced precision stays close, and export measures it.
+    let inputs = run.state.buffer.sample_inputs(200, 1);
+    let (max16, _) = visa_train::export::action_error(
+        &bytes,
+        &visa_train::export::model_bytes(agent, Task::TurnFixed, DType::F16).unwrap(),
+        &inputs,
+    )
+    .unwrap();
+    assert!(max16 > 0.0 && max16 < 1e-2, "f16 action error {max16}");
+}
+
+#[test]
+fn damaged_checkpoints_are_refused_with_the_path() {
+    let dir = temp("damaged");
+    let mut run = Run::create(toy(Algo::CrlCpc, 320), &dir).unwrap();
+    run.train(&mut Quiet).unwrap();
+    let path = dir.join("checkpoint.bin");
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let e = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
+    assert!(e.contains("checkpoint.bin") && e.contains("truncated"), "{e}");
+    std::fs::write(&path, b"not a checkpoint").unwrap();
+    assert!(Checkpoint::load(&dir).is_err());
+    std::fs::remove_file(&path).unwrap();
+    let e = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
+    assert!(e.contains("read checkpoint"), "{e}");
+    // A fresh run refuses to overwrite an existing one.
+    let dir2 = temp("occupied");
+    Run::create(toy(Algo::CrlCpc, 320), &dir2)
+        .unwrap()
+        .train(&mut Quiet)
+        .unwrap();
+    let e = Run::create(toy(Algo::CrlCpc, 320), &dir2)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("--resume"), "{e}");
+}
