@@ -9,6 +9,7 @@ pub mod agent;
 pub mod bench;
 pub mod export;
 pub mod losses;
+pub mod mi;
 pub mod nn;
 pub mod plot;
 pub mod render;
