@@ -177,3 +177,118 @@ fn render_runs_an_exported_policy() {
         std::fs::remove_file(f).unwrap();
     }
 }
+
+#[test]
+fn bench_update_ends_with_a_json_figure() {
+    let out = run(&[
+        "bench-update",
+        "--algo",
+        "crl-cpc",
+        "--batch",
+        "32",
+        "--seconds",
+        "0.3",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert!(last["updates_per_s"].as_f64().unwrap() > 0.0, "{text}");
+    assert_eq!(last["algo"], "crl-cpc");
+}
+
+#[test]
+fn bad_learner_input_gets_clear_errors() {
+    let out = run(&["train", "--algo", "sac", "--out", tmp("bad").to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("sac") && err.contains("visa"), "{err}");
+    let out = run(&["train", "--task", "dclaw-spin", "--out", tmp("bad").to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("dclaw-spin"));
+    let out = run(&["train", "--aug", "sideways", "--out", tmp("bad").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("strong"));
+    let out = run(&["train", "--gamma", "1.5", "--out", tmp("bad").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--gamma"));
+    let missing = tmp("no-such-run");
+    for cmd in ["eval", "export"] {
+        let mut args = vec![cmd, missing.to_str().unwrap()];
+        if cmd == "export" {
+            args.extend(["--out", "/dev/null"]);
+        }
+        let out = run(&args);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("checkpoint") && err.contains("no-such-run"),
+            "{cmd}: {err}"
+        );
+    }
+}
+
+/// train → eval → export (f32 and int8) → curves → resume, at toy scale through the binary.
+#[test]
+fn train_eval_export_and_curves_through_the_binary() {
+    let dir = tmp("cli-run");
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let toy = [
+        "--task",
+        "dclaw-turn-fixed",
+        "--algo",
+        "crl-nce",
+        "--hidden",
+        "16,16",
+        "--repr",
+        "8",
+        "--batch",
+        "8",
+        "--envs",
+        "4",
+        "--warmup",
+        "320",
+        "--eval-every",
+        "320",
+        "--eval-episodes",
+        "2",
+        "--utd",
+        "0.25",
+    ];
+    let mut args = vec!["train", "--env-steps", "480", "--out", d];
+    args.extend(toy);
+    let out = run(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("final: success"));
+    for f in [
+        "config.json",
+        "metrics.csv",
+        "curve.png",
+        "checkpoint.bin",
+        "policy.visa",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+    let out = run(&["eval", d, "--episodes", "3", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["episodes"], 3);
+    assert!((0.0..=1.0).contains(&v["success"].as_f64().unwrap()));
+    let model = dir.join("int8.visa");
+    let out = run(&["export", d, "--out", model.to_str().unwrap(), "--dtype", "int8"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        text.contains("f16 weights") && text.contains("int8 weights") && text.contains("action error"),
+        "{text}"
+    );
+    assert!(std::fs::metadata(&model).unwrap().len() < std::fs::metadata(dir.join("policy.visa")).unwrap().len());
+    let png = dir.join("overlay.png");
+    let out = run(&["curves", d, d, "--out", png.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(image::open(&png).is_ok());
+    let out = run(&["train", "--resume", d, "--env-steps", "640"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"));
+    let rows = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    assert!(rows.lines().last().unwrap().starts_with("640,"), "{rows}");
+}
