@@ -133,6 +133,9 @@ pub struct LearnerConfig {
     pub tau: f32,
     /// Upper clip of C-learning's importance weight w.
     pub w_clip: f32,
+    /// Weight of a behaviour-cloning term on the batch's actions in the actor loss
+    /// (fine-tuning on logged rollouts; 0 in simulation).
+    pub bc: f32,
 }
 
 impl LearnerConfig {
@@ -156,6 +159,7 @@ impl LearnerConfig {
             aug: Augmentation::Strong,
             tau: 0.005,
             w_clip: 20.0,
+            bc: 0.0,
         }
     }
 
@@ -424,6 +428,32 @@ impl Agent {
         }
     }
 
+    /// The same agent continuing as `algo`, for fine-tuning: ViSA and CRL (CPC or NCE) share
+    /// ψ, φ and the actor; ViSA's φ̂ is dropped, or drawn fresh from `seed`.
+    pub fn convert(mut self, algo: Algo, seed: u64) -> Result<Agent, String> {
+        let from = self.config.algo;
+        if from == algo {
+            return Ok(self);
+        }
+        if !(from.is_contrastive() && algo.is_contrastive()) {
+            return Err(format!(
+                "a {from} run cannot continue as {algo}: only visa, crl-cpc and crl-nce share networks"
+            ));
+        }
+        if from == Algo::Visa {
+            self.critics.truncate(2);
+            self.critic_opts.truncate(2);
+        } else if algo == Algo::Visa {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let hat = Mlp::new(&self.config.widths(2 * GOAL_DIM, self.config.repr), &mut rng);
+            self.critic_opts
+                .push(Adam::new(hat.params.len(), self.config.lr_critic));
+            self.critics.push(hat);
+        }
+        self.config.algo = algo;
+        Ok(self)
+    }
+
     /// Updates completed.
     pub fn updates(&self) -> u64 {
         self.updates
@@ -502,6 +532,10 @@ impl Agent {
             Algo::Gcbc => gcbc(&self.actor, batch, work, &mut stats),
         }
         .map_err(fail)?;
+        if self.config.bc > 0.0 && self.config.algo != Algo::Gcbc {
+            let lp = behaviour_cloning(&self.actor, batch, self.config.bc, work);
+            stats.actor_loss -= self.config.bc * lp;
+        }
         stats.log_prob = log_prob_mean;
         if !stats.critic_loss.is_finite() {
             return Err(fail("critic loss"));
@@ -800,8 +834,10 @@ fn contrastive(
     Ok(lp)
 }
 
-/// GCBC: maximise log π(a_data | s, goal(s_v)). Returns the mean log-likelihood.
-fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) -> Outcome {
+/// Behaviour cloning: adds `scale · ∂(−mean log π(a_data | s, goal(s_v)))` to the actor
+/// gradient. Returns the mean log-likelihood. GCBC is this alone; fine-tuning adds it to the
+/// RL actor loss (`--bc`).
+fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, work: &mut Work) -> f32 {
     let b = batch.rows;
     concat(
         &[(&batch.state, STATE_DIM), (&batch.future_goal, GOAL_DIM)],
@@ -818,13 +854,19 @@ fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) ->
             let (l, dmu, dls) =
                 losses::tanh_gaussian_log_prob(out[o + k], out[o + JOINTS + k], batch.action[r * JOINTS + k]);
             lp += l;
-            dout[o + k] = -dmu * inv;
-            dout[o + JOINTS + k] = -dls * inv;
+            dout[o + k] = -scale * dmu * inv;
+            dout[o + JOINTS + k] = -scale * dls * inv;
         }
     }
     actor.backward(&mut work.actor, &dout, Some(&mut work.actor_grad), None);
-    stats.actor_loss = -lp * inv;
-    Ok(lp * inv)
+    lp * inv
+}
+
+/// GCBC: maximise log π(a_data | s, goal(s_v)). Returns the mean log-likelihood.
+fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) -> Outcome {
+    let lp = behaviour_cloning(actor, batch, 1.0, work);
+    stats.actor_loss = -lp;
+    Ok(lp)
 }
 
 /// C-learning (TD): twin classifiers C(s,a,g) = σ(f), half the rows with the next state as a

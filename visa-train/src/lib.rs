@@ -8,6 +8,7 @@
 pub mod agent;
 pub mod bench;
 pub mod export;
+pub mod finetune;
 pub mod losses;
 pub mod mi;
 pub mod nn;

@@ -160,7 +160,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 ("model_file".to_string(), cli.model.display().to_string()),
                 ("rate_hz".to_string(), rate.to_string()),
                 ("task".to_string(), format!("{:?}", cli.task).to_lowercase()),
-                ("calibration".to_string(), format!("{:?}", calib)),
+                ("calibration".to_string(), calib.to_toml()),
                 (
                     "visa_runtime_version".to_string(),
                     env!("CARGO_PKG_VERSION").to_string(),

@@ -56,6 +56,42 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Continue a run offline on the robot's own rollouts (visa-runtime MCAP logs).
+    ///
+    /// Reads the logs (files cut short by a crash included), checks them against the run's
+    /// observation layout and joint order, skips corrupt files and episodes with a warning,
+    /// runs offline ViSA or CRL updates mixed with the run's simulated replay, and writes a new
+    /// run: checkpoint, policy.visa and finetune.json with a before/after offline metric on
+    /// held-out log episodes (critic accuracy and the actor's log-likelihood of logged actions).
+    Finetune {
+        /// Runtime logs.
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        /// The run to continue.
+        #[arg(long)]
+        from: PathBuf,
+        /// Where to write the fine-tuned run.
+        #[arg(long)]
+        out: PathBuf,
+        /// Learner to continue as: visa or crl-cpc (default: the run's own).
+        #[arg(long)]
+        algo: Option<Algo>,
+        /// Weight of a behaviour-cloning term on the logged actions.
+        #[arg(long, default_value_t = 0.0)]
+        bc: f32,
+        /// Gradient updates.
+        #[arg(long, default_value_t = 2000)]
+        updates: u64,
+        /// Fraction of each batch from the run's simulated replay.
+        #[arg(long, default_value_t = 0.5)]
+        sim_mix: f64,
+        /// Fraction of log episodes held out for the before/after metric.
+        #[arg(long, default_value_t = 0.2)]
+        holdout: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Overlay learning curves of runs: success against env steps, runs that differ only in
     /// seed merged into a mean with a ±1 std band.
     Curves {
@@ -448,6 +484,81 @@ fn run(cli: Cli) -> Result<()> {
                     e.final_error
                 );
             }
+            Ok(())
+        }
+        Command::Finetune {
+            logs,
+            from,
+            out,
+            algo,
+            bc,
+            updates,
+            sim_mix,
+            holdout,
+            seed,
+        } => {
+            let config = visa_train::finetune::FinetuneConfig {
+                algo,
+                bc,
+                updates,
+                sim_mix,
+                holdout,
+                seed,
+            };
+            let bar = indicatif::ProgressBar::new(updates);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} [{wide_bar}] {pos}/{len} updates ({eta} left) {msg}",
+                )
+                .expect("template")
+                .progress_chars("=> "),
+            );
+            struct P(indicatif::ProgressBar);
+            impl visa_train::finetune::FinetuneProgress for P {
+                fn update(&mut self, done: u64, _: u64, critic_loss: f32) {
+                    self.0.set_position(done);
+                    if done % 50 == 0 {
+                        self.0.set_message(format!("critic {critic_loss:.3}"));
+                    }
+                }
+            }
+            let mut p = P(bar);
+            let result = visa_train::finetune::finetune(&logs, &from, &out, config, &mut p);
+            p.0.finish_and_clear();
+            let (ck, report) = result?;
+            for w in &report.warnings {
+                eprintln!("warning: {w}");
+            }
+            let task = ck.config.task()?;
+            let model = visa_train::export::model_bytes(&ck.agent, task, DType::F32)?;
+            std::fs::write(out.join("policy.visa"), model).context("write policy.visa")?;
+            println!(
+                "fine-tuned on {} episodes from {} of {} files ({} held out); batches of {} logged + {} simulated rows",
+                report.episodes_train,
+                report.files_used,
+                report.files.len(),
+                report.episodes_holdout,
+                report.rows_log,
+                report.rows_sim
+            );
+            if report.episodes_holdout > 0 {
+                let (b, a) = (report.before, report.after);
+                println!(
+                    "held-out logs: critic accuracy {:.3} -> {:.3} (batch {}, chance {:.3}); log-likelihood of logged actions {:.3} -> {:.3}",
+                    b.critic_accuracy,
+                    a.critic_accuracy,
+                    a.accuracy_rows,
+                    1.0 / a.accuracy_rows.max(1) as f64,
+                    b.log_likelihood,
+                    a.log_likelihood
+                );
+            }
+            println!(
+                "wrote {}, {} and {}",
+                out.join("checkpoint.bin").display(),
+                out.join("policy.visa").display(),
+                out.join("finetune.json").display()
+            );
             Ok(())
         }
         Command::Curves { dirs, out } => {

@@ -1,0 +1,178 @@
+//! The product loop end to end, every stage through the real binaries and real files:
+//! train a small policy in simulation → export it → serve the D'Claw on `hil` over a
+//! pseudo-terminal → run `visa-runtime` with logging → fine-tune from those logs → export
+//! again → run again.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use visa_e2e::{binary, temp, Hil};
+
+fn visa_train(args: &[&str]) -> Output {
+    Command::new(binary("visa-train", "visa-train"))
+        .args(args)
+        .output()
+        .expect("run visa-train")
+}
+
+fn ok(o: &Output, what: &str) -> (String, String) {
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    );
+    assert!(o.status.success(), "{what} failed:\n{out}\n{err}");
+    (out, err)
+}
+
+fn logs_in(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|r| r.map(|e| e.unwrap().path()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+fn deploy(hil: &Hil, model: &Path, log_dir: &Path) -> String {
+    let o = Command::new(binary("visa-runtime", "visa-runtime"))
+        .arg("--port")
+        .arg(&hil.link)
+        .arg("--model")
+        .arg(model)
+        .args([
+            "--margin-ms",
+            "20",
+            "--episodes",
+            "3",
+            "--goal",
+            "random",
+            "--explore",
+            "0.3",
+            "--seed",
+            "5",
+        ])
+        .arg("--log")
+        .arg(log_dir)
+        .output()
+        .expect("run visa-runtime");
+    let (out, _) = ok(&o, "visa-runtime");
+    assert!(out.contains("success"), "the runtime reports its episodes: {out}");
+    out
+}
+
+#[test]
+fn train_export_deploy_log_finetune_redeploy() {
+    let root = temp("loop");
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let run = root.join("sim-run");
+    let tuned = root.join("tuned-run");
+    let (r, t) = (run.to_str().unwrap(), tuned.to_str().unwrap());
+
+    // 1. Train in simulation (toy scale).
+    let (out, _) = ok(
+        &visa_train(&[
+            "train",
+            "--task",
+            "dclaw-turn-fixed",
+            "--algo",
+            "visa",
+            "--hidden",
+            "32,32",
+            "--repr",
+            "16",
+            "--batch",
+            "16",
+            "--envs",
+            "8",
+            "--warmup",
+            "640",
+            "--env-steps",
+            "1280",
+            "--eval-every",
+            "640",
+            "--eval-episodes",
+            "2",
+            "--utd",
+            "0.25",
+            "--out",
+            r,
+        ]),
+        "train",
+    );
+    assert!(out.contains("final: success"), "{out}");
+    let rows = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert_eq!(rows.lines().count(), 3, "header and two evaluations: {rows}");
+
+    // 2. Export.
+    let model = root.join("sim.visa");
+    let (out, _) = ok(&visa_train(&["export", r, "--out", model.to_str().unwrap()]), "export");
+    assert!(out.contains("action error"), "{out}");
+
+    // 3–4. Serve the claw and deploy with logging.
+    let hil = Hil::dclaw("loop", &["--pace"]);
+    let logs = root.join("logs");
+    deploy(&hil, &model, &logs);
+    let first_logs = logs_in(&logs);
+    assert_eq!(first_logs.len(), 1, "{first_logs:?}");
+
+    // 5. Fine-tune from the logs (and a corrupt file, which is skipped with a warning).
+    let junk = root.join("junk.mcap");
+    std::fs::write(&junk, b"\x89MCAP0\r\nthis is not a log").unwrap();
+    let mut args = vec!["finetune"];
+    let first = first_logs[0].to_str().unwrap().to_string();
+    args.push(&first);
+    args.push(junk.to_str().unwrap());
+    args.extend([
+        "--from",
+        r,
+        "--out",
+        t,
+        "--updates",
+        "60",
+        "--sim-mix",
+        "0.5",
+        "--bc",
+        "0.1",
+    ]);
+    let (out, err) = ok(&visa_train(&args), "finetune");
+    assert!(
+        out.contains("fine-tuned on 2 episodes") || out.contains("fine-tuned on"),
+        "{out}"
+    );
+    assert!(err.contains("junk.mcap"), "the corrupt file is named: {err}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tuned.join("finetune.json")).unwrap()).unwrap();
+    assert_eq!(report["files_used"], 1);
+    assert_eq!(
+        report["episodes_train"].as_u64().unwrap() + report["episodes_holdout"].as_u64().unwrap(),
+        3,
+        "{report}"
+    );
+    assert!(report["after"]["log_likelihood"].as_f64().unwrap().is_finite());
+    assert!(tuned.join("policy.visa").exists());
+
+    // 6. Export again: different weights.
+    let model2 = root.join("tuned.visa");
+    ok(
+        &visa_train(&["export", t, "--out", model2.to_str().unwrap()]),
+        "export tuned",
+    );
+    assert_ne!(std::fs::read(&model).unwrap(), std::fs::read(&model2).unwrap());
+
+    // 7. Run again.
+    let logs2 = root.join("logs2");
+    deploy(&hil, &model2, &logs2);
+    assert_eq!(logs_in(&logs2).len(), 1);
+
+    // Nothing usable at all is a clear refusal.
+    let o = visa_train(&[
+        "finetune",
+        junk.to_str().unwrap(),
+        "--from",
+        r,
+        "--out",
+        root.join("x").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no usable episodes"));
+}

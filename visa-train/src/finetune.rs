@@ -1,0 +1,387 @@
+//! `visa-train finetune`: continue a simulated run's critic and actor offline on the robot's
+//! own rollouts, read from `visa-runtime`'s MCAP logs.
+//!
+//! Logs are read with the runtime's own reader (which accepts a file cut short by a crash),
+//! checked against the checkpoint's observation layout and joint order, and rebuilt into
+//! episodes; a corrupt file or episode is skipped with a warning naming it. Updates mix logged
+//! rows with simulated replay (`--sim-mix`), optionally with a behaviour-cloning term (`--bc`).
+//! Held-out log episodes give a before/after offline measure: the critic's accuracy at picking
+//! each row's own future among the batch, and the actor's log-likelihood of the logged actions.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use visa_runtime::contract::{GOAL_DIM, JOINTS};
+use visa_runtime::model::OBSERVATION_LAYOUT;
+
+use crate::agent::{Agent, Algo, Batch};
+use crate::losses;
+use crate::nn::Tape;
+use crate::replay::{Episode, ReplayBuffer, Row};
+use crate::train::Checkpoint;
+
+/// Episodes rebuilt from logs, with what was skipped and why.
+#[derive(Debug, Clone, Default)]
+pub struct LoggedData {
+    /// Usable episodes (states s_0..s_T, T ≥ 1 transitions).
+    pub episodes: Vec<Episode>,
+    /// The desired goal each episode pursued, per state.
+    pub goals: Vec<Vec<[f32; GOAL_DIM]>>,
+    /// Warnings: file and episode, and what was wrong.
+    pub warnings: Vec<String>,
+    /// Files that contributed at least one episode.
+    pub files_used: usize,
+}
+
+fn finite<const N: usize>(rows: &[[f32; N]]) -> bool {
+    rows.iter().all(|r| r.iter().all(|v| v.is_finite()))
+}
+
+/// Reads `paths`, keeping what matches the checkpoint's contract.
+pub fn read_logs(paths: &[PathBuf]) -> LoggedData {
+    let mut out = LoggedData::default();
+    let default_ids = calib::Calibration::dclaw_default().ids();
+    for path in paths {
+        let name = path.display();
+        let bytes = match std::fs::read(path) {
+            Ok(b) => b,
+            Err(e) => {
+                out.warnings.push(format!("{name}: skipped, cannot read it: {e}"));
+                continue;
+            }
+        };
+        let log = match visa_runtime::controller::log::read(&bytes) {
+            Ok(l) => l,
+            Err(e) => {
+                out.warnings.push(format!("{name}: skipped, {e}"));
+                continue;
+            }
+        };
+        for w in &log.warnings {
+            out.warnings.push(format!("{name}: {w}"));
+        }
+        match log.metadata.get("observation_layout") {
+            Some(l) if l == OBSERVATION_LAYOUT => {}
+            Some(l) => {
+                out.warnings.push(format!(
+                    "{name}: skipped, its observation layout is `{l}`; this trainer's is `{OBSERVATION_LAYOUT}`"
+                ));
+                continue;
+            }
+            None => {
+                out.warnings.push(format!(
+                    "{name}: skipped, no observation_layout in its metadata (not a visa-runtime log?)"
+                ));
+                continue;
+            }
+        }
+        if let Some(text) = log.metadata.get("calibration") {
+            match calib::Calibration::from_toml(text) {
+                Ok(c) if c.ids() == default_ids => {}
+                Ok(c) => {
+                    out.warnings.push(format!(
+                        "{name}: skipped, its calibration orders the servos {:?}; training used {:?}",
+                        c.ids(),
+                        default_ids
+                    ));
+                    continue;
+                }
+                Err(e) => {
+                    out.warnings
+                        .push(format!("{name}: skipped, its calibration does not parse: {e}"));
+                    continue;
+                }
+            }
+        } else {
+            out.warnings
+                .push(format!("{name}: skipped, no calibration in its metadata"));
+            continue;
+        }
+        let before = out.episodes.len();
+        for e in &log.episodes {
+            let n = e.states.len();
+            let what = format!("{name}: episode {}", e.number);
+            if n != e.actions.len() || n != e.achieved_goals.len() || n != e.desired_goals.len() {
+                out.warnings
+                    .push(format!("{what}: skipped, its channels disagree in length"));
+                continue;
+            }
+            if n < 2 {
+                out.warnings
+                    .push(format!("{what}: skipped, {n} tick(s) hold no transition"));
+                continue;
+            }
+            if !(finite(&e.states) && finite(&e.actions) && finite(&e.achieved_goals) && finite(&e.desired_goals)) {
+                out.warnings
+                    .push(format!("{what}: skipped, it holds non-finite values"));
+                continue;
+            }
+            if e.actions.iter().any(|a| a.iter().any(|v| v.abs() > 1.0 + 1e-6)) {
+                out.warnings.push(format!("{what}: skipped, actions outside [−1, 1]"));
+                continue;
+            }
+            if !e.complete {
+                out.warnings.push(format!(
+                    "{what}: incomplete (the run stopped inside it); its {n} ticks are used"
+                ));
+            }
+            // Tick t logged (s_t, a_t): the last tick's action has no logged successor state.
+            out.episodes.push(Episode {
+                states: e.states.clone(),
+                achieved: e.achieved_goals.clone(),
+                actions: e.actions[..n - 1].to_vec(),
+            });
+            out.goals.push(e.desired_goals.clone());
+        }
+        if out.episodes.len() > before {
+            out.files_used += 1;
+        }
+    }
+    out
+}
+
+/// Settings of one fine-tuning run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FinetuneConfig {
+    /// The learner to continue as (visa or crl-cpc; default the checkpoint's).
+    pub algo: Option<Algo>,
+    /// Behaviour-cloning weight on logged actions.
+    pub bc: f32,
+    /// Gradient updates.
+    pub updates: u64,
+    /// Fraction of each batch drawn from the checkpoint's simulated replay.
+    pub sim_mix: f64,
+    /// Fraction of log episodes held out for the before/after metric.
+    pub holdout: f64,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// The offline measures on held-out log episodes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct OfflineMetrics {
+    /// Critic accuracy: how often a row's own future scores highest in its batch.
+    pub critic_accuracy: f64,
+    /// Batch size the accuracy was measured at (chance is 1/rows).
+    pub accuracy_rows: usize,
+    /// Mean log π(a_logged | s, g_logged) per action component.
+    pub log_likelihood: f64,
+}
+
+/// What `finetune` did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FinetuneReport {
+    /// Settings.
+    pub config: FinetuneConfig,
+    /// Log files given.
+    pub files: Vec<String>,
+    /// Files that contributed episodes.
+    pub files_used: usize,
+    /// Episodes trained on and held out.
+    pub episodes_train: usize,
+    /// Held-out episodes.
+    pub episodes_holdout: usize,
+    /// Rows per batch from the logs and from simulation.
+    pub rows_log: usize,
+    /// Rows per batch from the simulated replay.
+    pub rows_sim: usize,
+    /// Before fine-tuning.
+    pub before: OfflineMetrics,
+    /// After.
+    pub after: OfflineMetrics,
+    /// Warnings met while reading.
+    pub warnings: Vec<String>,
+}
+
+/// The offline measures of `agent` on `episodes` (with their desired goals).
+pub fn offline_metrics(
+    agent: &Agent,
+    episodes: &ReplayBuffer,
+    goals: &[Vec<[f32; GOAL_DIM]>],
+    data: &[Episode],
+    seed: u64,
+) -> OfflineMetrics {
+    let mut m = OfflineMetrics::default();
+    let rows = episodes.episodes().min(agent.config.batch);
+    if rows >= 2 && agent.config.algo.is_contrastive() {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let draws = 20;
+        let mut acc = 0.0;
+        for _ in 0..draws {
+            let r = episodes
+                .sample(&mut rng, rows, agent.config.gamma, agent.config.aug)
+                .expect("rows ≤ episodes");
+            let l = agent.logits(&Batch::from_rows(&r)).expect("contrastive critic");
+            let hits = (0..rows)
+                .filter(|&i| {
+                    let row = &l[i * rows..(i + 1) * rows];
+                    row.iter().all(|&x| x <= row[i])
+                })
+                .count();
+            acc += hits as f64 / rows as f64;
+        }
+        m.critic_accuracy = acc / draws as f64;
+        m.accuracy_rows = rows;
+    }
+    let mut x = Vec::new();
+    let mut acts = Vec::new();
+    for (e, g) in data.iter().zip(goals) {
+        for t in 0..e.actions.len() {
+            x.extend_from_slice(&e.states[t]);
+            x.extend_from_slice(&g[t]);
+            acts.push(e.actions[t]);
+        }
+    }
+    if !acts.is_empty() {
+        let mut tape = Tape::default();
+        let out = agent.actor.forward(&x, acts.len(), &mut tape);
+        let mut lp = 0.0;
+        for (i, a) in acts.iter().enumerate() {
+            let o = &out[i * 2 * JOINTS..(i + 1) * 2 * JOINTS];
+            for k in 0..JOINTS {
+                lp += losses::tanh_gaussian_log_prob(o[k], o[JOINTS + k], a[k]).0 as f64;
+            }
+        }
+        m.log_likelihood = lp / (acts.len() * JOINTS) as f64;
+    }
+    m
+}
+
+/// Progress of the updates.
+pub trait FinetuneProgress {
+    /// After each update.
+    fn update(&mut self, done: u64, total: u64, critic_loss: f32);
+}
+
+impl FinetuneProgress for () {
+    fn update(&mut self, _: u64, _: u64, _: f32) {}
+}
+
+/// Fine-tunes the run in `from` on `logs` and writes a new run into `out`.
+pub fn finetune(
+    logs: &[PathBuf],
+    from: &Path,
+    out: &Path,
+    config: FinetuneConfig,
+    progress: &mut dyn FinetuneProgress,
+) -> Result<(Checkpoint, FinetuneReport)> {
+    if !(0.0..1.0).contains(&config.sim_mix) {
+        bail!("--sim-mix must be in [0, 1), got {}", config.sim_mix);
+    }
+    if !(config.bc >= 0.0 && config.bc.is_finite()) {
+        bail!("--bc must be a non-negative number, got {}", config.bc);
+    }
+    if out.join("checkpoint.bin").exists() && out != from {
+        bail!("{} already holds a run; choose another --out", out.display());
+    }
+    let mut ck = Checkpoint::load(from)?;
+    let data = read_logs(logs);
+    if data.episodes.is_empty() {
+        bail!(
+            "no usable episodes in {} log file(s):\n  {}",
+            logs.len(),
+            if data.warnings.is_empty() {
+                "(the files hold no episodes)".to_string()
+            } else {
+                data.warnings.join("\n  ")
+            }
+        );
+    }
+    let algo = config.algo.unwrap_or(ck.config.learner.algo);
+    if !matches!(algo, Algo::Visa | Algo::CrlCpc) {
+        bail!("finetune continues visa or crl-cpc; `{algo}` is not offered");
+    }
+    let mut agent = ck
+        .agent
+        .clone()
+        .convert(algo, config.seed)
+        .map_err(anyhow::Error::msg)?;
+    agent.config.bc = config.bc;
+    // Held-out episodes: a seeded shuffle, at least one held out when there are two or more.
+    let mut order: Vec<usize> = (0..data.episodes.len()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    order.shuffle(&mut rng);
+    let n_hold = if data.episodes.len() >= 2 {
+        ((data.episodes.len() as f64 * config.holdout).round() as usize).clamp(1, data.episodes.len() - 1)
+    } else {
+        0
+    };
+    let (hold_idx, train_idx) = order.split_at(n_hold);
+    let pick = |idx: &[usize]| -> (Vec<Episode>, Vec<Vec<[f32; GOAL_DIM]>>) {
+        (
+            idx.iter().map(|&i| data.episodes[i].clone()).collect(),
+            idx.iter().map(|&i| data.goals[i].clone()).collect(),
+        )
+    };
+    let (train_eps, _) = pick(train_idx);
+    let (hold_eps, hold_goals) = pick(hold_idx);
+    let mut log_buffer = ReplayBuffer::new(usize::MAX);
+    for e in &train_eps {
+        log_buffer.push(e.clone());
+    }
+    let mut hold_buffer = ReplayBuffer::new(usize::MAX);
+    for e in &hold_eps {
+        hold_buffer.push(e.clone());
+    }
+    let batch = agent.config.batch;
+    let want_sim = if ck.buffer.episodes() > 0 {
+        (config.sim_mix * batch as f64).round() as usize
+    } else {
+        0
+    };
+    let rows_sim = want_sim.min(ck.buffer.episodes());
+    let rows_log = (batch - rows_sim).min(log_buffer.episodes());
+    if rows_log + rows_sim < 2 {
+        bail!(
+            "{} training episode(s) from the logs and {} simulated rows make a batch of {}: a contrastive batch needs at least 2",
+            log_buffer.episodes(),
+            rows_sim,
+            rows_log + rows_sim
+        );
+    }
+    let before = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
+    let (gamma, aug) = (agent.config.gamma, agent.config.aug);
+    for u in 0..config.updates {
+        let mut rows: Vec<Row> = log_buffer.sample(&mut rng, rows_log, gamma, aug)?;
+        if rows_sim > 0 {
+            rows.extend(ck.buffer.sample(&mut rng, rows_sim, gamma, aug)?);
+        }
+        // Shuffle so the actor's "other rows' goals" mix log and simulated rows.
+        rows.shuffle(&mut rng);
+        let stats = agent
+            .update(&Batch::from_rows(&rows))
+            .with_context(|| format!("fine-tuning update {u}"))?;
+        progress.update(u + 1, config.updates, stats.critic_loss);
+    }
+    let after = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
+    ck.config.learner = agent.config.clone();
+    ck.agent = agent;
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
+    // The run's history comes along, so curves and resumption keep working.
+    for f in ["config.json", "metrics.csv"] {
+        let src = from.join(f);
+        if src.exists() && out != from {
+            std::fs::copy(&src, out.join(f)).with_context(|| format!("copy {}", src.display()))?;
+        }
+    }
+    ck.save(out)?;
+    let report = FinetuneReport {
+        config,
+        files: logs.iter().map(|p| p.display().to_string()).collect(),
+        files_used: data.files_used,
+        episodes_train: train_eps.len(),
+        episodes_holdout: hold_eps.len(),
+        rows_log,
+        rows_sim,
+        before,
+        after,
+        warnings: data.warnings,
+    };
+    std::fs::write(out.join("finetune.json"), serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("write {}", out.join("finetune.json").display()))?;
+    Ok((ck, report))
+}
