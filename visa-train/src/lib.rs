@@ -7,6 +7,7 @@
 
 pub mod agent;
 pub mod bench;
+pub mod experiment;
 pub mod export;
 pub mod finetune;
 pub mod losses;

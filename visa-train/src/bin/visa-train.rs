@@ -92,6 +92,27 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Reproduce one of the paper's figures: trains the runs it needs (resuming unfinished
+    /// ones), then writes CSV data, PNG plots (mean over seeds, ±1 std band) and summary.md.
+    ///
+    /// Names: robot-tasks (Fig. 4), gamma-sweep (Fig. 5), augmentation (Fig. 6), sign (the
+    /// --safe-sign readings), embedding (Fig. 7c), mi-estimation (the project page's study).
+    Experiment {
+        /// Which experiment.
+        name: String,
+        /// Seeds per configuration.
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Environment steps per run.
+        #[arg(long, default_value_t = 100_000)]
+        env_steps: u64,
+        /// Output directory (default: results/<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Toy networks and batches, for smoke runs.
+        #[arg(long)]
+        tiny: bool,
+    },
     /// Overlay learning curves of runs: success against env steps, runs that differ only in
     /// seed merged into a mean with a ±1 std band.
     Curves {
@@ -384,6 +405,23 @@ impl train::Progress for Bar {
     }
 }
 
+/// The experiment's bar: one run's env steps placed after the runs before it, so the ETA
+/// covers the whole experiment.
+struct ExperimentBar {
+    inner: Bar,
+    offset: std::rc::Rc<std::cell::Cell<u64>>,
+}
+
+impl train::Progress for ExperimentBar {
+    fn iteration(&mut self, env_steps: u64, total: u64, ups: f64, s: &visa_train::agent::UpdateStats) {
+        self.inner.iteration(self.offset.get() + env_steps, total, ups, s);
+    }
+
+    fn evaluation(&mut self, row: &train::MetricsRow) {
+        self.inner.evaluation(row);
+    }
+}
+
 fn train_command(args: &TrainArgs) -> Result<()> {
     let mut run = match &args.resume {
         Some(dir) => {
@@ -559,6 +597,47 @@ fn run(cli: Cli) -> Result<()> {
                 out.join("policy.visa").display(),
                 out.join("finetune.json").display()
             );
+            Ok(())
+        }
+        Command::Experiment {
+            name,
+            seeds,
+            env_steps,
+            out,
+            tiny,
+        } => {
+            if seeds == 0 || env_steps == 0 {
+                bail!("--seeds and --env-steps must be at least 1");
+            }
+            let out = out.unwrap_or_else(|| PathBuf::from("results").join(&name));
+            let scale = visa_train::experiment::Scale { env_steps, seeds, tiny };
+            let planned = visa_train::experiment::plan(&name, &out, scale)?;
+            let total: u64 = planned.iter().map(|p| p.config.env_steps).sum();
+            let offset = std::rc::Rc::new(std::cell::Cell::new(0u64));
+            let mut bar = ExperimentBar {
+                inner: Bar::new(total.max(1), 0),
+                offset: offset.clone(),
+            };
+            let mut starts = Vec::new();
+            let mut sum = 0;
+            for p in &planned {
+                starts.push((p.dir.clone(), sum));
+                sum += p.config.env_steps;
+            }
+            let result = visa_train::experiment::run_experiment(&name, &out, scale, &mut bar, |p| {
+                offset.set(starts.iter().find(|(d, _)| *d == p.dir).map_or(0, |(_, o)| *o));
+                eprintln!(
+                    "run {}: {} seed {} on {}",
+                    p.dir.display(),
+                    p.label,
+                    p.config.seed,
+                    p.config.task
+                );
+            });
+            bar.inner.bar.finish_and_clear();
+            for f in result? {
+                println!("wrote {}", f.display());
+            }
             Ok(())
         }
         Command::Curves { dirs, out } => {

@@ -1,0 +1,789 @@
+//! `visa-train experiment <NAME>`: the paper's figures, each one command that trains the runs it
+//! needs (resuming any that a previous invocation left unfinished), then writes CSV data, PNG
+//! plots (mean over seeds with a ±1 std band) and a markdown summary with final success
+//! mean ± std.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use dclaw_sim::Task;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::agent::{Algo, LearnerConfig, SafeSign};
+use crate::plot::{mean_band, save_grid, Plot, Series};
+use crate::replay::{strong_unbias, truncated_geometric, Augmentation};
+use crate::train::{metrics_column, read_metrics, Progress, Run, TrainConfig};
+
+/// The experiments, by command-line name.
+pub const NAMES: [&str; 6] = [
+    "robot-tasks",
+    "gamma-sweep",
+    "augmentation",
+    "sign",
+    "embedding",
+    "mi-estimation",
+];
+
+/// How big the runs are.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scale {
+    /// Environment steps per run.
+    pub env_steps: u64,
+    /// Seeds per configuration.
+    pub seeds: u64,
+    /// Toy networks and batches (CI smoke runs).
+    pub tiny: bool,
+}
+
+/// One training run of an experiment.
+#[derive(Debug, Clone)]
+pub struct Planned {
+    /// Legend label.
+    pub label: String,
+    /// Directory under the experiment's output.
+    pub dir: PathBuf,
+    /// Its settings.
+    pub config: TrainConfig,
+}
+
+fn learner(algo: Algo, tiny: bool) -> LearnerConfig {
+    let mut l = LearnerConfig::new(algo);
+    if algo == Algo::Visa {
+        l.batch = 128;
+    }
+    if tiny {
+        l.batch = 8;
+        l.hidden = vec![16, 16];
+        l.repr = 8;
+    }
+    l
+}
+
+fn config(task: Task, l: LearnerConfig, seed: u64, scale: Scale) -> TrainConfig {
+    let mut c = TrainConfig::new(task, l);
+    c.seed = seed;
+    c.env_steps = scale.env_steps;
+    c.eval_every = (scale.env_steps / 10).max(task.episode_len() as u64 * 4);
+    if scale.tiny {
+        c.envs = 4;
+        c.warmup = 320;
+        c.eval_episodes = 2;
+        c.utd = 0.25;
+    } else {
+        c.warmup = c.warmup.min(scale.env_steps / 4);
+    }
+    c
+}
+
+/// The runs of experiment `name` (empty for the ones that train nothing).
+pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
+    let mut runs = Vec::new();
+    let mut add = |task: Task, label: &str, l: LearnerConfig| {
+        for seed in 0..scale.seeds {
+            let dir = out
+                .join("runs")
+                .join(task.name())
+                .join(label.replace([' ', '='], "_"))
+                .join(format!("s{seed}"));
+            runs.push(Planned {
+                label: label.to_string(),
+                dir,
+                config: config(task, l.clone(), seed, scale),
+            });
+        }
+    };
+    let t = scale.tiny;
+    match name {
+        "robot-tasks" => {
+            for task in [Task::TurnUniform, Task::ScrewRandom] {
+                for (label, algo) in [
+                    ("ViSA", Algo::Visa),
+                    ("CRL (NCE)", Algo::CrlNce),
+                    ("CRL (CPC)", Algo::CrlCpc),
+                    ("C-Learning", Algo::CLearning),
+                    ("GCBC", Algo::Gcbc),
+                ] {
+                    add(task, label, learner(algo, t));
+                }
+            }
+        }
+        "gamma-sweep" => {
+            for g in [0.99, 0.999, 0.9999] {
+                add(
+                    Task::ScrewRandom,
+                    &format!("CRL g={g}"),
+                    LearnerConfig {
+                        gamma: g,
+                        ..learner(Algo::CrlCpc, t)
+                    },
+                );
+            }
+            add(Task::ScrewRandom, "ViSA", learner(Algo::Visa, t));
+        }
+        "augmentation" => {
+            for aug in [
+                Augmentation::Strong,
+                Augmentation::Weak,
+                Augmentation::Middle,
+                Augmentation::RandomTime,
+                Augmentation::RandomGoal,
+                Augmentation::OnlyAugment,
+            ] {
+                add(
+                    Task::ScrewRandom,
+                    &format!("ViSA {}", aug.name()),
+                    LearnerConfig {
+                        aug,
+                        ..learner(Algo::Visa, t)
+                    },
+                );
+            }
+            add(Task::ScrewRandom, "CRL (CPC)", learner(Algo::CrlCpc, t));
+        }
+        "sign" => {
+            add(Task::ScrewRandom, "ViSA ours", learner(Algo::Visa, t));
+            add(
+                Task::ScrewRandom,
+                "ViSA literal",
+                LearnerConfig {
+                    safe_sign: SafeSign::Literal,
+                    ..learner(Algo::Visa, t)
+                },
+            );
+        }
+        "embedding" => add(Task::TurnUniform, "ViSA", learner(Algo::Visa, t)),
+        "mi-estimation" => {}
+        other => bail!("unknown experiment `{other}`: expected one of {}", NAMES.join(", ")),
+    }
+    Ok(runs)
+}
+
+/// Trains (or resumes) every planned run; `progress` sees the combined env steps.
+pub fn train_all(runs: &[Planned], progress: &mut dyn Progress, mut on_start: impl FnMut(&Planned)) -> Result<()> {
+    for r in runs {
+        let mut run = if r.dir.join("checkpoint.bin").exists() {
+            let mut run = Run::resume(&r.dir)?;
+            if run.state.config.learner != r.config.learner || run.state.config.task != r.config.task {
+                bail!(
+                    "{} holds a run with other settings; remove it or use another --out",
+                    r.dir.display()
+                );
+            }
+            run.state.config.env_steps = r.config.env_steps;
+            run
+        } else {
+            if r.dir.exists() {
+                std::fs::remove_dir_all(&r.dir).with_context(|| format!("clear {}", r.dir.display()))?;
+            }
+            Run::create(r.config.clone(), &r.dir)?
+        };
+        if run.state.env_steps >= r.config.env_steps {
+            continue;
+        }
+        on_start(r);
+        run.train(progress)?;
+    }
+    Ok(())
+}
+
+/// Final success (last evaluation) of each run of `label`.
+fn finals(runs: &[&Planned]) -> Result<Vec<f64>> {
+    let col = metrics_column("success").expect("column");
+    runs.iter()
+        .map(|r| {
+            let m = read_metrics(&r.dir)?;
+            m.last()
+                .map(|row| row[col])
+                .with_context(|| format!("{} has no evaluation yet", r.dir.display()))
+        })
+        .collect()
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let s = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    (m, s)
+}
+
+/// Success curves per task (CSV, PNG) and the summary table for the trained runs.
+pub fn report_runs(name: &str, runs: &[Planned], out: &Path, summary: &mut String) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    let mut tasks: Vec<String> = runs.iter().map(|r| r.config.task.clone()).collect();
+    tasks.dedup();
+    let col = metrics_column("success").expect("column");
+    let mut panels = Vec::new();
+    let mut csv = String::from("task,label,seed,env_steps,success\n");
+    for task in &tasks {
+        let of_task: Vec<&Planned> = runs.iter().filter(|r| &r.config.task == task).collect();
+        let mut labels: Vec<String> = of_task.iter().map(|r| r.label.clone()).collect();
+        labels.dedup();
+        let _ = writeln!(
+            summary,
+            "\n### {task}\n\n| method | final success (mean ± std over seeds) | seeds | env steps |\n|---|---|---|---|"
+        );
+        let mut series = Vec::new();
+        for label in &labels {
+            let group: Vec<&Planned> = of_task.iter().copied().filter(|r| &r.label == label).collect();
+            let mut curves = Vec::new();
+            for r in &group {
+                let m = read_metrics(&r.dir)?;
+                for row in &m {
+                    let _ = writeln!(csv, "{task},{label},{},{},{}", r.config.seed, row[0], row[col]);
+                }
+                curves.push(m.iter().map(|row| (row[0], 100.0 * row[col])).collect::<Vec<_>>());
+            }
+            let f = finals(&group)?;
+            let (m, s) = mean_std(&f);
+            let _ = writeln!(
+                summary,
+                "| {label} | {:.1} % ± {:.1} | {} | {} |",
+                100.0 * m,
+                100.0 * s,
+                group.len(),
+                group[0].config.env_steps
+            );
+            let (x, y, band) = mean_band(&curves);
+            series.push(Series {
+                label: label.clone(),
+                x,
+                y,
+                band,
+            });
+        }
+        panels.push(Plot {
+            title: format!("{name}: {task}"),
+            x_label: "environment steps".into(),
+            y_label: "success % (final step, ROBEL)".into(),
+            y_range: Some((0.0, 100.0)),
+            series,
+        });
+    }
+    let csv_path = out.join(format!("{name}.csv"));
+    std::fs::write(&csv_path, csv).with_context(|| format!("write {}", csv_path.display()))?;
+    written.push(csv_path);
+    let png = out.join(format!("{name}.png"));
+    save_grid(&panels, panels.len().min(2), &png, 720, 440)?;
+    written.push(png);
+    Ok(written)
+}
+
+/// Histogram (probabilities) of draws in 1..=max.
+fn histogram(draws: impl Iterator<Item = usize>, max: usize) -> Vec<f64> {
+    let mut h = vec![0.0; max + 1];
+    let mut n = 0.0;
+    for d in draws {
+        h[d.min(max)] += 1.0;
+        n += 1.0;
+    }
+    h.iter().map(|c| c / n).collect()
+}
+
+/// The visited-state distributions of the γ sweep: P(k) of the truncated geometric future
+/// offset for each γ over one Screw episode (80 steps), from the anchor t = 0.
+pub fn gamma_distributions(out: &Path) -> Result<PathBuf> {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let max = Task::ScrewRandom.episode_len();
+    let series = [0.99, 0.999, 0.9999]
+        .iter()
+        .map(|&g| {
+            let h = histogram((0..200_000).map(|_| truncated_geometric(&mut rng, g, max)), max);
+            Series {
+                label: format!("g={g}"),
+                x: (1..=max).map(|k| k as f64).collect(),
+                y: h[1..].to_vec(),
+                band: vec![],
+            }
+        })
+        .collect();
+    let p = Plot {
+        title: "visited-state offsets".into(),
+        x_label: "offset k = v - t (Screw, 80 steps, t = 0)".into(),
+        y_label: "probability".into(),
+        y_range: None,
+        series,
+    };
+    let path = out.join("gamma-sweep-distributions.png");
+    p.save(&path, 720, 440)?;
+    Ok(path)
+}
+
+/// Panel (a) of the augmentation figure: each augmented-state distribution's P(k) from the
+/// positive at v = 0 of an 80-step episode; and panel (c)'s coverage N/T of positives and
+/// augmented states drawn from a buffer of full episodes (N: steps from the anchor, T: steps
+/// left after it). Returns the plot and a markdown table of the coverage quartiles.
+pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
+    use crate::replay::{Episode, ReplayBuffer};
+    use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+    let len = Task::ScrewRandom.episode_len();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let g = 0.99;
+    let offsets = |aug: Augmentation, rng: &mut ChaCha8Rng| -> Vec<f64> {
+        let draws = (0..100_000).map(|_| match aug {
+            Augmentation::Strong | Augmentation::OnlyAugment => strong_unbias(rng, g, len),
+            Augmentation::Weak => truncated_geometric(rng, g, len),
+            Augmentation::Middle => truncated_geometric(rng, 0.995, len),
+            Augmentation::RandomTime | Augmentation::RandomGoal => {
+                use rand::Rng;
+                rng.random_range(0..=len)
+            }
+        });
+        histogram(draws, len)
+    };
+    let augs = [
+        Augmentation::Strong,
+        Augmentation::Weak,
+        Augmentation::Middle,
+        Augmentation::RandomTime,
+    ];
+    let series = augs
+        .iter()
+        .map(|&a| {
+            let h = offsets(a, &mut rng);
+            Series {
+                label: a.name().to_string(),
+                x: (0..=len).map(|k| k as f64).collect(),
+                y: h,
+                band: vec![],
+            }
+        })
+        .collect();
+    let dist = Plot {
+        title: "(a) augmented-state offsets".into(),
+        x_label: "k = a - v (80 steps, v = 0; random-time: index a)".into(),
+        y_label: "probability".into(),
+        y_range: None,
+        series,
+    };
+    // Coverage on a buffer of synthetic full-length episodes (indices only matter).
+    let mut buf = ReplayBuffer::new(usize::MAX);
+    for i in 0..300 {
+        buf.push(Episode {
+            states: vec![[i as f32; STATE_DIM]; len + 1],
+            achieved: vec![[0.0; GOAL_DIM]; len + 1],
+            actions: vec![[0.0; JOINTS]; len],
+        });
+    }
+    let mut table =
+        String::from("| distribution | visited N/T (median, IQR) | augmented N/T (median, IQR) |\n|---|---|---|\n");
+    let mut cov_series = Vec::new();
+    for (k, aug) in [
+        Augmentation::Strong,
+        Augmentation::Weak,
+        Augmentation::Middle,
+        Augmentation::RandomTime,
+        Augmentation::RandomGoal,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut v = Vec::new();
+        let mut a = Vec::new();
+        for _ in 0..40 {
+            for r in buf.sample(&mut rng, 256, g, aug)? {
+                let (_, t, vi, ai) = r.indices;
+                let rest = (len - t) as f64;
+                v.push((vi - t) as f64 / rest);
+                if aug != Augmentation::RandomGoal {
+                    a.push((ai as f64 - t as f64) / rest);
+                }
+            }
+        }
+        let q = |x: &mut Vec<f64>| -> (f64, f64, f64) {
+            if x.is_empty() {
+                return (f64::NAN, f64::NAN, f64::NAN);
+            }
+            x.sort_by(|p, q| p.total_cmp(q));
+            let at = |f: f64| x[((x.len() - 1) as f64 * f) as usize];
+            (at(0.25), at(0.5), at(0.75))
+        };
+        let (v1, v2, v3) = q(&mut v);
+        let (a1, a2, a3) = q(&mut a);
+        let _ = writeln!(
+            table,
+            "| {} | {v2:.2} ({v1:.2}–{v3:.2}) | {} |",
+            aug.name(),
+            if a.is_empty() {
+                "another episode".to_string()
+            } else {
+                format!("{a2:.2} ({a1:.2}–{a3:.2})")
+            }
+        );
+        if !a.is_empty() {
+            cov_series.push(Series {
+                label: aug.name().to_string(),
+                x: vec![k as f64 + 0.8, k as f64 + 1.2],
+                y: vec![v2, a2],
+                band: vec![(v1, v3), (a1, a3)],
+            });
+        }
+    }
+    let cov = Plot {
+        title: "(c) coverage N/T: visited (left) vs augmented (right)".into(),
+        x_label: "distribution".into(),
+        y_label: "N/T, median and IQR".into(),
+        y_range: None,
+        series: cov_series,
+    };
+    let path = out.join("augmentation-distributions.png");
+    save_grid(&[dist, cov], 2, &path, 720, 440)?;
+    Ok((path, table))
+}
+
+/// The project page's synthetic study: each estimator against the analytic truth at batch 256,
+/// for I(x; y) ∈ {3.5, 4.5, 5.5} nats and I(y; z) = ½·I(x; y), over `seeds`.
+pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String) -> Result<Vec<PathBuf>> {
+    let mut csv = String::from("mi,seed,truth,log_b,infonce,boosted,club,safe_bo,safe_nce,safe_club\n");
+    let mis = [3.5, 4.5, 5.5];
+    let mut per: Vec<Vec<crate::mi::MiResult>> = Vec::new();
+    for &mi in &mis {
+        let mut rs = Vec::new();
+        for seed in 0..seeds {
+            let r = crate::mi::run(&crate::mi::MiSetup {
+                seed,
+                steps,
+                ..crate::mi::MiSetup::new(mi)
+            });
+            let _ = writeln!(
+                csv,
+                "{mi},{seed},{},{},{},{},{},{},{},{}",
+                r.truth, r.log_b, r.infonce, r.boosted, r.club, r.safe_bo, r.safe_nce, r.safe_club
+            );
+            rs.push(r);
+        }
+        per.push(rs);
+    }
+    let csv_path = out.join("mi-estimation.csv");
+    std::fs::write(&csv_path, csv).with_context(|| format!("write {}", csv_path.display()))?;
+    let pick = |f: fn(&crate::mi::MiResult) -> f64| -> (Vec<f64>, Vec<(f64, f64)>) {
+        per.iter()
+            .map(|rs| {
+                let v: Vec<f64> = rs.iter().map(f).collect();
+                let (m, s) = mean_std(&v);
+                (m, (m - s, m + s))
+            })
+            .unzip()
+    };
+    let x: Vec<f64> = mis.to_vec();
+    let mut series = vec![Series {
+        label: "truth I(x;y)".into(),
+        x: x.clone(),
+        y: x.clone(),
+        band: vec![],
+    }];
+    let log_b = (256f64).ln();
+    series.push(Series {
+        label: "log B".into(),
+        x: x.clone(),
+        y: vec![log_b; 3],
+        band: vec![],
+    });
+    let _ = writeln!(
+        summary,
+        "\n| I(x;y) | InfoNCE | I_BO (boosted) | CLUB | SaFE: I_BO | SaFE: I_NCE(L_v) |\n|---|---|---|---|---|---|"
+    );
+    for (name, f) in [
+        (
+            "InfoNCE",
+            (|r: &crate::mi::MiResult| r.infonce) as fn(&crate::mi::MiResult) -> f64,
+        ),
+        ("I_BO (boosted)", |r| r.boosted),
+        ("CLUB (upper)", |r| r.club),
+        ("SaFE-trained I_BO", |r| r.safe_bo),
+    ] {
+        let (y, band) = pick(f);
+        series.push(Series {
+            label: name.into(),
+            x: x.clone(),
+            y,
+            band,
+        });
+    }
+    for (i, mi) in mis.iter().enumerate() {
+        let ms = |f: fn(&crate::mi::MiResult) -> f64| {
+            let (m, s) = mean_std(&per[i].iter().map(f).collect::<Vec<_>>());
+            format!("{m:.2} ± {s:.2}")
+        };
+        let _ = writeln!(
+            summary,
+            "| {mi} | {} | {} | {} | {} | {} |",
+            ms(|r| r.infonce),
+            ms(|r| r.boosted),
+            ms(|r| r.club),
+            ms(|r| r.safe_bo),
+            ms(|r| r.safe_nce)
+        );
+    }
+    let p = Plot {
+        title: "mutual information estimates, batch 256".into(),
+        x_label: "true I(x;y), nats".into(),
+        y_label: "estimate, nats".into(),
+        y_range: Some((0.0, 12.0)),
+        series,
+    };
+    let png = out.join("mi-estimation.png");
+    p.save(&png, 720, 440)?;
+    Ok(vec![csv_path, png])
+}
+
+/// Exact t-SNE (van der Maaten & Hinton 2008) of a few hundred points: Gaussian affinities at
+/// `perplexity`, Student-t in 2-D, gradient descent with momentum and early exaggeration.
+pub fn tsne(points: &[Vec<f64>], perplexity: f64, iterations: usize, seed: u64) -> Vec<[f64; 2]> {
+    use rand::Rng;
+    let n = points.len();
+    let d2 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>();
+    let mut p = vec![0.0; n * n];
+    for i in 0..n {
+        // Binary search of the precision β for the target entropy log(perplexity).
+        let (mut lo, mut hi, mut beta) = (0.0, f64::INFINITY, 1.0);
+        let dist: Vec<f64> = (0..n).map(|j| d2(&points[i], &points[j])).collect();
+        for _ in 0..60 {
+            let mut sum = 0.0;
+            let mut h = 0.0;
+            for j in 0..n {
+                if j != i {
+                    let w = (-beta * dist[j]).exp();
+                    sum += w;
+                    h += beta * dist[j] * w;
+                }
+            }
+            let entropy = if sum > 0.0 { sum.ln() + h / sum } else { 0.0 };
+            if (entropy - perplexity.ln()).abs() < 1e-5 {
+                break;
+            }
+            if entropy > perplexity.ln() {
+                lo = beta;
+                beta = if hi.is_finite() { (beta + hi) / 2.0 } else { beta * 2.0 };
+            } else {
+                hi = beta;
+                beta = (beta + lo) / 2.0;
+            }
+        }
+        let sum: f64 = (0..n).filter(|&j| j != i).map(|j| (-beta * dist[j]).exp()).sum();
+        for j in 0..n {
+            if j != i && sum > 0.0 {
+                p[i * n + j] = (-beta * dist[j]).exp() / sum;
+            }
+        }
+    }
+    let mut sym = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            sym[i * n + j] = ((p[i * n + j] + p[j * n + i]) / (2.0 * n as f64)).max(1e-12);
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut y: Vec<[f64; 2]> = (0..n)
+        .map(|_| [rng.random_range(-1e-2..1e-2), rng.random_range(-1e-2..1e-2)])
+        .collect();
+    let mut vel = vec![[0.0; 2]; n];
+    for it in 0..iterations {
+        let exaggeration = if it < 100 { 12.0 } else { 1.0 };
+        let momentum = if it < 250 { 0.5 } else { 0.8 };
+        let mut num = vec![0.0; n * n];
+        let mut z = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                if i != j {
+                    let q = 1.0 / (1.0 + (y[i][0] - y[j][0]).powi(2) + (y[i][1] - y[j][1]).powi(2));
+                    num[i * n + j] = q;
+                    z += q;
+                }
+            }
+        }
+        for i in 0..n {
+            let mut g = [0.0; 2];
+            for j in 0..n {
+                if i != j {
+                    let q = num[i * n + j] / z;
+                    let m = 4.0 * (exaggeration * sym[i * n + j] - q) * num[i * n + j];
+                    g[0] += m * (y[i][0] - y[j][0]);
+                    g[1] += m * (y[i][1] - y[j][1]);
+                }
+            }
+            for k in 0..2 {
+                vel[i][k] = momentum * vel[i][k] - 200.0 * g[k];
+            }
+        }
+        for i in 0..n {
+            y[i][0] += vel[i][0];
+            y[i][1] += vel[i][1];
+        }
+    }
+    y
+}
+
+/// Fig. 7c: ψ(s, a) along deterministic rollouts toward `goals` goals from one start, and
+/// φ(g) of those goals, embedded together by t-SNE; points coloured by time step, goals as
+/// stars.
+pub fn embedding(run_dir: &Path, out: &Path, goals: usize) -> Result<PathBuf> {
+    use dclaw_sim::{Env, EnvConfig};
+    use image::{Rgb, RgbImage};
+    use visa_runtime::contract::{JOINTS, STATE_DIM};
+    let ck = crate::train::Checkpoint::load(run_dir)?;
+    let agent = &ck.agent;
+    if !agent.config.algo.is_contrastive() {
+        bail!(
+            "the embedding needs a contrastive critic; {} is a {} run",
+            run_dir.display(),
+            agent.config.algo
+        );
+    }
+    let task = ck.config.task()?;
+    let mut feats = Vec::new();
+    let mut times = Vec::new();
+    let mut goal_feats = Vec::new();
+    let mut tape = crate::nn::Tape::default();
+    for k in 0..goals {
+        let mut env = Env::new(EnvConfig::new(task));
+        let mut obs = env.reset(7);
+        // Same start; goal spread around the circle.
+        let theta = std::f64::consts::TAU * k as f64 / goals as f64 - std::f64::consts::PI;
+        let goal = [theta.cos() as f32, theta.sin() as f32];
+        goal_feats.push(
+            agent.critics()[1]
+                .forward(&goal, 1, &mut tape)
+                .iter()
+                .map(|v| *v as f64)
+                .collect::<Vec<_>>(),
+        );
+        for t in 0..task.episode_len() {
+            let (mu, _) = agent.distribution(&obs.state, &goal);
+            let a: [f32; JOINTS] = core::array::from_fn(|i| mu[i].tanh());
+            let mut x = [0.0; STATE_DIM + JOINTS];
+            x[..STATE_DIM].copy_from_slice(&obs.state);
+            x[STATE_DIM..].copy_from_slice(&a);
+            feats.push(
+                agent.critics()[0]
+                    .forward(&x, 1, &mut tape)
+                    .iter()
+                    .map(|v| *v as f64)
+                    .collect::<Vec<_>>(),
+            );
+            times.push(t);
+            let r = env.step(&a).context("rollout step")?;
+            obs = r.observation;
+            if r.done {
+                break;
+            }
+        }
+    }
+    let n_traj = feats.len();
+    feats.extend(goal_feats);
+    let y = tsne(&feats, 20.0, 600, 0);
+    let (w, h) = (720u32, 560u32);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for p in &y {
+        x0 = x0.min(p[0]);
+        x1 = x1.max(p[0]);
+        y0 = y0.min(p[1]);
+        y1 = y1.max(p[1]);
+    }
+    let sx = |v: f64| 40.0 + (v - x0) / (x1 - x0).max(1e-9) * (w as f64 - 80.0);
+    let sy = |v: f64| 50.0 + (v - y0) / (y1 - y0).max(1e-9) * (h as f64 - 100.0);
+    let tmax = times.iter().copied().max().unwrap_or(1).max(1) as f64;
+    let dot = |img: &mut RgbImage, cx: f64, cy: f64, r: i64, c: Rgb<u8>| {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                if dx * dx + dy * dy <= r * r {
+                    let (px, py) = (cx as i64 + dx, cy as i64 + dy);
+                    if px >= 0 && py >= 0 && (px as u32) < w && (py as u32) < h {
+                        img.put_pixel(px as u32, py as u32, c);
+                    }
+                }
+            }
+        }
+    };
+    for (i, p) in y[..n_traj].iter().enumerate() {
+        // Early steps blue, late steps red.
+        let f = times[i] as f64 / tmax;
+        let c = Rgb([(40.0 + 200.0 * f) as u8, 60, (230.0 - 200.0 * f) as u8]);
+        dot(&mut img, sx(p[0]), sy(p[1]), 3, c);
+    }
+    for p in &y[n_traj..] {
+        let (cx, cy) = (sx(p[0]), sy(p[1]));
+        for r in [7i64, 5] {
+            dot(
+                &mut img,
+                cx,
+                cy,
+                r,
+                if r == 7 { Rgb([0, 0, 0]) } else { Rgb([250, 210, 0]) },
+            );
+        }
+    }
+    crate::plot::text(
+        &mut img,
+        20,
+        12,
+        "t-SNE of psi(s,a) along rollouts; phi(g) of goals as stars",
+        Rgb([30, 30, 30]),
+        2,
+    );
+    crate::plot::text(
+        &mut img,
+        20,
+        h as i64 - 24,
+        "colour: time step (blue early, red late)",
+        Rgb([30, 30, 30]),
+        1,
+    );
+    let path = out.join("embedding.png");
+    img.save(&path).with_context(|| format!("write {}", path.display()))?;
+    Ok(path)
+}
+
+/// Runs experiment `name` end to end into `out`: trains (resuming), then writes its data,
+/// plots and `summary.md`. Returns the files written.
+pub fn run_experiment(
+    name: &str,
+    out: &Path,
+    scale: Scale,
+    progress: &mut dyn Progress,
+    on_start: impl FnMut(&Planned),
+) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
+    let runs = plan(name, out, scale)?;
+    train_all(&runs, progress, on_start)?;
+    let mut summary = format!(
+        "# Experiment `{name}`\n\nRegenerate with `visa-train experiment {name} --seeds {} --env-steps {} --out {}{}`.\n",
+        scale.seeds,
+        scale.env_steps,
+        out.display(),
+        if scale.tiny { " --tiny" } else { "" }
+    );
+    let mut files = Vec::new();
+    if !runs.is_empty() && name != "embedding" {
+        files.extend(report_runs(name, &runs, out, &mut summary)?);
+    }
+    match name {
+        "gamma-sweep" => {
+            files.push(gamma_distributions(out)?);
+            summary.push_str("\nThe visited-state distributions (P of the future offset for each γ over an 80-step Screw episode): `gamma-sweep-distributions.png`.\n");
+        }
+        "augmentation" => {
+            let (png, table) = augmentation_distributions(out)?;
+            files.push(png);
+            summary.push_str("\n### Sample coverage N/T (panel c)\n\nN: steps from the anchor t to the sampled state; T: steps left after t (80-step episodes, γ = 0.99).\n\n");
+            summary.push_str(&table);
+        }
+        "embedding" => {
+            files.push(embedding(&runs[0].dir, out, 4)?);
+            summary.push_str(&format!(
+                "\nt-SNE of ψ(s,a) along deterministic rollouts toward 4 goals from one start, with φ(g) as stars, from the run in `{}`: `embedding.png`.\n",
+                runs[0].dir.display()
+            ));
+        }
+        "mi-estimation" => {
+            let steps = if scale.tiny { 50 } else { 1500 };
+            files.extend(mi_estimation(out, scale.seeds, steps, &mut summary)?);
+        }
+        _ => {}
+    }
+    let path = out.join("summary.md");
+    std::fs::write(&path, summary).with_context(|| format!("write {}", path.display()))?;
+    files.push(path);
+    Ok(files)
+}
