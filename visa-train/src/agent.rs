@@ -872,7 +872,7 @@ fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) ->
 /// C-learning (TD): twin classifiers C(s,a,g) = σ(f), half the rows with the next state as a
 /// positive (weight 1−γ), half with another row's goal labelled γw/(1+γw) (weight 1+γw), w from
 /// the target critics at (s′, π(s′,g)). The actor maximises min(f₁, f₂), i.e. log w.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn c_learning(
     cfg: &LearnerConfig,
     critics: &[Mlp],

@@ -529,6 +529,7 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
 
 /// Exact t-SNE (van der Maaten & Hinton 2008) of a few hundred points: Gaussian affinities at
 /// `perplexity`, Student-t in 2-D, gradient descent with momentum and early exaggeration.
+#[allow(clippy::needless_range_loop)]
 pub fn tsne(points: &[Vec<f64>], perplexity: f64, iterations: usize, seed: u64) -> Vec<[f64; 2]> {
     use rand::Rng;
     let n = points.len();

@@ -230,10 +230,10 @@ pub fn offline_metrics(
     let mut x = Vec::new();
     let mut acts = Vec::new();
     for (e, g) in data.iter().zip(goals) {
-        for t in 0..e.actions.len() {
-            x.extend_from_slice(&e.states[t]);
-            x.extend_from_slice(&g[t]);
-            acts.push(e.actions[t]);
+        for ((s, a), g) in e.states.iter().zip(&e.actions).zip(g) {
+            x.extend_from_slice(s);
+            x.extend_from_slice(g);
+            acts.push(*a);
         }
     }
     if !acts.is_empty() {

@@ -312,6 +312,7 @@ mod tests {
     /// The loss Σ y·r for a fixed random r: its gradients against central differences in f64
     /// terms (f32 parameters, so the tolerance is relative 1e-2 on a well-scaled step).
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn backward_matches_finite_differences() {
         let mut rng = StdRng::seed_from_u64(2);
         let net = Mlp::new(&[4, 6, 5, 3], &mut rng);

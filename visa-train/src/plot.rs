@@ -371,7 +371,9 @@ pub fn mean_band(runs: &[Vec<(f64, f64)>]) -> (Vec<f64>, Vec<f64>, Vec<(f64, f64
 /// same task, learner and settings (differing only in seed) merged into a mean with a ±1 std
 /// band, as in the paper's figures.
 pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
-    let mut groups: Vec<(String, Vec<Vec<(f64, f64)>>)> = Vec::new();
+    // (task|label, one curve per seed)
+    type Curve = Vec<(f64, f64)>;
+    let mut groups: Vec<(String, Vec<Curve>)> = Vec::new();
     let success = crate::train::metrics_column("success").expect("success column");
     let mut tasks = Vec::new();
     for d in dirs {

@@ -44,7 +44,7 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
                         out[k].tanh()
                     } else {
                         let u1: f32 = 1.0 - rng.random::<f32>();
-                        let eps = (-2.0 * u1.ln()).sqrt() * (6.283_185 * rng.random::<f32>()).cos();
+                        let eps = (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * rng.random::<f32>()).cos();
                         tanh_gaussian(out[k], out[JOINTS + k], eps).action
                     }
                 })

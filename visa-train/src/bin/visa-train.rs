@@ -461,7 +461,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     result?;
     let dir = run.dir().to_path_buf();
     let curve = dir.join("curve.png");
-    visa_train::plot::curves(&[dir.clone()], &curve).context("draw the learning curve")?;
+    visa_train::plot::curves(std::slice::from_ref(&dir), &curve).context("draw the learning curve")?;
     let task = run.state.config.task()?;
     let model = visa_train::export::model_bytes(&run.state.agent, task, DType::F32)?;
     std::fs::write(dir.join("policy.visa"), model).context("write policy.visa")?;
