@@ -25,6 +25,54 @@ pub struct EnvConfig {
     pub dt: f64,
     /// Physics steps per control step (ROBEL: 40, i.e. 10 Hz).
     pub substeps: usize,
+    /// The plant's nominal servo gain and valve hinge (a `calib` plant file, or ROBEL's):
+    /// the dynamics of every episode without `random_dynamics`, and the centre of the draws
+    /// with it.
+    pub plant: PlantCentre,
+}
+
+/// The identified (or nominal) plant parameters an environment is centred on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantCentre {
+    /// Position-servo gain, N·m/rad (ROBEL: 2).
+    pub kp: f64,
+    /// Valve hinge damping, N·m·s/rad (ROBEL: 0.1).
+    pub valve_damping: f64,
+    /// Valve hinge friction loss, N·m (ROBEL: 0).
+    pub valve_friction: f64,
+}
+
+impl Default for PlantCentre {
+    fn default() -> Self {
+        let p = Params::default();
+        PlantCentre {
+            kp: p.kp[0],
+            valve_damping: p.valve_damping,
+            valve_friction: p.valve_friction,
+        }
+    }
+}
+
+impl PlantCentre {
+    /// The centre a `calib` plant block describes; parameters it leaves out stay ROBEL's.
+    pub fn from_plant(p: &calib::PlantParams) -> PlantCentre {
+        let d = PlantCentre::default();
+        PlantCentre {
+            kp: p.kp.unwrap_or(d.kp),
+            valve_damping: p.valve_damping.unwrap_or(d.valve_damping),
+            valve_friction: p.valve_friction.unwrap_or(d.valve_friction),
+        }
+    }
+
+    /// Simulator parameters with this centre and ROBEL's other values.
+    pub fn params(&self) -> Params {
+        Params {
+            kp: [self.kp; JOINTS],
+            valve_damping: self.valve_damping,
+            valve_friction: self.valve_friction,
+            ..Params::default()
+        }
+    }
 }
 
 impl EnvConfig {
@@ -35,6 +83,7 @@ impl EnvConfig {
             random_dynamics: false,
             dt: 0.0025,
             substeps: 40,
+            plant: PlantCentre::default(),
         }
     }
 }
@@ -160,17 +209,27 @@ impl Env {
         self.diverged
     }
 
+    /// ROBEL's RandomDynamics ranges, scaled to the plant centre (equal to ROBEL's when the
+    /// centre is ROBEL's nominal plant).
     fn randomise(&mut self) -> Params {
+        let c = self.config.plant;
+        let nominal = PlantCentre::default();
         let rng = &mut self.rng;
         let mut u = |lo: f64, hi: f64| lo + (hi - lo) * rng.random::<f64>();
-        let mut p = Params::default();
+        let mut p = c.params();
+        let kp = c.kp / nominal.kp;
         for j in 0..JOINTS {
             p.joint_damping[j] = u(0.005, 0.1);
             p.joint_friction[j] = u(0.001, 0.005);
-            p.kp[j] = u(1.0, 3.0);
+            p.kp[j] = kp * u(1.0, 3.0);
         }
-        p.valve_damping = u(0.005, 0.1);
-        p.valve_friction = u(0.001, 0.005);
+        let damping = c.valve_damping / nominal.valve_damping;
+        p.valve_damping = damping * u(0.005, 0.1);
+        p.valve_friction = if c.valve_friction > 0.0 {
+            c.valve_friction * u(0.5, 1.5)
+        } else {
+            u(0.001, 0.005)
+        };
         p.tip_friction = u(0.8, 1.2);
         p.mount_offset = nalgebra::Vector3::new(u(-0.01, 0.01), u(-0.01, 0.01), u(-0.01, 0.01));
         p
@@ -182,7 +241,7 @@ impl Env {
         let params = if self.config.random_dynamics {
             self.randomise()
         } else {
-            Params::default()
+            self.config.plant.params()
         };
         self.sim.set_params(params);
         let limits: [(f64, f64); JOINTS] = core::array::from_fn(|i| (self.transform.min[i], self.transform.max[i]));

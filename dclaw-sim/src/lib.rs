@@ -36,7 +36,7 @@ pub mod sim;
 pub mod task;
 pub mod traces;
 
-pub use env::{Env, EnvConfig, EnvError, Observation, StepResult, VecEnv};
+pub use env::{Env, EnvConfig, EnvError, Observation, PlantCentre, StepResult, VecEnv};
 pub use model::DClawModel;
 pub use sim::{Params, Sim};
 pub use task::Task;

@@ -178,3 +178,35 @@ fn a_million_random_steps_stay_finite() {
     }
     assert!(total >= 1_000_000);
 }
+
+/// A plant centre is the dynamics of every nominal episode and the centre of the random draws.
+#[test]
+fn the_plant_centre_sets_and_centres_the_dynamics() {
+    use dclaw_sim::PlantCentre;
+    let centre = PlantCentre {
+        kp: 1.0,
+        valve_damping: 0.3,
+        valve_friction: 0.01,
+    };
+    let mut env = Env::new(EnvConfig {
+        plant: centre,
+        ..EnvConfig::new(Task::TurnFixed)
+    });
+    env.reset(1);
+    let p = env.sim().params();
+    assert_eq!((p.kp[4], p.valve_damping, p.valve_friction), (1.0, 0.3, 0.01));
+    let mut env = Env::new(EnvConfig {
+        plant: centre,
+        random_dynamics: true,
+        ..EnvConfig::new(Task::TurnFixed)
+    });
+    for seed in 0..50 {
+        env.reset(seed);
+        let p = env.sim().params();
+        // ROBEL's ranges (kp 1–3 around 2, damping 0.005–0.1 up to 0.1), scaled to the centre.
+        assert!(p.kp.iter().all(|k| (0.5..=1.5).contains(k)), "{:?}", p.kp);
+        assert!((0.015..=0.3).contains(&p.valve_damping), "{}", p.valve_damping);
+        assert!((0.005..=0.015).contains(&p.valve_friction), "{}", p.valve_friction);
+    }
+    assert_eq!(PlantCentre::default().params(), dclaw_sim::Params::default());
+}

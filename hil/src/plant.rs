@@ -120,8 +120,16 @@ pub struct DClawPlant {
 impl DClawPlant {
     /// The nominal claw with the fingers at `joints` and the valve at `valve`.
     pub fn new(joints: [f64; 9], valve: f64) -> DClawPlant {
+        Self::with_valve(joints, valve, dclaw_sim::Params::default().valve_damping, 0.0)
+    }
+
+    /// A claw whose valve hinge has `damping` (N·m·s/rad) and `friction` (N·m): a plant set
+    /// away from the nominal one, for system identification and sim-to-real tests.
+    pub fn with_valve(joints: [f64; 9], valve: f64, damping: f64, friction: f64) -> DClawPlant {
         let params = dclaw_sim::Params {
             kp: [0.0; 9],
+            valve_damping: damping,
+            valve_friction: friction,
             ..dclaw_sim::Params::default()
         };
         let mut sim = dclaw_sim::Sim::new(dclaw_sim::DClawModel::robel(), params, 0.0005);

@@ -70,6 +70,8 @@ pub struct VirtualBus {
     torques: Vec<f64>,
     /// Injected delay accumulated over the replies to the current request.
     fault_delay: Duration,
+    /// Position gain at the default Position P Gain, N·m/rad.
+    servo_kp: f64,
 }
 
 impl std::fmt::Debug for VirtualBus {
@@ -115,6 +117,7 @@ impl VirtualBus {
             scratch: Vec::new(),
             torques: vec![0.0; n],
             fault_delay: Duration::ZERO,
+            servo_kp: NOMINAL_KP,
         };
         bus.update_registers();
         bus
@@ -123,10 +126,26 @@ impl VirtualBus {
     /// The D'Claw: XH430-V350 servos 10-12, 20-22, 30-32 and the valve motor 50, mapped with
     /// `calib`, driving the D'Claw simulator (fingers, valve, contacts) with the fingers at
     /// ROBEL's reset pose (0, −π/3, π/3) and the valve at 0.
+    ///
+    /// A `plant` block in `calib` sets the claw's true dynamics: the servos' position gain
+    /// (`kp`, at the default Position P Gain) and the valve hinge's damping and friction.
+    /// Its `time_constant` and `delay` are not modelled by the virtual servos.
     pub fn dclaw(calib: &Calibration, baud: u32, faults: Injector) -> VirtualBus {
         let servos = calib.all().map(|j| VirtualServo::new(j.id, Model::Xh430V350)).collect();
-        let plant = DClawPlant::new(dclaw_sim::task::RESET_POSE, 0.0);
-        Self::new(servos, calib.all().copied().collect(), Box::new(plant), baud, faults)
+        let centre = calib
+            .plant
+            .as_ref()
+            .map(dclaw_sim::PlantCentre::from_plant)
+            .unwrap_or_default();
+        let plant = DClawPlant::with_valve(
+            dclaw_sim::task::RESET_POSE,
+            0.0,
+            centre.valve_damping,
+            centre.valve_friction,
+        );
+        let mut bus = Self::new(servos, calib.all().copied().collect(), Box::new(plant), baud, faults);
+        bus.servo_kp = centre.kp;
+        bus
     }
 
     /// Generic servos `ids` of `model`, each moving a small inertia, 0 rad at tick 2048.
@@ -231,7 +250,7 @@ impl VirtualBus {
             m.torque = if m.servo.torque_enabled() {
                 let goal = m.calib.to_radians(Ticks(m.servo.get(&table::GOAL_POSITION)));
                 let p_gain = m.servo.get(&table::POSITION_P_GAIN) as f64;
-                let kp = NOMINAL_KP * p_gain / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
+                let kp = self.servo_kp * p_gain / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
                 let kd = KD_PER_UNIT * m.servo.get(&table::POSITION_D_GAIN) as f64;
                 let mut tau = (kp * (goal - q) - kd * v).clamp(-tau_max, tau_max);
                 // Near the velocity limit the drive in the direction of motion tapers off, so

@@ -152,3 +152,59 @@ fn served_hangup_unplugs_the_adapter() {
     std::thread::sleep(Duration::from_millis(50));
     assert!(!server.link.exists(), "the adapter's device node is gone");
 }
+
+const COAST_MS: u64 = 20;
+
+/// A `[plant]` block in the claw's calibration sets its true servo gain and valve hinge:
+/// the same position error draws current in proportion to kp, and a more damped valve coasts
+/// down sooner.
+#[test]
+fn a_plant_block_sets_servo_gain_and_valve_damping() {
+    let claw = |plant: Option<calib::PlantParams>| {
+        let mut c = Calibration::dclaw_default();
+        c.plant = plant;
+        Bus::with_config(
+            InProcess::new(VirtualBus::dclaw(&c, 1_000_000, Injector::none())),
+            BusConfig {
+                margin: Duration::from_millis(10),
+                ..BusConfig::default()
+            },
+        )
+    };
+    let mut nominal = claw(None);
+    let mut soft = claw(Some(calib::PlantParams {
+        kp: Some(1.0),
+        valve_damping: Some(0.4),
+        ..calib::PlantParams::default()
+    }));
+    let mut measure = |bus: &mut Bus<InProcess>| {
+        // A 0.2 rad step on joint 11 (the first finger's middle joint): current right after.
+        let p = read_dclaw(bus, 11, &table::PRESENT_POSITION);
+        bus.write_register(11, &table::TORQUE_ENABLE, 1).unwrap();
+        bus.write_register(11, &table::GOAL_POSITION, p + 130).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(2));
+        let current = read_dclaw(bus, 11, &table::PRESENT_CURRENT).abs();
+        // Spin the valve with motor 50, let go, and read its speed after a short coast.
+        bus.write_register(50, &table::TORQUE_ENABLE, 1).unwrap();
+        let v0 = read_dclaw(bus, 50, &table::PRESENT_POSITION);
+        let goal = if v0 > 2048 { v0 - 1200 } else { v0 + 1200 };
+        bus.write_register(50, &table::GOAL_POSITION, goal).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(150));
+        bus.write_register(50, &table::TORQUE_ENABLE, 0).unwrap();
+        let spin = read_dclaw(bus, 50, &table::PRESENT_VELOCITY).abs();
+        bus.transport_mut().advance(Duration::from_millis(COAST_MS));
+        let coast = read_dclaw(bus, 50, &table::PRESENT_VELOCITY).abs();
+        (current, spin, coast)
+    };
+    let (c_nom, spin_nom, coast_nom) = measure(&mut nominal);
+    let (c_soft, spin_soft, coast_soft) = measure(&mut soft);
+    let ratio = c_soft as f64 / c_nom as f64;
+    assert!((ratio - 0.5).abs() < 0.1, "current ratio {ratio} ({c_soft} vs {c_nom})");
+    assert!(spin_nom > 0 && spin_soft > 0, "the valve spins: {spin_nom} {spin_soft}");
+    let kept_nom = coast_nom as f64 / spin_nom as f64;
+    let kept_soft = coast_soft as f64 / spin_soft as f64;
+    assert!(
+        kept_soft < kept_nom,
+        "more damping keeps less speed: {kept_soft} vs {kept_nom}"
+    );
+}

@@ -47,8 +47,36 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Replay capacity, transitions.
     pub buffer: usize,
+    /// The plant the simulator is centred on (`--plant`, from `visa-calib sysid`); `None`:
+    /// ROBEL's nominal plant.
+    pub plant: Option<Plant>,
     /// The learner.
     pub learner: LearnerConfig,
+}
+
+/// Identified plant parameters, resolved (see `dclaw_sim::PlantCentre`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Plant {
+    /// Servo position gain, N·m/rad.
+    pub kp: f64,
+    /// Valve hinge damping, N·m·s/rad.
+    pub valve_damping: f64,
+    /// Valve hinge friction, N·m.
+    pub valve_friction: f64,
+}
+
+impl Plant {
+    /// The plant block of a `calib` file; parameters it leaves out stay ROBEL's.
+    pub fn from_calibration(c: &calib::Calibration) -> Option<Plant> {
+        c.plant.as_ref().map(|p| {
+            let c = dclaw_sim::PlantCentre::from_plant(p);
+            Plant {
+                kp: c.kp,
+                valve_damping: c.valve_damping,
+                valve_friction: c.valve_friction,
+            }
+        })
+    }
 }
 
 impl TrainConfig {
@@ -65,6 +93,7 @@ impl TrainConfig {
             eval_every: 10_000,
             eval_episodes: 20,
             buffer: 1_000_000,
+            plant: None,
             learner,
         }
     }
@@ -74,9 +103,19 @@ impl TrainConfig {
         self.task.parse::<Task>().map_err(|e| anyhow::anyhow!("{e}"))
     }
 
-    fn env(&self) -> Result<EnvConfig> {
+    /// The environment the run trains in.
+    pub fn env(&self) -> Result<EnvConfig> {
+        let plant = match self.plant {
+            Some(p) => dclaw_sim::PlantCentre {
+                kp: p.kp,
+                valve_damping: p.valve_damping,
+                valve_friction: p.valve_friction,
+            },
+            None => dclaw_sim::PlantCentre::default(),
+        };
         Ok(EnvConfig {
             random_dynamics: self.random_dynamics,
+            plant,
             ..EnvConfig::new(self.task()?)
         })
     }
@@ -99,6 +138,11 @@ impl TrainConfig {
         }
         if l.hidden.is_empty() || l.hidden.contains(&0) || l.repr == 0 {
             bail!("network widths must be positive");
+        }
+        if let Some(p) = self.plant {
+            if !(p.kp > 0.0 && p.valve_damping >= 0.0 && p.valve_friction >= 0.0 && p.kp.is_finite()) {
+                bail!("the plant's kp must be positive and its valve damping and friction non-negative: {p:?}");
+            }
         }
         if (self.buffer as u64) < self.warmup {
             bail!("--buffer ({}) must hold the warm-up ({})", self.buffer, self.warmup);

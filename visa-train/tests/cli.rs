@@ -292,3 +292,68 @@ fn train_eval_export_and_curves_through_the_binary() {
     let rows = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     assert!(rows.lines().last().unwrap().starts_with("640,"), "{rows}");
 }
+
+#[test]
+fn train_plant_centres_the_simulator_on_an_identified_plant() {
+    let calib_text = calib::Calibration::dclaw_default().to_toml();
+    let plain = tmp("plain.toml");
+    std::fs::write(&plain, &calib_text).unwrap();
+    let dir = tmp("plant-run");
+    let _ = std::fs::remove_dir_all(&dir);
+    let toy = [
+        "--task",
+        "dclaw-turn-fixed",
+        "--algo",
+        "gcbc",
+        "--hidden",
+        "8,8",
+        "--batch",
+        "4",
+        "--envs",
+        "4",
+        "--warmup",
+        "160",
+        "--env-steps",
+        "160",
+        "--eval-every",
+        "160",
+        "--eval-episodes",
+        "1",
+    ];
+    let mut args = vec![
+        "train",
+        "--out",
+        dir.to_str().unwrap(),
+        "--plant",
+        plain.to_str().unwrap(),
+    ];
+    args.extend(toy);
+    let out = run(&args);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("[plant]"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let identified = tmp("identified.toml");
+    std::fs::write(
+        &identified,
+        format!("{calib_text}\n[plant]\nkp = 1.25\nvalve_damping = 0.2\n"),
+    )
+    .unwrap();
+    let mut args = vec![
+        "train",
+        "--out",
+        dir.to_str().unwrap(),
+        "--plant",
+        identified.to_str().unwrap(),
+    ];
+    args.extend(toy);
+    let out = run(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["plant"]["kp"], 1.25);
+    assert_eq!(cfg["plant"]["valve_damping"], 0.2);
+    assert_eq!(cfg["plant"]["valve_friction"], 0.0);
+}

@@ -242,6 +242,10 @@ struct TrainArgs {
     /// Draw new dynamics at each reset (ROBEL's RandomDynamics).
     #[arg(long)]
     random_dynamics: bool,
+    /// A calibration file whose plant block (`visa-calib sysid`) centres the simulator's
+    /// dynamics: the plant of every episode, and the centre of --random-dynamics.
+    #[arg(long)]
+    plant: Option<PathBuf>,
     /// Environments collected in parallel per iteration.
     #[arg(long, default_value_t = 16)]
     envs: usize,
@@ -344,6 +348,15 @@ impl TrainArgs {
         };
         let mut c = TrainConfig::new(self.task, learner);
         c.random_dynamics = self.random_dynamics;
+        if let Some(path) = &self.plant {
+            let calib = calib::Calibration::load(path).with_context(|| format!("--plant {}", path.display()))?;
+            c.plant = Some(train::Plant::from_calibration(&calib).with_context(|| {
+                format!(
+                    "--plant {}: the file has no [plant] block (run visa-calib sysid)",
+                    path.display()
+                )
+            })?);
+        }
         c.env_steps = self.env_steps.unwrap_or(c.env_steps);
         c.seed = self.seed;
         c.envs = self.envs;
@@ -504,8 +517,10 @@ fn run(cli: Cli) -> Result<()> {
                 Some(t) => t,
                 None => ck.config.task()?,
             };
+            // The run's own plant (--plant), on whichever task.
             let env = EnvConfig {
                 random_dynamics,
+                plant: ck.config.env()?.plant,
                 ..EnvConfig::new(task)
             };
             let e = train::evaluate(&ck.agent, env, episodes, seed)?;
