@@ -16,6 +16,7 @@ use dynamixel::table::Model;
 use dynamixel::units::Ticks;
 
 pub mod file;
+pub mod sysid;
 pub use file::{CalibError, PlantParams};
 
 /// Radians per tick in f64 (the `dynamixel` crate's constant is f32, for no_std targets).

@@ -177,7 +177,7 @@ fn a_plant_block_sets_servo_gain_and_valve_damping() {
         valve_damping: Some(0.4),
         ..calib::PlantParams::default()
     }));
-    let mut measure = |bus: &mut Bus<InProcess>| {
+    let measure = |bus: &mut Bus<InProcess>| {
         // A 0.2 rad step on joint 11 (the first finger's middle joint): current right after.
         let p = read_dclaw(bus, 11, &table::PRESENT_POSITION);
         bus.write_register(11, &table::TORQUE_ENABLE, 1).unwrap();

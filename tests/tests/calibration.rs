@@ -171,7 +171,7 @@ fn zero_procedures_measure_a_mis_assembled_claw() {
     }
     std::thread::sleep(std::time::Duration::from_millis(800));
     let measured = temp("zero-measured.toml");
-    let calib_bin = binary("calib", "visa-calib");
+    let calib_bin = binary("calib-tools", "visa-calib");
     let o = Command::new(&calib_bin)
         .args(["zero", "--yes", "--port"])
         .arg(&hil.link)
@@ -217,7 +217,7 @@ fn zero_procedures_measure_a_mis_assembled_claw() {
 /// `visa-calib check` passes a claw that matches its file and flags the joint that does not.
 #[test]
 fn check_sweeps_flag_a_wrong_offset() {
-    let calib_bin = binary("calib", "visa-calib");
+    let calib_bin = binary("calib-tools", "visa-calib");
     let nominal = temp("check-nominal.toml");
     Calibration::dclaw_default().save(&nominal).unwrap();
     // The true claw: finger 2's base joint mounted 0.3 rad off, so its stop at −0.45 rad sits
@@ -263,4 +263,80 @@ fn check_sweeps_flag_a_wrong_offset() {
     for f in [nominal, truth_file] {
         let _ = std::fs::remove_file(f);
     }
+}
+
+/// System identification against a claw whose servo gain and valve damping are set away from
+/// nominal (kp 1.4 instead of 2, valve damping 0.05 instead of 0.1): `excite` then `sysid`
+/// recover both within 10 %; a runtime log alone (no coast-downs) still gives the gain.
+#[test]
+fn sysid_recovers_an_off_nominal_plant() {
+    let mut truth = Calibration::dclaw_default();
+    truth.plant = Some(calib::PlantParams {
+        kp: Some(1.4),
+        valve_damping: Some(0.05),
+        ..calib::PlantParams::default()
+    });
+    let truth_file = temp("sysid-truth.toml");
+    truth.save(&truth_file).unwrap();
+    let hil = Hil::dclaw("sysid", &["--pace", "--calib", truth_file.to_str().unwrap()]);
+    let calib_bin = binary("calib-tools", "visa-calib");
+    let log = temp("sysid-excite.mcap");
+    let o = Command::new(&calib_bin)
+        .args(["excite", "--yes", "--port"])
+        .arg(&hil.link)
+        .arg("--out")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let identified = temp("sysid-identified.toml");
+    let o = Command::new(&calib_bin)
+        .arg("sysid")
+        .arg(&log)
+        .arg("--out")
+        .arg(&identified)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        text.contains("fit error") && text.contains("valve hinge: damping"),
+        "{text}"
+    );
+    let plant = Calibration::load(&identified).unwrap().plant.expect("a plant block");
+    let kp = plant.kp.unwrap();
+    let damping = plant.valve_damping.unwrap();
+    assert!((kp - 1.4).abs() < 0.14, "kp {kp}\n{text}");
+    assert!((damping - 0.05).abs() < 0.005, "valve damping {damping}\n{text}");
+    assert!(plant.time_constant.is_some_and(|t| t > 0.0 && t < 1.0), "{plant:?}");
+
+    // A runtime log of a few episodes: the gain alone.
+    let m = temp("sysid-policy.visa");
+    random_policy(&m, 3, DType::F32);
+    let logs = temp("sysid-runtime-logs");
+    let o = Command::new(binary("visa-runtime", "visa-runtime"))
+        .arg("--port")
+        .arg(&hil.link)
+        .arg("--model")
+        .arg(&m)
+        .args(["--episodes", "1", "--explore", "0.5", "--margin-ms", "20", "--log"])
+        .arg(&logs)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let runtime_log = std::fs::read_dir(&logs).unwrap().next().unwrap().unwrap().path();
+    let from_runtime = temp("sysid-from-runtime.toml");
+    let o = Command::new(&calib_bin)
+        .arg("sysid")
+        .arg(&runtime_log)
+        .arg("--out")
+        .arg(&from_runtime)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("valve: not identified"));
+    let plant = Calibration::load(&from_runtime).unwrap().plant.unwrap();
+    let kp = plant.kp.unwrap();
+    assert!((kp - 1.4).abs() < 0.14, "kp from a runtime log {kp}");
+    assert_eq!(plant.valve_damping, None);
 }

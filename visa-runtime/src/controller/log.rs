@@ -278,6 +278,16 @@ pub struct LoggedEpisode {
     pub joints: Vec<[f32; JOINTS]>,
     /// Valve angle per tick, rad.
     pub valve: Vec<f32>,
+    /// Joint velocities per tick, rad/s, as the servos report them (servo frame).
+    pub velocities: Vec<[f32; JOINTS]>,
+    /// Joint currents per tick, mA (servo frame).
+    pub currents_ma: Vec<[f32; JOINTS]>,
+    /// Valve velocity per tick, rad/s.
+    pub valve_velocity: Vec<f32>,
+    /// Log time of each tick's state, ns since the Unix epoch.
+    pub times_ns: Vec<u64>,
+    /// Joint targets sent at each tick, rad.
+    pub targets: Vec<[f32; JOINTS]>,
     /// Whether the episode's end event is in the log (a crash can cut an episode short).
     pub complete: bool,
     /// Success, if the episode ended.
@@ -358,6 +368,7 @@ pub fn read(bytes: &[u8]) -> Result<LogContents, String> {
                         e.actions.push(a);
                         e.desired_goals.push(d);
                         e.achieved_goals.push(g);
+                        e.targets.push(floats(&v["targets"]).unwrap_or([f32::NAN; JOINTS]));
                     }
                     _ => out
                         .warnings
@@ -370,6 +381,13 @@ pub fn read(bytes: &[u8]) -> Result<LogContents, String> {
                     (Some(q), Some(valve)) => {
                         e.joints.push(q);
                         e.valve.push(valve as f32);
+                        e.velocities
+                            .push(floats(&v["velocities"]).unwrap_or([f32::NAN; JOINTS]));
+                        e.currents_ma
+                            .push(floats(&v["currents_ma"]).unwrap_or([f32::NAN; JOINTS]));
+                        e.valve_velocity
+                            .push(v["valve_velocity"].as_f64().map_or(f32::NAN, |x| x as f32));
+                        e.times_ns.push(m.log_time);
                     }
                     _ => out
                         .warnings

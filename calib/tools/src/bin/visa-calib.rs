@@ -18,8 +18,9 @@ use dynamixel::units::Ticks;
     about = "Calibration files for the D'Claw: servo IDs, models, offsets, signs, limits, valve zero, plant parameters",
     long_about = "Calibration files for the D'Claw: servo IDs and models, offsets and signs (q = ticks·2π/4096·sign + \
                   offset), position and velocity limits, the valve zero, and identified plant parameters. The same \
-                  file is read by visa-runtime --calib and hil serve --calib.\n\n`zero`, `valve-zero` and `check` work \
-                  over the claw's bus; `excite` and `sysid` are not in this build yet."
+                  file is read by visa-runtime --calib and hil serve --calib.\n\n`zero`, `valve-zero`, `check` and \
+                  `excite` work over the claw's bus; `sysid` fits the plant (servo gain and time constant, valve \
+                  damping and friction) from visa-runtime or excite logs, for visa-train train --plant."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -90,6 +91,47 @@ enum Command {
         /// Do not wait for Enter before moving.
         #[arg(long)]
         yes: bool,
+    },
+    /// A scripted excitation run for system identification, logged to MCAP: steps of each
+    /// finger joint around the reset pose, then valve spins with the valve motor and
+    /// coast-downs with it off (fingers at the reset pose, clear of the valve).
+    Excite {
+        /// Serial device of the bus.
+        #[arg(long)]
+        port: PathBuf,
+        /// Bus baud rate.
+        #[arg(long, default_value_t = 1_000_000)]
+        baud: u32,
+        /// The claw's calibration (default: ROBEL's).
+        #[arg(long)]
+        calib: Option<PathBuf>,
+        /// The MCAP log to write.
+        #[arg(long, default_value = "excite.mcap")]
+        out: PathBuf,
+        /// Step of each joint, rad.
+        #[arg(long, default_value_t = 0.25)]
+        step: f64,
+        /// Do not wait for Enter before moving.
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Fit the plant from logs (visa-runtime runs or `excite`): each joint's servo gain kp
+    /// (from Present Current against the position error) and first-order time constant, and the
+    /// valve hinge's damping and friction (from coast-downs); report the fit errors and write
+    /// the calibration with its [plant] block.
+    Sysid {
+        /// MCAP logs.
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        /// Where to write the calibration with the identified plant.
+        #[arg(long)]
+        out: PathBuf,
+        /// The calibration the logs were taken with (default: the one in their metadata).
+        #[arg(long)]
+        calib: Option<PathBuf>,
+        /// Servo torque constant, N·m/A (XH430: 1.5).
+        #[arg(long, default_value_t = calib_tools::XH430_TORQUE_CONSTANT)]
+        torque_constant: f64,
     },
     /// Write ROBEL's default calibration (the map of docs/dclaw.md) to a file.
     Default {
@@ -384,6 +426,93 @@ fn run(cli: Cli) -> Result<()> {
         Command::Show { file } => {
             let c = Calibration::load(&file).with_context(|| format!("{}", file.display()))?;
             show(&c);
+        }
+        Command::Excite {
+            port,
+            baud,
+            calib,
+            out,
+            step,
+            yes,
+        } => {
+            if !(step > 0.0 && step <= 0.5) {
+                anyhow::bail!("--step must be in (0, 0.5] rad");
+            }
+            let c = match &calib {
+                Some(p) => Calibration::load(p).with_context(|| format!("{}", p.display()))?,
+                None => Calibration::dclaw_default(),
+            };
+            let mut bus = open_bus(&port, baud)?;
+            confirm(
+                "The claw will step each joint by a few degrees and spin the valve; keep clear",
+                yes,
+            )?;
+            let cfg = calib_tools::ExciteConfig {
+                step,
+                ..calib_tools::ExciteConfig::default()
+            };
+            let r = calib_tools::excite(&mut bus, &c, &out, cfg)?;
+            println!(
+                "wrote {}: {} joint samples, {} valve coast-down samples",
+                r.log.display(),
+                r.joint_samples,
+                r.coast_samples
+            );
+        }
+        Command::Sysid {
+            logs,
+            out,
+            calib,
+            torque_constant,
+        } => {
+            if !(torque_constant > 0.0) {
+                anyhow::bail!("--torque-constant must be positive");
+            }
+            let over = match &calib {
+                Some(p) => Some(Calibration::load(p).with_context(|| format!("{}", p.display()))?),
+                None => None,
+            };
+            let id = calib_tools::identify(&logs, over.as_ref(), torque_constant)?;
+            for w in &id.warnings {
+                eprintln!("visa-calib: warning: {w}");
+            }
+            println!(
+                "{:<16} {:>8} {:>9} {:>14} {:>8} {:>12}",
+                "joint", "kp", "kd", "fit error", "samples", "time const"
+            );
+            for j in &id.joints {
+                match j.servo {
+                    Some(s) => println!(
+                        "{:<16} {:>8.3} {:>9.4} {:>8.4} N·m ({:>4.1} %) {:>8} {:>12}",
+                        j.name,
+                        s.kp,
+                        s.kd,
+                        s.rms_residual,
+                        100.0 * s.rms_residual / s.rms_torque.max(1e-12),
+                        s.samples,
+                        j.time_constant.map_or("–".into(), |t| format!("{:.3} s", t.0))
+                    ),
+                    None => println!("{:<16} {:>8}", j.name, "no fit"),
+                }
+            }
+            match id.valve {
+                Some(v) => println!(
+                    "valve hinge: damping {:.4} N·m·s/rad, friction {:.4} N·m; fit error {:.2e} N·m over {} samples",
+                    v.damping, v.friction, v.rms_residual, v.samples
+                ),
+                None => println!("valve hinge: not identified"),
+            }
+            let plant = id.plant();
+            if plant.kp.is_none() && plant.valve_damping.is_none() {
+                anyhow::bail!("nothing could be identified from these logs");
+            }
+            let mut c = id.calibration.clone();
+            c.plant = Some(plant.clone());
+            c.save(&out)?;
+            println!(
+                "plant: {plant:?}\nwrote {} (use it with visa-train train --plant)",
+                out.display()
+            );
         }
         Command::Default { out } => {
             Calibration::dclaw_default().save(&out)?;

@@ -1,0 +1,466 @@
+//! `visa-calib`'s bus procedures and log analysis: the scripted excitation run (`excite`) and
+//! system identification from MCAP logs (`sysid`). The fits themselves are pure functions in
+//! [`calib::sysid`]; this crate moves the claw, writes the runtime's log format and reads it
+//! back through the runtime's reader, so there is one definition of the log.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context, Result};
+use calib::sysid::{fit_servo, fit_time_constant, fit_valve, ServoFit, ServoSample, ValveFit};
+use calib::{Calibration, PlantParams, JOINT_NAMES};
+use dynamixel::bus::{retry_transient, Bus};
+use dynamixel::table;
+use dynamixel::transport::Transport;
+use dynamixel::units::{Ticks, VelocityUnits};
+use visa_runtime::contract::STATE_DIM;
+use visa_runtime::controller::log::{EpisodeEvent, Logger, TickRecord};
+
+/// Metadata key listing the episodes that are valve coast-downs.
+pub const COAST_KEY: &str = "valve_coast_episodes";
+/// Metadata key naming the program that wrote the log.
+pub const SOURCE_KEY: &str = "source";
+/// The torque constant of the XH430 class, N·m/A (stall torque over stall current).
+pub const XH430_TORQUE_CONSTANT: f64 = 1.5;
+
+/// The excitation script's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExciteConfig {
+    /// Step size of each joint's excitation, rad.
+    pub step: f64,
+    /// Hold time of each step, s.
+    pub hold: f64,
+    /// Sample rate of the joint segments, Hz.
+    pub rate_hz: f64,
+    /// Valve spins (alternating direction).
+    pub spins: usize,
+    /// Spin-up time of each spin with the valve motor on, s.
+    pub spin_up: f64,
+    /// Coast time with the valve motor off, s.
+    pub coast: f64,
+}
+
+impl Default for ExciteConfig {
+    fn default() -> Self {
+        ExciteConfig {
+            step: 0.25,
+            hold: 0.5,
+            rate_hz: 100.0,
+            spins: 4,
+            spin_up: 0.3,
+            coast: 0.35,
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn write_reg<T: Transport>(bus: &mut Bus<T>, id: u8, reg: &table::Register, value: i32) -> Result<()> {
+    retry_transient(3, || bus.write_register(id, reg, value))
+        .with_context(|| format!("write {} of servo {id}", reg.name))?;
+    Ok(())
+}
+
+/// Present current, velocity and position of every servo (one sync read of addresses
+/// 126–135), in bus order of `ids`.
+fn read_all<T: Transport>(bus: &mut Bus<T>, ids: &[u8; 10]) -> Result<[(i32, i32, i32); 10]> {
+    let mut out = [(0, 0, 0); 10];
+    let mut seen = [false; 10];
+    retry_transient(3, || {
+        bus.sync_read(table::PRESENT_CURRENT.address, 10, ids, |id, _, d| {
+            if let Some(k) = ids.iter().position(|&i| i == id) {
+                if d.len() >= 10 {
+                    let cur = i16::from_le_bytes([d[0], d[1]]) as i32;
+                    let vel = i32::from_le_bytes([d[2], d[3], d[4], d[5]]);
+                    let pos = i32::from_le_bytes([d[6], d[7], d[8], d[9]]);
+                    out[k] = (cur, vel, pos);
+                    seen[k] = true;
+                }
+            }
+        })
+    })
+    .context("sync read of the claw")?;
+    if let Some(k) = seen.iter().position(|s| !s) {
+        bail!("servo {} did not reply to the sync read", ids[k]);
+    }
+    Ok(out)
+}
+
+struct Recorder<'c> {
+    calib: &'c Calibration,
+    sender: visa_runtime::controller::log::LogSender,
+    targets: [f32; 9],
+}
+
+impl Recorder<'_> {
+    fn record(&mut self, episode: u32, step: u32, r: &[(i32, i32, i32); 10]) -> TickRecord {
+        let c = self.calib;
+        let models: Vec<_> = c.all().map(|j| j.model).collect();
+        let rec = TickRecord {
+            time_ns: now_ns(),
+            episode,
+            step,
+            joints: core::array::from_fn(|k| c.joints[k].to_radians(Ticks(r[k].2)) as f32),
+            velocities: core::array::from_fn(|k| VelocityUnits(r[k].1).to_rad_per_sec().0),
+            currents: core::array::from_fn(|k| r[k].0 as f32 * models[k].milliamps_per_unit()),
+            valve: c.valve.to_radians(Ticks(r[9].2)) as f32,
+            valve_velocity: (VelocityUnits(r[9].1).to_rad_per_sec().0 as f64 * c.valve.scale) as f32,
+            state: [0.0; STATE_DIM],
+            action: [0.0; 9],
+            targets: self.targets,
+            goal: 0.0,
+            read_us: 0.0,
+            infer_us: 0.0,
+            tick_us: 0.0,
+            late_us: 0.0,
+            overruns: 0,
+        };
+        self.sender.tick(&rec);
+        rec
+    }
+}
+
+/// What an excitation run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExciteReport {
+    /// The log written.
+    pub log: PathBuf,
+    /// Joint samples and valve coast samples logged.
+    pub joint_samples: usize,
+    /// Valve coast samples.
+    pub coast_samples: usize,
+}
+
+/// The excitation run: from the reset pose, steps each finger joint by ±`step` and back,
+/// sampling at `rate_hz`; then, with the fingers at the reset pose (clear of the valve), spins
+/// the valve with its motor and lets it coast with the motor off, sampling its speed as fast
+/// as the bus allows. Everything goes to an MCAP log in the runtime's format.
+pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: ExciteConfig) -> Result<ExciteReport> {
+    let ids = c.ids();
+    for &id in &ids {
+        retry_transient(3, || bus.ping(id)).with_context(|| format!("servo {id} does not answer a ping"))?;
+    }
+    let coast_eps: Vec<u32> = (0..cfg.spins as u32).map(|n| 100 + n).collect();
+    let meta = BTreeMap::from([
+        (SOURCE_KEY.to_string(), "visa-calib excite".to_string()),
+        ("calibration".to_string(), c.to_toml()),
+        ("rate_hz".to_string(), cfg.rate_hz.to_string()),
+        (
+            COAST_KEY.to_string(),
+            coast_eps.iter().map(u32::to_string).collect::<Vec<_>>().join(","),
+        ),
+        ("excite_step_rad".to_string(), cfg.step.to_string()),
+    ]);
+    let (logger, sender) = Logger::start(out, meta).map_err(anyhow::Error::msg)?;
+    let reset = calib::reset_pose();
+    let mut rec = Recorder {
+        calib: c,
+        sender,
+        targets: reset.map(|x| x as f32),
+    };
+    // Hold the claw at the reset pose, valve motor off.
+    write_reg(bus, c.valve.id, &table::TORQUE_ENABLE, 0)?;
+    for (k, j) in c.joints.iter().enumerate() {
+        write_reg(bus, j.id, &table::GOAL_POSITION, j.to_ticks(reset[k]).0)?;
+        write_reg(bus, j.id, &table::TORQUE_ENABLE, 1)?;
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
+    let mut joint_samples = 0;
+    for (k, j) in c.joints.iter().enumerate() {
+        let ep = k as u32;
+        rec.sender.episode(
+            now_ns(),
+            EpisodeEvent::Start {
+                episode: ep,
+                goal: 0.0,
+                valve: 0.0,
+            },
+        );
+        let mut step = 0;
+        for delta in [cfg.step, -cfg.step, 0.0] {
+            let goal = (reset[k] + delta).clamp(j.min, j.max);
+            // The runtime's convention: a sample's targets are the goals written right after
+            // its read, i.e. in force until the next sample.
+            rec.targets[k] = goal as f32;
+            let r = read_all(bus, &ids)?;
+            rec.record(ep, step, &r);
+            step += 1;
+            write_reg(bus, j.id, &table::GOAL_POSITION, j.to_ticks(goal).0)?;
+            let start = Instant::now();
+            let mut next = start;
+            while start.elapsed().as_secs_f64() < cfg.hold {
+                let r = read_all(bus, &ids)?;
+                rec.record(ep, step, &r);
+                step += 1;
+                joint_samples += 1;
+                next += period;
+                if let Some(wait) = next.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+            }
+        }
+        rec.sender.episode(
+            now_ns(),
+            EpisodeEvent::End {
+                episode: ep,
+                angle_error: 0.0,
+                success: true,
+            },
+        );
+    }
+    // Valve coast-downs.
+    let v = &c.valve;
+    let mut coast_samples = 0;
+    for (n, &ep) in coast_eps.iter().enumerate() {
+        rec.sender.episode(
+            now_ns(),
+            EpisodeEvent::Start {
+                episode: ep,
+                goal: 0.0,
+                valve: 0.0,
+            },
+        );
+        let (p, _) = retry_transient(3, || bus.read_register(v.id, &table::PRESENT_POSITION))
+            .with_context(|| format!("read the valve servo {}", v.id))?;
+        let dir = if n % 2 == 0 { 1.0 } else { -1.0 };
+        let goal = v.to_ticks(v.to_radians(Ticks(p)) + dir * 3.0).0.clamp(0, 4095);
+        write_reg(bus, v.id, &table::GOAL_POSITION, goal)?;
+        write_reg(bus, v.id, &table::TORQUE_ENABLE, 1)?;
+        std::thread::sleep(Duration::from_secs_f64(cfg.spin_up));
+        write_reg(bus, v.id, &table::TORQUE_ENABLE, 0)?;
+        let start = Instant::now();
+        let mut step = 0;
+        let mut last = read_all(bus, &ids)?;
+        while start.elapsed().as_secs_f64() < cfg.coast {
+            // Only the valve's speed changes fast: read it alone, as fast as the bus goes.
+            let (vel, _) = retry_transient(3, || bus.read_register(v.id, &table::PRESENT_VELOCITY))
+                .with_context(|| format!("read the valve servo {}", v.id))?;
+            last[9].1 = vel;
+            rec.record(ep, step, &last);
+            step += 1;
+            coast_samples += 1;
+        }
+        rec.sender.episode(
+            now_ns(),
+            EpisodeEvent::End {
+                episode: ep,
+                angle_error: 0.0,
+                success: true,
+            },
+        );
+    }
+    for j in c.all() {
+        let _ = write_reg(bus, j.id, &table::TORQUE_ENABLE, 0);
+    }
+    let dropped = rec.sender.dropped();
+    drop(rec);
+    logger.finish().map_err(anyhow::Error::msg)?;
+    if dropped > 0 {
+        bail!("the logger dropped {dropped} samples; the log is incomplete");
+    }
+    Ok(ExciteReport {
+        log: out.to_path_buf(),
+        joint_samples,
+        coast_samples,
+    })
+}
+
+/// Per-joint identification.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointId {
+    /// Joint name.
+    pub name: &'static str,
+    /// The gain fit, if the joint moved enough.
+    pub servo: Option<ServoFit>,
+    /// First-order time constant, s, and its RMS one-step error, rad.
+    pub time_constant: Option<(f64, f64)>,
+}
+
+/// What `sysid` found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identification {
+    /// Per joint.
+    pub joints: Vec<JointId>,
+    /// The valve hinge, if the logs hold coast-downs.
+    pub valve: Option<ValveFit>,
+    /// The calibration the logs were taken with (the first log's).
+    pub calibration: Calibration,
+    /// Warnings (skipped files, joints without excitation).
+    pub warnings: Vec<String>,
+}
+
+impl Identification {
+    /// The plant block: the median of the joints' gains and time constants, and the valve.
+    pub fn plant(&self) -> PlantParams {
+        let median = |mut v: Vec<f64>| -> Option<f64> {
+            if v.is_empty() {
+                return None;
+            }
+            v.sort_by(f64::total_cmp);
+            Some(v[v.len() / 2])
+        };
+        PlantParams {
+            kp: median(self.joints.iter().filter_map(|j| j.servo.map(|s| s.kp)).collect()),
+            time_constant: median(
+                self.joints
+                    .iter()
+                    .filter_map(|j| j.time_constant.map(|t| t.0))
+                    .collect(),
+            ),
+            delay: None,
+            valve_damping: self.valve.map(|v| v.damping),
+            valve_friction: self.valve.map(|v| v.friction.max(0.0)),
+        }
+    }
+}
+
+/// Identifies the servos and the valve from runtime or excitation logs.
+pub fn identify(
+    logs: &[PathBuf],
+    calib_override: Option<&Calibration>,
+    torque_constant: f64,
+) -> Result<Identification> {
+    let mut warnings = Vec::new();
+    let mut calibration: Option<Calibration> = calib_override.cloned();
+    let mut servo: Vec<Vec<ServoSample>> = vec![Vec::new(); 9];
+    // Per joint: (positions, goals, sample interval) of each episode.
+    type Response = (Vec<f64>, Vec<f64>, f64);
+    let mut responses: Vec<Vec<Response>> = vec![Vec::new(); 9];
+    let mut coasts: Vec<Vec<(f64, f64)>> = Vec::new();
+    for path in logs {
+        let name = path.display();
+        let bytes = match std::fs::read(path) {
+            Ok(b) => b,
+            Err(e) => {
+                warnings.push(format!("{name}: skipped, cannot read it: {e}"));
+                continue;
+            }
+        };
+        let log = match visa_runtime::controller::log::read(&bytes) {
+            Ok(l) => l,
+            Err(e) => {
+                warnings.push(format!("{name}: skipped, {e}"));
+                continue;
+            }
+        };
+        warnings.extend(log.warnings.iter().map(|w| format!("{name}: {w}")));
+        let c = match (&calib_override, log.metadata.get("calibration")) {
+            (Some(c), _) => (*c).clone(),
+            (None, Some(text)) => match Calibration::from_toml(text) {
+                Ok(c) => c,
+                Err(e) => {
+                    warnings.push(format!("{name}: skipped, its calibration does not parse: {e}"));
+                    continue;
+                }
+            },
+            (None, None) => {
+                warnings.push(format!(
+                    "{name}: skipped, no calibration in its metadata (pass --calib)"
+                ));
+                continue;
+            }
+        };
+        let coast_eps: Vec<u32> = log
+            .metadata
+            .get(COAST_KEY)
+            .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+            .unwrap_or_default();
+        for e in &log.episodes {
+            let n = e
+                .joints
+                .len()
+                .min(e.targets.len())
+                .min(e.velocities.len())
+                .min(e.currents_ma.len());
+            if coast_eps.contains(&e.number) {
+                coasts.push(
+                    e.times_ns
+                        .iter()
+                        .zip(&e.valve_velocity)
+                        .map(|(t, w)| (*t as f64 * 1e-9, *w as f64))
+                        .collect(),
+                );
+                continue;
+            }
+            if n < 3 {
+                continue;
+            }
+            let dts: Vec<f64> = e
+                .times_ns
+                .windows(2)
+                .map(|w| (w[1] as f64 - w[0] as f64) * 1e-9)
+                .collect();
+            let mut sorted = dts.clone();
+            sorted.sort_by(f64::total_cmp);
+            let dt = sorted.get(sorted.len() / 2).copied().unwrap_or(0.1);
+            for (k, jc) in c.joints.iter().enumerate() {
+                // The servo tapers its drive near Velocity Limit: those samples misstate the gain.
+                let v_limit = VelocityUnits(jc.model.default_value(&table::VELOCITY_LIMIT))
+                    .to_rad_per_sec()
+                    .0 as f64;
+                for t in 1..n {
+                    let v = e.velocities[t][k] as f64 * jc.scale;
+                    if v.abs() > 0.8 * v_limit {
+                        continue;
+                    }
+                    servo[k].push(ServoSample {
+                        error: e.targets[t - 1][k] as f64 - e.joints[t][k] as f64,
+                        velocity: v,
+                        torque: e.currents_ma[t][k] as f64 / 1000.0 * torque_constant * jc.scale,
+                    });
+                }
+                let q: Vec<f64> = e.joints[..n].iter().map(|q| q[k] as f64).collect();
+                let g: Vec<f64> = e.targets[..n].iter().map(|g| g[k] as f64).collect();
+                responses[k].push((q, g, dt));
+            }
+        }
+        calibration.get_or_insert(c);
+    }
+    let Some(calibration) = calibration else {
+        bail!(
+            "no usable log among {} file(s):\n  {}",
+            logs.len(),
+            warnings.join("\n  ")
+        );
+    };
+    let mut joints = Vec::new();
+    for (k, jc) in calibration.joints.iter().enumerate() {
+        let ma = jc.model.milliamps_per_unit() as f64;
+        let limit = jc.model.default_value(&table::CURRENT_LIMIT) as f64 * ma / 1000.0 * torque_constant;
+        let fit = fit_servo(&servo[k], limit);
+        if fit.is_none() {
+            warnings.push(format!("{}: not enough excitation to fit its gain", JOINT_NAMES[k]));
+        }
+        // The time constant over all of the joint's segments, pooled.
+        let mut taus = Vec::new();
+        for (q, g, dt) in &responses[k] {
+            if let Some(t) = fit_time_constant(q, g, *dt) {
+                taus.push(t);
+            }
+        }
+        taus.sort_by(|a, b| a.0.total_cmp(&b.0));
+        joints.push(JointId {
+            name: JOINT_NAMES[k],
+            servo: fit,
+            time_constant: taus.get(taus.len() / 2).copied(),
+        });
+    }
+    let inertia = dclaw_sim::DClawModel::robel().valve.inertia;
+    let valve = fit_valve(&coasts, inertia, 0.3);
+    if valve.is_none() {
+        warnings
+            .push("valve: not identified (no coast-down in the logs; `visa-calib excite` records them)".to_string());
+    }
+    Ok(Identification {
+        joints,
+        valve,
+        calibration,
+        warnings,
+    })
+}
