@@ -189,7 +189,7 @@ mod tests {
 
     #[test]
     fn time_constant_of_a_first_order_response() {
-        let (dt, tau) = (0.01, 0.08);
+        let (dt, tau): (f64, f64) = (0.01, 0.08);
         // Two steps, each settling a load-induced 0.05 rad short of its goal.
         let goal: Vec<f64> = (0..120).map(|k| if k < 60 { 0.3 } else { -0.2 }).collect();
         let mut q = vec![0.0];
