@@ -465,7 +465,7 @@ fn run(cli: Cli) -> Result<()> {
             calib,
             torque_constant,
         } => {
-            if !(torque_constant > 0.0) {
+            if torque_constant.is_nan() || torque_constant <= 0.0 {
                 anyhow::bail!("--torque-constant must be positive");
             }
             let over = match &calib {
