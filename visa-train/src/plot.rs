@@ -437,6 +437,63 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
     plot.save(out, 720, 440)
 }
 
+/// A line plot of column `y` against column `x` of a CSV file with a header, one series per
+/// distinct value of `label` (or one series), and the mean with a ±1 std band over rows that
+/// share `x` within a series when `band` is set.
+pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, title: &str, out: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(csv).with_context(|| format!("read {}", csv.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().context("empty CSV")?.split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).with_context(|| format!("{}: no column `{n}` (has {})", csv.display(), header.join(", ")));
+    let (xi, yi) = (col(x)?, col(y)?);
+    let li = label.map(col).transpose()?;
+    let mut groups: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |i: usize| -> Result<f64> {
+            f.get(i)
+                .and_then(|v| v.trim().parse().ok())
+                .with_context(|| format!("{} line {}: column {i} is not a number", csv.display(), n + 2))
+        };
+        let key = li.map_or(String::new(), |i| f.get(i).unwrap_or(&"").to_string());
+        let p = (num(xi)?, num(yi)?);
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, v)) => v.push(p),
+            None => groups.push((key, vec![p])),
+        }
+    }
+    let series = groups
+        .into_iter()
+        .map(|(key, mut pts)| {
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
+            xs.dedup();
+            let (mut ys, mut bs) = (Vec::new(), Vec::new());
+            for x in &xs {
+                let v: Vec<f64> = pts.iter().filter(|p| p.0 == *x).map(|p| p.1).collect();
+                let m = v.iter().sum::<f64>() / v.len() as f64;
+                let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+                ys.push(m);
+                bs.push((m - sd, m + sd));
+            }
+            Series {
+                label: if key.is_empty() { y.to_string() } else { format!("{} {key}", label.unwrap_or("")) },
+                x: xs,
+                y: ys,
+                band: if band { bs } else { Vec::new() },
+            }
+        })
+        .collect();
+    Plot {
+        title: title.to_string(),
+        x_label: x.to_string(),
+        y_label: y.to_string(),
+        y_range: None,
+        series,
+    }
+    .save(out, 720, 440)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -123,6 +123,30 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Plot a column of a CSV file against another, one line per value of a label column
+    /// (with --band: mean and ±1 std band over rows sharing x), e.g. the sim-to-real rounds.
+    PlotCsv {
+        /// The CSV file (with a header).
+        csv: PathBuf,
+        /// x column.
+        #[arg(long)]
+        x: String,
+        /// y column.
+        #[arg(long)]
+        y: String,
+        /// Column whose values make separate lines.
+        #[arg(long)]
+        label: Option<String>,
+        /// Average rows that share x (per line), with a ±1 std band.
+        #[arg(long)]
+        band: bool,
+        /// Title.
+        #[arg(long, default_value = "")]
+        title: String,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write a run's actor as the runtime's compact postcard model.
     ///
     /// Reports the action error of f16 and int8 weights against f32 on the run's replayed states.
@@ -653,6 +677,19 @@ fn run(cli: Cli) -> Result<()> {
             for f in result? {
                 println!("wrote {}", f.display());
             }
+            Ok(())
+        }
+        Command::PlotCsv {
+            csv,
+            x,
+            y,
+            label,
+            band,
+            title,
+            out,
+        } => {
+            visa_train::plot::csv_plot(&csv, &x, &y, label.as_deref(), band, &title, &out)?;
+            println!("wrote {}", out.display());
             Ok(())
         }
         Command::Curves { dirs, out } => {
