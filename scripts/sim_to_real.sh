@@ -3,7 +3,6 @@
 # nominal simulator is deployed on a claw whose plant is away from nominal (servo gain 1.2
 # instead of 2 N·m/rad, valve damping 0.2 instead of 0.1 N·m·s/rad); each round it collects
 # episodes with exploration, is fine-tuned offline from all logs so far, and is evaluated again.
-# Seeds run side by side, each against its own HIL claw.
 #
 # usage: scripts/sim_to_real.sh RUN_DIR [OUT_DIR]
 #   RUN_DIR: a `visa-train train` run on dclaw-turn-uniform (holds checkpoint.bin and policy.visa)
@@ -27,7 +26,7 @@ printf '\n[plant]\nkp = 1.2\nvalve_damping = 0.2\n' >> "$OUT/claw.toml"
 # Runs the policy $2 on claw $1 for $3 episodes with exploration $4, seed $5, logging into $6.
 deploy() {
     "$B/visa-runtime" --port "$1" --model "$2" --episodes "$3" --explore "$4" --seed "$5" \
-        --goal random --margin-ms 20 --log "$6"
+        --goal random --margin-ms 40 --max-failed-ticks 20 --log "$6"
 }
 
 one_seed() {
@@ -60,8 +59,8 @@ one_seed() {
     wait "$hil" 2> /dev/null || true
 }
 
-for s in $SEEDS; do one_seed "$s" & done
-wait
+# Seeds one after another: fine-tuning takes both cores, and a starved HIL claw misses replies.
+for s in $SEEDS; do one_seed "$s"; done
 echo "seed,round,success,mean_error" > "$OUT/rounds.csv"
 for s in $SEEDS; do cat "$OUT/seed$s/rounds.csv" >> "$OUT/rounds.csv"; done
 "$B/visa-train" plot-csv "$OUT/rounds.csv" --x round --y success --band \

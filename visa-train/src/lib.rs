@@ -1,9 +1,14 @@
-//! The offline trainer and its tools.
+//! The offline trainer: CRL (NCE and CPC), ViSA, C-learning and GCBC on simulated rollouts
+//! and on the robot's MCAP logs, and the tools around them.
 //!
-//! Landed so far: the simulator's checks against MuJoCo (`sim-check`), its benchmark
-//! (`bench-sim`), episode pictures (`render`), and the learners' episode replay buffer with
-//! ViSA's augmented-state distributions ([`replay`]). The networks and losses of CRL, ViSA and
-//! the baselines are issue 5.
+//! - [`nn`], [`losses`], [`agent`]: the networks (a hand-derived reverse-mode tape), the
+//!   contrastive estimators and policy terms as pure functions, and one update per learner;
+//! - [`replay`]: the episode buffer with geometric future sampling and ViSA's augmented states;
+//! - [`train`]: concurrent collection and learning, evaluation, metrics, exact checkpoints;
+//! - [`export`]: the actor as the runtime's model file (the runtime owns the format);
+//! - [`finetune`]: offline updates from `visa-runtime` logs;
+//! - [`experiment`], [`mi`], [`plot`]: the paper's figures, the Gaussian MI study, PNG plots;
+//! - [`simcheck`], [`bench`](mod@bench), [`render`]: the simulator's checks, benchmarks and pictures.
 
 pub mod agent;
 pub mod bench;

@@ -444,7 +444,12 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
     let text = std::fs::read_to_string(csv).with_context(|| format!("read {}", csv.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().context("empty CSV")?.split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).with_context(|| format!("{}: no column `{n}` (has {})", csv.display(), header.join(", ")));
+    let col = |n: &str| {
+        header
+            .iter()
+            .position(|h| *h == n)
+            .with_context(|| format!("{}: no column `{n}` (has {})", csv.display(), header.join(", ")))
+    };
     let (xi, yi) = (col(x)?, col(y)?);
     let li = label.map(col).transpose()?;
     let mut groups: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
@@ -477,7 +482,11 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
                 bs.push((m - sd, m + sd));
             }
             Series {
-                label: if key.is_empty() { y.to_string() } else { format!("{} {key}", label.unwrap_or("")) },
+                label: if key.is_empty() {
+                    y.to_string()
+                } else {
+                    format!("{} {key}", label.unwrap_or(""))
+                },
                 x: xs,
                 y: ys,
                 band: if band { bs } else { Vec::new() },

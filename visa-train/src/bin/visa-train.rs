@@ -620,14 +620,20 @@ fn run(cli: Cli) -> Result<()> {
             );
             if report.episodes_holdout > 0 {
                 let (b, a) = (report.before, report.after);
+                let accuracy = if a.accuracy_rows >= 2 {
+                    format!(
+                        "critic accuracy {:.3} -> {:.3} (batch {}, chance {:.3}); ",
+                        b.critic_accuracy,
+                        a.critic_accuracy,
+                        a.accuracy_rows,
+                        1.0 / a.accuracy_rows as f64
+                    )
+                } else {
+                    "critic accuracy n/a (fewer than 2 held-out episodes); ".to_string()
+                };
                 println!(
-                    "held-out logs: critic accuracy {:.3} -> {:.3} (batch {}, chance {:.3}); log-likelihood of logged actions {:.3} -> {:.3}",
-                    b.critic_accuracy,
-                    a.critic_accuracy,
-                    a.accuracy_rows,
-                    1.0 / a.accuracy_rows.max(1) as f64,
-                    b.log_likelihood,
-                    a.log_likelihood
+                    "held-out logs: {accuracy}log-likelihood of logged actions {:.3} -> {:.3}",
+                    b.log_likelihood, a.log_likelihood
                 );
             }
             println!(
