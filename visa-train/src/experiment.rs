@@ -123,14 +123,7 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
             add(Task::ScrewRandom, "ViSA", learner(Algo::Visa, t));
         }
         "augmentation" => {
-            for aug in [
-                Augmentation::Strong,
-                Augmentation::Weak,
-                Augmentation::Middle,
-                Augmentation::RandomTime,
-                Augmentation::RandomGoal,
-                Augmentation::OnlyAugment,
-            ] {
+            for aug in Augmentation::ALL {
                 add(
                     Task::ScrewRandom,
                     &format!("ViSA {}", aug.name()),

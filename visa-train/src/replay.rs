@@ -49,6 +49,16 @@ pub enum Augmentation {
 }
 
 impl Augmentation {
+    /// Every distribution, in `--aug` order.
+    pub const ALL: [Augmentation; 6] = [
+        Augmentation::Strong,
+        Augmentation::Weak,
+        Augmentation::Middle,
+        Augmentation::RandomTime,
+        Augmentation::RandomGoal,
+        Augmentation::OnlyAugment,
+    ];
+
     /// The command-line names (`--aug`).
     pub const NAMES: [&'static str; 6] = ["strong", "weak", "middle", "random-time", "random-goal", "only-augment"];
 
@@ -303,13 +313,7 @@ mod tests {
             assert!(buf.push(episode(i as f32, 40)));
         }
         let mut rng = StdRng::seed_from_u64(3);
-        for aug in [
-            Augmentation::Strong,
-            Augmentation::Weak,
-            Augmentation::Middle,
-            Augmentation::RandomTime,
-            Augmentation::RandomGoal,
-        ] {
+        for aug in Augmentation::ALL {
             for _ in 0..50 {
                 let rows = buf.sample(&mut rng, 32, 0.99, aug).unwrap();
                 let mut eps: Vec<usize> = rows.iter().map(|r| r.indices.0).collect();

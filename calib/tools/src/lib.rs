@@ -98,6 +98,25 @@ struct Recorder<'c> {
 }
 
 impl Recorder<'_> {
+    /// Segments of the script are the log's episodes.
+    fn start(&mut self, episode: u32) {
+        let e = EpisodeEvent::Start {
+            episode,
+            goal: 0.0,
+            valve: 0.0,
+        };
+        self.sender.episode(now_ns(), e);
+    }
+
+    fn end(&mut self, episode: u32) {
+        let e = EpisodeEvent::End {
+            episode,
+            angle_error: 0.0,
+            success: true,
+        };
+        self.sender.episode(now_ns(), e);
+    }
+
     fn record(&mut self, episode: u32, step: u32, r: &[(i32, i32, i32); 10]) -> TickRecord {
         let c = self.calib;
         let models: Vec<_> = c.all().map(|j| j.model).collect();
@@ -174,14 +193,7 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
     let mut joint_samples = 0;
     for (k, j) in c.joints.iter().enumerate() {
         let ep = k as u32;
-        rec.sender.episode(
-            now_ns(),
-            EpisodeEvent::Start {
-                episode: ep,
-                goal: 0.0,
-                valve: 0.0,
-            },
-        );
+        rec.start(ep);
         let mut step = 0;
         for delta in [cfg.step, -cfg.step, 0.0] {
             let goal = (reset[k] + delta).clamp(j.min, j.max);
@@ -205,27 +217,13 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
                 }
             }
         }
-        rec.sender.episode(
-            now_ns(),
-            EpisodeEvent::End {
-                episode: ep,
-                angle_error: 0.0,
-                success: true,
-            },
-        );
+        rec.end(ep);
     }
     // Valve coast-downs.
     let v = &c.valve;
     let mut coast_samples = 0;
     for (n, &ep) in coast_eps.iter().enumerate() {
-        rec.sender.episode(
-            now_ns(),
-            EpisodeEvent::Start {
-                episode: ep,
-                goal: 0.0,
-                valve: 0.0,
-            },
-        );
+        rec.start(ep);
         let (p, _) = retry_transient(3, || bus.read_register(v.id, &table::PRESENT_POSITION))
             .with_context(|| format!("read the valve servo {}", v.id))?;
         let dir = if n % 2 == 0 { 1.0 } else { -1.0 };
@@ -246,14 +244,7 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
             step += 1;
             coast_samples += 1;
         }
-        rec.sender.episode(
-            now_ns(),
-            EpisodeEvent::End {
-                episode: ep,
-                angle_error: 0.0,
-                success: true,
-            },
-        );
+        rec.end(ep);
     }
     for j in c.all() {
         let _ = write_reg(bus, j.id, &table::TORQUE_ENABLE, 0);

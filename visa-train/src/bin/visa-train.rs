@@ -400,16 +400,22 @@ struct Bar {
     last_eval: String,
 }
 
+/// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
+fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{wide_bar}}] {{pos}}/{{len}} {unit} ({{eta}} left) {{msg}}"
+        ))
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    bar
+}
+
 impl Bar {
     fn new(total: u64, done: u64) -> Bar {
-        let bar = indicatif::ProgressBar::new(total);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{wide_bar}] {pos}/{len} env steps ({eta} left) {msg}",
-            )
-            .expect("template")
-            .progress_chars("=> "),
-        );
+        let bar = progress_bar(total, "env steps");
         bar.set_position(done);
         Bar {
             bar,
@@ -582,14 +588,7 @@ fn run(cli: Cli) -> Result<()> {
                 holdout,
                 seed,
             };
-            let bar = indicatif::ProgressBar::new(updates);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{elapsed_precise} [{wide_bar}] {pos}/{len} updates ({eta} left) {msg}",
-                )
-                .expect("template")
-                .progress_chars("=> "),
-            );
+            let bar = progress_bar(updates, "updates");
             struct P(indicatif::ProgressBar);
             impl visa_train::finetune::FinetuneProgress for P {
                 fn update(&mut self, done: u64, _: u64, critic_loss: f32) {
