@@ -1021,8 +1021,14 @@ mod tests {
     #[test]
     fn update_gradients_match_finite_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
-        for algo in Algo::ALL {
+        // Every learner, and ViSA and CRL with fine-tuning's behaviour-cloning term.
+        let cases = Algo::ALL
+            .map(|a| (a, 0.0))
+            .into_iter()
+            .chain([(Algo::Visa, 0.5), (Algo::CrlCpc, 0.5)]);
+        for (algo, bc) in cases {
             let mut agent = tiny(algo);
+            agent.config.bc = bc;
             let batch = Batch::random(6, &mut rng);
             let mut eps = vec![0.0; 2 * 6 * JOINTS];
             normals(&mut rng, &mut eps);
@@ -1061,7 +1067,7 @@ mod tests {
                 let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
                 assert!(
                     (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
-                    "{algo} network {net}: finite difference {fd} vs analytic {analytic}"
+                    "{algo} (bc {bc}) network {net}: finite difference {fd} vs analytic {analytic}"
                 );
             }
         }
