@@ -358,6 +358,8 @@ pub fn finetune(
         progress.update(u + 1, config.updates, stats.critic_loss);
     }
     let after = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
+    // The BC term is fine-tuning's: a run resumed in simulation from here trains without it.
+    agent.config.bc = 0.0;
     ck.config.learner = agent.config.clone();
     ck.agent = agent;
     std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
