@@ -33,17 +33,20 @@ fn each_experiment_writes_data_plots_and_a_summary() {
     ] {
         let out = tmp(name);
         let _ = std::fs::remove_dir_all(&out);
-        let o = run(&[
-            "experiment",
-            name,
-            "--seeds",
-            "1",
-            "--env-steps",
-            "480",
-            "--tiny",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let smoke = || {
+            run(&[
+                "experiment",
+                name,
+                "--seeds",
+                "1",
+                "--env-steps",
+                "480",
+                "--tiny",
+                "--out",
+                out.to_str().unwrap(),
+            ])
+        };
+        let o = smoke();
         assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
         for f in files.iter().chain(&["summary.md"]) {
             assert!(out.join(f).exists(), "{name}: {f}");
@@ -61,17 +64,7 @@ fn each_experiment_writes_data_plots_and_a_summary() {
         }
         if name == "sign" {
             // Resuming a finished experiment trains nothing and reproduces the summary.
-            let o = run(&[
-                "experiment",
-                name,
-                "--seeds",
-                "1",
-                "--env-steps",
-                "480",
-                "--tiny",
-                "--out",
-                out.to_str().unwrap(),
-            ]);
+            let o = smoke();
             assert!(o.status.success());
             assert!(
                 !String::from_utf8_lossy(&o.stderr).contains("run "),
