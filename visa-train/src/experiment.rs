@@ -64,6 +64,8 @@ fn learner(algo: Algo, tiny: bool) -> LearnerConfig {
 fn config(task: Task, l: LearnerConfig, seed: u64, scale: Scale) -> TrainConfig {
     let mut c = TrainConfig::new(task, l);
     c.seed = seed;
+    // The update-to-data ratio the committed results/ were made with.
+    c.utd = 0.5;
     c.env_steps = scale.env_steps;
     c.eval_every = (scale.env_steps / 10).max(task.episode_len() as u64 * 4);
     if scale.tiny {

@@ -85,11 +85,13 @@ impl TrainConfig {
         TrainConfig {
             task: task.name().to_string(),
             random_dynamics: false,
-            env_steps: 200_000,
+            env_steps: 400_000,
             seed: 0,
             envs: 16,
             warmup: 10_000,
-            utd: 0.5,
+            // Simulated steps are cheap and updates dear: at 0.25 the main job reached 37 % in
+            // 11 min against 22 % in 16 min at 0.5 (README).
+            utd: 0.25,
             eval_every: 10_000,
             eval_episodes: 20,
             buffer: 1_000_000,

@@ -31,7 +31,8 @@ struct Cli {
 enum Command {
     /// Train a goal-conditioned policy in simulation.
     ///
-    /// With no arguments: ViSA on dclaw-turn-uniform into runs/dclaw-turn-uniform-visa-s0.
+    /// With no arguments: ViSA on dclaw-turn-uniform for 400k env steps (about 11 minutes on two
+    /// cores) into runs/dclaw-turn-uniform-visa-s0.
     /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
     /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
     /// continues it exactly), and DIR/policy.visa, the exported actor.
@@ -277,7 +278,7 @@ struct TrainArgs {
     #[arg(long, default_value_t = 10_000)]
     warmup: u64,
     /// Gradient updates per environment step (update-to-data ratio).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.25)]
     utd: f64,
     /// Environment steps between evaluations and checkpoints.
     #[arg(long, default_value_t = 10_000)]
