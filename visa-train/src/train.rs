@@ -397,6 +397,10 @@ impl MetricsRow {
 pub fn read_metrics(dir: &Path) -> Result<Vec<Vec<f64>>> {
     let path = dir.join("metrics.csv");
     let text = fs::read_to_string(&path).with_context(|| format!("read {}", path.display()))?;
+    parse_metrics(&text, &path)
+}
+
+fn parse_metrics(text: &str, path: &Path) -> Result<Vec<Vec<f64>>> {
     let mut lines = text.lines();
     match lines.next() {
         Some(h) if h == METRICS_HEADER => {}
@@ -482,19 +486,21 @@ impl Run {
     /// the CSV matches the resumed state.
     pub fn resume(dir: &Path) -> Result<Run> {
         let state = Checkpoint::load(dir)?;
-        let rows = read_metrics(dir).unwrap_or_default();
-        let steps_col = 0;
+        // One read; a damaged metrics.csv is an error, never silently replaced.
+        let path = dir.join("metrics.csv");
+        let text = fs::read_to_string(&path).with_context(|| format!("read {}", path.display()))?;
+        let rows = parse_metrics(&text, &path)?;
         let wall_col = metrics_column("wall_s").expect("wall_s column");
-        let kept: Vec<&Vec<f64>> = rows.iter().filter(|r| r[steps_col] as u64 <= state.env_steps).collect();
+        // Rows are in env-step order: keep those the checkpoint already covers.
+        let kept = rows.iter().take_while(|r| r[0] as u64 <= state.env_steps).count();
         let mut csv = format!("{METRICS_HEADER}\n");
-        let text = fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default();
-        for line in text.lines().skip(1).take(kept.len()) {
+        for line in text.lines().skip(1).take(kept) {
             csv.push_str(line);
             csv.push('\n');
         }
-        fs::write(dir.join("metrics.csv"), csv).context("rewrite metrics.csv")?;
+        fs::write(&path, csv).with_context(|| format!("rewrite {}", path.display()))?;
         Ok(Run {
-            wall_before: kept.last().map_or(0.0, |r| r[wall_col]),
+            wall_before: rows[..kept].last().map_or(0.0, |r| r[wall_col]),
             state,
             dir: dir.to_path_buf(),
             started: Instant::now(),

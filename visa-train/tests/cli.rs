@@ -320,15 +320,18 @@ fn train_plant_centres_the_simulator_on_an_identified_plant() {
         "--eval-episodes",
         "1",
     ];
-    let mut args = vec![
-        "train",
-        "--out",
-        dir.to_str().unwrap(),
-        "--plant",
-        plain.to_str().unwrap(),
-    ];
-    args.extend(toy);
-    let out = run(&args);
+    let train_with = |plant: &PathBuf| {
+        let mut args = vec![
+            "train",
+            "--out",
+            dir.to_str().unwrap(),
+            "--plant",
+            plant.to_str().unwrap(),
+        ];
+        args.extend(toy);
+        run(&args)
+    };
+    let out = train_with(&plain);
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("[plant]"),
@@ -341,15 +344,7 @@ fn train_plant_centres_the_simulator_on_an_identified_plant() {
         format!("{calib_text}\n[plant]\nkp = 1.25\nvalve_damping = 0.2\n"),
     )
     .unwrap();
-    let mut args = vec![
-        "train",
-        "--out",
-        dir.to_str().unwrap(),
-        "--plant",
-        identified.to_str().unwrap(),
-    ];
-    args.extend(toy);
-    let out = run(&args);
+    let out = train_with(&identified);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let cfg: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
