@@ -27,6 +27,17 @@ struct Cli {
     command: Command,
 }
 
+/// The claw's bus.
+#[derive(clap::Args, Debug)]
+struct BusArgs {
+    /// Serial device of the bus.
+    #[arg(long)]
+    port: PathBuf,
+    /// Bus baud rate.
+    #[arg(long, default_value_t = 1_000_000)]
+    baud: u32,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Validate a calibration file and print it as a table.
@@ -37,12 +48,8 @@ enum Command {
     /// Measure joint offsets: with the claw held in the reset pose (0, −π/3, π/3 per finger),
     /// read every joint servo and write a calibration whose offsets map those ticks to the pose.
     Zero {
-        /// Serial device of the bus.
-        #[arg(long)]
-        port: PathBuf,
-        /// Bus baud rate.
-        #[arg(long, default_value_t = 1_000_000)]
-        baud: u32,
+        #[command(flatten)]
+        bus: BusArgs,
         /// Where to write the calibration.
         #[arg(long)]
         out: PathBuf,
@@ -56,12 +63,8 @@ enum Command {
     /// Measure the valve zero: with the valve's mark aligned with +x, read the valve servo and
     /// store the offset that makes that angle 0, in place.
     ValveZero {
-        /// Serial device of the bus.
-        #[arg(long)]
-        port: PathBuf,
-        /// Bus baud rate.
-        #[arg(long, default_value_t = 1_000_000)]
-        baud: u32,
+        #[command(flatten)]
+        bus: BusArgs,
         /// The calibration file to update.
         #[arg(long)]
         calib: PathBuf,
@@ -73,12 +76,8 @@ enum Command {
     /// do not follow or that hit something (a wrong offset or sign shows up as a stop reached
     /// inside the limits). Exit status 1 if any joint has a problem.
     Check {
-        /// Serial device of the bus.
-        #[arg(long)]
-        port: PathBuf,
-        /// Bus baud rate.
-        #[arg(long, default_value_t = 1_000_000)]
-        baud: u32,
+        #[command(flatten)]
+        bus: BusArgs,
         /// The calibration to check.
         #[arg(long)]
         calib: PathBuf,
@@ -96,12 +95,8 @@ enum Command {
     /// finger joint around the reset pose, then valve spins with the valve motor and
     /// coast-downs with it off (fingers at the reset pose, clear of the valve).
     Excite {
-        /// Serial device of the bus.
-        #[arg(long)]
-        port: PathBuf,
-        /// Bus baud rate.
-        #[arg(long, default_value_t = 1_000_000)]
-        baud: u32,
+        #[command(flatten)]
+        bus: BusArgs,
         /// The claw's calibration (default: ROBEL's).
         #[arg(long)]
         calib: Option<PathBuf>,
@@ -187,7 +182,8 @@ fn confirm(what: &str, yes: bool) -> Result<()> {
     Ok(())
 }
 
-fn open_bus(port: &std::path::Path, baud: u32) -> Result<Bus<SerialTransport>> {
+fn open_bus(args: &BusArgs) -> Result<Bus<SerialTransport>> {
+    let (port, baud) = (&args.port, args.baud);
     let t = SerialTransport::open(port, baud).with_context(|| format!("open {} at {baud} baud", port.display()))?;
     if let Some(w) = t.latency_timer().warning() {
         eprintln!("visa-calib: warning: {w}");
@@ -217,18 +213,12 @@ fn present_ticks(bus: &mut Bus<SerialTransport>, id: u8) -> Result<Ticks> {
     Ok(Ticks(p))
 }
 
-fn zero(
-    port: &std::path::Path,
-    baud: u32,
-    out: &std::path::Path,
-    from: Option<&std::path::Path>,
-    yes: bool,
-) -> Result<()> {
+fn zero(bus_args: &BusArgs, out: &std::path::Path, from: Option<&std::path::Path>, yes: bool) -> Result<()> {
     let mut c = match from {
         Some(p) => Calibration::load(p).with_context(|| format!("{}", p.display()))?,
         None => Calibration::dclaw_default(),
     };
-    let mut bus = open_bus(port, baud)?;
+    let mut bus = open_bus(bus_args)?;
     confirm(
         "Hold the claw in the reset pose (base 0, middle −60°, distal +60° on every finger)",
         yes,
@@ -261,9 +251,9 @@ fn zero(
     Ok(())
 }
 
-fn valve_zero(port: &std::path::Path, baud: u32, file: &std::path::Path, yes: bool) -> Result<()> {
+fn valve_zero(bus_args: &BusArgs, file: &std::path::Path, yes: bool) -> Result<()> {
     let mut c = Calibration::load(file).with_context(|| format!("{}", file.display()))?;
-    let mut bus = open_bus(port, baud)?;
+    let mut bus = open_bus(bus_args)?;
     confirm("Turn the valve so that its mark points along +x", yes)?;
     let ticks = present_ticks(&mut bus, c.valve.id)?;
     let old = c.valve.offset;
@@ -296,14 +286,7 @@ enum Finding {
     },
 }
 
-fn check(
-    port: &std::path::Path,
-    baud: u32,
-    file: &std::path::Path,
-    speed: f64,
-    joints: Option<&str>,
-    yes: bool,
-) -> Result<bool> {
+fn check(bus_args: &BusArgs, file: &std::path::Path, speed: f64, joints: Option<&str>, yes: bool) -> Result<bool> {
     if !(speed > 0.0 && speed <= 2.0) {
         anyhow::bail!("--speed must be in (0, 2] rad/s");
     }
@@ -323,7 +306,7 @@ fn check(
             .collect::<Result<_>>()?,
     };
     let c = Calibration::load(file).with_context(|| format!("{}", file.display()))?;
-    let mut bus = open_bus(port, baud)?;
+    let mut bus = open_bus(bus_args)?;
     confirm(
         "The claw will move each joint slowly through its limits; keep clear",
         yes,
@@ -403,23 +386,16 @@ fn check(
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Zero {
-            port,
-            baud,
-            out,
-            from,
-            yes,
-        } => zero(&port, baud, &out, from.as_deref(), yes)?,
-        Command::ValveZero { port, baud, calib, yes } => valve_zero(&port, baud, &calib, yes)?,
+        Command::Zero { bus, out, from, yes } => zero(&bus, &out, from.as_deref(), yes)?,
+        Command::ValveZero { bus, calib, yes } => valve_zero(&bus, &calib, yes)?,
         Command::Check {
-            port,
-            baud,
+            bus,
             calib,
             speed,
             joints,
             yes,
         } => {
-            if !check(&port, baud, &calib, speed, joints.as_deref(), yes)? {
+            if !check(&bus, &calib, speed, joints.as_deref(), yes)? {
                 anyhow::bail!("some joints failed the check (see above)");
             }
         }
@@ -428,8 +404,7 @@ fn run(cli: Cli) -> Result<()> {
             show(&c);
         }
         Command::Excite {
-            port,
-            baud,
+            bus: bus_args,
             calib,
             out,
             step,
@@ -442,7 +417,7 @@ fn run(cli: Cli) -> Result<()> {
                 Some(p) => Calibration::load(p).with_context(|| format!("{}", p.display()))?,
                 None => Calibration::dclaw_default(),
             };
-            let mut bus = open_bus(&port, baud)?;
+            let mut bus = open_bus(&bus_args)?;
             confirm(
                 "The claw will step each joint by a few degrees and spin the valve; keep clear",
                 yes,
