@@ -232,6 +232,29 @@ pub const CONTROL_TABLE_SIZE: usize = 662;
 /// from address 126.
 pub const PRESENT_STATE: (u16, u16) = (PRESENT_CURRENT.address, 10);
 
+/// One servo's [`PRESENT_STATE`] block, decoded (raw register units).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PresentState {
+    /// Present Current.
+    pub current: i16,
+    /// Present Velocity.
+    pub velocity: i32,
+    /// Present Position.
+    pub position: i32,
+}
+
+impl PresentState {
+    /// Decodes the 10 little-endian bytes from address 126; `None` if `d` is shorter.
+    pub fn decode(d: &[u8]) -> Option<PresentState> {
+        let d: &[u8; 10] = d.get(..10)?.try_into().ok()?;
+        Some(PresentState {
+            current: i16::from_le_bytes([d[0], d[1]]),
+            velocity: i32::from_le_bytes([d[2], d[3], d[4], d[5]]),
+            position: i32::from_le_bytes([d[6], d[7], d[8], d[9]]),
+        })
+    }
+}
+
 /// Operating Mode values.
 pub mod operating_mode {
     /// Current (torque) control.
@@ -453,6 +476,16 @@ mod tests {
         assert_eq!(by_name("Present-Position"), Some(&PRESENT_POSITION));
         assert_eq!(by_name("nope"), None);
         assert_eq!(PRESENT_STATE, (126, 10));
+        let s = PresentState::decode(&[0xfe, 0xff, 5, 0, 0, 0, 0x00, 0x08, 0, 0]).unwrap();
+        assert_eq!(
+            s,
+            PresentState {
+                current: -2,
+                velocity: 5,
+                position: 2048
+            }
+        );
+        assert_eq!(PresentState::decode(&[0; 9]), None);
         assert_eq!(PRESENT_POSITION.span().end, 136);
     }
 

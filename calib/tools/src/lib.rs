@@ -72,15 +72,10 @@ fn read_all<T: Transport>(bus: &mut Bus<T>, ids: &[u8; 10]) -> Result<[(i32, i32
     let mut out = [(0, 0, 0); 10];
     let mut seen = [false; 10];
     retry_transient(3, || {
-        bus.sync_read(table::PRESENT_CURRENT.address, 10, ids, |id, _, d| {
-            if let Some(k) = ids.iter().position(|&i| i == id) {
-                if d.len() >= 10 {
-                    let cur = i16::from_le_bytes([d[0], d[1]]) as i32;
-                    let vel = i32::from_le_bytes([d[2], d[3], d[4], d[5]]);
-                    let pos = i32::from_le_bytes([d[6], d[7], d[8], d[9]]);
-                    out[k] = (cur, vel, pos);
-                    seen[k] = true;
-                }
+        bus.sync_read(table::PRESENT_STATE.0, table::PRESENT_STATE.1, ids, |id, _, d| {
+            if let (Some(k), Some(s)) = (ids.iter().position(|&i| i == id), table::PresentState::decode(d)) {
+                out[k] = (s.current as i32, s.velocity, s.position);
+                seen[k] = true;
             }
         })
     })

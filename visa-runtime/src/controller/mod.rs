@@ -339,10 +339,10 @@ impl<'p, T: Transport> Controller<'p, T> {
         let ids = self.ids;
         self.bus
             .fast_sync_read(STATE_BLOCK.0, STATE_BLOCK.1, &ids, |id, status: StatusError, d| {
-                if let Some(k) = ids.iter().position(|&x| x == id) {
-                    r.current[k] = i16::from_le_bytes([d[0], d[1]]);
-                    r.velocity[k] = i32::from_le_bytes([d[2], d[3], d[4], d[5]]);
-                    r.position[k] = i32::from_le_bytes([d[6], d[7], d[8], d[9]]);
+                if let (Some(k), Some(s)) = (ids.iter().position(|&x| x == id), table::PresentState::decode(d)) {
+                    r.current[k] = s.current;
+                    r.velocity[k] = s.velocity;
+                    r.position[k] = s.position;
                     r.alert[k] = status.alert();
                 }
             })?;
