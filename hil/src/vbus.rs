@@ -562,7 +562,7 @@ impl VirtualBus {
                 self.group_read(&mut out, &mut t, &entries, instruction == Instruction::FastSyncRead);
             }
             Instruction::BulkRead | Instruction::FastBulkRead => {
-                if unicast || params.is_empty() || params.len() % 5 != 0 {
+                if unicast || params.is_empty() || !params.len().is_multiple_of(5) {
                     return out;
                 }
                 let entries: Vec<(u8, u16, u16)> = params

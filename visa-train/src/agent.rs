@@ -15,8 +15,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
+use crate::gemm::{gemm, Precision};
 use crate::losses::{self, Softmax};
-use crate::nn::{gemm, Adam, Mlp, Tape};
+use crate::nn::{Adam, Mlp, ParamGrad, Tape};
 use crate::replay::{Augmentation, Row};
 
 /// Which learner.
@@ -136,6 +137,9 @@ pub struct LearnerConfig {
     /// Weight of a behaviour-cloning term on the batch's actions in the actor loss
     /// (fine-tuning on logged rollouts; 0 in simulation).
     pub bc: f32,
+    /// Rounding of every matrix product of the update (the acting policy and the exported
+    /// model always run in f32).
+    pub precision: Precision,
 }
 
 impl LearnerConfig {
@@ -160,6 +164,7 @@ impl LearnerConfig {
             tau: 0.005,
             w_clip: 20.0,
             bc: 0.0,
+            precision: Precision::F32,
         }
     }
 
@@ -304,6 +309,26 @@ struct Work {
     phi_buf: Vec<f32>,
     sm_v: Softmax,
     sm_va: Softmax,
+}
+
+impl Work {
+    fn set_precision(&mut self, p: Precision) {
+        let Work {
+            tapes,
+            actor,
+            through,
+            through2,
+            target,
+            ..
+        } = self;
+        for t in tapes
+            .iter_mut()
+            .chain([actor, through, through2])
+            .chain(target.iter_mut())
+        {
+            t.precision = p;
+        }
+    }
 }
 
 /// Scratch holds no state between updates, so any two are equal (agents compare by weights,
@@ -501,11 +526,11 @@ impl Agent {
             ..UpdateStats::default()
         };
         let work = &mut self.work;
+        work.set_precision(self.config.precision);
+        // Sized only: every learner's backward passes write (not add to) each gradient.
         for (g, c) in work.grads.iter_mut().zip(&self.critics) {
-            g.clear();
             g.resize(c.params.len(), 0.0);
         }
-        work.actor_grad.clear();
         work.actor_grad.resize(self.actor.params.len(), 0.0);
         let log_prob_mean = match self.config.algo {
             Algo::CrlNce | Algo::CrlCpc | Algo::Visa => contrastive(
@@ -533,7 +558,7 @@ impl Agent {
         }
         .map_err(fail)?;
         if self.config.bc > 0.0 && self.config.algo != Algo::Gcbc {
-            let lp = behaviour_cloning(&self.actor, batch, self.config.bc, work);
+            let lp = behaviour_cloning(&self.actor, batch, self.config.bc, true, work);
             stats.actor_loss -= self.config.bc * lp;
         }
         stats.log_prob = log_prob_mean;
@@ -622,7 +647,7 @@ impl Agent {
         let z = self.critics[0].forward_tape(b, &mut t0);
         let phi = self.critics[1].forward(&batch.future_goal, b, &mut t1);
         let mut l = vec![0.0; b * b];
-        gemm(b, r, b, 1.0, z, false, phi, true, 0.0, &mut l);
+        gemm(Precision::F32, b, r, b, 1.0, z, false, phi, true, 0.0, &mut l);
         Some(l)
     }
 }
@@ -730,7 +755,7 @@ fn contrastive(
 
     // The critic's objective on the logits.
     lv.resize(b * b, 0.0);
-    gemm(b, r, b, 1.0, z, false, phi, true, 0.0, lv);
+    gemm(cfg.precision, b, r, b, 1.0, z, false, phi, true, 0.0, lv);
     stats.accuracy = accuracy(lv, b);
     dlv.clear();
     dlv.resize(b * b, 0.0);
@@ -749,7 +774,7 @@ fn contrastive(
         sum.clear();
         sum.extend(phi.iter().zip(t_hat.output()).map(|(a, c)| a + c));
         lva.resize(b * b, 0.0);
-        gemm(b, r, b, 1.0, z, false, sum, true, 0.0, lva);
+        gemm(cfg.precision, b, r, b, 1.0, z, false, sum, true, 0.0, lva);
         dlva.clear();
         dlva.resize(b * b, 0.0);
         // Maximise J + σ·I_NCE(L_v) − σ·λ·I_CLUB(L_va), σ = +1 (ours), −1 (literal), 0 (only J).
@@ -787,12 +812,12 @@ fn contrastive(
             *d += a;
         }
     }
-    gemm(b, b, r, 1.0, dlv, false, phi, false, 0.0, dz);
-    gemm(b, b, r, 1.0, dlv, true, z, false, 0.0, dphi);
+    gemm(cfg.precision, b, b, r, 1.0, dlv, false, phi, false, 0.0, dz);
+    gemm(cfg.precision, b, b, r, 1.0, dlv, true, z, false, 0.0, dphi);
     if visa {
-        gemm(b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
+        gemm(cfg.precision, b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
         dphihat.resize(b * r, 0.0);
-        gemm(b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
+        gemm(cfg.precision, b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
     }
     // The actor's loss mean(α·log π(ã|s,g) − ψ(s,ã)ᵀφ(g)) with the critic frozen; φ(g) reuses
     // the critic's φ rows, because the actor's goals are rows' future goals.
@@ -814,30 +839,30 @@ fn contrastive(
     let (g_phi, g_hat) = rest.split_at_mut(1);
     rayon::join(
         || {
-            critics[0].backward(t_psi, dz, Some(&mut g_psi[0]), None);
-            critics[1].backward(t_phi, dphi, Some(&mut g_phi[0]), None);
+            critics[0].backward(t_psi, dz, ParamGrad::Set(&mut g_psi[0]), None);
+            critics[1].backward(t_phi, dphi, ParamGrad::Set(&mut g_phi[0]), None);
         },
         || {
             let mut dx = vec![0.0; b * (STATE_DIM + JOINTS)];
-            critics[0].backward(through, &dzpi, None, Some(&mut dx));
+            critics[0].backward(through, &dzpi, ParamGrad::Skip, Some(&mut dx));
             let da: Vec<f32> = dx
                 .chunks_exact(STATE_DIM + JOINTS)
                 .flat_map(|row| row[STATE_DIM..].iter().copied())
                 .collect();
             let dout = actor_output_grad(&samples, &da, alpha, b);
-            actor.backward(actor_tape, &dout, Some(actor_grad), None);
+            actor.backward(actor_tape, &dout, ParamGrad::Set(actor_grad), None);
             if visa {
-                critics[2].backward(t_hat, dphihat, Some(&mut g_hat[0]), None);
+                critics[2].backward(t_hat, dphihat, ParamGrad::Set(&mut g_hat[0]), None);
             }
         },
     );
     Ok(lp)
 }
 
-/// Behaviour cloning: adds `scale · ∂(−mean log π(a_data | s, goal(s_v)))` to the actor
-/// gradient. Returns the mean log-likelihood. GCBC is this alone; fine-tuning adds it to the
-/// RL actor loss (`--bc`).
-fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, work: &mut Work) -> f32 {
+/// Behaviour cloning: `scale · ∂(−mean log π(a_data | s, goal(s_v)))` into the actor gradient,
+/// added to it when `add` (else written). Returns the mean log-likelihood. GCBC is this alone;
+/// fine-tuning adds it to the RL actor loss (`--bc`).
+fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, add: bool, work: &mut Work) -> f32 {
     let b = batch.rows;
     concat(
         &[(&batch.state, STATE_DIM), (&batch.future_goal, GOAL_DIM)],
@@ -858,13 +883,18 @@ fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, work: &mut Work) ->
             dout[o + JOINTS + k] = -scale * dls * inv;
         }
     }
-    actor.backward(&mut work.actor, &dout, Some(&mut work.actor_grad), None);
+    let grad = if add {
+        ParamGrad::Add(&mut work.actor_grad)
+    } else {
+        ParamGrad::Set(&mut work.actor_grad)
+    };
+    actor.backward(&mut work.actor, &dout, grad, None);
     lp * inv
 }
 
 /// GCBC: maximise log π(a_data | s, goal(s_v)). Returns the mean log-likelihood.
 fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) -> Outcome {
-    let lp = behaviour_cloning(actor, batch, 1.0, work);
+    let lp = behaviour_cloning(actor, batch, 1.0, false, work);
     stats.actor_loss = -lp;
     Ok(lp)
 }
@@ -902,7 +932,7 @@ fn c_learning(
     // w at (s′, π(s′, g)) from the targets.
     let mut x = vec![0.0; b * (STATE_DIM + GOAL_DIM)];
     concat(&[(&batch.next_state, STATE_DIM), (&goals, GOAL_DIM)], b, &mut x);
-    let mut t = Tape::default();
+    let mut t = Tape::new(cfg.precision);
     let next = sample_actor(actor.forward(&x, b, &mut t), b, eps[1]);
     let mut xn = vec![0.0; b * w_in];
     concat(
@@ -942,7 +972,7 @@ fn c_learning(
             critic_loss += weight * (x.max(0.0) - y * x + (-x.abs()).exp().ln_1p()) / b as f32;
             df[i] = weight * (1.0 / (1.0 + (-x).exp()) - y) / b as f32;
         }
-        critics[c].backward(&mut work.tapes[c], &df, Some(&mut work.grads[c]), None);
+        critics[c].backward(&mut work.tapes[c], &df, ParamGrad::Set(&mut work.grads[c]), None);
     }
     stats.critic_loss = critic_loss;
     // Actor: mean(α·log π − min(f₁, f₂)) at (s, ã, g) with the actor's goals.
@@ -981,7 +1011,7 @@ fn c_learning(
             .collect();
         let mut dx = vec![0.0; b * w_in];
         let tape = if c == 0 { &mut work.through } else { &mut work.through2 };
-        critics[c].backward(tape, &dq, None, Some(&mut dx));
+        critics[c].backward(tape, &dq, ParamGrad::Skip, Some(&mut dx));
         for i in 0..b {
             for k in 0..JOINTS {
                 da[i * JOINTS + k] += dx[i * w_in + STATE_DIM + k];
@@ -993,7 +1023,7 @@ fn c_learning(
     }
     let lp = s.log_prob.iter().sum::<f32>() / b as f32;
     let dout = actor_output_grad(&s, &da, alpha, b);
-    actor.backward(&mut work.actor, &dout, Some(&mut work.actor_grad), None);
+    actor.backward(&mut work.actor, &dout, ParamGrad::Set(&mut work.actor_grad), None);
     stats.actor_loss = alpha * lp - q / b as f32;
     if !w.iter().all(|v| v.is_finite()) {
         return Err("C-learning importance weight");
@@ -1068,6 +1098,60 @@ mod tests {
                 assert!(
                     (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
                     "{algo} (bc {bc}) network {net}: finite difference {fd} vs analytic {analytic}"
+                );
+            }
+        }
+    }
+
+    /// bf16 products perturb each gradient (measured 0.5–6.5 % of its norm here: bf16 keeps 8
+    /// bits, and a gradient is a sum with much cancellation) but not its direction; a wrong
+    /// packing or transpose would be off by ~100 %.
+    #[test]
+    fn bf16_gradients_agree_with_f32_ones() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for algo in [Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning, Algo::Gcbc] {
+            let config = LearnerConfig {
+                batch: 64,
+                hidden: vec![64, 64],
+                repr: 16,
+                ..LearnerConfig::new(algo)
+            };
+            let batch = Batch::random(64, &mut rng);
+            let mut eps = vec![0.0; 2 * 64 * JOINTS];
+            normals(&mut rng, &mut eps);
+            let (e1, e2) = eps.split_at(64 * JOINTS);
+            let grads = |precision| {
+                let mut agent = Agent::new(
+                    LearnerConfig {
+                        precision,
+                        ..config.clone()
+                    },
+                    3,
+                );
+                agent.gradients(&batch, e1, e2).expect("finite");
+                let mut all = vec![agent.work.actor_grad.clone()];
+                all.extend(agent.work.grads[..agent.critics.len()].iter().cloned());
+                all
+            };
+            let (exact, rounded) = (grads(Precision::F32), grads(Precision::Bf16));
+            for (net, (g, h)) in exact.iter().zip(&rounded).enumerate() {
+                let dot: f64 = g.iter().zip(h).map(|(a, b)| *a as f64 * *b as f64).sum();
+                let (ng, nh) = (
+                    g.iter().map(|a| (*a as f64).powi(2)).sum::<f64>().sqrt(),
+                    h.iter().map(|a| (*a as f64).powi(2)).sum::<f64>().sqrt(),
+                );
+                let err: f64 = g
+                    .iter()
+                    .zip(h)
+                    .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(ng > 0.0, "{algo} network {net}: zero gradient");
+                assert!(
+                    err < 0.1 * ng && dot / (ng * nh) > 0.995,
+                    "{algo} network {net}: bf16 gradient off by {:.2} % (cosine {})",
+                    100.0 * err / ng,
+                    dot / (ng * nh)
                 );
             }
         }

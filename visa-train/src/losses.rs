@@ -29,12 +29,11 @@ impl Softmax {
         self.lse.clear();
         self.p.resize(b * b, 0.0);
         for (row, p) in l.chunks_exact(b).zip(self.p.chunks_exact_mut(b)) {
-            let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let mut sum = 0.0;
+            let m = max(row);
             for (x, q) in row.iter().zip(p.iter_mut()) {
-                *q = (x - m).exp();
-                sum += *q;
+                *q = exp_nonpositive(x - m);
             }
+            let sum = sum(p);
             let inv = 1.0 / sum;
             for q in p.iter_mut() {
                 *q *= inv;
@@ -42,6 +41,56 @@ impl Softmax {
             self.lse.push(m + sum.ln());
         }
     }
+}
+
+/// `eˣ` for `x ≤ 0` (a softmax's shifted logits), branch-free so that the row loops vectorise:
+/// `x = n·ln 2 + r` with `|r| ≤ ln 2 / 2`, a degree-6 Taylor polynomial in `r` (relative error
+/// below 3·10⁻⁷), and `2ⁿ` built in the exponent bits. Below −87 (where `eˣ` leaves the
+/// normal floats) it returns `e⁻⁸⁷`, which is 0 next to the row's maximum term, 1.
+#[inline(always)]
+pub fn exp_nonpositive(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split so that n·LN2_HI is exact for the |n| ≤ 126 used here.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding and subtracting 1.5·2²³ rounds to the nearest integer without a libm call.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 0.0);
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // The integer n sits in the low mantissa bits of `shifted` (an integer-only step, unlike
+    // `as i32`, whose saturation does not vectorise): 2ⁿ has exponent bits n + 127.
+    let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    p * f32::from_bits(n_bits.wrapping_add(127) << 23)
+}
+
+/// The largest element, in eight interleaved partial maxima (one dependent chain of `max`
+/// would cost its latency per element). NaN elements are skipped, as by [`f32::max`].
+fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks.remainder().iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a = a.max(*v);
+        }
+    }
+    acc.iter().copied().fold(tail, f32::max)
+}
+
+/// A sum in eight interleaved partial sums (vectorises, and is more accurate than one chain).
+fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// InfoNCE lower bound, up to + log B: `mean_i (L[i,i] − logsumexp_j L[i,j])`.
@@ -174,6 +223,22 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     type Term = fn(&[f32], usize, f32, &mut [f32]) -> f32;
+
+    #[test]
+    fn the_softmax_exponential_is_accurate_over_its_range() {
+        let mut worst = 0.0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 * i as f32 / 200_000.0;
+            let want = (x as f64).exp();
+            worst = worst.max(((exp_nonpositive(x) as f64 - want) / want).abs());
+        }
+        assert!(worst < 5e-7, "relative error {worst:e}");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        // Far below the range it stays a tiny positive number, never NaN or garbage.
+        let tiny = exp_nonpositive(-1e30);
+        assert!(tiny > 0.0 && tiny < 1e-37);
+        assert!(exp_nonpositive(f32::NEG_INFINITY) < 1e-37);
+    }
 
     fn check(name: &str, f: Term) {
         let b = 5;

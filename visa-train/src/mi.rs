@@ -15,8 +15,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::gemm::{gemm, Precision::F32};
 use crate::losses::{self, Softmax};
-use crate::nn::{gemm, Adam, Mlp, Tape};
+use crate::nn::{Adam, Mlp, ParamGrad, Tape};
 
 /// One synthetic problem and its training budget.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -151,7 +152,7 @@ fn pass(c: &mut Critic, setup: &MiSetup, x: &[f32], y: &[f32], z: &[f32], train:
     let zx = c.nets[0].forward(x, b, &mut c.tapes[0]).to_vec();
     let py = c.nets[1].forward(y, b, &mut c.tapes[1]).to_vec();
     let mut lv = vec![0.0; b * b];
-    gemm(b, r, b, 1.0, &zx, false, &py, true, 0.0, &mut lv);
+    gemm(F32, b, r, b, 1.0, &zx, false, &py, true, 0.0, &mut lv);
     let mut dlv = vec![0.0; b * b];
     let sm = Softmax::of(&lv, b);
     let nce_scale = if boosted && !safe { 0.0 } else { -1.0 };
@@ -165,7 +166,7 @@ fn pass(c: &mut Critic, setup: &MiSetup, x: &[f32], y: &[f32], z: &[f32], train:
             *s += h;
         }
         let mut lva = vec![0.0; b * b];
-        gemm(b, r, b, 1.0, &zx, false, &sum, true, 0.0, &mut lva);
+        gemm(F32, b, r, b, 1.0, &zx, false, &sum, true, 0.0, &mut lva);
         let sm = Softmax::of(&lva, b);
         bo = losses::infonce(&lva, &sm, b, -1.0, &mut dlva);
         club = losses::club(&lva, b, if safe { 1.0 } else { 0.0 }, &mut dlva);
@@ -174,18 +175,18 @@ fn pass(c: &mut Critic, setup: &MiSetup, x: &[f32], y: &[f32], z: &[f32], train:
         // dZ = dL_v·Φ + dL_va·(Φ+Φ̂); dΦ = dL_vᵀZ + dL_vaᵀZ; dΦ̂ = dL_vaᵀZ.
         let mut dz = vec![0.0; b * r];
         let mut dphi = vec![0.0; b * r];
-        gemm(b, b, r, 1.0, &dlv, false, &py, false, 0.0, &mut dz);
-        gemm(b, b, r, 1.0, &dlv, true, &zx, false, 0.0, &mut dphi);
+        gemm(F32, b, b, r, 1.0, &dlv, false, &py, false, 0.0, &mut dz);
+        gemm(F32, b, b, r, 1.0, &dlv, true, &zx, false, 0.0, &mut dphi);
         let mut grads: Vec<Vec<f32>> = c.nets.iter().map(|n| vec![0.0; n.params.len()]).collect();
         if boosted {
-            gemm(b, b, r, 1.0, &dlva, false, &sum, false, 1.0, &mut dz);
-            gemm(b, b, r, 1.0, &dlva, true, &zx, false, 1.0, &mut dphi);
+            gemm(F32, b, b, r, 1.0, &dlva, false, &sum, false, 1.0, &mut dz);
+            gemm(F32, b, b, r, 1.0, &dlva, true, &zx, false, 1.0, &mut dphi);
             let mut dhat = vec![0.0; b * r];
-            gemm(b, b, r, 1.0, &dlva, true, &zx, false, 0.0, &mut dhat);
-            c.nets[2].backward(&mut c.tapes[2], &dhat, Some(&mut grads[2]), None);
+            gemm(F32, b, b, r, 1.0, &dlva, true, &zx, false, 0.0, &mut dhat);
+            c.nets[2].backward(&mut c.tapes[2], &dhat, ParamGrad::Set(&mut grads[2]), None);
         }
-        c.nets[0].backward(&mut c.tapes[0], &dz, Some(&mut grads[0]), None);
-        c.nets[1].backward(&mut c.tapes[1], &dphi, Some(&mut grads[1]), None);
+        c.nets[0].backward(&mut c.tapes[0], &dz, ParamGrad::Set(&mut grads[0]), None);
+        c.nets[1].backward(&mut c.tapes[1], &dphi, ParamGrad::Set(&mut grads[1]), None);
         for ((n, o), g) in c.nets.iter_mut().zip(&mut c.opts).zip(&grads) {
             o.step(&mut n.params, g);
         }

@@ -8,51 +8,12 @@
 //! gradients are checked against finite differences in this crate's tests.
 //!
 //! Layout: a batch is row-major `rows × width`; a layer's weights are `inputs × outputs`
-//! row-major, so `Y = X·W + b` is one GEMM (matrixmultiply's sgemm).
+//! row-major, so `Y = X·W + b` is one GEMM ([`gemm`], at the tape's [`Precision`]).
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-/// `C = alpha·op(A)·op(B) + beta·C` on row-major slices; `op(X)` is `Xᵀ` when its flag is set.
-/// `op(A)` is `m × k`, `op(B)` is `k × n`.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm(
-    m: usize,
-    k: usize,
-    n: usize,
-    alpha: f32,
-    a: &[f32],
-    a_t: bool,
-    b: &[f32],
-    b_t: bool,
-    beta: f32,
-    c: &mut [f32],
-) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
-    // Row-major X (r × c) has strides (c, 1); its transpose has strides (1, c).
-    let (rsa, csa) = if a_t { (1, m as isize) } else { (k as isize, 1) };
-    let (rsb, csb) = if b_t { (1, k as isize) } else { (n as isize, 1) };
-    // SAFETY: the asserts above keep every index matrixmultiply computes from these shapes and
-    // strides inside the slices; `c` is borrowed mutably and does not alias `a` or `b`.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            alpha,
-            a.as_ptr(),
-            rsa,
-            csa,
-            b.as_ptr(),
-            rsb,
-            csb,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
-}
+use crate::gemm::{gemm, Precision};
 
 /// A dense ReLU network with a linear output; parameters in one flat vector
 /// (layer by layer: `W` then `b`), which keeps Adam and checkpoints trivial.
@@ -72,9 +33,19 @@ pub struct Tape {
     acts: Vec<Vec<f32>>,
     /// Scratch for the gradient flowing back.
     grad: [Vec<f32>; 2],
+    /// The rounding of every product of the passes recorded here.
+    pub precision: Precision,
 }
 
 impl Tape {
+    /// An empty tape whose passes run their products at `precision`.
+    pub fn new(precision: Precision) -> Tape {
+        Tape {
+            precision,
+            ..Tape::default()
+        }
+    }
+
     /// The network's output of the last forward pass, `rows × out`.
     pub fn output(&self) -> &[f32] {
         self.acts.last().map(Vec::as_slice).unwrap_or(&[])
@@ -144,13 +115,13 @@ impl Mlp {
             let x = &prev[l];
             let y = &mut next[0];
             y.resize(rows * o, 0.0);
+            gemm(tape.precision, rows, i, o, 1.0, x, false, w, false, 0.0, y);
+            // Bias and ReLU in one pass over the product.
+            let relu = l + 1 < layers;
             for row in y.chunks_exact_mut(o) {
-                row.copy_from_slice(b);
-            }
-            gemm(rows, i, o, 1.0, x, false, w, false, 1.0, y);
-            if l + 1 < layers {
-                for v in y.iter_mut() {
-                    *v = v.max(0.0);
+                for (v, b) in row.iter_mut().zip(b) {
+                    let z = *v + b;
+                    *v = if relu { z.max(0.0) } else { z };
                 }
             }
         }
@@ -165,10 +136,10 @@ impl Mlp {
 
     /// Backward pass of the tape's forward pass with output gradient `dy` (`rows × out`).
     ///
-    /// Adds the parameter gradient to `grad` when given (a loss that stops gradients into this
-    /// network passes `None` and skips the weight GEMMs), and writes the input gradient to `dx`
-    /// when given.
-    pub fn backward(&self, tape: &mut Tape, dy: &[f32], mut grad: Option<&mut [f32]>, dx: Option<&mut [f32]>) {
+    /// Puts the parameter gradient where `grad` says (a loss that stops gradients into this
+    /// network passes [`ParamGrad::Skip`] and skips the weight GEMMs), and writes the input
+    /// gradient to `dx` when given.
+    pub fn backward(&self, tape: &mut Tape, dy: &[f32], mut grad: ParamGrad<'_>, dx: Option<&mut [f32]>) {
         let rows = tape.rows;
         let layers = self.sizes.len() - 1;
         assert_eq!(dy.len(), rows * self.outputs(), "output gradient width");
@@ -189,9 +160,29 @@ impl Mlp {
             let (i, o) = (self.sizes[l], self.sizes[l + 1]);
             let off = offsets[l];
             let x = &tape.acts[l];
-            if let Some(g) = grad.as_deref_mut() {
+            let (g, add) = match &mut grad {
+                ParamGrad::Skip => (None, false),
+                ParamGrad::Set(g) => (Some(&mut **g), false),
+                ParamGrad::Add(g) => (Some(&mut **g), true),
+            };
+            if let Some(g) = g {
                 let (gw, gb) = g[off..off + i * o + o].split_at_mut(i * o);
-                gemm(i, rows, o, 1.0, x, true, &cur, false, 1.0, gw);
+                gemm(
+                    tape.precision,
+                    i,
+                    rows,
+                    o,
+                    1.0,
+                    x,
+                    true,
+                    &cur,
+                    false,
+                    if add { 1.0 } else { 0.0 },
+                    gw,
+                );
+                if !add {
+                    gb.fill(0.0);
+                }
                 for row in cur.chunks_exact(o) {
                     for (b, d) in gb.iter_mut().zip(row) {
                         *b += d;
@@ -203,7 +194,7 @@ impl Mlp {
             }
             let w = &self.params[off..off + i * o];
             prev.resize(rows * i, 0.0);
-            gemm(rows, o, i, 1.0, &cur, false, w, true, 0.0, &mut prev);
+            gemm(tape.precision, rows, o, i, 1.0, &cur, false, w, true, 0.0, &mut prev);
             if l > 0 {
                 // Through the ReLU that produced this layer's input (branch-free, so it
                 // vectorises).
@@ -219,6 +210,17 @@ impl Mlp {
         }
         tape.grad = [cur, prev];
     }
+}
+
+/// Where [`Mlp::backward`] puts the parameter gradient.
+#[derive(Debug)]
+pub enum ParamGrad<'a> {
+    /// Nowhere: the loss treats the network as fixed (no weight GEMMs).
+    Skip,
+    /// Overwrites the buffer (every parameter is written, so it needs no zeroing first).
+    Set(&'a mut [f32]),
+    /// Adds to the buffer, for a second loss term on the same network.
+    Add(&'a mut [f32]),
 }
 
 /// Adam (Kingma & Ba) over one flat parameter vector, as optax's `adam` (eps outside the root).
@@ -275,40 +277,6 @@ mod tests {
     use rand::rngs::StdRng;
     use rand::SeedableRng;
 
-    #[test]
-    fn gemm_matches_naive_with_every_transpose() {
-        let mut rng = StdRng::seed_from_u64(1);
-        let (m, k, n) = (5, 7, 3);
-        let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let at = |i: usize, j: usize| a[i * k + j];
-        let bt = |i: usize, j: usize| b[i * n + j];
-        let want: Vec<f32> = (0..m * n)
-            .map(|ij| (0..k).map(|p| at(ij / n, p) * bt(p, ij % n)).sum())
-            .collect();
-        let tr =
-            |x: &[f32], r: usize, c: usize| -> Vec<f32> { (0..r * c).map(|ij| x[(ij % r) * c + ij / r]).collect() };
-        let (a_t, b_t) = (tr(&a, m, k), tr(&b, k, n));
-        for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
-            let mut c = vec![0.0; m * n];
-            gemm(
-                m,
-                k,
-                n,
-                1.0,
-                if ta { &a_t } else { &a },
-                ta,
-                if tb { &b_t } else { &b },
-                tb,
-                0.0,
-                &mut c,
-            );
-            for (x, y) in c.iter().zip(&want) {
-                assert!((x - y).abs() < 1e-5, "{ta} {tb}");
-            }
-        }
-    }
-
     /// The loss Σ y·r for a fixed random r: its gradients against central differences in f64
     /// terms (f32 parameters, so the tolerance is relative 1e-2 on a well-scaled step).
     #[test]
@@ -331,7 +299,7 @@ mod tests {
         net.forward(&x, rows, &mut tape);
         let mut grad = vec![0.0; net.params.len()];
         let mut dx = vec![0.0; x.len()];
-        net.backward(&mut tape, &r, Some(&mut grad), Some(&mut dx));
+        net.backward(&mut tape, &r, ParamGrad::Set(&mut grad), Some(&mut dx));
         let h = 1e-3;
         for p in 0..net.params.len() {
             let (mut a, mut b) = (net.clone(), net.clone());

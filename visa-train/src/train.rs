@@ -306,13 +306,23 @@ pub struct Checkpoint {
 }
 
 /// The checkpoint format this build reads and writes.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v1";
+/// v2: the learner settings gained the matrix-product precision.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v2";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
     pub fn load(dir: &Path) -> Result<Checkpoint> {
         let path = dir.join("checkpoint.bin");
         let bytes = fs::read(&path).with_context(|| format!("read checkpoint {}", path.display()))?;
+        // The tag comes first, so another version is named before its body is decoded.
+        if let Ok((format, _)) = postcard::take_from_bytes::<String>(&bytes) {
+            if format != CHECKPOINT_FORMAT && format.starts_with("visa-train-checkpoint") {
+                bail!(
+                    "{} is a `{format}` checkpoint; this build reads {CHECKPOINT_FORMAT} (train again, or use the visa-train that wrote it)",
+                    path.display()
+                );
+            }
+        }
         let ck: Checkpoint = postcard::from_bytes(&bytes).with_context(|| {
             format!(
                 "{} is not a {CHECKPOINT_FORMAT} checkpoint (truncated, corrupted, or from another version)",

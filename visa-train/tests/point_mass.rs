@@ -6,6 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 use visa_train::agent::{Agent, Algo, Batch, LearnerConfig};
+use visa_train::gemm::Precision;
 use visa_train::losses::tanh_gaussian;
 use visa_train::nn::Tape;
 use visa_train::replay::{Episode, ReplayBuffer};
@@ -62,8 +63,9 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
     (e, d)
 }
 
-fn success_after_training(algo: Algo, seed: u64) -> f64 {
+fn success_after_training(algo: Algo, precision: Precision, seed: u64) -> f64 {
     let config = LearnerConfig {
+        precision,
         batch: 64,
         hidden: vec![64, 64],
         repr: 16,
@@ -98,12 +100,20 @@ fn success_after_training(algo: Algo, seed: u64) -> f64 {
 #[test]
 fn visa_learns_to_reach_goals_on_a_plane() {
     // A random policy ends within 0.15 of the goal about 2% of the time.
-    let s = success_after_training(Algo::Visa, 1);
+    let s = success_after_training(Algo::Visa, Precision::F32, 1);
     assert!(s >= 0.8, "ViSA success {s}");
 }
 
 #[test]
 fn crl_learns_to_reach_goals_on_a_plane() {
-    let s = success_after_training(Algo::CrlCpc, 1);
+    let s = success_after_training(Algo::CrlCpc, Precision::F32, 1);
     assert!(s >= 0.8, "CRL (CPC) success {s}");
+}
+
+#[test]
+fn visa_learns_with_bf16_products() {
+    // The same run with every product's inputs rounded to bfloat16 (on AMX tiles where the CPU
+    // has them, emulated elsewhere).
+    let s = success_after_training(Algo::Visa, Precision::Bf16, 1);
+    assert!(s >= 0.8, "ViSA (bf16) success {s}");
 }

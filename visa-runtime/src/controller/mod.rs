@@ -629,7 +629,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         }
         ep.last_action = action;
         report.ticks += 1;
-        if report.ticks % (self.config.rate_hz.ceil() as u64).max(1) == 0 {
+        if report.ticks.is_multiple_of((self.config.rate_hz.ceil() as u64).max(1)) {
             if let Err(a) = self.health() {
                 self.torque_off();
                 return Err(a);

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use dclaw_sim::{EnvConfig, Task};
 use visa_runtime::model::DType;
 use visa_train::agent::{Algo, LearnerConfig, SafeSign};
+use visa_train::gemm::Precision;
 use visa_train::replay::Augmentation;
 use visa_train::train::{self, TrainConfig};
 use visa_train::{bench, render, simcheck};
@@ -212,6 +213,10 @@ enum Command {
         /// Threads (default: every core).
         #[arg(long)]
         threads: Option<usize>,
+        /// Matrix-product precision: f32, or bf16 (inputs rounded to bfloat16, f32 sums; on
+        /// Intel AMX tiles where the CPU has them, emulated elsewhere).
+        #[arg(long, default_value = "f32")]
+        precision: Precision,
         /// End with a JSON line: {"updates_per_s": ...}.
         #[arg(long)]
         json: bool,
@@ -334,6 +339,11 @@ struct TrainArgs {
     /// Augmented-state distribution: strong, weak, middle, random-time, random-goal, only-augment.
     #[arg(long, default_value = "strong", value_parser = parse_aug)]
     aug: Augmentation,
+    /// Matrix-product precision of the learner updates: f32, or bf16 (inputs rounded to
+    /// bfloat16, f32 sums; several times faster on CPUs with Intel AMX, emulated and slower
+    /// elsewhere). Acting, evaluation and the exported model always run in f32.
+    #[arg(long, default_value = "f32")]
+    precision: Precision,
 }
 
 fn parse_aug(s: &str) -> Result<Augmentation, String> {
@@ -369,6 +379,7 @@ impl TrainArgs {
             lse_coef: self.lse_coef,
             safe_sign: self.safe_sign,
             aug: self.aug,
+            precision: self.precision,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
@@ -487,8 +498,12 @@ fn train_command(args: &TrainArgs) -> Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-s{}", args.task, args.algo, args.seed)));
+            let precision = match config.learner.precision {
+                Precision::F32 => "f32".to_string(),
+                Precision::Bf16 => format!("bf16 on {}", visa_train::gemm::bf16_backend()),
+            };
             eprintln!(
-                "training {} on {} for {} env steps into {} (batch {}, utd {})",
+                "training {} on {} for {} env steps into {} (batch {}, utd {}, {precision} products)",
                 config.learner.algo,
                 config.task,
                 config.env_steps,
@@ -594,7 +609,7 @@ fn run(cli: Cli) -> Result<()> {
             impl visa_train::finetune::FinetuneProgress for P {
                 fn update(&mut self, done: u64, _: u64, critic_loss: f32) {
                     self.0.set_position(done);
-                    if done % 50 == 0 {
+                    if done.is_multiple_of(50) {
                         self.0.set_message(format!("critic {critic_loss:.3}"));
                     }
                 }
@@ -791,6 +806,7 @@ fn run(cli: Cli) -> Result<()> {
             batch,
             seconds,
             threads,
+            precision,
             json,
         } => {
             if !(seconds > 0.0 && seconds <= 600.0) {
@@ -803,8 +819,12 @@ fn run(cli: Cli) -> Result<()> {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
             let config = visa_train::agent::LearnerConfig {
                 batch,
+                precision,
                 ..visa_train::agent::LearnerConfig::new(algo)
             };
+            if precision == Precision::Bf16 {
+                println!("bf16 products: {}", visa_train::gemm::bf16_backend());
+            }
             let macs = bench::macs_per_row(&config) * batch as f64;
             let ups = pool.install(|| bench::updates(config, Duration::from_secs_f64(seconds)))?;
             if macs.is_finite() {
@@ -817,10 +837,10 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "updates_per_s": ups})
+                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "updates_per_s": ups})
                 );
             } else {
-                println!("{algo} batch {batch}: {ups:.1} updates/s");
+                println!("{algo} batch {batch} {precision}: {ups:.1} updates/s");
             }
             Ok(())
         }

@@ -1,0 +1,622 @@
+//! Dense matrix products for the networks, in f32 or with bf16-rounded inputs.
+//!
+//! Every FLOP of a learner update that matters is one of these GEMMs (`PERF.md` counts them).
+//! In f32 they run on matrixmultiply's AVX-512 sgemm, which is within a few per cent of what
+//! one core's FMA units can do. [`Precision::Bf16`] rounds both inputs to bfloat16 and
+//! accumulates in f32 — what TPUs do for f32 matmuls by default and what PyTorch calls
+//! `set_float32_matmul_precision("medium")` — which lets CPUs with Intel AMX tiles (Sapphire
+//! Rapids and later) run the products on the tile unit at several times the f32 rate. On a CPU
+//! without AMX the same rounding is applied and the product runs in sgemm, so a bf16 run gives
+//! the same numbers up to summation order everywhere, only slower.
+//!
+//! The AMX path is written with inline assembly (the AMX intrinsics are not stable Rust). It is
+//! used only after the CPU reports AMX-BF16 and the kernel has granted this process the tile
+//! state (`arch_prctl(ARCH_REQ_XCOMP_PERM)`); each product loads its tile configuration and
+//! releases the tiles before it returns, so no other code ever sees tile state.
+
+use std::cell::RefCell;
+
+use serde::{Deserialize, Serialize};
+
+/// How the inputs of a product are rounded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Precision {
+    /// IEEE single precision throughout.
+    #[default]
+    F32,
+    /// Inputs rounded to bfloat16 (8-bit mantissa, round to nearest even), products and sums in f32.
+    Bf16,
+}
+
+impl Precision {
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Precision, String> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            other => Err(format!("unknown precision `{other}` (expected f32 or bf16)")),
+        }
+    }
+}
+
+/// Which unit runs [`Precision::Bf16`] products on this machine, for reports.
+pub fn bf16_backend() -> &'static str {
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    if amx::available() {
+        return "AMX tiles";
+    }
+    "emulated (inputs rounded, f32 sgemm)"
+}
+
+/// `C = alpha·op(A)·op(B) + beta·C` on row-major slices; `op(X)` is `Xᵀ` when its flag is set.
+/// `op(A)` is `m × k`, `op(B)` is `k × n`.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    precision: Precision,
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "gemm shapes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    match precision {
+        Precision::F32 => sgemm(m, k, n, alpha, a, a_t, b, b_t, beta, c),
+        Precision::Bf16 => SCRATCH.with_borrow_mut(|s| {
+            #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+            if amx::available() {
+                return s.amx(m, k, n, alpha, a, a_t, b, b_t, beta, c);
+            }
+            s.ra.clear();
+            s.ra.extend(a[..m * k].iter().map(|&x| round_bf16(x)));
+            s.rb.clear();
+            s.rb.extend(b[..k * n].iter().map(|&x| round_bf16(x)));
+            sgemm(m, k, n, alpha, &s.ra, a_t, &s.rb, b_t, beta, c);
+        }),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
+    // Row-major X (r × c) has strides (c, 1); its transpose has strides (1, c).
+    let (rsa, csa) = if a_t { (1, m as isize) } else { (k as isize, 1) };
+    let (rsb, csb) = if b_t { (1, k as isize) } else { (n as isize, 1) };
+    // SAFETY: `gemm` asserted that these shapes and strides stay inside the slices; `c` is
+    // borrowed mutably and does not alias `a` or `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// The bfloat16 bits of `x`, rounded to nearest even (NaN stays NaN).
+#[inline(always)]
+fn bf16_bits(x: f32) -> u16 {
+    let b = x.to_bits();
+    if x.is_nan() {
+        return ((b >> 16) | 0x40) as u16;
+    }
+    ((b + 0x7FFF + ((b >> 16) & 1)) >> 16) as u16
+}
+
+/// `x` rounded to the nearest bfloat16, as an f32.
+#[inline(always)]
+pub fn round_bf16(x: f32) -> f32 {
+    f32::from_bits((bf16_bits(x) as u32) << 16)
+}
+
+thread_local! {
+    /// Packed operands, reused by every product on this thread (rayon's workers live for the
+    /// whole run, so these are allocated once).
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+#[derive(Default)]
+struct Scratch {
+    /// op(A) in tiles: 16 rows × 16 words (32 bfloat16 along k), tile (row block, k block)
+    /// at `(rb·KB + kb)·256` words.
+    a: Vec<u32>,
+    /// op(B) in tiles: 16 k-pairs × 16 columns, a word the k-pair of one column (AMX's "VNNI"
+    /// layout), tile (column block, k block) at `(cb·KH + 16·kb)·16` words.
+    b: Vec<u32>,
+    /// The product when it cannot be written into `C` directly.
+    c: Vec<f32>,
+    /// Rounded copies for the emulated path.
+    ra: Vec<f32>,
+    rb: Vec<f32>,
+}
+
+/// Tile blocking: a 32 × 32 block of C in four 16 × 16 accumulators, k in steps of 32.
+const BLOCK: usize = 32;
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+impl Scratch {
+    /// Packs both operands to bfloat16 tiles, each tile one contiguous KiB (so that tile loads
+    /// stream and never fight over cache sets), then runs the tile kernel: straight into `C`
+    /// when the shapes are whole blocks and `alpha = 1`, `beta ∈ {0, 1}`, else through a
+    /// padded product.
+    #[allow(clippy::too_many_arguments)]
+    fn amx(
+        &mut self,
+        m: usize,
+        k: usize,
+        n: usize,
+        alpha: f32,
+        a: &[f32],
+        a_t: bool,
+        b: &[f32],
+        b_t: bool,
+        beta: f32,
+        c: &mut [f32],
+    ) {
+        let (mp, kp, np) = (
+            m.next_multiple_of(BLOCK),
+            k.next_multiple_of(BLOCK),
+            n.next_multiple_of(BLOCK),
+        );
+        self.a.resize(mp * kp / 2, 0);
+        self.b.resize(kp / 2 * np, 0);
+        // SAFETY (all the `unsafe` below): `amx::available` confirmed AVX-512 and AMX, which the
+        // target-feature functions and the tile kernel need; the buffers were sized above to
+        // the padded shapes that the packing writes and the kernel reads.
+        unsafe {
+            // op(A)[i][p] with p along k: stored `m × k` (row i contiguous) or, transposed,
+            // `k × m` (column i contiguous). Either way it is the "rows" side of `pack::tiles`.
+            if a_t {
+                pack::tiles(a, m, k, 1, m, kp, &mut self.a, pack::Side::A);
+            } else {
+                pack::tiles(a, m, k, k, 1, kp, &mut self.a, pack::Side::A);
+            }
+            if b_t {
+                pack::tiles(b, n, k, k, 1, kp, &mut self.b, pack::Side::B);
+            } else {
+                pack::tiles(b, n, k, 1, n, kp, &mut self.b, pack::Side::B);
+            }
+            let direct = m == mp && n == np && alpha == 1.0 && (beta == 0.0 || beta == 1.0);
+            if direct {
+                amx::kernel(
+                    mp,
+                    kp,
+                    np,
+                    self.a.as_ptr(),
+                    self.b.as_ptr(),
+                    c.as_mut_ptr(),
+                    beta == 1.0,
+                );
+            } else {
+                self.c.resize(mp * np, 0.0);
+                amx::kernel(mp, kp, np, self.a.as_ptr(), self.b.as_ptr(), self.c.as_mut_ptr(), false);
+                pack::epilogue(&self.c, np, m, n, alpha, beta, c);
+            }
+        }
+    }
+}
+
+/// Operand packing, compiled for AVX-512 with BF16 (only called once AMX, and so those, is
+/// confirmed).
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+mod pack {
+    use std::arch::x86_64::*;
+
+    /// Which operand a packing is for: both are "16 lines × 16 k-pairs" tiles, A's lines its
+    /// rows (tile-major along k), B's its columns stored pair-major ("VNNI").
+    #[derive(Clone, Copy, PartialEq, Eq)]
+    pub(super) enum Side {
+        A,
+        B,
+    }
+
+    /// Packs the `lines × k` matrix `X[i][p] = src[i·ls + p·ps]`, zero-padded to a multiple
+    /// of 32 lines and to `kp` along k, into `dst` as tiles of 16 lines × 16 k-pairs. Element
+    /// `(i, p)` goes to word `p/2` of line `i`: for A at `((i/16)·KB + p/32)·256 + (i%16)·16
+    /// + (p/2)%16`, for B at `((i/16)·KH + p/2)·16 + i%16` (KB = kp/32, KH = kp/2).
+    ///
+    /// One of the strides must be 1. Each 16 × 32 block is read as sixteen (masked) 32-float
+    /// or thirty-two 16-float vectors, converted by `vcvtne2ps2bf16`, and transposed in
+    /// registers when the storage runs across the tile's rows.
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn tiles(
+        src: &[f32],
+        lines: usize,
+        k: usize,
+        ls: usize,
+        ps: usize,
+        kp: usize,
+        dst: &mut [u32],
+        side: Side,
+    ) {
+        let lp = lines.next_multiple_of(32);
+        let (kb_n, kh) = (kp / 32, kp / 2);
+        assert!(dst.len() >= lp * kh && kp >= k && (ls == 1 || ps == 1));
+        assert!(lines == 0 || k == 0 || src.len() > (lines - 1) * ls + (k - 1) * ps);
+        let s = src.as_ptr();
+        // Lanes of a vector of `len` elements starting at `from` that lie before `end`.
+        let mask = |from: usize, end: usize| -> u32 {
+            if from >= end {
+                0
+            } else if end - from >= 32 {
+                !0
+            } else {
+                (1u32 << (end - from)) - 1
+            }
+        };
+        // Interleaves the two 16-bit halves of a vector: [x₀ y₀ x₁ y₁ …] from [x₀…x₁₅ y₀…y₁₅].
+        let zip: [i16; 32] = core::array::from_fn(|j| {
+            if j % 2 == 0 {
+                (j / 2) as i16
+            } else {
+                16 + (j / 2) as i16
+            }
+        });
+        let zip = _mm512_loadu_si512(zip.as_ptr().cast());
+        let mut rows = [_mm512_setzero_si512(); 16];
+        let ib_n = lp / 16;
+        // Blocks in the order that reads the storage front to back (so the prefetcher keeps up):
+        // along each line when k is contiguous, across the lines otherwise.
+        for t in 0..ib_n * kb_n {
+            let (ib, kb) = if ps == 1 {
+                (t / kb_n, t % kb_n)
+            } else {
+                (t % ib_n, t / ib_n)
+            };
+            let i0 = ib * 16;
+            {
+                let p0 = kb * 32;
+                let along_rows = if ps == 1 {
+                    // Line i's 32 values are contiguous: one tile row (A) per line.
+                    let m = mask(p0, k);
+                    for (li, r) in rows.iter_mut().enumerate() {
+                        let i = i0 + li;
+                        *r = if i < lines && m != 0 {
+                            // SAFETY: masked-off lanes are not read; the first lane is in bounds.
+                            let base = s.add(i * ls + p0);
+                            let lo = _mm512_maskz_loadu_ps(m as u16, base);
+                            let hi = _mm512_maskz_loadu_ps((m >> 16) as u16, base.add(16));
+                            core::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo))
+                        } else {
+                            _mm512_setzero_si512()
+                        };
+                    }
+                    Side::A
+                } else {
+                    // Each k index p holds 16 contiguous lines: one k-pair row (B) per pair.
+                    let m = mask(i0, lines) as u16;
+                    for (w, r) in rows.iter_mut().enumerate() {
+                        let p = p0 + 2 * w;
+                        let load = |p: usize| {
+                            if p < k && m != 0 {
+                                _mm512_maskz_loadu_ps(m, s.add(p * ps + i0))
+                            } else {
+                                _mm512_setzero_ps()
+                            }
+                        };
+                        let v = _mm512_cvtne2ps_pbh(load(p + 1), load(p));
+                        *r = _mm512_permutexvar_epi16(zip, core::mem::transmute::<__m512bh, __m512i>(v));
+                    }
+                    Side::B
+                };
+                if along_rows != side {
+                    transpose16(&mut rows);
+                }
+                let out = match side {
+                    Side::A => (ib * kb_n + kb) * 256,
+                    Side::B => ib * kh * 16 + kb * 256,
+                };
+                let out = dst[out..out + 256].as_mut_ptr();
+                for (j, r) in rows.iter().enumerate() {
+                    _mm512_storeu_si512(out.add(16 * j).cast(), *r);
+                }
+            }
+        }
+    }
+
+    /// Transposes a 16 × 16 matrix of 32-bit words held as sixteen rows. (The same features as
+    /// [`tiles`], so that it inlines there and the rows stay in registers.)
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    #[inline]
+    unsafe fn transpose16(r: &mut [__m512i; 16]) {
+        // Within each 128-bit lane: pairs, then quads (a 4 × 4 transpose per lane), then the
+        // lanes themselves.
+        let mut a = [_mm512_setzero_si512(); 16];
+        for i in 0..8 {
+            a[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
+            a[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
+        }
+        let mut b = [_mm512_setzero_si512(); 16];
+        for i in 0..4 {
+            b[4 * i] = _mm512_unpacklo_epi64(a[4 * i], a[4 * i + 2]);
+            b[4 * i + 1] = _mm512_unpackhi_epi64(a[4 * i], a[4 * i + 2]);
+            b[4 * i + 2] = _mm512_unpacklo_epi64(a[4 * i + 1], a[4 * i + 3]);
+            b[4 * i + 3] = _mm512_unpackhi_epi64(a[4 * i + 1], a[4 * i + 3]);
+        }
+        // b[4i + j], lane L = column 4L + j of rows 4i … 4i+3.
+        for j in 0..4 {
+            let x = _mm512_shuffle_i32x4::<0x88>(b[j], b[4 + j]);
+            let y = _mm512_shuffle_i32x4::<0x88>(b[8 + j], b[12 + j]);
+            let x2 = _mm512_shuffle_i32x4::<0xDD>(b[j], b[4 + j]);
+            let y2 = _mm512_shuffle_i32x4::<0xDD>(b[8 + j], b[12 + j]);
+            r[j] = _mm512_shuffle_i32x4::<0x88>(x, y);
+            r[8 + j] = _mm512_shuffle_i32x4::<0xDD>(x, y);
+            r[4 + j] = _mm512_shuffle_i32x4::<0x88>(x2, y2);
+            r[12 + j] = _mm512_shuffle_i32x4::<0xDD>(x2, y2);
+        }
+    }
+
+    /// `C = alpha·P + beta·C` over the unpadded `m × n` corner of the padded product `P`.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+    pub(super) unsafe fn epilogue(p: &[f32], np: usize, m: usize, n: usize, alpha: f32, beta: f32, c: &mut [f32]) {
+        for (row, dst) in p.chunks_exact(np).zip(c[..m * n].chunks_exact_mut(n)) {
+            if beta == 0.0 {
+                for (d, x) in dst.iter_mut().zip(row) {
+                    *d = alpha * x;
+                }
+            } else {
+                for (d, x) in dst.iter_mut().zip(row) {
+                    *d = alpha * x + beta * *d;
+                }
+            }
+        }
+    }
+}
+
+/// Detection, permission and the tile kernel.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+mod amx {
+    use std::sync::OnceLock;
+
+    /// Whether this process may run the AMX path: the CPU has AVX-512 and AMX-BF16 and the
+    /// kernel granted the tile state. Asked once per process.
+    pub(super) fn available() -> bool {
+        static OK: OnceLock<bool> = OnceLock::new();
+        *OK.get_or_init(detect)
+    }
+
+    fn detect() -> bool {
+        use std::arch::x86_64::__cpuid_count;
+        if std::env::var_os("VISA_NO_AMX").is_some() {
+            return false;
+        }
+        // CPUID leaf 7: EBX bit 16 AVX-512F, bit 30 AVX-512BW; EDX bit 22 AMX-BF16, bit 24 AMX-TILE.
+        let leaf = __cpuid_count(7, 0);
+        let cpu = leaf.ebx & (1 << 16) != 0
+            && leaf.ebx & (1 << 30) != 0
+            && leaf.edx & (1 << 22) != 0
+            && leaf.edx & (1 << 24) != 0;
+        // Leaf 7 subleaf 1: EAX bit 5 AVX512-BF16 (the packing converts with it).
+        if !cpu || __cpuid_count(7, 1).eax & (1 << 5) == 0 {
+            return false;
+        }
+        // Linux hands out the 8 KiB tile state only on request (Documentation/arch/x86/xstate.rst).
+        const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+        const XFEATURE_XTILEDATA: libc::c_long = 18;
+        // SAFETY: a plain system call with integer arguments.
+        unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) == 0 }
+    }
+
+    /// `C (mp × np, f32) (+)= A·B` with A and B packed in tiles as [`Scratch`](super::Scratch)
+    /// describes; every dimension a multiple of 32. `accumulate` loads C into the accumulators
+    /// first (beta = 1), otherwise they start at zero.
+    ///
+    /// # Safety
+    /// [`available`] must be true, and the pointers must cover those shapes.
+    pub(super) unsafe fn kernel(
+        mp: usize,
+        kp: usize,
+        np: usize,
+        a: *const u32,
+        b: *const u32,
+        c: *mut f32,
+        accumulate: bool,
+    ) {
+        use std::arch::asm;
+        /// Palette 1, all eight tiles 16 rows × 64 bytes.
+        #[repr(C, align(64))]
+        struct Config([u8; 64]);
+        let mut cfg = [0u8; 64];
+        cfg[0] = 1;
+        for t in 0..8 {
+            cfg[16 + 2 * t] = 64;
+            cfg[48 + t] = 16;
+        }
+        let cfg = Config(cfg);
+        let (kb_n, kh) = (kp / 32, kp / 2);
+        // Packed tiles are contiguous: 64-byte rows. C is row-major with `np` columns.
+        let (st, sc) = (64usize, np * 4);
+        // SAFETY: the caller guarantees AMX is enabled and the shapes; every tile load and store
+        // below touches one KiB tile of A or B, or 16 rows of 64 bytes inside C.
+        unsafe {
+            asm!("ldtilecfg [{}]", in(reg) cfg.0.as_ptr(), options(nostack, readonly));
+            for n0 in (0..np).step_by(32) {
+                let (nb0, nb1) = (b.add(n0 / 16 * kh * 16), b.add((n0 / 16 + 1) * kh * 16));
+                for m0 in (0..mp).step_by(32) {
+                    let c0 = c.add(m0 * np + n0);
+                    let c1 = c0.add(16);
+                    let c2 = c0.add(16 * np);
+                    let c3 = c2.add(16);
+                    if accumulate {
+                        asm!(
+                            "tileloadd tmm0, [{c0} + {sc}*1]",
+                            "tileloadd tmm1, [{c1} + {sc}*1]",
+                            "tileloadd tmm2, [{c2} + {sc}*1]",
+                            "tileloadd tmm3, [{c3} + {sc}*1]",
+                            c0 = in(reg) c0, c1 = in(reg) c1, c2 = in(reg) c2, c3 = in(reg) c3, sc = in(reg) sc,
+                            options(nostack, readonly),
+                        );
+                    } else {
+                        asm!(
+                            "tilezero tmm0",
+                            "tilezero tmm1",
+                            "tilezero tmm2",
+                            "tilezero tmm3",
+                            options(nostack, nomem)
+                        );
+                    }
+                    let (ma0, ma1) = (a.add(m0 / 16 * kb_n * 256), a.add((m0 / 16 + 1) * kb_n * 256));
+                    for kb in 0..kb_n {
+                        asm!(
+                            "tileloadd tmm4, [{a0} + {st}*1]",
+                            "tileloadd tmm5, [{a1} + {st}*1]",
+                            "tileloadd tmm6, [{b0} + {st}*1]",
+                            "tileloadd tmm7, [{b1} + {st}*1]",
+                            "tdpbf16ps tmm0, tmm4, tmm6",
+                            "tdpbf16ps tmm1, tmm4, tmm7",
+                            "tdpbf16ps tmm2, tmm5, tmm6",
+                            "tdpbf16ps tmm3, tmm5, tmm7",
+                            a0 = in(reg) ma0.add(kb * 256), a1 = in(reg) ma1.add(kb * 256),
+                            b0 = in(reg) nb0.add(kb * 256), b1 = in(reg) nb1.add(kb * 256),
+                            st = in(reg) st,
+                            options(nostack, readonly),
+                        );
+                    }
+                    asm!(
+                        "tilestored [{c0} + {sc}*1], tmm0",
+                        "tilestored [{c1} + {sc}*1], tmm1",
+                        "tilestored [{c2} + {sc}*1], tmm2",
+                        "tilestored [{c3} + {sc}*1], tmm3",
+                        c0 = in(reg) c0, c1 = in(reg) c1, c2 = in(reg) c2, c3 = in(reg) c3, sc = in(reg) sc,
+                        options(nostack),
+                    );
+                }
+            }
+            asm!("tilerelease", options(nostack, nomem));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    /// op(A)·op(B) in f64 from the given element rounding.
+    #[allow(clippy::too_many_arguments)]
+    fn reference(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[f32],
+        a_t: bool,
+        b: &[f32],
+        b_t: bool,
+        round: fn(f32) -> f32,
+    ) -> Vec<f64> {
+        let at = |i: usize, p: usize| round(if a_t { a[p * m + i] } else { a[i * k + p] }) as f64;
+        let bt = |p: usize, j: usize| round(if b_t { b[j * k + p] } else { b[p * n + j] }) as f64;
+        (0..m * n)
+            .map(|ij| (0..k).map(|p| at(ij / n, p) * bt(p, ij % n)).sum())
+            .collect()
+    }
+
+    /// Every transpose, ragged and whole-block shapes, alpha/beta cases, both precisions. The
+    /// bf16 product must equal the exact product of the rounded inputs up to f32 summation
+    /// error, whichever unit ran it.
+    #[test]
+    fn products_match_the_exact_product_of_the_rounded_inputs() {
+        let mut rng = StdRng::seed_from_u64(1);
+        let shapes = [
+            (5, 7, 3),
+            (1, 1, 1),
+            (29, 256, 64),
+            (64, 29, 32),
+            (33, 65, 17),
+            (64, 96, 64),
+            (2, 64, 256),
+        ];
+        for (m, k, n) in shapes {
+            for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+                for (alpha, beta) in [(1.0, 0.0), (1.0, 1.0), (0.5, -2.0)] {
+                    let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    for (precision, round) in [
+                        (Precision::F32, (|x| x) as fn(f32) -> f32),
+                        (Precision::Bf16, round_bf16),
+                    ] {
+                        let want = reference(m, k, n, &a, a_t, &b, b_t, round);
+                        let mut c = c0.clone();
+                        gemm(precision, m, k, n, alpha, &a, a_t, &b, b_t, beta, &mut c);
+                        for (i, (got, w)) in c.iter().zip(&want).enumerate() {
+                            let w = alpha as f64 * w + beta as f64 * c0[i] as f64;
+                            assert!(
+                                (*got as f64 - w).abs() < 1e-5 * (1.0 + k as f64),
+                                "{precision} {m}×{k}×{n} a_t={a_t} b_t={b_t} α={alpha} β={beta} [{i}]: {got} vs {w}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_rounding_is_to_nearest_even() {
+        // 1 + 2⁻⁸ is halfway between 1 and the next bfloat16 (1 + 2⁻⁷): ties go to the even 1.
+        assert_eq!(round_bf16(1.0 + 1.0 / 256.0), 1.0);
+        assert_eq!(round_bf16(1.0 + 3.0 / 256.0), 1.0 + 4.0 / 256.0);
+        assert_eq!(round_bf16(-2.5), -2.5);
+        assert!(round_bf16(f32::NAN).is_nan());
+        assert_eq!(round_bf16(f32::INFINITY), f32::INFINITY);
+        assert_eq!(round_bf16(f32::MAX), f32::INFINITY);
+        for x in [0.1f32, -3.7, 1e-3, 12345.0] {
+            assert!(((round_bf16(x) - x) / x).abs() <= 1.0 / 256.0, "{x}");
+        }
+    }
+
+    #[test]
+    fn precisions_parse_and_unknown_ones_are_named() {
+        assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
+        assert_eq!("f32".parse::<Precision>(), Ok(Precision::F32));
+        assert!("fp8".parse::<Precision>().unwrap_err().contains("fp8"));
+    }
+}
