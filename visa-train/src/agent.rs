@@ -15,6 +15,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
+use crate::denormals::flushed;
 use crate::gemm::{gemm, Precision};
 use crate::losses::{self, Softmax};
 use crate::nn::{Adam, Mlp, ParamGrad, Tape};
@@ -499,15 +500,18 @@ impl Agent {
         self.actor.params.len() + self.critics.iter().map(|c| c.params.len()).sum::<usize>()
     }
 
-    /// One gradient step on `batch`. On a non-finite term nothing is changed.
+    /// One gradient step on `batch`, with subnormals flushed to zero ([`crate::denormals`]).
+    /// On a non-finite term nothing is changed.
     pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, NonFinite> {
         let b = batch.rows;
         let mut eps = vec![0.0; 2 * b * JOINTS];
         normals(&mut self.rng, &mut eps);
         let (eps1, eps2) = eps.split_at(b * JOINTS);
-        let stats = self.gradients(batch, eps1, eps2)?;
-        self.step(&stats)?;
-        Ok(stats)
+        flushed(|| {
+            let stats = self.gradients(batch, eps1, eps2)?;
+            self.step(&stats)?;
+            Ok(stats)
+        })
     }
 
     /// Every loss term's gradient, into the update's buffers, for the given policy noise
@@ -604,7 +608,7 @@ impl Agent {
                 .map(|((c, o), g)| (c, o, g)),
         );
         jobs.into_par_iter()
-            .for_each(|(net, opt, g)| opt.step(&mut net.params, g));
+            .for_each(|(net, opt, g)| flushed(|| opt.step(&mut net.params, g)));
         if self.config.alpha.is_none() && self.config.algo != Algo::Gcbc {
             let mut la = [self.log_alpha];
             self.alpha_opt.step(&mut la, &[alpha_grad]);
@@ -663,6 +667,12 @@ fn accuracy(l: &[f32], b: usize) -> f32 {
 }
 
 type Outcome = Result<f32, &'static str>;
+
+/// `rayon::join` with both halves under the update's flush-to-zero mode (either may run on
+/// another worker thread).
+fn join<A: FnOnce() -> RA + Send, B: FnOnce() -> RB + Send, RA: Send, RB: Send>(a: A, b: B) -> (RA, RB) {
+    rayon::join(|| flushed(a), || flushed(b))
+}
 
 /// CRL and ViSA: critic gradients into `work.grads`, actor gradient into `work.actor_grad`.
 /// Returns the mean log π of the actor's samples.
@@ -727,7 +737,7 @@ fn contrastive(
         }
     }
     // Phase 1: forwards.
-    let ((), samples) = rayon::join(
+    let ((), samples) = join(
         || {
             critics[0].forward_tape(b, t_psi);
             critics[1].forward(&batch.future_goal, b, t_phi);
@@ -837,7 +847,7 @@ fn contrastive(
     // Phase 2: backwards.
     let (g_psi, rest) = grads.split_at_mut(1);
     let (g_phi, g_hat) = rest.split_at_mut(1);
-    rayon::join(
+    join(
         || {
             critics[0].backward(t_psi, dz, ParamGrad::Set(&mut g_psi[0]), None);
             critics[1].backward(t_phi, dphi, ParamGrad::Set(&mut g_phi[0]), None);

@@ -1,7 +1,8 @@
 //! The offline trainer: CRL (NCE and CPC), ViSA, C-learning and GCBC on simulated rollouts
 //! and on the robot's MCAP logs, and the tools around them.
 //!
-//! - [`gemm`]: the matrix products, in f32 or bf16 (AMX tiles where the CPU has them);
+//! - [`gemm`], [`denormals`]: the matrix products, in f32 or bf16 (AMX tiles where the CPU has them), and
+//!   the flush-to-zero mode the updates run in;
 //! - [`nn`], [`losses`], [`agent`]: the networks (a hand-derived reverse-mode tape), the
 //!   contrastive estimators and policy terms as pure functions, and one update per learner;
 //! - [`replay`]: the episode buffer with geometric future sampling and ViSA's augmented states;
@@ -13,6 +14,7 @@
 
 pub mod agent;
 pub mod bench;
+pub mod denormals;
 pub mod experiment;
 pub mod export;
 pub mod finetune;
