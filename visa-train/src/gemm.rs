@@ -55,6 +55,16 @@ impl std::str::FromStr for Precision {
     }
 }
 
+/// The faster precision on this machine: bf16 where AMX runs it, else f32 (where bf16 is only
+/// emulated, and slower).
+pub fn fastest() -> Precision {
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    if amx::available() {
+        return Precision::Bf16;
+    }
+    Precision::F32
+}
+
 /// Which unit runs [`Precision::Bf16`] products on this machine, for reports.
 pub fn bf16_backend() -> &'static str {
     #[cfg(all(target_arch = "x86_64", target_os = "linux"))]

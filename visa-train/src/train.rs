@@ -85,12 +85,12 @@ impl TrainConfig {
         TrainConfig {
             task: task.name().to_string(),
             random_dynamics: false,
-            env_steps: 400_000,
+            env_steps: 1_500_000,
             seed: 0,
             envs: 16,
             warmup: 10_000,
-            // Simulated steps are cheap and updates dear: at 0.25 the main job reached 37 % in
-            // 11 min against 22 % in 16 min at 0.5 (README).
+            // Simulated steps are cheap and updates dear: at 0.25 the main job (f32, 400k steps)
+            // reached 37 % in 11 min against 22 % in 16 min at 0.5 (README).
             utd: 0.25,
             eval_every: 10_000,
             eval_episodes: 20,

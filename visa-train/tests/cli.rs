@@ -210,6 +210,25 @@ fn bad_learner_input_gets_clear_errors() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("strong"));
     let out = run(&["train", "--gamma", "1.5", "--out", tmp("bad").to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--gamma"));
+    let out = run(&["train", "--precision", "fp8", "--out", tmp("bad").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("fp8") && err.contains("bf16"),
+        "{err}"
+    );
+    // A checkpoint of an older format is named as such, not as a damaged file.
+    let old = tmp("old-format");
+    std::fs::create_dir_all(&old).unwrap();
+    let mut bytes = postcard::to_allocvec("visa-train-checkpoint-v1").unwrap();
+    bytes.extend([7u8; 64]);
+    std::fs::write(old.join("checkpoint.bin"), bytes).unwrap();
+    let out = run(&["eval", old.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("visa-train-checkpoint-v1") && err.contains("v2"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&old).unwrap();
     let missing = tmp("no-such-run");
     for cmd in ["eval", "export"] {
         let mut args = vec![cmd, missing.to_str().unwrap()];

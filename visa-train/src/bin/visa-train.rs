@@ -32,8 +32,9 @@ struct Cli {
 enum Command {
     /// Train a goal-conditioned policy in simulation.
     ///
-    /// With no arguments: ViSA on dclaw-turn-uniform for 400k env steps (about 11 minutes on two
-    /// cores) into runs/dclaw-turn-uniform-visa-s0.
+    /// With no arguments: ViSA on dclaw-turn-uniform for 1.5M env steps into
+    /// runs/dclaw-turn-uniform-visa-s0 (about 18 minutes on two cores with AMX bf16 products;
+    /// f32 machines take longer).
     /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
     /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
     /// continues it exactly), and DIR/policy.visa, the exported actor.
@@ -213,9 +214,9 @@ enum Command {
         /// Threads (default: every core).
         #[arg(long)]
         threads: Option<usize>,
-        /// Matrix-product precision: f32, or bf16 (inputs rounded to bfloat16, f32 sums; on
-        /// Intel AMX tiles where the CPU has them, emulated elsewhere).
-        #[arg(long, default_value = "f32")]
+        /// Matrix-product precision: auto (bf16 where the CPU has Intel AMX, else f32), f32, or
+        /// bf16 (inputs rounded to bfloat16, f32 sums; emulated, and slower, without AMX).
+        #[arg(long, default_value = "auto", value_parser = parse_precision)]
         precision: Precision,
         /// End with a JSON line: {"updates_per_s": ...}.
         #[arg(long)]
@@ -339,11 +340,21 @@ struct TrainArgs {
     /// Augmented-state distribution: strong, weak, middle, random-time, random-goal, only-augment.
     #[arg(long, default_value = "strong", value_parser = parse_aug)]
     aug: Augmentation,
-    /// Matrix-product precision of the learner updates: f32, or bf16 (inputs rounded to
-    /// bfloat16, f32 sums; several times faster on CPUs with Intel AMX, emulated and slower
-    /// elsewhere). Acting, evaluation and the exported model always run in f32.
-    #[arg(long, default_value = "f32")]
+    /// Matrix-product precision of the learner updates: auto (bf16 where the CPU has Intel
+    /// AMX, else f32), f32, or bf16 (inputs rounded to bfloat16, f32 sums; about twice as fast
+    /// with AMX, emulated and slower without). The choice is stored in the run and kept by
+    /// --resume. Acting, evaluation and the exported model always run in f32.
+    #[arg(long, default_value = "auto", value_parser = parse_precision)]
     precision: Precision,
+}
+
+fn parse_precision(s: &str) -> Result<Precision, String> {
+    match s {
+        "auto" => Ok(visa_train::gemm::fastest()),
+        other => other
+            .parse()
+            .map_err(|_: String| format!("unknown precision `{other}` (expected auto, f32 or bf16)")),
+    }
 }
 
 fn parse_aug(s: &str) -> Result<Augmentation, String> {
