@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
 use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
+use crate::gemm::Precision;
 use crate::losses;
 use crate::nn::Tape;
 use crate::replay::{Episode, ReplayBuffer};
@@ -536,6 +537,18 @@ impl Run {
         let mut stats_n = 0u64;
         let mut since_row = (Instant::now(), self.state.agent.updates());
         let mut last_train_success = 0.0;
+        // The learner's own threads. bf16 products run on the tile unit that both vCPUs of a
+        // core share, so a second learner thread gains nothing and takes the collector's core:
+        // one thread trains 1.3× faster than two (60k-step runs, PERF.md); f32 updates gain
+        // 1.1× from every core. Either way the results are identical.
+        let learner_threads = match cfg.learner.precision {
+            Precision::Bf16 => 1,
+            Precision::F32 => rayon::current_num_threads(),
+        };
+        let learner_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(learner_threads)
+            .build()
+            .context("start the learner's threads")?;
         while self.state.env_steps < cfg.env_steps {
             let remaining = cfg.env_steps - self.state.env_steps;
             let n_envs = (cfg.envs as u64).min(remaining.div_ceil(ep_len)).max(1) as usize;
@@ -562,7 +575,7 @@ impl Run {
                     };
                     run_episodes(env, &seeds, acting, &mut collect_rng)
                 });
-                let learned = (|| -> Result<Vec<UpdateStats>> {
+                let learned = learner_pool.install(|| -> Result<Vec<UpdateStats>> {
                     let mut out = Vec::with_capacity(n_updates as usize);
                     let mut batch;
                     for _ in 0..n_updates {
@@ -576,7 +589,7 @@ impl Run {
                         out.push(self.state.agent.update(&batch)?);
                     }
                     Ok(out)
-                })();
+                });
                 (collector.join().expect("collector thread"), learned)
             });
             let (episodes, train_eval) = collected?;
