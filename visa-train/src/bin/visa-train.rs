@@ -33,7 +33,7 @@ enum Command {
     /// Train a goal-conditioned policy in simulation.
     ///
     /// With no arguments: ViSA on dclaw-turn-uniform for 1.5M env steps into
-    /// runs/dclaw-turn-uniform-visa-s0 (about 18 minutes on two cores with AMX bf16 products;
+    /// runs/dclaw-turn-uniform-visa-s0 (about 15 minutes on two cores with AMX bf16 products;
     /// f32 machines take longer).
     /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
     /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
