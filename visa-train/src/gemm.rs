@@ -7,7 +7,8 @@
 //! `set_float32_matmul_precision("medium")` — which lets CPUs with Intel AMX tiles (Sapphire
 //! Rapids and later) run the products on the tile unit at several times the f32 rate. On a CPU
 //! without AMX the same rounding is applied and the product runs in sgemm, so a bf16 run gives
-//! the same numbers up to summation order everywhere, only slower.
+//! the same numbers up to summation order (and the tile unit's flushing of subnormal inputs)
+//! everywhere, only slower. `VISA_NO_AMX=1` forces that path on an AMX machine.
 //!
 //! The AMX path is written with inline assembly (the AMX intrinsics are not stable Rust). It is
 //! used only after the CPU reports AMX-BF16 and the kernel has granted this process the tile
@@ -425,7 +426,7 @@ mod amx {
     use std::sync::OnceLock;
 
     /// Whether this process may run the AMX path: the CPU has AVX-512 and AMX-BF16 and the
-    /// kernel granted the tile state. Asked once per process.
+    /// kernel granted the tile state, and `VISA_NO_AMX` is not set. Asked once per process.
     pub(super) fn available() -> bool {
         static OK: OnceLock<bool> = OnceLock::new();
         *OK.get_or_init(detect)
