@@ -33,6 +33,7 @@ pub mod env;
 pub mod geometry;
 pub mod model;
 pub mod sim;
+pub mod solver;
 pub mod task;
 pub mod traces;
 

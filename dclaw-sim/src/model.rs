@@ -222,7 +222,7 @@ impl DClawModel {
             },
             gravity: v(0.0, 0.0, -9.81),
             armature: 0.001,
-            contact_margin: 0.0005,
+            contact_margin: 0.001,
             joint_range: [(-0.45, 1.35), (-2.0, 2.0), (-2.0, 2.0)],
             ctrl_range: [(-0.48, 0.48), (-1.57, 1.57), (-1.57, 1.57)],
         }

@@ -11,6 +11,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use crate::chain::FingerPose;
 use crate::geometry::closest_points;
 use crate::model::DClawModel;
+use crate::solver::{self, Constraint, ForceSet, JacobianRow, MassMatrix, NV, VALVE};
 
 /// MuJoCo's default constraint reference: time constant 0.02 s, damping ratio 1.
 const TIME_CONSTANT: f64 = 0.02;
@@ -18,8 +19,8 @@ const TIME_CONSTANT: f64 = 0.02;
 const IMP_MIN: f64 = 0.9;
 const IMP_MAX: f64 = 0.95;
 const IMP_WIDTH: f64 = 0.001;
-/// Gauss–Seidel sweeps per step.
-const SWEEPS: usize = 8;
+/// Sliding and torsional friction of plastic on plastic (the model's `friction=".2 0.005"`).
+const TORSIONAL_FRICTION: f64 = 0.005;
 
 /// The dynamics parameters that domain randomisation varies.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,46 +56,6 @@ impl Default for Params {
     }
 }
 
-/// One constraint row: its Jacobian over the bodies it touches.
-#[derive(Debug, Clone, Copy, Default)]
-struct Row {
-    /// (finger, coefficients) of the first body.
-    a: Option<(usize, [f64; 3])>,
-    /// (finger, coefficients) of the second body, when it is a finger.
-    b: Option<(usize, [f64; 3])>,
-    /// Coefficient of the valve.
-    valve: f64,
-    /// Diagonal of the Delassus operator, J M⁻¹ Jᵀ.
-    inv_mass: f64,
-    /// Reference acceleration.
-    a_ref: f64,
-    /// Impedance.
-    d: f64,
-    /// Regulariser R = (1 − d)/d · Â, with Â MuJoCo's configuration-independent estimate of
-    /// the row's inverse inertia (from the reference pose): this, not the exact J M⁻¹ Jᵀ, sets
-    /// how soft a constraint is.
-    reg: f64,
-    /// Current force.
-    force: f64,
-}
-
-/// What kind of constraint, and its bounds.
-#[derive(Debug, Clone, Copy)]
-enum Kind {
-    /// A contact: normal row, then two friction rows bounded by μ·normal.
-    Contact { mu: f64 },
-    /// A one-sided joint limit.
-    Limit,
-    /// Friction loss: a row bounded by ±loss.
-    Loss { loss: f64 },
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Constraint {
-    kind: Kind,
-    rows: [Row; 3],
-}
-
 /// A contact found by the last step, for rendering and tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContactPoint {
@@ -122,29 +83,74 @@ pub struct Sim {
     external: [f64; 10],
     contacts: Vec<ContactPoint>,
     constraints: Vec<Constraint>,
-    /// Translational inverse inertia of each fingertip body at the reference pose (MuJoCo's
-    /// `body_invweight0`), for the constraint regulariser.
-    tip_invweight: [f64; 3],
+    /// Translational inverse inertia of each link at the reference pose (MuJoCo's
+    /// `body_invweight0`), for the contact regulariser.
+    link_invweight: [[f64; 3]; 3],
     /// Inverse joint inertia at the reference pose (`dof_invweight0`).
     dof_invweight: [f64; 9],
+}
+
+/// MuJoCo's impedance curve (solimp 0.9, 0.95, 0.001, midpoint 0.5, power 2).
+fn impedance(violation: f64) -> f64 {
+    let x = (violation / IMP_WIDTH).clamp(0.0, 1.0);
+    let y = if x < 0.5 {
+        2.0 * x * x
+    } else {
+        1.0 - 2.0 * (1.0 - x) * (1.0 - x)
+    };
+    IMP_MIN + (IMP_MAX - IMP_MIN) * y
+}
+
+/// The reference acceleration's gains, `a_ref = −b·v + k·d(r)·r`, with MuJoCo's
+/// `k = 1/(dmax²·tc²·ζ²)` and `b = 2/(dmax·tc)`.
+fn reference_gains() -> (f64, f64) {
+    (
+        1.0 / (IMP_MAX * IMP_MAX * TIME_CONSTANT * TIME_CONSTANT),
+        2.0 / (IMP_MAX * TIME_CONSTANT),
+    )
+}
+
+/// Contact between two capsules (segments with radii): the point halfway between the
+/// surfaces, the unit normal from the second to the first, and the signed surface distance,
+/// when that distance is below `margin`.
+fn capsule_capsule(
+    a0: &Vector3<f64>,
+    a1: &Vector3<f64>,
+    ra: f64,
+    b0: &Vector3<f64>,
+    b1: &Vector3<f64>,
+    rb: f64,
+    margin: f64,
+) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
+    let (p, o) = closest_points(a0, a1, b0, b1);
+    let centre_dist = (p - o).norm();
+    let dist = centre_dist - ra - rb;
+    if dist >= margin || centre_dist < 1e-12 {
+        return None;
+    }
+    let n = (p - o) / centre_dist;
+    Some((o + n * (rb + dist / 2.0), n, dist))
 }
 
 fn regulariser(d: f64, approx_inv_mass: f64) -> f64 {
     ((1.0 - d) / d * approx_inv_mass).max(1e-15)
 }
 
-fn rows_dot(r: &Row, fingers: &[[f64; 3]; 3], valve: f64) -> f64 {
-    let mut s = r.valve * valve;
-    for (f, c) in r.a.iter().chain(r.b.iter()) {
-        s += c[0] * fingers[*f][0] + c[1] * fingers[*f][1] + c[2] * fingers[*f][2];
-    }
-    s
+/// A body a contact acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Body {
+    /// Link `link` (0 at the base) of finger `finger`.
+    Link { finger: usize, link: usize },
+    /// The valve.
+    Valve,
+    /// Something fixed to the world (the claw's frame).
+    Fixed,
 }
 
 impl Sim {
     /// A simulator at rest with the fingers at `q` and the valve at `valve`.
     pub fn new(model: DClawModel, params: Params, dt: f64) -> Sim {
-        let mut tip_invweight = [0.0; 3];
+        let mut link_invweight = [[0.0; 3]; 3];
         let mut dof_invweight = [0.0; 9];
         for (f, finger) in model.fingers.iter().enumerate() {
             let pose = FingerPose::at(finger, &[0.0; 3]);
@@ -153,16 +159,22 @@ impl Sim {
                 m[(i, i)] += model.armature;
             }
             let minv = m.try_inverse().unwrap_or_else(Matrix3::zeros);
-            let jac = Matrix3::from_columns(&core::array::from_fn::<_, 3, _>(|i| {
-                pose.axis[i].cross(&(pose.com[2] - pose.origin[i]))
-            }));
-            tip_invweight[f] = (jac * minv * jac.transpose()).trace() / 3.0;
+            for (b, w) in link_invweight[f].iter_mut().enumerate() {
+                let jac = Matrix3::from_columns(&core::array::from_fn::<_, 3, _>(|i| {
+                    if i <= b {
+                        pose.axis[i].cross(&(pose.com[b] - pose.origin[i]))
+                    } else {
+                        Vector3::zeros()
+                    }
+                }));
+                *w = (jac * minv * jac.transpose()).trace() / 3.0;
+            }
             for i in 0..3 {
                 dof_invweight[3 * f + i] = minv[(i, i)];
             }
         }
         Sim {
-            tip_invweight,
+            link_invweight,
             dof_invweight,
             model,
             params,
@@ -272,15 +284,13 @@ impl Sim {
         core::array::from_fn(|f| self.pose(f).point(2, &self.model.fingers[f].tip_site))
     }
 
-    /// MuJoCo's impedance curve (solimp 0.9, 0.95, 0.001, midpoint 0.5, power 2).
-    fn impedance(violation: f64) -> f64 {
-        let x = (violation / IMP_WIDTH).clamp(0.0, 1.0);
-        let y = if x < 0.5 {
-            2.0 * x * x
-        } else {
-            1.0 - 2.0 * (1.0 - x) * (1.0 - x)
-        };
-        IMP_MIN + (IMP_MAX - IMP_MIN) * y
+    /// Joint positions and velocities, valve angle and velocity, as they are: for replaying a
+    /// recorded state (validation against another simulator) and for tests.
+    pub fn set_state(&mut self, q: [f64; 9], qd: [f64; 9], valve: f64, valve_vel: f64) {
+        self.q = q;
+        self.qd = qd;
+        self.valve = valve;
+        self.valve_vel = valve_vel;
     }
 
     /// One physics step of `dt`.
@@ -290,10 +300,13 @@ impl Sim {
         let gravity_up = -self.model.gravity;
         // Constraint forces are solved with the plain mass matrix (armature included); the
         // velocity update then applies all forces through M + hD, as MuJoCo's Euler does.
-        let mut msolve = [Matrix3::zeros(); 3];
-        let mut minv = [Matrix3::zeros(); 3];
+        let mut mass = MassMatrix {
+            fingers: [Matrix3::zeros(); 3],
+            valve: self.model.valve.inertia,
+        };
+        let mut damped_inv = [Matrix3::zeros(); 3];
         let mut tau_free = [Vector3::zeros(); 3];
-        let mut acc = [[0.0f64; 3]; 3];
+        let mut a0 = [0.0f64; NV];
         for f in 0..3 {
             let finger = &self.model.fingers[f];
             let j = 3 * f;
@@ -302,266 +315,198 @@ impl Sim {
             for i in 0..3 {
                 m[(i, i)] += self.model.armature;
             }
-            msolve[f] = m.try_inverse().unwrap_or_else(Matrix3::zeros);
+            mass.fingers[f] = m;
             for i in 0..3 {
                 m[(i, i)] += h * self.params.joint_damping[j + i];
             }
-            minv[f] = m.try_inverse().unwrap_or_else(Matrix3::zeros);
+            damped_inv[f] = m.try_inverse().unwrap_or_else(Matrix3::zeros);
             let bias = poses[f].inverse_dynamics(finger, &qd, &[0.0; 3], &gravity_up);
             tau_free[f] = Vector3::from_fn(|i, _| {
                 self.params.kp[j + i] * (self.ctrl[j + i] - self.q[j + i]) + self.external[j + i]
                     - bias[i]
                     - self.params.joint_damping[j + i] * qd[i]
             });
-            let a = msolve[f] * tau_free[f];
-            acc[f] = [a.x, a.y, a.z];
+            let a = mass.fingers[f].try_inverse().unwrap_or_else(Matrix3::zeros) * tau_free[f];
+            a0[j..j + 3].copy_from_slice(a.as_slice());
         }
-        let valve_inertia = self.model.valve.inertia;
         let valve_tau_free = self.external[9] - self.params.valve_damping * self.valve_vel;
-        let mut valve_acc = valve_tau_free / valve_inertia;
+        a0[VALVE] = valve_tau_free / mass.valve;
 
-        self.collect_constraints(&poses, &msolve, valve_inertia);
-        let mut gen_force = [Vector3::zeros(); 3];
-        let mut valve_force = 0.0;
-        let mut apply = |row: &Row, df: f64, acc: &mut [[f64; 3]; 3], valve_acc: &mut f64| {
-            for (f, c) in row.a.iter().chain(row.b.iter()) {
-                let g = Vector3::new(c[0], c[1], c[2]) * df;
-                gen_force[*f] += g;
-                let da = msolve[*f] * g;
-                acc[*f][0] += da.x;
-                acc[*f][1] += da.y;
-                acc[*f][2] += da.z;
-            }
-            valve_force += row.valve * df;
-            *valve_acc += row.valve * df / valve_inertia;
-        };
         let mut constraints = std::mem::take(&mut self.constraints);
-        for _ in 0..SWEEPS {
-            for c in constraints.iter_mut() {
-                match c.kind {
-                    Kind::Contact { mu } => {
-                        let r = &mut c.rows[0];
-                        let a_free = rows_dot(r, &acc, valve_acc) - r.inv_mass * r.force;
-                        let f_new = ((r.a_ref - a_free) / (r.inv_mass + r.reg)).max(0.0);
-                        let df = f_new - r.force;
-                        r.force = f_new;
-                        apply(r, df, &mut acc, &mut valve_acc);
-                        let limit = mu * f_new;
-                        let mut want = [0.0; 2];
-                        for (k, w) in want.iter_mut().enumerate() {
-                            let r = &c.rows[1 + k];
-                            let a_free = rows_dot(r, &acc, valve_acc) - r.inv_mass * r.force;
-                            *w = (r.a_ref - a_free) / (r.inv_mass + r.reg);
-                        }
-                        let norm = (want[0] * want[0] + want[1] * want[1]).sqrt();
-                        let scale = if norm > limit && norm > 0.0 { limit / norm } else { 1.0 };
-                        for (k, w) in want.iter().enumerate() {
-                            let r = &mut c.rows[1 + k];
-                            let df = w * scale - r.force;
-                            r.force = w * scale;
-                            apply(r, df, &mut acc, &mut valve_acc);
-                        }
-                    }
-                    Kind::Limit | Kind::Loss { .. } => {
-                        let r = &mut c.rows[0];
-                        let a_free = rows_dot(r, &acc, valve_acc) - r.inv_mass * r.force;
-                        let f = (r.a_ref - a_free) / (r.inv_mass + r.reg);
-                        let f_new = match c.kind {
-                            Kind::Limit => f.max(0.0),
-                            Kind::Loss { loss } => f.clamp(-loss, loss),
-                            Kind::Contact { .. } => unreachable!("handled above"),
-                        };
-                        let df = f_new - r.force;
-                        r.force = f_new;
-                        apply(r, df, &mut acc, &mut valve_acc);
-                    }
+        self.collect_constraints(&poses, &mut constraints);
+        solver::solve(&mass, &a0, &mut constraints);
+        // Generalised constraint forces Jᵀf.
+        let mut gen = [0.0f64; NV];
+        for c in &constraints {
+            for i in 0..c.rows {
+                for (g, j) in gen.iter_mut().zip(&c.jacobian[i]) {
+                    *g += j * c.force[i];
                 }
             }
         }
         for (c, p) in constraints.iter().zip(self.contacts.iter_mut()) {
-            p.normal_force = c.rows[0].force;
-            p.friction_force = c.rows[1].force.hypot(c.rows[2].force);
+            p.normal_force = c.force[0];
+            p.friction_force = (c.force[1] * c.force[1] + c.force[2] * c.force[2]).sqrt();
         }
         self.constraints = constraints;
 
         for f in 0..3 {
-            let a = minv[f] * (tau_free[f] + gen_force[f]);
+            let a = damped_inv[f] * (tau_free[f] + Vector3::new(gen[3 * f], gen[3 * f + 1], gen[3 * f + 2]));
             for i in 0..3 {
                 let j = 3 * f + i;
                 self.qd[j] += h * a[i];
                 self.q[j] += h * self.qd[j];
             }
         }
-        let valve_acc = (valve_tau_free + valve_force) / (valve_inertia + h * self.params.valve_damping);
+        let valve_acc = (valve_tau_free + gen[VALVE]) / (mass.valve + h * self.params.valve_damping);
         self.valve_vel += h * valve_acc;
         self.valve += h * self.valve_vel;
     }
 
-    /// Finds contacts, active joint limits and friction losses, and builds their rows.
-    fn collect_constraints(&mut self, poses: &[FingerPose; 3], minv: &[Matrix3<f64>; 3], valve_inertia: f64) {
-        self.constraints.clear();
-        self.contacts.clear();
-        // a_ref = −b·v − k·d(r)·r, with MuJoCo's k = 1/(dmax²·tc²·ζ²) and b = 2/(dmax·tc).
-        let k = 1.0 / (IMP_MAX * IMP_MAX * TIME_CONSTANT * TIME_CONSTANT);
-        let b = 2.0 / (IMP_MAX * TIME_CONSTANT);
-        let qd: [[f64; 3]; 3] = core::array::from_fn(|f| [self.qd[3 * f], self.qd[3 * f + 1], self.qd[3 * f + 2]]);
-        let inv_mass = |row: &Row| {
-            let mut s = row.valve * row.valve / valve_inertia;
-            for (f, c) in row.a.iter().chain(row.b.iter()) {
-                let v = Vector3::new(c[0], c[1], c[2]);
-                s += v.dot(&(minv[*f] * v));
+    /// The Jacobian of a world point `at` fixed to `body`, along `dir`: linear if `angular`
+    /// is false, else of the body's angular velocity about `dir`.
+    fn body_jacobian(poses: &[FingerPose; 3], body: Body, at: &Vector3<f64>, dir: &Vector3<f64>, angular: bool) -> JacobianRow {
+        let mut row = [0.0; NV];
+        match body {
+            Body::Link { finger, link } => {
+                let pose = &poses[finger];
+                for i in 0..=link {
+                    row[3 * finger + i] = if angular {
+                        pose.axis[i].dot(dir)
+                    } else {
+                        pose.axis[i].cross(&(at - pose.origin[i])).dot(dir)
+                    };
+                }
             }
-            s.max(1e-12)
-        };
+            Body::Valve => {
+                row[VALVE] = if angular { dir.z } else { Vector3::z().cross(at).dot(dir) };
+            }
+            Body::Fixed => {}
+        }
+        row
+    }
+
+    fn invweight(&self, body: Body) -> f64 {
+        match body {
+            Body::Link { finger, link } => self.link_invweight[finger][link],
+            // The valve's centre of mass is on its axis, and fixed bodies do not move.
+            Body::Valve | Body::Fixed => 0.0,
+        }
+    }
+
+    /// A contact between bodies `a` and `b` at `at`, with unit normal `n` pointing from `b`
+    /// to `a` and signed surface distance `dist`, as MuJoCo builds it: normal, two sliding
+    /// and one torsional row in an elliptic cone, impedance from the penetration past the
+    /// margin, regularisers from the bodies' reference inverse inertias.
+    #[allow(clippy::too_many_arguments)]
+    fn push_contact(
+        &mut self,
+        out: &mut Vec<Constraint>,
+        poses: &[FingerPose; 3],
+        a: Body,
+        b: Body,
+        at: Vector3<f64>,
+        n: Vector3<f64>,
+        dist: f64,
+    ) {
+        let (k, bd) = reference_gains();
+        let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let t1 = n.cross(&helper).normalize();
+        let t2 = n.cross(&t1);
+        let mu = self.params.tip_friction;
+        let mut c = Constraint::new(ForceSet::Contact { mu }, 4);
+        let vel = self.velocity();
+        for (i, (dir, angular)) in [(n, false), (t1, false), (t2, false), (n, true)].into_iter().enumerate() {
+            let ja = Self::body_jacobian(poses, a, &at, &dir, angular);
+            let jb = Self::body_jacobian(poses, b, &at, &dir, angular);
+            c.jacobian[i] = core::array::from_fn(|j| ja[j] - jb[j]);
+            let v: f64 = c.jacobian[i].iter().zip(&vel).map(|(j, v)| j * v).sum();
+            c.a_ref[i] = -bd * v;
+        }
+        let violation = self.model.contact_margin - dist;
+        let d = impedance(violation);
+        c.a_ref[0] += k * d * violation;
+        let r = regulariser(d, self.invweight(a) + self.invweight(b));
+        // MuJoCo's elliptic cones: friction rows share the normal's regulariser (impratio 1),
+        // the torsional row's is scaled so that R·μ² is the same on every friction row.
+        c.r = [r, r, r, r * (mu / TORSIONAL_FRICTION).powi(2)];
+        out.push(c);
+        self.contacts.push(ContactPoint {
+            at,
+            normal_force: 0.0,
+            friction_force: 0.0,
+        });
+    }
+
+    fn velocity(&self) -> [f64; NV] {
+        let mut v = [0.0; NV];
+        v[..9].copy_from_slice(&self.qd);
+        v[VALVE] = self.valve_vel;
+        v
+    }
+
+    /// Finds contacts, active joint limits and friction losses, and builds their rows.
+    fn collect_constraints(&mut self, poses: &[FingerPose; 3], out: &mut Vec<Constraint>) {
+        out.clear();
+        self.contacts.clear();
+        let (k, b) = reference_gains();
         let margin = self.model.contact_margin;
         let tips: [(Vector3<f64>, Vector3<f64>, f64); 3] = core::array::from_fn(|f| {
             let (a, c, r) = self.model.fingers[f].tip;
             (poses[f].point(2, &a), poses[f].point(2, &c), r)
         });
-        // (finger, other finger or None for a spoke, spoke index)
-        let mut pairs: Vec<(usize, Option<usize>, usize)> = Vec::with_capacity(12);
+        let spokes: [(Vector3<f64>, Vector3<f64>); 3] = core::array::from_fn(|s| self.spoke(s));
         for f in 0..3 {
-            for s in 0..3 {
-                pairs.push((f, None, s));
+            let (ta, tb, tr) = tips[f];
+            let tip = Body::Link { finger: f, link: 2 };
+            for (sa, sb) in &spokes {
+                if let Some((at, n, dist)) = capsule_capsule(&ta, &tb, tr, sa, sb, self.model.valve.spoke_radius, margin) {
+                    self.push_contact(out, poses, tip, Body::Valve, at, n, dist);
+                }
             }
             for g in f + 1..3 {
-                pairs.push((f, Some(g), 0));
-            }
-        }
-        for (f, other, s) in pairs {
-            let (ta, tb, tr) = tips[f];
-            let (oa, ob, or) = match other {
-                Some(g) => tips[g],
-                None => {
-                    let (a, c) = self.spoke(s);
-                    (a, c, self.model.valve.spoke_radius)
+                let (oa, ob, or) = tips[g];
+                if let Some((at, n, dist)) = capsule_capsule(&ta, &tb, tr, &oa, &ob, or, margin) {
+                    self.push_contact(out, poses, tip, Body::Link { finger: g, link: 2 }, at, n, dist);
                 }
-            };
-            let (p, o) = closest_points(&ta, &tb, &oa, &ob);
-            let dist = (p - o).norm();
-            let depth = tr + or + margin - dist;
-            if depth <= 0.0 || dist < 1e-12 {
-                continue;
             }
-            // Normal from the other body to the finger; the point halfway between surfaces.
-            let n = (p - o) / dist;
-            let at = o + n * (or + (dist - or - tr) / 2.0);
-            let jac = |dir: &Vector3<f64>| -> Row {
-                let coeffs = |pose: &FingerPose| -> [f64; 3] {
-                    core::array::from_fn(|i| pose.axis[i].cross(&(at - pose.origin[i])).dot(dir))
-                };
-                let a = Some((f, coeffs(&poses[f])));
-                match other {
-                    Some(g) => {
-                        let c = coeffs(&poses[g]);
-                        Row {
-                            a,
-                            b: Some((g, [-c[0], -c[1], -c[2]])),
-                            ..Row::default()
-                        }
-                    }
-                    None => Row {
-                        a,
-                        valve: -Vector3::z().cross(&at).dot(dir),
-                        ..Row::default()
-                    },
-                }
-            };
-            let rel_vel = {
-                let vf = poses[f].point_velocity(2, &at, &qd[f]);
-                let vo = match other {
-                    Some(g) => poses[g].point_velocity(2, &at, &qd[g]),
-                    None => Vector3::z().cross(&at) * self.valve_vel,
-                };
-                vf - vo
-            };
-            let vn = rel_vel.dot(&n);
-            let vt = rel_vel - n * vn;
-            let t1 = if vt.norm() > 1e-9 {
-                vt.normalize()
-            } else {
-                let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-                n.cross(&helper).normalize()
-            };
-            let t2 = n.cross(&t1);
-            let d = Self::impedance(depth);
-            // The valve's centre of mass is on its axis: it adds nothing to the estimate.
-            let approx = self.tip_invweight[f] + other.map_or(0.0, |g| self.tip_invweight[g]);
-            let mut rows = [jac(&n), jac(&t1), jac(&t2)];
-            for (row, (dir, stiff)) in rows.iter_mut().zip([(n, true), (t1, false), (t2, false)]) {
-                row.inv_mass = inv_mass(row);
-                row.d = d;
-                row.reg = regulariser(d, approx);
-                let v = rel_vel.dot(&dir);
-                row.a_ref = if stiff { k * d * depth - b * v } else { -b * v };
-            }
-            // Plastic on plastic, fingertip to fingertip or fingertip to spoke.
-            let mu = self.params.tip_friction;
-            self.constraints.push(Constraint {
-                kind: Kind::Contact { mu },
-                rows,
-            });
-            self.contacts.push(ContactPoint {
-                at,
-                normal_force: 0.0,
-                friction_force: 0.0,
-            });
         }
         // Joint limits of the model (one-sided), and friction losses.
         for f in 0..3 {
             for i in 0..3 {
                 let j = 3 * f + i;
                 let (lo, hi) = self.model.joint_range[i];
-                let mut coeffs = [0.0; 3];
-                coeffs[i] = 1.0;
                 for (violation, sign) in [(lo - self.q[j], 1.0), (self.q[j] - hi, -1.0)] {
                     if violation > 0.0 {
-                        let c = [coeffs[0] * sign, coeffs[1] * sign, coeffs[2] * sign];
-                        let mut row = Row {
-                            a: Some((f, c)),
-                            ..Row::default()
-                        };
-                        row.inv_mass = inv_mass(&row);
-                        row.d = Self::impedance(violation);
-                        row.reg = regulariser(row.d, self.dof_invweight[j]);
-                        row.a_ref = k * row.d * violation - b * sign * self.qd[j];
-                        self.constraints.push(Constraint {
-                            kind: Kind::Limit,
-                            rows: [row, Row::default(), Row::default()],
-                        });
+                        let mut c = Constraint::new(ForceSet::Limit, 1);
+                        c.jacobian[0][j] = sign;
+                        let d = impedance(violation);
+                        c.r[0] = regulariser(d, self.dof_invweight[j]);
+                        c.a_ref[0] = k * d * violation - b * sign * self.qd[j];
+                        out.push(c);
                     }
                 }
                 let loss = self.params.joint_friction[j];
                 if loss > 0.0 {
-                    let mut row = Row {
-                        a: Some((f, coeffs)),
-                        ..Row::default()
-                    };
-                    row.inv_mass = inv_mass(&row);
-                    row.d = IMP_MIN;
-                    row.reg = regulariser(row.d, self.dof_invweight[j]);
-                    row.a_ref = -b * self.qd[j];
-                    self.constraints.push(Constraint {
-                        kind: Kind::Loss { loss },
-                        rows: [row, Row::default(), Row::default()],
-                    });
+                    let mut c = Constraint::new(ForceSet::Loss { loss }, 1);
+                    c.jacobian[0][j] = 1.0;
+                    c.r[0] = regulariser(IMP_MIN, self.dof_invweight[j]);
+                    c.a_ref[0] = -b * self.qd[j];
+                    out.push(c);
                 }
             }
         }
         if self.params.valve_friction > 0.0 {
-            let mut row = Row {
-                valve: 1.0,
-                ..Row::default()
-            };
-            row.inv_mass = inv_mass(&row);
-            row.d = IMP_MIN;
-            row.reg = regulariser(row.d, 1.0 / self.model.valve.inertia);
-            row.a_ref = -b * self.valve_vel;
-            let loss = self.params.valve_friction;
-            self.constraints.push(Constraint {
-                kind: Kind::Loss { loss },
-                rows: [row, Row::default(), Row::default()],
-            });
+            let mut c = Constraint::new(
+                ForceSet::Loss {
+                    loss: self.params.valve_friction,
+                },
+                1,
+            );
+            c.jacobian[0][VALVE] = 1.0;
+            c.r[0] = regulariser(IMP_MIN, 1.0 / self.model.valve.inertia);
+            c.a_ref[0] = -b * self.valve_vel;
+            out.push(c);
         }
     }
 }

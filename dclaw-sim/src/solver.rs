@@ -1,0 +1,414 @@
+//! The constraint solve: MuJoCo's soft-constraint problem, solved to convergence.
+//!
+//! MuJoCo states contact, joint-limit and friction-loss constraints as one convex problem in
+//! the joint accelerations `a` (its "reduced primal"):
+//!
+//! ```text
+//! minimise  ½ (a − a₀)ᵀ M (a − a₀) + Σ_c s_c(J_c a − a_ref,c)
+//! ```
+//!
+//! where `a₀` is the unconstrained acceleration and each constraint's cost `s_c` is the
+//! conjugate of its force set: `s(x) = max_{f ∈ K} (−fᵀx − ½ fᵀ R f)`, so that the force it
+//! exerts is the `R`-metric projection of `−R⁻¹x` onto `K`. `K` is `f ≥ 0` for a limit,
+//! `|f| ≤ loss` for friction loss, and for a contact the elliptic cone
+//! `‖(f_j / μ_j)‖ ≤ f_n` over the sliding and torsional rows. The problem is strictly convex,
+//! so its minimiser is unique: any solver run to convergence gives MuJoCo's answer. We use
+//! Newton's method with an exact line search, as MuJoCo does by default; with ten degrees of
+//! freedom the Hessian is a 10×10 Cholesky factorisation.
+//!
+//! MuJoCo chooses the friction rows' regularisers so that `R_j μ_j²` is the same for every
+//! friction row of a contact; in the scaled coordinates `z = √R ⊙ f` the cone is then
+//! circular, `‖z_t‖ ≤ μ̃ z_n` with `μ̃ = μ₁ √(R_t / R_n)`, and the projection has a closed form.
+
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+/// Degrees of freedom: nine finger joints and the valve hinge.
+pub const NV: usize = 10;
+
+/// Index of the valve's degree of freedom.
+pub const VALVE: usize = 9;
+
+/// A constraint row's Jacobian over the ten degrees of freedom.
+pub type JacobianRow = [f64; NV];
+
+/// Newton iterations at most (MuJoCo's model asks for 50).
+const MAX_ITERATIONS: usize = 50;
+/// Line-search iterations at most.
+const MAX_LINE_ITERATIONS: usize = 50;
+/// Convergence: gradient norm relative to the size of the smooth forces.
+const TOLERANCE: f64 = 1e-12;
+
+/// What force set a constraint's rows live in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ForceSet {
+    /// A contact: normal row then `rows − 1` friction rows, in the elliptic cone of slope
+    /// `mu` (the regularised cone's, `μ₁ √(R_t / R_n)`).
+    Contact {
+        /// Slope of the cone in the scaled coordinates.
+        mu: f64,
+    },
+    /// A one-sided limit: `f ≥ 0`.
+    Limit,
+    /// Friction loss: `|f| ≤ loss`.
+    Loss {
+        /// The largest force, N·m.
+        loss: f64,
+    },
+}
+
+/// One constraint: up to four rows (a contact with torsional friction).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Constraint {
+    /// The force set.
+    pub set: ForceSet,
+    /// Rows in use.
+    pub rows: usize,
+    /// Jacobian rows.
+    pub jacobian: [JacobianRow; 4],
+    /// Reference accelerations.
+    pub a_ref: [f64; 4],
+    /// Regularisers (constraint softness), one per row.
+    pub r: [f64; 4],
+    /// Forces found by the last solve.
+    pub force: [f64; 4],
+}
+
+impl Constraint {
+    /// A constraint with `rows` rows, zero forces.
+    pub fn new(set: ForceSet, rows: usize) -> Constraint {
+        Constraint {
+            set,
+            rows,
+            jacobian: [[0.0; NV]; 4],
+            a_ref: [0.0; 4],
+            r: [1.0; 4],
+            force: [0.0; 4],
+        }
+    }
+
+    /// The forces for constraint residual `x = J a − a_ref`, and the (symmetric, positive
+    /// semi-definite) derivative `C = −∂f/∂x`.
+    fn response(&self, x: &[f64; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
+        let mut f = [0.0; 4];
+        let mut c = [[0.0; 4]; 4];
+        match self.set {
+            ForceSet::Limit => {
+                if x[0] < 0.0 {
+                    f[0] = -x[0] / self.r[0];
+                    c[0][0] = 1.0 / self.r[0];
+                }
+            }
+            ForceSet::Loss { loss } => {
+                let want = -x[0] / self.r[0];
+                if want.abs() < loss {
+                    f[0] = want;
+                    c[0][0] = 1.0 / self.r[0];
+                } else {
+                    f[0] = want.signum() * loss;
+                }
+            }
+            ForceSet::Contact { mu } => {
+                let n = self.rows;
+                let s: [f64; 4] = core::array::from_fn(|i| self.r[i].sqrt());
+                let z: [f64; 4] = core::array::from_fn(|i| if i < n { -x[i] / s[i] } else { 0.0 });
+                let t = z[1..n].iter().map(|v| v * v).sum::<f64>().sqrt();
+                if t <= mu * z[0] {
+                    // Inside the cone: every row acts as an equality.
+                    for i in 0..n {
+                        f[i] = z[i] / s[i];
+                        c[i][i] = 1.0 / self.r[i];
+                    }
+                } else if mu * t + z[0] > 0.0 {
+                    // On the cone's surface: project.
+                    let k = 1.0 / (1.0 + mu * mu);
+                    let zn = (z[0] + mu * t) * k;
+                    let u: [f64; 4] = core::array::from_fn(|i| if (1..n).contains(&i) { z[i] / t } else { 0.0 });
+                    f[0] = zn / s[0];
+                    for i in 1..n {
+                        f[i] = mu * zn * u[i] / s[i];
+                    }
+                    // Jacobian of the projection in z, scaled back to x.
+                    let mut p = [[0.0; 4]; 4];
+                    p[0][0] = k;
+                    for i in 1..n {
+                        p[0][i] = mu * k * u[i];
+                        p[i][0] = p[0][i];
+                        for j in 1..n {
+                            let id = if i == j { 1.0 } else { 0.0 };
+                            p[i][j] = mu * mu * k * u[i] * u[j] + mu * zn / t * (id - u[i] * u[j]);
+                        }
+                    }
+                    for i in 0..n {
+                        for j in 0..n {
+                            c[i][j] = p[i][j] / (s[i] * s[j]);
+                        }
+                    }
+                }
+                // Otherwise separating: no force.
+            }
+        }
+        (f, c)
+    }
+}
+
+/// The joint-space mass matrix: one 3×3 block per finger (they share nothing) and the valve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MassMatrix {
+    /// Finger blocks, armature included.
+    pub fingers: [Matrix3<f64>; 3],
+    /// The valve's inertia about its hinge, armature included.
+    pub valve: f64,
+}
+
+impl MassMatrix {
+    fn dense(&self) -> SMatrix<f64, NV, NV> {
+        let mut m = SMatrix::<f64, NV, NV>::zeros();
+        for (f, block) in self.fingers.iter().enumerate() {
+            m.fixed_view_mut::<3, 3>(3 * f, 3 * f).copy_from(block);
+        }
+        m[(VALVE, VALVE)] = self.valve;
+        m
+    }
+}
+
+fn dot(a: &JacobianRow, b: &SVector<f64, NV>) -> f64 {
+    a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
+}
+
+/// Solves for the constrained accelerations, starting from `a0` (the unconstrained ones),
+/// and leaves each constraint's forces in [`Constraint::force`].
+pub fn solve(mass: &MassMatrix, a0: &[f64; NV], constraints: &mut [Constraint]) -> [f64; NV] {
+    let m = mass.dense();
+    let a0 = SVector::<f64, NV>::from_column_slice(a0);
+    if constraints.is_empty() {
+        return a0.into();
+    }
+    let scale = 1.0 + (m * a0).amax();
+    let mut a = a0;
+    for _ in 0..MAX_ITERATIONS {
+        let mut grad = m * (a - a0);
+        let mut hess = m;
+        for c in constraints.iter() {
+            let x: [f64; 4] = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], &a) - c.a_ref[i] } else { 0.0 });
+            let (f, cm) = c.response(&x);
+            for i in 0..c.rows {
+                let ji = SVector::<f64, NV>::from_column_slice(&c.jacobian[i]);
+                grad -= ji * f[i];
+                for j in 0..c.rows {
+                    if cm[i][j] != 0.0 {
+                        let jj = SVector::<f64, NV>::from_column_slice(&c.jacobian[j]);
+                        hess += ji * jj.transpose() * cm[i][j];
+                    }
+                }
+            }
+        }
+        if grad.amax() <= TOLERANCE * scale {
+            break;
+        }
+        let Some(chol) = hess.cholesky() else { break };
+        let p = -chol.solve(&grad);
+        let alpha = line_search(&m, &a, &a0, &p, constraints, scale);
+        a += p * alpha;
+        if alpha * p.amax() <= f64::EPSILON * (1.0 + a.amax()) {
+            break;
+        }
+    }
+    for c in constraints.iter_mut() {
+        let x: [f64; 4] = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], &a) - c.a_ref[i] } else { 0.0 });
+        c.force = c.response(&x).0;
+    }
+    a.into()
+}
+
+/// The step length that minimises the cost along `p`: the root of its derivative, which is
+/// non-decreasing in the step (the cost is convex), by safeguarded Newton steps.
+fn line_search(
+    m: &SMatrix<f64, NV, NV>,
+    a: &SVector<f64, NV>,
+    a0: &SVector<f64, NV>,
+    p: &SVector<f64, NV>,
+    constraints: &[Constraint],
+    scale: f64,
+) -> f64 {
+    let mp = m * p;
+    let (g0, pmp) = (mp.dot(&(a - a0)), mp.dot(p));
+    let jp: Vec<[f64; 4]> = constraints
+        .iter()
+        .map(|c| core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], p) } else { 0.0 }))
+        .collect();
+    let xa: Vec<[f64; 4]> = constraints
+        .iter()
+        .map(|c| core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], a) - c.a_ref[i] } else { 0.0 }))
+        .collect();
+    // First and second derivative of the cost along p at step `t`.
+    let slope = |t: f64| {
+        let (mut d1, mut d2) = (g0 + t * pmp, pmp);
+        for ((c, jp), xa) in constraints.iter().zip(&jp).zip(&xa) {
+            let x: [f64; 4] = core::array::from_fn(|i| xa[i] + t * jp[i]);
+            let (f, cm) = c.response(&x);
+            for i in 0..c.rows {
+                d1 -= jp[i] * f[i];
+                for j in 0..c.rows {
+                    d2 += jp[i] * cm[i][j] * jp[j];
+                }
+            }
+        }
+        (d1, d2)
+    };
+    let tol = TOLERANCE * scale * p.amax().max(f64::MIN_POSITIVE);
+    let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
+    let mut t = 1.0;
+    for _ in 0..MAX_LINE_ITERATIONS {
+        let (d1, d2) = slope(t);
+        if d1.abs() <= tol {
+            return t;
+        }
+        if d1 < 0.0 {
+            lo = t;
+        } else {
+            hi = t;
+        }
+        let newton = t - d1 / d2;
+        t = if newton > lo && newton < hi {
+            newton
+        } else if hi.is_finite() {
+            0.5 * (lo + hi)
+        } else {
+            2.0 * t
+        };
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit_mass() -> MassMatrix {
+        MassMatrix {
+            fingers: [Matrix3::identity(); 3],
+            valve: 1.0,
+        }
+    }
+
+    #[test]
+    fn no_constraints_leave_the_free_acceleration() {
+        let a0 = [1.0, -2.0, 3.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 7.0];
+        assert_eq!(solve(&unit_mass(), &a0, &mut []), a0);
+    }
+
+    #[test]
+    fn a_limit_pushes_back_as_a_spring_with_its_softness() {
+        // One dof with unit mass pressed into a limit: a = a0 + f, f = (a_ref − a)/R.
+        let mut c = Constraint::new(ForceSet::Limit, 1);
+        c.jacobian[0][0] = 1.0;
+        c.a_ref[0] = 0.0;
+        c.r[0] = 0.5;
+        let mut cs = [c];
+        let mut a0 = [0.0; NV];
+        a0[0] = -3.0;
+        let a = solve(&unit_mass(), &a0, &mut cs);
+        // Stationarity: (a − a0) = f = −a/R  ⇒  a = a0 / (1 + 1/R).
+        let want = -3.0 / (1.0 + 2.0);
+        assert!((a[0] - want).abs() < 1e-12, "{}", a[0]);
+        assert!((cs[0].force[0] - (-want / 0.5)).abs() < 1e-12);
+        // Pulling away from the limit: no force.
+        a0[0] = 3.0;
+        let a = solve(&unit_mass(), &a0, &mut cs);
+        assert_eq!(a[0], 3.0);
+        assert_eq!(cs[0].force[0], 0.0);
+    }
+
+    #[test]
+    fn friction_loss_saturates_at_its_bound() {
+        let mut c = Constraint::new(ForceSet::Loss { loss: 0.25 }, 1);
+        c.jacobian[0][VALVE] = 1.0;
+        c.r[0] = 1e-3;
+        let mut cs = [c];
+        let mut a0 = [0.0; NV];
+        a0[VALVE] = 10.0;
+        let a = solve(&unit_mass(), &a0, &mut cs);
+        assert!((cs[0].force[0] + 0.25).abs() < 1e-12, "{:?}", cs[0].force);
+        assert!((a[VALVE] - 9.75).abs() < 1e-12);
+    }
+
+    /// The solution satisfies the optimality conditions of the dual problem: forces in the
+    /// cone, and the cone's complementarity.
+    #[test]
+    fn a_sliding_contact_lies_on_its_cone_and_opposes_the_slip() {
+        // A point on dof 0 (normal) and dofs 1, 2 (tangential), torsion on dof 3.
+        let mu1 = 0.2;
+        let mut c = Constraint::new(ForceSet::Contact { mu: mu1 }, 4);
+        for i in 0..4 {
+            c.jacobian[i][i] = 1.0;
+        }
+        let r = 0.01;
+        c.r = [r, r, r, r * (mu1 / 0.005f64).powi(2)];
+        c.a_ref = [1.0, 0.0, 0.0, 0.0];
+        let mut cs = [c];
+        // Pressed in and sliding hard along dof 1.
+        let mut a0 = [0.0; NV];
+        a0[0] = -5.0;
+        a0[1] = 50.0;
+        a0[3] = 1.0;
+        let a = solve(&unit_mass(), &a0, &mut cs);
+        let f = cs[0].force;
+        assert!(f[0] > 0.0);
+        let weighted = ((f[1] / mu1).powi(2) + (f[2] / mu1).powi(2) + (f[3] / 0.005).powi(2)).sqrt();
+        assert!((weighted - f[0]).abs() < 1e-9 * f[0], "{weighted} vs {}", f[0]);
+        assert!(f[1] < 0.0, "friction opposes the slide: {f:?}");
+        // Newton's second law per dof: (a − a0) = Jᵀ f with unit masses.
+        for i in 0..4 {
+            assert!((a[i] - a0[i] - f[i]).abs() < 1e-9, "dof {i}");
+        }
+    }
+
+    #[test]
+    fn the_solve_minimises_the_cost_against_random_perturbations() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut mass = unit_mass();
+        mass.fingers[0] = Matrix3::new(2.0, 0.3, 0.1, 0.3, 1.0, 0.2, 0.1, 0.2, 0.5) * 1e-3;
+        mass.valve = 2e-3;
+        for _ in 0..20 {
+            let mut c = Constraint::new(ForceSet::Contact { mu: 0.2 }, 4);
+            for row in c.jacobian.iter_mut() {
+                for k in [0, 1, 2, VALVE] {
+                    row[k] = rng.random_range(-0.1..0.1);
+                }
+            }
+            c.r = [0.5, 0.5, 0.5, 800.0];
+            c.a_ref = [rng.random_range(-5.0..5.0), 0.0, 0.0, 0.0];
+            let mut lim = Constraint::new(ForceSet::Limit, 1);
+            lim.jacobian[0][1] = 1.0;
+            lim.r[0] = 30.0;
+            lim.a_ref[0] = 2.0;
+            let mut cs = [c, lim];
+            let a0: [f64; NV] = core::array::from_fn(|i| if i < 3 || i == VALVE { rng.random_range(-50.0..50.0) } else { 0.0 });
+            let a = solve(&mass, &a0, &mut cs);
+            let cost = |a: &[f64; NV]| -> f64 {
+                let m = mass.dense();
+                let d = SVector::<f64, NV>::from_column_slice(a) - SVector::<f64, NV>::from_column_slice(&a0);
+                let mut s = 0.5 * d.dot(&(m * d));
+                for c in &cs {
+                    // s(x) = −fᵀx − ½ fᵀRf at the maximising f.
+                    let av = SVector::<f64, NV>::from_column_slice(a);
+                    let x: [f64; 4] = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], &av) - c.a_ref[i] } else { 0.0 });
+                    let (f, _) = c.response(&x);
+                    for i in 0..c.rows {
+                        s += -f[i] * x[i] - 0.5 * c.r[i] * f[i] * f[i];
+                    }
+                }
+                s
+            };
+            let best = cost(&a);
+            for _ in 0..50 {
+                let mut b = a;
+                for k in [0, 1, 2, VALVE] {
+                    b[k] += rng.random_range(-1e-3..1e-3);
+                }
+                assert!(cost(&b) >= best - 1e-12 * best.abs().max(1.0), "a perturbation did better");
+            }
+        }
+    }
+}
