@@ -1,6 +1,296 @@
-//! Closest points between segments: what capsule–capsule contact needs.
+//! Contact geometry of the claw's collision shapes: capsules (fingertips, valve spokes) and
+//! oriented boxes (the links' brackets and the servo housings).
+//!
+//! Every function reports a [`Touch`]: the point halfway between the two surfaces, the unit
+//! normal pointing from the second shape to the first, and the signed surface distance
+//! (negative when they overlap). Shapes within `margin` of each other touch, as in MuJoCo.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
+
+/// One contact point between two shapes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Touch {
+    /// Halfway between the surfaces, world.
+    pub at: Vector3<f64>,
+    /// Unit normal from the second shape to the first.
+    pub normal: Vector3<f64>,
+    /// Signed distance between the surfaces, m.
+    pub dist: f64,
+}
+
+impl Touch {
+    /// A placeholder for fixed-size buffers.
+    pub fn default_at_origin() -> Touch {
+        Touch {
+            at: Vector3::zeros(),
+            normal: Vector3::z(),
+            dist: 0.0,
+        }
+    }
+}
+
+/// Up to four contact points of one pair of shapes.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Touches {
+    items: [Option<Touch>; 4],
+}
+
+impl Touches {
+    fn push(&mut self, t: Touch) {
+        if let Some(slot) = self.items.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(t);
+        }
+    }
+
+    /// The contact points.
+    pub fn iter(&self) -> impl Iterator<Item = &Touch> {
+        self.items.iter().flatten()
+    }
+
+    /// How many there are.
+    pub fn len(&self) -> usize {
+        self.iter().count()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.items[0].is_none()
+    }
+}
+
+/// An oriented box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obb {
+    /// Centre, world.
+    pub centre: Vector3<f64>,
+    /// Columns: the box's axes, world.
+    pub axes: Matrix3<f64>,
+    /// Half-sizes along its axes.
+    pub half: Vector3<f64>,
+}
+
+impl Obb {
+    /// Radius of the bounding sphere.
+    pub fn radius(&self) -> f64 {
+        self.half.norm()
+    }
+
+    /// Signed distance from `p` to the box's surface, and the outward unit normal there.
+    fn signed_distance(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        let q = self.axes.transpose() * (p - self.centre);
+        let e = q.abs() - self.half;
+        if e.max() > 0.0 {
+            let outside = Vector3::from_fn(|i, _| if e[i] > 0.0 { e[i] * q[i].signum() } else { 0.0 });
+            let d = outside.norm();
+            (d, self.axes * (outside / d))
+        } else {
+            let i = e.imax();
+            let mut n = Vector3::zeros();
+            n[i] = q[i].signum();
+            (e[i], self.axes * n)
+        }
+    }
+}
+
+/// Contact between a capsule (segment `p0–p1`, radius `r`) and a box. One point where the
+/// capsule meets the box at a corner or an edge; two, at the capsule's ends, where it lies
+/// along a face.
+pub fn capsule_box(p0: &Vector3<f64>, p1: &Vector3<f64>, r: f64, b: &Obb, margin: f64) -> Touches {
+    let mut out = Touches::default();
+    let at = |t: f64| p0 + (p1 - p0) * t;
+    let sd = |t: f64| b.signed_distance(&at(t)).0;
+    // The signed distance to a convex set is convex along a line: golden-section search.
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+    let (mut f1, mut f2) = (sd(x1), sd(x2));
+    for _ in 0..48 {
+        if f1 <= f2 {
+            hi = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = hi - g * (hi - lo);
+            f1 = sd(x1);
+        } else {
+            lo = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = lo + g * (hi - lo);
+            f2 = sd(x2);
+        }
+    }
+    let mut best = 0.5 * (lo + hi);
+    for end in [0.0, 1.0] {
+        if sd(end) <= sd(best) {
+            best = end;
+        }
+    }
+    let touch = |t: f64| {
+        let p = at(t);
+        let (d, n) = b.signed_distance(&p);
+        let dist = d - r;
+        Touch {
+            at: p - n * (r + dist / 2.0),
+            normal: n,
+            dist,
+        }
+    };
+    let main = touch(best);
+    if main.dist >= margin {
+        return out;
+    }
+    // Lying along a face: both ends touch with the same normal.
+    let ends = [touch(0.0), touch(1.0)];
+    if ends.iter().all(|e| e.dist < margin && e.normal.dot(&main.normal) > 1.0 - 1e-6) {
+        out.push(ends[0]);
+        out.push(ends[1]);
+    } else {
+        out.push(main);
+    }
+    out
+}
+
+/// Contact between two boxes, by the separating-axis test: where a face of one is the axis
+/// of least penetration, the other's nearest face is clipped against it (up to four points);
+/// where an edge pair is, one point between the two edges.
+pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
+    let mut out = Touches::default();
+    let d = b.centre - a.centre;
+    let project = |o: &Obb, l: &Vector3<f64>| -> f64 { (0..3).map(|i| o.half[i] * o.axes.column(i).dot(l).abs()).sum() };
+    // (separation, axis, which): which 0..3 face of a, 3..6 face of b, 6.. edge pair.
+    let mut best = (f64::NEG_INFINITY, Vector3::zeros(), 0usize);
+    for k in 0..6 {
+        let l: Vector3<f64> = if k < 3 { a.axes.column(k).into() } else { b.axes.column(k - 3).into() };
+        let sep = d.dot(&l).abs() - project(a, &l) - project(b, &l);
+        if sep >= margin {
+            return out;
+        }
+        if sep > best.0 {
+            best = (sep, l, k);
+        }
+    }
+    // Edge pairs win only by a clear amount: face contacts are the stable ones.
+    let face_best = best.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            let c = a.axes.column(i).cross(&b.axes.column(j));
+            let len = c.norm();
+            if len < 1e-6 {
+                continue;
+            }
+            let l = c / len;
+            let sep = d.dot(&l).abs() - project(a, &l) - project(b, &l);
+            if sep >= margin {
+                return out;
+            }
+            if sep > best.0 && sep > face_best + 1e-5 {
+                best = (sep, l, 6 + 3 * i + j);
+            }
+        }
+    }
+    let (sep, axis, which) = best;
+    // Orient the axis from a towards b.
+    let l = if d.dot(&axis) < 0.0 { -axis } else { axis };
+    if which >= 6 {
+        let (i, j) = ((which - 6) / 3, (which - 6) % 3);
+        let edge = |o: &Obb, k: usize, toward: &Vector3<f64>| {
+            let mut c = o.centre;
+            for m in 0..3 {
+                if m != k {
+                    let axis = o.axes.column(m);
+                    c += axis * (o.half[m] * axis.dot(toward).signum());
+                }
+            }
+            let u: Vector3<f64> = o.axes.column(k) * o.half[k];
+            (c - u, c + u)
+        };
+        let (a0, a1) = edge(a, i, &l);
+        let (b0, b1) = edge(b, j, &(-l));
+        let (pa, pb) = closest_points(&a0, &a1, &b0, &b1);
+        out.push(Touch {
+            at: (pa + pb) / 2.0,
+            normal: -l,
+            dist: sep,
+        });
+        return out;
+    }
+    // Reference box `r` owns the face; `n` points from it to the incident box `i`.
+    let (r, inc, k, n) = if which < 3 { (a, b, which, l) } else { (b, a, which - 3, -l) };
+    let face_centre = r.centre + n * r.half[k];
+    let (u, v) = ((k + 1) % 3, (k + 2) % 3);
+    let (ua, va): (Vector3<f64>, Vector3<f64>) = (r.axes.column(u).into(), r.axes.column(v).into());
+    // Incident face: the one whose outward normal is most against n.
+    let m = (0..3)
+        .max_by(|&x, &y| {
+            let ax = inc.axes.column(x).dot(&n).abs();
+            let ay = inc.axes.column(y).dot(&n).abs();
+            ax.total_cmp(&ay)
+        })
+        .unwrap_or(0);
+    let out_n: Vector3<f64> = inc.axes.column(m) * (-inc.axes.column(m).dot(&n).signum());
+    let ic = inc.centre + out_n * inc.half[m];
+    let (p, q) = ((m + 1) % 3, (m + 2) % 3);
+    let (pa, qa): (Vector3<f64>, Vector3<f64>) = (inc.axes.column(p) * inc.half[p], inc.axes.column(q) * inc.half[q]);
+    let mut poly = [Vector3::zeros(); 8];
+    let mut len = 4;
+    poly[..4].copy_from_slice(&[ic + pa + qa, ic - pa + qa, ic - pa - qa, ic + pa - qa]);
+    // Clip against the reference face's four side planes.
+    for (axis, half) in [(ua, r.half[u]), (-ua, r.half[u]), (va, r.half[v]), (-va, r.half[v])] {
+        let mut next = [Vector3::zeros(); 8];
+        let mut n_next = 0;
+        for e in 0..len {
+            let (s, t) = (poly[e], poly[(e + 1) % len]);
+            let (ds, dt) = ((s - face_centre).dot(&axis) - half, (t - face_centre).dot(&axis) - half);
+            if ds <= 0.0 && n_next < 8 {
+                next[n_next] = s;
+                n_next += 1;
+            }
+            if (ds <= 0.0) != (dt <= 0.0) && n_next < 8 {
+                next[n_next] = s + (t - s) * (ds / (ds - dt));
+                n_next += 1;
+            }
+        }
+        poly = next;
+        len = n_next;
+        if len == 0 {
+            return out;
+        }
+    }
+    // Keep points within the margin; at most four, spread out, deepest first.
+    let mut pts: [(f64, Vector3<f64>); 8] = [(0.0, Vector3::zeros()); 8];
+    let mut np = 0;
+    for p in &poly[..len] {
+        let depth = (p - face_centre).dot(&n);
+        if depth < margin {
+            pts[np] = (depth, *p);
+            np += 1;
+        }
+    }
+    let normal = if which < 3 { -n } else { n };
+    let mut chosen = [usize::MAX; 4];
+    for slot in 0..np.min(4) {
+        let pick = (0..np).filter(|i| !chosen.contains(i)).max_by(|&x, &y| {
+            let score = |i: usize| {
+                if slot == 0 {
+                    -pts[i].0
+                } else {
+                    chosen[..slot].iter().map(|&c| (pts[i].1 - pts[c].1).norm()).fold(f64::INFINITY, f64::min)
+                }
+            };
+            score(x).total_cmp(&score(y))
+        });
+        if let Some(i) = pick {
+            chosen[slot] = i;
+            let (depth, p) = pts[i];
+            out.push(Touch {
+                at: p - n * (depth / 2.0),
+                normal,
+                dist: depth,
+            });
+        }
+    }
+    out
+}
 
 /// Closest points between segments `p1–q1` and `p2–q2`: returns (point on the first, point on
 /// the second). Degenerate (zero-length) segments are points.

@@ -5,6 +5,8 @@
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
+use crate::geometry::Obb;
+
 /// A rigid body's mass properties in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Inertial {
@@ -91,6 +93,25 @@ pub struct FingerModel {
     pub tip: (Vector3<f64>, Vector3<f64>, f64),
     /// Fingertip site, in the distal frame.
     pub tip_site: Vector3<f64>,
+    /// The links' collision boxes (the brackets and servo housings), in their link's frame.
+    pub boxes: [LinkBox; 14],
+    /// The servo housing the finger is mounted on, fixed to the claw: world, at the nominal
+    /// mount.
+    pub base_box: Obb,
+}
+
+/// A collision box of a link, axis-aligned in the link's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkBox {
+    /// The link, 0 at the base.
+    pub link: usize,
+    /// Centre, in the link's frame.
+    pub centre: Vector3<f64>,
+    /// Half-sizes.
+    pub half: Vector3<f64>,
+    /// Plastic (the distal link's plate, sliding friction 0.2 like the fingertip) rather than
+    /// metal (MuJoCo's default friction, 1).
+    pub plastic: bool,
 }
 
 /// The valve: three spokes on a hub, turning about world z.
@@ -121,7 +142,8 @@ pub struct DClawModel {
     pub gravity: Vector3<f64>,
     /// Rotor armature added to each finger joint, kg·m².
     pub armature: f64,
-    /// Contact margin: shapes interact from this distance on, m.
+    /// Contact margin: shapes interact from this distance on, m. MuJoCo adds the two geoms'
+    /// margins (0.0005 each in the model).
     pub contact_margin: f64,
     /// Joint ranges of the model (wider than the action's limits), rad.
     pub joint_range: [(f64, f64); 3],
@@ -143,29 +165,62 @@ impl DClawModel {
             let position = mount + flip * (pos + Rotation3::from_euler_angles(0.0, 0.0, yaw) * v(0.0, 0.0, 0.01425));
             (joint_body.into_inner(), position)
         };
-        let x0 = combine(&[
+        let x0_solids = [
             Solid::Box(v(0.0, 0.0, 0.056), v(0.0175, 0.015, 0.024), 0.093),
             Solid::Box(v(0.0, 0.0, 0.026), v(0.0125, 0.0214, 0.003), 0.003),
             Solid::Box(v(0.0, 0.02, 0.013), v(0.011, 0.0012, 0.016), 0.002),
             Solid::Box(v(0.0, -0.02, 0.013), v(0.011, 0.0012, 0.016), 0.002),
             Solid::Box(v(0.0, 0.0, 0.033), v(0.019, 0.014, 0.006), 0.005),
-        ]);
-        let l1 = combine(&[
+        ];
+        let l1_solids = [
             Solid::Box(v(0.0, 0.0, 0.056), v(0.0175, 0.015, 0.024), 0.093),
             Solid::Box(v(0.0, 0.0, 0.026), v(0.0214, 0.0125, 0.003), 0.003),
             Solid::Box(v(0.02, 0.0, 0.013), v(0.0012, 0.011, 0.016), 0.002),
             Solid::Box(v(-0.02, 0.0, 0.013), v(0.0012, 0.011, 0.016), 0.002),
             Solid::Box(v(0.0, 0.0, 0.033), v(0.019, 0.014, 0.006), 0.005),
-        ]);
-        let l2 = combine(&[
+        ];
+        let l2_solids = [
             Solid::Box(v(0.0, 0.0, 0.026), v(0.0214, 0.0125, 0.003), 0.003),
             Solid::Box(v(0.02, 0.0, 0.013), v(0.0012, 0.011, 0.016), 0.002),
             Solid::Box(v(-0.02, 0.0, 0.013), v(0.0012, 0.011, 0.016), 0.002),
             Solid::CapsuleZ(v(0.0, 0.0, 0.053), 0.011, 0.02, 0.018),
             Solid::Box(v(0.0, 0.0, 0.03), v(0.0245, 0.014, 0.003), 0.007),
-        ]);
-        let finger = |pos, yaw| {
+        ];
+        let (x0, l1, l2) = (combine(&x0_solids), combine(&l1_solids), combine(&l2_solids));
+        // The same boxes collide (MuJoCo's `phy_metal` and `phy_plastic` geoms).
+        let mut boxes = [LinkBox {
+            link: 0,
+            centre: Vector3::zeros(),
+            half: Vector3::zeros(),
+            plastic: false,
+        }; 14];
+        let all = [&x0_solids[..], &l1_solids[..], &l2_solids[..]];
+        for (slot, (link, solid)) in boxes.iter_mut().zip(
+            all.iter()
+                .enumerate()
+                .flat_map(|(link, solids)| solids.iter().map(move |s| (link, s)))
+                .filter(|(_, s)| matches!(s, Solid::Box(..))),
+        ) {
+            if let Solid::Box(centre, half, _) = *solid {
+                // The one `phy_plastic` box: the distal link's plate at z 0.03.
+                let plastic = link == 2 && half == v(0.0245, 0.014, 0.003);
+                *slot = LinkBox {
+                    link,
+                    centre,
+                    half,
+                    plastic,
+                };
+            }
+        }
+        let finger = |pos: Vector3<f64>, yaw: f64| {
             let (base_rotation, base_position) = base_joint(pos, yaw);
+            // The housing's box, in the base body (which the finger's first joint hangs from).
+            let base = flip * Rotation3::from_euler_angles(0.0, 0.0, yaw);
+            let base_box = Obb {
+                centre: mount + flip * pos + base * v(0.012, 0.0, 0.014),
+                axes: base.into_inner(),
+                half: v(0.024, 0.0175, 0.015),
+            };
             FingerModel {
                 base_rotation,
                 base_position,
@@ -174,6 +229,8 @@ impl DClawModel {
                 links: [x0, l1, l2],
                 tip: (v(0.0, 0.0, 0.033), v(0.0, 0.0, 0.073), 0.011),
                 tip_site: v(0.0, 0.0, 0.076),
+                boxes,
+                base_box,
             }
         };
         // Valve body: object 0.0001 + base 0.01 + 0.038; spokes 0.054 higher; body yaw −1.57.

@@ -9,7 +9,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::chain::FingerPose;
-use crate::geometry::closest_points;
+use crate::geometry::{box_box, capsule_box, closest_points, Obb, Touch, Touches};
 use crate::model::DClawModel;
 use crate::solver::{self, Constraint, ForceSet, JacobianRow, MassMatrix, NV, VALVE};
 
@@ -19,8 +19,12 @@ const TIME_CONSTANT: f64 = 0.02;
 const IMP_MIN: f64 = 0.9;
 const IMP_MAX: f64 = 0.95;
 const IMP_WIDTH: f64 = 0.001;
-/// Sliding and torsional friction of plastic on plastic (the model's `friction=".2 0.005"`).
+/// Torsional friction of every contact (the model's `friction=".2 0.005"` for plastic, MuJoCo's
+/// default `1 0.005` for metal).
 const TORSIONAL_FRICTION: f64 = 0.005;
+/// Sliding friction where metal is involved: MuJoCo's default, since `phy_metal` sets none,
+/// and a contact takes the larger of its two geoms' coefficients.
+const METAL_FRICTION: f64 = 1.0;
 
 /// The dynamics parameters that domain randomisation varies.
 #[derive(Debug, Clone, PartialEq)]
@@ -408,12 +412,13 @@ impl Sim {
         at: Vector3<f64>,
         n: Vector3<f64>,
         dist: f64,
+        metal: bool,
     ) {
         let (k, bd) = reference_gains();
         let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         let t1 = n.cross(&helper).normalize();
         let t2 = n.cross(&t1);
-        let mu = self.params.tip_friction;
+        let mu = if metal { METAL_FRICTION } else { self.params.tip_friction };
         let mut c = Constraint::new(ForceSet::Contact { mu }, 4);
         let vel = self.velocity();
         for (i, (dir, angular)) in [(n, false), (t1, false), (t2, false), (n, true)].into_iter().enumerate() {
@@ -445,6 +450,98 @@ impl Sim {
         v
     }
 
+    /// Contacts of the links' boxes: between fingers (box on box, fingertip on box), and of
+    /// each finger's first two links with the servo housing it hangs from. MuJoCo collides
+    /// those too: the housing is welded to the world, which its parent-child filter exempts.
+    fn collect_box_contacts(&mut self, poses: &[FingerPose; 3], tips: &[(Vector3<f64>, Vector3<f64>, f64); 3], out: &mut Vec<Constraint>) {
+        let margin = self.model.contact_margin;
+        let boxes: [[(usize, Obb, bool); 14]; 3] = core::array::from_fn(|f| {
+            core::array::from_fn(|i| {
+                let b = &self.model.fingers[f].boxes[i];
+                (
+                    b.link,
+                    Obb {
+                        centre: poses[f].point(b.link, &b.centre),
+                        axes: poses[f].rotation[b.link],
+                        half: b.half,
+                    },
+                    b.plastic,
+                )
+            })
+        });
+        // Bounding spheres: of each link's shapes, then of each shape.
+        let link_sphere = |f: usize, link: usize| -> (Vector3<f64>, f64) {
+            let shapes = boxes[f].iter().filter(|(l, ..)| *l == link).map(|(_, b, _)| (b.centre, b.radius()));
+            let tip = (link == 2).then(|| ((tips[f].0 + tips[f].1) / 2.0, (tips[f].1 - tips[f].0).norm() / 2.0 + tips[f].2));
+            let all = || shapes.clone().chain(tip);
+            let n = all().count() as f64;
+            let centre = all().map(|(c, _)| c).sum::<Vector3<f64>>() / n;
+            let radius = all().map(|(c, r)| (c - centre).norm() + r).fold(0.0, f64::max);
+            (centre, radius)
+        };
+        let spheres: [[(Vector3<f64>, f64); 3]; 3] = core::array::from_fn(|f| core::array::from_fn(|l| link_sphere(f, l)));
+        let near = |a: &(Vector3<f64>, f64), b: &(Vector3<f64>, f64)| (a.0 - b.0).norm() < a.1 + b.1 + margin;
+        let mut found: [(Body, Body, Touch, bool); 32] = [(Body::Fixed, Body::Fixed, Touch::default_at_origin(), true); 32];
+        let mut n_found = 0;
+        let mut keep = |a: Body, b: Body, touches: Touches, metal: bool| {
+            for t in touches.iter() {
+                if n_found < found.len() {
+                    found[n_found] = (a, b, *t, metal);
+                    n_found += 1;
+                }
+            }
+        };
+        for f in 0..3 {
+            for g in f + 1..3 {
+                for lf in 0..3 {
+                    for lg in 0..3 {
+                        if !near(&spheres[f][lf], &spheres[g][lg]) {
+                            continue;
+                        }
+                        let (bf, bg) = (Body::Link { finger: f, link: lf }, Body::Link { finger: g, link: lg });
+                        for (_, x, xp) in boxes[f].iter().filter(|(l, ..)| *l == lf) {
+                            for (_, y, yp) in boxes[g].iter().filter(|(l, ..)| *l == lg) {
+                                if (x.centre - y.centre).norm() < x.radius() + y.radius() + margin {
+                                    keep(bf, bg, box_box(x, y, margin), !(*xp && *yp));
+                                }
+                            }
+                        }
+                        // Fingertip capsules against the other finger's boxes.
+                        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), b: &Obb| {
+                            let c = (tip.0 + tip.1) / 2.0;
+                            let r = (tip.1 - tip.0).norm() / 2.0 + tip.2;
+                            if (c - b.centre).norm() < r + b.radius() + margin {
+                                capsule_box(&tip.0, &tip.1, tip.2, b, margin)
+                            } else {
+                                Touches::default()
+                            }
+                        };
+                        if lf == 2 {
+                            for (_, y, yp) in boxes[g].iter().filter(|(l, ..)| *l == lg) {
+                                keep(bf, bg, capsule_against(&tips[f], y), !yp);
+                            }
+                        }
+                        if lg == 2 {
+                            for (_, x, xp) in boxes[f].iter().filter(|(l, ..)| *l == lf) {
+                                keep(bg, bf, capsule_against(&tips[g], x), !xp);
+                            }
+                        }
+                    }
+                }
+            }
+            let mut housing = self.model.fingers[f].base_box;
+            housing.centre += self.params.mount_offset;
+            for (link, x, _) in boxes[f].iter().filter(|(l, ..)| *l < 2) {
+                if (x.centre - housing.centre).norm() < x.radius() + housing.radius() + margin {
+                    keep(Body::Link { finger: f, link: *link }, Body::Fixed, box_box(x, &housing, margin), true);
+                }
+            }
+        }
+        for (a, b, t, metal) in &found[..n_found] {
+            self.push_contact(out, poses, *a, *b, t.at, t.normal, t.dist, *metal);
+        }
+    }
+
     /// Finds contacts, active joint limits and friction losses, and builds their rows.
     fn collect_constraints(&mut self, poses: &[FingerPose; 3], out: &mut Vec<Constraint>) {
         out.clear();
@@ -461,16 +558,17 @@ impl Sim {
             let tip = Body::Link { finger: f, link: 2 };
             for (sa, sb) in &spokes {
                 if let Some((at, n, dist)) = capsule_capsule(&ta, &tb, tr, sa, sb, self.model.valve.spoke_radius, margin) {
-                    self.push_contact(out, poses, tip, Body::Valve, at, n, dist);
+                    self.push_contact(out, poses, tip, Body::Valve, at, n, dist, false);
                 }
             }
             for g in f + 1..3 {
                 let (oa, ob, or) = tips[g];
                 if let Some((at, n, dist)) = capsule_capsule(&ta, &tb, tr, &oa, &ob, or, margin) {
-                    self.push_contact(out, poses, tip, Body::Link { finger: g, link: 2 }, at, n, dist);
+                    self.push_contact(out, poses, tip, Body::Link { finger: g, link: 2 }, at, n, dist, false);
                 }
             }
         }
+        self.collect_box_contacts(poses, &tips, out);
         // Joint limits of the model (one-sided), and friction losses.
         for f in 0..3 {
             for i in 0..3 {
