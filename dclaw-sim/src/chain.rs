@@ -31,7 +31,12 @@ fn rot(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
 impl FingerPose {
     /// Forward kinematics at joint angles `q`.
     pub fn at(f: &FingerModel, q: &[f64; 3]) -> FingerPose {
-        let mut origin = [f.base_position; 3];
+        Self::at_offset(f, q, &Vector3::zeros())
+    }
+
+    /// Forward kinematics at joint angles `q` with the claw's mount displaced by `offset`.
+    pub fn at_offset(f: &FingerModel, q: &[f64; 3], offset: &Vector3<f64>) -> FingerPose {
+        let mut origin = [f.base_position + offset; 3];
         let mut rotation = [Matrix3::identity(); 3];
         let mut axis = [Vector3::zeros(); 3];
         let mut parent = f.base_rotation;

@@ -18,17 +18,6 @@ pub struct Touch {
     pub dist: f64,
 }
 
-impl Touch {
-    /// A placeholder for fixed-size buffers.
-    pub fn default_at_origin() -> Touch {
-        Touch {
-            at: Vector3::zeros(),
-            normal: Vector3::z(),
-            dist: 0.0,
-        }
-    }
-}
-
 /// Up to four contact points of one pair of shapes.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Touches {
@@ -78,16 +67,22 @@ impl Obb {
     /// Signed distance from `p` to the box's surface, and the outward unit normal there.
     fn signed_distance(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
         let q = self.axes.transpose() * (p - self.centre);
+        let (d, n) = self.local_signed_distance(&q);
+        (d, self.axes * n)
+    }
+
+    /// The signed distance of a point `q` given in the box's frame; normal in that frame.
+    fn local_signed_distance(&self, q: &Vector3<f64>) -> (f64, Vector3<f64>) {
         let e = q.abs() - self.half;
         if e.max() > 0.0 {
             let outside = Vector3::from_fn(|i, _| if e[i] > 0.0 { e[i] * q[i].signum() } else { 0.0 });
             let d = outside.norm();
-            (d, self.axes * (outside / d))
+            (d, outside / d)
         } else {
             let i = e.imax();
             let mut n = Vector3::zeros();
             n[i] = q[i].signum();
-            (e[i], self.axes * n)
+            (e[i], n)
         }
     }
 }
@@ -98,13 +93,16 @@ impl Obb {
 pub fn capsule_box(p0: &Vector3<f64>, p1: &Vector3<f64>, r: f64, b: &Obb, margin: f64) -> Touches {
     let mut out = Touches::default();
     let at = |t: f64| p0 + (p1 - p0) * t;
-    let sd = |t: f64| b.signed_distance(&at(t)).0;
+    // Search in the box's frame.
+    let (q0, dq) = (b.axes.transpose() * (p0 - b.centre), b.axes.transpose() * (p1 - p0));
+    let sd = |t: f64| b.local_signed_distance(&(q0 + dq * t)).0;
     // The signed distance to a convex set is convex along a line: golden-section search.
     let (mut lo, mut hi) = (0.0f64, 1.0f64);
     let g = 0.5 * (5f64.sqrt() - 1.0);
     let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
     let (mut f1, mut f2) = (sd(x1), sd(x2));
-    for _ in 0..48 {
+    // 0.618^40 of a 4-cm fingertip: well under a micrometre.
+    for _ in 0..40 {
         if f1 <= f2 {
             hi = x2;
             x2 = x1;

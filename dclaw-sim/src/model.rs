@@ -95,6 +95,11 @@ pub struct FingerModel {
     pub tip_site: Vector3<f64>,
     /// The links' collision boxes (the brackets and servo housings), in their link's frame.
     pub boxes: [LinkBox; 14],
+    /// Which of `boxes` belong to each link (they are stored link by link).
+    pub link_box_range: [core::ops::Range<usize>; 3],
+    /// Bounding sphere of each link's collision shapes (boxes, and the fingertip on the
+    /// last): centre in the link's frame, radius.
+    pub link_spheres: [(Vector3<f64>, f64); 3],
     /// The servo housing the finger is mounted on, fixed to the claw: world, at the nominal
     /// mount.
     pub base_box: Obb,
@@ -112,6 +117,8 @@ pub struct LinkBox {
     /// Plastic (the distal link's plate, sliding friction 0.2 like the fingertip) rather than
     /// metal (MuJoCo's default friction, 1).
     pub plastic: bool,
+    /// Radius of its bounding sphere.
+    pub radius: f64,
 }
 
 /// The valve: three spokes on a hub, turning about world z.
@@ -193,6 +200,7 @@ impl DClawModel {
             centre: Vector3::zeros(),
             half: Vector3::zeros(),
             plastic: false,
+            radius: 0.0,
         }; 14];
         let all = [&x0_solids[..], &l1_solids[..], &l2_solids[..]];
         for (slot, (link, solid)) in boxes.iter_mut().zip(
@@ -209,9 +217,25 @@ impl DClawModel {
                     centre,
                     half,
                     plastic,
+                    radius: half.norm(),
                 };
             }
         }
+        let tip = (v(0.0, 0.0, 0.033), v(0.0, 0.0, 0.073), 0.011);
+        let link_spheres: [(Vector3<f64>, f64); 3] = core::array::from_fn(|link| {
+            let mut shapes: Vec<(Vector3<f64>, f64)> =
+                boxes.iter().filter(|b| b.link == link).map(|b| (b.centre, b.half.norm())).collect();
+            if link == 2 {
+                shapes.push(((tip.0 + tip.1) / 2.0, (tip.1 - tip.0).norm() / 2.0 + tip.2));
+            }
+            let centre = shapes.iter().map(|(c, _)| c).sum::<Vector3<f64>>() / shapes.len() as f64;
+            let radius = shapes.iter().map(|(c, r)| (c - centre).norm() + r).fold(0.0, f64::max);
+            (centre, radius)
+        });
+        let link_box_range: [core::ops::Range<usize>; 3] = core::array::from_fn(|link| {
+            let first = boxes.iter().position(|b| b.link == link).unwrap_or(0);
+            first..first + boxes.iter().filter(|b| b.link == link).count()
+        });
         let finger = |pos: Vector3<f64>, yaw: f64| {
             let (base_rotation, base_position) = base_joint(pos, yaw);
             // The housing's box, in the base body (which the finger's first joint hangs from).
@@ -227,9 +251,11 @@ impl DClawModel {
                 link_offsets: [v(0.0, 0.0, 0.0675), v(0.0, 0.0, 0.068)],
                 axes: [Vector3::y(), Vector3::x(), Vector3::x()],
                 links: [x0, l1, l2],
-                tip: (v(0.0, 0.0, 0.033), v(0.0, 0.0, 0.073), 0.011),
+                tip,
                 tip_site: v(0.0, 0.0, 0.076),
                 boxes,
+                link_box_range: link_box_range.clone(),
+                link_spheres,
                 base_box,
             }
         };

@@ -92,6 +92,8 @@ pub struct Sim {
     link_invweight: [[f64; 3]; 3],
     /// Inverse joint inertia at the reference pose (`dof_invweight0`).
     dof_invweight: [f64; 9],
+    /// The last step's constrained accelerations: where the next solve starts.
+    acceleration: [f64; NV],
 }
 
 /// MuJoCo's impedance curve (solimp 0.9, 0.95, 0.001, midpoint 0.5, power 2).
@@ -125,7 +127,7 @@ fn capsule_capsule(
     b1: &Vector3<f64>,
     rb: f64,
     margin: f64,
-) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
+) -> Option<Touch> {
     let (p, o) = closest_points(a0, a1, b0, b1);
     let centre_dist = (p - o).norm();
     let dist = centre_dist - ra - rb;
@@ -133,7 +135,11 @@ fn capsule_capsule(
         return None;
     }
     let n = (p - o) / centre_dist;
-    Some((o + n * (rb + dist / 2.0), n, dist))
+    Some(Touch {
+        at: o + n * (rb + dist / 2.0),
+        normal: n,
+        dist,
+    })
 }
 
 fn regulariser(d: f64, approx_inv_mass: f64) -> f64 {
@@ -191,6 +197,7 @@ impl Sim {
             external: [0.0; 10],
             contacts: Vec::new(),
             constraints: Vec::new(),
+            acceleration: [0.0; NV],
         }
     }
 
@@ -202,6 +209,8 @@ impl Sim {
         self.valve_vel = 0.0;
         self.set_ctrl(q);
         self.contacts.clear();
+        // The solve's warm start is history too: an episode must not depend on the last one.
+        self.acceleration = [0.0; NV];
     }
 
     /// The dynamics parameters.
@@ -268,9 +277,8 @@ impl Sim {
     }
 
     fn pose(&self, f: usize) -> FingerPose {
-        let mut finger = self.model.fingers[f].clone();
-        finger.base_position += self.params.mount_offset;
-        FingerPose::at(&finger, &[self.q[3 * f], self.q[3 * f + 1], self.q[3 * f + 2]])
+        let q = [self.q[3 * f], self.q[3 * f + 1], self.q[3 * f + 2]];
+        FingerPose::at_offset(&self.model.fingers[f], &q, &self.params.mount_offset)
     }
 
     /// World segment of spoke `k` at the current valve angle.
@@ -295,6 +303,7 @@ impl Sim {
         self.qd = qd;
         self.valve = valve;
         self.valve_vel = valve_vel;
+        self.acceleration = [0.0; NV];
     }
 
     /// One physics step of `dt`.
@@ -338,7 +347,7 @@ impl Sim {
 
         let mut constraints = std::mem::take(&mut self.constraints);
         self.collect_constraints(&poses, &mut constraints);
-        solver::solve(&mass, &a0, &mut constraints);
+        self.acceleration = solver::solve(&mass, &a0, &self.acceleration, &mut constraints);
         // Generalised constraint forces Jᵀf.
         let mut gen = [0.0f64; NV];
         for c in &constraints {
@@ -404,16 +413,16 @@ impl Sim {
     /// margin, regularisers from the bodies' reference inverse inertias.
     #[allow(clippy::too_many_arguments)]
     fn push_contact(
-        &mut self,
+        &self,
         out: &mut Vec<Constraint>,
+        contacts: &mut Vec<ContactPoint>,
         poses: &[FingerPose; 3],
         a: Body,
         b: Body,
-        at: Vector3<f64>,
-        n: Vector3<f64>,
-        dist: f64,
+        touch: &Touch,
         metal: bool,
     ) {
+        let Touch { at, normal: n, dist } = *touch;
         let (k, bd) = reference_gains();
         let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         let t1 = n.cross(&helper).normalize();
@@ -436,7 +445,7 @@ impl Sim {
         // the torsional row's is scaled so that R·μ² is the same on every friction row.
         c.r = [r, r, r, r * (mu / TORSIONAL_FRICTION).powi(2)];
         out.push(c);
-        self.contacts.push(ContactPoint {
+        contacts.push(ContactPoint {
             at,
             normal_force: 0.0,
             friction_force: 0.0,
@@ -453,42 +462,50 @@ impl Sim {
     /// Contacts of the links' boxes: between fingers (box on box, fingertip on box), and of
     /// each finger's first two links with the servo housing it hangs from. MuJoCo collides
     /// those too: the housing is welded to the world, which its parent-child filter exempts.
-    fn collect_box_contacts(&mut self, poses: &[FingerPose; 3], tips: &[(Vector3<f64>, Vector3<f64>, f64); 3], out: &mut Vec<Constraint>) {
+    fn collect_box_contacts(
+        &self,
+        poses: &[FingerPose; 3],
+        tips: &[(Vector3<f64>, Vector3<f64>, f64); 3],
+        out: &mut Vec<Constraint>,
+        contacts: &mut Vec<ContactPoint>,
+    ) {
         let margin = self.model.contact_margin;
-        let boxes: [[(usize, Obb, bool); 14]; 3] = core::array::from_fn(|f| {
+        // Every link's boxes in the world: (box, plastic, bounding radius), grouped by link.
+        let world: [[(Obb, bool, f64); 14]; 3] = core::array::from_fn(|f| {
+            let finger = &self.model.fingers[f];
             core::array::from_fn(|i| {
-                let b = &self.model.fingers[f].boxes[i];
-                (
-                    b.link,
-                    Obb {
-                        centre: poses[f].point(b.link, &b.centre),
-                        axes: poses[f].rotation[b.link],
-                        half: b.half,
-                    },
-                    b.plastic,
-                )
+                let b = &finger.boxes[i];
+                let obb = Obb {
+                    centre: poses[f].point(b.link, &b.centre),
+                    axes: poses[f].rotation[b.link],
+                    half: b.half,
+                };
+                (obb, b.plastic, b.radius)
             })
         });
-        // Bounding spheres: of each link's shapes, then of each shape.
-        let link_sphere = |f: usize, link: usize| -> (Vector3<f64>, f64) {
-            let shapes = boxes[f].iter().filter(|(l, ..)| *l == link).map(|(_, b, _)| (b.centre, b.radius()));
-            let tip = (link == 2).then(|| ((tips[f].0 + tips[f].1) / 2.0, (tips[f].1 - tips[f].0).norm() / 2.0 + tips[f].2));
-            let all = || shapes.clone().chain(tip);
-            let n = all().count() as f64;
-            let centre = all().map(|(c, _)| c).sum::<Vector3<f64>>() / n;
-            let radius = all().map(|(c, r)| (c - centre).norm() + r).fold(0.0, f64::max);
-            (centre, radius)
+        let link_boxes = |f: usize, link: usize| {
+            let range = self.model.fingers[f].link_box_range[link].clone();
+            world[f][range].iter()
         };
-        let spheres: [[(Vector3<f64>, f64); 3]; 3] = core::array::from_fn(|f| core::array::from_fn(|l| link_sphere(f, l)));
+        let spheres: [[(Vector3<f64>, f64); 3]; 3] = core::array::from_fn(|f| {
+            core::array::from_fn(|l| {
+                let (c, r) = self.model.fingers[f].link_spheres[l];
+                (poses[f].point(l, &c), r)
+            })
+        });
         let near = |a: &(Vector3<f64>, f64), b: &(Vector3<f64>, f64)| (a.0 - b.0).norm() < a.1 + b.1 + margin;
-        let mut found: [(Body, Body, Touch, bool); 32] = [(Body::Fixed, Body::Fixed, Touch::default_at_origin(), true); 32];
-        let mut n_found = 0;
+        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), b: &Obb| {
+            let c = (tip.0 + tip.1) / 2.0;
+            let r = (tip.1 - tip.0).norm() / 2.0 + tip.2;
+            if (c - b.centre).norm() < r + b.radius() + margin {
+                capsule_box(&tip.0, &tip.1, tip.2, b, margin)
+            } else {
+                Touches::default()
+            }
+        };
         let mut keep = |a: Body, b: Body, touches: Touches, metal: bool| {
             for t in touches.iter() {
-                if n_found < found.len() {
-                    found[n_found] = (a, b, *t, metal);
-                    n_found += 1;
-                }
+                self.push_contact(out, contacts, poses, a, b, t, metal);
             }
         };
         for f in 0..3 {
@@ -499,30 +516,21 @@ impl Sim {
                             continue;
                         }
                         let (bf, bg) = (Body::Link { finger: f, link: lf }, Body::Link { finger: g, link: lg });
-                        for (_, x, xp) in boxes[f].iter().filter(|(l, ..)| *l == lf) {
-                            for (_, y, yp) in boxes[g].iter().filter(|(l, ..)| *l == lg) {
-                                if (x.centre - y.centre).norm() < x.radius() + y.radius() + margin {
+                        for (x, xp, xr) in link_boxes(f, lf) {
+                            for (y, yp, yr) in link_boxes(g, lg) {
+                                if (x.centre - y.centre).norm_squared() < (xr + yr + margin).powi(2) {
                                     keep(bf, bg, box_box(x, y, margin), !(*xp && *yp));
                                 }
                             }
                         }
                         // Fingertip capsules against the other finger's boxes.
-                        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), b: &Obb| {
-                            let c = (tip.0 + tip.1) / 2.0;
-                            let r = (tip.1 - tip.0).norm() / 2.0 + tip.2;
-                            if (c - b.centre).norm() < r + b.radius() + margin {
-                                capsule_box(&tip.0, &tip.1, tip.2, b, margin)
-                            } else {
-                                Touches::default()
-                            }
-                        };
                         if lf == 2 {
-                            for (_, y, yp) in boxes[g].iter().filter(|(l, ..)| *l == lg) {
+                            for (y, yp, _) in link_boxes(g, lg) {
                                 keep(bf, bg, capsule_against(&tips[f], y), !yp);
                             }
                         }
                         if lg == 2 {
-                            for (_, x, xp) in boxes[f].iter().filter(|(l, ..)| *l == lf) {
+                            for (x, xp, _) in link_boxes(f, lf) {
                                 keep(bg, bf, capsule_against(&tips[g], x), !xp);
                             }
                         }
@@ -531,21 +539,25 @@ impl Sim {
             }
             let mut housing = self.model.fingers[f].base_box;
             housing.centre += self.params.mount_offset;
-            for (link, x, _) in boxes[f].iter().filter(|(l, ..)| *l < 2) {
-                if (x.centre - housing.centre).norm() < x.radius() + housing.radius() + margin {
-                    keep(Body::Link { finger: f, link: *link }, Body::Fixed, box_box(x, &housing, margin), true);
+            let housing_sphere = (housing.centre, housing.radius());
+            for link in 0..2 {
+                if !near(&spheres[f][link], &housing_sphere) {
+                    continue;
+                }
+                for (x, _, xr) in link_boxes(f, link) {
+                    if (x.centre - housing.centre).norm() < xr + housing_sphere.1 + margin {
+                        keep(Body::Link { finger: f, link }, Body::Fixed, box_box(x, &housing, margin), true);
+                    }
                 }
             }
-        }
-        for (a, b, t, metal) in &found[..n_found] {
-            self.push_contact(out, poses, *a, *b, t.at, t.normal, t.dist, *metal);
         }
     }
 
     /// Finds contacts, active joint limits and friction losses, and builds their rows.
     fn collect_constraints(&mut self, poses: &[FingerPose; 3], out: &mut Vec<Constraint>) {
         out.clear();
-        self.contacts.clear();
+        let mut contacts = std::mem::take(&mut self.contacts);
+        contacts.clear();
         let (k, b) = reference_gains();
         let margin = self.model.contact_margin;
         let tips: [(Vector3<f64>, Vector3<f64>, f64); 3] = core::array::from_fn(|f| {
@@ -557,18 +569,19 @@ impl Sim {
             let (ta, tb, tr) = tips[f];
             let tip = Body::Link { finger: f, link: 2 };
             for (sa, sb) in &spokes {
-                if let Some((at, n, dist)) = capsule_capsule(&ta, &tb, tr, sa, sb, self.model.valve.spoke_radius, margin) {
-                    self.push_contact(out, poses, tip, Body::Valve, at, n, dist, false);
+                if let Some(t) = capsule_capsule(&ta, &tb, tr, sa, sb, self.model.valve.spoke_radius, margin) {
+                    self.push_contact(out, &mut contacts, poses, tip, Body::Valve, &t, false);
                 }
             }
             for g in f + 1..3 {
                 let (oa, ob, or) = tips[g];
-                if let Some((at, n, dist)) = capsule_capsule(&ta, &tb, tr, &oa, &ob, or, margin) {
-                    self.push_contact(out, poses, tip, Body::Link { finger: g, link: 2 }, at, n, dist, false);
+                if let Some(t) = capsule_capsule(&ta, &tb, tr, &oa, &ob, or, margin) {
+                    self.push_contact(out, &mut contacts, poses, tip, Body::Link { finger: g, link: 2 }, &t, false);
                 }
             }
         }
-        self.collect_box_contacts(poses, &tips, out);
+        self.collect_box_contacts(poses, &tips, out, &mut contacts);
+        self.contacts = contacts;
         // Joint limits of the model (one-sided), and friction losses.
         for f in 0..3 {
             for i in 0..3 {

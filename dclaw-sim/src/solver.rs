@@ -35,8 +35,10 @@ pub type JacobianRow = [f64; NV];
 const MAX_ITERATIONS: usize = 50;
 /// Line-search iterations at most.
 const MAX_LINE_ITERATIONS: usize = 50;
-/// Convergence: gradient norm relative to the size of the smooth forces.
-const TOLERANCE: f64 = 1e-12;
+/// Convergence: gradient norm relative to the size of the smooth forces, and the step
+/// relative to the accelerations. Tighter gains nothing measurable against MuJoCo (whose own
+/// tolerance is 1e-10) and costs iterations.
+const TOLERANCE: f64 = 1e-10;
 
 /// What force set a constraint's rows live in.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,6 +73,10 @@ pub struct Constraint {
     pub r: [f64; 4],
     /// Forces found by the last solve.
     pub force: [f64; 4],
+    /// Scratch of the solve: residuals at the current iterate and their rate along the
+    /// search direction.
+    x: [f64; 4],
+    jp: [f64; 4],
 }
 
 impl Constraint {
@@ -83,6 +89,8 @@ impl Constraint {
             a_ref: [0.0; 4],
             r: [1.0; 4],
             force: [0.0; 4],
+            x: [0.0; 4],
+            jp: [0.0; 4],
         }
     }
 
@@ -175,30 +183,58 @@ fn dot(a: &JacobianRow, b: &SVector<f64, NV>) -> f64 {
     a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
 }
 
-/// Solves for the constrained accelerations, starting from `a0` (the unconstrained ones),
-/// and leaves each constraint's forces in [`Constraint::force`].
-pub fn solve(mass: &MassMatrix, a0: &[f64; NV], constraints: &mut [Constraint]) -> [f64; NV] {
+/// The residuals `x = J a − a_ref` of a constraint's rows at `a`.
+fn residual(c: &Constraint, a: &SVector<f64, NV>) -> [f64; 4] {
+    core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], a) - c.a_ref[i] } else { 0.0 })
+}
+
+/// The problem's cost at `a`.
+fn cost(m: &SMatrix<f64, NV, NV>, a: &SVector<f64, NV>, a0: &SVector<f64, NV>, constraints: &[Constraint]) -> f64 {
+    let d = a - a0;
+    let mut s = 0.5 * d.dot(&(m * d));
+    for c in constraints {
+        let x = residual(c, a);
+        let (f, _) = c.response(&x);
+        // s(x) = −fᵀx − ½ fᵀRf at the maximising f.
+        s -= (0..c.rows).map(|i| f[i] * x[i] + 0.5 * c.r[i] * f[i] * f[i]).sum::<f64>();
+    }
+    s
+}
+
+/// Solves for the constrained accelerations given the unconstrained ones `a0`, starting from
+/// `warm` (the last step's answer, usually close) where that costs less than `a0`, and
+/// leaves each constraint's forces in [`Constraint::force`].
+pub fn solve(mass: &MassMatrix, a0: &[f64; NV], warm: &[f64; NV], constraints: &mut [Constraint]) -> [f64; NV] {
     let m = mass.dense();
     let a0 = SVector::<f64, NV>::from_column_slice(a0);
     if constraints.is_empty() {
         return a0.into();
     }
     let scale = 1.0 + (m * a0).amax();
-    let mut a = a0;
+    let warm = SVector::<f64, NV>::from_column_slice(warm);
+    let mut a = if cost(&m, &warm, &a0, constraints) < cost(&m, &a0, &a0, constraints) {
+        warm
+    } else {
+        a0
+    };
     for _ in 0..MAX_ITERATIONS {
         let mut grad = m * (a - a0);
         let mut hess = m;
-        for c in constraints.iter() {
-            let x: [f64; 4] = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], &a) - c.a_ref[i] } else { 0.0 });
-            let (f, cm) = c.response(&x);
+        for c in constraints.iter_mut() {
+            c.x = residual(c, &a);
+            let (f, cm) = c.response(&c.x);
             for i in 0..c.rows {
                 let ji = SVector::<f64, NV>::from_column_slice(&c.jacobian[i]);
                 grad -= ji * f[i];
-                for j in 0..c.rows {
-                    if cm[i][j] != 0.0 {
-                        let jj = SVector::<f64, NV>::from_column_slice(&c.jacobian[j]);
-                        hess += ji * jj.transpose() * cm[i][j];
+                // Row i of C·J, then its outer product with row i of J.
+                let mut w = SVector::<f64, NV>::zeros();
+                for (j, cij) in cm[i].iter().enumerate().take(c.rows) {
+                    if *cij != 0.0 {
+                        w += SVector::<f64, NV>::from_column_slice(&c.jacobian[j]) * *cij;
                     }
+                }
+                if w.amax() != 0.0 {
+                    hess += ji * w.transpose();
                 }
             }
         }
@@ -209,53 +245,50 @@ pub fn solve(mass: &MassMatrix, a0: &[f64; NV], constraints: &mut [Constraint]) 
         let p = -chol.solve(&grad);
         let alpha = line_search(&m, &a, &a0, &p, constraints, scale);
         a += p * alpha;
-        if alpha * p.amax() <= f64::EPSILON * (1.0 + a.amax()) {
+        if alpha * p.amax() <= TOLERANCE * (1.0 + a.amax()) {
             break;
         }
     }
     for c in constraints.iter_mut() {
-        let x: [f64; 4] = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], &a) - c.a_ref[i] } else { 0.0 });
-        c.force = c.response(&x).0;
+        c.force = c.response(&residual(c, &a)).0;
     }
     a.into()
 }
 
 /// The step length that minimises the cost along `p`: the root of its derivative, which is
-/// non-decreasing in the step (the cost is convex), by safeguarded Newton steps.
+/// non-decreasing in the step (the cost is convex), by safeguarded Newton steps. Expects each
+/// constraint's residual at `a` in its `x`.
 fn line_search(
     m: &SMatrix<f64, NV, NV>,
     a: &SVector<f64, NV>,
     a0: &SVector<f64, NV>,
     p: &SVector<f64, NV>,
-    constraints: &[Constraint],
+    constraints: &mut [Constraint],
     scale: f64,
 ) -> f64 {
     let mp = m * p;
     let (g0, pmp) = (mp.dot(&(a - a0)), mp.dot(p));
-    let jp: Vec<[f64; 4]> = constraints
-        .iter()
-        .map(|c| core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], p) } else { 0.0 }))
-        .collect();
-    let xa: Vec<[f64; 4]> = constraints
-        .iter()
-        .map(|c| core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], a) - c.a_ref[i] } else { 0.0 }))
-        .collect();
+    for c in constraints.iter_mut() {
+        c.jp = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], p) } else { 0.0 });
+    }
     // First and second derivative of the cost along p at step `t`.
     let slope = |t: f64| {
         let (mut d1, mut d2) = (g0 + t * pmp, pmp);
-        for ((c, jp), xa) in constraints.iter().zip(&jp).zip(&xa) {
-            let x: [f64; 4] = core::array::from_fn(|i| xa[i] + t * jp[i]);
+        for c in constraints.iter() {
+            let x: [f64; 4] = core::array::from_fn(|i| c.x[i] + t * c.jp[i]);
             let (f, cm) = c.response(&x);
-            for i in 0..c.rows {
-                d1 -= jp[i] * f[i];
-                for j in 0..c.rows {
-                    d2 += jp[i] * cm[i][j] * jp[j];
-                }
+            for (i, row) in cm.iter().enumerate().take(c.rows) {
+                d1 -= c.jp[i] * f[i];
+                d2 += c.jp[i] * row.iter().zip(&c.jp).take(c.rows).map(|(cij, jpj)| cij * jpj).sum::<f64>();
             }
         }
         (d1, d2)
     };
-    let tol = TOLERANCE * scale * p.amax().max(f64::MIN_POSITIVE);
+    // The slope at zero is negative (p descends); stop once it has shrunk by the tolerance.
+    let tol = TOLERANCE * (g0 - constraints.iter().map(|c| {
+        let (f, _) = c.response(&c.x);
+        (0..c.rows).map(|i| c.jp[i] * f[i]).sum::<f64>()
+    }).sum::<f64>()).abs().max(f64::MIN_POSITIVE * scale);
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
     let mut t = 1.0;
     for _ in 0..MAX_LINE_ITERATIONS {
@@ -294,7 +327,7 @@ mod tests {
     #[test]
     fn no_constraints_leave_the_free_acceleration() {
         let a0 = [1.0, -2.0, 3.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 7.0];
-        assert_eq!(solve(&unit_mass(), &a0, &mut []), a0);
+        assert_eq!(solve(&unit_mass(), &a0, &a0, &mut []), a0);
     }
 
     #[test]
@@ -307,14 +340,14 @@ mod tests {
         let mut cs = [c];
         let mut a0 = [0.0; NV];
         a0[0] = -3.0;
-        let a = solve(&unit_mass(), &a0, &mut cs);
+        let a = solve(&unit_mass(), &a0, &a0, &mut cs);
         // Stationarity: (a − a0) = f = −a/R  ⇒  a = a0 / (1 + 1/R).
         let want = -3.0 / (1.0 + 2.0);
         assert!((a[0] - want).abs() < 1e-12, "{}", a[0]);
         assert!((cs[0].force[0] - (-want / 0.5)).abs() < 1e-12);
         // Pulling away from the limit: no force.
         a0[0] = 3.0;
-        let a = solve(&unit_mass(), &a0, &mut cs);
+        let a = solve(&unit_mass(), &a0, &a0, &mut cs);
         assert_eq!(a[0], 3.0);
         assert_eq!(cs[0].force[0], 0.0);
     }
@@ -327,7 +360,7 @@ mod tests {
         let mut cs = [c];
         let mut a0 = [0.0; NV];
         a0[VALVE] = 10.0;
-        let a = solve(&unit_mass(), &a0, &mut cs);
+        let a = solve(&unit_mass(), &a0, &a0, &mut cs);
         assert!((cs[0].force[0] + 0.25).abs() < 1e-12, "{:?}", cs[0].force);
         assert!((a[VALVE] - 9.75).abs() < 1e-12);
     }
@@ -351,7 +384,7 @@ mod tests {
         a0[0] = -5.0;
         a0[1] = 50.0;
         a0[3] = 1.0;
-        let a = solve(&unit_mass(), &a0, &mut cs);
+        let a = solve(&unit_mass(), &a0, &a0, &mut cs);
         let f = cs[0].force;
         assert!(f[0] > 0.0);
         let weighted = ((f[1] / mu1).powi(2) + (f[2] / mu1).powi(2) + (f[3] / 0.005).powi(2)).sqrt();
@@ -385,22 +418,10 @@ mod tests {
             lim.a_ref[0] = 2.0;
             let mut cs = [c, lim];
             let a0: [f64; NV] = core::array::from_fn(|i| if i < 3 || i == VALVE { rng.random_range(-50.0..50.0) } else { 0.0 });
-            let a = solve(&mass, &a0, &mut cs);
-            let cost = |a: &[f64; NV]| -> f64 {
-                let m = mass.dense();
-                let d = SVector::<f64, NV>::from_column_slice(a) - SVector::<f64, NV>::from_column_slice(&a0);
-                let mut s = 0.5 * d.dot(&(m * d));
-                for c in &cs {
-                    // s(x) = −fᵀx − ½ fᵀRf at the maximising f.
-                    let av = SVector::<f64, NV>::from_column_slice(a);
-                    let x: [f64; 4] = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], &av) - c.a_ref[i] } else { 0.0 });
-                    let (f, _) = c.response(&x);
-                    for i in 0..c.rows {
-                        s += -f[i] * x[i] - 0.5 * c.r[i] * f[i] * f[i];
-                    }
-                }
-                s
-            };
+            let a = solve(&mass, &a0, &[0.0; NV], &mut cs);
+            let m = mass.dense();
+            let v = |a: &[f64; NV]| SVector::<f64, NV>::from_column_slice(a);
+            let cost = |a: &[f64; NV]| cost(&m, &v(a), &v(&a0), &cs);
             let best = cost(&a);
             for _ in 0..50 {
                 let mut b = a;
