@@ -139,7 +139,10 @@ pub fn capsule_box(p0: &Vector3<f64>, p1: &Vector3<f64>, r: f64, b: &Obb, margin
     }
     // Lying along a face: both ends touch with the same normal.
     let ends = [touch(0.0), touch(1.0)];
-    if ends.iter().all(|e| e.dist < margin && e.normal.dot(&main.normal) > 1.0 - 1e-6) {
+    if ends
+        .iter()
+        .all(|e| e.dist < margin && e.normal.dot(&main.normal) > 1.0 - 1e-6)
+    {
         out.push(ends[0]);
         out.push(ends[1]);
     } else {
@@ -154,11 +157,16 @@ pub fn capsule_box(p0: &Vector3<f64>, p1: &Vector3<f64>, r: f64, b: &Obb, margin
 pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
     let mut out = Touches::default();
     let d = b.centre - a.centre;
-    let project = |o: &Obb, l: &Vector3<f64>| -> f64 { (0..3).map(|i| o.half[i] * o.axes.column(i).dot(l).abs()).sum() };
+    let project =
+        |o: &Obb, l: &Vector3<f64>| -> f64 { (0..3).map(|i| o.half[i] * o.axes.column(i).dot(l).abs()).sum() };
     // (separation, axis, which): which 0..3 face of a, 3..6 face of b, 6.. edge pair.
     let mut best = (f64::NEG_INFINITY, Vector3::zeros(), 0usize);
     for k in 0..6 {
-        let l: Vector3<f64> = if k < 3 { a.axes.column(k).into() } else { b.axes.column(k - 3).into() };
+        let l: Vector3<f64> = if k < 3 {
+            a.axes.column(k).into()
+        } else {
+            b.axes.column(k - 3).into()
+        };
         let sep = d.dot(&l).abs() - project(a, &l) - project(b, &l);
         if sep >= margin {
             return out;
@@ -213,7 +221,11 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
         return out;
     }
     // Reference box `r` owns the face; `n` points from it to the incident box `i`.
-    let (r, inc, k, n) = if which < 3 { (a, b, which, l) } else { (b, a, which - 3, -l) };
+    let (r, inc, k, n) = if which < 3 {
+        (a, b, which, l)
+    } else {
+        (b, a, which - 3, -l)
+    };
     let face_centre = r.centre + n * r.half[k];
     let (u, v) = ((k + 1) % 3, (k + 2) % 3);
     let (ua, va): (Vector3<f64>, Vector3<f64>) = (r.axes.column(u).into(), r.axes.column(v).into());
@@ -272,7 +284,10 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
                 if slot == 0 {
                     -pts[i].0
                 } else {
-                    chosen[..slot].iter().map(|&c| (pts[i].1 - pts[c].1).norm()).fold(f64::INFINITY, f64::min)
+                    chosen[..slot]
+                        .iter()
+                        .map(|&c| (pts[i].1 - pts[c].1).norm())
+                        .fold(f64::INFINITY, f64::min)
                 }
             };
             score(x).total_cmp(&score(y))
@@ -381,6 +396,116 @@ mod tests {
             &v(1.0, 0.0, 0.0),
         );
         assert!((a - v(0.5, 1.0, 0.0)).norm() < 1e-12 && (b - v(0.5, 0.0, 0.0)).norm() < 1e-12);
+    }
+
+    fn aligned(centre: Vector3<f64>, half: Vector3<f64>) -> Obb {
+        Obb {
+            centre,
+            axes: Matrix3::identity(),
+            half,
+        }
+    }
+
+    #[test]
+    fn stacked_boxes_touch_at_the_four_corners_of_the_overlap() {
+        let a = aligned(v(0.0, 0.0, 0.0), v(1.0, 1.0, 1.0));
+        // b sits 0.0004 above a's top face, shifted so that its face overlaps a quarter of a's.
+        let b = aligned(v(1.0, 1.0, 1.5004), v(1.0, 1.0, 0.5));
+        let t = box_box(&a, &b, 0.001);
+        assert_eq!(t.len(), 4);
+        for c in t.iter() {
+            assert!((c.dist - 0.0004).abs() < 1e-12, "{c:?}");
+            // Normal from b to a: down.
+            assert!((c.normal - v(0.0, 0.0, -1.0)).norm() < 1e-12);
+            assert!((c.at.z - 1.0002).abs() < 1e-12);
+            assert!(c.at.x >= -1e-12 && c.at.x <= 1.0 + 1e-12 && c.at.y >= -1e-12 && c.at.y <= 1.0 + 1e-12);
+        }
+        // Beyond the margin: nothing; overlapping: negative distance.
+        assert!(box_box(&a, &aligned(v(0.0, 0.0, 2.0 + 0.5 + 0.0011), v(1.0, 1.0, 0.5)), 0.001).is_empty());
+        let deep = box_box(&a, &aligned(v(0.0, 0.0, 1.4), v(0.5, 0.5, 0.5)), 0.001);
+        assert_eq!(deep.len(), 4);
+        assert!(deep.iter().all(|c| (c.dist + 0.1).abs() < 1e-12));
+    }
+
+    #[test]
+    fn crossed_edges_touch_at_one_point() {
+        // Two unit cubes rotated 45° about perpendicular axes, edge over edge.
+        let r = |axis: Vector3<f64>| {
+            nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), std::f64::consts::FRAC_PI_4)
+                .into_inner()
+        };
+        let s = std::f64::consts::SQRT_2;
+        let a = Obb {
+            centre: v(0.0, 0.0, 0.0),
+            axes: r(Vector3::x()),
+            half: v(0.5, 0.5, 0.5),
+        };
+        let gap = 0.0003;
+        let b = Obb {
+            centre: v(0.0, 0.0, s + gap),
+            axes: r(Vector3::y()),
+            half: v(0.5, 0.5, 0.5),
+        };
+        let t = box_box(&a, &b, 0.001);
+        assert_eq!(t.len(), 1);
+        let c = t.iter().next().unwrap();
+        assert!((c.dist - gap).abs() < 1e-9, "{c:?}");
+        assert!((c.normal - v(0.0, 0.0, -1.0)).norm() < 1e-6);
+        assert!((c.at - v(0.0, 0.0, s / 2.0 + gap / 2.0)).norm() < 1e-9);
+        // Swapping the boxes flips the normal, not the point.
+        let u = box_box(&b, &a, 0.001);
+        let d = u.iter().next().unwrap();
+        assert!((d.normal + c.normal).norm() < 1e-9 && (d.at - c.at).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_capsule_along_a_face_touches_at_both_ends_and_a_tilted_one_at_its_low_end() {
+        let b = aligned(v(0.0, 0.0, 0.0), v(0.05, 0.05, 0.01));
+        let r = 0.01;
+        let flat = capsule_box(&v(-0.02, 0.0, 0.0205), &v(0.02, 0.0, 0.0205), r, &b, 0.001);
+        assert_eq!(flat.len(), 2);
+        for c in flat.iter() {
+            assert!(
+                (c.dist - 0.0005).abs() < 1e-12 && (c.normal - v(0.0, 0.0, 1.0)).norm() < 1e-12,
+                "{c:?}"
+            );
+        }
+        let tilted = capsule_box(&v(-0.02, 0.0, 0.0205), &v(0.02, 0.0, 0.03), r, &b, 0.001);
+        assert_eq!(tilted.len(), 1);
+        let c = tilted.iter().next().unwrap();
+        assert!((c.dist - 0.0005).abs() < 1e-9 && (c.at.x + 0.02).abs() < 1e-6, "{c:?}");
+        assert!(capsule_box(&v(-0.02, 0.0, 0.0215), &v(0.02, 0.0, 0.03), r, &b, 0.001).is_empty());
+    }
+
+    /// Against brute force: the reported distance is the least surface distance between the
+    /// capsule and the box, found by sampling the segment.
+    #[test]
+    fn capsule_box_distance_agrees_with_sampling() {
+        let mut seed = 99u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let rot = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner();
+        let b = Obb {
+            centre: v(0.0, 0.0, 0.0),
+            axes: rot,
+            half: v(0.02, 0.012, 0.004),
+        };
+        let mut checked = 0;
+        for _ in 0..2000 {
+            let p0 = v(rnd(), rnd(), rnd()) * 0.04;
+            let p1 = p0 + v(rnd(), rnd(), rnd()) * 0.03;
+            let r = 0.005;
+            let t = capsule_box(&p0, &p1, r, &b, 1.0);
+            let best = (0..=2000)
+                .map(|i| b.signed_distance(&(p0 + (p1 - p0) * (i as f64 / 2000.0))).0 - r)
+                .fold(f64::INFINITY, f64::min);
+            let got = t.iter().map(|c| c.dist).fold(f64::INFINITY, f64::min);
+            assert!(got <= best + 1e-9 && got >= best - 1e-5, "{got} vs {best}");
+            checked += 1;
+        }
+        assert_eq!(checked, 2000);
     }
 
     #[test]

@@ -14,18 +14,22 @@
 //! * **Fidelity.** Dynamics are MuJoCo's: recursive Newton–Euler on each finger with the link
 //!   masses and inertias the ROBEL model derives from its collision boxes, rotor armature,
 //!   joint damping implicit in the Euler step, gravity, and position servos with kp 2 N·m/rad.
-//!   Until a finger touches the valve, our joint trajectories agree with MuJoCo's to about
-//!   1e-6 rad. Contacts are soft constraints with MuJoCo's default impedance, solved by
-//!   projected Gauss–Seidel on an elliptic friction cone; with them the valve statistics
-//!   come within 18 % of MuJoCo's, but the joint RMS error is 0.085 rad against the 0.025 target:
-//!   small differences at first contact grow over an episode (see `PERF.md`).
-//! * **Speed.** About 2.5–3.2 µs per 2.5 ms physics step: 7,800–10,000 environment steps a
-//!   second on one core, against MuJoCo's 1,200 with a Python loop.
+//!   Contacts are MuJoCo's soft constraints with its default impedance, on the same collision
+//!   geoms (fingertip capsules on valve spokes and on each other, and the links' boxes on
+//!   other fingers' links and on the servo housings), with the model's elliptic friction
+//!   cones and torsional friction (`condim 4`), and MuJoCo's convex problem is solved to
+//!   convergence. Replaying MuJoCo's 200 recorded episodes, the joint RMS error is 0.0085 rad
+//!   (target 0.025) and every valve statistic is within 3 % of MuJoCo's; with MuJoCo's box
+//!   geoms switched off on both sides the two agree to 1e-4 rad in 199 of 200 episodes.
+//! * **Speed.** About 8–12 µs per 2.5 ms physics step with contacts: roughly 2,000 environment
+//!   steps a second on one core under random actions, against MuJoCo's 1,200 with a Python
+//!   loop. The contact-free step costs about 2.5 µs.
 //!
 //! # Layout
 //!
 //! [`model`] holds the numbers, [`chain`] a finger's kinematics and dynamics, [`geometry`]
-//! segment distances, [`sim`] the physics step, [`task`] and [`mod@env`] the tasks and the
+//! the contact geometry of capsules and boxes, [`solver`] the constraint problem, [`sim`] the
+//! physics step, [`task`] and [`mod@env`] the tasks and the
 //! environment API, [`traces`] the replay of MuJoCo's recorded episodes.
 
 pub mod chain;

@@ -223,8 +223,11 @@ impl DClawModel {
         }
         let tip = (v(0.0, 0.0, 0.033), v(0.0, 0.0, 0.073), 0.011);
         let link_spheres: [(Vector3<f64>, f64); 3] = core::array::from_fn(|link| {
-            let mut shapes: Vec<(Vector3<f64>, f64)> =
-                boxes.iter().filter(|b| b.link == link).map(|b| (b.centre, b.half.norm())).collect();
+            let mut shapes: Vec<(Vector3<f64>, f64)> = boxes
+                .iter()
+                .filter(|b| b.link == link)
+                .map(|b| (b.centre, b.half.norm()))
+                .collect();
             if link == 2 {
                 shapes.push(((tip.0 + tip.1) / 2.0, (tip.1 - tip.0).norm() / 2.0 + tip.2));
             }

@@ -1,10 +1,16 @@
-//! The physics step: three fingers and a valve, position servos, capsule contacts.
+//! The physics step: three fingers and a valve, position servos, soft contacts.
 //!
 //! Integration follows MuJoCo's default Euler scheme, semi-implicit and implicit in joint
 //! damping: v ← v + h·(M + hD)⁻¹·(τ − D·v), then q ← q + h·v. Contacts, joint limits and
-//! friction losses are soft constraints solved on accelerations by projected Gauss–Seidel,
-//! with MuJoCo's default impedance (solref 0.02 s / damping ratio 1, solimp 0.9–0.95): each
-//! constraint pulls its acceleration toward `d·a_ref + (1 − d)·a_free`, `a_ref = k·δ − b·v`.
+//! friction losses are MuJoCo's soft constraints with its default impedance (solref 0.02 s /
+//! damping ratio 1, solimp 0.9–0.95, `a_ref = k·d·δ − b·v`), solved by [`crate::solver`].
+//!
+//! The collision geoms are the model's: the fingertip capsules against the valve's spoke
+//! capsules and against each other, and the links' boxes (brackets, servo housings) against
+//! the other fingers' links and against the housing each finger hangs from. Each contact has
+//! a normal, two sliding and one torsional friction row (`condim 4`). Sliding friction is the
+//! larger of the two geoms': 0.2 for the plastic tips, spokes and distal plates, MuJoCo's
+//! default 1 for the metal the ROBEL model gives none.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -378,7 +384,13 @@ impl Sim {
 
     /// The Jacobian of a world point `at` fixed to `body`, along `dir`: linear if `angular`
     /// is false, else of the body's angular velocity about `dir`.
-    fn body_jacobian(poses: &[FingerPose; 3], body: Body, at: &Vector3<f64>, dir: &Vector3<f64>, angular: bool) -> JacobianRow {
+    fn body_jacobian(
+        poses: &[FingerPose; 3],
+        body: Body,
+        at: &Vector3<f64>,
+        dir: &Vector3<f64>,
+        angular: bool,
+    ) -> JacobianRow {
         let mut row = [0.0; NV];
         match body {
             Body::Link { finger, link } => {
@@ -392,7 +404,11 @@ impl Sim {
                 }
             }
             Body::Valve => {
-                row[VALVE] = if angular { dir.z } else { Vector3::z().cross(at).dot(dir) };
+                row[VALVE] = if angular {
+                    dir.z
+                } else {
+                    Vector3::z().cross(at).dot(dir)
+                };
             }
             Body::Fixed => {}
         }
@@ -427,10 +443,17 @@ impl Sim {
         let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
         let t1 = n.cross(&helper).normalize();
         let t2 = n.cross(&t1);
-        let mu = if metal { METAL_FRICTION } else { self.params.tip_friction };
+        let mu = if metal {
+            METAL_FRICTION
+        } else {
+            self.params.tip_friction
+        };
         let mut c = Constraint::new(ForceSet::Contact { mu }, 4);
         let vel = self.velocity();
-        for (i, (dir, angular)) in [(n, false), (t1, false), (t2, false), (n, true)].into_iter().enumerate() {
+        for (i, (dir, angular)) in [(n, false), (t1, false), (t2, false), (n, true)]
+            .into_iter()
+            .enumerate()
+        {
             let ja = Self::body_jacobian(poses, a, &at, &dir, angular);
             let jb = Self::body_jacobian(poses, b, &at, &dir, angular);
             c.jacobian[i] = core::array::from_fn(|j| ja[j] - jb[j]);
@@ -470,6 +493,25 @@ impl Sim {
         contacts: &mut Vec<ContactPoint>,
     ) {
         let margin = self.model.contact_margin;
+        let spheres: [[(Vector3<f64>, f64); 3]; 3] = core::array::from_fn(|f| {
+            core::array::from_fn(|l| {
+                let (c, r) = self.model.fingers[f].link_spheres[l];
+                (poses[f].point(l, &c), r)
+            })
+        });
+        let near = |a: &(Vector3<f64>, f64), b: &(Vector3<f64>, f64)| (a.0 - b.0).norm() < a.1 + b.1 + margin;
+        let housings: [Obb; 3] = core::array::from_fn(|f| {
+            let mut h = self.model.fingers[f].base_box;
+            h.centre += self.params.mount_offset;
+            h
+        });
+        let any_near = (0..3).any(|f| {
+            (f + 1..3).any(|g| (0..3).any(|lf| (0..3).any(|lg| near(&spheres[f][lf], &spheres[g][lg]))))
+                || (0..2).any(|l| near(&spheres[f][l], &(housings[f].centre, housings[f].radius())))
+        });
+        if !any_near {
+            return;
+        }
         // Every link's boxes in the world: (box, plastic, bounding radius), grouped by link.
         let world: [[(Obb, bool, f64); 14]; 3] = core::array::from_fn(|f| {
             let finger = &self.model.fingers[f];
@@ -487,13 +529,6 @@ impl Sim {
             let range = self.model.fingers[f].link_box_range[link].clone();
             world[f][range].iter()
         };
-        let spheres: [[(Vector3<f64>, f64); 3]; 3] = core::array::from_fn(|f| {
-            core::array::from_fn(|l| {
-                let (c, r) = self.model.fingers[f].link_spheres[l];
-                (poses[f].point(l, &c), r)
-            })
-        });
-        let near = |a: &(Vector3<f64>, f64), b: &(Vector3<f64>, f64)| (a.0 - b.0).norm() < a.1 + b.1 + margin;
         let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), b: &Obb| {
             let c = (tip.0 + tip.1) / 2.0;
             let r = (tip.1 - tip.0).norm() / 2.0 + tip.2;
@@ -537,16 +572,20 @@ impl Sim {
                     }
                 }
             }
-            let mut housing = self.model.fingers[f].base_box;
-            housing.centre += self.params.mount_offset;
+            let housing = &housings[f];
             let housing_sphere = (housing.centre, housing.radius());
-            for link in 0..2 {
-                if !near(&spheres[f][link], &housing_sphere) {
+            for (link, sphere) in spheres[f].iter().enumerate().take(2) {
+                if !near(sphere, &housing_sphere) {
                     continue;
                 }
                 for (x, _, xr) in link_boxes(f, link) {
                     if (x.centre - housing.centre).norm() < xr + housing_sphere.1 + margin {
-                        keep(Body::Link { finger: f, link }, Body::Fixed, box_box(x, &housing, margin), true);
+                        keep(
+                            Body::Link { finger: f, link },
+                            Body::Fixed,
+                            box_box(x, housing, margin),
+                            true,
+                        );
                     }
                 }
             }
@@ -573,10 +612,17 @@ impl Sim {
                     self.push_contact(out, &mut contacts, poses, tip, Body::Valve, &t, false);
                 }
             }
-            for g in f + 1..3 {
-                let (oa, ob, or) = tips[g];
+            for (g, &(oa, ob, or)) in tips.iter().enumerate().skip(f + 1) {
                 if let Some(t) = capsule_capsule(&ta, &tb, tr, &oa, &ob, or, margin) {
-                    self.push_contact(out, &mut contacts, poses, tip, Body::Link { finger: g, link: 2 }, &t, false);
+                    self.push_contact(
+                        out,
+                        &mut contacts,
+                        poses,
+                        tip,
+                        Body::Link { finger: g, link: 2 },
+                        &t,
+                        false,
+                    );
                 }
             }
         }
@@ -618,6 +664,111 @@ impl Sim {
             c.r[0] = regulariser(IMP_MIN, 1.0 / self.model.valve.inertia);
             c.a_ref[0] = -b * self.valve_vel;
             out.push(c);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::RESET_POSE;
+
+    fn sim() -> Sim {
+        Sim::new(DClawModel::robel(), Params::default(), 0.0025)
+    }
+
+    /// The deepest overlap of any box of finger `f` with any box of finger `g`, m (negative
+    /// when they overlap).
+    fn least_box_distance(s: &Sim, f: usize, g: usize) -> f64 {
+        let world = |k: usize| -> Vec<Obb> {
+            let pose = s.pose(k);
+            s.model.fingers[k]
+                .boxes
+                .iter()
+                .map(|b| Obb {
+                    centre: pose.point(b.link, &b.centre),
+                    axes: pose.rotation[b.link],
+                    half: b.half,
+                })
+                .collect()
+        };
+        let (a, b) = (world(f), world(g));
+        a.iter()
+            .flat_map(|x| b.iter().map(move |y| (x, y)))
+            .flat_map(|(x, y)| box_box(x, y, 1.0).iter().map(|t| t.dist).collect::<Vec<_>>())
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn the_servo_housing_stops_the_base_joint_before_its_limit() {
+        // MuJoCo's first link meets its housing near −0.43 rad, inside the joint's −0.45 limit.
+        let mut s = sim();
+        s.reset(RESET_POSE, 0.0);
+        let mut ctrl = RESET_POSE;
+        ctrl[0] = -0.48;
+        s.set_ctrl(ctrl);
+        for _ in 0..400 {
+            s.step();
+        }
+        let q0 = s.joints()[0];
+        assert!(q0 > -0.44 && q0 < -0.41, "q0 {q0}");
+        assert!(s.contacts().iter().any(|c| c.normal_force > 0.0));
+    }
+
+    #[test]
+    fn fingers_do_not_pass_through_each_other() {
+        // Random servo targets over the whole action range drive the fingers into each other
+        // again and again; their boxes must meet, and never sink far into each other.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let transform = visa_runtime::contract::ActionTransform::dclaw();
+        let mut s = sim();
+        s.reset(RESET_POSE, 0.0);
+        let (mut least, mut touching) = (f64::INFINITY, 0);
+        for step in 0..1500 {
+            if step % 40 == 0 {
+                s.reset(RESET_POSE, rng.random_range(-3.0..3.0));
+            }
+            let action: [f32; 9] = core::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            s.set_ctrl(transform.apply(&action, &s.joints()).unwrap());
+            for _ in 0..40 {
+                s.step();
+            }
+            assert!(s.is_sane());
+            let d = [(0, 1), (0, 2), (1, 2)]
+                .iter()
+                .map(|&(f, g)| least_box_distance(&s, f, g))
+                .fold(f64::INFINITY, f64::min);
+            least = least.min(d);
+            touching += usize::from(d < s.model.contact_margin);
+        }
+        assert!(touching > 10, "the fingers met only {touching} times");
+        // Soft contacts overlap by millimetres at these servo forces, not by centimetres.
+        assert!(least > -0.004, "boxes overlapped by {} m", -least);
+    }
+
+    #[test]
+    fn metal_contacts_take_metals_friction() {
+        let s = sim();
+        let poses: [FingerPose; 3] = core::array::from_fn(|f| s.pose(f));
+        let mut out = Vec::new();
+        let mut contacts = Vec::new();
+        let t = Touch {
+            at: s.tips()[0],
+            normal: Vector3::z(),
+            dist: 0.0,
+        };
+        let a = Body::Link { finger: 0, link: 2 };
+        s.push_contact(&mut out, &mut contacts, &poses, a, Body::Fixed, &t, true);
+        s.push_contact(&mut out, &mut contacts, &poses, a, Body::Valve, &t, false);
+        assert_eq!(out[0].set, ForceSet::Contact { mu: METAL_FRICTION });
+        assert_eq!(out[1].set, ForceSet::Contact { mu: 0.2 });
+        // The torsional row is softer by (μ / μ_torsion)², as MuJoCo scales it.
+        for c in &out {
+            let ForceSet::Contact { mu } = c.set else {
+                unreachable!()
+            };
+            assert!((c.r[3] / c.r[0] - (mu / TORSIONAL_FRICTION).powi(2)).abs() < 1e-9 * c.r[3] / c.r[0]);
         }
     }
 }

@@ -185,7 +185,13 @@ fn dot(a: &JacobianRow, b: &SVector<f64, NV>) -> f64 {
 
 /// The residuals `x = J a − a_ref` of a constraint's rows at `a`.
 fn residual(c: &Constraint, a: &SVector<f64, NV>) -> [f64; 4] {
-    core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], a) - c.a_ref[i] } else { 0.0 })
+    core::array::from_fn(|i| {
+        if i < c.rows {
+            dot(&c.jacobian[i], a) - c.a_ref[i]
+        } else {
+            0.0
+        }
+    })
 }
 
 /// The problem's cost at `a`.
@@ -196,7 +202,9 @@ fn cost(m: &SMatrix<f64, NV, NV>, a: &SVector<f64, NV>, a0: &SVector<f64, NV>, c
         let x = residual(c, a);
         let (f, _) = c.response(&x);
         // s(x) = −fᵀx − ½ fᵀRf at the maximising f.
-        s -= (0..c.rows).map(|i| f[i] * x[i] + 0.5 * c.r[i] * f[i] * f[i]).sum::<f64>();
+        s -= (0..c.rows)
+            .map(|i| f[i] * x[i] + 0.5 * c.r[i] * f[i] * f[i])
+            .sum::<f64>();
     }
     s
 }
@@ -279,16 +287,29 @@ fn line_search(
             let (f, cm) = c.response(&x);
             for (i, row) in cm.iter().enumerate().take(c.rows) {
                 d1 -= c.jp[i] * f[i];
-                d2 += c.jp[i] * row.iter().zip(&c.jp).take(c.rows).map(|(cij, jpj)| cij * jpj).sum::<f64>();
+                d2 += c.jp[i]
+                    * row
+                        .iter()
+                        .zip(&c.jp)
+                        .take(c.rows)
+                        .map(|(cij, jpj)| cij * jpj)
+                        .sum::<f64>();
             }
         }
         (d1, d2)
     };
     // The slope at zero is negative (p descends); stop once it has shrunk by the tolerance.
-    let tol = TOLERANCE * (g0 - constraints.iter().map(|c| {
-        let (f, _) = c.response(&c.x);
-        (0..c.rows).map(|i| c.jp[i] * f[i]).sum::<f64>()
-    }).sum::<f64>()).abs().max(f64::MIN_POSITIVE * scale);
+    let tol = TOLERANCE
+        * (g0
+            - constraints
+                .iter()
+                .map(|c| {
+                    let (f, _) = c.response(&c.x);
+                    (0..c.rows).map(|i| c.jp[i] * f[i]).sum::<f64>()
+                })
+                .sum::<f64>())
+        .abs()
+        .max(f64::MIN_POSITIVE * scale);
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
     let mut t = 1.0;
     for _ in 0..MAX_LINE_ITERATIONS {
@@ -417,7 +438,13 @@ mod tests {
             lim.r[0] = 30.0;
             lim.a_ref[0] = 2.0;
             let mut cs = [c, lim];
-            let a0: [f64; NV] = core::array::from_fn(|i| if i < 3 || i == VALVE { rng.random_range(-50.0..50.0) } else { 0.0 });
+            let a0: [f64; NV] = core::array::from_fn(|i| {
+                if i < 3 || i == VALVE {
+                    rng.random_range(-50.0..50.0)
+                } else {
+                    0.0
+                }
+            });
             let a = solve(&mass, &a0, &[0.0; NV], &mut cs);
             let m = mass.dense();
             let v = |a: &[f64; NV]| SVector::<f64, NV>::from_column_slice(a);
@@ -428,7 +455,10 @@ mod tests {
                 for k in [0, 1, 2, VALVE] {
                     b[k] += rng.random_range(-1e-3..1e-3);
                 }
-                assert!(cost(&b) >= best - 1e-12 * best.abs().max(1.0), "a perturbation did better");
+                assert!(
+                    cost(&b) >= best - 1e-12 * best.abs().max(1.0),
+                    "a perturbation did better"
+                );
             }
         }
     }

@@ -35,9 +35,9 @@ fn sim_check_on_the_shipped_traces() {
     // The reference itself lags its targets by 0.063 rad RMS (docs/dclaw.md).
     let lag = v["perfect_tracker_rms_error"].as_f64().unwrap();
     assert!((lag - 0.063).abs() < 0.001, "{lag}");
-    // Where we stand today (target ≤ 0.025, not yet met): a guard against regressions.
+    // The figure: joint RMS error against MuJoCo at most 0.025 rad (0.0085 measured).
     let rms = v["joint_rms_error"].as_f64().unwrap();
-    assert!(rms > 0.0 && rms < 0.1, "joint RMS {rms}");
+    assert!(rms > 0.0 && rms <= 0.025, "joint RMS {rms}");
     // Valve statistics within ±35% of MuJoCo's, per kind.
     let kinds = v["valve"].as_array().unwrap();
     assert_eq!(kinds.len(), 2);
