@@ -16,7 +16,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::chain::FingerPose;
 use crate::geometry::{box_box, capsule_box, closest_points, Obb, Touch, Touches};
-use crate::model::DClawModel;
+use crate::model::{DClawModel, LinkBox};
 use crate::solver::{self, Constraint, ForceSet, JacobianRow, MassMatrix, NV, VALVE};
 
 /// MuJoCo's default constraint reference: time constant 0.02 s, damping ratio 1.
@@ -512,28 +512,33 @@ impl Sim {
         if !any_near {
             return;
         }
-        // Every link's boxes in the world: (box, plastic, bounding radius), grouped by link.
-        let world: [[(Obb, bool, f64); 14]; 3] = core::array::from_fn(|f| {
-            let finger = &self.model.fingers[f];
-            core::array::from_fn(|i| {
-                let b = &finger.boxes[i];
-                let obb = Obb {
-                    centre: poses[f].point(b.link, &b.centre),
-                    axes: poses[f].rotation[b.link],
-                    half: b.half,
-                };
-                (obb, b.plastic, b.radius)
-            })
-        });
-        let link_boxes = |f: usize, link: usize| {
-            let range = self.model.fingers[f].link_box_range[link].clone();
-            world[f][range].iter()
+        // Box centres in the world; a box's axes are its link's, built into a box only for
+        // pairs whose bounding spheres meet.
+        let mut centres = [[Vector3::zeros(); 14]; 3];
+        for (f, row) in centres.iter_mut().enumerate() {
+            for (c, b) in row.iter_mut().zip(&self.model.fingers[f].boxes) {
+                *c = poses[f].point(b.link, &b.centre);
+            }
+        }
+        let obb = |f: usize, i: usize| {
+            let b = &self.model.fingers[f].boxes[i];
+            Obb {
+                centre: centres[f][i],
+                axes: poses[f].rotation[b.link],
+                half: b.half,
+            }
         };
-        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), b: &Obb| {
+        let range = |f: usize, link: usize| self.model.fingers[f].link_box_range[link].clone();
+        // A fingertip against box `i` of finger `owner`.
+        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64),
+                               i: usize,
+                               centres: &[Vector3<f64>; 14],
+                               boxes: &[LinkBox; 14],
+                               owner: usize| {
             let c = (tip.0 + tip.1) / 2.0;
             let r = (tip.1 - tip.0).norm() / 2.0 + tip.2;
-            if (c - b.centre).norm() < r + b.radius() + margin {
-                capsule_box(&tip.0, &tip.1, tip.2, b, margin)
+            if (c - centres[i]).norm() < r + boxes[i].radius + margin {
+                capsule_box(&tip.0, &tip.1, tip.2, &obb(owner, i), margin)
             } else {
                 Touches::default()
             }
@@ -551,22 +556,35 @@ impl Sim {
                             continue;
                         }
                         let (bf, bg) = (Body::Link { finger: f, link: lf }, Body::Link { finger: g, link: lg });
-                        for (x, xp, xr) in link_boxes(f, lf) {
-                            for (y, yp, yr) in link_boxes(g, lg) {
-                                if (x.centre - y.centre).norm_squared() < (xr + yr + margin).powi(2) {
-                                    keep(bf, bg, box_box(x, y, margin), !(*xp && *yp));
+                        let (boxes_f, boxes_g) = (&self.model.fingers[f].boxes, &self.model.fingers[g].boxes);
+                        for i in range(f, lf) {
+                            for j in range(g, lg) {
+                                let reach = boxes_f[i].radius + boxes_g[j].radius + margin;
+                                if (centres[f][i] - centres[g][j]).norm_squared() < reach * reach {
+                                    let metal = !(boxes_f[i].plastic && boxes_g[j].plastic);
+                                    keep(bf, bg, box_box(&obb(f, i), &obb(g, j), margin), metal);
                                 }
                             }
                         }
                         // Fingertip capsules against the other finger's boxes.
                         if lf == 2 {
-                            for (y, yp, _) in link_boxes(g, lg) {
-                                keep(bf, bg, capsule_against(&tips[f], y), !yp);
+                            for j in range(g, lg) {
+                                keep(
+                                    bf,
+                                    bg,
+                                    capsule_against(&tips[f], j, &centres[g], boxes_g, g),
+                                    !boxes_g[j].plastic,
+                                );
                             }
                         }
                         if lg == 2 {
-                            for (x, xp, _) in link_boxes(f, lf) {
-                                keep(bg, bf, capsule_against(&tips[g], x), !xp);
+                            for i in range(f, lf) {
+                                keep(
+                                    bg,
+                                    bf,
+                                    capsule_against(&tips[g], i, &centres[f], boxes_f, f),
+                                    !boxes_f[i].plastic,
+                                );
                             }
                         }
                     }
@@ -578,12 +596,13 @@ impl Sim {
                 if !near(sphere, &housing_sphere) {
                     continue;
                 }
-                for (x, _, xr) in link_boxes(f, link) {
-                    if (x.centre - housing.centre).norm() < xr + housing_sphere.1 + margin {
+                for i in range(f, link) {
+                    let r = self.model.fingers[f].boxes[i].radius;
+                    if (centres[f][i] - housing.centre).norm() < r + housing_sphere.1 + margin {
                         keep(
                             Body::Link { finger: f, link },
                             Body::Fixed,
-                            box_box(x, housing, margin),
+                            box_box(&obb(f, i), housing, margin),
                             true,
                         );
                     }

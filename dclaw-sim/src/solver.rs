@@ -20,7 +20,7 @@
 //! friction row of a contact; in the scaled coordinates `z = √R ⊙ f` the cone is then
 //! circular, `‖z_t‖ ≤ μ̃ z_n` with `μ̃ = μ₁ √(R_t / R_n)`, and the projection has a closed form.
 
-use nalgebra::{Matrix3, SMatrix, SVector};
+use nalgebra::Matrix3;
 
 /// Degrees of freedom: nine finger joints and the valve hinge.
 pub const NV: usize = 10;
@@ -77,6 +77,8 @@ pub struct Constraint {
     /// search direction.
     x: [f64; 4],
     jp: [f64; 4],
+    /// The Jacobian rows over the solve's reduced degrees of freedom.
+    reduced: [JacobianRow; 4],
 }
 
 impl Constraint {
@@ -91,6 +93,7 @@ impl Constraint {
             force: [0.0; 4],
             x: [0.0; 4],
             jp: [0.0; 4],
+            reduced: [[0.0; NV]; 4],
         }
     }
 
@@ -169,115 +172,237 @@ pub struct MassMatrix {
 }
 
 impl MassMatrix {
-    fn dense(&self) -> SMatrix<f64, NV, NV> {
-        let mut m = SMatrix::<f64, NV, NV>::zeros();
-        for (f, block) in self.fingers.iter().enumerate() {
-            m.fixed_view_mut::<3, 3>(3 * f, 3 * f).copy_from(block);
+    /// Entry (i, j).
+    fn entry(&self, i: usize, j: usize) -> f64 {
+        match (i, j) {
+            (VALVE, VALVE) => self.valve,
+            (VALVE, _) | (_, VALVE) => 0.0,
+            _ if i / 3 == j / 3 => self.fingers[i / 3][(i % 3, j % 3)],
+            _ => 0.0,
         }
-        m[(VALVE, VALVE)] = self.valve;
-        m
     }
 }
 
-fn dot(a: &JacobianRow, b: &SVector<f64, NV>) -> f64 {
-    a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
+/// A square matrix over at most [`NV`] degrees of freedom, row-major.
+type Square = [[f64; NV]; NV];
+
+/// The solve's problem restricted to the degrees of freedom the constraints touch. The mass
+/// matrix is block-diagonal (three fingers and the valve), so a block no constraint reaches
+/// keeps its free acceleration, and the rest is a smaller problem: one finger and the valve,
+/// four of ten, for the usual fingertip-on-spoke contact.
+struct Reduced {
+    /// Which full degree of freedom each reduced one is.
+    idx: [usize; NV],
+    /// How many there are.
+    k: usize,
+    /// The mass matrix over them.
+    m: Square,
+    /// The free accelerations over them.
+    a0: [f64; NV],
 }
 
-/// The residuals `x = J a − a_ref` of a constraint's rows at `a`.
-fn residual(c: &Constraint, a: &SVector<f64, NV>) -> [f64; 4] {
-    core::array::from_fn(|i| {
-        if i < c.rows {
-            dot(&c.jacobian[i], a) - c.a_ref[i]
-        } else {
-            0.0
+impl Reduced {
+    fn new(mass: &MassMatrix, a0: &[f64; NV], constraints: &[Constraint]) -> Reduced {
+        let mut touched = [false; 4];
+        for c in constraints {
+            for row in &c.jacobian[..c.rows] {
+                for (j, v) in row.iter().enumerate() {
+                    if *v != 0.0 {
+                        touched[j / 3] = true;
+                    }
+                }
+            }
         }
-    })
+        let mut idx = [0; NV];
+        let mut k = 0;
+        for (block, _) in touched.iter().enumerate().filter(|(_, t)| **t) {
+            let dofs = if block == 3 {
+                VALVE..NV
+            } else {
+                3 * block..3 * block + 3
+            };
+            for j in dofs {
+                idx[k] = j;
+                k += 1;
+            }
+        }
+        let mut m = [[0.0; NV]; NV];
+        let mut a0r = [0.0; NV];
+        for r in 0..k {
+            a0r[r] = a0[idx[r]];
+            for c in 0..k {
+                m[r][c] = mass.entry(idx[r], idx[c]);
+            }
+        }
+        Reduced { idx, k, m, a0: a0r }
+    }
+
+    fn dot(&self, a: &[f64; NV], b: &[f64; NV]) -> f64 {
+        a[..self.k].iter().zip(&b[..self.k]).map(|(x, y)| x * y).sum()
+    }
+
+    fn mul(&self, x: &[f64; NV]) -> [f64; NV] {
+        core::array::from_fn(|r| if r < self.k { self.dot(&self.m[r], x) } else { 0.0 })
+    }
+
+    /// The residuals `x = J a − a_ref` of a constraint's rows at `a`.
+    fn residual(&self, c: &Constraint, a: &[f64; NV]) -> [f64; 4] {
+        core::array::from_fn(|i| {
+            if i < c.rows {
+                self.dot(&c.reduced[i], a) - c.a_ref[i]
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// The problem's cost at `a`.
+    fn cost(&self, a: &[f64; NV], constraints: &[Constraint]) -> f64 {
+        let d: [f64; NV] = core::array::from_fn(|r| a[r] - self.a0[r]);
+        let mut s = 0.5 * self.dot(&d, &self.mul(&d));
+        for c in constraints {
+            let x = self.residual(c, a);
+            let (f, _) = c.response(&x);
+            // s(x) = −fᵀx − ½ fᵀRf at the maximising f.
+            s -= (0..c.rows)
+                .map(|i| f[i] * x[i] + 0.5 * c.r[i] * f[i] * f[i])
+                .sum::<f64>();
+        }
+        s
+    }
 }
 
-/// The problem's cost at `a`.
-fn cost(m: &SMatrix<f64, NV, NV>, a: &SVector<f64, NV>, a0: &SVector<f64, NV>, constraints: &[Constraint]) -> f64 {
-    let d = a - a0;
-    let mut s = 0.5 * d.dot(&(m * d));
-    for c in constraints {
-        let x = residual(c, a);
-        let (f, _) = c.response(&x);
-        // s(x) = −fᵀx − ½ fᵀRf at the maximising f.
-        s -= (0..c.rows)
-            .map(|i| f[i] * x[i] + 0.5 * c.r[i] * f[i] * f[i])
-            .sum::<f64>();
+/// Cholesky factorisation of the leading `k`×`k` block in place (lower triangle); false if
+/// it is not positive definite.
+fn cholesky(h: &mut Square, k: usize) -> bool {
+    for j in 0..k {
+        let mut d = h[j][j];
+        for p in 0..j {
+            d -= h[j][p] * h[j][p];
+        }
+        if d <= 0.0 || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        h[j][j] = d;
+        for i in j + 1..k {
+            let mut v = h[i][j];
+            for p in 0..j {
+                v -= h[i][p] * h[j][p];
+            }
+            h[i][j] = v / d;
+        }
     }
-    s
+    true
+}
+
+/// Solves `L Lᵀ x = b` with the factor from [`cholesky`].
+fn cholesky_solve(l: &Square, k: usize, b: &[f64; NV]) -> [f64; NV] {
+    let mut y = *b;
+    for i in 0..k {
+        for p in 0..i {
+            y[i] -= l[i][p] * y[p];
+        }
+        y[i] /= l[i][i];
+    }
+    for i in (0..k).rev() {
+        for p in i + 1..k {
+            y[i] -= l[p][i] * y[p];
+        }
+        y[i] /= l[i][i];
+    }
+    y
 }
 
 /// Solves for the constrained accelerations given the unconstrained ones `a0`, starting from
 /// `warm` (the last step's answer, usually close) where that costs less than `a0`, and
 /// leaves each constraint's forces in [`Constraint::force`].
 pub fn solve(mass: &MassMatrix, a0: &[f64; NV], warm: &[f64; NV], constraints: &mut [Constraint]) -> [f64; NV] {
-    let m = mass.dense();
-    let a0 = SVector::<f64, NV>::from_column_slice(a0);
     if constraints.is_empty() {
-        return a0.into();
+        return *a0;
     }
-    let scale = 1.0 + (m * a0).amax();
-    let warm = SVector::<f64, NV>::from_column_slice(warm);
-    let mut a = if cost(&m, &warm, &a0, constraints) < cost(&m, &a0, &a0, constraints) {
-        warm
+    let red = Reduced::new(mass, a0, constraints);
+    let k = red.k;
+    for c in constraints.iter_mut() {
+        for i in 0..c.rows {
+            c.reduced[i] = core::array::from_fn(|r| if r < k { c.jacobian[i][red.idx[r]] } else { 0.0 });
+        }
+    }
+    let scale = 1.0 + red.mul(&red.a0)[..k].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let warm_r: [f64; NV] = core::array::from_fn(|r| if r < k { warm[red.idx[r]] } else { 0.0 });
+    let mut a = if red.cost(&warm_r, constraints) < red.cost(&red.a0, constraints) {
+        warm_r
     } else {
-        a0
+        red.a0
     };
     for _ in 0..MAX_ITERATIONS {
-        let mut grad = m * (a - a0);
-        let mut hess = m;
+        let d: [f64; NV] = core::array::from_fn(|r| a[r] - red.a0[r]);
+        let mut grad = red.mul(&d);
+        let mut hess = red.m;
         for c in constraints.iter_mut() {
-            c.x = residual(c, &a);
+            c.x = red.residual(c, &a);
             let (f, cm) = c.response(&c.x);
             for i in 0..c.rows {
-                let ji = SVector::<f64, NV>::from_column_slice(&c.jacobian[i]);
-                grad -= ji * f[i];
+                let ji = &c.reduced[i];
+                for (g, j) in grad[..k].iter_mut().zip(ji) {
+                    *g -= j * f[i];
+                }
                 // Row i of C·J, then its outer product with row i of J.
-                let mut w = SVector::<f64, NV>::zeros();
+                let mut w = [0.0; NV];
+                let mut any = false;
                 for (j, cij) in cm[i].iter().enumerate().take(c.rows) {
                     if *cij != 0.0 {
-                        w += SVector::<f64, NV>::from_column_slice(&c.jacobian[j]) * *cij;
+                        any = true;
+                        for (wr, jr) in w[..k].iter_mut().zip(&c.reduced[j]) {
+                            *wr += cij * jr;
+                        }
                     }
                 }
-                if w.amax() != 0.0 {
-                    hess += ji * w.transpose();
+                if any {
+                    for (row, jr) in hess[..k].iter_mut().zip(ji) {
+                        for (h, wc) in row[..k].iter_mut().zip(&w) {
+                            *h += jr * wc;
+                        }
+                    }
                 }
             }
         }
-        if grad.amax() <= TOLERANCE * scale {
+        if grad[..k].iter().all(|g| g.abs() <= TOLERANCE * scale) {
             break;
         }
-        let Some(chol) = hess.cholesky() else { break };
-        let p = -chol.solve(&grad);
-        let alpha = line_search(&m, &a, &a0, &p, constraints, scale);
-        a += p * alpha;
-        if alpha * p.amax() <= TOLERANCE * (1.0 + a.amax()) {
+        if !cholesky(&mut hess, k) {
+            break;
+        }
+        let step = cholesky_solve(&hess, k, &grad);
+        let p: [f64; NV] = core::array::from_fn(|r| -step[r]);
+        let alpha = line_search(&red, &a, &p, constraints, scale);
+        for r in 0..k {
+            a[r] += alpha * p[r];
+        }
+        let (pmax, amax) = (0..k).fold((0.0f64, 0.0f64), |(pm, am), r| (pm.max(p[r].abs()), am.max(a[r].abs())));
+        if alpha * pmax <= TOLERANCE * (1.0 + amax) {
             break;
         }
     }
     for c in constraints.iter_mut() {
-        c.force = c.response(&residual(c, &a)).0;
+        c.force = c.response(&red.residual(c, &a)).0;
     }
-    a.into()
+    let mut full = *a0;
+    for r in 0..k {
+        full[red.idx[r]] = a[r];
+    }
+    full
 }
 
 /// The step length that minimises the cost along `p`: the root of its derivative, which is
 /// non-decreasing in the step (the cost is convex), by safeguarded Newton steps. Expects each
 /// constraint's residual at `a` in its `x`.
-fn line_search(
-    m: &SMatrix<f64, NV, NV>,
-    a: &SVector<f64, NV>,
-    a0: &SVector<f64, NV>,
-    p: &SVector<f64, NV>,
-    constraints: &mut [Constraint],
-    scale: f64,
-) -> f64 {
-    let mp = m * p;
-    let (g0, pmp) = (mp.dot(&(a - a0)), mp.dot(p));
+fn line_search(red: &Reduced, a: &[f64; NV], p: &[f64; NV], constraints: &mut [Constraint], scale: f64) -> f64 {
+    let mp = red.mul(p);
+    let d: [f64; NV] = core::array::from_fn(|r| a[r] - red.a0[r]);
+    let (g0, pmp) = (red.dot(&mp, &d), red.dot(&mp, p));
     for c in constraints.iter_mut() {
-        c.jp = core::array::from_fn(|i| if i < c.rows { dot(&c.jacobian[i], p) } else { 0.0 });
+        c.jp = core::array::from_fn(|i| if i < c.rows { red.dot(&c.reduced[i], p) } else { 0.0 });
     }
     // First and second derivative of the cost along p at step `t`.
     let slope = |t: f64| {
@@ -299,17 +424,8 @@ fn line_search(
         (d1, d2)
     };
     // The slope at zero is negative (p descends); stop once it has shrunk by the tolerance.
-    let tol = TOLERANCE
-        * (g0
-            - constraints
-                .iter()
-                .map(|c| {
-                    let (f, _) = c.response(&c.x);
-                    (0..c.rows).map(|i| c.jp[i] * f[i]).sum::<f64>()
-                })
-                .sum::<f64>())
-        .abs()
-        .max(f64::MIN_POSITIVE * scale);
+    let (d0, _) = slope(0.0);
+    let tol = (TOLERANCE * d0.abs()).max(f64::MIN_POSITIVE * scale);
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
     let mut t = 1.0;
     for _ in 0..MAX_LINE_ITERATIONS {
@@ -446,9 +562,31 @@ mod tests {
                 }
             });
             let a = solve(&mass, &a0, &[0.0; NV], &mut cs);
-            let m = mass.dense();
-            let v = |a: &[f64; NV]| SVector::<f64, NV>::from_column_slice(a);
-            let cost = |a: &[f64; NV]| cost(&m, &v(a), &v(&a0), &cs);
+            // The cost over all ten degrees of freedom, from the problem's definition.
+            let full = |a: &[f64; NV]| -> f64 {
+                let d: [f64; NV] = core::array::from_fn(|i| a[i] - a0[i]);
+                let mut s = 0.0;
+                for i in 0..NV {
+                    for j in 0..NV {
+                        s += 0.5 * d[i] * mass.entry(i, j) * d[j];
+                    }
+                }
+                for c in &cs {
+                    let x: [f64; 4] = core::array::from_fn(|i| {
+                        if i < c.rows {
+                            c.jacobian[i].iter().zip(a).map(|(j, v)| j * v).sum::<f64>() - c.a_ref[i]
+                        } else {
+                            0.0
+                        }
+                    });
+                    let (f, _) = c.response(&x);
+                    s -= (0..c.rows)
+                        .map(|i| f[i] * x[i] + 0.5 * c.r[i] * f[i] * f[i])
+                        .sum::<f64>();
+                }
+                s
+            };
+            let cost = |a: &[f64; NV]| full(a);
             let best = cost(&a);
             for _ in 0..50 {
                 let mut b = a;
