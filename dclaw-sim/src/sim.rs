@@ -302,16 +302,6 @@ impl Sim {
         core::array::from_fn(|f| self.pose(f).point(2, &self.model.fingers[f].tip_site))
     }
 
-    /// Joint positions and velocities, valve angle and velocity, as they are: for replaying a
-    /// recorded state (validation against another simulator) and for tests.
-    pub fn set_state(&mut self, q: [f64; 9], qd: [f64; 9], valve: f64, valve_vel: f64) {
-        self.q = q;
-        self.qd = qd;
-        self.valve = valve;
-        self.valve_vel = valve_vel;
-        self.acceleration = [0.0; NV];
-    }
-
     /// One physics step of `dt`.
     pub fn step(&mut self) {
         let h = self.dt;

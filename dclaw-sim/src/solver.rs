@@ -13,8 +13,8 @@
 //! `|f| ≤ loss` for friction loss, and for a contact the elliptic cone
 //! `‖(f_j / μ_j)‖ ≤ f_n` over the sliding and torsional rows. The problem is strictly convex,
 //! so its minimiser is unique: any solver run to convergence gives MuJoCo's answer. We use
-//! Newton's method with an exact line search, as MuJoCo does by default; with ten degrees of
-//! freedom the Hessian is a 10×10 Cholesky factorisation.
+//! Newton's method with an exact line search, as MuJoCo does by default, over only the
+//! degrees of freedom the constraints touch (a dense Cholesky factorisation of at most 10×10).
 //!
 //! MuJoCo chooses the friction rows' regularisers so that `R_j μ_j²` is the same for every
 //! friction row of a contact; in the scaled coordinates `z = √R ⊙ f` the cone is then
@@ -276,20 +276,14 @@ impl Reduced {
 /// it is not positive definite.
 fn cholesky(h: &mut Square, k: usize) -> bool {
     for j in 0..k {
-        let mut d = h[j][j];
-        for p in 0..j {
-            d -= h[j][p] * h[j][p];
-        }
+        let d = h[j][j] - h[j][..j].iter().map(|x| x * x).sum::<f64>();
         if d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();
         h[j][j] = d;
         for i in j + 1..k {
-            let mut v = h[i][j];
-            for p in 0..j {
-                v -= h[i][p] * h[j][p];
-            }
+            let v = h[i][j] - h[i][..j].iter().zip(&h[j][..j]).map(|(a, b)| a * b).sum::<f64>();
             h[i][j] = v / d;
         }
     }
