@@ -369,7 +369,8 @@ pub fn solve(mass: &MassMatrix, a0: &[f64; NV], warm: &[f64; NV], constraints: &
         }
         let step = cholesky_solve(&hess, k, &grad);
         let p: [f64; NV] = core::array::from_fn(|r| -step[r]);
-        let alpha = line_search(&red, &a, &p, constraints, scale);
+        let slope0 = red.dot(&grad, &p);
+        let alpha = line_search(&red, &a, &p, slope0, constraints, scale);
         for r in 0..k {
             a[r] += alpha * p[r];
         }
@@ -390,8 +391,15 @@ pub fn solve(mass: &MassMatrix, a0: &[f64; NV], warm: &[f64; NV], constraints: &
 
 /// The step length that minimises the cost along `p`: the root of its derivative, which is
 /// non-decreasing in the step (the cost is convex), by safeguarded Newton steps. Expects each
-/// constraint's residual at `a` in its `x`.
-fn line_search(red: &Reduced, a: &[f64; NV], p: &[f64; NV], constraints: &mut [Constraint], scale: f64) -> f64 {
+/// constraint's residual at `a` in its `x`, and the slope at zero (the gradient along `p`).
+fn line_search(
+    red: &Reduced,
+    a: &[f64; NV],
+    p: &[f64; NV],
+    slope0: f64,
+    constraints: &mut [Constraint],
+    scale: f64,
+) -> f64 {
     let mp = red.mul(p);
     let d: [f64; NV] = core::array::from_fn(|r| a[r] - red.a0[r]);
     let (g0, pmp) = (red.dot(&mp, &d), red.dot(&mp, p));
@@ -418,8 +426,7 @@ fn line_search(red: &Reduced, a: &[f64; NV], p: &[f64; NV], constraints: &mut [C
         (d1, d2)
     };
     // The slope at zero is negative (p descends); stop once it has shrunk by the tolerance.
-    let (d0, _) = slope(0.0);
-    let tol = (TOLERANCE * d0.abs()).max(f64::MIN_POSITIVE * scale);
+    let tol = (TOLERANCE * slope0.abs()).max(f64::MIN_POSITIVE * scale);
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
     let mut t = 1.0;
     for _ in 0..MAX_LINE_ITERATIONS {
