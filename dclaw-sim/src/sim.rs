@@ -16,7 +16,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::chain::FingerPose;
 use crate::geometry::{box_box, capsule_box, closest_points, Obb, Touch, Touches};
-use crate::model::{DClawModel, LinkBox};
+use crate::model::DClawModel;
 use crate::solver::{self, Constraint, ForceSet, JacobianRow, MassMatrix, NV, VALVE};
 
 /// MuJoCo's default constraint reference: time constant 0.02 s, damping ratio 1.
@@ -520,14 +520,10 @@ impl Sim {
         };
         let range = |f: usize, link: usize| self.model.fingers[f].link_box_range[link].clone();
         // A fingertip against box `i` of finger `owner`.
-        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64),
-                               i: usize,
-                               centres: &[Vector3<f64>; 14],
-                               boxes: &[LinkBox; 14],
-                               owner: usize| {
+        let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), owner: usize, i: usize| {
             let c = (tip.0 + tip.1) / 2.0;
             let r = (tip.1 - tip.0).norm() / 2.0 + tip.2;
-            if (c - centres[i]).norm() < r + boxes[i].radius + margin {
+            if (c - centres[owner][i]).norm() < r + self.model.fingers[owner].boxes[i].radius + margin {
                 capsule_box(&tip.0, &tip.1, tip.2, &obb(owner, i), margin)
             } else {
                 Touches::default()
@@ -556,25 +552,15 @@ impl Sim {
                                 }
                             }
                         }
-                        // Fingertip capsules against the other finger's boxes.
-                        if lf == 2 {
-                            for j in range(g, lg) {
-                                keep(
-                                    bf,
-                                    bg,
-                                    capsule_against(&tips[f], j, &centres[g], boxes_g, g),
-                                    !boxes_g[j].plastic,
-                                );
-                            }
-                        }
-                        if lg == 2 {
-                            for i in range(f, lf) {
-                                keep(
-                                    bg,
-                                    bf,
-                                    capsule_against(&tips[g], i, &centres[f], boxes_f, f),
-                                    !boxes_f[i].plastic,
-                                );
+                        // Fingertip capsules against the other finger's boxes, either way round.
+                        for (tip_finger, tip_link, tip_body, owner, link, body) in
+                            [(f, lf, bf, g, lg, bg), (g, lg, bg, f, lf, bf)]
+                        {
+                            if tip_link == 2 {
+                                for i in range(owner, link) {
+                                    let plastic = self.model.fingers[owner].boxes[i].plastic;
+                                    keep(tip_body, body, capsule_against(&tips[tip_finger], owner, i), !plastic);
+                                }
                             }
                         }
                     }
