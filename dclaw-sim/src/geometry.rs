@@ -398,6 +398,14 @@ mod tests {
         assert!((a - v(0.5, 1.0, 0.0)).norm() < 1e-12 && (b - v(0.5, 0.0, 0.0)).norm() < 1e-12);
     }
 
+    /// A seeded stream of numbers uniform on [−1, 1).
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
     fn aligned(centre: Vector3<f64>, half: Vector3<f64>) -> Obb {
         Obb {
             centre,
@@ -481,11 +489,7 @@ mod tests {
     /// capsule and the box, found by sampling the segment.
     #[test]
     fn capsule_box_distance_agrees_with_sampling() {
-        let mut seed = 99u64;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut rnd = uniform(99);
         let rot = nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner();
         let b = Obb {
             centre: v(0.0, 0.0, 0.0),
@@ -510,11 +514,7 @@ mod tests {
 
     #[test]
     fn brute_force_agrees() {
-        let mut seed = 12345u64;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut rnd = uniform(12345);
         for _ in 0..300 {
             let p: Vec<Vector3<f64>> = (0..4).map(|_| v(rnd(), rnd(), rnd())).collect();
             let (a, b) = closest_points(&p[0], &p[1], &p[2], &p[3]);
