@@ -21,9 +21,9 @@
 //!   convergence. Replaying MuJoCo's 200 recorded episodes, the joint RMS error is 0.0085 rad
 //!   (target 0.025) and every valve statistic is within 3 % of MuJoCo's; with MuJoCo's box
 //!   geoms switched off on both sides the two agree to 1e-4 rad in 199 of 200 episodes.
-//! * **Speed.** About 8–12 µs per 2.5 ms physics step with contacts: roughly 2,000 environment
-//!   steps a second on one core under random actions, against MuJoCo's 1,200 with a Python
-//!   loop. The contact-free step costs about 2.5 µs.
+//! * **Speed.** About 7–17 µs per 2.5 ms physics step, depending on the task and on this VM's
+//!   moment: 1,400–3,400 environment steps a second on one core under random actions, against
+//!   MuJoCo's 797 with a Python loop measured side by side (1,200 in the issue).
 //!
 //! # Layout
 //!
