@@ -6,7 +6,8 @@
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
-use crate::model::FingerModel;
+use crate::geometry::Obb;
+use crate::model::{FingerModel, LinkBox};
 
 /// A finger's pose: per body, its joint's origin and axis, its rotation, and its centre of
 /// mass and inertia in world coordinates.
@@ -63,6 +64,15 @@ impl FingerPose {
     /// A point fixed in body `b`, given in that body's frame, in world coordinates.
     pub fn point(&self, b: usize, local: &Vector3<f64>) -> Vector3<f64> {
         self.origin[b] + self.rotation[b] * local
+    }
+
+    /// A link's collision box in the world.
+    pub fn box_in_world(&self, b: &LinkBox) -> Obb {
+        Obb {
+            centre: self.point(b.link, &b.centre),
+            axes: self.rotation[b.link],
+            half: b.half,
+        }
     }
 
     /// Joint torques that a force `force` at world point `at` on body `b` produces.

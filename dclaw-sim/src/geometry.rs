@@ -87,6 +87,32 @@ impl Obb {
     }
 }
 
+/// Contact between two capsules (segments with radii): the point halfway between the
+/// surfaces, the unit normal from the second to the first, and the signed surface distance,
+/// when that distance is below `margin`.
+pub fn capsule_capsule(
+    a0: &Vector3<f64>,
+    a1: &Vector3<f64>,
+    ra: f64,
+    b0: &Vector3<f64>,
+    b1: &Vector3<f64>,
+    rb: f64,
+    margin: f64,
+) -> Option<Touch> {
+    let (p, o) = closest_points(a0, a1, b0, b1);
+    let centre_dist = (p - o).norm();
+    let dist = centre_dist - ra - rb;
+    if dist >= margin || centre_dist < 1e-12 {
+        return None;
+    }
+    let n = (p - o) / centre_dist;
+    Some(Touch {
+        at: o + n * (rb + dist / 2.0),
+        normal: n,
+        dist,
+    })
+}
+
 /// Contact between a capsule (segment `p0–p1`, radius `r`) and a box. One point where the
 /// capsule meets the box at a corner or an edge; two, at the capsule's ends, where it lies
 /// along a face.

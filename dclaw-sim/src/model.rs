@@ -226,7 +226,7 @@ impl DClawModel {
             let mut shapes: Vec<(Vector3<f64>, f64)> = boxes
                 .iter()
                 .filter(|b| b.link == link)
-                .map(|b| (b.centre, b.half.norm()))
+                .map(|b| (b.centre, b.radius))
                 .collect();
             if link == 2 {
                 shapes.push(((tip.0 + tip.1) / 2.0, (tip.1 - tip.0).norm() / 2.0 + tip.2));

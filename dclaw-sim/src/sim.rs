@@ -15,7 +15,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::chain::FingerPose;
-use crate::geometry::{box_box, capsule_box, closest_points, Obb, Touch, Touches};
+use crate::geometry::{box_box, capsule_box, capsule_capsule, Obb, Touch, Touches};
 use crate::model::DClawModel;
 use crate::solver::{self, Constraint, ForceSet, JacobianRow, MassMatrix, NV, VALVE};
 
@@ -120,32 +120,6 @@ fn reference_gains() -> (f64, f64) {
         1.0 / (IMP_MAX * IMP_MAX * TIME_CONSTANT * TIME_CONSTANT),
         2.0 / (IMP_MAX * TIME_CONSTANT),
     )
-}
-
-/// Contact between two capsules (segments with radii): the point halfway between the
-/// surfaces, the unit normal from the second to the first, and the signed surface distance,
-/// when that distance is below `margin`.
-fn capsule_capsule(
-    a0: &Vector3<f64>,
-    a1: &Vector3<f64>,
-    ra: f64,
-    b0: &Vector3<f64>,
-    b1: &Vector3<f64>,
-    rb: f64,
-    margin: f64,
-) -> Option<Touch> {
-    let (p, o) = closest_points(a0, a1, b0, b1);
-    let centre_dist = (p - o).norm();
-    let dist = centre_dist - ra - rb;
-    if dist >= margin || centre_dist < 1e-12 {
-        return None;
-    }
-    let n = (p - o) / centre_dist;
-    Some(Touch {
-        at: o + n * (rb + dist / 2.0),
-        normal: n,
-        dist,
-    })
 }
 
 fn regulariser(d: f64, approx_inv_mass: f64) -> f64 {
@@ -510,14 +484,7 @@ impl Sim {
                 *c = poses[f].point(b.link, &b.centre);
             }
         }
-        let obb = |f: usize, i: usize| {
-            let b = &self.model.fingers[f].boxes[i];
-            Obb {
-                centre: centres[f][i],
-                axes: poses[f].rotation[b.link],
-                half: b.half,
-            }
-        };
+        let obb = |f: usize, i: usize| poses[f].box_in_world(&self.model.fingers[f].boxes[i]);
         let range = |f: usize, link: usize| self.model.fingers[f].link_box_range[link].clone();
         // A fingertip against box `i` of finger `owner`.
         let capsule_against = |tip: &(Vector3<f64>, Vector3<f64>, f64), owner: usize, i: usize| {
@@ -677,15 +644,7 @@ mod tests {
     fn least_box_distance(s: &Sim, f: usize, g: usize) -> f64 {
         let world = |k: usize| -> Vec<Obb> {
             let pose = s.pose(k);
-            s.model.fingers[k]
-                .boxes
-                .iter()
-                .map(|b| Obb {
-                    centre: pose.point(b.link, &b.centre),
-                    axes: pose.rotation[b.link],
-                    half: b.half,
-                })
-                .collect()
+            s.model.fingers[k].boxes.iter().map(|b| pose.box_in_world(b)).collect()
         };
         let (a, b) = (world(f), world(g));
         a.iter()
