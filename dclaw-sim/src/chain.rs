@@ -2,7 +2,7 @@
 //!
 //! Three bodies in series need nothing more general: forward kinematics, recursive
 //! Newton–Euler for the bias forces (gravity, Coriolis, centrifugal), and the mass matrix
-//! column by column from the same recursion.
+//! from the bodies' Jacobians.
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
@@ -132,16 +132,24 @@ impl FingerPose {
         tau
     }
 
-    /// The joint-space mass matrix (rotor armature not included).
+    /// The joint-space mass matrix (rotor armature not included), body by body:
+    /// `M = Σ_k m_k J_v,kᵀ J_v,k + J_ω,kᵀ I_k J_ω,k` with body k's centre-of-mass Jacobian
+    /// (columns `z_i × (c_k − o_i)` and `z_i` for the joints at or above it). A third of the
+    /// work of three inverse-dynamics passes, one per column, and it is symmetric by
+    /// construction.
     pub fn mass_matrix(&self, f: &FingerModel) -> Matrix3<f64> {
-        let zero = [0.0; 3];
         let mut m = Matrix3::zeros();
-        for j in 0..3 {
-            let mut e = [0.0; 3];
-            e[j] = 1.0;
-            let col = self.inverse_dynamics(f, &zero, &e, &Vector3::zeros());
-            for i in 0..3 {
-                m[(i, j)] = col[i];
+        for k in 0..3 {
+            let jv: [Vector3<f64>; 3] = core::array::from_fn(|i| self.axis[i].cross(&(self.com[k] - self.origin[i])));
+            let iz: [Vector3<f64>; 3] = core::array::from_fn(|i| self.inertia[k] * self.axis[i]);
+            for i in 0..=k {
+                for j in 0..=i {
+                    let v = f.links[k].mass * jv[i].dot(&jv[j]) + self.axis[i].dot(&iz[j]);
+                    m[(i, j)] += v;
+                    if i != j {
+                        m[(j, i)] += v;
+                    }
+                }
             }
         }
         m
@@ -174,6 +182,33 @@ mod tests {
             e_bodies += 0.5 * f.links[b].mass * v.dot(&v) + 0.5 * w.dot(&(pose.inertia[b] * w));
         }
         assert!((e_matrix - e_bodies).abs() < 1e-12, "{e_matrix} vs {e_bodies}");
+    }
+
+    /// Without velocity or gravity, inverse dynamics of a unit acceleration is a column of M.
+    #[test]
+    fn mass_matrix_columns_are_inverse_dynamics_of_unit_accelerations() {
+        let m = DClawModel::robel();
+        for (f, q) in m
+            .fingers
+            .iter()
+            .zip([[0.3, -0.2, 1.1], [-0.4, 0.9, -1.3], [0.0, -1.0, 0.5]])
+        {
+            let pose = FingerPose::at(f, &q);
+            let mm = pose.mass_matrix(f);
+            for j in 0..3 {
+                let mut e = [0.0; 3];
+                e[j] = 1.0;
+                let col = pose.inverse_dynamics(f, &[0.0; 3], &e, &Vector3::zeros());
+                for i in 0..3 {
+                    assert!(
+                        (mm[(i, j)] - col[i]).abs() < 1e-14,
+                        "({i}, {j}): {} vs {}",
+                        mm[(i, j)],
+                        col[i]
+                    );
+                }
+            }
+        }
     }
 
     #[test]

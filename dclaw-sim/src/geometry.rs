@@ -64,6 +64,13 @@ impl Obb {
         self.half.norm()
     }
 
+    /// Distance from `p` to the box, 0 inside: a cheap broad-phase bound (a body within `r`
+    /// of `p` is at least this less `r` away).
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        let q = self.axes.transpose() * (p - self.centre);
+        (q.abs() - self.half).sup(&Vector3::zeros()).norm()
+    }
+
     /// Signed distance from `p` to the box's surface, and the outward unit normal there.
     fn signed_distance(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
         let q = self.axes.transpose() * (p - self.centre);
@@ -127,8 +134,8 @@ pub fn capsule_box(p0: &Vector3<f64>, p1: &Vector3<f64>, r: f64, b: &Obb, margin
     let g = 0.5 * (5f64.sqrt() - 1.0);
     let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
     let (mut f1, mut f2) = (sd(x1), sd(x2));
-    // 0.618^40 of a 4-cm fingertip: well under a micrometre.
-    for _ in 0..40 {
+    // 0.618^30 of a 4-cm fingertip: 0.02 µm.
+    for _ in 0..30 {
         if f1 <= f2 {
             hi = x2;
             x2 = x1;
@@ -384,6 +391,7 @@ pub fn closest_points(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Rotation3;
 
     fn v(x: f64, y: f64, z: f64) -> Vector3<f64> {
         Vector3::new(x, y, z)
@@ -437,6 +445,27 @@ mod tests {
             centre,
             axes: Matrix3::identity(),
             half,
+        }
+    }
+
+    /// The broad-phase distance is the signed distance outside and 0 inside, and no point of
+    /// the box is nearer than it.
+    #[test]
+    fn box_distance_is_the_outside_distance() {
+        let mut u = uniform(17);
+        let axes = Rotation3::from_euler_angles(0.3, -0.8, 1.9).into_inner();
+        let b = Obb {
+            centre: v(0.1, -0.2, 0.3),
+            axes,
+            half: v(0.3, 0.1, 0.2),
+        };
+        for _ in 0..500 {
+            let p = b.centre + v(u(), u(), u());
+            let d = b.distance(&p);
+            let (sd, _) = b.signed_distance(&p);
+            assert!((d - sd.max(0.0)).abs() < 1e-12, "{d} vs {sd}");
+            let q = b.centre + b.axes * v(u() * b.half.x, u() * b.half.y, u() * b.half.z);
+            assert!((p - q).norm() >= d - 1e-12);
         }
     }
 

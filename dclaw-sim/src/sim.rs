@@ -539,9 +539,11 @@ impl Sim {
                 if !near(sphere, &housing_sphere) {
                     continue;
                 }
+                // The first links hang from their housing, so its bounding sphere always
+                // meets theirs: bound each box by its distance to the housing itself.
                 for i in range(f, link) {
                     let r = self.model.fingers[f].boxes[i].radius;
-                    if (centres[f][i] - housing.centre).norm() < r + housing_sphere.1 + margin {
+                    if housing.distance(&centres[f][i]) < r + margin {
                         keep(
                             Body::Link { finger: f, link },
                             Body::Fixed,

@@ -13,7 +13,7 @@
 //! `|f| ≤ loss` for friction loss, and for a contact the elliptic cone
 //! `‖(f_j / μ_j)‖ ≤ f_n` over the sliding and torsional rows. The problem is strictly convex,
 //! so its minimiser is unique: any solver run to convergence gives MuJoCo's answer. We use
-//! Newton's method with an exact line search, as MuJoCo does by default, over only the
+//! Newton's method with MuJoCo's line search (Newton steps on the slope), over only the
 //! degrees of freedom the constraints touch (a dense Cholesky factorisation of at most 10×10).
 //!
 //! MuJoCo chooses the friction rows' regularisers so that `R_j μ_j²` is the same for every
@@ -39,6 +39,12 @@ const MAX_LINE_ITERATIONS: usize = 50;
 /// relative to the accelerations. Tighter gains nothing measurable against MuJoCo (whose own
 /// tolerance is 1e-10) and costs iterations.
 const TOLERANCE: f64 = 1e-10;
+/// The line search stops once the slope has shrunk to this fraction of its start, as
+/// MuJoCo's does (`ls_tolerance`, default 0.01; the ROBEL model leaves it). An exact line
+/// search took 6.4 evaluations per Newton iteration on the reference traces, this one 1.1,
+/// with 1.7 % more Newton iterations and the same trajectories: the Newton iterations, not the
+/// line search, carry the convergence to `TOLERANCE`.
+const LINE_TOLERANCE: f64 = 0.01;
 
 /// What force set a constraint's rows live in.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -389,9 +395,10 @@ pub fn solve(mass: &MassMatrix, a0: &[f64; NV], warm: &[f64; NV], constraints: &
     full
 }
 
-/// The step length that minimises the cost along `p`: the root of its derivative, which is
-/// non-decreasing in the step (the cost is convex), by safeguarded Newton steps. Expects each
-/// constraint's residual at `a` in its `x`, and the slope at zero (the gradient along `p`).
+/// A step length near the minimum of the cost along `p`, where its derivative (non-decreasing
+/// in the step: the cost is convex) has shrunk to [`LINE_TOLERANCE`] of its start, by
+/// safeguarded Newton steps. Expects each constraint's residual at `a` in its `x`, and the
+/// slope at zero (the gradient along `p`).
 fn line_search(
     red: &Reduced,
     a: &[f64; NV],
@@ -426,7 +433,7 @@ fn line_search(
         (d1, d2)
     };
     // The slope at zero is negative (p descends); stop once it has shrunk by the tolerance.
-    let tol = (TOLERANCE * slope0.abs()).max(f64::MIN_POSITIVE * scale);
+    let tol = (LINE_TOLERANCE * slope0.abs()).max(f64::MIN_POSITIVE * scale);
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
     let mut t = 1.0;
     for _ in 0..MAX_LINE_ITERATIONS {

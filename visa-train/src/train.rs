@@ -42,8 +42,12 @@ pub struct TrainConfig {
     pub warmup: u64,
     /// Gradient updates per environment step.
     pub utd: f64,
-    /// Environment steps between evaluations (and checkpoints).
+    /// Environment steps between evaluations.
     pub eval_every: u64,
+    /// Environment steps between checkpoints (the run also checkpoints at its end). Each
+    /// holds the replay buffer (130 MB at 1M transitions), so writing one at every
+    /// evaluation cost the main job 6 % of its time.
+    pub checkpoint_every: u64,
     /// Episodes per evaluation.
     pub eval_episodes: usize,
     /// Replay capacity, transitions.
@@ -94,6 +98,7 @@ impl TrainConfig {
             // reached 37 % in 11 min against 22 % in 16 min at 0.5 (README).
             utd: 0.25,
             eval_every: 10_000,
+            checkpoint_every: 100_000,
             eval_episodes: 20,
             buffer: 1_000_000,
             plant: None,
@@ -138,6 +143,9 @@ impl TrainConfig {
         }
         if self.envs == 0 || self.eval_episodes == 0 {
             bail!("--envs and --eval-episodes must be at least 1");
+        }
+        if self.eval_every == 0 || self.checkpoint_every == 0 {
+            bail!("--eval-every and --checkpoint-every must be at least 1");
         }
         if l.hidden.is_empty() || l.hidden.contains(&0) || l.repr == 0 {
             bail!("network widths must be positive");
@@ -307,8 +315,8 @@ pub struct Checkpoint {
 }
 
 /// The checkpoint format this build reads and writes.
-/// v2: the learner settings gained the matrix-product precision.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v2";
+/// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v3";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
@@ -528,7 +536,8 @@ impl Run {
         (0..n as u64).map(|i| base ^ (self.state.episodes + i)).collect()
     }
 
-    /// Trains until `config.env_steps`, checkpointing at every evaluation and at the end.
+    /// Trains until `config.env_steps`, evaluating every `eval_every` steps and checkpointing
+    /// every `checkpoint_every` steps and at the end.
     pub fn train(&mut self, progress: &mut dyn Progress) -> Result<()> {
         let cfg = self.state.config.clone();
         let env = cfg.env()?;
@@ -613,9 +622,11 @@ impl Run {
                 ups,
                 &learned.last().copied().unwrap_or_default(),
             );
-            let due = self.state.env_steps / cfg.eval_every
-                != (self.state.env_steps - n_envs as u64 * ep_len) / cfg.eval_every;
-            if due || self.state.env_steps >= cfg.env_steps {
+            let crossed =
+                |every: u64| self.state.env_steps / every != (self.state.env_steps - n_envs as u64 * ep_len) / every;
+            let last = self.state.env_steps >= cfg.env_steps;
+            let checkpoint = crossed(cfg.checkpoint_every) || last;
+            if crossed(cfg.eval_every) || last {
                 let eval = evaluate(&self.state.agent, env, cfg.eval_episodes, cfg.seed)?;
                 let (t_row, u_row) = since_row;
                 let row = MetricsRow {
@@ -636,8 +647,10 @@ impl Run {
                     .open(self.dir.join("metrics.csv"))
                     .context("open metrics.csv")?;
                 writeln!(f, "{}", row.csv()).context("append to metrics.csv")?;
-                self.state.save(&self.dir)?;
                 progress.evaluation(&row);
+            }
+            if checkpoint {
+                self.state.save(&self.dir)?;
             }
         }
         Ok(())

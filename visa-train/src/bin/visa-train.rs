@@ -286,9 +286,13 @@ struct TrainArgs {
     /// Gradient updates per environment step (update-to-data ratio).
     #[arg(long, default_value_t = 0.25)]
     utd: f64,
-    /// Environment steps between evaluations and checkpoints.
+    /// Environment steps between evaluations.
     #[arg(long, default_value_t = 10_000)]
     eval_every: u64,
+    /// Environment steps between checkpoints; the run also checkpoints when it ends. A
+    /// resumed run drops the metrics rows written after its checkpoint.
+    #[arg(long, default_value_t = 100_000)]
+    checkpoint_every: u64,
     /// Episodes per evaluation.
     #[arg(long, default_value_t = 20)]
     eval_episodes: usize,
@@ -410,6 +414,7 @@ impl TrainArgs {
         c.warmup = self.warmup;
         c.utd = self.utd;
         c.eval_every = self.eval_every;
+        c.checkpoint_every = self.checkpoint_every;
         c.eval_episodes = self.eval_episodes;
         c.buffer = self.buffer;
         c.validate()?;
