@@ -225,7 +225,9 @@ fn bad_learner_input_gets_clear_errors() {
     let out = run(&["eval", old.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("visa-train-checkpoint-v1") && err.contains("v2"),
+        !out.status.success()
+            && err.contains("visa-train-checkpoint-v1")
+            && err.contains(visa_train::train::CHECKPOINT_FORMAT),
         "{err}"
     );
     std::fs::remove_dir_all(&old).unwrap();
