@@ -21,9 +21,10 @@
 //!   convergence. Replaying MuJoCo's 200 recorded episodes, the joint RMS error is 0.0085 rad
 //!   (target 0.025) and every valve statistic is within 3 % of MuJoCo's; with MuJoCo's box
 //!   geoms switched off on both sides the two agree to 1e-4 rad in 199 of 200 episodes.
-//! * **Speed.** About 7–17 µs per 2.5 ms physics step, depending on the task and on this VM's
-//!   moment: 1,400–3,400 environment steps a second on one core under random actions, against
-//!   MuJoCo's 797 with a Python loop measured side by side (1,200 in the issue).
+//! * **Speed.** About 3.4–4.8 µs per 2.5 ms physics step, depending on the task: 5,200–7,200
+//!   environment steps a second on one core under random actions, against MuJoCo's 1,646 with
+//!   a Python loop measured side by side (1,200 in the issue); this VM's speed moves by up to
+//!   2× over a day, both sides with it.
 //!
 //! # Layout
 //!
