@@ -202,7 +202,9 @@ fn run_episodes(
             actions: Vec::new(),
         })
         .collect();
-    let goals: Vec<[f32; GOAL_DIM]> = obs.iter().map(|o| o.desired_goal).collect();
+    // The policy sees the environment's current target, as the controller feeds it on the
+    // robot: constant on Turn, advancing every step on Screw.
+    let mut goals: Vec<[f32; GOAL_DIM]> = obs.iter().map(|o| o.desired_goal).collect();
     let mut done = vec![false; n];
     let mut eval = Evaluation {
         episodes: n,
@@ -248,6 +250,7 @@ fn run_episodes(
             e.actions.push(actions[i]);
             e.states.push(r.observation.state);
             e.achieved.push(r.observation.achieved_goal);
+            goals[i] = r.observation.desired_goal;
             if r.done {
                 done[i] = true;
                 if !r.diverged {
@@ -682,5 +685,40 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
         i_nce: sum.i_nce * k,
         i_bo: sum.i_bo * k,
         i_club: sum.i_club * k,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dclaw_sim::Env;
+
+    /// On Screw the target moves every step; the collected actions must be the policy's
+    /// response to the target the environment shows at that step (what the controller feeds on
+    /// the robot), not to the one it showed at reset.
+    #[test]
+    fn the_policy_sees_the_moving_screw_target() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let actor = crate::nn::Mlp::new(&[STATE_DIM + GOAL_DIM, 16, 2 * JOINTS], &mut rng);
+        let config = EnvConfig::new(Task::ScrewRandom);
+        let seeds = [11, 12];
+        let (episodes, _) = run_episodes(config.clone(), &seeds, Acting::Deterministic(&actor), &mut rng).unwrap();
+
+        let mut tape = Tape::default();
+        let mut moved = false;
+        for (episode, &seed) in episodes.iter().zip(&seeds) {
+            let mut env = Env::new(config.clone());
+            let first = env.reset(seed);
+            let mut obs = first;
+            for (t, recorded) in episode.actions.iter().enumerate() {
+                moved |= obs.desired_goal != first.desired_goal;
+                let x: Vec<f32> = obs.state.iter().chain(&obs.desired_goal).copied().collect();
+                let out = actor.forward(&x, 1, &mut tape);
+                let expected: Vec<f32> = out[..JOINTS].iter().map(|v| v.tanh()).collect();
+                assert_eq!(recorded.as_slice(), expected.as_slice(), "episode {seed}, step {t}");
+                obs = env.step(recorded).unwrap().observation;
+            }
+        }
+        assert!(moved, "the Screw target should advance during the episode");
     }
 }
