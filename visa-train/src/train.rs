@@ -175,6 +175,44 @@ pub struct Evaluation {
     pub episodes: usize,
 }
 
+/// How one evaluated episode ended, for looking at where a policy fails (`eval --episodes-csv`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    /// Seed of the episode's reset.
+    pub seed: u64,
+    /// Valve angle at reset, rad.
+    pub start: f64,
+    /// Target at reset, rad.
+    pub goal_start: f64,
+    /// Target at the final step (Screw's target moves), rad.
+    pub goal_final: f64,
+    /// Final |angle error|, rad; π for an episode the simulator gave up on.
+    pub final_error: f64,
+    /// ROBEL's final-step success.
+    pub success: bool,
+    /// The paper's unit-circle success.
+    pub success_unit_circle: bool,
+    /// The simulator diverged and ended the episode early.
+    pub diverged: bool,
+}
+
+impl Evaluation {
+    /// Success rates and mean final error over `outcomes`.
+    pub fn of(outcomes: &[Outcome]) -> Evaluation {
+        let n = outcomes.len().max(1) as f64;
+        Evaluation {
+            success: outcomes.iter().filter(|o| o.success).count() as f64 / n,
+            success_unit_circle: outcomes.iter().filter(|o| o.success_unit_circle).count() as f64 / n,
+            final_error: outcomes.iter().map(|o| o.final_error).sum::<f64>() / n,
+            episodes: outcomes.len(),
+        }
+    }
+}
+
+fn angle(g: &[f32; GOAL_DIM]) -> f64 {
+    f64::from(g[1]).atan2(f64::from(g[0]))
+}
+
 /// How actions are chosen while collecting.
 #[derive(Debug, Clone, Copy)]
 enum Acting<'a> {
@@ -184,13 +222,13 @@ enum Acting<'a> {
 }
 
 /// Runs one episode in each environment with `seeds`, in parallel; returns the episodes and
-/// the final-step outcomes.
+/// how each ended.
 fn run_episodes(
     env: EnvConfig,
     seeds: &[u64],
     acting: Acting<'_>,
     rng: &mut ChaCha8Rng,
-) -> Result<(Vec<Episode>, Evaluation)> {
+) -> Result<(Vec<Episode>, Vec<Outcome>)> {
     let n = seeds.len();
     let mut envs = VecEnv::new(env, n);
     let obs = envs.reset_all(seeds);
@@ -206,10 +244,20 @@ fn run_episodes(
     // robot: constant on Turn, advancing every step on Screw.
     let mut goals: Vec<[f32; GOAL_DIM]> = obs.iter().map(|o| o.desired_goal).collect();
     let mut done = vec![false; n];
-    let mut eval = Evaluation {
-        episodes: n,
-        ..Evaluation::default()
-    };
+    let mut outcomes: Vec<Outcome> = seeds
+        .iter()
+        .zip(&obs)
+        .map(|(&seed, o)| Outcome {
+            seed,
+            start: angle(&o.achieved_goal),
+            goal_start: angle(&o.desired_goal),
+            goal_final: angle(&o.desired_goal),
+            final_error: 0.0,
+            success: false,
+            success_unit_circle: false,
+            diverged: false,
+        })
+        .collect();
     let mut tape = Tape::default();
     let mut x = vec![0.0; n * (STATE_DIM + GOAL_DIM)];
     while !done.iter().all(|d| *d) {
@@ -253,22 +301,22 @@ fn run_episodes(
             goals[i] = r.observation.desired_goal;
             if r.done {
                 done[i] = true;
-                if !r.diverged {
-                    eval.success += r.success as u8 as f64;
-                    eval.success_unit_circle += r.success_unit_circle as u8 as f64;
-                    eval.final_error += r.angle_error;
+                let o = &mut outcomes[i];
+                o.goal_final = angle(&r.observation.desired_goal);
+                o.diverged = r.diverged;
+                o.success = r.success && !r.diverged;
+                o.success_unit_circle = r.success_unit_circle && !r.diverged;
+                o.final_error = if r.diverged {
+                    std::f64::consts::PI
                 } else {
-                    eval.final_error += std::f64::consts::PI;
-                }
+                    r.angle_error
+                };
             }
         }
         // A finished environment (a diverged one ends early) refuses further steps; its
         // results are skipped above.
     }
-    eval.success /= n as f64;
-    eval.success_unit_circle /= n as f64;
-    eval.final_error /= n as f64;
-    Ok((episodes, eval))
+    Ok((episodes, outcomes))
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f32 {
@@ -286,14 +334,19 @@ fn eval_seeds(seed: u64, n: usize) -> Vec<u64> {
 
 /// Evaluates `agent`'s deterministic policy for `episodes` episodes of `env`.
 pub fn evaluate(agent: &Agent, env: EnvConfig, episodes: usize, seed: u64) -> Result<Evaluation> {
+    Ok(Evaluation::of(&evaluate_episodes(agent, env, episodes, seed)?))
+}
+
+/// [`evaluate`], episode by episode.
+pub fn evaluate_episodes(agent: &Agent, env: EnvConfig, episodes: usize, seed: u64) -> Result<Vec<Outcome>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (_, e) = run_episodes(
+    let (_, outcomes) = run_episodes(
         env,
         &eval_seeds(seed, episodes),
         Acting::Deterministic(&agent.actor),
         &mut rng,
     )?;
-    Ok(e)
+    Ok(outcomes)
 }
 
 /// The on-disk checkpoint.
@@ -604,7 +657,8 @@ impl Run {
                 });
                 (collector.join().expect("collector thread"), learned)
             });
-            let (episodes, train_eval) = collected?;
+            let (episodes, train_outcomes) = collected?;
+            let train_eval = Evaluation::of(&train_outcomes);
             let learned = learned?;
             let dt = t0.elapsed().as_secs_f64();
             for s in &learned {

@@ -289,11 +289,37 @@ fn train_eval_export_and_curves_through_the_binary() {
     ] {
         assert!(dir.join(f).exists(), "{f}");
     }
-    let out = run(&["eval", d, "--episodes", "3", "--json"]);
+    let csv = dir.join("episodes.csv");
+    let out = run(&[
+        "eval",
+        d,
+        "--episodes",
+        "3",
+        "--json",
+        "--episodes-csv",
+        csv.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["episodes"], 3);
     assert!((0.0..=1.0).contains(&v["success"].as_f64().unwrap()));
+    // The per-episode rows are the episodes behind the summary: same count, same means; on
+    // Turn Fixed every episode starts at 0 with the target at π.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 3, "{text}");
+    let mean = |col: usize| rows.iter().map(|r| r[col]).sum::<f64>() / 3.0;
+    assert!((mean(6) - v["success"].as_f64().unwrap()).abs() < 1e-9, "{text}");
+    assert!((mean(5) - v["final_error"].as_f64().unwrap()).abs() < 1e-4, "{text}");
+    assert!(
+        rows.iter()
+            .all(|r| r[1].abs() < 1e-4 && (r[4] - std::f64::consts::PI).abs() < 1e-4),
+        "{text}"
+    );
     let model = dir.join("int8.visa");
     let out = run(&["export", d, "--out", model.to_str().unwrap(), "--dtype", "int8"]);
     let text = String::from_utf8_lossy(&out.stdout);

@@ -1,6 +1,6 @@
 //! `visa-train`: train and check D'Claw policies offline.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -58,6 +58,10 @@ enum Command {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
+        /// Also write one CSV row per episode (start angle, goal, initial and final error,
+        /// success), to see where the policy fails.
+        #[arg(long, value_name = "FILE")]
+        episodes_csv: Option<PathBuf>,
     },
     /// Continue a run offline on the robot's own rollouts (visa-runtime MCAP logs).
     ///
@@ -570,6 +574,7 @@ fn run(cli: Cli) -> Result<()> {
             random_dynamics,
             seed,
             json,
+            episodes_csv,
         } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
@@ -585,7 +590,11 @@ fn run(cli: Cli) -> Result<()> {
                 plant: ck.config.env()?.plant,
                 ..EnvConfig::new(task)
             };
-            let e = train::evaluate(&ck.agent, env, episodes, seed)?;
+            let outcomes = train::evaluate_episodes(&ck.agent, env, episodes, seed)?;
+            if let Some(path) = episodes_csv {
+                write_episodes_csv(&path, &outcomes)?;
+            }
+            let e = train::Evaluation::of(&outcomes);
             if json {
                 println!(
                     "{}",
@@ -907,4 +916,27 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// One row per evaluated episode; angles in radians, errors wrapped to [0, π].
+fn write_episodes_csv(path: &Path, outcomes: &[train::Outcome]) -> Result<()> {
+    let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let mut out = String::from(
+        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged\n",
+    );
+    for o in outcomes {
+        out.push_str(&format!(
+            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{}\n",
+            o.seed,
+            o.start,
+            o.goal_start,
+            o.goal_final,
+            wrap(o.goal_start - o.start).abs(),
+            o.final_error,
+            o.success as u8,
+            o.success_unit_circle as u8,
+            o.diverged as u8
+        ));
+    }
+    std::fs::write(path, out).with_context(|| format!("write {}", path.display()))
 }
