@@ -756,12 +756,12 @@ mod tests {
         let actor = crate::nn::Mlp::new(&[STATE_DIM + GOAL_DIM, 16, 2 * JOINTS], &mut rng);
         let config = EnvConfig::new(Task::ScrewRandom);
         let seeds = [11, 12];
-        let (episodes, _) = run_episodes(config.clone(), &seeds, Acting::Deterministic(&actor), &mut rng).unwrap();
+        let (episodes, _) = run_episodes(config, &seeds, Acting::Deterministic(&actor), &mut rng).unwrap();
 
         let mut tape = Tape::default();
         let mut moved = false;
         for (episode, &seed) in episodes.iter().zip(&seeds) {
-            let mut env = Env::new(config.clone());
+            let mut env = Env::new(config);
             let first = env.reset(seed);
             let mut obs = first;
             for (t, recorded) in episode.actions.iter().enumerate() {
