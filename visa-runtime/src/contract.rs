@@ -10,6 +10,8 @@ pub const JOINTS: usize = 9;
 pub const STATE_DIM: usize = 20;
 /// Length of a goal: (cos θ_g, sin θ_g).
 pub const GOAL_DIM: usize = 2;
+/// Where (cos θ, sin θ) of the valve sits in the state: after the joints.
+pub const VALVE_IN_STATE: usize = JOINTS;
 /// Length of ROBEL's own observation: the state plus wrap(θ_g − θ).
 pub const ROBEL_OBS_DIM: usize = 21;
 /// Control period of the tasks, s (10 Hz).
@@ -134,9 +136,9 @@ impl ObservationInput {
         for (dst, q) in s.iter_mut().zip(self.joints) {
             *dst = q as f32;
         }
-        s[9] = libm_cos(self.valve) as f32;
-        s[10] = libm_sin(self.valve) as f32;
-        s[11..].copy_from_slice(&self.last_action);
+        s[VALVE_IN_STATE] = libm_cos(self.valve) as f32;
+        s[VALVE_IN_STATE + 1] = libm_sin(self.valve) as f32;
+        s[VALVE_IN_STATE + 2..].copy_from_slice(&self.last_action);
         s
     }
 

@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM, VALVE_IN_STATE};
 
 use crate::denormals::flushed;
 use crate::gemm::{gemm, Precision};
@@ -141,6 +141,12 @@ pub struct LearnerConfig {
     /// Rounding of every matrix product of the update (the acting policy and the exported
     /// model always run in f32).
     pub precision: Precision,
+    /// Harmonics (cos 2ᵏθ, sin 2ᵏθ), k = 1…K, of the valve angle added to the contrastive
+    /// critic's inputs, for the state's valve and for every goal. A ReLU MLP fed only
+    /// (cos θ, sin θ) learns sharp functions of θ slowly; ROBEL's success needs 0.1 rad.
+    /// 0 (the default) is the paper's critic. The actor's inputs never change.
+    #[serde(default)]
+    pub angle_octaves: usize,
 }
 
 impl LearnerConfig {
@@ -166,7 +172,34 @@ impl LearnerConfig {
             w_clip: 20.0,
             bc: 0.0,
             precision: Precision::F32,
+            angle_octaves: 0,
         }
+    }
+
+    /// Width of a contrastive critic's state-action input: `[s, a, harmonics of s's valve]`.
+    fn sa_width(&self) -> usize {
+        STATE_DIM + JOINTS + 2 * self.angle_octaves
+    }
+
+    /// Width of a contrastive critic's goal input: `[g, harmonics of g]`.
+    fn goal_width(&self) -> usize {
+        GOAL_DIM + 2 * self.angle_octaves
+    }
+
+    /// Rows `[s, a, harmonics of s's valve angle]` of the critic's state-action encoder.
+    fn sa_input(&self, state: &[f32], action: &[f32], rows: usize, out: &mut [f32]) {
+        let k = self.angle_octaves;
+        let h = harmonics(state, STATE_DIM, VALVE_IN_STATE, rows, k);
+        concat(&[(state, STATE_DIM), (action, JOINTS), (&h, 2 * k)], rows, out);
+    }
+
+    /// Rows `[g, harmonics of g]` of the critic's goal encoders.
+    fn goal_input(&self, goal: &[f32], rows: usize) -> Vec<f32> {
+        let k = self.angle_octaves;
+        let h = harmonics(goal, GOAL_DIM, 0, rows, k);
+        let mut out = vec![0.0; rows * self.goal_width()];
+        concat(&[(goal, GOAL_DIM), (&h, 2 * k)], rows, &mut out);
+        out
     }
 
     fn widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {
@@ -340,6 +373,20 @@ impl PartialEq for Work {
     }
 }
 
+/// (cos 2ᵏθ, sin 2ᵏθ) for k = 1…`octaves` of the unit vector (cos θ, sin θ) at column `col`
+/// of each `width`-wide row, by repeated double angles (no trigonometry).
+fn harmonics(x: &[f32], width: usize, col: usize, rows: usize, octaves: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows * 2 * octaves);
+    for r in 0..rows {
+        let (mut c, mut s) = (x[r * width + col], x[r * width + col + 1]);
+        for _ in 0..octaves {
+            (c, s) = (c * c - s * s, 2.0 * c * s);
+            out.extend([c, s]);
+        }
+    }
+    out
+}
+
 fn concat(blocks: &[(&[f32], usize)], rows: usize, out: &mut [f32]) {
     let width: usize = blocks.iter().map(|b| b.1).sum();
     for r in 0..rows {
@@ -415,15 +462,16 @@ impl Agent {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sa = STATE_DIM + JOINTS;
         let actor = Mlp::new(&config.widths(STATE_DIM + GOAL_DIM, 2 * JOINTS), &mut rng);
+        let (sa_in, g_in) = (config.sa_width(), config.goal_width());
         let critics: Vec<Mlp> = match config.algo {
             Algo::CrlNce | Algo::CrlCpc => vec![
-                Mlp::new(&config.widths(sa, config.repr), &mut rng),
-                Mlp::new(&config.widths(GOAL_DIM, config.repr), &mut rng),
+                Mlp::new(&config.widths(sa_in, config.repr), &mut rng),
+                Mlp::new(&config.widths(g_in, config.repr), &mut rng),
             ],
             Algo::Visa => vec![
-                Mlp::new(&config.widths(sa, config.repr), &mut rng),
-                Mlp::new(&config.widths(GOAL_DIM, config.repr), &mut rng),
-                Mlp::new(&config.widths(2 * GOAL_DIM, config.repr), &mut rng),
+                Mlp::new(&config.widths(sa_in, config.repr), &mut rng),
+                Mlp::new(&config.widths(g_in, config.repr), &mut rng),
+                Mlp::new(&config.widths(2 * g_in, config.repr), &mut rng),
             ],
             Algo::CLearning => vec![
                 Mlp::new(&config.widths(sa + GOAL_DIM, 1), &mut rng),
@@ -471,7 +519,10 @@ impl Agent {
             self.critic_opts.truncate(2);
         } else if algo == Algo::Visa {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let hat = Mlp::new(&self.config.widths(2 * GOAL_DIM, self.config.repr), &mut rng);
+            let hat = Mlp::new(
+                &self.config.widths(2 * self.config.goal_width(), self.config.repr),
+                &mut rng,
+            );
             self.critic_opts
                 .push(Adam::new(hat.params.len(), self.config.lr_critic));
             self.critics.push(hat);
@@ -641,18 +692,41 @@ impl Agent {
             return None;
         }
         let b = batch.rows;
-        let (mut t0, mut t1) = (Tape::default(), Tape::default());
-        let r = self.config.repr;
-        concat(
-            &[(&batch.state, STATE_DIM), (&batch.action, JOINTS)],
-            b,
-            t0.input_mut(b, STATE_DIM + JOINTS),
-        );
-        let z = self.critics[0].forward_tape(b, &mut t0);
-        let phi = self.critics[1].forward(&batch.future_goal, b, &mut t1);
+        let z = self.encode_state_actions(&batch.state, &batch.action, b);
+        let phi = self.encode_goals(&batch.future_goal, b);
         let mut l = vec![0.0; b * b];
-        gemm(Precision::F32, b, r, b, 1.0, z, false, phi, true, 0.0, &mut l);
+        gemm(
+            Precision::F32,
+            b,
+            self.config.repr,
+            b,
+            1.0,
+            &z,
+            false,
+            &phi,
+            true,
+            0.0,
+            &mut l,
+        );
         Some(l)
+    }
+
+    /// The contrastive critic's ψ(s, a) of `rows` state and action rows (`rows × repr`).
+    /// Panics for a learner without one.
+    pub fn encode_state_actions(&self, state: &[f32], action: &[f32], rows: usize) -> Vec<f32> {
+        let mut tape = Tape::default();
+        self.config
+            .sa_input(state, action, rows, tape.input_mut(rows, self.config.sa_width()));
+        self.critics[0].forward_tape(rows, &mut tape).to_vec()
+    }
+
+    /// The contrastive critic's φ(g) of `rows` goals (`rows × repr`). Panics for a learner
+    /// without one.
+    pub fn encode_goals(&self, goals: &[f32], rows: usize) -> Vec<f32> {
+        let mut tape = Tape::default();
+        self.critics[1]
+            .forward(&self.config.goal_input(goals, rows), rows, &mut tape)
+            .to_vec()
     }
 }
 
@@ -716,17 +790,12 @@ fn contrastive(
     } = work;
     let [t_psi, t_phi, t_hat] = tapes;
     let goal_rows: Vec<usize> = (0..b).map(|i| batch.actor_goal_row(i, cfg.random_goal_frac)).collect();
-    concat(
-        &[(&batch.state, STATE_DIM), (&batch.action, JOINTS)],
-        b,
-        t_psi.input_mut(b, STATE_DIM + JOINTS),
-    );
+    let (sa_in, g_in) = (cfg.sa_width(), cfg.goal_width());
+    cfg.sa_input(&batch.state, &batch.action, b, t_psi.input_mut(b, sa_in));
+    let future = cfg.goal_input(&batch.future_goal, b);
     if visa {
-        concat(
-            &[(&batch.future_goal, GOAL_DIM), (&batch.augmented_goal, GOAL_DIM)],
-            b,
-            t_hat.input_mut(b, 2 * GOAL_DIM),
-        );
+        let augmented = cfg.goal_input(&batch.augmented_goal, b);
+        concat(&[(&future, g_in), (&augmented, g_in)], b, t_hat.input_mut(b, 2 * g_in));
     }
     {
         let x = actor_tape.input_mut(b, STATE_DIM + GOAL_DIM);
@@ -740,18 +809,14 @@ fn contrastive(
     let ((), samples) = join(
         || {
             critics[0].forward_tape(b, t_psi);
-            critics[1].forward(&batch.future_goal, b, t_phi);
+            critics[1].forward(&future, b, t_phi);
         },
         || {
             if visa {
                 critics[2].forward_tape(b, t_hat);
             }
             let s = sample_actor(actor.forward_tape(b, actor_tape), b, eps);
-            concat(
-                &[(&batch.state, STATE_DIM), (&s.actions, JOINTS)],
-                b,
-                through.input_mut(b, STATE_DIM + JOINTS),
-            );
+            cfg.sa_input(&batch.state, &s.actions, b, through.input_mut(b, sa_in));
             critics[0].forward_tape(b, through);
             s
         },
@@ -853,11 +918,11 @@ fn contrastive(
             critics[1].backward(t_phi, dphi, ParamGrad::Set(&mut g_phi[0]), None);
         },
         || {
-            let mut dx = vec![0.0; b * (STATE_DIM + JOINTS)];
+            let mut dx = vec![0.0; b * sa_in];
             critics[0].backward(through, &dzpi, ParamGrad::Skip, Some(&mut dx));
             let da: Vec<f32> = dx
-                .chunks_exact(STATE_DIM + JOINTS)
-                .flat_map(|row| row[STATE_DIM..].iter().copied())
+                .chunks_exact(sa_in)
+                .flat_map(|row| row[STATE_DIM..STATE_DIM + JOINTS].iter().copied())
                 .collect();
             let dout = actor_output_grad(&samples, &da, alpha, b);
             actor.backward(actor_tape, &dout, ParamGrad::Set(actor_grad), None);
@@ -1046,13 +1111,65 @@ mod tests {
     use super::*;
 
     fn tiny(algo: Algo) -> Agent {
+        tiny_with_octaves(algo, 0)
+    }
+
+    fn tiny_with_octaves(algo: Algo, angle_octaves: usize) -> Agent {
         let config = LearnerConfig {
             batch: 6,
             hidden: vec![8, 8],
             repr: 4,
+            angle_octaves,
             ..LearnerConfig::new(algo)
         };
         Agent::new(config, 5)
+    }
+
+    #[test]
+    fn harmonics_are_the_doubled_angles() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let theta: Vec<f64> = (0..50).map(|_| rng.random_range(-3.2..3.2)).collect();
+        // Rows of width 3 with the unit vector at column 1.
+        let x: Vec<f32> = theta
+            .iter()
+            .flat_map(|t| [7.0, t.cos() as f32, t.sin() as f32])
+            .collect();
+        let h = harmonics(&x, 3, 1, theta.len(), 3);
+        for (r, t) in theta.iter().enumerate() {
+            for k in 0..3 {
+                let m = f64::from(2u32 << k) * t;
+                let (c, s) = (h[r * 6 + 2 * k], h[r * 6 + 2 * k + 1]);
+                assert!(
+                    (f64::from(c) - m.cos()).abs() < 1e-5 && (f64::from(s) - m.sin()).abs() < 1e-5,
+                    "θ {t}, k {k}"
+                );
+            }
+        }
+        assert!(harmonics(&x, 3, 1, theta.len(), 0).is_empty());
+    }
+
+    /// The critic's inputs with harmonics: the valve's are taken from the state's valve
+    /// columns (the contract's layout), the goal's from the goal.
+    #[test]
+    fn the_critic_sees_the_harmonics_of_the_state_valve_and_of_the_goal() {
+        let cfg = tiny_with_octaves(Algo::Visa, 2).config;
+        let obs = visa_runtime::contract::ObservationInput {
+            joints: [0.1; JOINTS],
+            valve: 0.7,
+            last_action: [0.2; JOINTS],
+            goal: -1.1,
+        };
+        let mut x = vec![0.0; cfg.sa_width()];
+        cfg.sa_input(&obs.state(), &[0.3; JOINTS], 1, &mut x);
+        assert_eq!(&x[..STATE_DIM], &obs.state());
+        assert_eq!(&x[STATE_DIM..STATE_DIM + JOINTS], &[0.3; JOINTS]);
+        for (k, m) in [2.0f64, 4.0].iter().enumerate() {
+            let (c, s) = (x[STATE_DIM + JOINTS + 2 * k], x[STATE_DIM + JOINTS + 2 * k + 1]);
+            assert!((f64::from(c) - (m * 0.7).cos()).abs() < 1e-5 && (f64::from(s) - (m * 0.7).sin()).abs() < 1e-5);
+        }
+        let g = cfg.goal_input(&obs.goal(), 1);
+        assert_eq!(g.len(), cfg.goal_width());
+        assert!((f64::from(g[4]) - (-4.4f64).cos()).abs() < 1e-5 && (f64::from(g[5]) - (-4.4f64).sin()).abs() < 1e-5);
     }
 
     /// Every learner's critic and actor gradients against central differences of its own
@@ -1065,9 +1182,12 @@ mod tests {
         let cases = Algo::ALL
             .map(|a| (a, 0.0))
             .into_iter()
-            .chain([(Algo::Visa, 0.5), (Algo::CrlCpc, 0.5)]);
-        for (algo, bc) in cases {
-            let mut agent = tiny(algo);
+            .chain([(Algo::Visa, 0.5), (Algo::CrlCpc, 0.5)])
+            .map(|(a, bc)| (a, bc, 0))
+            // And the contrastive critics with angle harmonics in their inputs.
+            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2)));
+        for (algo, bc, octaves) in cases {
+            let mut agent = tiny_with_octaves(algo, octaves);
             agent.config.bc = bc;
             let batch = Batch::random(6, &mut rng);
             let mut eps = vec![0.0; 2 * 6 * JOINTS];
@@ -1107,7 +1227,7 @@ mod tests {
                 let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
                 assert!(
                     (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
-                    "{algo} (bc {bc}) network {net}: finite difference {fd} vs analytic {analytic}"
+                    "{algo} (bc {bc}, octaves {octaves}) network {net}: finite difference {fd} vs analytic {analytic}"
                 );
             }
         }

@@ -616,7 +616,7 @@ pub fn tsne(points: &[Vec<f64>], perplexity: f64, iterations: usize, seed: u64) 
 pub fn embedding(run_dir: &Path, out: &Path, goals: usize) -> Result<PathBuf> {
     use dclaw_sim::{Env, EnvConfig};
     use image::{Rgb, RgbImage};
-    use visa_runtime::contract::{JOINTS, STATE_DIM};
+    use visa_runtime::contract::JOINTS;
     let ck = crate::train::Checkpoint::load(run_dir)?;
     let agent = &ck.agent;
     if !agent.config.algo.is_contrastive() {
@@ -630,7 +630,6 @@ pub fn embedding(run_dir: &Path, out: &Path, goals: usize) -> Result<PathBuf> {
     let mut feats = Vec::new();
     let mut times = Vec::new();
     let mut goal_feats = Vec::new();
-    let mut tape = crate::nn::Tape::default();
     for k in 0..goals {
         let mut env = Env::new(EnvConfig::new(task));
         let mut obs = env.reset(7);
@@ -638,8 +637,8 @@ pub fn embedding(run_dir: &Path, out: &Path, goals: usize) -> Result<PathBuf> {
         let theta = std::f64::consts::TAU * k as f64 / goals as f64 - std::f64::consts::PI;
         let goal = [theta.cos() as f32, theta.sin() as f32];
         goal_feats.push(
-            agent.critics()[1]
-                .forward(&goal, 1, &mut tape)
+            agent
+                .encode_goals(&goal, 1)
                 .iter()
                 .map(|v| *v as f64)
                 .collect::<Vec<_>>(),
@@ -647,12 +646,9 @@ pub fn embedding(run_dir: &Path, out: &Path, goals: usize) -> Result<PathBuf> {
         for t in 0..task.episode_len() {
             let (mu, _) = agent.distribution(&obs.state, &goal);
             let a: [f32; JOINTS] = core::array::from_fn(|i| mu[i].tanh());
-            let mut x = [0.0; STATE_DIM + JOINTS];
-            x[..STATE_DIM].copy_from_slice(&obs.state);
-            x[STATE_DIM..].copy_from_slice(&a);
             feats.push(
-                agent.critics()[0]
-                    .forward(&x, 1, &mut tape)
+                agent
+                    .encode_state_actions(&obs.state, &a, 1)
                     .iter()
                     .map(|v| *v as f64)
                     .collect::<Vec<_>>(),

@@ -155,6 +155,18 @@ impl TrainConfig {
                 bail!("the plant's kp must be positive and its valve damping and friction non-negative: {p:?}");
             }
         }
+        if l.angle_octaves > 0 && !l.algo.is_contrastive() {
+            bail!(
+                "--angle-octaves feeds a contrastive critic (visa, crl-cpc, crl-nce); {} has none",
+                l.algo
+            );
+        }
+        if l.angle_octaves > 6 {
+            bail!(
+                "--angle-octaves {} is more than 6 (2⁶θ already resolves 0.1 rad many times over)",
+                l.angle_octaves
+            );
+        }
         if (self.buffer as u64) < self.warmup {
             bail!("--buffer ({}) must hold the warm-up ({})", self.buffer, self.warmup);
         }
@@ -372,7 +384,7 @@ pub struct Checkpoint {
 
 /// The checkpoint format this build reads and writes.
 /// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v3";
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v4";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.

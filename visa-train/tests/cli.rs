@@ -210,6 +210,20 @@ fn bad_learner_input_gets_clear_errors() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("strong"));
     let out = run(&["train", "--gamma", "1.5", "--out", tmp("bad").to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--gamma"));
+    let out = run(&[
+        "train",
+        "--algo",
+        "gcbc",
+        "--angle-octaves",
+        "2",
+        "--out",
+        tmp("bad").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--angle-octaves") && err.contains("gcbc"),
+        "{err}"
+    );
     let out = run(&["train", "--precision", "fp8", "--out", tmp("bad").to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

@@ -354,6 +354,11 @@ struct TrainArgs {
     /// --resume. Acting, evaluation and the exported model always run in f32.
     #[arg(long, default_value = "auto", value_parser = parse_precision)]
     precision: Precision,
+    /// Harmonics cos 2ᵏθ, sin 2ᵏθ (k = 1…K) of the valve angle added to the contrastive
+    /// critic's inputs (the state's valve and every goal), for a critic that resolves goals
+    /// finely; the actor's inputs and the exported model do not change. 0: the paper's critic.
+    #[arg(long, default_value_t = 0)]
+    angle_octaves: usize,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -399,6 +404,7 @@ impl TrainArgs {
             safe_sign: self.safe_sign,
             aug: self.aug,
             precision: self.precision,
+            angle_octaves: self.angle_octaves,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
