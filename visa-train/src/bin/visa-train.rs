@@ -926,7 +926,6 @@ fn main() -> ExitCode {
 
 /// One row per evaluated episode; angles in radians, errors wrapped to [0, π].
 fn write_episodes_csv(path: &Path, outcomes: &[train::Outcome]) -> Result<()> {
-    let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     let mut out = String::from(
         "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged\n",
     );
@@ -937,7 +936,7 @@ fn write_episodes_csv(path: &Path, outcomes: &[train::Outcome]) -> Result<()> {
             o.start,
             o.goal_start,
             o.goal_final,
-            wrap(o.goal_start - o.start).abs(),
+            visa_runtime::contract::wrap_angle(o.goal_start - o.start).abs(),
             o.final_error,
             o.success as u8,
             o.success_unit_circle as u8,
