@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM, VALVE_IN_STATE};
 
 use crate::denormals::flushed;
+use crate::energy::Energy;
 use crate::gemm::{gemm, Precision};
 use crate::losses::{self, Softmax};
 use crate::nn::{Adam, Mlp, ParamGrad, Tape};
@@ -147,6 +148,10 @@ pub struct LearnerConfig {
     /// 0 (the default) is the paper's critic. The actor's inputs never change.
     #[serde(default)]
     pub angle_octaves: usize,
+    /// How the contrastive critic turns ψ(s, a) and φ(g) into a logit: the paper's inner
+    /// product, or JaxGCRL's negative L2 distance.
+    #[serde(default)]
+    pub energy: Energy,
 }
 
 impl LearnerConfig {
@@ -173,6 +178,7 @@ impl LearnerConfig {
             bc: 0.0,
             precision: Precision::F32,
             angle_octaves: 0,
+            energy: Energy::Dot,
         }
     }
 
@@ -685,7 +691,7 @@ impl Agent {
         (out[..JOINTS].to_vec(), out[JOINTS..].to_vec())
     }
 
-    /// The contrastive critic's logits `ψ(s_i,a_i)ᵀφ(g_j)` for a batch (`rows × rows`), for
+    /// The contrastive critic's logits `E(ψ(s_i,a_i), φ(g_j))` for a batch (`rows × rows`), for
     /// offline metrics; `None` for learners without one.
     pub fn logits(&self, batch: &Batch) -> Option<Vec<f32>> {
         if !self.config.algo.is_contrastive() {
@@ -695,19 +701,9 @@ impl Agent {
         let z = self.encode_state_actions(&batch.state, &batch.action, b);
         let phi = self.encode_goals(&batch.future_goal, b);
         let mut l = vec![0.0; b * b];
-        gemm(
-            Precision::F32,
-            b,
-            self.config.repr,
-            b,
-            1.0,
-            &z,
-            false,
-            &phi,
-            true,
-            0.0,
-            &mut l,
-        );
+        self.config
+            .energy
+            .logits(Precision::F32, b, self.config.repr, &z, &phi, &mut l);
         Some(l)
     }
 
@@ -830,7 +826,7 @@ fn contrastive(
 
     // The critic's objective on the logits.
     lv.resize(b * b, 0.0);
-    gemm(cfg.precision, b, r, b, 1.0, z, false, phi, true, 0.0, lv);
+    cfg.energy.logits(cfg.precision, b, r, z, phi, lv);
     stats.accuracy = accuracy(lv, b);
     dlv.clear();
     dlv.resize(b * b, 0.0);
@@ -849,7 +845,7 @@ fn contrastive(
         sum.clear();
         sum.extend(phi.iter().zip(t_hat.output()).map(|(a, c)| a + c));
         lva.resize(b * b, 0.0);
-        gemm(cfg.precision, b, r, b, 1.0, z, false, sum, true, 0.0, lva);
+        cfg.energy.logits(cfg.precision, b, r, z, sum, lva);
         dlva.clear();
         dlva.resize(b * b, 0.0);
         // Maximise J + σ·I_NCE(L_v) − σ·λ·I_CLUB(L_va), σ = +1 (ours), −1 (literal), 0 (only J).
@@ -879,32 +875,51 @@ fn contrastive(
         return Err("I_NCE term");
     }
     stats.critic_loss = loss;
-    // With D = dL_v + dL_va: dZ = D·Φ + dL_va·Φ̂, dΦ = Dᵀ·Z, dΦ̂ = dL_vaᵀ·Z (L_va = Z(Φ+Φ̂)ᵀ).
     dz.resize(b * r, 0.0);
     dphi.resize(b * r, 0.0);
-    if visa {
-        for (d, a) in dlv.iter_mut().zip(dlva.iter()) {
-            *d += a;
+    dphihat.resize(b * r, 0.0);
+    match cfg.energy {
+        Energy::Dot => {
+            // With D = dL_v + dL_va: dZ = D·Φ + dL_va·Φ̂, dΦ = Dᵀ·Z, dΦ̂ = dL_vaᵀ·Z
+            // (L_va = Z(Φ+Φ̂)ᵀ): four products instead of the generic path's six.
+            if visa {
+                for (d, a) in dlv.iter_mut().zip(dlva.iter()) {
+                    *d += a;
+                }
+            }
+            gemm(cfg.precision, b, b, r, 1.0, dlv, false, phi, false, 0.0, dz);
+            gemm(cfg.precision, b, b, r, 1.0, dlv, true, z, false, 0.0, dphi);
+            if visa {
+                gemm(cfg.precision, b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
+                gemm(cfg.precision, b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
+            }
+        }
+        energy => {
+            // L_v = E(Z, Φ), L_va = E(Z, Φ + Φ̂): φ̂'s gradient is the second pair's goal
+            // side, and φ's gets both pairs' goal sides.
+            dz.fill(0.0);
+            dphi.fill(0.0);
+            energy.backward(cfg.precision, b, r, z, phi, lv, dlv, dz, dphi);
+            if visa {
+                dphihat.fill(0.0);
+                energy.backward(cfg.precision, b, r, z, sum, lva, dlva, dz, dphihat);
+                for (d, a) in dphi.iter_mut().zip(dphihat.iter()) {
+                    *d += a;
+                }
+            }
         }
     }
-    gemm(cfg.precision, b, b, r, 1.0, dlv, false, phi, false, 0.0, dz);
-    gemm(cfg.precision, b, b, r, 1.0, dlv, true, z, false, 0.0, dphi);
-    if visa {
-        gemm(cfg.precision, b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
-        dphihat.resize(b * r, 0.0);
-        gemm(cfg.precision, b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
-    }
-    // The actor's loss mean(α·log π(ã|s,g) − ψ(s,ã)ᵀφ(g)) with the critic frozen; φ(g) reuses
-    // the critic's φ rows, because the actor's goals are rows' future goals.
+    // The actor's loss mean(α·log π(ã|s,g) − E(ψ(s,ã), φ(g))) with the critic frozen; φ(g)
+    // reuses the critic's φ rows, because the actor's goals are rows' future goals.
     let zpi = through.output();
     let mut q = 0.0;
     let mut dzpi = vec![0.0; b * r];
     for (i, &gi) in goal_rows.iter().enumerate() {
-        let pg = &phi[gi * r..(gi + 1) * r];
-        q += zpi[i * r..(i + 1) * r].iter().zip(pg).map(|(a, c)| a * c).sum::<f32>();
-        for (d, p) in dzpi[i * r..(i + 1) * r].iter_mut().zip(pg) {
-            *d = -p / b as f32;
-        }
+        let (pg, zi) = (&phi[gi * r..(gi + 1) * r], &zpi[i * r..(i + 1) * r]);
+        let e = cfg.energy.pair(zi, pg);
+        q += e;
+        cfg.energy
+            .actor_grad_z(zi, pg, e, b as f32, &mut dzpi[i * r..(i + 1) * r]);
     }
     let lp = samples.log_prob.iter().sum::<f32>() / b as f32;
     stats.actor_loss = alpha * lp - q / b as f32;
@@ -1183,12 +1198,15 @@ mod tests {
             .map(|a| (a, 0.0))
             .into_iter()
             .chain([(Algo::Visa, 0.5), (Algo::CrlCpc, 0.5)])
-            .map(|(a, bc)| (a, bc, 0))
-            // And the contrastive critics with angle harmonics in their inputs.
-            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2)));
-        for (algo, bc, octaves) in cases {
+            .map(|(a, bc)| (a, bc, 0, Energy::Dot))
+            // And the contrastive critics with angle harmonics in their inputs, and with the
+            // L2 energy.
+            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2, Energy::Dot)))
+            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 0, Energy::L2)));
+        for (algo, bc, octaves, energy) in cases {
             let mut agent = tiny_with_octaves(algo, octaves);
             agent.config.bc = bc;
+            agent.config.energy = energy;
             let batch = Batch::random(6, &mut rng);
             let mut eps = vec![0.0; 2 * 6 * JOINTS];
             normals(&mut rng, &mut eps);
@@ -1227,7 +1245,7 @@ mod tests {
                 let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
                 assert!(
                     (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
-                    "{algo} (bc {bc}, octaves {octaves}) network {net}: finite difference {fd} vs analytic {analytic}"
+                    "{algo} (bc {bc}, octaves {octaves}, energy {energy}) network {net}: finite difference {fd} vs analytic {analytic}"
                 );
             }
         }

@@ -3,8 +3,9 @@
 //!
 //! - [`gemm`], [`denormals`]: the matrix products, in f32 or bf16 (AMX tiles where the CPU has them), and
 //!   the flush-to-zero mode the updates run in;
-//! - [`nn`], [`losses`], [`agent`]: the networks (a hand-derived reverse-mode tape), the
-//!   contrastive estimators and policy terms as pure functions, and one update per learner;
+//! - [`nn`], [`energy`], [`losses`], [`agent`]: the networks (a hand-derived reverse-mode tape),
+//!   the critic's energy, the contrastive estimators and policy terms as pure functions, and one
+//!   update per learner;
 //! - [`replay`]: the episode buffer with geometric future sampling and ViSA's augmented states;
 //! - [`train`]: concurrent collection and learning, evaluation, metrics, exact checkpoints;
 //! - [`export`]: the actor as the runtime's model file (the runtime owns the format);
@@ -15,6 +16,7 @@
 pub mod agent;
 pub mod bench;
 pub mod denormals;
+pub mod energy;
 pub mod experiment;
 pub mod export;
 pub mod finetune;

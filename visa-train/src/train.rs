@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
 use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
+use crate::energy::Energy;
 use crate::gemm::Precision;
 use crate::losses;
 use crate::nn::Tape;
@@ -40,6 +41,12 @@ pub struct TrainConfig {
     pub envs: usize,
     /// Random-action transitions before learning starts.
     pub warmup: u64,
+    /// Of the `envs` collecting environments, how many act with the policy's mean action
+    /// instead of sampling (Ape-X's spread of exploration over actors). CRL's critic learns
+    /// the future states *of the data*, so without noise-free rollouts it never sees how
+    /// precisely the policy itself parks the valve. 0: every environment samples.
+    #[serde(default)]
+    pub greedy_envs: usize,
     /// Gradient updates per environment step.
     pub utd: f64,
     /// Environment steps between evaluations.
@@ -94,6 +101,7 @@ impl TrainConfig {
             seed: 0,
             envs: 16,
             warmup: 10_000,
+            greedy_envs: 0,
             // Simulated steps are cheap and updates dear: at 0.25 the main job (f32, 400k steps)
             // reached 37 % in 11 min against 22 % in 16 min at 0.5 (README).
             utd: 0.25,
@@ -144,6 +152,13 @@ impl TrainConfig {
         if self.envs == 0 || self.eval_episodes == 0 {
             bail!("--envs and --eval-episodes must be at least 1");
         }
+        if self.greedy_envs >= self.envs {
+            bail!(
+                "--greedy-envs ({}) must leave at least one of the --envs ({}) exploring",
+                self.greedy_envs,
+                self.envs
+            );
+        }
         if self.eval_every == 0 || self.checkpoint_every == 0 {
             bail!("--eval-every and --checkpoint-every must be at least 1");
         }
@@ -158,6 +173,13 @@ impl TrainConfig {
         if l.angle_octaves > 0 && !l.algo.is_contrastive() {
             bail!(
                 "--angle-octaves feeds a contrastive critic (visa, crl-cpc, crl-nce); {} has none",
+                l.algo
+            );
+        }
+        if l.energy != Energy::Dot && !l.algo.is_contrastive() {
+            bail!(
+                "--energy {} shapes a contrastive critic's logits (visa, crl-cpc, crl-nce); {} has none",
+                l.energy,
                 l.algo
             );
         }
@@ -200,6 +222,9 @@ pub struct Outcome {
     pub goal_final: f64,
     /// Final |angle error|, rad; π for an episode the simulator gave up on.
     pub final_error: f64,
+    /// Valve angle at the final step, rad in (−π, π]: with the target, whether a miss
+    /// stopped short or overshot.
+    pub final_angle: f64,
     /// ROBEL's final-step success.
     pub success: bool,
     /// The paper's unit-circle success.
@@ -229,7 +254,11 @@ fn angle(g: &[f32; GOAL_DIM]) -> f64 {
 #[derive(Debug, Clone, Copy)]
 enum Acting<'a> {
     Random,
-    Stochastic(&'a crate::nn::Mlp),
+    /// Sampled actions, except in the first `greedy` environments, which take the mean.
+    Stochastic {
+        actor: &'a crate::nn::Mlp,
+        greedy: usize,
+    },
     Deterministic(&'a crate::nn::Mlp),
 }
 
@@ -265,6 +294,7 @@ fn run_episodes(
             goal_start: angle(&o.desired_goal),
             goal_final: angle(&o.desired_goal),
             final_error: 0.0,
+            final_angle: angle(&o.achieved_goal),
             success: false,
             success_unit_circle: false,
             diverged: false,
@@ -277,19 +307,22 @@ fn run_episodes(
             Acting::Random => (0..n)
                 .map(|_| core::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
                 .collect(),
-            Acting::Stochastic(actor) | Acting::Deterministic(actor) => {
+            Acting::Stochastic { actor, .. } | Acting::Deterministic(actor) => {
                 for (i, e) in episodes.iter().enumerate() {
                     let w = STATE_DIM + GOAL_DIM;
                     x[i * w..i * w + STATE_DIM].copy_from_slice(e.states.last().expect("reset state"));
                     x[i * w + STATE_DIM..(i + 1) * w].copy_from_slice(&goals[i]);
                 }
                 let out = actor.forward(&x, n, &mut tape);
-                let deterministic = matches!(acting, Acting::Deterministic(_));
+                let greedy = match acting {
+                    Acting::Stochastic { greedy, .. } => greedy,
+                    _ => n,
+                };
                 (0..n)
                     .map(|i| {
                         let o = &out[i * 2 * JOINTS..(i + 1) * 2 * JOINTS];
                         core::array::from_fn(|k| {
-                            if deterministic {
+                            if i < greedy {
                                 o[k].tanh()
                             } else {
                                 let eps = normal(rng);
@@ -315,6 +348,7 @@ fn run_episodes(
                 done[i] = true;
                 let o = &mut outcomes[i];
                 o.goal_final = angle(&r.observation.desired_goal);
+                o.final_angle = angle(&r.observation.achieved_goal);
                 o.diverged = r.diverged;
                 o.success = r.success && !r.diverged;
                 o.success_unit_circle = r.success_unit_circle && !r.diverged;
@@ -383,8 +417,9 @@ pub struct Checkpoint {
 }
 
 /// The checkpoint format this build reads and writes.
-/// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v4";
+/// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval;
+/// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v5";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
@@ -648,7 +683,11 @@ impl Run {
                     let acting = if random {
                         Acting::Random
                     } else {
-                        Acting::Stochastic(&actor_snapshot)
+                        Acting::Stochastic {
+                            actor: &actor_snapshot,
+                            // The last, shorter iteration keeps one exploring env.
+                            greedy: cfg.greedy_envs.min(n_envs - 1),
+                        }
                     };
                     run_episodes(env, &seeds, acting, &mut collect_rng)
                 });
@@ -786,5 +825,33 @@ mod tests {
             }
         }
         assert!(moved, "the Screw target should advance during the episode");
+    }
+
+    /// `--greedy-envs`: the first environments of a collecting batch act with the policy's
+    /// mean, the others sample around it.
+    #[test]
+    fn greedy_environments_take_the_mean_action_and_the_rest_explore() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let actor = crate::nn::Mlp::new(&[STATE_DIM + GOAL_DIM, 16, 2 * JOINTS], &mut rng);
+        let config = EnvConfig::new(Task::TurnUniform);
+        let seeds = [21, 22, 23];
+        let acting = Acting::Stochastic {
+            actor: &actor,
+            greedy: 2,
+        };
+        let (episodes, _) = run_episodes(config, &seeds, acting, &mut rng).unwrap();
+        let mut tape = Tape::default();
+        for (i, (episode, &seed)) in episodes.iter().zip(&seeds).enumerate() {
+            let goal = Env::new(config).reset(seed).desired_goal;
+            let mut matching = 0;
+            for (state, action) in episode.states.iter().zip(&episode.actions) {
+                let x: Vec<f32> = state.iter().chain(&goal).copied().collect();
+                let out = actor.forward(&x, 1, &mut tape);
+                let mean: Vec<f32> = out[..JOINTS].iter().map(|v| v.tanh()).collect();
+                matching += usize::from(action.as_slice() == mean.as_slice());
+            }
+            let expected = if i < 2 { episode.actions.len() } else { 0 };
+            assert_eq!(matching, expected, "env {i} (greedy: {})", i < 2);
+        }
     }
 }

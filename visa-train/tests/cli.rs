@@ -199,37 +199,30 @@ fn bench_update_ends_with_a_json_figure() {
 
 #[test]
 fn bad_learner_input_gets_clear_errors() {
-    let out = run(&["train", "--algo", "sac", "--out", tmp("bad").to_str().unwrap()]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("sac") && err.contains("visa"), "{err}");
-    let out = run(&["train", "--task", "dclaw-spin", "--out", tmp("bad").to_str().unwrap()]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("dclaw-spin"));
-    let out = run(&["train", "--aug", "sideways", "--out", tmp("bad").to_str().unwrap()]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("strong"));
-    let out = run(&["train", "--gamma", "1.5", "--out", tmp("bad").to_str().unwrap()]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--gamma"));
-    let out = run(&[
-        "train",
-        "--algo",
-        "gcbc",
-        "--angle-octaves",
-        "2",
-        "--out",
-        tmp("bad").to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("--angle-octaves") && err.contains("gcbc"),
-        "{err}"
-    );
-    let out = run(&["train", "--precision", "fp8", "--out", tmp("bad").to_str().unwrap()]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("fp8") && err.contains("bf16"),
-        "{err}"
-    );
+    // Each bad `train` flag set, and what its error must name.
+    let cases: [(&[&str], &[&str]); 9] = [
+        (&["--algo", "sac"], &["sac", "visa"]),
+        (&["--task", "dclaw-spin"], &["dclaw-spin"]),
+        (&["--aug", "sideways"], &["strong"]),
+        (&["--gamma", "1.5"], &["--gamma"]),
+        (
+            &["--algo", "gcbc", "--angle-octaves", "2"],
+            &["--angle-octaves", "gcbc"],
+        ),
+        (&["--algo", "c-learning", "--energy", "l2"], &["--energy", "c-learning"]),
+        (&["--energy", "cosine"], &["dot or l2"]),
+        (&["--precision", "fp8"], &["fp8", "bf16"]),
+        (&["--greedy-envs", "16"], &["--greedy-envs", "--envs"]),
+    ];
+    let out_dir = tmp("bad");
+    for (flags, named) in cases {
+        let mut args = vec!["train", "--out", out_dir.to_str().unwrap()];
+        args.extend(flags);
+        let out = run(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{flags:?} was accepted");
+        assert!(named.iter().all(|n| err.contains(n)), "{flags:?}: {err}");
+    }
     // A checkpoint of an older format is named as such, not as a damaged file.
     let old = tmp("old-format");
     std::fs::create_dir_all(&old).unwrap();
@@ -334,6 +327,11 @@ fn train_eval_export_and_curves_through_the_binary() {
             .all(|r| r[1].abs() < 1e-4 && (r[4] - std::f64::consts::PI).abs() < 1e-4),
         "{text}"
     );
+    // The final valve angle is the one the final error was measured at.
+    for r in rows.iter().filter(|r| r[8] == 0.0) {
+        let miss = visa_runtime::contract::wrap_angle(r[3] - r[9]).abs();
+        assert!((miss - r[5]).abs() < 1e-4, "{text}");
+    }
     let model = dir.join("int8.visa");
     let out = run(&["export", d, "--out", model.to_str().unwrap(), "--dtype", "int8"]);
     let text = String::from_utf8_lossy(&out.stdout);

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use dclaw_sim::{EnvConfig, Task};
 use visa_runtime::model::DType;
 use visa_train::agent::{Algo, LearnerConfig, SafeSign};
+use visa_train::energy::Energy;
 use visa_train::gemm::Precision;
 use visa_train::replay::Augmentation;
 use visa_train::train::{self, TrainConfig};
@@ -222,6 +223,9 @@ enum Command {
         /// bf16 (inputs rounded to bfloat16, f32 sums; emulated, and slower, without AMX).
         #[arg(long, default_value = "auto", value_parser = parse_precision)]
         precision: Precision,
+        /// The contrastive critic's energy: dot (the paper's) or l2.
+        #[arg(long, default_value = "dot")]
+        energy: Energy,
         /// End with a JSON line: {"updates_per_s": ...}.
         #[arg(long)]
         json: bool,
@@ -284,6 +288,10 @@ struct TrainArgs {
     /// Environments collected in parallel per iteration.
     #[arg(long, default_value_t = 16)]
     envs: usize,
+    /// Of those, how many act with the policy's mean action instead of sampling, so the
+    /// critic also learns from noise-free rollouts. 0: all sample.
+    #[arg(long, default_value_t = 0)]
+    greedy_envs: usize,
     /// Random-action transitions before learning starts.
     #[arg(long, default_value_t = 10_000)]
     warmup: u64,
@@ -359,6 +367,10 @@ struct TrainArgs {
     /// finely; the actor's inputs and the exported model do not change. 0: the paper's critic.
     #[arg(long, default_value_t = 0)]
     angle_octaves: usize,
+    /// The contrastive critic's energy: dot (ψ(s,a)ᵀφ(g), the paper's) or l2 (−‖ψ(s,a) −
+    /// φ(g)‖, JaxGCRL's), for visa, crl-cpc and crl-nce.
+    #[arg(long, default_value = "dot")]
+    energy: Energy,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -405,6 +417,7 @@ impl TrainArgs {
             aug: self.aug,
             precision: self.precision,
             angle_octaves: self.angle_octaves,
+            energy: self.energy,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
@@ -421,6 +434,7 @@ impl TrainArgs {
         c.env_steps = self.env_steps.unwrap_or(c.env_steps);
         c.seed = self.seed;
         c.envs = self.envs;
+        c.greedy_envs = self.greedy_envs;
         c.warmup = self.warmup;
         c.utd = self.utd;
         c.eval_every = self.eval_every;
@@ -838,6 +852,7 @@ fn run(cli: Cli) -> Result<()> {
             seconds,
             threads,
             precision,
+            energy,
             json,
         } => {
             if !(seconds > 0.0 && seconds <= 600.0) {
@@ -851,8 +866,12 @@ fn run(cli: Cli) -> Result<()> {
             let config = visa_train::agent::LearnerConfig {
                 batch,
                 precision,
+                energy,
                 ..visa_train::agent::LearnerConfig::new(algo)
             };
+            if energy != Energy::Dot && !algo.is_contrastive() {
+                bail!("--energy {energy} shapes a contrastive critic's logits; {algo} has none");
+            }
             if precision == Precision::Bf16 {
                 println!("bf16 products: {}", visa_train::gemm::bf16_backend());
             }
@@ -868,7 +887,7 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "updates_per_s": ups})
+                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "energy": energy.name(), "updates_per_s": ups})
                 );
             } else {
                 println!("{algo} batch {batch} {precision}: {ups:.1} updates/s");
@@ -927,11 +946,11 @@ fn main() -> ExitCode {
 /// One row per evaluated episode; angles in radians, errors wrapped to [0, π].
 fn write_episodes_csv(path: &Path, outcomes: &[train::Outcome]) -> Result<()> {
     let mut out = String::from(
-        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged\n",
+        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged,final_rad\n",
     );
     for o in outcomes {
         out.push_str(&format!(
-            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{}\n",
+            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5}\n",
             o.seed,
             o.start,
             o.goal_start,
@@ -940,7 +959,8 @@ fn write_episodes_csv(path: &Path, outcomes: &[train::Outcome]) -> Result<()> {
             o.final_error,
             o.success as u8,
             o.success_unit_circle as u8,
-            o.diverged as u8
+            o.diverged as u8,
+            o.final_angle
         ));
     }
     std::fs::write(path, out).with_context(|| format!("write {}", path.display()))
