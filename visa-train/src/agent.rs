@@ -875,33 +875,29 @@ fn contrastive(
         return Err("I_NCE term");
     }
     stats.critic_loss = loss;
+    dz.clear();
     dz.resize(b * r, 0.0);
+    dphi.clear();
     dphi.resize(b * r, 0.0);
+    dphihat.clear();
     dphihat.resize(b * r, 0.0);
     match cfg.energy {
-        Energy::Dot => {
-            // With D = dL_v + dL_va: dZ = D·Φ + dL_va·Φ̂, dΦ = Dᵀ·Z, dΦ̂ = dL_vaᵀ·Z
-            // (L_va = Z(Φ+Φ̂)ᵀ): four products instead of the generic path's six.
-            if visa {
-                for (d, a) in dlv.iter_mut().zip(dlva.iter()) {
-                    *d += a;
-                }
+        Energy::Dot if visa => {
+            // L_va = Z(Φ+Φ̂)ᵀ is linear in the goal side, so with D = dL_v + dL_va:
+            // dZ = D·Φ + dL_va·Φ̂, dΦ = Dᵀ·Z, dΦ̂ = dL_vaᵀ·Z — one product fewer than the
+            // generic path below, and the rounding the committed runs were made with.
+            for (d, a) in dlv.iter_mut().zip(dlva.iter()) {
+                *d += a;
             }
-            gemm(cfg.precision, b, b, r, 1.0, dlv, false, phi, false, 0.0, dz);
-            gemm(cfg.precision, b, b, r, 1.0, dlv, true, z, false, 0.0, dphi);
-            if visa {
-                gemm(cfg.precision, b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
-                gemm(cfg.precision, b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
-            }
+            Energy::Dot.backward(cfg.precision, b, r, z, phi, lv, dlv, dz, dphi);
+            gemm(cfg.precision, b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
+            gemm(cfg.precision, b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
         }
         energy => {
-            // L_v = E(Z, Φ), L_va = E(Z, Φ + Φ̂): φ̂'s gradient is the second pair's goal
-            // side, and φ's gets both pairs' goal sides.
-            dz.fill(0.0);
-            dphi.fill(0.0);
+            // L_v = E(Z, Φ) and, for ViSA, L_va = E(Z, Φ + Φ̂): φ̂'s gradient is the second
+            // pair's goal side, and φ's gets both pairs' goal sides.
             energy.backward(cfg.precision, b, r, z, phi, lv, dlv, dz, dphi);
             if visa {
-                dphihat.fill(0.0);
                 energy.backward(cfg.precision, b, r, z, sum, lva, dlva, dz, dphihat);
                 for (d, a) in dphi.iter_mut().zip(dphihat.iter()) {
                     *d += a;

@@ -5,7 +5,9 @@
 //! 2024) found the negative L2 distance −‖z − g‖ trains goal-reaching critics better: the
 //! logit is then a function of the two representations' distance alone, so "this goal is
 //! close to where (s, a) leads" is geometry in ψ-space rather than an alignment whose scale
-//! the critic has to learn. Both are pure functions on row-major `b × r` blocks.
+//! the critic has to learn. On the D'Claw main job it did worse (49 % against 68 %; far goals
+//! collapse, `results/main-job/summary.md`), so the paper's product stays the default. Both
+//! are pure functions on row-major `b × r` blocks.
 
 use crate::gemm::{gemm, Precision};
 use serde::{Deserialize, Serialize};
