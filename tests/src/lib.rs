@@ -44,6 +44,15 @@ pub fn binary(package: &str, name: &str) -> PathBuf {
     path
 }
 
+/// Held by tests of one binary that must not run side by side: a paced HIL session keeps
+/// real-time deadlines (a sync read answered within ~27 ms), and on a 2-core machine the
+/// other tests' simulators and servers can starve it past three retries. A poisoned lock
+/// (a failed test) still serialises the rest.
+pub fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A unique temporary path.
 pub fn temp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("visa-e2e-{}-{name}", std::process::id()))

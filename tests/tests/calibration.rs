@@ -1,5 +1,7 @@
 //! One ticks ↔ radians map for every side: the HIL's virtual claw, the runtime's reading and
 //! the simulator's observation agree, and a mis-assembled claw shows up as exactly its offset.
+//! The tests that drive a claw run one at a time (`one_at_a_time`): `sysid`'s paced
+//! excitation has real-time deadlines that the others' servers could starve on 2 cores.
 
 use std::process::Command;
 
@@ -8,7 +10,7 @@ use dclaw_sim::{Env, EnvConfig, Task};
 use dynamixel::bus::Bus;
 use dynamixel::units::Ticks;
 use hil::{InProcess, Injector, VirtualBus};
-use visa_e2e::{binary, random_policy, temp, Hil};
+use visa_e2e::{binary, one_at_a_time, random_policy, temp, Hil};
 use visa_runtime::model::DType;
 
 const TICK: f64 = 2.0 * std::f64::consts::PI / 4096.0;
@@ -28,6 +30,7 @@ fn runtime_view(bus: &mut Bus<InProcess>, calib: &Calibration) -> [f64; 9] {
 
 #[test]
 fn hil_runtime_and_simulator_agree() {
+    let _serial = one_at_a_time();
     let calib = Calibration::dclaw_default();
     let vbus = VirtualBus::dclaw(&calib, 1_000_000, Injector::none());
     let truth: [f64; 9] = core::array::from_fn(|k| vbus.joint_angle(calib.joints[k].id).unwrap());
@@ -54,6 +57,7 @@ fn hil_runtime_and_simulator_agree() {
 
 #[test]
 fn a_mis_assembled_claw_reads_off_by_its_offset() {
+    let _serial = one_at_a_time();
     // The true claw: finger 1's middle servo mounted 0.1 rad off, finger 3's distal reversed.
     let mut truth = Calibration::dclaw_default();
     truth.joints[1].offset += 0.1;
@@ -90,6 +94,7 @@ fn a_mis_assembled_claw_reads_off_by_its_offset() {
 
 #[test]
 fn runtime_and_hil_read_the_same_file() {
+    let _serial = one_at_a_time();
     let file = temp("shared.toml");
     let mut c = Calibration::dclaw_default();
     c.joints[4].offset += 0.05;
@@ -146,6 +151,7 @@ fn one_reset_pose_everywhere() {
 /// how it was assembled.
 #[test]
 fn zero_procedures_measure_a_mis_assembled_claw() {
+    let _serial = one_at_a_time();
     let mut truth = Calibration::dclaw_default();
     truth.joints[1].offset += 0.07;
     truth.joints[3].offset -= 0.05;
@@ -217,6 +223,7 @@ fn zero_procedures_measure_a_mis_assembled_claw() {
 /// `visa-calib check` passes a claw that matches its file and flags the joint that does not.
 #[test]
 fn check_sweeps_flag_a_wrong_offset() {
+    let _serial = one_at_a_time();
     let calib_bin = binary("calib-tools", "visa-calib");
     let nominal = temp("check-nominal.toml");
     Calibration::dclaw_default().save(&nominal).unwrap();
@@ -270,6 +277,7 @@ fn check_sweeps_flag_a_wrong_offset() {
 /// recover both within 10 %; a runtime log alone (no coast-downs) still gives the gain.
 #[test]
 fn sysid_recovers_an_off_nominal_plant() {
+    let _serial = one_at_a_time();
     let mut truth = Calibration::dclaw_default();
     truth.plant = Some(calib::PlantParams {
         kp: Some(1.4),
