@@ -182,6 +182,41 @@ impl LearnerConfig {
         }
     }
 
+    /// Checks the settings an update cannot run with, for every command that builds an
+    /// agent (`train`, `bench-update`).
+    pub fn validate(&self) -> Result<(), InvalidLearner> {
+        let bad = |m: String| Err(InvalidLearner(m));
+        if self.batch < 2 {
+            return bad("--batch must be at least 2: the other rows are each row's negatives".into());
+        }
+        if !(0.0..1.0).contains(&self.gamma) {
+            return bad(format!("--gamma must be in [0, 1), got {}", self.gamma));
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) || self.repr == 0 {
+            return bad("network widths must be positive".into());
+        }
+        let contrastive = "(visa, crl-cpc, crl-nce)";
+        if self.angle_octaves > 0 && !self.algo.is_contrastive() {
+            return bad(format!(
+                "--angle-octaves feeds a contrastive critic {contrastive}; {} has none",
+                self.algo
+            ));
+        }
+        if self.energy != Energy::Dot && !self.algo.is_contrastive() {
+            return bad(format!(
+                "--energy {} shapes a contrastive critic's logits {contrastive}; {} has none",
+                self.energy, self.algo
+            ));
+        }
+        if self.angle_octaves > 6 {
+            return bad(format!(
+                "--angle-octaves {} is more than 6 (2⁶θ already resolves 0.1 rad many times over)",
+                self.angle_octaves
+            ));
+        }
+        Ok(())
+    }
+
     /// Width of a contrastive critic's state-action input: `[s, a, harmonics of s's valve]`.
     fn sa_width(&self) -> usize {
         STATE_DIM + JOINTS + 2 * self.angle_octaves
@@ -215,6 +250,11 @@ impl LearnerConfig {
         v
     }
 }
+
+/// A learner setting an update cannot run with; the message names the flag.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidLearner(String);
 
 /// One minibatch, column blocks row-major.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -20,7 +20,6 @@ use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
 use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
-use crate::energy::Energy;
 use crate::gemm::Precision;
 use crate::losses;
 use crate::nn::Tape;
@@ -139,13 +138,7 @@ impl TrainConfig {
     /// Checks settings that would otherwise fail deep inside the loop.
     pub fn validate(&self) -> Result<()> {
         self.task()?;
-        let l = &self.learner;
-        if l.batch < 2 {
-            bail!("--batch must be at least 2: the other rows are each row's negatives");
-        }
-        if !(0.0..1.0).contains(&l.gamma) {
-            bail!("--gamma must be in [0, 1), got {}", l.gamma);
-        }
+        self.learner.validate()?;
         if !(self.utd > 0.0 && self.utd.is_finite()) {
             bail!("--utd must be positive, got {}", self.utd);
         }
@@ -162,32 +155,10 @@ impl TrainConfig {
         if self.eval_every == 0 || self.checkpoint_every == 0 {
             bail!("--eval-every and --checkpoint-every must be at least 1");
         }
-        if l.hidden.is_empty() || l.hidden.contains(&0) || l.repr == 0 {
-            bail!("network widths must be positive");
-        }
         if let Some(p) = self.plant {
             if !(p.kp > 0.0 && p.valve_damping >= 0.0 && p.valve_friction >= 0.0 && p.kp.is_finite()) {
                 bail!("the plant's kp must be positive and its valve damping and friction non-negative: {p:?}");
             }
-        }
-        if l.angle_octaves > 0 && !l.algo.is_contrastive() {
-            bail!(
-                "--angle-octaves feeds a contrastive critic (visa, crl-cpc, crl-nce); {} has none",
-                l.algo
-            );
-        }
-        if l.energy != Energy::Dot && !l.algo.is_contrastive() {
-            bail!(
-                "--energy {} shapes a contrastive critic's logits (visa, crl-cpc, crl-nce); {} has none",
-                l.energy,
-                l.algo
-            );
-        }
-        if l.angle_octaves > 6 {
-            bail!(
-                "--angle-octaves {} is more than 6 (2⁶θ already resolves 0.1 rad many times over)",
-                l.angle_octaves
-            );
         }
         if (self.buffer as u64) < self.warmup {
             bail!("--buffer ({}) must hold the warm-up ({})", self.buffer, self.warmup);

@@ -223,6 +223,13 @@ fn bad_learner_input_gets_clear_errors() {
         assert!(!out.status.success(), "{flags:?} was accepted");
         assert!(named.iter().all(|n| err.contains(n)), "{flags:?}: {err}");
     }
+    // bench-update checks the same learner settings.
+    let out = run(&["bench-update", "--algo", "gcbc", "--energy", "l2", "--seconds", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--energy") && err.contains("gcbc"),
+        "{err}"
+    );
     // A checkpoint of an older format is named as such, not as a damaged file.
     let old = tmp("old-format");
     std::fs::create_dir_all(&old).unwrap();

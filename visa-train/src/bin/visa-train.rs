@@ -858,9 +858,6 @@ fn run(cli: Cli) -> Result<()> {
             if !(seconds > 0.0 && seconds <= 600.0) {
                 bail!("--seconds must be in (0, 600]");
             }
-            if batch < 2 {
-                bail!("--batch must be at least 2 (the other rows are the negatives)");
-            }
             let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
             let config = visa_train::agent::LearnerConfig {
@@ -869,9 +866,7 @@ fn run(cli: Cli) -> Result<()> {
                 energy,
                 ..visa_train::agent::LearnerConfig::new(algo)
             };
-            if energy != Energy::Dot && !algo.is_contrastive() {
-                bail!("--energy {energy} shapes a contrastive critic's logits; {algo} has none");
-            }
+            config.validate()?;
             if precision == Precision::Bf16 {
                 println!("bf16 products: {}", visa_train::gemm::bf16_backend());
             }
