@@ -116,6 +116,77 @@ impl ActionTransform {
     }
 }
 
+/// How the actor's input row is built from the state and the goal. One definition: the
+/// trainer's actor, the exported model (its observation layout names the choice) and the
+/// controller all build the row here, so the robot feeds the network what it was trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum ActorInput {
+    /// `[state, goal]`: the paper's (and CRL's) actor.
+    #[default]
+    Absolute,
+    /// `[state, goal, cos(θ_g − θ), sin(θ_g − θ)]`: also the goal as seen from the valve, so
+    /// which way to turn is the sign of one input rather than a product of four that the
+    /// network must learn (`sin θ_g cos θ − cos θ_g sin θ`). Arithmetic on the cos/sin pairs,
+    /// no trigonometry.
+    Relative,
+}
+
+/// The widest actor input of any [`ActorInput`].
+pub const MAX_ACTOR_INPUT: usize = STATE_DIM + GOAL_DIM + 2;
+
+impl ActorInput {
+    /// Every choice, for parsing and tests.
+    pub const ALL: [ActorInput; 2] = [ActorInput::Absolute, ActorInput::Relative];
+
+    /// Width of the actor's input row.
+    pub const fn width(self) -> usize {
+        match self {
+            ActorInput::Absolute => STATE_DIM + GOAL_DIM,
+            ActorInput::Relative => STATE_DIM + GOAL_DIM + 2,
+        }
+    }
+
+    /// The model file's observation layout for this input.
+    pub const fn layout(self) -> &'static str {
+        match self {
+            ActorInput::Absolute => "dclaw-state20-goal2-v1",
+            ActorInput::Relative => "dclaw-state20-goal2-rel2-v1",
+        }
+    }
+
+    /// The input a model's observation layout names, if this build knows it.
+    pub fn from_layout(layout: &str) -> Option<ActorInput> {
+        Self::ALL.into_iter().find(|a| a.layout() == layout)
+    }
+
+    /// Writes the row for `state` and `goal` into `out[..self.width()]`.
+    ///
+    /// # Panics
+    /// If `state`, `goal` or `out` is shorter than the contract's widths (a caller's bug).
+    pub fn write(self, state: &[f32], goal: &[f32], out: &mut [f32]) {
+        out[..STATE_DIM].copy_from_slice(&state[..STATE_DIM]);
+        out[STATE_DIM..STATE_DIM + GOAL_DIM].copy_from_slice(&goal[..GOAL_DIM]);
+        if self == ActorInput::Relative {
+            let (c, s) = (state[VALVE_IN_STATE], state[VALVE_IN_STATE + 1]);
+            let (cg, sg) = (goal[0], goal[1]);
+            out[STATE_DIM + GOAL_DIM] = cg * c + sg * s;
+            out[STATE_DIM + GOAL_DIM + 1] = sg * c - cg * s;
+        }
+    }
+
+    /// [`ActorInput::write`] for `rows` rows of states and goals, one after another.
+    pub fn write_rows(self, states: &[f32], goals: &[f32], rows: usize, out: &mut [f32]) {
+        let w = self.width();
+        for r in 0..rows {
+            self.write(
+                &states[r * STATE_DIM..(r + 1) * STATE_DIM],
+                &goals[r * GOAL_DIM..(r + 1) * GOAL_DIM],
+                &mut out[r * w..(r + 1) * w],
+            );
+        }
+    }
+}
+
 /// What the observation is built from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObservationInput {
@@ -173,6 +244,34 @@ fn libm_sin(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The relative input is the goal's angle less the valve's, as a unit vector; both
+    /// inputs start with the state and the goal; each layout names one input.
+    #[test]
+    fn the_actor_input_adds_the_goal_seen_from_the_valve() {
+        for (valve, goal) in [(0.3, 2.9), (-3.0, 3.0), (1.0, 1.0), (2.0, -2.5)] {
+            let o = ObservationInput {
+                joints: [0.1; JOINTS],
+                valve,
+                last_action: [0.0; JOINTS],
+                goal,
+            };
+            let mut row = [9f32; MAX_ACTOR_INPUT];
+            ActorInput::Relative.write(&o.state(), &o.goal(), &mut row);
+            assert_eq!(&row[..STATE_DIM], &o.state());
+            assert_eq!(&row[STATE_DIM..STATE_DIM + GOAL_DIM], &o.goal());
+            let d = wrap_angle(goal - valve);
+            assert!((f64::from(row[22]) - d.cos()).abs() < 1e-6 && (f64::from(row[23]) - d.sin()).abs() < 1e-6);
+            let mut row = [9f32; MAX_ACTOR_INPUT];
+            ActorInput::Absolute.write(&o.state(), &o.goal(), &mut row);
+            assert_eq!(&row[STATE_DIM + GOAL_DIM..], &[9.0, 9.0], "absolute writes 22 values");
+        }
+        for a in ActorInput::ALL {
+            assert_eq!(ActorInput::from_layout(a.layout()), Some(a));
+            assert!(a.width() <= MAX_ACTOR_INPUT);
+        }
+        assert_eq!(ActorInput::from_layout("dclaw-state21-v9"), None);
+    }
 
     #[test]
     fn transform_scales_clips_and_rate_limits() {

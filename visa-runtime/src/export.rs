@@ -3,10 +3,8 @@
 
 use std::vec::Vec;
 
-use crate::contract::{ActionTransform, GOAL_DIM, JOINTS, STATE_DIM};
-use crate::model::{
-    content_hash, ActionMeta, Activation, DType, Layer, Meta, ModelBody, FORMAT_VERSION, MAGIC, OBSERVATION_LAYOUT,
-};
+use crate::contract::{ActionTransform, ActorInput, GOAL_DIM, JOINTS, STATE_DIM};
+use crate::model::{content_hash, ActionMeta, Activation, DType, Layer, Meta, ModelBody, FORMAT_VERSION, MAGIC};
 
 /// A dense layer in f32, row-major `[outputs][inputs]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,7 +30,9 @@ pub struct ExportMeta {
     pub control_rate_hz: f32,
     /// Steps per episode.
     pub episode_len: u32,
-    /// Input normalisation mean (state then goal).
+    /// How the actor's input row is built (the file's observation layout).
+    pub input: ActorInput,
+    /// Input normalisation mean, one per input of the actor's row.
     pub input_mean: Vec<f32>,
     /// Input normalisation std.
     pub input_std: Vec<f32>,
@@ -48,8 +48,8 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 pub fn write_model(meta: &ExportMeta, layers: &[DenseF32], dtype: DType) -> Result<Vec<u8>, postcard::Error> {
     assert_eq!(
         meta.input_mean.len(),
-        STATE_DIM + GOAL_DIM,
-        "normalisation over state and goal"
+        meta.input.width(),
+        "normalisation over the actor's row"
     );
     let stored: Vec<(Vec<u8>, Vec<u8>, f32)> = layers
         .iter()
@@ -93,7 +93,7 @@ pub fn write_model(meta: &ExportMeta, layers: &[DenseF32], dtype: DType) -> Resu
         version: FORMAT_VERSION,
         meta: Meta {
             task: &meta.task,
-            observation_layout: OBSERVATION_LAYOUT,
+            observation_layout: meta.input.layout(),
             goal: "valve-cos-sin",
             state_dim: STATE_DIM as u16,
             goal_dim: GOAL_DIM as u16,

@@ -10,14 +10,16 @@ use heapless::Vec as HVec;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+use crate::contract::{ActorInput, GOAL_DIM, JOINTS, MAX_ACTOR_INPUT, STATE_DIM};
 
 /// The file magic.
 pub const MAGIC: [u8; 4] = *b"VISA";
 /// The format version this build reads and writes.
 pub const FORMAT_VERSION: u16 = 1;
-/// The observation layout of the D'Claw contract ([`crate::contract`]): state (20) then goal (2).
-pub const OBSERVATION_LAYOUT: &str = "dclaw-state20-goal2-v1";
+/// The observation layout of the D'Claw contract ([`crate::contract`]): state (20) then goal
+/// (2), what the controller logs and fine-tuning reads. A model's own layout names its
+/// [`ActorInput`], built from these: this one for [`ActorInput::Absolute`].
+pub const OBSERVATION_LAYOUT: &str = ActorInput::Absolute.layout();
 /// Lower clip of the actor's log σ, as the trainer applies it (CRL's bounds).
 pub const LOG_STD_MIN: f32 = -5.0;
 /// Upper clip of the actor's log σ.
@@ -96,7 +98,7 @@ pub struct ActionMeta {
 pub struct Meta<'a> {
     /// Task name (`dclaw-turn-uniform`, ...).
     pub task: &'a str,
-    /// Observation layout; must be [`OBSERVATION_LAYOUT`].
+    /// How the actor's input is built from the observation: an [`ActorInput::layout`].
     pub observation_layout: &'a str,
     /// Goal definition (`valve-cos-sin`).
     pub goal: &'a str,
@@ -110,7 +112,7 @@ pub struct Meta<'a> {
     pub control_rate_hz: f32,
     /// Control steps per episode.
     pub episode_len: u32,
-    /// Input normalisation: (x − mean) / std, f32 per input (state then goal).
+    /// Input normalisation: (x − mean) / std, f32 per input of the actor's row.
     #[serde(borrow)]
     pub input_mean: &'a [u8],
     /// See `input_mean`.
@@ -200,6 +202,8 @@ pub struct Policy<'s> {
     layers: HVec<LayerView, MAX_LAYERS>,
     mean: usize,
     std: usize,
+    /// How the actor's input is built (from the model's observation layout).
+    pub input: ActorInput,
     /// The model's metadata, copied out of the file (strings dropped).
     pub action: ActionMeta,
     /// Control rate, Hz.
@@ -313,9 +317,9 @@ impl<'s> Policy<'s> {
         }
         let body: ModelBody<'_> = postcard::from_bytes(body_bytes).map_err(|_| ModelError::Decode("postcard"))?;
         let m = &body.meta;
-        if m.observation_layout != OBSERVATION_LAYOUT {
-            return Err(ModelError::Shape("observation layout is not dclaw-state20-goal2-v1"));
-        }
+        let input = ActorInput::from_layout(m.observation_layout).ok_or(ModelError::Shape(
+            "observation layout is none of dclaw-state20-goal2-v1 and dclaw-state20-goal2-rel2-v1",
+        ))?;
         if (m.state_dim as usize, m.goal_dim as usize, m.action_dim as usize) != (STATE_DIM, GOAL_DIM, JOINTS) {
             return Err(ModelError::Shape(
                 "state, goal or action width differs from the D'Claw contract",
@@ -324,7 +328,7 @@ impl<'s> Policy<'s> {
         if !(m.control_rate_hz.is_finite() && m.control_rate_hz > 0.0) || m.episode_len == 0 {
             return Err(ModelError::Shape("control rate or episode length"));
         }
-        let n_in = STATE_DIM + GOAL_DIM;
+        let n_in = input.width();
         if m.input_mean.len() != 4 * n_in || m.input_std.len() != 4 * n_in {
             return Err(ModelError::Shape("normalisation vectors"));
         }
@@ -413,6 +417,7 @@ impl<'s> Policy<'s> {
             layers,
             mean,
             std,
+            input,
             action: m.action,
             control_rate_hz: m.control_rate_hz,
             episode_len: m.episode_len,
@@ -432,10 +437,11 @@ impl<'s> Policy<'s> {
         goal: &[f32; GOAL_DIM],
         scratch: &mut Scratch,
     ) -> ([f32; JOINTS], [f32; JOINTS]) {
-        let n_in = STATE_DIM + GOAL_DIM;
+        let n_in = self.input.width();
         let s = self.storage;
-        for i in 0..n_in {
-            let x = if i < STATE_DIM { state[i] } else { goal[i - STATE_DIM] };
+        let mut row = [0f32; MAX_ACTOR_INPUT];
+        self.input.write(state, goal, &mut row);
+        for (i, x) in row[..n_in].iter().enumerate() {
             scratch.a[i] = (x - s[self.mean + i]) / s[self.std + i];
         }
         let (mut input, mut output) = (&mut scratch.a, &mut scratch.b);

@@ -3,7 +3,7 @@
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use visa_runtime::contract::ActionTransform;
+use visa_runtime::contract::{ActionTransform, ActorInput};
 use visa_runtime::export::{write_model, DenseF32, ExportMeta};
 use visa_runtime::model::{Activation, DType, ModelError, NoiseRng, Policy, Sampling, Scratch};
 
@@ -29,6 +29,7 @@ fn actor(seed: u64) -> (ExportMeta, Vec<DenseF32>) {
         task: "dclaw-turn-uniform".into(),
         control_rate_hz: 10.0,
         episode_len: 40,
+        input: visa_runtime::contract::ActorInput::Absolute,
         input_mean: (0..22).map(|_| rng.random_range(-0.2..0.2)).collect(),
         input_std: (0..22).map(|_| rng.random_range(0.5..1.5)).collect(),
         action: ActionTransform::dclaw(),
@@ -36,13 +37,18 @@ fn actor(seed: u64) -> (ExportMeta, Vec<DenseF32>) {
     (meta, layers)
 }
 
-/// The forward pass written out again in f64, as the reference.
+/// The forward pass written out again in f64, as the reference; the relative input's two
+/// values from the angles themselves (atan2), not from the contract's cos/sin arithmetic.
 fn reference(meta: &ExportMeta, layers: &[DenseF32], state: &[f32; 20], goal: &[f32; 2]) -> [f64; 9] {
-    let mut x: Vec<f64> = state
+    let mut row: Vec<f64> = state.iter().chain(goal).map(|&v| v as f64).collect();
+    if meta.input == ActorInput::Relative {
+        let d = (goal[1] as f64).atan2(goal[0] as f64) - (state[10] as f64).atan2(state[9] as f64);
+        row.extend([d.cos(), d.sin()]);
+    }
+    let mut x: Vec<f64> = row
         .iter()
-        .chain(goal)
         .enumerate()
-        .map(|(i, &v)| (v as f64 - meta.input_mean[i] as f64) / meta.input_std[i] as f64)
+        .map(|(i, &v)| (v - meta.input_mean[i] as f64) / meta.input_std[i] as f64)
         .collect();
     for l in layers {
         x = (0..l.outputs)
@@ -64,10 +70,25 @@ fn reference(meta: &ExportMeta, layers: &[DenseF32], state: &[f32; 20], goal: &[
 
 fn random_input(rng: &mut StdRng) -> ([f32; 20], [f32; 2]) {
     let a: f32 = rng.random_range(-3.2..3.2);
-    (
-        core::array::from_fn(|_| rng.random_range(-1.5..1.5)),
-        [a.cos(), a.sin()],
-    )
+    let v: f32 = rng.random_range(-3.2..3.2);
+    let mut s: [f32; 20] = core::array::from_fn(|_| rng.random_range(-1.5..1.5));
+    (s[9], s[10]) = (v.cos(), v.sin());
+    (s, [a.cos(), a.sin()])
+}
+
+/// Largest |action − reference| of `policy` over 500 random inputs.
+fn worst_error(policy: &Policy<'_>, meta: &ExportMeta, layers: &[DenseF32], rng: &mut StdRng) -> f64 {
+    let mut scratch = Scratch::default();
+    let mut worst = 0f64;
+    for _ in 0..500 {
+        let (s, g) = random_input(rng);
+        let a = policy.act(&s, &g, &mut scratch, Sampling::Deterministic);
+        let r = reference(meta, layers, &s, &g);
+        for i in 0..9 {
+            worst = worst.max((a[i] as f64 - r[i]).abs());
+        }
+    }
+    worst
 }
 
 #[test]
@@ -78,18 +99,34 @@ fn inference_matches_an_independent_forward_pass() {
     let policy = Policy::load(&file, &mut storage).unwrap();
     assert_eq!(policy.parameters(), 22 * 256 + 256 + 256 * 256 + 256 + 256 * 18 + 18);
     assert_eq!((policy.control_rate_hz, policy.episode_len), (10.0, 40));
-    let mut scratch = Scratch::default();
-    let mut rng = StdRng::seed_from_u64(2);
-    let mut worst = 0f64;
-    for _ in 0..500 {
-        let (s, g) = random_input(&mut rng);
-        let a = policy.act(&s, &g, &mut scratch, Sampling::Deterministic);
-        let r = reference(&meta, &layers, &s, &g);
-        for i in 0..9 {
-            worst = worst.max((a[i] as f64 - r[i]).abs());
-        }
-    }
+    let worst = worst_error(&policy, &meta, &layers, &mut StdRng::seed_from_u64(2));
     assert!(worst < 1e-5, "max |error| {worst}");
+}
+
+/// A model with the relative actor input: 24 inputs, the layout named in the file, and
+/// the runtime builds the two extra values itself.
+#[test]
+fn a_relative_input_model_matches_the_reference() {
+    let mut rng = StdRng::seed_from_u64(11);
+    let (mut meta, mut layers) = actor(11);
+    meta.input = ActorInput::Relative;
+    meta.input_mean = (0..24).map(|_| rng.random_range(-0.2..0.2)).collect();
+    meta.input_std = (0..24).map(|_| rng.random_range(0.5..1.5)).collect();
+    layers[0] = layer(&mut rng, 24, 256, Activation::Relu);
+    let file = write_model(&meta, &layers, DType::F32).unwrap();
+    let mut storage = vec![0f32; 100_000];
+    let policy = Policy::load(&file, &mut storage).unwrap();
+    assert_eq!(policy.input, ActorInput::Relative);
+    let worst = worst_error(&policy, &meta, &layers, &mut rng);
+    assert!(worst < 1e-5, "max |error| {worst}");
+    // The same layers under the absolute layout do not chain (22 inputs, a 24-wide layer).
+    meta.input = ActorInput::Absolute;
+    meta.input_mean.truncate(22);
+    meta.input_std.truncate(22);
+    assert!(matches!(
+        Policy::load(&write_model(&meta, &layers, DType::F32).unwrap(), &mut storage),
+        Err(ModelError::Shape(_))
+    ));
 }
 
 #[test]
@@ -197,6 +234,18 @@ fn bad_files_are_refused_with_the_reason() {
     assert_eq!(
         load(&newer, &mut storage),
         ModelError::Version { found: 2, expected: 1 }
+    );
+    // A layout this build does not know, correctly hashed.
+    let body_bytes = &good[..good.len() - 32];
+    let mut body: visa_runtime::model::ModelBody<'_> = postcard::from_bytes(body_bytes).unwrap();
+    body.meta.observation_layout = "dclaw-state21-v9";
+    let mut unknown = postcard::to_allocvec(&body).unwrap();
+    let h = visa_runtime::model::content_hash(&unknown);
+    unknown.extend_from_slice(&h);
+    let e = load(&unknown, &mut storage);
+    assert!(
+        matches!(e, ModelError::Shape(_)) && e.to_string().contains("layout"),
+        "{e}"
     );
     // Layers that do not chain, and an output layer of the wrong width.
     let mut broken = layers.clone();

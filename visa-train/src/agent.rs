@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM, VALVE_IN_STATE};
+use visa_runtime::contract::{ActorInput, GOAL_DIM, JOINTS, MAX_ACTOR_INPUT, STATE_DIM, VALVE_IN_STATE};
 
 use crate::denormals::flushed;
 use crate::energy::Energy;
@@ -148,10 +148,20 @@ pub struct LearnerConfig {
     /// 0 (the default) is the paper's critic. The actor's inputs never change.
     #[serde(default)]
     pub angle_octaves: usize,
+    /// Every integer harmonic (cos mθ, sin mθ), m = 2…N, instead of the octaves: the odd
+    /// ones change sign between θ and θ + π, which every octave (all even) cannot tell
+    /// apart, so far goals stay distinct from the start while near ones get sharp
+    /// features. 0 (the default): none. Exclusive with `angle_octaves`.
+    #[serde(default)]
+    pub angle_harmonics: usize,
     /// How the contrastive critic turns ψ(s, a) and φ(g) into a logit: the paper's inner
     /// product, or JaxGCRL's negative L2 distance.
     #[serde(default)]
     pub energy: Energy,
+    /// How the actor's input is built from the state and the goal (the runtime's contract;
+    /// the exported model names it, so the controller builds the same row).
+    #[serde(default)]
+    pub actor_input: ActorInput,
 }
 
 impl LearnerConfig {
@@ -178,7 +188,9 @@ impl LearnerConfig {
             bc: 0.0,
             precision: Precision::F32,
             angle_octaves: 0,
+            angle_harmonics: 0,
             energy: Energy::Dot,
+            actor_input: ActorInput::Absolute,
         }
     }
 
@@ -196,10 +208,19 @@ impl LearnerConfig {
             return bad("network widths must be positive".into());
         }
         let contrastive = "(visa, crl-cpc, crl-nce)";
-        if self.angle_octaves > 0 && !self.algo.is_contrastive() {
+        if (self.angle_octaves > 0 || self.angle_harmonics > 0) && !self.algo.is_contrastive() {
             return bad(format!(
-                "--angle-octaves feeds a contrastive critic {contrastive}; {} has none",
+                "--angle-octaves and --angle-harmonics feed a contrastive critic {contrastive}; {} has none",
                 self.algo
+            ));
+        }
+        if self.angle_octaves > 0 && self.angle_harmonics > 0 {
+            return bad("--angle-octaves and --angle-harmonics are two choices of the same inputs: give one".into());
+        }
+        if self.angle_harmonics == 1 || self.angle_harmonics > 64 {
+            return bad(format!(
+                "--angle-harmonics {} must be 0 (none) or 2…64 (cos mθ, sin mθ for m = 2…N)",
+                self.angle_harmonics
             ));
         }
         if self.energy != Energy::Dot && !self.algo.is_contrastive() {
@@ -217,29 +238,38 @@ impl LearnerConfig {
         Ok(())
     }
 
+    /// The multiples m of the valve angle whose (cos mθ, sin mθ) the critic also sees.
+    fn frequencies(&self) -> Vec<u32> {
+        if self.angle_harmonics > 0 {
+            (2..=self.angle_harmonics as u32).collect()
+        } else {
+            (1..=self.angle_octaves as u32).map(|k| 1 << k).collect()
+        }
+    }
+
     /// Width of a contrastive critic's state-action input: `[s, a, harmonics of s's valve]`.
     fn sa_width(&self) -> usize {
-        STATE_DIM + JOINTS + 2 * self.angle_octaves
+        STATE_DIM + JOINTS + 2 * self.frequencies().len()
     }
 
     /// Width of a contrastive critic's goal input: `[g, harmonics of g]`.
     fn goal_width(&self) -> usize {
-        GOAL_DIM + 2 * self.angle_octaves
+        GOAL_DIM + 2 * self.frequencies().len()
     }
 
     /// Rows `[s, a, harmonics of s's valve angle]` of the critic's state-action encoder.
     fn sa_input(&self, state: &[f32], action: &[f32], rows: usize, out: &mut [f32]) {
-        let k = self.angle_octaves;
-        let h = harmonics(state, STATE_DIM, VALVE_IN_STATE, rows, k);
-        concat(&[(state, STATE_DIM), (action, JOINTS), (&h, 2 * k)], rows, out);
+        let f = self.frequencies();
+        let h = harmonics(state, STATE_DIM, VALVE_IN_STATE, rows, &f);
+        concat(&[(state, STATE_DIM), (action, JOINTS), (&h, 2 * f.len())], rows, out);
     }
 
     /// Rows `[g, harmonics of g]` of the critic's goal encoders.
     fn goal_input(&self, goal: &[f32], rows: usize) -> Vec<f32> {
-        let k = self.angle_octaves;
-        let h = harmonics(goal, GOAL_DIM, 0, rows, k);
+        let f = self.frequencies();
+        let h = harmonics(goal, GOAL_DIM, 0, rows, &f);
         let mut out = vec![0.0; rows * self.goal_width()];
-        concat(&[(goal, GOAL_DIM), (&h, 2 * k)], rows, &mut out);
+        concat(&[(goal, GOAL_DIM), (&h, 2 * f.len())], rows, &mut out);
         out
     }
 
@@ -419,14 +449,23 @@ impl PartialEq for Work {
     }
 }
 
-/// (cos 2ᵏθ, sin 2ᵏθ) for k = 1…`octaves` of the unit vector (cos θ, sin θ) at column `col`
-/// of each `width`-wide row, by repeated double angles (no trigonometry).
-fn harmonics(x: &[f32], width: usize, col: usize, rows: usize, octaves: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(rows * 2 * octaves);
+/// (cos mθ, sin mθ) for each m of `multiples` (ascending) of the unit vector (cos θ, sin θ)
+/// at column `col` of each `width`-wide row, by double angles where the next multiple is
+/// twice the last and angle addition otherwise (no trigonometry; at most 64 steps, so the
+/// rounding stays near f32's epsilon times m).
+fn harmonics(x: &[f32], width: usize, col: usize, rows: usize, multiples: &[u32]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows * 2 * multiples.len());
     for r in 0..rows {
-        let (mut c, mut s) = (x[r * width + col], x[r * width + col + 1]);
-        for _ in 0..octaves {
-            (c, s) = (c * c - s * s, 2.0 * c * s);
+        let (c1, s1) = (x[r * width + col], x[r * width + col + 1]);
+        let (mut c, mut s, mut m) = (c1, s1, 1);
+        for &want in multiples {
+            if want == 2 * m {
+                (c, s, m) = (c * c - s * s, 2.0 * c * s, want);
+            }
+            while m < want {
+                (c, s) = (c * c1 - s * s1, s * c1 + c * s1);
+                m += 1;
+            }
             out.extend([c, s]);
         }
     }
@@ -507,7 +546,7 @@ impl Agent {
     pub fn new(config: LearnerConfig, seed: u64) -> Agent {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sa = STATE_DIM + JOINTS;
-        let actor = Mlp::new(&config.widths(STATE_DIM + GOAL_DIM, 2 * JOINTS), &mut rng);
+        let actor = Mlp::new(&config.widths(config.actor_input.width(), 2 * JOINTS), &mut rng);
         let (sa_in, g_in) = (config.sa_width(), config.goal_width());
         let critics: Vec<Mlp> = match config.algo {
             Algo::CrlNce | Algo::CrlCpc => vec![
@@ -655,11 +694,11 @@ impl Agent {
                 work,
                 &mut stats,
             ),
-            Algo::Gcbc => gcbc(&self.actor, batch, work, &mut stats),
+            Algo::Gcbc => gcbc(&self.actor, self.config.actor_input, batch, work, &mut stats),
         }
         .map_err(fail)?;
         if self.config.bc > 0.0 && self.config.algo != Algo::Gcbc {
-            let lp = behaviour_cloning(&self.actor, batch, self.config.bc, true, work);
+            let lp = behaviour_cloning(&self.actor, self.config.actor_input, batch, self.config.bc, true, work);
             stats.actor_loss -= self.config.bc * lp;
         }
         stats.log_prob = log_prob_mean;
@@ -723,11 +762,11 @@ impl Agent {
 
     /// The actor's Gaussian for one state and goal: `(μ, log σ)` (raw, before the clip).
     pub fn distribution(&self, state: &[f32; STATE_DIM], goal: &[f32; GOAL_DIM]) -> (Vec<f32>, Vec<f32>) {
-        let mut x = [0.0; STATE_DIM + GOAL_DIM];
-        x[..STATE_DIM].copy_from_slice(state);
-        x[STATE_DIM..].copy_from_slice(goal);
+        let mut x = [0.0; MAX_ACTOR_INPUT];
+        let input = self.config.actor_input;
+        input.write(state, goal, &mut x);
         let mut t = Tape::default();
-        let out = self.actor.forward(&x, 1, &mut t);
+        let out = self.actor.forward(&x[..input.width()], 1, &mut t);
         (out[..JOINTS].to_vec(), out[JOINTS..].to_vec())
     }
 
@@ -834,11 +873,14 @@ fn contrastive(
         concat(&[(&future, g_in), (&augmented, g_in)], b, t_hat.input_mut(b, 2 * g_in));
     }
     {
-        let x = actor_tape.input_mut(b, STATE_DIM + GOAL_DIM);
-        let w = STATE_DIM + GOAL_DIM;
+        let input = cfg.actor_input;
+        let (x, w) = (actor_tape.input_mut(b, input.width()), input.width());
         for (i, &gi) in goal_rows.iter().enumerate() {
-            x[i * w..i * w + STATE_DIM].copy_from_slice(&batch.state[i * STATE_DIM..(i + 1) * STATE_DIM]);
-            x[i * w + STATE_DIM..(i + 1) * w].copy_from_slice(&batch.future_goal[gi * GOAL_DIM..(gi + 1) * GOAL_DIM]);
+            input.write(
+                &batch.state[i * STATE_DIM..(i + 1) * STATE_DIM],
+                &batch.future_goal[gi * GOAL_DIM..(gi + 1) * GOAL_DIM],
+                &mut x[i * w..(i + 1) * w],
+            );
         }
     }
     // Phase 1: forwards.
@@ -988,12 +1030,13 @@ fn contrastive(
 /// Behaviour cloning: `scale · ∂(−mean log π(a_data | s, goal(s_v)))` into the actor gradient,
 /// added to it when `add` (else written). Returns the mean log-likelihood. GCBC is this alone;
 /// fine-tuning adds it to the RL actor loss (`--bc`).
-fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, add: bool, work: &mut Work) -> f32 {
+fn behaviour_cloning(actor: &Mlp, input: ActorInput, batch: &Batch, scale: f32, add: bool, work: &mut Work) -> f32 {
     let b = batch.rows;
-    concat(
-        &[(&batch.state, STATE_DIM), (&batch.future_goal, GOAL_DIM)],
+    input.write_rows(
+        &batch.state,
+        &batch.future_goal,
         b,
-        work.actor.input_mut(b, STATE_DIM + GOAL_DIM),
+        work.actor.input_mut(b, input.width()),
     );
     let out = actor.forward_tape(b, &mut work.actor);
     let mut dout = vec![0.0; b * 2 * JOINTS];
@@ -1019,8 +1062,8 @@ fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, add: bool, work: &m
 }
 
 /// GCBC: maximise log π(a_data | s, goal(s_v)). Returns the mean log-likelihood.
-fn gcbc(actor: &Mlp, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) -> Outcome {
-    let lp = behaviour_cloning(actor, batch, 1.0, false, work);
+fn gcbc(actor: &Mlp, input: ActorInput, batch: &Batch, work: &mut Work, stats: &mut UpdateStats) -> Outcome {
+    let lp = behaviour_cloning(actor, input, batch, 1.0, false, work);
     stats.actor_loss = -lp;
     Ok(lp)
 }
@@ -1056,8 +1099,8 @@ fn c_learning(
         })
         .collect();
     // w at (s′, π(s′, g)) from the targets.
-    let mut x = vec![0.0; b * (STATE_DIM + GOAL_DIM)];
-    concat(&[(&batch.next_state, STATE_DIM), (&goals, GOAL_DIM)], b, &mut x);
+    let mut x = vec![0.0; b * cfg.actor_input.width()];
+    cfg.actor_input.write_rows(&batch.next_state, &goals, b, &mut x);
     let mut t = Tape::new(cfg.precision);
     let next = sample_actor(actor.forward(&x, b, &mut t), b, eps[1]);
     let mut xn = vec![0.0; b * w_in];
@@ -1107,11 +1150,8 @@ fn c_learning(
         .iter()
         .flat_map(|&g| batch.future_goal[g * GOAL_DIM..(g + 1) * GOAL_DIM].to_vec())
         .collect();
-    concat(
-        &[(&batch.state, STATE_DIM), (&ag, GOAL_DIM)],
-        b,
-        work.actor.input_mut(b, STATE_DIM + GOAL_DIM),
-    );
+    let input = cfg.actor_input;
+    input.write_rows(&batch.state, &ag, b, work.actor.input_mut(b, input.width()));
     let out = actor.forward_tape(b, &mut work.actor);
     let s = sample_actor(out, b, eps[0]);
     let mut xa = vec![0.0; b * w_in];
@@ -1177,7 +1217,7 @@ mod tests {
     }
 
     #[test]
-    fn harmonics_are_the_doubled_angles() {
+    fn harmonics_are_the_multiple_angles() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let theta: Vec<f64> = (0..50).map(|_| rng.random_range(-3.2..3.2)).collect();
         // Rows of width 3 with the unit vector at column 1.
@@ -1185,18 +1225,22 @@ mod tests {
             .iter()
             .flat_map(|t| [7.0, t.cos() as f32, t.sin() as f32])
             .collect();
-        let h = harmonics(&x, 3, 1, theta.len(), 3);
-        for (r, t) in theta.iter().enumerate() {
-            for k in 0..3 {
-                let m = f64::from(2u32 << k) * t;
-                let (c, s) = (h[r * 6 + 2 * k], h[r * 6 + 2 * k + 1]);
-                assert!(
-                    (f64::from(c) - m.cos()).abs() < 1e-5 && (f64::from(s) - m.sin()).abs() < 1e-5,
-                    "θ {t}, k {k}"
-                );
+        // The octaves, every integer multiple up to 9, and a sparse mixture.
+        for multiples in [vec![2, 4, 8], (2..=9).collect(), vec![3, 6, 7, 14]] {
+            let n = multiples.len();
+            let h = harmonics(&x, 3, 1, theta.len(), &multiples);
+            for (r, t) in theta.iter().enumerate() {
+                for (k, &m) in multiples.iter().enumerate() {
+                    let a = f64::from(m) * t;
+                    let (c, s) = (h[r * 2 * n + 2 * k], h[r * 2 * n + 2 * k + 1]);
+                    assert!(
+                        (f64::from(c) - a.cos()).abs() < 1e-5 && (f64::from(s) - a.sin()).abs() < 1e-5,
+                        "θ {t}, m {m}"
+                    );
+                }
             }
         }
-        assert!(harmonics(&x, 3, 1, theta.len(), 0).is_empty());
+        assert!(harmonics(&x, 3, 1, theta.len(), &[]).is_empty());
     }
 
     /// The critic's inputs with harmonics: the valve's are taken from the state's valve
@@ -1221,6 +1265,19 @@ mod tests {
         let g = cfg.goal_input(&obs.goal(), 1);
         assert_eq!(g.len(), cfg.goal_width());
         assert!((f64::from(g[4]) - (-4.4f64).cos()).abs() < 1e-5 && (f64::from(g[5]) - (-4.4f64).sin()).abs() < 1e-5);
+        // Integer harmonics 2…4: three pairs, the odd one (3θ) third and fourth.
+        let cfg = LearnerConfig {
+            angle_octaves: 0,
+            angle_harmonics: 4,
+            ..cfg
+        };
+        let g = cfg.goal_input(&obs.goal(), 1);
+        assert_eq!(g.len(), GOAL_DIM + 6);
+        assert!((f64::from(g[4]) - (-3.3f64).cos()).abs() < 1e-5 && (f64::from(g[5]) - (-3.3f64).sin()).abs() < 1e-5);
+        let mut x = vec![0.0; cfg.sa_width()];
+        cfg.sa_input(&obs.state(), &[0.3; JOINTS], 1, &mut x);
+        assert_eq!(x.len(), STATE_DIM + JOINTS + 6);
+        assert!((f64::from(x[STATE_DIM + JOINTS + 6 - 2]) - (2.8f64).cos()).abs() < 1e-5);
     }
 
     /// Every learner's critic and actor gradients against central differences of its own

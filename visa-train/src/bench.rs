@@ -84,7 +84,7 @@ pub fn macs_per_row(config: &crate::agent::LearnerConfig) -> f64 {
     let psi = f(STATE_DIM + JOINTS, config.repr);
     let phi = f(GOAL_DIM, config.repr);
     let hat = f(2 * GOAL_DIM, config.repr);
-    let actor = f(STATE_DIM + GOAL_DIM, 2 * JOINTS);
+    let actor = f(config.actor_input.width(), 2 * JOINTS);
     let b = config.batch as f64;
     let r = config.repr as f64;
     match config.algo {

@@ -37,17 +37,18 @@ pub fn model_bytes(agent: &Agent, task: Task, dtype: DType) -> Result<Vec<u8>> {
         task: task.name().to_string(),
         control_rate_hz: (1.0 / visa_runtime::contract::CONTROL_PERIOD_S) as f32,
         episode_len: task.episode_len() as u32,
+        input: agent.config.actor_input,
         // The trainer feeds raw observations: the normalisation is the identity.
-        input_mean: vec![0.0; STATE_DIM + GOAL_DIM],
-        input_std: vec![1.0; STATE_DIM + GOAL_DIM],
+        input_mean: vec![0.0; agent.config.actor_input.width()],
+        input_std: vec![1.0; agent.config.actor_input.width()],
         action: ActionTransform::dclaw(),
     };
-    if agent.actor.inputs() != STATE_DIM + GOAL_DIM || agent.actor.outputs() != 2 * JOINTS {
+    if agent.actor.inputs() != agent.config.actor_input.width() || agent.actor.outputs() != 2 * JOINTS {
         bail!(
             "the actor maps {} inputs to {} outputs; the D'Claw contract is {} → {}",
             agent.actor.inputs(),
             agent.actor.outputs(),
-            STATE_DIM + GOAL_DIM,
+            agent.config.actor_input.width(),
             2 * JOINTS
         );
     }

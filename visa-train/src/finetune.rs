@@ -229,10 +229,12 @@ pub fn offline_metrics(
     }
     let mut x = Vec::new();
     let mut acts = Vec::new();
+    let input = agent.config.actor_input;
     for (e, g) in data.iter().zip(goals) {
         for ((s, a), g) in e.states.iter().zip(&e.actions).zip(g) {
-            x.extend_from_slice(s);
-            x.extend_from_slice(g);
+            let at = x.len();
+            x.resize(at + input.width(), 0.0);
+            input.write(s, g, &mut x[at..]);
             acts.push(*a);
         }
     }

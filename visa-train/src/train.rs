@@ -17,7 +17,7 @@ use dclaw_sim::{EnvConfig, Task, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+use visa_runtime::contract::{ActorInput, GOAL_DIM, JOINTS};
 
 use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
 use crate::gemm::Precision;
@@ -228,9 +228,14 @@ enum Acting<'a> {
     /// Sampled actions, except in the first `greedy` environments, which take the mean.
     Stochastic {
         actor: &'a crate::nn::Mlp,
+        input: ActorInput,
         greedy: usize,
     },
-    Deterministic(&'a crate::nn::Mlp),
+    /// The mean action everywhere.
+    Deterministic {
+        actor: &'a crate::nn::Mlp,
+        input: ActorInput,
+    },
 }
 
 /// Runs one episode in each environment with `seeds`, in parallel; returns the episodes and
@@ -272,17 +277,18 @@ fn run_episodes(
         })
         .collect();
     let mut tape = Tape::default();
-    let mut x = vec![0.0; n * (STATE_DIM + GOAL_DIM)];
+    let mut x = Vec::new();
     while !done.iter().all(|d| *d) {
         let actions: Vec<[f32; JOINTS]> = match acting {
             Acting::Random => (0..n)
                 .map(|_| core::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
                 .collect(),
-            Acting::Stochastic { actor, .. } | Acting::Deterministic(actor) => {
+            Acting::Stochastic { actor, input, .. } | Acting::Deterministic { actor, input } => {
+                let w = input.width();
+                x.resize(n * w, 0.0);
                 for (i, e) in episodes.iter().enumerate() {
-                    let w = STATE_DIM + GOAL_DIM;
-                    x[i * w..i * w + STATE_DIM].copy_from_slice(e.states.last().expect("reset state"));
-                    x[i * w + STATE_DIM..(i + 1) * w].copy_from_slice(&goals[i]);
+                    let state = e.states.last().expect("reset state");
+                    input.write(state, &goals[i], &mut x[i * w..(i + 1) * w]);
                 }
                 let out = actor.forward(&x, n, &mut tape);
                 let greedy = match acting {
@@ -360,7 +366,10 @@ pub fn evaluate_episodes(agent: &Agent, env: EnvConfig, episodes: usize, seed: u
     let (_, outcomes) = run_episodes(
         env,
         &eval_seeds(seed, episodes),
-        Acting::Deterministic(&agent.actor),
+        Acting::Deterministic {
+            actor: &agent.actor,
+            input: agent.config.actor_input,
+        },
         &mut rng,
     )?;
     Ok(outcomes)
@@ -389,8 +398,9 @@ pub struct Checkpoint {
 
 /// The checkpoint format this build reads and writes.
 /// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval;
-/// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v5";
+/// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
+/// v6: integer angle harmonics and the actor's input.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v6";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
@@ -656,6 +666,7 @@ impl Run {
                     } else {
                         Acting::Stochastic {
                             actor: &actor_snapshot,
+                            input: cfg.learner.actor_input,
                             // The last, shorter iteration keeps one exploring env.
                             greedy: cfg.greedy_envs.min(n_envs - 1),
                         }
@@ -775,10 +786,19 @@ mod tests {
     #[test]
     fn the_policy_sees_the_moving_screw_target() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let actor = crate::nn::Mlp::new(&[STATE_DIM + GOAL_DIM, 16, 2 * JOINTS], &mut rng);
+        let actor = crate::nn::Mlp::new(&[ActorInput::Absolute.width(), 16, 2 * JOINTS], &mut rng);
         let config = EnvConfig::new(Task::ScrewRandom);
         let seeds = [11, 12];
-        let (episodes, _) = run_episodes(config, &seeds, Acting::Deterministic(&actor), &mut rng).unwrap();
+        let (episodes, _) = run_episodes(
+            config,
+            &seeds,
+            Acting::Deterministic {
+                actor: &actor,
+                input: ActorInput::Absolute,
+            },
+            &mut rng,
+        )
+        .unwrap();
 
         let mut tape = Tape::default();
         let mut moved = false;
@@ -803,11 +823,12 @@ mod tests {
     #[test]
     fn greedy_environments_take_the_mean_action_and_the_rest_explore() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let actor = crate::nn::Mlp::new(&[STATE_DIM + GOAL_DIM, 16, 2 * JOINTS], &mut rng);
+        let actor = crate::nn::Mlp::new(&[ActorInput::Absolute.width(), 16, 2 * JOINTS], &mut rng);
         let config = EnvConfig::new(Task::TurnUniform);
         let seeds = [21, 22, 23];
         let acting = Acting::Stochastic {
             actor: &actor,
+            input: ActorInput::Absolute,
             greedy: 2,
         };
         let (episodes, _) = run_episodes(config, &seeds, acting, &mut rng).unwrap();

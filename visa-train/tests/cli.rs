@@ -144,6 +144,7 @@ fn render_runs_an_exported_policy() {
         task: "dclaw-turn-fixed".into(),
         control_rate_hz: 10.0,
         episode_len: 40,
+        input: visa_runtime::contract::ActorInput::Absolute,
         input_mean: vec![0.0; 22],
         input_std: vec![1.0; 22],
         action: visa_runtime::contract::ActionTransform::dclaw(),
@@ -200,7 +201,7 @@ fn bench_update_ends_with_a_json_figure() {
 #[test]
 fn bad_learner_input_gets_clear_errors() {
     // Each bad `train` flag set, and what its error must name.
-    let cases: [(&[&str], &[&str]); 9] = [
+    let cases: [(&[&str], &[&str]); 11] = [
         (&["--algo", "sac"], &["sac", "visa"]),
         (&["--task", "dclaw-spin"], &["dclaw-spin"]),
         (&["--aug", "sideways"], &["strong"]),
@@ -208,6 +209,11 @@ fn bad_learner_input_gets_clear_errors() {
         (
             &["--algo", "gcbc", "--angle-octaves", "2"],
             &["--angle-octaves", "gcbc"],
+        ),
+        (&["--angle-harmonics", "1"], &["--angle-harmonics", "2…64"]),
+        (
+            &["--angle-octaves", "2", "--angle-harmonics", "4"],
+            &["--angle-octaves", "--angle-harmonics"],
         ),
         (&["--algo", "c-learning", "--energy", "l2"], &["--energy", "c-learning"]),
         (&["--energy", "cosine"], &["dot or l2"]),

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use dclaw_sim::Task;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use visa_runtime::contract::{GOAL_DIM, STATE_DIM};
+use visa_runtime::contract::{ActorInput, GOAL_DIM, STATE_DIM};
 use visa_runtime::model::{DType, Policy, Scratch};
 use visa_train::agent::{Algo, LearnerConfig};
 use visa_train::train::{read_metrics, Checkpoint, Quiet, Run, TrainConfig};
@@ -75,13 +75,23 @@ fn a_resumed_run_continues_bit_for_bit() {
 
 #[test]
 fn the_exported_model_matches_the_trainers_forward_pass() {
-    let dir = temp("export");
-    let mut run = Run::create(toy(Algo::Visa, 480), &dir).unwrap();
-    run.train(&mut Quiet).unwrap();
+    // The relative actor input first: trained, exported, and rebuilt by the runtime.
+    for input in [ActorInput::Relative, ActorInput::Absolute] {
+        let dir = temp(&format!("export-{input:?}"));
+        let mut config = toy(Algo::Visa, 480);
+        config.learner.actor_input = input;
+        let mut run = Run::create(config, &dir).unwrap();
+        run.train(&mut Quiet).unwrap();
+        the_runtime_acts_like_the_trainer(&run, input);
+    }
+}
+
+fn the_runtime_acts_like_the_trainer(run: &Run, input: ActorInput) {
     let agent = &run.state.agent;
     let bytes = visa_train::export::model_bytes(agent, Task::TurnFixed, DType::F32).unwrap();
     let mut storage = vec![0f32; bytes.len() + 1024];
     let policy = Policy::load(&bytes, &mut storage).unwrap();
+    assert_eq!(policy.input, input);
     let mut scratch = Scratch::default();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut worst = 0f32;

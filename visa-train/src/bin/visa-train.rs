@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use dclaw_sim::{EnvConfig, Task};
+use visa_runtime::contract::ActorInput;
 use visa_runtime::model::DType;
 use visa_train::agent::{Algo, LearnerConfig, SafeSign};
 use visa_train::energy::Energy;
@@ -367,6 +368,16 @@ struct TrainArgs {
     /// finely; the actor's inputs and the exported model do not change. 0: the paper's critic.
     #[arg(long, default_value_t = 0)]
     angle_octaves: usize,
+    /// Every integer harmonic cos mθ, sin mθ (m = 2…N) of the valve angle instead of the
+    /// octaves: the odd ones keep goals half a turn away distinct from the start, which the
+    /// octaves (all even) do not. 0: none. Like --angle-octaves, the critic's inputs only.
+    #[arg(long, default_value_t = 0)]
+    angle_harmonics: usize,
+    /// The actor's input: absolute ([state, goal], the paper's) or relative (also
+    /// cos(θ_g − θ), sin(θ_g − θ): the goal seen from the valve). The exported model records
+    /// the choice and visa-runtime builds the same row.
+    #[arg(long, default_value = "absolute", value_parser = parse_actor_input)]
+    actor_input: ActorInput,
     /// The contrastive critic's energy: dot (ψ(s,a)ᵀφ(g), the paper's) or l2 (−‖ψ(s,a) −
     /// φ(g)‖, JaxGCRL's), for visa, crl-cpc and crl-nce.
     #[arg(long, default_value = "dot")]
@@ -379,6 +390,16 @@ fn parse_precision(s: &str) -> Result<Precision, String> {
         other => other
             .parse()
             .map_err(|_: String| format!("unknown precision `{other}` (expected auto, f32 or bf16)")),
+    }
+}
+
+fn parse_actor_input(s: &str) -> Result<ActorInput, String> {
+    match s {
+        "absolute" => Ok(ActorInput::Absolute),
+        "relative" => Ok(ActorInput::Relative),
+        other => Err(format!(
+            "unknown --actor-input `{other}` (expected absolute or relative)"
+        )),
     }
 }
 
@@ -417,6 +438,8 @@ impl TrainArgs {
             aug: self.aug,
             precision: self.precision,
             angle_octaves: self.angle_octaves,
+            angle_harmonics: self.angle_harmonics,
+            actor_input: self.actor_input,
             energy: self.energy,
             ..LearnerConfig::new(self.algo)
         };
