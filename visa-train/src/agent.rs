@@ -162,6 +162,13 @@ pub struct LearnerConfig {
     /// the exported model names it, so the controller builds the same row).
     #[serde(default)]
     pub actor_input: ActorInput,
+    /// Fraction of each minibatch (at most half) drawn as near twins of other rows: rows from
+    /// other episodes whose positive goal is close to theirs, so the contrastive critic is
+    /// made to tell goals a tenth of a radian apart (`ReplayBuffer::sample_with_twins`).
+    /// 0 (the default): every row drawn independently, the paper's sampling. Applies to
+    /// `train`'s simulated replay.
+    #[serde(default)]
+    pub near_negatives: f32,
 }
 
 impl LearnerConfig {
@@ -191,6 +198,7 @@ impl LearnerConfig {
             angle_harmonics: 0,
             energy: Energy::Dot,
             actor_input: ActorInput::Absolute,
+            near_negatives: 0.0,
         }
     }
 
@@ -212,6 +220,18 @@ impl LearnerConfig {
             return bad(format!(
                 "--angle-octaves and --angle-harmonics feed a contrastive critic {contrastive}; {} has none",
                 self.algo
+            ));
+        }
+        if self.near_negatives != 0.0 && !self.algo.is_contrastive() {
+            return bad(format!(
+                "--near-negatives shapes a contrastive critic's negatives {contrastive}; {} has none",
+                self.algo
+            ));
+        }
+        if !(0.0..=0.5).contains(&self.near_negatives) {
+            return bad(format!(
+                "--near-negatives must be in [0, 0.5] (a fraction of the batch, each twin of another row), got {}",
+                self.near_negatives
             ));
         }
         if self.angle_octaves > 0 && self.angle_harmonics > 0 {
@@ -271,6 +291,11 @@ impl LearnerConfig {
         let mut out = vec![0.0; rows * self.goal_width()];
         concat(&[(goal, GOAL_DIM), (&h, 2 * f.len())], rows, &mut out);
         out
+    }
+
+    /// Rows of each minibatch drawn as near twins (`near_negatives` of the batch).
+    pub fn twins(&self) -> usize {
+        (self.near_negatives * self.batch as f32).round() as usize
     }
 
     fn widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {

@@ -212,47 +212,107 @@ impl ReplayBuffer {
         gamma: f64,
         aug: Augmentation,
     ) -> Result<Vec<Row>, SampleError> {
+        self.sample_with_twins(rng, batch, 0, gamma, aug)
+    }
+
+    /// [`ReplayBuffer::sample`] where the last `twins` rows are each the near twin of one of
+    /// the first: row `batch − twins + i` is, of [`TWIN_CANDIDATES`] rows drawn from unused
+    /// episodes, the one whose positive goal is closest to row i's. Every row still has its
+    /// own episode, but row i now meets a negative about 0.1 rad from its positive, which
+    /// random rows almost never put in front of the critic (two in a batch of 128 within
+    /// ±0.1 rad). With no twins the draws are exactly [`ReplayBuffer::sample`]'s.
+    pub fn sample_with_twins(
+        &self,
+        rng: &mut impl Rng,
+        batch: usize,
+        twins: usize,
+        gamma: f64,
+        aug: Augmentation,
+    ) -> Result<Vec<Row>, SampleError> {
         let n = self.episodes.len();
         if n < batch {
             return Err(SampleError::TooFewEpisodes { batch, episodes: n });
         }
-        let picks = rand::seq::index::sample(rng, n, batch);
+        let twins = twins.min(batch / 2);
+        let picks = rand::seq::index::sample(rng, n, batch - twins);
         let mut rows = Vec::with_capacity(batch);
         for ei in picks.iter() {
-            let e = &self.episodes[ei];
-            let big_t = e.len();
-            let t = rng.random_range(0..big_t);
-            let v = t + truncated_geometric(rng, gamma, big_t - t);
-            // Future-based distributions draw after v; with v the last index, s_a = s_v.
-            let a = match aug {
-                Augmentation::RandomTime => rng.random_range(0..=big_t),
-                Augmentation::RandomGoal => usize::MAX,
-                _ if v == big_t => v,
-                Augmentation::Strong | Augmentation::OnlyAugment => v + strong_unbias(rng, gamma, big_t - v),
-                Augmentation::Weak => v + truncated_geometric(rng, gamma, big_t - v),
-                Augmentation::Middle => v + truncated_geometric(rng, 0.995, big_t - v),
-            };
-            let augmented_goal = if a == usize::MAX {
-                // Another episode's random state (the same one when it is the only episode).
-                let other = if n > 1 { (ei + rng.random_range(1..n)) % n } else { ei };
-                let o = &self.episodes[other];
-                o.achieved[rng.random_range(0..o.achieved.len())]
-            } else {
-                e.achieved[a]
-            };
-            rows.push(Row {
-                state: e.states[t],
-                action: e.actions[t],
-                next_state: e.states[t + 1],
-                next_goal: e.achieved[t + 1],
-                future_goal: e.achieved[v],
-                augmented_goal,
-                indices: (ei, t, v, if a == usize::MAX { 0 } else { a }),
-            });
+            let (t, v) = self.anchor(ei, rng, gamma);
+            rows.push(self.row(ei, t, v, rng, gamma, aug));
+        }
+        if twins == 0 {
+            return Ok(rows);
+        }
+        let mut used: std::collections::HashSet<usize> = picks.iter().collect();
+        for i in 0..twins {
+            let target = rows[i].future_goal;
+            let mut best: Option<(f32, usize, usize, usize)> = None;
+            for _ in 0..TWIN_CANDIDATES {
+                // An unused episode: the buffer holds at least `batch` of them.
+                let ei = loop {
+                    let e = rng.random_range(0..n);
+                    if !used.contains(&e) {
+                        break e;
+                    }
+                };
+                let (t, v) = self.anchor(ei, rng, gamma);
+                let g = self.episodes[ei].achieved[v];
+                let cos: f32 = g.iter().zip(&target).map(|(a, b)| a * b).sum();
+                if best.is_none_or(|b| cos > b.0) {
+                    best = Some((cos, ei, t, v));
+                }
+            }
+            let (_, ei, t, v) = best.expect("at least one candidate");
+            used.insert(ei);
+            rows.push(self.row(ei, t, v, rng, gamma, aug));
         }
         Ok(rows)
     }
+
+    /// Anchor t uniform in episode `ei` and its positive v = t + truncated-geometric(γ).
+    fn anchor(&self, ei: usize, rng: &mut impl Rng, gamma: f64) -> (usize, usize) {
+        let big_t = self.episodes[ei].len();
+        let t = rng.random_range(0..big_t);
+        (t, t + truncated_geometric(rng, gamma, big_t - t))
+    }
+
+    /// The row of episode `ei` at anchor t and positive v, with its augmented state.
+    fn row(&self, ei: usize, t: usize, v: usize, rng: &mut impl Rng, gamma: f64, aug: Augmentation) -> Row {
+        let n = self.episodes.len();
+        let e = &self.episodes[ei];
+        let big_t = e.len();
+        // Future-based distributions draw after v; with v the last index, s_a = s_v.
+        let a = match aug {
+            Augmentation::RandomTime => rng.random_range(0..=big_t),
+            Augmentation::RandomGoal => usize::MAX,
+            _ if v == big_t => v,
+            Augmentation::Strong | Augmentation::OnlyAugment => v + strong_unbias(rng, gamma, big_t - v),
+            Augmentation::Weak => v + truncated_geometric(rng, gamma, big_t - v),
+            Augmentation::Middle => v + truncated_geometric(rng, 0.995, big_t - v),
+        };
+        let augmented_goal = if a == usize::MAX {
+            // Another episode's random state (the same one when it is the only episode).
+            let other = if n > 1 { (ei + rng.random_range(1..n)) % n } else { ei };
+            let o = &self.episodes[other];
+            o.achieved[rng.random_range(0..o.achieved.len())]
+        } else {
+            e.achieved[a]
+        };
+        Row {
+            state: e.states[t],
+            action: e.actions[t],
+            next_state: e.states[t + 1],
+            next_goal: e.achieved[t + 1],
+            future_goal: e.achieved[v],
+            augmented_goal,
+            indices: (ei, t, v, if a == usize::MAX { 0 } else { a }),
+        }
+    }
 }
+
+/// Rows drawn for each near twin, of which the closest is kept: the nearest of 32 uniform
+/// angles lies on average π/33 ≈ 0.095 rad from the target, about ROBEL's 0.1 rad.
+pub const TWIN_CANDIDATES: usize = 32;
 
 #[cfg(test)]
 mod tests {
@@ -304,6 +364,54 @@ mod tests {
         }
         // Late states are favoured.
         assert!(h[max] > h[1]);
+    }
+
+    /// Near twins: still one episode per row, and each twin's positive goal far closer to
+    /// its partner's than independent rows' are.
+    #[test]
+    fn near_twins_share_goals_but_not_episodes() {
+        let mut buf = ReplayBuffer::new(100_000);
+        let mut rng = StdRng::seed_from_u64(8);
+        for _ in 0..500 {
+            let (start, speed) = (rng.random_range(-3.2f32..3.2), rng.random_range(-0.1f32..0.1));
+            buf.push(Episode {
+                states: (0..=40).map(|_| [0.0; STATE_DIM]).collect(),
+                achieved: (0..=40)
+                    .map(|t| {
+                        let th = start + speed * t as f32;
+                        [th.cos(), th.sin()]
+                    })
+                    .collect(),
+                actions: (0..40).map(|_| [0.0; JOINTS]).collect(),
+            });
+        }
+        let gap = |a: &Row, b: &Row| {
+            let c: f32 = a.future_goal.iter().zip(&b.future_goal).map(|(x, y)| x * y).sum();
+            c.clamp(-1.0, 1.0).acos()
+        };
+        let (mut twin_gap, mut other_gap, mut count) = (0.0, 0.0, 0.0);
+        for _ in 0..200 {
+            let rows = buf
+                .sample_with_twins(&mut rng, 64, 16, 0.99, Augmentation::Strong)
+                .unwrap();
+            assert_eq!(rows.len(), 64);
+            let mut eps: Vec<usize> = rows.iter().map(|r| r.indices.0).collect();
+            eps.sort_unstable();
+            eps.dedup();
+            assert_eq!(eps.len(), 64, "one row per episode");
+            for i in 0..16 {
+                twin_gap += gap(&rows[i], &rows[48 + i]);
+                other_gap += gap(&rows[i], &rows[16 + i]);
+                count += 1.0;
+            }
+        }
+        let (twin_gap, other_gap) = (twin_gap / count, other_gap / count);
+        // Nearest of 32 uniform angles: π/33 ≈ 0.095 rad on average; independent rows: π/2.
+        assert!((0.06..0.13).contains(&twin_gap), "twins {twin_gap} rad apart");
+        assert!(
+            (1.4..1.75).contains(&other_gap),
+            "independent rows {other_gap} rad apart"
+        );
     }
 
     #[test]

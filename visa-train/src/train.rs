@@ -399,7 +399,7 @@ pub struct Checkpoint {
 /// The checkpoint format this build reads and writes.
 /// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval;
 /// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
-/// v6: integer angle harmonics and the actor's input.
+/// v6: integer angle harmonics, the actor's input and near-twin negatives.
 pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v6";
 
 impl Checkpoint {
@@ -677,9 +677,10 @@ impl Run {
                     let mut out = Vec::with_capacity(n_updates as usize);
                     let mut batch;
                     for _ in 0..n_updates {
-                        let rows = self.state.buffer.sample(
+                        let rows = self.state.buffer.sample_with_twins(
                             &mut learn_rng,
                             cfg.learner.batch,
+                            cfg.learner.twins(),
                             cfg.learner.gamma,
                             cfg.learner.aug,
                         )?;

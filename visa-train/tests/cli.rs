@@ -201,7 +201,7 @@ fn bench_update_ends_with_a_json_figure() {
 #[test]
 fn bad_learner_input_gets_clear_errors() {
     // Each bad `train` flag set, and what its error must name.
-    let cases: [(&[&str], &[&str]); 11] = [
+    let cases: [(&[&str], &[&str]); 14] = [
         (&["--algo", "sac"], &["sac", "visa"]),
         (&["--task", "dclaw-spin"], &["dclaw-spin"]),
         (&["--aug", "sideways"], &["strong"]),
@@ -212,6 +212,10 @@ fn bad_learner_input_gets_clear_errors() {
         ),
         (&["--angle-harmonics", "1"], &["--angle-harmonics", "2…64"]),
         (
+            &["--actor-input", "egocentric"],
+            &["egocentric", "absolute or relative"],
+        ),
+        (
             &["--angle-octaves", "2", "--angle-harmonics", "4"],
             &["--angle-octaves", "--angle-harmonics"],
         ),
@@ -219,6 +223,11 @@ fn bad_learner_input_gets_clear_errors() {
         (&["--energy", "cosine"], &["dot or l2"]),
         (&["--precision", "fp8"], &["fp8", "bf16"]),
         (&["--greedy-envs", "16"], &["--greedy-envs", "--envs"]),
+        (&["--near-negatives", "0.8"], &["--near-negatives", "[0, 0.5]"]),
+        (
+            &["--algo", "gcbc", "--near-negatives", "0.2"],
+            &["--near-negatives", "gcbc"],
+        ),
     ];
     let out_dir = tmp("bad");
     for (flags, named) in cases {

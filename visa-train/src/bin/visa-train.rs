@@ -378,6 +378,11 @@ struct TrainArgs {
     /// the choice and visa-runtime builds the same row.
     #[arg(long, default_value = "absolute", value_parser = parse_actor_input)]
     actor_input: ActorInput,
+    /// Fraction of each minibatch (0 to 0.5) drawn as near twins of other rows: from other
+    /// episodes, with positive goals close to theirs (the nearest of 32 draws, about 0.1 rad
+    /// away), so the contrastive critic must tell near goals apart. 0: the paper's sampling.
+    #[arg(long, default_value_t = 0.0)]
+    near_negatives: f32,
     /// The contrastive critic's energy: dot (ψ(s,a)ᵀφ(g), the paper's) or l2 (−‖ψ(s,a) −
     /// φ(g)‖, JaxGCRL's), for visa, crl-cpc and crl-nce.
     #[arg(long, default_value = "dot")]
@@ -440,6 +445,7 @@ impl TrainArgs {
             angle_octaves: self.angle_octaves,
             angle_harmonics: self.angle_harmonics,
             actor_input: self.actor_input,
+            near_negatives: self.near_negatives,
             energy: self.energy,
             ..LearnerConfig::new(self.algo)
         };
