@@ -90,7 +90,7 @@ fn paced_pty(return_delay_register: u8) {
     const BAUD: u32 = 1_000_000;
     let return_delay = timing::return_delay(return_delay_register);
     let (master, slave) = serialport::TTYPort::pair().expect("pty pair");
-    let mut device = SerialTransport::from_port(Box::new(master), BAUD);
+    let mut device = SerialTransport::from_tty(master, BAUD);
     let responder = std::thread::spawn(move || {
         let mut d: Decoder = Decoder::new();
         let mut out = Vec::new();
@@ -131,7 +131,7 @@ fn paced_pty(return_delay_register: u8) {
         margin: Duration::from_millis(20),
         status_return_level: 2,
     };
-    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), BAUD), config);
+    let mut bus = Bus::with_config(SerialTransport::from_tty(slave, BAUD), config);
     let request = 7 + 1 + 4 + IDS.len() + 2;
     let replies = IDS.len() * timing::status_len(10);
     let bound = wire_time(request + replies, BAUD) + return_delay * IDS.len() as u32;

@@ -136,6 +136,12 @@ pub fn lower_latency_timer(port: &Path, sysfs: &Path) -> LatencyTimer {
 /// A serial port (a USB adapter such as the U2D2, or a pseudo-terminal) through `serialport`.
 pub struct SerialTransport {
     port: Box<dyn serialport::SerialPort>,
+    /// The port's descriptor, where it is known (a port opened here, or a `TTYPort`): reads
+    /// then wait for data with `poll` themselves, so a deadline that passes in silence costs
+    /// no heap allocation (serialport reports its own read timeout as an `io::Error` with a
+    /// message, which allocates, on exactly the fault path the control loop must ride out).
+    #[cfg(unix)]
+    fd: Option<std::os::fd::RawFd>,
     baud: u32,
     latency: LatencyTimer,
 }
@@ -153,25 +159,64 @@ impl std::fmt::Debug for SerialTransport {
 impl SerialTransport {
     /// Opens `path` at `baud`, 8N1, and tries to lower its USB latency timer.
     pub fn open(path: &Path, baud: u32) -> Result<SerialTransport, serialport::Error> {
-        let port = serialport::new(path.to_string_lossy(), baud)
-            .timeout(Duration::from_millis(10))
-            .open()?;
-        let latency = lower_latency_timer(path, Path::new("/sys/bus/usb-serial/devices"));
-        Ok(SerialTransport { port, baud, latency })
+        let builder = serialport::new(path.to_string_lossy(), baud).timeout(Duration::from_millis(10));
+        #[cfg(unix)]
+        let mut transport = SerialTransport::from_tty(builder.open_native()?, baud);
+        #[cfg(not(unix))]
+        let mut transport = SerialTransport::from_port(builder.open()?, baud);
+        transport.latency = lower_latency_timer(path, Path::new("/sys/bus/usb-serial/devices"));
+        Ok(transport)
     }
 
-    /// Wraps an already open port (e.g. one end of `serialport::TTYPort::pair`).
+    /// Wraps an already open port. Its reads wait through serialport's own timeout, which
+    /// allocates when it expires; prefer [`SerialTransport::from_tty`] where the port is one.
     pub fn from_port(port: Box<dyn serialport::SerialPort>, baud: u32) -> SerialTransport {
         SerialTransport {
             port,
+            #[cfg(unix)]
+            fd: None,
             baud,
             latency: LatencyTimer::NotApplicable,
+        }
+    }
+
+    /// Wraps an open terminal (e.g. one end of `serialport::TTYPort::pair`), whose reads wait
+    /// on its descriptor without allocating.
+    #[cfg(unix)]
+    pub fn from_tty(port: serialport::TTYPort, baud: u32) -> SerialTransport {
+        use std::os::fd::AsRawFd;
+        let fd = port.as_raw_fd();
+        SerialTransport {
+            fd: Some(fd),
+            ..SerialTransport::from_port(Box::new(port), baud)
         }
     }
 
     /// What happened to the latency timer at open.
     pub fn latency_timer(&self) -> &LatencyTimer {
         &self.latency
+    }
+}
+
+/// Waits up to `timeout` for `fd` to have input (or a hang-up, which the read that follows
+/// reports). `false`: the time passed, or a signal interrupted the wait (the caller's loop
+/// waits again until its deadline).
+#[cfg(unix)]
+fn readable(fd: std::os::fd::RawFd, timeout: Duration) -> io::Result<bool> {
+    use nix::poll::{PollFd, PollFlags};
+    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+    // Nanoseconds where the system has ppoll; whole milliseconds, rounded up, elsewhere.
+    #[cfg(any(target_os = "linux", target_os = "android", target_os = "freebsd"))]
+    let n = nix::poll::ppoll(&mut fds, Some(timeout.into()), None);
+    #[cfg(not(any(target_os = "linux", target_os = "android", target_os = "freebsd")))]
+    let n = nix::poll::poll(
+        &mut fds,
+        timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32,
+    );
+    match n {
+        Ok(0) | Err(nix::errno::Errno::EINTR) => Ok(false),
+        Ok(_) => Ok(true),
+        Err(e) => Err(io::Error::from(e)),
     }
 }
 
@@ -185,6 +230,12 @@ impl Transport for SerialTransport {
         let now = Instant::now();
         if now >= deadline {
             return Ok(0);
+        }
+        #[cfg(unix)]
+        if let Some(fd) = self.fd {
+            if !readable(fd, deadline - now)? {
+                return Ok(0);
+            }
         }
         self.port.set_timeout(deadline - now).map_err(io::Error::from)?;
         match self.port.read(buf) {

@@ -242,9 +242,9 @@ fn sync_write_reaches_the_wire_unchanged() {
 #[test]
 fn pseudo_terminal_loopback() {
     let (master, slave) = serialport::TTYPort::pair().expect("open a pty pair");
-    let device = SerialTransport::from_port(Box::new(master), 1_000_000);
+    let device = SerialTransport::from_tty(master, 1_000_000);
     let _r = Responder::spawn(device, Duration::ZERO, claw_handler(&CLAW));
-    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), quick());
+    let mut bus = Bus::with_config(SerialTransport::from_tty(slave, 1_000_000), quick());
     for _ in 0..20 {
         let mut n = 0;
         bus.sync_read(126, 10, &CLAW, |id, _, d| {
@@ -275,7 +275,7 @@ fn pseudo_terminal_loopback() {
 #[test]
 fn pseudo_terminal_hangup_is_an_io_error() {
     let (master, slave) = serialport::TTYPort::pair().expect("open a pty pair");
-    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), quick());
+    let mut bus = Bus::with_config(SerialTransport::from_tty(slave, 1_000_000), quick());
     drop(master);
     let t = Instant::now();
     let e = bus.ping(1).unwrap_err();

@@ -17,10 +17,7 @@ fn bus() -> (Responder, String) {
     let path = slave.name().unwrap();
     // Each dxl process opens (and locks) the slave itself.
     drop(slave);
-    let r = Responder::spawn_persistent(
-        SerialTransport::from_port(Box::new(master), 1_000_000),
-        claw_handler(&CLAW),
-    );
+    let r = Responder::spawn_persistent(SerialTransport::from_tty(master, 1_000_000), claw_handler(&CLAW));
     (r, path)
 }
 

@@ -4,42 +4,15 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::time::Duration;
 
 use dynamixel::bus::{Bus, BusConfig};
 use dynamixel::transport::SerialTransport;
 use dynamixel::{encode, Decoder, Instruction, PacketWriter, StatusError};
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(|c| c.get());
-    f();
-    ALLOCATIONS.with(|c| c.get()) - before
-}
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::allocations_during;
 
 const IDS: [u8; 10] = [10, 11, 12, 20, 21, 22, 30, 31, 32, 50];
 
@@ -81,7 +54,7 @@ fn codec_cycle_allocates_nothing() {
 fn bus_cycle_over_a_pty_allocates_nothing_after_warm_up() {
     let (master, slave) = serialport::TTYPort::pair().unwrap();
     let _r = common::Responder::spawn(
-        SerialTransport::from_port(Box::new(master), 1_000_000),
+        SerialTransport::from_tty(master, 1_000_000),
         Duration::ZERO,
         |p| match p.instruction() {
             Some(Instruction::SyncRead) => p.params()[4..]
@@ -96,7 +69,7 @@ fn bus_cycle_over_a_pty_allocates_nothing_after_warm_up() {
         margin: Duration::from_millis(500),
         status_return_level: 2,
     };
-    let mut bus = Bus::with_config(SerialTransport::from_port(Box::new(slave), 1_000_000), config);
+    let mut bus = Bus::with_config(SerialTransport::from_tty(slave, 1_000_000), config);
     let goals = [[0u8, 8, 0, 0]; 10];
     let mut cycle = || {
         let mut positions = [0i32; 10];
@@ -116,4 +89,33 @@ fn bus_cycle_over_a_pty_allocates_nothing_after_warm_up() {
         }
     });
     assert_eq!(count, 0, "the bus client allocated {count} times in 50 cycles");
+}
+
+/// The fault path too: a sync read that nobody answers (a dropped cable) ends in
+/// `BusError::NoReply` after its deadline without touching the heap, so a control loop can
+/// ride out silent ticks without allocating.
+#[test]
+fn a_read_that_times_out_allocates_nothing() {
+    let (_silent, slave) = serialport::TTYPort::pair().unwrap();
+    let config = BusConfig {
+        return_delay: Duration::ZERO,
+        margin: Duration::from_millis(1),
+        status_return_level: 2,
+    };
+    let mut bus = Bus::with_config(SerialTransport::from_tty(slave, 1_000_000), config);
+    let mut timed_out = 0;
+    let mut read = || {
+        let e = bus.sync_read(126, 10, &IDS, |_, _, _| {}).unwrap_err();
+        if matches!(e, dynamixel::bus::BusError::NoReply { .. }) {
+            timed_out += 1;
+        }
+    };
+    read();
+    let count = allocations_during(|| {
+        for _ in 0..20 {
+            read();
+        }
+    });
+    assert_eq!(timed_out, 21, "every read should end in NoReply");
+    assert_eq!(count, 0, "20 timed-out reads allocated {count} times");
 }

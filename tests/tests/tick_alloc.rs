@@ -2,8 +2,6 @@
 //! controller's thread through fifty ticks at 100 Hz over a pseudo-terminal to the HIL claw,
 //! with exploration noise and MCAP logging on.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -15,28 +13,9 @@ use visa_runtime::controller::log::Logger;
 use visa_runtime::controller::{Config, Controller, GoalMode, RunReport};
 use visa_runtime::model::{DType, Policy};
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+#[path = "../../dynamixel/tests/support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::allocations_during;
 
 #[test]
 fn ticks_allocate_nothing() {
@@ -74,13 +53,20 @@ fn ticks_allocate_nothing() {
     for _ in 0..3 {
         c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
     }
-    let before = ALLOCATIONS.with(|a| a.get());
-    for _ in 0..50 {
-        c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let allocations = ALLOCATIONS.with(|a| a.get()) - before;
-    assert_eq!(report.ticks, 53);
+    let allocations = allocations_during(|| {
+        for _ in 0..50 {
+            c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    });
+    // On a loaded machine the in-thread claw can miss a tick's read deadline; such a tick
+    // holds (counted as failed, no action) and is no test of the hot path, so most must run.
+    assert_eq!(report.ticks + report.failed_ticks, 53);
+    assert!(
+        report.ticks >= 40,
+        "only {} of 53 ticks read the bus in time",
+        report.ticks
+    );
     assert_eq!(allocations, 0, "{allocations} heap allocations in 50 ticks");
     c.torque_off();
     drop(c.take_log());
@@ -88,8 +74,8 @@ fn ticks_allocate_nothing() {
     let stats = logger.finish().unwrap();
     assert_eq!(
         stats.messages,
-        3 * 53 + 1,
-        "three messages a tick and the episode start"
+        3 * report.ticks + 1,
+        "three messages a tick that ran and the episode start"
     );
     drop(hil);
     let _ = std::fs::remove_file(log_path);

@@ -169,6 +169,11 @@ pub struct LearnerConfig {
     /// `train`'s simulated replay.
     #[serde(default)]
     pub near_negatives: f32,
+    /// Layer-normalise the critics' hidden layers ([`Mlp::layer_norm`]), as OGBench's and
+    /// JaxGCRL's contrastive critics do. The actor (the exported model) stays the plain MLP.
+    /// `false` (the default) is the paper's critic.
+    #[serde(default)]
+    pub critic_layer_norm: bool,
 }
 
 impl LearnerConfig {
@@ -199,6 +204,7 @@ impl LearnerConfig {
             energy: Energy::Dot,
             actor_input: ActorInput::Absolute,
             near_negatives: 0.0,
+            critic_layer_norm: false,
         }
     }
 
@@ -573,7 +579,7 @@ impl Agent {
         let sa = STATE_DIM + JOINTS;
         let actor = Mlp::new(&config.widths(config.actor_input.width(), 2 * JOINTS), &mut rng);
         let (sa_in, g_in) = (config.sa_width(), config.goal_width());
-        let critics: Vec<Mlp> = match config.algo {
+        let mut critics: Vec<Mlp> = match config.algo {
             Algo::CrlNce | Algo::CrlCpc => vec![
                 Mlp::new(&config.widths(sa_in, config.repr), &mut rng),
                 Mlp::new(&config.widths(g_in, config.repr), &mut rng),
@@ -589,6 +595,9 @@ impl Agent {
             ],
             Algo::Gcbc => vec![],
         };
+        for c in &mut critics {
+            c.layer_norm = config.critic_layer_norm;
+        }
         let targets = if config.algo == Algo::CLearning {
             critics.clone()
         } else {
@@ -632,7 +641,8 @@ impl Agent {
             let hat = Mlp::new(
                 &self.config.widths(2 * self.config.goal_width(), self.config.repr),
                 &mut rng,
-            );
+            )
+            .with_layer_norm(self.config.critic_layer_norm);
             self.critic_opts
                 .push(Adam::new(hat.params.len(), self.config.lr_critic));
             self.critics.push(hat);
@@ -1316,15 +1326,19 @@ mod tests {
             .map(|a| (a, 0.0))
             .into_iter()
             .chain([(Algo::Visa, 0.5), (Algo::CrlCpc, 0.5)])
-            .map(|(a, bc)| (a, bc, 0, Energy::Dot))
-            // And the contrastive critics with angle harmonics in their inputs, and with the
-            // L2 energy.
-            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2, Energy::Dot)))
-            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 0, Energy::L2)));
-        for (algo, bc, octaves, energy) in cases {
+            .map(|(a, bc)| (a, bc, 0, Energy::Dot, false))
+            // And the contrastive critics with angle harmonics in their inputs, with the
+            // L2 energy, and every critic layer-normalised.
+            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2, Energy::Dot, false)))
+            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 0, Energy::L2, false)))
+            .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning].map(|a| (a, 0.0, 0, Energy::Dot, true)));
+        for (algo, bc, octaves, energy, layer_norm) in cases {
             let mut agent = tiny_with_octaves(algo, octaves);
             agent.config.bc = bc;
             agent.config.energy = energy;
+            for c in agent.critics.iter_mut().chain(&mut agent.targets) {
+                c.layer_norm = layer_norm;
+            }
             let batch = Batch::random(6, &mut rng);
             let mut eps = vec![0.0; 2 * 6 * JOINTS];
             normals(&mut rng, &mut eps);
@@ -1342,7 +1356,10 @@ mod tests {
                 let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
                 d.iter_mut().for_each(|x| *x /= norm);
                 let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
-                let h = 2e-3;
+                // A normalised layer puts every unit near its ReLU's kink (the standardised
+                // product is O(1) around 0): CRL-NCE's φ crosses one within 2e-3 here, and
+                // the difference converges to the analytic value from 1e-3 down.
+                let h = if layer_norm { 1e-3 } else { 2e-3 };
                 let loss_at = |sign: f32| {
                     let mut a = agent.clone();
                     let params = if net == 0 {
@@ -1363,7 +1380,7 @@ mod tests {
                 let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
                 assert!(
                     (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
-                    "{algo} (bc {bc}, octaves {octaves}, energy {energy}) network {net}: finite difference {fd} vs analytic {analytic}"
+                    "{algo} (bc {bc}, octaves {octaves}, energy {energy}, layer norm {layer_norm}) network {net}: finite difference {fd} vs analytic {analytic}"
                 );
             }
         }

@@ -399,8 +399,9 @@ pub struct Checkpoint {
 /// The checkpoint format this build reads and writes.
 /// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval;
 /// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
-/// v6: integer angle harmonics, the actor's input and near-twin negatives.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v6";
+/// v6: integer angle harmonics, the actor's input and near-twin negatives; v7: the critics'
+/// layer normalisation.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v7";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.

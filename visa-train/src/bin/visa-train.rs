@@ -387,6 +387,10 @@ struct TrainArgs {
     /// φ(g)‖, JaxGCRL's), for visa, crl-cpc and crl-nce.
     #[arg(long, default_value = "dot")]
     energy: Energy,
+    /// Layer-normalise the critics' hidden layers (before each ReLU), as OGBench's and
+    /// JaxGCRL's contrastive critics do. The actor and the exported model are unchanged.
+    #[arg(long)]
+    critic_layer_norm: bool,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -447,6 +451,7 @@ impl TrainArgs {
             actor_input: self.actor_input,
             near_negatives: self.near_negatives,
             energy: self.energy,
+            critic_layer_norm: self.critic_layer_norm,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
