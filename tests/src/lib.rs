@@ -109,13 +109,18 @@ pub struct InThreadHil {
 impl InThreadHil {
     /// Serves ROBEL's claw at 1 Mbaud, paced, on a fresh link named after `name`.
     pub fn dclaw(name: &str) -> InThreadHil {
+        InThreadHil::dclaw_with_faults(name, hil::Injector::none())
+    }
+
+    /// The same claw with `faults` injected (`hil`'s fault spec, e.g. `drop=0.5/50`).
+    pub fn dclaw_with_faults(name: &str, faults: hil::Injector) -> InThreadHil {
         let link = temp(&format!("{name}.pty"));
         let pty = hil::serve::PtyLink::open(&link, 1_000_000).expect("open a pty");
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
             let calib = calib::Calibration::dclaw_default();
-            let mut bus = hil::VirtualBus::dclaw(&calib, 1_000_000, hil::Injector::none());
+            let mut bus = hil::VirtualBus::dclaw(&calib, 1_000_000, faults);
             hil::serve::serve(&mut bus, pty, true, &flag);
         });
         InThreadHil {

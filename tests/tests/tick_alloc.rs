@@ -1,10 +1,11 @@
 //! The control tick makes no heap allocation: a counting global allocator watches the
 //! controller's thread through fifty ticks at 100 Hz over a pseudo-terminal to the HIL claw,
-//! with exploration noise and MCAP logging on.
+//! with exploration noise and MCAP logging on; and again across the moment the valve's servo
+//! stops answering, so that reads time out, are retried and ticks fail.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use calib::Calibration;
 use dynamixel::transport::SerialTransport;
@@ -19,19 +20,54 @@ use counting_alloc::allocations_during;
 
 #[test]
 fn ticks_allocate_nothing() {
-    let hil = InThreadHil::dclaw("alloc");
+    let report = fifty_ticks("alloc", hil::Injector::none(), 3, None);
+    // On a loaded machine the in-thread claw can miss a tick's read deadline; such a tick
+    // holds (counted as failed, no action) and is no test of the hot path, so most must run.
+    assert!(
+        report.ticks >= 40,
+        "only {} of 53 ticks read the bus in time",
+        report.ticks
+    );
+}
+
+#[test]
+fn failing_reads_allocate_nothing() {
+    // The claw's clock starts after `t0`, so by `t0 + 1.3 s` the unplug (at 1 s on it) has
+    // happened; startup and the first ticks run well before it.
+    let spec = hil::FaultSpec::parse("unplug=50@1s").unwrap();
+    let t0 = Instant::now();
+    let report = fifty_ticks(
+        "alloc-unplug",
+        hil::Injector::new(spec, 7),
+        u32::MAX,
+        Some(t0 + Duration::from_millis(1300)),
+    );
+    assert!(
+        report.failed_ticks >= 25,
+        "{} ticks failed: the unplug did not bite",
+        report.failed_ticks
+    );
+    assert!(report.ticks >= 3, "no tick before the unplug succeeded");
+}
+
+/// Fifty-three ticks on a claw with `faults`, the last fifty counted; panics on any
+/// allocation among them. Aborts after `max_failed_ticks` consecutive failures. With
+/// `pause_until`, the counted ticks stop half way and wait (allocation-free) until then.
+fn fifty_ticks(name: &str, faults: hil::Injector, max_failed_ticks: u32, pause_until: Option<Instant>) -> RunReport {
+    let hil = InThreadHil::dclaw_with_faults(name, faults);
     let link = hil.link.clone();
-    let model = temp("alloc.visa");
+    let model = temp(&format!("{name}.visa"));
     random_policy(&model, 2, DType::F16);
     let bytes = std::fs::read(&model).unwrap();
     let mut storage = vec![0f32; bytes.len() + 1024];
     let policy = Policy::load(&bytes, &mut storage).unwrap();
-    let log_path = temp("alloc.mcap");
+    let log_path = temp(&format!("{name}.mcap"));
     let (logger, sender) = Logger::start(&log_path, BTreeMap::new()).unwrap();
     let config = Config {
         rate_hz: 100.0,
         explore: 0.3,
         goal: GoalMode::Fixed(1.0),
+        max_failed_ticks,
         ..Config::default()
     };
     let no_signal = AtomicBool::new(false);
@@ -54,19 +90,15 @@ fn ticks_allocate_nothing() {
         c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
     }
     let allocations = allocations_during(|| {
-        for _ in 0..50 {
+        for k in 0..50 {
+            if let (25, Some(until)) = (k, pause_until) {
+                std::thread::sleep(until.saturating_duration_since(Instant::now()));
+            }
             c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
             std::thread::sleep(Duration::from_millis(2));
         }
     });
-    // On a loaded machine the in-thread claw can miss a tick's read deadline; such a tick
-    // holds (counted as failed, no action) and is no test of the hot path, so most must run.
     assert_eq!(report.ticks + report.failed_ticks, 53);
-    assert!(
-        report.ticks >= 40,
-        "only {} of 53 ticks read the bus in time",
-        report.ticks
-    );
     assert_eq!(allocations, 0, "{allocations} heap allocations in 50 ticks");
     c.torque_off();
     drop(c.take_log());
@@ -79,4 +111,5 @@ fn ticks_allocate_nothing() {
     );
     drop(hil);
     let _ = std::fs::remove_file(log_path);
+    report
 }
