@@ -163,6 +163,9 @@ pub enum ModelError {
     /// The layers do not chain, or do not fit the contract.
     #[error("model shape mismatch: {0}")]
     Shape(&'static str),
+    /// The observation layout is none this build can build the actor's input for.
+    #[error("model observation layout is none this build reads ({})", KnownLayouts)]
+    Layout,
     /// A weight, bias or normalisation value is not finite.
     #[error("model holds non-finite values")]
     NotFinite,
@@ -174,6 +177,22 @@ pub enum ModelError {
         /// Values available.
         available: usize,
     },
+}
+
+/// Every layout of [`ActorInput::ALL`], comma-separated, for [`ModelError::Layout`] (written
+/// without allocating, and never out of step with the contract).
+struct KnownLayouts;
+
+impl core::fmt::Display for KnownLayouts {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        for (k, input) in ActorInput::ALL.iter().enumerate() {
+            if k > 0 {
+                f.write_str(", ")?;
+            }
+            f.write_str(input.layout())?;
+        }
+        Ok(())
+    }
 }
 
 /// The SHA-256 of `body`.
@@ -317,9 +336,7 @@ impl<'s> Policy<'s> {
         }
         let body: ModelBody<'_> = postcard::from_bytes(body_bytes).map_err(|_| ModelError::Decode("postcard"))?;
         let m = &body.meta;
-        let input = ActorInput::from_layout(m.observation_layout).ok_or(ModelError::Shape(
-            "observation layout is none of dclaw-state20-goal2-v1 and dclaw-state20-goal2-rel2-v1",
-        ))?;
+        let input = ActorInput::from_layout(m.observation_layout).ok_or(ModelError::Layout)?;
         if (m.state_dim as usize, m.goal_dim as usize, m.action_dim as usize) != (STATE_DIM, GOAL_DIM, JOINTS) {
             return Err(ModelError::Shape(
                 "state, goal or action width differs from the D'Claw contract",
