@@ -227,6 +227,9 @@ enum Command {
         /// The contrastive critic's energy: dot (the paper's) or l2.
         #[arg(long, default_value = "dot")]
         energy: Energy,
+        /// Layer-normalise the critics' hidden layers, as `train --critic-layer-norm`.
+        #[arg(long)]
+        critic_layer_norm: bool,
         /// End with a JSON line: {"updates_per_s": ...}.
         #[arg(long)]
         json: bool,
@@ -887,6 +890,7 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             precision,
             energy,
+            critic_layer_norm,
             json,
         } => {
             if !(seconds > 0.0 && seconds <= 600.0) {
@@ -898,6 +902,7 @@ fn run(cli: Cli) -> Result<()> {
                 batch,
                 precision,
                 energy,
+                critic_layer_norm,
                 ..visa_train::agent::LearnerConfig::new(algo)
             };
             config.validate()?;
