@@ -1,11 +1,12 @@
 //! Multilayer perceptrons with hand-derived reverse-mode gradients, and Adam.
 //!
 //! Every network in CRL and ViSA is the same shape: dense layers, ReLU between them (optionally
-//! after a layer normalisation), a linear output. For that one graph a tape of the layer activations is the whole of reverse-mode
-//! autodiff, and it lets the update reuse buffers, skip weight gradients where the loss stops
-//! them (the actor's pass through the critic) and run independent branches on both cores. The
-//! measurements that chose this over burn and candle are in `visa-train/PERF.md`; the
-//! gradients are checked against finite differences in this crate's tests.
+//! after a layer normalisation), a linear output. For that one graph a tape of the layer
+//! activations is the whole of reverse-mode autodiff, and it lets the update reuse buffers,
+//! skip weight gradients where the loss stops them (the actor's pass through the critic) and
+//! run independent branches on both cores. The measurements that chose this over burn and
+//! candle are in `visa-train/PERF.md`; the gradients are checked against finite differences
+//! in this crate's tests.
 //!
 //! Layout: a batch is row-major `rows × width`; a layer's weights are `inputs × outputs`
 //! row-major, so `Y = X·W + b` is one GEMM ([`gemm`], at the tape's [`Precision`]).
@@ -208,7 +209,7 @@ impl Mlp {
                 ParamGrad::Set(g) => (Some(&mut **g), false),
                 ParamGrad::Add(g) => (Some(&mut **g), true),
             };
-            let (mut gw, gb) = match g {
+            let (gw, gb) = match g {
                 Some(g) => {
                     let (gw, gb) = g[off..off + i * o + o].split_at_mut(i * o);
                     (Some(gw), Some(gb))
@@ -238,7 +239,7 @@ impl Mlp {
                     }
                 }
             }
-            if let Some(gw) = gw.take() {
+            if let Some(gw) = gw {
                 gemm(
                     tape.precision,
                     i,
