@@ -921,7 +921,7 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "energy": energy.name(), "updates_per_s": ups})
+                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "energy": energy.name(), "critic_layer_norm": critic_layer_norm, "updates_per_s": ups})
                 );
             } else {
                 println!("{algo} batch {batch} {precision}: {ups:.1} updates/s");
