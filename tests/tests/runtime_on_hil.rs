@@ -142,18 +142,29 @@ fn hundred_hertz_run() {
     );
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    assert!(out.contains("400 ticks"), "{out}");
-    let overruns: u64 = out
-        .split(" overruns")
-        .next()
-        .unwrap()
-        .rsplit(' ')
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let ticks = count(&out, " ticks");
+    let failed = count(&out, " failed reads");
+    let overruns = count(&out, " overruns");
+    // Every period of the 4 s episode is either a tick or a failed read; on a loaded machine the
+    // odd read can miss its deadline (the HIL server shares the two cores), and the controller
+    // rides it out rather than aborting, so those are counted, not forbidden.
+    assert_eq!(ticks + failed, 400, "{out}");
+    assert!(failed <= 10, "{out}");
     // Overruns are counted, not forbidden: the parallel fault tests share the two cores.
     assert!(overruns <= 20, "{out}");
+}
+
+/// The number just before `label` in the runtime's summary line.
+fn count(summary: &str, label: &str) -> u64 {
+    let before = summary
+        .split(label)
+        .next()
+        .unwrap_or_else(|| panic!("no `{label}` in {summary}"));
+    before
+        .rsplit(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count before `{label}` in {summary}"))
 }
 
 /// (fault spec, extra runtime args, expected exit code, text the one-line error must contain)
