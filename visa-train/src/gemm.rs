@@ -1,8 +1,9 @@
 //! Dense matrix products for the networks, in f32 or with bf16-rounded inputs.
 //!
 //! Every FLOP of a learner update that matters is one of these GEMMs (`PERF.md` counts them).
-//! In f32 they run on matrixmultiply's AVX-512 sgemm, which is within a few per cent of what
-//! one core's FMA units can do. [`Precision::Bf16`] rounds both inputs to bfloat16 and
+//! In f32 they run on matrixmultiply's AVX-512 sgemm where the CPU has AVX-512, and on our own
+//! AVX2+FMA kernel ([`fma`]) where it has only AVX2 (AMD Zen 1–3, most laptops), each within
+//! about ten per cent of what one core's FMA units can do (`PERF.md`). [`Precision::Bf16`] rounds both inputs to bfloat16 and
 //! accumulates in f32 — what TPUs do for f32 matmuls by default and what PyTorch calls
 //! `set_float32_matmul_precision("medium")` — which lets CPUs with Intel AMX tiles (Sapphire
 //! Rapids and later) run the products on the tile unit at several times the f32 rate. On a CPU
@@ -75,6 +76,15 @@ pub fn bf16_backend() -> &'static str {
     "emulated (inputs rounded, f32 sgemm)"
 }
 
+/// Which kernel runs [`Precision::F32`] products on this machine, for reports.
+pub fn f32_backend() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    if fma::preferred() {
+        return "AVX2+FMA 6×16 kernel";
+    }
+    "matrixmultiply"
+}
+
 /// `C = alpha·op(A)·op(B) + beta·C` on row-major slices; `op(X)` is `Xᵀ` when its flag is set.
 /// `op(A)` is `m × k`, `op(B)` is `k × n`.
 #[allow(clippy::too_many_arguments)]
@@ -124,6 +134,28 @@ fn sgemm(
     beta: f32,
     c: &mut [f32],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if fma::preferred() {
+        return fma::sgemm(m, k, n, alpha, a, a_t, b, b_t, beta, c);
+    }
+    portable_sgemm(m, k, n, alpha, a, a_t, b, b_t, beta, c);
+}
+
+/// matrixmultiply's sgemm: its AVX-512 kernel where the CPU has one, and the fallback
+/// everywhere else ([`fma`] replaces its AVX2 kernel).
+#[allow(clippy::too_many_arguments)]
+fn portable_sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    beta: f32,
+    c: &mut [f32],
+) {
     // Row-major X (r × c) has strides (c, 1); its transpose has strides (1, c).
     let (rsa, csa) = if a_t { (1, m as isize) } else { (k as isize, 1) };
     let (rsb, csb) = if b_t { (1, k as isize) } else { (n as isize, 1) };
@@ -146,6 +178,320 @@ fn sgemm(
             n as isize,
             1,
         );
+    }
+}
+
+/// f32 products on AVX2 with FMA, for the CPUs without AVX-512 (AMD Zen 1–3, most laptops).
+///
+/// matrixmultiply's AVX2 kernel computes an 8 × 8 block from one vector of each operand and
+/// shuffles between its multiply-adds; on Zen 3 that reaches 72–80 GFLOP/s of the 102 that one
+/// core's two FMA pipes can do (`PERF.md`). This is the BLIS layout instead: a 6 × 16 block of
+/// C in twelve accumulator registers, fed per step of k by two loads of packed B and six
+/// broadcasts of packed A, so the FMA pipes rather than the load ports set the pace. Operands
+/// are packed (with either transpose) into zero-padded panels, so edges cost padding, not code.
+#[cfg(target_arch = "x86_64")]
+mod fma {
+    use std::arch::x86_64::*;
+    use std::cell::Cell;
+    use std::sync::OnceLock;
+
+    /// Rows and columns of the register block.
+    const MR: usize = 6;
+    const NR: usize = 16;
+    /// Cache blocking: a `KC × NR` panel of B (16 KiB) stays in L1 while the A panels stream
+    /// past it; an `MC × KC` block of A (96 KiB) stays in L2; `KC × NC` of B is what one
+    /// packing covers (every network's width fits in one).
+    const KC: usize = 256;
+    const MC: usize = 96;
+    const NC: usize = 2048;
+
+    /// The rows of A past its edge, read by the last register block.
+    static ZEROS: [f32; KC] = [0.0; KC];
+
+    /// Whether to use this kernel: the CPU has AVX2 and FMA but not AVX-512F (where
+    /// matrixmultiply's AVX-512 kernel is the faster one), and `VISA_NO_FMA_KERNEL` is not set
+    /// (for side-by-side measurements). Asked once per process.
+    pub(super) fn preferred() -> bool {
+        static OK: OnceLock<bool> = OnceLock::new();
+        *OK.get_or_init(|| {
+            std::env::var_os("VISA_NO_FMA_KERNEL").is_none()
+                && is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("fma")
+                && !is_x86_feature_detected!("avx512f")
+        })
+    }
+
+    thread_local! {
+        /// Packed panels, reused by every product on this thread (taken out for the product
+        /// and put back after, so that no borrow is ever held).
+        static PANEL_A: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+        static PANEL_B: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    }
+
+    /// `len` floats of `v` starting on a 64-byte boundary (a cache line per 16-float row).
+    fn aligned(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
+        if v.len() < len + 16 {
+            v.resize(len + 16, 0.0);
+        }
+        let off = v.as_ptr().align_offset(64).min(16);
+        &mut v[off..off + len]
+    }
+
+    /// `C = alpha·op(A)·op(B) + beta·C`, as [`super::gemm`] (whose assertion bounds the shapes);
+    /// `C` is not read when `beta` is 0.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn sgemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        alpha: f32,
+        a: &[f32],
+        a_t: bool,
+        b: &[f32],
+        b_t: bool,
+        beta: f32,
+        c: &mut [f32],
+    ) {
+        let c = &mut c[..m * n];
+        if k == 0 {
+            for x in c.iter_mut() {
+                *x = if beta == 0.0 { 0.0 } else { beta * *x };
+            }
+            return;
+        }
+        let mut pb_buf = PANEL_B.take();
+        for jc in (0..n).step_by(NC) {
+            let nc = NC.min(n - jc);
+            for pc in (0..k).step_by(KC) {
+                let kc = KC.min(k - pc);
+                let pb = aligned(&mut pb_buf, kc * nc.next_multiple_of(NR));
+                pack_b(b, b_t, k, n, pc, kc, jc, nc, pb);
+                let block = Block {
+                    a,
+                    a_t,
+                    m,
+                    k,
+                    n,
+                    pc,
+                    kc,
+                    jc,
+                    nc,
+                    pb,
+                    alpha,
+                    // Later k blocks add to what the first one wrote.
+                    beta: if pc == 0 { beta } else { 1.0 },
+                };
+                block.run(c);
+            }
+        }
+        PANEL_B.set(pb_buf);
+    }
+
+    /// One k block (`pc..pc + kc`) of one column block (`jc..jc + nc`) of a product, B packed.
+    struct Block<'a> {
+        a: &'a [f32],
+        a_t: bool,
+        m: usize,
+        k: usize,
+        n: usize,
+        pc: usize,
+        kc: usize,
+        jc: usize,
+        nc: usize,
+        pb: &'a [f32],
+        alpha: f32,
+        beta: f32,
+    }
+
+    impl Block<'_> {
+        /// Adds this block's share to `C` (`m × n`).
+        fn run(&self, c: &mut [f32]) {
+            let Block { m, kc, nc, n, .. } = *self;
+            assert_eq!(c.len(), m * n, "C");
+            // op(A) = Aᵀ is packed into k-major strips; a row-major A is read where it is,
+            // one pointer per row of the register block (its rows are the strips already).
+            let packed = self.a_t;
+            let mut pa_buf = PANEL_A.take();
+            for ic in (0..m).step_by(MC) {
+                let mc = MC.min(m - ic);
+                let pa = aligned(&mut pa_buf, if packed { kc * mc.next_multiple_of(MR) } else { 0 });
+                if packed {
+                    pack_a_transposed(self.a, m, ic, mc, self.pc, kc, pa);
+                }
+                for jr in (0..nc).step_by(NR) {
+                    for ir in (0..mc).step_by(MR) {
+                        let (mr, nr) = (MR.min(mc - ir), NR.min(nc - jr));
+                        let at = (ic + ir) * n + self.jc + jr;
+                        // The register block's last element, (mr − 1)·n + nr − 1 past `at`, is
+                        // inside `c`; every row pointer below has kc steps of `step` behind it.
+                        assert!(at + (mr - 1) * n + nr <= c.len(), "register block");
+                        let (rows, step): ([*const f32; MR], usize) = if packed {
+                            let strip = &pa[ir * kc..][..kc * MR];
+                            (std::array::from_fn(|i| strip[i..].as_ptr()), MR)
+                        } else {
+                            let row = |i: usize| match ic + ir + i {
+                                r if r < m => self.a[r * self.k + self.pc..][..kc].as_ptr(),
+                                _ => ZEROS[..kc].as_ptr(),
+                            };
+                            (std::array::from_fn(row), 1)
+                        };
+                        let sb = &self.pb[jr * kc..][..kc * NR];
+                        // SAFETY: `preferred` confirmed AVX2 and FMA; the bounds are asserted
+                        // and sliced above.
+                        unsafe {
+                            kernel(
+                                kc,
+                                rows,
+                                step,
+                                sb.as_ptr(),
+                                self.alpha,
+                                self.beta,
+                                c.as_mut_ptr().add(at),
+                                n,
+                                mr,
+                                nr,
+                            )
+                        };
+                    }
+                }
+            }
+            PANEL_A.set(pa_buf);
+        }
+    }
+
+    /// Rows `ic..ic + mc` and k range `pc..pc + kc` of op(A) = Aᵀ (A stored k × m) into
+    /// strips of `MR` rows, each strip k-major (`MR` floats per step of k: contiguous in A), the
+    /// last strip zero-padded.
+    fn pack_a_transposed(a: &[f32], m: usize, ic: usize, mc: usize, pc: usize, kc: usize, out: &mut [f32]) {
+        for (s, strip) in out.chunks_exact_mut(kc * MR).enumerate() {
+            let r0 = ic + s * MR;
+            let height = MR.min(ic + mc - r0);
+            for (p, dst) in strip.chunks_exact_mut(MR).enumerate() {
+                let src = &a[(pc + p) * m + r0..][..height];
+                if height == MR {
+                    dst.copy_from_slice(src);
+                } else {
+                    dst[..height].copy_from_slice(src);
+                    dst[height..].fill(0.0);
+                }
+            }
+        }
+    }
+
+    /// Columns `jc..jc + nc` and k range `pc..pc + kc` of op(B) into strips of `NR` columns,
+    /// each strip k-major (`NR` floats per step of k), the last strip zero-padded.
+    #[allow(clippy::too_many_arguments)]
+    fn pack_b(b: &[f32], b_t: bool, k: usize, n: usize, pc: usize, kc: usize, jc: usize, nc: usize, out: &mut [f32]) {
+        for (t, strip) in out.chunks_exact_mut(kc * NR).enumerate() {
+            let j0 = jc + t * NR;
+            let width = NR.min(jc + nc - j0);
+            if b_t {
+                // op(B) = Bᵀ with B stored n × k: each column of the strip is contiguous.
+                gather::<NR>(strip, |j| (j < width).then(|| &b[(j0 + j) * k + pc..][..kc]));
+            } else {
+                for (p, dst) in strip.chunks_exact_mut(NR).enumerate() {
+                    let src = &b[(pc + p) * n + j0..][..width];
+                    if width == NR {
+                        dst.copy_from_slice(src);
+                    } else {
+                        dst[..width].copy_from_slice(src);
+                        dst[width..].fill(0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Interleaves `W` source lanes (each `strip.len() / W` long, `None` for padding) into
+    /// `strip`, lane `w` of step p at `p·W + w`: a transpose, one lane at a time.
+    fn gather<'a, const W: usize>(strip: &mut [f32], lane: impl Fn(usize) -> Option<&'a [f32]>) {
+        let steps = strip.len() / W;
+        let lanes: [Option<&[f32]>; W] = std::array::from_fn(|w| lane(w).map(|l| &l[..steps]));
+        for (w, l) in lanes.iter().enumerate() {
+            match l {
+                Some(l) => {
+                    for (dst, &x) in strip.chunks_exact_mut(W).zip(l.iter()) {
+                        dst[w] = x;
+                    }
+                }
+                None => strip.chunks_exact_mut(W).for_each(|dst| dst[w] = 0.0),
+            }
+        }
+    }
+
+    /// One `MR × NR` block: `C[..mr, ..nr] = alpha·A·B + beta·C` over `kc` steps; row i of A
+    /// at step p is `*rows[i].add(p·step)`, B is a packed strip; `c` is the block's first
+    /// element and `ldc` the row stride of `C`.
+    ///
+    /// # Safety
+    /// AVX2 and FMA must be available; each `rows[i]` must be readable for `kc` steps of `step`,
+    /// `pb` must hold `kc·NR` floats, and `c` must be valid for the `mr × nr` block at stride
+    /// `ldc`.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn kernel(
+        kc: usize,
+        rows: [*const f32; MR],
+        step: usize,
+        pb: *const f32,
+        alpha: f32,
+        beta: f32,
+        c: *mut f32,
+        ldc: usize,
+        mr: usize,
+        nr: usize,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+        for p in 0..kc {
+            // SAFETY: p < kc, inside every row and the strip (the function's contract).
+            let b = unsafe { pb.add(p * NR) };
+            let (b0, b1) = unsafe { (_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8))) };
+            for (row, a) in acc.iter_mut().zip(rows) {
+                let ai = unsafe { _mm256_broadcast_ss(&*a.add(p * step)) };
+                row[0] = _mm256_fmadd_ps(ai, b0, row[0]);
+                row[1] = _mm256_fmadd_ps(ai, b1, row[1]);
+            }
+        }
+        let va = _mm256_set1_ps(alpha);
+        if mr == MR && nr == NR {
+            let vb = _mm256_set1_ps(beta);
+            for (i, row) in acc.iter().enumerate() {
+                for (h, v) in row.iter().enumerate() {
+                    // SAFETY: inside the whole block (the function's contract).
+                    unsafe {
+                        let dst = c.add(i * ldc + 8 * h);
+                        let ab = _mm256_mul_ps(va, *v);
+                        let out = if beta == 0.0 {
+                            ab
+                        } else {
+                            _mm256_fmadd_ps(vb, _mm256_loadu_ps(dst), ab)
+                        };
+                        _mm256_storeu_ps(dst, out);
+                    }
+                }
+            }
+        } else {
+            let mut tile = [0.0f32; MR * NR];
+            for (i, row) in acc.iter().enumerate() {
+                for (h, v) in row.iter().enumerate() {
+                    // SAFETY: the tile holds MR·NR floats.
+                    unsafe { _mm256_storeu_ps(tile.as_mut_ptr().add(i * NR + 8 * h), _mm256_mul_ps(va, *v)) };
+                }
+            }
+            for i in 0..mr {
+                for j in 0..nr {
+                    // SAFETY: i < mr, j < nr: inside the block (the function's contract).
+                    unsafe {
+                        let dst = c.add(i * ldc + j);
+                        *dst = if beta == 0.0 {
+                            tile[i * NR + j]
+                        } else {
+                            beta * *dst + tile[i * NR + j]
+                        };
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -609,6 +955,50 @@ mod tests {
             }
         }
     }
+
+    /// Both f32 kernels on shapes that cross every blocking edge (k past `KC`, m past `MC`, n
+    /// past `NC`, ragged strips), each transpose, and `beta = 0` over a `C` full of NaN, which
+    /// must not be read.
+    #[test]
+    fn f32_kernels_match_the_exact_product_across_block_edges() {
+        let mut rng = StdRng::seed_from_u64(2);
+        let mut kernels: Vec<(&str, Sgemm)> = vec![("portable", portable_sgemm)];
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            kernels.push(("fma", fma::sgemm));
+        }
+        let shapes = [
+            (7, 300, 19),
+            (200, 33, 40),
+            (13, 5, 2050),
+            (97, 257, 17),
+            (6, 256, 16),
+            (1, 0, 3),
+        ];
+        for (m, k, n) in shapes {
+            for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+                let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let want = reference(m, k, n, &a, a_t, &b, b_t, |x| x);
+                for (name, kernel) in &kernels {
+                    for (alpha, beta) in [(1.0, 0.0), (-0.5, 1.0), (2.0, 0.25)] {
+                        let mut c = if beta == 0.0 { vec![f32::NAN; m * n] } else { c0.clone() };
+                        kernel(m, k, n, alpha, &a, a_t, &b, b_t, beta, &mut c);
+                        for (i, (got, w)) in c.iter().zip(&want).enumerate() {
+                            let w = alpha as f64 * w + if beta == 0.0 { 0.0 } else { beta as f64 * c0[i] as f64 };
+                            assert!(
+                                (*got as f64 - w).abs() < 1e-5 * (1.0 + k as f64),
+                                "{name} {m}×{k}×{n} a_t={a_t} b_t={b_t} α={alpha} β={beta} [{i}]: {got} vs {w}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    type Sgemm = fn(usize, usize, usize, f32, &[f32], bool, &[f32], bool, f32, &mut [f32]);
 
     #[test]
     fn bf16_rounding_is_to_nearest_even() {

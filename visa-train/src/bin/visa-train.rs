@@ -576,7 +576,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
                 .clone()
                 .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-s{}", args.task, args.algo, args.seed)));
             let precision = match config.learner.precision {
-                Precision::F32 => "f32".to_string(),
+                Precision::F32 => format!("f32 on {}", visa_train::gemm::f32_backend()),
                 Precision::Bf16 => format!("bf16 on {}", visa_train::gemm::bf16_backend()),
             };
             eprintln!(
@@ -906,8 +906,9 @@ fn run(cli: Cli) -> Result<()> {
                 ..visa_train::agent::LearnerConfig::new(algo)
             };
             config.validate()?;
-            if precision == Precision::Bf16 {
-                println!("bf16 products: {}", visa_train::gemm::bf16_backend());
+            match precision {
+                Precision::F32 => println!("f32 products: {}", visa_train::gemm::f32_backend()),
+                Precision::Bf16 => println!("bf16 products: {}", visa_train::gemm::bf16_backend()),
             }
             let macs = bench::macs_per_row(&config) * batch as f64;
             let ups = pool.install(|| bench::updates(config, Duration::from_secs_f64(seconds)))?;
