@@ -387,7 +387,8 @@ mod fma {
             let width = NR.min(jc + nc - j0);
             if b_t {
                 // op(B) = Bᵀ with B stored n × k: each column of the strip is contiguous.
-                gather::<NR>(strip, |j| (j < width).then(|| &b[(j0 + j) * k + pc..][..kc]));
+                let lanes = std::array::from_fn(|j| (j < width).then(|| &b[(j0 + j) * k + pc..][..kc]));
+                pack_transposed(strip, lanes, kc);
             } else {
                 for (p, dst) in strip.chunks_exact_mut(NR).enumerate() {
                     let src = &b[(pc + p) * n + j0..][..width];
@@ -402,20 +403,67 @@ mod fma {
         }
     }
 
-    /// Interleaves `W` source lanes (each `strip.len() / W` long, `None` for padding) into
-    /// `strip`, lane `w` of step p at `p·W + w`: a transpose, one lane at a time.
-    fn gather<'a, const W: usize>(strip: &mut [f32], lane: impl Fn(usize) -> Option<&'a [f32]>) {
-        let steps = strip.len() / W;
-        let lanes: [Option<&[f32]>; W] = std::array::from_fn(|w| lane(w).map(|l| &l[..steps]));
-        for (w, l) in lanes.iter().enumerate() {
-            match l {
-                Some(l) => {
-                    for (dst, &x) in strip.chunks_exact_mut(W).zip(l.iter()) {
-                        dst[w] = x;
-                    }
+    /// A strip of op(B) = Bᵀ: column j of the strip is `lanes[j]` (a row of B, `kc` long;
+    /// `None` past B's edge, packed as zeros), so the strip is a transpose, done 8 × 8 in
+    /// registers where 8 lanes and 8 steps are whole (scalar stores at stride 16 cost a
+    /// tenth of a one-thread update).
+    fn pack_transposed(strip: &mut [f32], lanes: [Option<&[f32]>; NR], kc: usize) {
+        for h in 0..NR / 8 {
+            let half = &lanes[8 * h..8 * h + 8];
+            let mut done = 0;
+            if half.iter().all(Option::is_some) {
+                let rows: [&[f32]; 8] = std::array::from_fn(|w| half[w].unwrap_or_default());
+                done = kc / 8 * 8;
+                for p in (0..done).step_by(8) {
+                    // SAFETY: `preferred` confirmed AVX2.
+                    unsafe { transpose8(&rows, p, &mut strip[p * NR + 8 * h..]) };
                 }
-                None => strip.chunks_exact_mut(W).for_each(|dst| dst[w] = 0.0),
             }
+            for p in done..kc {
+                for (w, lane) in half.iter().enumerate() {
+                    strip[p * NR + 8 * h + w] = lane.map_or(0.0, |l| l[p]);
+                }
+            }
+        }
+    }
+
+    /// `out[q·NR + w] = rows[w][p + q]` for q, w < 8: an 8 × 8 transpose in registers.
+    ///
+    /// # Safety
+    /// AVX2 must be available (the slices are bounds-checked).
+    #[target_feature(enable = "avx2")]
+    unsafe fn transpose8(rows: &[&[f32]; 8], p: usize, out: &mut [f32]) {
+        // SAFETY: each load reads the 8 floats of a checked subslice.
+        let r: [__m256; 8] = std::array::from_fn(|w| unsafe { _mm256_loadu_ps(rows[w][p..p + 8].as_ptr()) });
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+        let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+        let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+        let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+        let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+        let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+        let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+        let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+        let o = [
+            _mm256_permute2f128_ps::<0x20>(u0, u4),
+            _mm256_permute2f128_ps::<0x20>(u1, u5),
+            _mm256_permute2f128_ps::<0x20>(u2, u6),
+            _mm256_permute2f128_ps::<0x20>(u3, u7),
+            _mm256_permute2f128_ps::<0x31>(u0, u4),
+            _mm256_permute2f128_ps::<0x31>(u1, u5),
+            _mm256_permute2f128_ps::<0x31>(u2, u6),
+            _mm256_permute2f128_ps::<0x31>(u3, u7),
+        ];
+        for (q, v) in o.into_iter().enumerate() {
+            // SAFETY: stores the 8 floats of a checked subslice.
+            unsafe { _mm256_storeu_ps(out[q * NR..q * NR + 8].as_mut_ptr(), v) };
         }
     }
 
