@@ -184,11 +184,13 @@ fn portable_sgemm(
 /// f32 products on AVX2 with FMA, for the CPUs without AVX-512 (AMD Zen 1–3, most laptops).
 ///
 /// matrixmultiply's AVX2 kernel computes an 8 × 8 block from one vector of each operand and
-/// shuffles between its multiply-adds; on Zen 3 that reaches 72–80 GFLOP/s of the 102 that one
+/// shuffles between its multiply-adds; on Zen 3 that reaches 72–86 GFLOP/s of the 102 that one
 /// core's two FMA pipes can do (`PERF.md`). This is the BLIS layout instead: a 6 × 16 block of
 /// C in twelve accumulator registers, fed per step of k by two loads of packed B and six
-/// broadcasts of packed A, so the FMA pipes rather than the load ports set the pace. Operands
-/// are packed (with either transpose) into zero-padded panels, so edges cost padding, not code.
+/// broadcasts of A, so the FMA pipes rather than the load ports set the pace. B is packed into
+/// zero-padded strips of 16 columns; A is read where it is when row-major (six row pointers,
+/// rows past the edge pointing at zeros) and packed only when transposed, so edges cost
+/// padding, not code.
 #[cfg(target_arch = "x86_64")]
 mod fma {
     use std::arch::x86_64::*;
@@ -222,8 +224,7 @@ mod fma {
     }
 
     thread_local! {
-        /// Packed panels, reused by every product on this thread (taken out for the product
-        /// and put back after, so that no borrow is ever held).
+        /// Packed panels, reused by every product on this thread.
         static PANEL_A: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
         static PANEL_B: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
     }
