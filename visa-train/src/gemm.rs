@@ -368,13 +368,7 @@ mod fma {
             let r0 = ic + s * MR;
             let height = MR.min(ic + mc - r0);
             for (p, dst) in strip.chunks_exact_mut(MR).enumerate() {
-                let src = &a[(pc + p) * m + r0..][..height];
-                if height == MR {
-                    dst.copy_from_slice(src);
-                } else {
-                    dst[..height].copy_from_slice(src);
-                    dst[height..].fill(0.0);
-                }
+                copy_padded(dst, &a[(pc + p) * m + r0..][..height]);
             }
         }
     }
@@ -392,15 +386,22 @@ mod fma {
                 pack_transposed(strip, lanes, kc);
             } else {
                 for (p, dst) in strip.chunks_exact_mut(NR).enumerate() {
-                    let src = &b[(pc + p) * n + j0..][..width];
-                    if width == NR {
-                        dst.copy_from_slice(src);
-                    } else {
-                        dst[..width].copy_from_slice(src);
-                        dst[width..].fill(0.0);
-                    }
+                    copy_padded(dst, &b[(pc + p) * n + j0..][..width]);
                 }
             }
+        }
+    }
+
+    /// `src` at the front of `dst` and zeros after it: one step of a strip, padded at the
+    /// matrix's edge.
+    #[inline(always)]
+    fn copy_padded(dst: &mut [f32], src: &[f32]) {
+        if src.len() == dst.len() {
+            dst.copy_from_slice(src);
+        } else {
+            let (head, tail) = dst.split_at_mut(src.len());
+            head.copy_from_slice(src);
+            tail.fill(0.0);
         }
     }
 
