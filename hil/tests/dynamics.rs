@@ -103,7 +103,7 @@ fn read_dclaw(bus: &mut Bus<InProcess>, id: u8, reg: &table::Register) -> i32 {
 #[test]
 fn served_plant_runs_in_real_time() {
     let server = common::Server::start("realtime", &["--robot", "servos", "--ids", "1"]);
-    let mut bus = Bus::new(SerialTransport::open(&server.link, 1_000_000).unwrap());
+    let mut bus = server.patient_bus();
     bus.write_register(1, &table::TORQUE_ENABLE, 1).unwrap();
     bus.write_register(1, &table::GOAL_POSITION, 3000).unwrap();
     std::thread::sleep(Duration::from_millis(800));
@@ -119,20 +119,27 @@ fn served_plant_runs_in_real_time() {
     assert!((150..800).contains(&dt), "realtime tick advanced {dt} ms in 200 ms");
 }
 
-/// With `--pace`, a sync read of the claw takes at least its wire time plus return delays.
+/// With `--pace`, a sync read of the claw takes at least its wire time plus return delays,
+/// every time, and no more than that plus scheduling noise at best.
 #[test]
 fn paced_replies_take_their_wire_time() {
     let server = common::Server::start("paced", &["--robot", "dclaw", "--pace"]);
-    let mut bus = Bus::new(SerialTransport::open(&server.link, 1_000_000).unwrap());
+    // This test is about the server's pace, not the client's deadline.
+    let mut bus = server.patient_bus();
     let ids = Calibration::dclaw_default().ids();
     let bound = wire_time(7 + 1 + 4 + 10 + 2 + 10 * status_len(10), 1_000_000) + Duration::from_micros(500) * 10;
+    let mut fastest = Duration::MAX;
     for _ in 0..5 {
         let t = Instant::now();
         bus.sync_read(126, 10, &ids, |_, _, _| {}).unwrap();
         let took = t.elapsed();
         assert!(took >= bound, "{took:?} < wire bound {bound:?}");
-        assert!(took < bound + Duration::from_millis(50), "{took:?}");
+        fastest = fastest.min(took);
     }
+    assert!(
+        fastest < bound + Duration::from_millis(20),
+        "fastest {fastest:?}, bound {bound:?}"
+    );
 }
 
 /// `hangup@T` closes the pty: the client sees an I/O error, not a hang; the link goes away.

@@ -85,6 +85,17 @@ impl Hil {
         assert!(line.starts_with("/dev/"), "hil printed {line:?}");
         Hil { child, link }
     }
+
+    /// A client on the link whose deadlines ride out a loaded machine (the server shares the
+    /// cores with the other tests); a test about deadlines builds its own bus.
+    pub fn patient_bus(&self) -> dynamixel::bus::Bus<dynamixel::transport::SerialTransport> {
+        let config = dynamixel::bus::BusConfig {
+            margin: std::time::Duration::from_millis(250),
+            ..Default::default()
+        };
+        let transport = dynamixel::transport::SerialTransport::open(&self.link, 1_000_000).expect("open the link");
+        dynamixel::bus::Bus::with_config(transport, config)
+    }
 }
 
 impl Drop for Hil {

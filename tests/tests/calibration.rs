@@ -162,7 +162,7 @@ fn zero_procedures_measure_a_mis_assembled_claw() {
     let hil = Hil::dclaw("zero", &["--calib", truth_file.to_str().unwrap()]);
     // The "user" holds the claw in the reset pose: stiff servos at the true reset angles.
     {
-        let mut bus = Bus::new(dynamixel::transport::SerialTransport::open(&hil.link, 1_000_000).unwrap());
+        let mut bus = hil.patient_bus();
         for (k, j) in truth.joints.iter().enumerate() {
             bus.write_register(j.id, &dynamixel::table::POSITION_P_GAIN, 7200)
                 .unwrap();

@@ -4,6 +4,10 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use dynamixel::bus::{Bus, BusConfig};
+use dynamixel::transport::SerialTransport;
 
 /// A running `hil serve`, stopped with SIGTERM on drop.
 pub struct Server {
@@ -45,6 +49,19 @@ impl Server {
             "the link points at the device"
         );
         Server { child, device, link }
+    }
+
+    /// A client on the link whose deadlines ride out a loaded machine (the server shares the
+    /// cores with the other tests); a test about deadlines builds its own bus.
+    pub fn patient_bus(&self) -> Bus<SerialTransport> {
+        let config = BusConfig {
+            margin: Duration::from_millis(250),
+            ..BusConfig::default()
+        };
+        Bus::with_config(
+            SerialTransport::open(&self.link, 1_000_000).expect("open the link"),
+            config,
+        )
     }
 
     /// Sends SIGTERM and waits; returns whether it exited cleanly.
