@@ -2,11 +2,12 @@
 //!
 //! Every FLOP of a learner update that matters is one of these GEMMs (`PERF.md` counts them).
 //! In f32 they run on matrixmultiply's AVX-512 sgemm where the CPU has AVX-512, and on our own
-//! AVX2+FMA kernel ([`fma`]) where it has only AVX2 (AMD Zen 1–3, most laptops), each within
-//! about ten per cent of what one core's FMA units can do (`PERF.md`). [`Precision::Bf16`] rounds both inputs to bfloat16 and
-//! accumulates in f32 — what TPUs do for f32 matmuls by default and what PyTorch calls
-//! `set_float32_matmul_precision("medium")` — which lets CPUs with Intel AMX tiles (Sapphire
-//! Rapids and later) run the products on the tile unit at several times the f32 rate. On a CPU
+//! AVX2+FMA kernel (module `fma`) where it has only AVX2 (AMD Zen 1–3, most laptops), each
+//! within about ten per cent of what one core's FMA units can do (`PERF.md`).
+//! [`Precision::Bf16`] rounds both inputs to bfloat16 and accumulates in f32 — what TPUs do
+//! for f32 matmuls by default and what PyTorch calls `set_float32_matmul_precision("medium")`
+//! — which lets CPUs with Intel AMX tiles (Sapphire Rapids and later) run the products on the
+//! tile unit at several times the f32 rate. On a CPU
 //! without AMX the same rounding is applied and the product runs in sgemm, so a bf16 run gives
 //! the same numbers up to summation order (and the tile unit's flushing of subnormal inputs)
 //! everywhere, only slower. `VISA_NO_AMX=1` forces that path on an AMX machine.
@@ -142,7 +143,7 @@ fn sgemm(
 }
 
 /// matrixmultiply's sgemm: its AVX-512 kernel where the CPU has one, and the fallback
-/// everywhere else ([`fma`] replaces its AVX2 kernel).
+/// everywhere else (module `fma` replaces its AVX2 kernel).
 #[allow(clippy::too_many_arguments)]
 fn portable_sgemm(
     m: usize,
