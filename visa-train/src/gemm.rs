@@ -7,10 +7,9 @@
 //! [`Precision::Bf16`] rounds both inputs to bfloat16 and accumulates in f32 — what TPUs do
 //! for f32 matmuls by default and what PyTorch calls `set_float32_matmul_precision("medium")`
 //! — which lets CPUs with Intel AMX tiles (Sapphire Rapids and later) run the products on the
-//! tile unit at several times the f32 rate. On a CPU
-//! without AMX the same rounding is applied and the product runs in sgemm, so a bf16 run gives
-//! the same numbers up to summation order (and the tile unit's flushing of subnormal inputs)
-//! everywhere, only slower. `VISA_NO_AMX=1` forces that path on an AMX machine.
+//! tile unit at several times the f32 rate. On a CPU without AMX the same rounding is applied
+//! and the product runs in sgemm, so a bf16 run gives the same numbers up to summation order
+//! (and the tile unit's flushing of subnormal inputs) everywhere, only slower. `VISA_NO_AMX=1` forces that path on an AMX machine.
 //!
 //! The AMX path is written with inline assembly (the AMX intrinsics are not stable Rust). It is
 //! used only after the CPU reports AMX-BF16 and the kernel has granted this process the tile
