@@ -25,6 +25,9 @@ pub struct EnvConfig {
     pub dt: f64,
     /// Physics steps per control step (ROBEL: 40, i.e. 10 Hz).
     pub substeps: usize,
+    /// Control steps per episode: the task's (ROBEL's) by default. Training may collect
+    /// longer episodes than it is evaluated on; success is always judged on the last step.
+    pub horizon: usize,
     /// The plant's nominal servo gain and valve hinge (a `calib` plant file, or ROBEL's):
     /// the dynamics of every episode without `random_dynamics`, and the centre of the draws
     /// with it.
@@ -83,6 +86,7 @@ impl EnvConfig {
             random_dynamics: false,
             dt: 0.0025,
             substeps: 40,
+            horizon: task.episode_len(),
             plant: PlantCentre::default(),
         }
     }
@@ -335,7 +339,7 @@ impl Env {
         }
         let valve = self.sim.valve();
         let angle_error = wrap_angle(self.goal - valve).abs();
-        let done = self.t >= self.config.task.episode_len();
+        let done = self.t >= self.config.horizon;
         self.active = !done;
         Ok(StepResult {
             observation: self.observe(),

@@ -110,6 +110,30 @@ fn screw_target_advances_before_each_action() {
     }
 }
 
+/// Episodes last the task's length unless the configuration sets another horizon, and an
+/// ended episode refuses further steps.
+#[test]
+fn episodes_end_at_the_horizon() {
+    for (config, len) in [
+        (EnvConfig::new(Task::TurnUniform), 40),
+        (EnvConfig::new(Task::ScrewRandom), 80),
+        (
+            EnvConfig {
+                horizon: 57,
+                ..EnvConfig::new(Task::TurnUniform)
+            },
+            57,
+        ),
+    ] {
+        let mut env = Env::new(config);
+        env.reset(1);
+        for t in 1..=len {
+            assert_eq!(env.step(&[0.0; 9]).unwrap().done, t == len, "{config:?} step {t}");
+        }
+        assert!(matches!(env.step(&[0.0; 9]), Err(EnvError::NeedsReset)));
+    }
+}
+
 #[test]
 fn fixed_turn_starts_where_robel_does() {
     let mut env = Env::new(EnvConfig::new(Task::TurnFixed));

@@ -187,6 +187,72 @@ impl ActorInput {
     }
 }
 
+/// A turn of the whole scene by a multiple of −120° about the valve axis: the D'Claw's
+/// threefold symmetry. Its three fingers are identical and mounted 120° apart, and the valve's
+/// three spokes are 120° apart, so turning everything by −120° (finger 2 where finger 0 was,
+/// 0 where 1 was, 1 where 2 was, and the valve at θ − 2π/3) gives the same scene seen from
+/// another side. Kinematically exact up to the model's rounded mounting angles (0.52 and
+/// 2.6 rad for π/6 and 5π/6: up to 3 mm at the fingertips); the simulated contact solve is
+/// not exactly symmetric (over one control step the valve's motion in a turned scene differs
+/// by a few mrad typically, up to 0.08 rad in hard contact), so a turned transition is one a
+/// claw with slightly different contacts could have made. Training may therefore
+/// show the critic each stored transition in any of the three poses (`visa-train train
+/// --symmetry`).
+///
+/// The map acts on the contract's own rows (states, goals, actions), so it lives beside them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ClawTurn(u8);
+
+impl ClawTurn {
+    /// The three turns: none, −120°, −240°.
+    pub const ALL: [ClawTurn; 3] = [ClawTurn(0), ClawTurn(1), ClawTurn(2)];
+
+    /// `k` turns of −120° (taken mod 3).
+    pub const fn new(k: usize) -> ClawTurn {
+        ClawTurn((k % 3) as u8)
+    }
+
+    /// How far the valve (and everything else) turns, rad.
+    pub fn radians(self) -> f64 {
+        -2.0 * PI / 3.0 * self.0 as f64
+    }
+
+    /// Per-finger values (joint angles, actions) after the turn: finger f takes the values
+    /// of finger f − k (mod 3), the finger whose place it now occupies.
+    pub fn fingers<T: Copy>(self, x: &[T; JOINTS]) -> [T; JOINTS] {
+        let k = self.0 as usize;
+        core::array::from_fn(|i| x[((i / 3 + 3 - k) % 3) * 3 + i % 3])
+    }
+
+    /// A (cos θ, sin θ) pair after the turn.
+    pub fn angle(self, cs: [f32; 2]) -> [f32; 2] {
+        // cos and sin of −120°·k, exact in f32 to half an ulp.
+        let (c, s) = match self.0 {
+            0 => return cs,
+            1 => (-0.5f32, -0.866_025_4f32),
+            _ => (-0.5f32, 0.866_025_4f32),
+        };
+        [c * cs[0] - s * cs[1], s * cs[0] + c * cs[1]]
+    }
+
+    /// A state after the turn: fingers moved, valve turned, last action moved.
+    pub fn state(self, state: &[f32; STATE_DIM]) -> [f32; STATE_DIM] {
+        let mut out = *state;
+        let joints: [f32; JOINTS] = core::array::from_fn(|i| state[i]);
+        let last: [f32; JOINTS] = core::array::from_fn(|i| state[VALVE_IN_STATE + 2 + i]);
+        out[..JOINTS].copy_from_slice(&self.fingers(&joints));
+        let v = self.angle([state[VALVE_IN_STATE], state[VALVE_IN_STATE + 1]]);
+        out[VALVE_IN_STATE..VALVE_IN_STATE + 2].copy_from_slice(&v);
+        out[VALVE_IN_STATE + 2..].copy_from_slice(&self.fingers(&last));
+        out
+    }
+
+    /// A goal (cos θ_g, sin θ_g) after the turn.
+    pub fn goal(self, goal: &[f32; GOAL_DIM]) -> [f32; GOAL_DIM] {
+        self.angle(*goal)
+    }
+}
+
 /// What the observation is built from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObservationInput {
@@ -244,6 +310,41 @@ fn libm_sin(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Turning an observation's inputs (fingers moved, valve and goal less 2π/3·k) and then
+    /// building its rows gives the turned rows; three turns are none.
+    #[test]
+    fn a_claw_turn_commutes_with_building_the_observation() {
+        let o = ObservationInput {
+            joints: core::array::from_fn(|i| 0.1 * i as f64 - 0.4),
+            valve: 2.7,
+            last_action: core::array::from_fn(|i| 0.05 * i as f32 - 0.3),
+            goal: -1.9,
+        };
+        for turn in ClawTurn::ALL {
+            let k = turn.0 as usize;
+            let moved = ObservationInput {
+                joints: core::array::from_fn(|i| o.joints[((i / 3 + 3 - k) % 3) * 3 + i % 3]),
+                valve: o.valve + turn.radians(),
+                last_action: turn.fingers(&o.last_action),
+                goal: o.goal + turn.radians(),
+            };
+            for (a, b) in turn.state(&o.state()).iter().zip(moved.state()) {
+                assert!((a - b).abs() < 1e-6, "{turn:?}: {a} vs {b}");
+            }
+            for (a, b) in turn.goal(&o.goal()).iter().zip(moved.goal()) {
+                assert!((a - b).abs() < 1e-6, "{turn:?}: {a} vs {b}");
+            }
+        }
+        // Finger 0 of the −120° turn is finger 2 of the original.
+        assert_eq!(ClawTurn::new(1).fingers(&o.joints)[..3], o.joints[6..]);
+        let once = |s: [f32; STATE_DIM]| ClawTurn::new(1).state(&s);
+        let s = o.state();
+        for (a, b) in once(once(once(s))).iter().zip(s) {
+            assert!((a - b).abs() < 1e-6);
+        }
+        assert_eq!(ClawTurn::new(4), ClawTurn::new(1));
+    }
 
     /// The relative input is the goal's angle less the valve's, as a unit vector; both
     /// inputs start with the state and the goal; each layout names one input.

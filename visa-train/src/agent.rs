@@ -174,6 +174,12 @@ pub struct LearnerConfig {
     /// `false` (the default) is the paper's critic.
     #[serde(default)]
     pub critic_layer_norm: bool,
+    /// Show each minibatch row in one of the claw's three symmetric poses, drawn uniformly
+    /// (`ClawTurn`: fingers moved round by one, valve and goals turned by −120°), so that
+    /// every stored transition teaches the critic and the actor about three scenes. `false`
+    /// (the default): the rows as collected. Applies to `train`'s simulated replay.
+    #[serde(default)]
+    pub symmetry: bool,
 }
 
 impl LearnerConfig {
@@ -205,6 +211,7 @@ impl LearnerConfig {
             actor_input: ActorInput::Absolute,
             near_negatives: 0.0,
             critic_layer_norm: false,
+            symmetry: false,
         }
     }
 

@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+use visa_runtime::contract::{ClawTurn, GOAL_DIM, JOINTS, STATE_DIM};
 
 /// One stored episode: `T + 1` states (and their achieved goals) around `T` actions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -128,6 +128,23 @@ pub struct Row {
     pub augmented_goal: [f32; GOAL_DIM],
     /// (episode, t, v, a) indices, for coverage statistics.
     pub indices: (usize, usize, usize, usize),
+}
+
+impl Row {
+    /// The same transition with the whole scene turned by `turn` (the claw's threefold
+    /// symmetry, [`ClawTurn`]): states, action and goals move together, so the row stays a
+    /// transition the claw could have made and its positive stays its positive.
+    pub fn turned(&self, turn: ClawTurn) -> Row {
+        Row {
+            state: turn.state(&self.state),
+            action: turn.fingers(&self.action),
+            next_state: turn.state(&self.next_state),
+            next_goal: turn.goal(&self.next_goal),
+            future_goal: turn.goal(&self.future_goal),
+            augmented_goal: turn.goal(&self.augmented_goal),
+            indices: self.indices,
+        }
+    }
 }
 
 /// Why a batch cannot be drawn.

@@ -17,13 +17,13 @@ use dclaw_sim::{EnvConfig, Task, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{ActorInput, GOAL_DIM, JOINTS};
+use visa_runtime::contract::{ActorInput, ClawTurn, GOAL_DIM, JOINTS};
 
 use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
 use crate::gemm::Precision;
 use crate::losses;
 use crate::nn::Tape;
-use crate::replay::{Episode, ReplayBuffer};
+use crate::replay::{Episode, ReplayBuffer, Row};
 
 /// Everything that defines a run; stored in its checkpoint and `config.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +46,11 @@ pub struct TrainConfig {
     /// precisely the policy itself parks the valve. 0: every environment samples.
     #[serde(default)]
     pub greedy_envs: usize,
+    /// Control steps per collected episode; `None`: the task's own (Turn 40, Screw 80).
+    /// Longer collection episodes hold larger rotations and longer stays at a reached angle
+    /// for hindsight goals to be drawn from. Evaluation always uses the task's length.
+    #[serde(default)]
+    pub train_horizon: Option<usize>,
     /// Gradient updates per environment step.
     pub utd: f64,
     /// Environment steps between evaluations.
@@ -101,6 +106,7 @@ impl TrainConfig {
             envs: 16,
             warmup: 10_000,
             greedy_envs: 0,
+            train_horizon: None,
             // Simulated steps are cheap and updates dear: at 0.25 the main job (f32, 400k steps)
             // reached 37 % in 11 min against 22 % in 16 min at 0.5 (README).
             utd: 0.25,
@@ -118,7 +124,16 @@ impl TrainConfig {
         self.task.parse::<Task>().map_err(|e| anyhow::anyhow!("{e}"))
     }
 
-    /// The environment the run trains in.
+    /// The environment the run collects in: [`TrainConfig::env`] with `train_horizon`.
+    pub fn collection_env(&self) -> Result<EnvConfig> {
+        let env = self.env()?;
+        Ok(EnvConfig {
+            horizon: self.train_horizon.unwrap_or(env.horizon),
+            ..env
+        })
+    }
+
+    /// The environment the run is evaluated in (the task's own episodes).
     pub fn env(&self) -> Result<EnvConfig> {
         let plant = match self.plant {
             Some(p) => dclaw_sim::PlantCentre {
@@ -151,6 +166,12 @@ impl TrainConfig {
                 self.greedy_envs,
                 self.envs
             );
+        }
+        if let Some(h) = self.train_horizon {
+            let task = self.task()?.episode_len();
+            if !(task..=50 * task).contains(&h) {
+                bail!("--train-horizon must be from the task's episode length ({task}) to 50× it, got {h}");
+            }
         }
         if self.eval_every == 0 || self.checkpoint_every == 0 {
             bail!("--eval-every and --checkpoint-every must be at least 1");
@@ -400,8 +421,8 @@ pub struct Checkpoint {
 /// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval;
 /// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
 /// v6: integer angle harmonics, the actor's input and near-twin negatives; v7: the critics'
-/// layer normalisation.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v7";
+/// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v8";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
@@ -626,7 +647,8 @@ impl Run {
     pub fn train(&mut self, progress: &mut dyn Progress) -> Result<()> {
         let cfg = self.state.config.clone();
         let env = cfg.env()?;
-        let ep_len = env.task.episode_len() as u64;
+        let collect_env = cfg.collection_env()?;
+        let ep_len = collect_env.horizon as u64;
         let mut stats_sum = UpdateStats::default();
         let mut stats_n = 0u64;
         let mut since_row = (Instant::now(), self.state.agent.updates());
@@ -672,19 +694,13 @@ impl Run {
                             greedy: cfg.greedy_envs.min(n_envs - 1),
                         }
                     };
-                    run_episodes(env, &seeds, acting, &mut collect_rng)
+                    run_episodes(collect_env, &seeds, acting, &mut collect_rng)
                 });
                 let learned = learner_pool.install(|| -> Result<Vec<UpdateStats>> {
                     let mut out = Vec::with_capacity(n_updates as usize);
                     let mut batch;
                     for _ in 0..n_updates {
-                        let rows = self.state.buffer.sample_with_twins(
-                            &mut learn_rng,
-                            cfg.learner.batch,
-                            cfg.learner.twins(),
-                            cfg.learner.gamma,
-                            cfg.learner.aug,
-                        )?;
+                        let rows = draw_rows(&self.state.buffer, &cfg.learner, &mut learn_rng)?;
                         batch = Batch::from_rows(&rows);
                         out.push(self.state.agent.update(&batch)?);
                     }
@@ -777,6 +793,18 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
     }
 }
 
+/// One minibatch of `learner`'s rows from the simulated replay: near twins as configured,
+/// and with `symmetry` each row turned into one of the claw's three poses.
+fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng) -> Result<Vec<Row>> {
+    let mut rows = buffer.sample_with_twins(rng, learner.batch, learner.twins(), learner.gamma, learner.aug)?;
+    if learner.symmetry {
+        for r in &mut rows {
+            *r = r.turned(ClawTurn::new(rng.random_range(0..3)));
+        }
+    }
+    Ok(rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -847,5 +875,65 @@ mod tests {
             let expected = if i < 2 { episode.actions.len() } else { 0 };
             assert_eq!(matching, expected, "env {i} (greedy: {})", i < 2);
         }
+    }
+
+    /// `--symmetry`: every drawn row is a stored transition in one of the three poses, all
+    /// three poses occur, and without the flag the rows are the buffer's own.
+    #[test]
+    fn symmetry_shows_each_row_in_one_of_the_three_poses() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let config = EnvConfig::new(Task::TurnUniform);
+        let seeds: Vec<u64> = (0..8).collect();
+        let (episodes, _) = run_episodes(config, &seeds, Acting::Random, &mut rng).unwrap();
+        let mut buffer = ReplayBuffer::new(10_000);
+        for e in &episodes {
+            buffer.push(e.clone());
+        }
+        let mut learner = LearnerConfig::new(crate::agent::Algo::Visa);
+        learner.batch = 8;
+        for symmetry in [false, true] {
+            learner.symmetry = symmetry;
+            let mut seen = [0usize; 3];
+            for _ in 0..20 {
+                for row in draw_rows(&buffer, &learner, &mut rng).unwrap() {
+                    let (ei, t, v, _) = row.indices;
+                    let e = &episodes[ei];
+                    let k = ClawTurn::ALL
+                        .into_iter()
+                        .position(|turn| {
+                            row.action == turn.fingers(&e.actions[t])
+                                && row.state == turn.state(&e.states[t])
+                                && row.next_state == turn.state(&e.states[t + 1])
+                                && row.future_goal == turn.goal(&e.achieved[v])
+                        })
+                        .expect("a stored transition in one of the poses");
+                    seen[k] += 1;
+                }
+            }
+            if symmetry {
+                assert!(seen.iter().all(|&n| n > 20), "{seen:?}");
+            } else {
+                assert_eq!(seen, [160, 0, 0]);
+            }
+        }
+    }
+
+    /// `--train-horizon` lengthens the collected episodes only: evaluation keeps the task's,
+    /// and a horizon shorter than the task's is refused.
+    #[test]
+    fn the_train_horizon_lengthens_collection_only() {
+        let learner = LearnerConfig::new(crate::agent::Algo::Visa);
+        let mut c = TrainConfig::new(Task::TurnUniform, learner);
+        assert_eq!(c.collection_env().unwrap().horizon, 40);
+        c.train_horizon = Some(80);
+        c.validate().unwrap();
+        assert_eq!(c.collection_env().unwrap().horizon, 80);
+        assert_eq!(c.env().unwrap().horizon, 40);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let (episodes, _) = run_episodes(c.collection_env().unwrap(), &[4, 5], Acting::Random, &mut rng).unwrap();
+        assert!(episodes.iter().all(|e| e.len() == 80));
+        c.train_horizon = Some(39);
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("--train-horizon"), "{err}");
     }
 }

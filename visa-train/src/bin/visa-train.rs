@@ -296,6 +296,11 @@ struct TrainArgs {
     /// critic also learns from noise-free rollouts. 0: all sample.
     #[arg(long, default_value_t = 0)]
     greedy_envs: usize,
+    /// Control steps per collected episode (default: the task's, Turn 40 and Screw 80).
+    /// Longer collection episodes give hindsight goals farther away and longer stays at a
+    /// reached angle; evaluation always runs the task's own episodes.
+    #[arg(long, value_name = "STEPS")]
+    train_horizon: Option<usize>,
     /// Random-action transitions before learning starts.
     #[arg(long, default_value_t = 10_000)]
     warmup: u64,
@@ -394,6 +399,11 @@ struct TrainArgs {
     /// JaxGCRL's contrastive critics do. The actor and the exported model are unchanged.
     #[arg(long)]
     critic_layer_norm: bool,
+    /// Train on each sampled transition in one of the claw's three symmetric poses (fingers
+    /// moved round by one, valve and goals turned by −120°, drawn per row): three times the
+    /// scenes from the same env steps. The exported model is unchanged.
+    #[arg(long)]
+    symmetry: bool,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -455,6 +465,7 @@ impl TrainArgs {
             near_negatives: self.near_negatives,
             energy: self.energy,
             critic_layer_norm: self.critic_layer_norm,
+            symmetry: self.symmetry,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
@@ -472,6 +483,7 @@ impl TrainArgs {
         c.seed = self.seed;
         c.envs = self.envs;
         c.greedy_envs = self.greedy_envs;
+        c.train_horizon = self.train_horizon;
         c.warmup = self.warmup;
         c.utd = self.utd;
         c.eval_every = self.eval_every;

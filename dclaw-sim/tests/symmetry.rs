@@ -1,0 +1,61 @@
+//! The claw's threefold turn ([`ClawTurn`], the contract's) is the model's symmetry: the
+//! training-time `--symmetry` augmentation relies on it mapping a scene onto the same scene
+//! turned about the valve axis.
+
+use dclaw_sim::model::DClawModel;
+use dclaw_sim::sim::{Params, Sim};
+use nalgebra::{Rotation3, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use visa_runtime::contract::ClawTurn;
+
+fn sim(q: [f64; 9], valve: f64) -> Sim {
+    let mut s = Sim::new(DClawModel::robel(), Params::default(), 0.0025);
+    s.reset(q, valve);
+    s
+}
+
+/// Fingertips and spokes of a turned scene sit where the original's do, turned about the
+/// valve axis: to a few millimetres (the model's mounting angles are rounded, 0.52 and 2.6 rad for
+/// π/6 and 5π/6: up to 3 mm at the fingertips), where a wrong finger order or turning sense puts them centimetres off.
+#[test]
+fn a_claw_turn_turns_fingertips_and_spokes_about_the_valve_axis() {
+    let mut rng = StdRng::seed_from_u64(7);
+    let half = [0.45, 1.0, 1.5];
+    let mut worst_tip = 0.0f64;
+    for _ in 0..200 {
+        let q: [f64; 9] = core::array::from_fn(|i| rng.random_range(-half[i % 3]..half[i % 3]));
+        let valve = rng.random_range(-3.1..3.1);
+        let here = sim(q, valve);
+        for turn in ClawTurn::ALL {
+            let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), turn.radians());
+            let there = sim(turn.fingers(&q), valve + turn.radians());
+            let k = ClawTurn::ALL.iter().position(|t| *t == turn).unwrap();
+            for f in 0..3 {
+                let want = rot * here.tips()[(f + 3 - k) % 3];
+                worst_tip = worst_tip.max((there.tips()[f] - want).norm());
+            }
+            // The spokes as a set: each turned spoke lands on one of the turned scene's.
+            for j in 0..3 {
+                let (a, b) = here.spoke(j);
+                let (a, b) = (rot * a, rot * b);
+                let nearest = (0..3)
+                    .map(|m| {
+                        let (c, d) = there.spoke(m);
+                        (c - a).norm().max((d - b).norm())
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    nearest < 2e-3,
+                    "{turn:?}: spoke {j} is {nearest} m from any turned spoke"
+                );
+            }
+        }
+    }
+    assert!(worst_tip < 4e-3, "fingertips {worst_tip} m from the turned ones");
+    // The wrong sense is far off: the check can fail.
+    let q: [f64; 9] = [0.3, -0.5, 0.9, -0.2, 0.3, 0.4, 0.05, -0.9, 0.2];
+    let rot = Rotation3::from_axis_angle(&Vector3::z_axis(), -ClawTurn::new(1).radians());
+    let (here, there) = (sim(q, 0.0), sim(ClawTurn::new(1).fingers(&q), 0.0));
+    assert!((there.tips()[1] - rot * here.tips()[0]).norm() > 0.02);
+}
