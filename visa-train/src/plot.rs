@@ -379,25 +379,13 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
     for d in dirs {
         let cfg_path = d.join("config.json");
         let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("read {}", cfg_path.display()))?;
-        let mut cfg: crate::train::TrainConfig =
+        let cfg: crate::train::TrainConfig =
             serde_json::from_str(&text).with_context(|| format!("parse {}", cfg_path.display()))?;
         let rows = crate::train::read_metrics(d)?;
         let pts: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], 100.0 * r[success])).collect();
         tasks.push(cfg.task.clone());
-        let mut label = cfg.learner.algo.name().to_string();
-        if cfg.learner.algo == crate::agent::Algo::Visa {
-            if cfg.learner.aug != crate::replay::Augmentation::Strong {
-                label += &format!(" {}", cfg.learner.aug.name());
-            }
-            if cfg.learner.safe_sign == crate::agent::SafeSign::Literal {
-                label += " literal";
-            }
-        }
-        if (cfg.learner.gamma - 0.99).abs() > 1e-12 {
-            label += &format!(" g={}", cfg.learner.gamma);
-        }
-        cfg.seed = 0;
-        let key = format!("{}|{label}", cfg.task);
+        let (key, label) = run_group(&cfg)?;
+        let key = format!("{}|{label}|{key}", cfg.task);
         match groups.iter_mut().find(|(k, _)| *k == key) {
             Some((_, runs)) => runs.push(pts),
             None => groups.push((key, vec![pts])),
@@ -408,9 +396,10 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
         .into_iter()
         .map(|(key, runs)| {
             let (x, y, band) = mean_band(&runs);
-            let mut label = key.split('|').nth(1).unwrap_or("").to_string();
+            let mut parts = key.splitn(3, '|');
+            let (task, mut label) = (parts.next().unwrap_or(""), parts.next().unwrap_or("").to_string());
             if tasks.len() > 1 {
-                label = key.replace('|', " ");
+                label = format!("{task} {label}");
             }
             if runs.len() > 1 {
                 label += &format!(" (n={})", runs.len());
@@ -435,6 +424,53 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
         series,
     };
     plot.save(out, 720, 440)
+}
+
+/// Which curve of [`curves`] a run belongs to, and that curve's label: runs merge when their
+/// whole configuration but the seed is the same (the key is that configuration), and the
+/// label names the algorithm and the settings in which it departs from the paper's.
+fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
+    let mut label = cfg.learner.algo.name().to_string();
+    if cfg.learner.algo == crate::agent::Algo::Visa {
+        if cfg.learner.aug != crate::replay::Augmentation::Strong {
+            label += &format!(" {}", cfg.learner.aug.name());
+        }
+        if cfg.learner.safe_sign == crate::agent::SafeSign::Literal {
+            label += " literal";
+        }
+    }
+    let l = &cfg.learner;
+    let mut tags = String::new();
+    if (l.gamma - 0.99).abs() > 1e-12 {
+        tags += &format!(" g={}", l.gamma);
+    }
+    if l.symmetry {
+        tags += " sym";
+    }
+    if l.angle_octaves > 0 {
+        tags += &format!(" oct={}", l.angle_octaves);
+    }
+    if l.angle_harmonics > 0 {
+        tags += &format!(" harm={}", l.angle_harmonics);
+    }
+    if l.energy != crate::energy::Energy::Dot {
+        tags += &format!(" {}", l.energy);
+    }
+    if l.near_negatives > 0.0 {
+        tags += &format!(" twins={}", l.near_negatives);
+    }
+    if l.critic_layer_norm {
+        tags += " ln";
+    }
+    if l.actor_input != visa_runtime::contract::ActorInput::Absolute {
+        tags += " rel";
+    }
+    if let Some(h) = cfg.train_horizon {
+        tags += &format!(" T={h}");
+    }
+    let unseeded = crate::train::TrainConfig { seed: 0, ..cfg.clone() };
+    let key = serde_json::to_string(&unseeded).context("encode a run's settings")?;
+    Ok((key, label + &tags))
 }
 
 /// A line plot of column `y` against column `x` of a CSV file with a header, one series per
@@ -506,6 +542,29 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Seeds merge into one curve; any other difference splits them, and the labels of our
+    /// additions say which is which.
+    #[test]
+    fn runs_merge_over_seeds_only() {
+        use crate::agent::{Algo, LearnerConfig};
+        let base = crate::train::TrainConfig::new(dclaw_sim::Task::TurnUniform, LearnerConfig::new(Algo::Visa));
+        let other_seed = crate::train::TrainConfig {
+            seed: 4,
+            ..base.clone()
+        };
+        let mut sym = base.clone();
+        sym.learner.symmetry = true;
+        sym.learner.angle_octaves = 3;
+        let mut longer = base.clone();
+        longer.env_steps += 1;
+        let (k0, l0) = run_group(&base).unwrap();
+        assert_eq!(run_group(&other_seed).unwrap(), (k0.clone(), l0.clone()));
+        let (k1, l1) = run_group(&sym).unwrap();
+        assert_ne!(k0, k1);
+        assert_eq!((l0.as_str(), l1.as_str()), ("visa", "visa sym oct=3"));
+        assert_ne!(run_group(&longer).unwrap().0, k0);
+    }
 
     #[test]
     fn mean_band_is_mean_and_std() {

@@ -89,8 +89,11 @@ fn bench_sim_prints_both_figures_as_json() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
-    assert!(v["env_steps_per_s_one_core"].as_f64().unwrap() > 100.0);
-    assert!(v["env_steps_per_s_all_cores"].as_f64().unwrap() > 100.0);
+    // Figures, not a speed test: positive and finite however loaded the machine is.
+    for key in ["env_steps_per_s_one_core", "env_steps_per_s_all_cores"] {
+        let x = v[key].as_f64().unwrap();
+        assert!(x > 0.0 && x.is_finite(), "{key}: {x}");
+    }
     let out = run(&["bench-sim", "--task", "dclaw-spin"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown task `dclaw-spin`"));
 }
@@ -201,7 +204,7 @@ fn bench_update_ends_with_a_json_figure() {
 #[test]
 fn bad_learner_input_gets_clear_errors() {
     // Each bad `train` flag set, and what its error must name.
-    let cases: [(&[&str], &[&str]); 14] = [
+    let cases: [(&[&str], &[&str]); 15] = [
         (&["--algo", "sac"], &["sac", "visa"]),
         (&["--task", "dclaw-spin"], &["dclaw-spin"]),
         (&["--aug", "sideways"], &["strong"]),
@@ -224,6 +227,7 @@ fn bad_learner_input_gets_clear_errors() {
         (&["--precision", "fp8"], &["fp8", "bf16"]),
         (&["--greedy-envs", "16"], &["--greedy-envs", "--envs"]),
         (&["--near-negatives", "0.8"], &["--near-negatives", "[0, 0.5]"]),
+        (&["--train-horizon", "10"], &["--train-horizon", "40"]),
         (
             &["--algo", "gcbc", "--near-negatives", "0.2"],
             &["--near-negatives", "gcbc"],
@@ -318,6 +322,11 @@ fn train_eval_export_and_curves_through_the_binary() {
     ] {
         assert!(dir.join(f).exists(), "{f}");
     }
+    // The CLI's defaults for a contrastive learner: the claw's symmetry and three octaves.
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["learner"]["symmetry"], true, "{config}");
+    assert_eq!(config["learner"]["angle_octaves"], 3, "{config}");
     let csv = dir.join("episodes.csv");
     let out = run(&[
         "eval",

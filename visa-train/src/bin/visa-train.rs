@@ -23,7 +23,7 @@ use visa_train::{bench, render, simcheck};
     about = "Offline ViSA / CRL training for the ROBEL D'Claw, and the simulator's checks",
     long_about = "Offline ViSA / CRL training for the ROBEL D'Claw, and the simulator's checks.\n\n\
                   Tasks: dclaw-turn-fixed, dclaw-turn-random, dclaw-turn-uniform, dclaw-screw-fixed, dclaw-screw-random.\n\
-                  The learners (train, finetune, export, experiment) arrive with issue 5; this build has the simulator tools."
+                  Learners: visa, crl-cpc, crl-nce, c-learning, gcbc."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -36,7 +36,9 @@ enum Command {
     ///
     /// With no arguments: ViSA on dclaw-turn-uniform for 1.5M env steps into
     /// runs/dclaw-turn-uniform-visa-s0 (about 15 minutes on two cores with AMX bf16 products;
-    /// f32 machines take longer).
+    /// f32 machines take longer), its critic trained on the claw's three symmetric poses of
+    /// every transition and fed three angle octaves (--no-symmetry and --angle-octaves 0
+    /// give the paper's learner).
     /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
     /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
     /// continues it exactly), and DIR/policy.visa, the exported actor.
@@ -374,8 +376,11 @@ struct TrainArgs {
     /// Harmonics cos 2ᵏθ, sin 2ᵏθ (k = 1…K) of the valve angle added to the contrastive
     /// critic's inputs (the state's valve and every goal), for a critic that resolves goals
     /// finely; the actor's inputs and the exported model do not change. 0: the paper's critic.
-    #[arg(long, default_value_t = 0)]
-    angle_octaves: usize,
+    /// Default: 3 for the contrastive learners (visa, crl-cpc, crl-nce) unless
+    /// --angle-harmonics is given, else 0. With the claw's symmetry (on by default) the main
+    /// job's success rose from 61–69 % to 70–81.5 % over three seeds (results/main-job).
+    #[arg(long, value_name = "K")]
+    angle_octaves: Option<usize>,
     /// Every integer harmonic cos mθ, sin mθ (m = 2…N) of the valve angle instead of the
     /// octaves: the odd ones keep goals half a turn away distinct from the start, which the
     /// octaves (all even) do not. 0: none. Like --angle-octaves, the critic's inputs only.
@@ -399,11 +404,12 @@ struct TrainArgs {
     /// JaxGCRL's contrastive critics do. The actor and the exported model are unchanged.
     #[arg(long)]
     critic_layer_norm: bool,
-    /// Train on each sampled transition in one of the claw's three symmetric poses (fingers
-    /// moved round by one, valve and goals turned by −120°, drawn per row): three times the
-    /// scenes from the same env steps. The exported model is unchanged.
+    /// Train on each sampled transition as it was collected only. By default each minibatch
+    /// row is shown in one of the claw's three symmetric poses (fingers moved round by one,
+    /// valve and goals turned by −120°, drawn per row): three times the scenes from the same
+    /// env steps. The exported model is the same either way.
     #[arg(long)]
-    symmetry: bool,
+    no_symmetry: bool,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -459,13 +465,19 @@ impl TrainArgs {
             safe_sign: self.safe_sign,
             aug: self.aug,
             precision: self.precision,
-            angle_octaves: self.angle_octaves,
+            angle_octaves: self
+                .angle_octaves
+                .unwrap_or(if self.algo.is_contrastive() && self.angle_harmonics == 0 {
+                    3
+                } else {
+                    0
+                }),
             angle_harmonics: self.angle_harmonics,
             actor_input: self.actor_input,
             near_negatives: self.near_negatives,
             energy: self.energy,
             critic_layer_norm: self.critic_layer_norm,
-            symmetry: self.symmetry,
+            symmetry: !self.no_symmetry,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
