@@ -196,8 +196,8 @@ impl ActorInput {
 /// not exactly symmetric (over one control step the valve's motion in a turned scene differs
 /// by a few mrad typically, up to 0.08 rad in hard contact), so a turned transition is one a
 /// claw with slightly different contacts could have made. Training may therefore
-/// show the critic each stored transition in any of the three poses (`visa-train train
-/// --symmetry`).
+/// show the critic each stored transition in any of the three poses (`visa-train train`
+/// does by default; `--no-symmetry` turns it off).
 ///
 /// The map acts on the contract's own rows (states, goals, actions), so it lives beside them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -177,7 +177,8 @@ pub struct LearnerConfig {
     /// Show each minibatch row in one of the claw's three symmetric poses, drawn uniformly
     /// (`ClawTurn`: fingers moved round by one, valve and goals turned by −120°), so that
     /// every stored transition teaches the critic and the actor about three scenes. `false`
-    /// (the default): the rows as collected. Applies to `train`'s simulated replay.
+    /// (the paper's, and this constructor's): the rows as collected; the `train` command
+    /// turns it on unless given `--no-symmetry`. Applies to `train`'s simulated replay.
     #[serde(default)]
     pub symmetry: bool,
 }
