@@ -322,9 +322,8 @@ mod tests {
             goal: -1.9,
         };
         for turn in ClawTurn::ALL {
-            let k = turn.0 as usize;
             let moved = ObservationInput {
-                joints: core::array::from_fn(|i| o.joints[((i / 3 + 3 - k) % 3) * 3 + i % 3]),
+                joints: turn.fingers(&o.joints),
                 valve: o.valve + turn.radians(),
                 last_action: turn.fingers(&o.last_action),
                 goal: o.goal + turn.radians(),

@@ -371,9 +371,9 @@ pub fn mean_band(runs: &[Vec<(f64, f64)>]) -> (Vec<f64>, Vec<f64>, Vec<(f64, f64
 /// same task, learner and settings (differing only in seed) merged into a mean with a ±1 std
 /// band, as in the paper's figures.
 pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
-    // (task|label, one curve per seed)
     type Curve = Vec<(f64, f64)>;
-    let mut groups: Vec<(String, Vec<Curve>)> = Vec::new();
+    // One group per configuration (its key), with its task, its label and a curve per seed.
+    let mut groups: Vec<(String, String, String, Vec<Curve>)> = Vec::new();
     let success = crate::train::metrics_column("success").expect("success column");
     let mut tasks = Vec::new();
     for d in dirs {
@@ -385,19 +385,17 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
         let pts: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], 100.0 * r[success])).collect();
         tasks.push(cfg.task.clone());
         let (key, label) = run_group(&cfg)?;
-        let key = format!("{}|{label}|{key}", cfg.task);
-        match groups.iter_mut().find(|(k, _)| *k == key) {
-            Some((_, runs)) => runs.push(pts),
-            None => groups.push((key, vec![pts])),
+        match groups.iter_mut().find(|(k, ..)| *k == key) {
+            Some((.., runs)) => runs.push(pts),
+            None => groups.push((key, cfg.task.clone(), label, vec![pts])),
         }
     }
+    tasks.sort_unstable();
     tasks.dedup();
     let series = groups
         .into_iter()
-        .map(|(key, runs)| {
+        .map(|(_, task, mut label, runs)| {
             let (x, y, band) = mean_band(&runs);
-            let mut parts = key.splitn(3, '|');
-            let (task, mut label) = (parts.next().unwrap_or(""), parts.next().unwrap_or("").to_string());
             if tasks.len() > 1 {
                 label = format!("{task} {label}");
             }
