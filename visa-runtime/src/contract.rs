@@ -2,6 +2,7 @@
 //! `docs/dclaw.md`).
 
 use core::f64::consts::{FRAC_PI_2, FRAC_PI_3, PI};
+use core::ops::Neg;
 
 /// Finger joints: three fingers × (base, middle, distal), qpos order 0..8.
 pub const JOINTS: usize = 9;
@@ -187,67 +188,128 @@ impl ActorInput {
     }
 }
 
-/// A turn of the whole scene by a multiple of −120° about the valve axis: the D'Claw's
-/// threefold symmetry. Its three fingers are identical and mounted 120° apart, and the valve's
-/// three spokes are 120° apart, so turning everything by −120° (finger 2 where finger 0 was,
-/// 0 where 1 was, 1 where 2 was, and the valve at θ − 2π/3) gives the same scene seen from
-/// another side. Kinematically exact up to the model's rounded mounting angles (0.52 and
-/// 2.6 rad for π/6 and 5π/6: up to 3 mm at the fingertips); the simulated contact solve is
-/// not exactly symmetric (over one control step the valve's motion in a turned scene differs
-/// by a few mrad typically, up to 0.08 rad in hard contact), so a turned transition is one a
-/// claw with slightly different contacts could have made. Training may therefore
-/// show the critic each stored transition in any of the three poses (`visa-train train`
-/// does by default; `--no-symmetry` turns it off).
+/// A symmetry of the D'Claw's scene: an optional mirror, then a turn by a multiple of −120°
+/// about the valve axis (the six elements of the claw's dihedral group D₃).
+///
+/// The three fingers are identical and mounted 120° apart, and the valve's three spokes are
+/// 120° apart, so turning everything by −120° (finger 2 where finger 0 was, 0 where 1 was,
+/// 1 where 2 was, and the valve at θ − 2π/3) gives the same scene seen from another side.
+/// Each finger is also its own mirror image across the vertical plane through its axis, and
+/// the plane through finger 2 and the valve's zero spoke is the claw's mirror plane: the
+/// mirror swaps fingers 0 and 1, negates every finger's base (abduction) joint and keeps
+/// the flexion joints, and takes the valve (and the goal) from θ to −θ, so that turning
+/// clockwise becomes turning anticlockwise.
+///
+/// Kinematically exact up to the model's rounded mounting angles (0.52 and 2.6 rad for π/6
+/// and 5π/6: up to 4 mm at the fingertips, 6 mm for a mirrored turn). The dynamics are not exactly symmetric: the
+/// simulated contact solve differs between turned scenes by a few mrad of valve motion per
+/// control step typically, up to 0.08 rad in hard contact; and the mirror is broken further
+/// by the base joint's one-sided hard limit (−0.45, 1.35) rad, which the ±0.48 rad targets
+/// can press on only at the negative end, and by the servo housing's offset from the finger
+/// axis. A transformed transition is therefore one a claw with slightly different contacts
+/// could have made. Training may show the critic each stored transition in any of the poses
+/// (`visa-train train` turns by default, `--no-symmetry` turns it off; `--mirror` adds the
+/// mirror).
 ///
 /// The map acts on the contract's own rows (states, goals, actions), so it lives beside them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct ClawTurn(u8);
+pub struct ClawSymmetry {
+    turns: u8,
+    mirror: bool,
+}
 
-impl ClawTurn {
+impl ClawSymmetry {
     /// The three turns: none, −120°, −240°.
-    pub const ALL: [ClawTurn; 3] = [ClawTurn(0), ClawTurn(1), ClawTurn(2)];
+    pub const TURNS: [ClawSymmetry; 3] = [ClawSymmetry::turn(0), ClawSymmetry::turn(1), ClawSymmetry::turn(2)];
+    /// All six: the three turns, then the three mirrored turns.
+    pub const ALL: [ClawSymmetry; 6] = [
+        ClawSymmetry::turn(0),
+        ClawSymmetry::turn(1),
+        ClawSymmetry::turn(2),
+        ClawSymmetry::new(0, true),
+        ClawSymmetry::new(1, true),
+        ClawSymmetry::new(2, true),
+    ];
 
-    /// `k` turns of −120° (taken mod 3).
-    pub const fn new(k: usize) -> ClawTurn {
-        ClawTurn((k % 3) as u8)
+    /// `k` turns of −120° (taken mod 3), after the mirror when `mirror`.
+    pub const fn new(k: usize, mirror: bool) -> ClawSymmetry {
+        ClawSymmetry {
+            turns: (k % 3) as u8,
+            mirror,
+        }
     }
 
-    /// How far the valve (and everything else) turns, rad.
-    pub fn radians(self) -> f64 {
-        -2.0 * PI / 3.0 * self.0 as f64
+    /// `k` turns of −120°, no mirror.
+    pub const fn turn(k: usize) -> ClawSymmetry {
+        ClawSymmetry::new(k, false)
     }
 
-    /// Per-finger values (joint angles, actions) after the turn: finger f takes the values
-    /// of finger f − k (mod 3), the finger whose place it now occupies.
-    pub fn fingers<T: Copy>(self, x: &[T; JOINTS]) -> [T; JOINTS] {
-        let k = self.0 as usize;
-        core::array::from_fn(|i| x[((i / 3 + 3 - k) % 3) * 3 + i % 3])
+    /// The mirror alone.
+    pub const fn mirror() -> ClawSymmetry {
+        ClawSymmetry::new(0, true)
     }
 
-    /// A (cos θ, sin θ) pair after the turn.
+    /// How far the turn turns the scene, rad.
+    pub fn turn_radians(self) -> f64 {
+        -2.0 * PI / 3.0 * self.turns as f64
+    }
+
+    /// Whether the mirror comes first.
+    pub fn mirrors(self) -> bool {
+        self.mirror
+    }
+
+    /// A valve (or goal) angle after the map, rad.
+    pub fn valve(self, theta: f64) -> f64 {
+        let theta = if self.mirror { -theta } else { theta };
+        theta + self.turn_radians()
+    }
+
+    /// Per-finger values (joint angles, actions) after the map. The mirror swaps fingers 0
+    /// and 1 and negates base joints; the turn then gives finger f the values of finger
+    /// f − k (mod 3), the finger whose place it now occupies.
+    pub fn joints<T: Copy + Neg<Output = T>>(self, x: &[T; JOINTS]) -> [T; JOINTS] {
+        let mirrored: [T; JOINTS] = if self.mirror {
+            core::array::from_fn(|i| {
+                let v = x[[1, 0, 2][i / 3] * 3 + i % 3];
+                if i % 3 == 0 {
+                    -v
+                } else {
+                    v
+                }
+            })
+        } else {
+            *x
+        };
+        let k = self.turns as usize;
+        core::array::from_fn(|i| mirrored[((i / 3 + 3 - k) % 3) * 3 + i % 3])
+    }
+
+    /// A (cos θ, sin θ) pair after the map.
     pub fn angle(self, cs: [f32; 2]) -> [f32; 2] {
+        let [c0, s0] = if self.mirror { [cs[0], -cs[1]] } else { cs };
         // cos and sin of −120°·k, exact in f32 to half an ulp.
-        let (c, s) = match self.0 {
-            0 => return cs,
+        let (c, s) = match self.turns {
+            0 => return [c0, s0],
             1 => (-0.5f32, -0.866_025_4f32),
             _ => (-0.5f32, 0.866_025_4f32),
         };
-        [c * cs[0] - s * cs[1], s * cs[0] + c * cs[1]]
+        [c * c0 - s * s0, s * c0 + c * s0]
     }
 
-    /// A state after the turn: fingers moved, valve turned, last action moved.
+    /// A state after the map: fingers moved, valve turned, last action moved.
     pub fn state(self, state: &[f32; STATE_DIM]) -> [f32; STATE_DIM] {
         let mut out = *state;
         let joints: [f32; JOINTS] = core::array::from_fn(|i| state[i]);
         let last: [f32; JOINTS] = core::array::from_fn(|i| state[VALVE_IN_STATE + 2 + i]);
-        out[..JOINTS].copy_from_slice(&self.fingers(&joints));
+        out[..JOINTS].copy_from_slice(&self.joints(&joints));
         let v = self.angle([state[VALVE_IN_STATE], state[VALVE_IN_STATE + 1]]);
         out[VALVE_IN_STATE..VALVE_IN_STATE + 2].copy_from_slice(&v);
-        out[VALVE_IN_STATE + 2..].copy_from_slice(&self.fingers(&last));
+        out[VALVE_IN_STATE + 2..].copy_from_slice(&self.joints(&last));
         out
     }
 
-    /// A goal (cos θ_g, sin θ_g) after the turn.
+    /// A goal (cos θ_g, sin θ_g) after the map.
     pub fn goal(self, goal: &[f32; GOAL_DIM]) -> [f32; GOAL_DIM] {
         self.angle(*goal)
     }
@@ -311,38 +373,52 @@ fn libm_sin(x: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// Turning an observation's inputs (fingers moved, valve and goal less 2π/3·k) and then
-    /// building its rows gives the turned rows; three turns are none.
+    /// Mapping an observation's inputs (fingers moved, base joints negated under the mirror,
+    /// valve and goal mapped) and then building its rows gives the mapped rows; three turns
+    /// are none, two mirrors are none, and the six maps are distinct.
     #[test]
-    fn a_claw_turn_commutes_with_building_the_observation() {
+    fn a_claw_symmetry_commutes_with_building_the_observation() {
         let o = ObservationInput {
             joints: core::array::from_fn(|i| 0.1 * i as f64 - 0.4),
             valve: 2.7,
             last_action: core::array::from_fn(|i| 0.05 * i as f32 - 0.3),
             goal: -1.9,
         };
-        for turn in ClawTurn::ALL {
+        for sym in ClawSymmetry::ALL {
             let moved = ObservationInput {
-                joints: turn.fingers(&o.joints),
-                valve: o.valve + turn.radians(),
-                last_action: turn.fingers(&o.last_action),
-                goal: o.goal + turn.radians(),
+                joints: sym.joints(&o.joints),
+                valve: sym.valve(o.valve),
+                last_action: sym.joints(&o.last_action),
+                goal: sym.valve(o.goal),
             };
-            for (a, b) in turn.state(&o.state()).iter().zip(moved.state()) {
-                assert!((a - b).abs() < 1e-6, "{turn:?}: {a} vs {b}");
+            for (a, b) in sym.state(&o.state()).iter().zip(moved.state()) {
+                assert!((a - b).abs() < 1e-6, "{sym:?}: {a} vs {b}");
             }
-            for (a, b) in turn.goal(&o.goal()).iter().zip(moved.goal()) {
-                assert!((a - b).abs() < 1e-6, "{turn:?}: {a} vs {b}");
+            for (a, b) in sym.goal(&o.goal()).iter().zip(moved.goal()) {
+                assert!((a - b).abs() < 1e-6, "{sym:?}: {a} vs {b}");
             }
         }
         // Finger 0 of the −120° turn is finger 2 of the original.
-        assert_eq!(ClawTurn::new(1).fingers(&o.joints)[..3], o.joints[6..]);
-        let once = |s: [f32; STATE_DIM]| ClawTurn::new(1).state(&s);
+        assert_eq!(ClawSymmetry::turn(1).joints(&o.joints)[..3], o.joints[6..]);
+        // The mirror: finger 0 is finger 1 with its base negated, finger 2 keeps its place.
+        let m = ClawSymmetry::mirror().joints(&o.joints);
+        assert_eq!(m[..3], [-o.joints[3], o.joints[4], o.joints[5]]);
+        assert_eq!(m[6..], [-o.joints[6], o.joints[7], o.joints[8]]);
+        assert_eq!(ClawSymmetry::mirror().valve(0.4), -0.4);
         let s = o.state();
-        for (a, b) in once(once(once(s))).iter().zip(s) {
-            assert!((a - b).abs() < 1e-6);
+        let close = |a: [f32; STATE_DIM], b: [f32; STATE_DIM]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        let turn = |s: [f32; STATE_DIM]| ClawSymmetry::turn(1).state(&s);
+        assert!(close(turn(turn(turn(s))), s));
+        let mirror = |s: [f32; STATE_DIM]| ClawSymmetry::mirror().state(&s);
+        assert!(close(mirror(mirror(s)), s));
+        // Mirror then turn is the composition of the two.
+        assert!(close(ClawSymmetry::new(1, true).state(&s), turn(mirror(s))));
+        for (i, a) in ClawSymmetry::ALL.iter().enumerate() {
+            for b in &ClawSymmetry::ALL[i + 1..] {
+                assert!(!close(a.state(&s), b.state(&s)), "{a:?} and {b:?} agree");
+            }
         }
-        assert_eq!(ClawTurn::new(4), ClawTurn::new(1));
+        assert_eq!(ClawSymmetry::turn(4), ClawSymmetry::turn(1));
     }
 
     /// The relative input is the goal's angle less the valve's, as a unit vector; both

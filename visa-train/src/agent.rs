@@ -175,12 +175,18 @@ pub struct LearnerConfig {
     #[serde(default)]
     pub critic_layer_norm: bool,
     /// Show each minibatch row in one of the claw's three symmetric poses, drawn uniformly
-    /// (`ClawTurn`: fingers moved round by one, valve and goals turned by −120°), so that
+    /// (`ClawSymmetry`'s turns: fingers moved round by one, valve and goals turned by −120°), so that
     /// every stored transition teaches the critic and the actor about three scenes. `false`
     /// (the paper's, and this constructor's): the rows as collected; the `train` command
     /// turns it on unless given `--no-symmetry`. Applies to `train`'s simulated replay.
     #[serde(default)]
     pub symmetry: bool,
+    /// Also show each row mirrored, with probability ½ (`ClawSymmetry`'s mirror: fingers 0
+    /// and 1 swapped, base joints negated, valve and goals from θ to −θ), so that every
+    /// clockwise turn the claw made also teaches the anticlockwise one. With `symmetry` the
+    /// rows are drawn over all six of the claw's poses. `false`: the paper's; `--mirror`.
+    #[serde(default)]
+    pub mirror: bool,
 }
 
 impl LearnerConfig {
@@ -213,6 +219,7 @@ impl LearnerConfig {
             near_negatives: 0.0,
             critic_layer_norm: false,
             symmetry: false,
+            mirror: false,
         }
     }
 

@@ -445,6 +445,9 @@ fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
     if l.symmetry {
         tags += " sym";
     }
+    if l.mirror {
+        tags += " mirror";
+    }
     if l.angle_octaves > 0 {
         tags += &format!(" oct={}", l.angle_octaves);
     }

@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{ClawTurn, GOAL_DIM, JOINTS, STATE_DIM};
+use visa_runtime::contract::{ClawSymmetry, GOAL_DIM, JOINTS, STATE_DIM};
 
 /// One stored episode: `T + 1` states (and their achieved goals) around `T` actions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -131,17 +131,17 @@ pub struct Row {
 }
 
 impl Row {
-    /// The same transition with the whole scene turned by `turn` (the claw's threefold
-    /// symmetry, [`ClawTurn`]): states, action and goals move together, so the row stays a
-    /// transition the claw could have made and its positive stays its positive.
-    pub fn turned(&self, turn: ClawTurn) -> Row {
+    /// The same transition with the whole scene mapped by `sym` (one of the claw's
+    /// symmetries, [`ClawSymmetry`]): states, action and goals move together, so the row stays
+    /// a transition the claw could have made and its positive stays its positive.
+    pub fn mapped(&self, sym: ClawSymmetry) -> Row {
         Row {
-            state: turn.state(&self.state),
-            action: turn.fingers(&self.action),
-            next_state: turn.state(&self.next_state),
-            next_goal: turn.goal(&self.next_goal),
-            future_goal: turn.goal(&self.future_goal),
-            augmented_goal: turn.goal(&self.augmented_goal),
+            state: sym.state(&self.state),
+            action: sym.joints(&self.action),
+            next_state: sym.state(&self.next_state),
+            next_goal: sym.goal(&self.next_goal),
+            future_goal: sym.goal(&self.future_goal),
+            augmented_goal: sym.goal(&self.augmented_goal),
             indices: self.indices,
         }
     }

@@ -17,7 +17,7 @@ use dclaw_sim::{EnvConfig, Task, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{ActorInput, ClawTurn, GOAL_DIM, JOINTS};
+use visa_runtime::contract::{ActorInput, ClawSymmetry, GOAL_DIM, JOINTS};
 
 use crate::agent::{Agent, Batch, LearnerConfig, UpdateStats};
 use crate::gemm::Precision;
@@ -421,8 +421,9 @@ pub struct Checkpoint {
 /// v2: the learner settings gained the matrix-product precision; v3: the checkpoint interval;
 /// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
 /// v6: integer angle harmonics, the actor's input and near-twin negatives; v7: the critics'
-/// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v8";
+/// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon; v9: the
+/// mirror augmentation.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v9";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
@@ -794,12 +795,15 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
 }
 
 /// One minibatch of `learner`'s rows from the simulated replay: near twins as configured,
-/// and with `symmetry` each row turned into one of the claw's three poses.
+/// with `symmetry` each row turned into one of the claw's three poses, and with `mirror`
+/// each row mirrored first with probability ½.
 fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng) -> Result<Vec<Row>> {
     let mut rows = buffer.sample_with_twins(rng, learner.batch, learner.twins(), learner.gamma, learner.aug)?;
-    if learner.symmetry {
+    if learner.symmetry || learner.mirror {
         for r in &mut rows {
-            *r = r.turned(ClawTurn::new(rng.random_range(0..3)));
+            let turns = if learner.symmetry { rng.random_range(0..3) } else { 0 };
+            let mirror = learner.mirror && rng.random_bool(0.5);
+            *r = r.mapped(ClawSymmetry::new(turns, mirror));
         }
     }
     Ok(rows)
@@ -877,10 +881,11 @@ mod tests {
         }
     }
 
-    /// `--symmetry`: every drawn row is a stored transition in one of the three poses, all
-    /// three poses occur, and without the flag the rows are the buffer's own.
+    /// `--symmetry` and `--mirror`: every drawn row is a stored transition in one of the
+    /// claw's poses, exactly the poses the flags allow occur (each of them), and without
+    /// either flag the rows are the buffer's own.
     #[test]
-    fn symmetry_shows_each_row_in_one_of_the_three_poses() {
+    fn symmetry_and_mirror_show_each_row_in_one_of_the_allowed_poses() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let config = EnvConfig::new(Task::TurnUniform);
         let seeds: Vec<u64> = (0..8).collect();
@@ -891,29 +896,35 @@ mod tests {
         }
         let mut learner = LearnerConfig::new(crate::agent::Algo::Visa);
         learner.batch = 8;
-        for symmetry in [false, true] {
+        for (symmetry, mirror) in [(false, false), (true, false), (false, true), (true, true)] {
             learner.symmetry = symmetry;
-            let mut seen = [0usize; 3];
-            for _ in 0..20 {
+            learner.mirror = mirror;
+            let mut seen = [0usize; 6];
+            for _ in 0..40 {
                 for row in draw_rows(&buffer, &learner, &mut rng).unwrap() {
                     let (ei, t, v, _) = row.indices;
                     let e = &episodes[ei];
-                    let k = ClawTurn::ALL
+                    let k = ClawSymmetry::ALL
                         .into_iter()
-                        .position(|turn| {
-                            row.action == turn.fingers(&e.actions[t])
-                                && row.state == turn.state(&e.states[t])
-                                && row.next_state == turn.state(&e.states[t + 1])
-                                && row.future_goal == turn.goal(&e.achieved[v])
+                        .position(|sym| {
+                            row.action == sym.joints(&e.actions[t])
+                                && row.state == sym.state(&e.states[t])
+                                && row.next_state == sym.state(&e.states[t + 1])
+                                && row.future_goal == sym.goal(&e.achieved[v])
                         })
                         .expect("a stored transition in one of the poses");
                     seen[k] += 1;
                 }
             }
-            if symmetry {
-                assert!(seen.iter().all(|&n| n > 20), "{seen:?}");
-            } else {
-                assert_eq!(seen, [160, 0, 0]);
+            for (k, &n) in seen.iter().enumerate() {
+                let allowed = (symmetry || k % 3 == 0) && (mirror || k < 3);
+                let poses = (1 + 2 * symmetry as usize) * (1 + mirror as usize);
+                if allowed {
+                    // 320 rows over the allowed poses: each well above zero.
+                    assert!(n > 320 / poses / 2, "{symmetry} {mirror}: {seen:?}");
+                } else {
+                    assert_eq!(n, 0, "{symmetry} {mirror}: {seen:?}");
+                }
             }
         }
     }

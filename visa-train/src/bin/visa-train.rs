@@ -410,6 +410,12 @@ struct TrainArgs {
     /// env steps. The exported model is the same either way.
     #[arg(long)]
     no_symmetry: bool,
+    /// Also show each minibatch row mirrored, with probability ½: the claw's mirror across
+    /// the plane through finger 2 (fingers 0 and 1 swapped, base joints negated, valve and
+    /// goals from θ to −θ), so that each clockwise turn collected also teaches the
+    /// anticlockwise one. With the symmetry, the rows are spread over all six poses.
+    #[arg(long)]
+    mirror: bool,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -478,6 +484,7 @@ impl TrainArgs {
             energy: self.energy,
             critic_layer_norm: self.critic_layer_norm,
             symmetry: !self.no_symmetry,
+            mirror: self.mirror,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
