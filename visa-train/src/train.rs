@@ -633,6 +633,15 @@ impl Run {
         })
     }
 
+    /// Moves the run's end to `n` env steps (a longer or shorter `--resume`), and rewrites
+    /// `config.json` so that the file keeps describing the run its metrics come from.
+    pub fn set_env_steps(&mut self, n: u64) -> Result<()> {
+        self.state.config.env_steps = n;
+        let path = self.dir.join("config.json");
+        fs::write(&path, serde_json::to_string_pretty(&self.state.config)?)
+            .with_context(|| format!("write {}", path.display()))
+    }
+
     /// The run directory.
     pub fn dir(&self) -> &Path {
         &self.dir

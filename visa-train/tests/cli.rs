@@ -322,11 +322,14 @@ fn train_eval_export_and_curves_through_the_binary() {
     ] {
         assert!(dir.join(f).exists(), "{f}");
     }
-    // The CLI's defaults for a contrastive learner: the claw's symmetry and three octaves.
+    // The CLI's defaults for a contrastive learner: the claw's symmetry (no mirror), three
+    // octaves and the paper's γ.
     let config: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     assert_eq!(config["learner"]["symmetry"], true, "{config}");
+    assert_eq!(config["learner"]["mirror"], false, "{config}");
     assert_eq!(config["learner"]["angle_octaves"], 3, "{config}");
+    assert_eq!(config["learner"]["gamma"], 0.99, "{config}");
     let csv = dir.join("episodes.csv");
     let out = run(&[
         "eval",
@@ -381,6 +384,10 @@ fn train_eval_export_and_curves_through_the_binary() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"));
     let rows = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     assert!(rows.lines().last().unwrap().starts_with("640,"), "{rows}");
+    // config.json follows the run's new end.
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["env_steps"], 640, "{config}");
 }
 
 #[test]

@@ -322,7 +322,9 @@ struct TrainArgs {
     /// Replay capacity, transitions.
     #[arg(long, default_value_t = 1_000_000)]
     buffer: usize,
-    /// Discount of the future-state distribution.
+    /// Discount of the future-state distribution: positives lie a geometric number of steps
+    /// ahead, 1/(1 − γ) on average (100 at the paper's 0.99, truncated by the episode's end).
+    /// 0.95 ended within the seeds' range of 0.99 on the main job (results/main-job).
     #[arg(long, default_value_t = 0.99)]
     gamma: f64,
     /// Minibatch rows (default: 128 for visa, 256 otherwise, as in the paper).
@@ -590,7 +592,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         Some(dir) => {
             let mut run = train::Run::resume(dir)?;
             if let Some(n) = args.env_steps {
-                run.state.config.env_steps = n;
+                run.set_env_steps(n)?;
             }
             eprintln!(
                 "resuming {} at {} env steps, {} updates",
