@@ -35,8 +35,8 @@ fn source_finger(sym: ClawSymmetry, f: usize) -> usize {
 
 /// Fingertips and spokes of a mapped scene sit where the original's do, mapped: to a few
 /// millimetres (the model's mounting angles are rounded, 0.52 and 2.6 rad for π/6 and 5π/6:
-/// up to 4 mm at the fingertips for the turns, 6 mm for the mirrored turns), where a wrong finger order, turning sense or base-joint sign
-/// puts them centimetres off.
+/// up to 4 mm at the fingertips for the turns, 6 mm for the mirrored turns), where a wrong
+/// finger order, turning sense or base-joint sign puts them centimetres off.
 #[test]
 fn each_claw_symmetry_maps_fingertips_and_spokes_onto_the_mapped_scene() {
     let mut rng = StdRng::seed_from_u64(7);
@@ -84,7 +84,8 @@ fn each_claw_symmetry_maps_fingertips_and_spokes_onto_the_mapped_scene() {
         "mirrors: fingertips {} m from the mirrored ones",
         worst_tip[1]
     );
-    // The wrong sense of turn, and a mirror that keeps the base joints, are far off: the check can fail.
+    // The wrong sense of turn, and a mirror that keeps the base joints, are far off: the
+    // check can fail.
     let q: [f64; 9] = [0.3, -0.5, 0.9, -0.2, 0.3, 0.4, 0.05, -0.9, 0.2];
     let turn = ClawSymmetry::turn(1);
     let wrong = Rotation3::from_axis_angle(&Vector3::z_axis(), -turn.turn_radians());

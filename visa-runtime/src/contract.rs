@@ -201,9 +201,10 @@ impl ActorInput {
 /// clockwise becomes turning anticlockwise.
 ///
 /// Kinematically exact up to the model's rounded mounting angles (0.52 and 2.6 rad for π/6
-/// and 5π/6: up to 4 mm at the fingertips, 6 mm for a mirrored turn). The dynamics are not exactly symmetric: the
-/// simulated contact solve differs between turned scenes by a few mrad of valve motion per
-/// control step typically, up to 0.08 rad in hard contact; and the mirror is broken further
+/// and 5π/6: up to 4 mm at the fingertips, 6 mm for a mirrored turn). The dynamics are not
+/// exactly symmetric: over one control step the valve's motion in a mapped scene differs
+/// from the mapped motion of the original by a few mrad typically and up to about 0.1 rad in
+/// hard contact, for the turns and the mirror alike; and the mirror is broken further
 /// by the base joint's one-sided hard limit (−0.45, 1.35) rad, which the ±0.48 rad targets
 /// can press on only at the negative end, and by the servo housing's offset from the finger
 /// axis. A transformed transition is therefore one a claw with slightly different contacts
@@ -219,8 +220,6 @@ pub struct ClawSymmetry {
 }
 
 impl ClawSymmetry {
-    /// The three turns: none, −120°, −240°.
-    pub const TURNS: [ClawSymmetry; 3] = [ClawSymmetry::turn(0), ClawSymmetry::turn(1), ClawSymmetry::turn(2)];
     /// All six: the three turns, then the three mirrored turns.
     pub const ALL: [ClawSymmetry; 6] = [
         ClawSymmetry::turn(0),

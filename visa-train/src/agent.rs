@@ -175,8 +175,8 @@ pub struct LearnerConfig {
     #[serde(default)]
     pub critic_layer_norm: bool,
     /// Show each minibatch row in one of the claw's three symmetric poses, drawn uniformly
-    /// (`ClawSymmetry`'s turns: fingers moved round by one, valve and goals turned by −120°), so that
-    /// every stored transition teaches the critic and the actor about three scenes. `false`
+    /// (`ClawSymmetry`'s turns: fingers moved round by one, valve and goals turned by −120°),
+    /// so that every stored transition teaches the critic and the actor about three scenes. `false`
     /// (the paper's, and this constructor's): the rows as collected; the `train` command
     /// turns it on unless given `--no-symmetry`. Applies to `train`'s simulated replay.
     #[serde(default)]
