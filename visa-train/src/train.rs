@@ -564,6 +564,12 @@ impl Progress for Quiet {
     fn evaluation(&mut self, _: &MetricsRow) {}
 }
 
+/// Writes `DIR/config.json`, the run's settings as people and `curves` read them.
+fn write_config(dir: &Path, config: &TrainConfig) -> Result<()> {
+    let path = dir.join("config.json");
+    fs::write(&path, serde_json::to_string_pretty(config)?).with_context(|| format!("write {}", path.display()))
+}
+
 /// A run in progress: its state and directory.
 pub struct Run {
     /// The state a checkpoint holds.
@@ -585,8 +591,7 @@ impl Run {
             );
         }
         fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
-        fs::write(dir.join("config.json"), serde_json::to_string_pretty(&config)?)
-            .with_context(|| format!("write {}", dir.join("config.json").display()))?;
+        write_config(dir, &config)?;
         fs::write(dir.join("metrics.csv"), format!("{METRICS_HEADER}\n"))
             .with_context(|| format!("write {}", dir.join("metrics.csv").display()))?;
         let agent = Agent::new(config.learner.clone(), config.seed);
@@ -637,9 +642,7 @@ impl Run {
     /// `config.json` so that the file keeps describing the run its metrics come from.
     pub fn set_env_steps(&mut self, n: u64) -> Result<()> {
         self.state.config.env_steps = n;
-        let path = self.dir.join("config.json");
-        fs::write(&path, serde_json::to_string_pretty(&self.state.config)?)
-            .with_context(|| format!("write {}", path.display()))
+        write_config(&self.dir, &self.state.config)
     }
 
     /// The run directory.
