@@ -1,7 +1,8 @@
 //! The claw's symmetries ([`ClawSymmetry`], the contract's: three turns, each with or without
-//! the mirror) are the model's: the training-time `--symmetry` and `--mirror` augmentations
-//! rely on each mapping a scene onto the same scene turned about the valve axis, or mirrored
-//! across the plane through finger 2 and then turned.
+//! the mirror, and the valve's spoke shifts) are the model's: the training-time `--symmetry`,
+//! `--mirror` and `--spokes` augmentations rely on each mapping a scene onto the same scene
+//! turned about the valve axis, or mirrored across the plane through finger 2 and then turned,
+//! or with the valve one identical spoke on.
 
 use dclaw_sim::model::DClawModel;
 use dclaw_sim::sim::{Params, Sim};
@@ -98,4 +99,46 @@ fn each_claw_symmetry_maps_fingertips_and_spokes_onto_the_mapped_scene() {
     }
     let there = sim(keep_base, 0.0);
     assert!((there.tips()[0] - world(mirror) * here.tips()[1]).norm() > 0.02);
+}
+
+/// The valve's spoke shift ([`ClawSymmetry::with_spokes`]) is a symmetry of the physics, not
+/// only of the geometry: with the fingers in the same pose and driven to the same targets for
+/// one control step, a valve started one spoke on moves as the original does (to what the
+/// model's rounded spoke positions allow: its spokes sit 38.0 and 39.0 mm from the axis),
+/// where a valve started half a spoke on, which is not a symmetry, does not.
+#[test]
+fn a_valve_one_spoke_on_moves_as_the_original() {
+    let mut rng = StdRng::seed_from_u64(11);
+    let half = [0.45, 1.0, 1.5];
+    let spoke = 2.0 * std::f64::consts::PI / 3.0;
+    let (mut one, mut half_spoke) = (Vec::new(), Vec::new());
+    while one.len() < 100 {
+        let q: [f64; 9] = core::array::from_fn(|i| rng.random_range(-half[i % 3]..half[i % 3]));
+        let ctrl: [f64; 9] = core::array::from_fn(|i| rng.random_range(-half[i % 3]..half[i % 3]));
+        let valve = rng.random_range(-3.1..3.1);
+        let moved = |start: f64| {
+            let mut s = sim(q, start);
+            s.set_ctrl(ctrl);
+            for _ in 0..40 {
+                s.step();
+            }
+            s.valve() - start
+        };
+        let reference = moved(valve);
+        // Only steps in which the fingers turn the valve say anything.
+        if reference.abs() < 0.02 {
+            continue;
+        }
+        one.push((moved(valve + spoke) - reference).abs());
+        half_spoke.push((moved(valve + spoke / 2.0) - reference).abs());
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (m1, mh) = (median(&mut one), median(&mut half_spoke));
+    // Measured: 3.0 mrad against 139 mrad in the median (the turns' probe gives 2.5–3.4 mrad);
+    // the worst single step differs by up to about 0.1 rad in hard contact, for the turns too.
+    assert!(m1 < 0.01, "one spoke on: the valve moves {m1} rad differently in the median");
+    assert!(mh > 0.05 && mh > 10.0 * m1, "half a spoke on: {mh} rad, not far from one spoke's {m1}");
 }

@@ -188,8 +188,9 @@ impl ActorInput {
     }
 }
 
-/// A symmetry of the D'Claw's scene: an optional mirror, then a turn by a multiple of −120°
-/// about the valve axis (the six elements of the claw's dihedral group D₃).
+/// A symmetry of the D'Claw's scene: an optional shift of the valve by whole spokes, an
+/// optional mirror, then a turn by a multiple of −120° about the valve axis (the six
+/// elements of the claw's dihedral group D₃, each with one of the valve's three shifts).
 ///
 /// The three fingers are identical and mounted 120° apart, and the valve's three spokes are
 /// 120° apart, so turning everything by −120° (finger 2 where finger 0 was, 0 where 1 was,
@@ -212,11 +213,20 @@ impl ActorInput {
 /// (`visa-train train` turns by default, `--no-symmetry` turns it off; `--mirror` adds the
 /// mirror).
 ///
+/// The valve has a symmetry of its own: its three spokes are identical capsules 120° apart
+/// (only a painted mark tells them apart), so a valve at θ + 2π/3 with the goal at θ_g + 2π/3
+/// and the fingers where they were is the same scene for the fingers and the same task — the
+/// physics sees the same spokes and success depends on θ_g − θ alone. [`ClawSymmetry::with_spokes`]
+/// adds such a shift before the rest of the map; unlike the claw's turns it needs no rounded
+/// mounting angles (the model's spokes agree to 1 mm), and it tells the learner something the
+/// turns do not: that the fingers in one pose face the same valve at θ and at θ ± 2π/3.
+///
 /// The map acts on the contract's own rows (states, goals, actions), so it lives beside them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ClawSymmetry {
     turns: u8,
     mirror: bool,
+    spokes: u8,
 }
 
 impl ClawSymmetry {
@@ -235,6 +245,16 @@ impl ClawSymmetry {
         ClawSymmetry {
             turns: (k % 3) as u8,
             mirror,
+            spokes: 0,
+        }
+    }
+
+    /// The same map after first turning the valve and the goal (not the fingers) by `j`
+    /// spokes, +2π/3 each (taken mod 3).
+    pub const fn with_spokes(self, j: usize) -> ClawSymmetry {
+        ClawSymmetry {
+            spokes: (j % 3) as u8,
+            ..self
         }
     }
 
@@ -258,8 +278,14 @@ impl ClawSymmetry {
         self.mirror
     }
 
+    /// Spokes the valve and the goal are shifted by first.
+    pub fn spokes(self) -> usize {
+        self.spokes as usize
+    }
+
     /// A valve (or goal) angle after the map, rad.
     pub fn valve(self, theta: f64) -> f64 {
+        let theta = theta + 2.0 * PI / 3.0 * self.spokes as f64;
         let theta = if self.mirror { -theta } else { theta };
         theta + self.turn_radians()
     }
@@ -286,14 +312,9 @@ impl ClawSymmetry {
 
     /// A (cos θ, sin θ) pair after the map.
     pub fn angle(self, cs: [f32; 2]) -> [f32; 2] {
-        let [c0, s0] = if self.mirror { [cs[0], -cs[1]] } else { cs };
-        // cos and sin of −120°·k, exact in f32 to half an ulp.
-        let (c, s) = match self.turns {
-            0 => return [c0, s0],
-            1 => (-0.5f32, -0.866_025_4f32),
-            _ => (-0.5f32, 0.866_025_4f32),
-        };
-        [c * c0 - s * s0, s * c0 + c * s0]
+        let cs = rotate(cs, self.spokes);
+        let cs = if self.mirror { [cs[0], -cs[1]] } else { cs };
+        rotate(cs, (3 - self.turns) % 3)
     }
 
     /// A state after the map: fingers moved, valve turned, last action moved.
@@ -312,6 +333,17 @@ impl ClawSymmetry {
     pub fn goal(self, goal: &[f32; GOAL_DIM]) -> [f32; GOAL_DIM] {
         self.angle(*goal)
     }
+}
+
+/// (cos θ, sin θ) turned by +120° `k` times.
+fn rotate([c0, s0]: [f32; 2], k: u8) -> [f32; 2] {
+    // cos and sin of ±120°, exact in f32 to half an ulp.
+    let (c, s) = match k % 3 {
+        0 => return [c0, s0],
+        1 => (-0.5f32, 0.866_025_4f32),
+        _ => (-0.5f32, -0.866_025_4f32),
+    };
+    [c * c0 - s * s0, s * c0 + c * s0]
 }
 
 /// What the observation is built from.
@@ -383,7 +415,8 @@ mod tests {
             last_action: core::array::from_fn(|i| 0.05 * i as f32 - 0.3),
             goal: -1.9,
         };
-        for sym in ClawSymmetry::ALL {
+        let with_spokes = ClawSymmetry::ALL.iter().flat_map(|s| (0..3).map(|j| s.with_spokes(j)));
+        for sym in with_spokes.clone() {
             let moved = ObservationInput {
                 joints: sym.joints(&o.joints),
                 valve: sym.valve(o.valve),
@@ -418,6 +451,29 @@ mod tests {
             }
         }
         assert_eq!(ClawSymmetry::turn(4), ClawSymmetry::turn(1));
+        // A spoke shift turns the valve and the goal by +120° and leaves the fingers, the last
+        // action and the goal as seen from the valve alone; three shifts are none.
+        let spoke = ClawSymmetry::default().with_spokes(1);
+        let shifted = spoke.state(&s);
+        assert_eq!(shifted[..JOINTS], s[..JOINTS]);
+        assert_eq!(shifted[VALVE_IN_STATE + 2..], s[VALVE_IN_STATE + 2..]);
+        let v = shifted[VALVE_IN_STATE + 1].atan2(shifted[VALVE_IN_STATE]) as f64;
+        assert!(wrap_angle(v - o.valve - 2.0 * PI / 3.0).abs() < 1e-6);
+        let rel = |s: &[f32; STATE_DIM], g: &[f32; GOAL_DIM]| {
+            let mut x = [0f32; STATE_DIM + GOAL_DIM + 2];
+            ActorInput::Relative.write(s, g, &mut x);
+            [x[STATE_DIM + GOAL_DIM], x[STATE_DIM + GOAL_DIM + 1]]
+        };
+        let (a, b) = (rel(&s, &o.goal()), rel(&shifted, &spoke.goal(&o.goal())));
+        assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6);
+        let spoke3 = |s: [f32; STATE_DIM]| spoke.state(&spoke.state(&spoke.state(&s)));
+        assert!(close(spoke3(s), s));
+        let all: Vec<ClawSymmetry> = with_spokes.collect();
+        for (i, a) in all.iter().enumerate() {
+            for b in &all[i + 1..] {
+                assert!(!close(a.state(&s), b.state(&s)), "{a:?} and {b:?} agree");
+            }
+        }
     }
 
     /// The relative input is the goal's angle less the valve's, as a unit vector; both

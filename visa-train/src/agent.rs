@@ -187,6 +187,13 @@ pub struct LearnerConfig {
     /// rows are drawn over all six of the claw's poses. `false`: the paper's; `--mirror`.
     #[serde(default)]
     pub mirror: bool,
+    /// Also shift each row's valve and goals by a whole spoke, +2π/3 times 0, 1 or 2 drawn
+    /// uniformly, the fingers left in place (`ClawSymmetry::with_spokes`: the valve's three
+    /// spokes are identical, so the physics and the task are the same), so that the fingers
+    /// in one pose learn about the valve at θ and θ ± 2π/3 at once. `false`: the paper's;
+    /// `--spokes`.
+    #[serde(default)]
+    pub spokes: bool,
 }
 
 impl LearnerConfig {
@@ -220,6 +227,7 @@ impl LearnerConfig {
             critic_layer_norm: false,
             symmetry: false,
             mirror: false,
+            spokes: false,
         }
     }
 

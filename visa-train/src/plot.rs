@@ -448,6 +448,9 @@ fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
     if l.mirror {
         tags += " mirror";
     }
+    if l.spokes {
+        tags += " spokes";
+    }
     if l.angle_octaves > 0 {
         tags += &format!(" oct={}", l.angle_octaves);
     }

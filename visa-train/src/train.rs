@@ -422,8 +422,8 @@ pub struct Checkpoint {
 /// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
 /// v6: integer angle harmonics, the actor's input and near-twin negatives; v7: the critics'
 /// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon; v9: the
-/// mirror augmentation.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v9";
+/// mirror augmentation; v10: the valve's spoke shifts.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v10";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.
@@ -807,15 +807,17 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
 }
 
 /// One minibatch of `learner`'s rows from the simulated replay: near twins as configured,
-/// with `symmetry` each row turned into one of the claw's three poses, and with `mirror`
-/// each row mirrored first with probability ½.
+/// with `symmetry` each row turned into one of the claw's three poses, with `mirror`
+/// each row mirrored first with probability ½, and with `spokes` its valve and goals shifted
+/// by a whole spoke before that.
 fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng) -> Result<Vec<Row>> {
     let mut rows = buffer.sample_with_twins(rng, learner.batch, learner.twins(), learner.gamma, learner.aug)?;
-    if learner.symmetry || learner.mirror {
+    if learner.symmetry || learner.mirror || learner.spokes {
         for r in &mut rows {
             let turns = if learner.symmetry { rng.random_range(0..3) } else { 0 };
             let mirror = learner.mirror && rng.random_bool(0.5);
-            *r = r.mapped(ClawSymmetry::new(turns, mirror));
+            let spokes = if learner.spokes { rng.random_range(0..3) } else { 0 };
+            *r = r.mapped(ClawSymmetry::new(turns, mirror).with_spokes(spokes));
         }
     }
     Ok(rows)
@@ -893,11 +895,11 @@ mod tests {
         }
     }
 
-    /// `--symmetry` and `--mirror`: every drawn row is a stored transition in one of the
-    /// claw's poses, exactly the poses the flags allow occur (each of them), and without
-    /// either flag the rows are the buffer's own.
+    /// `--symmetry`, `--mirror` and `--spokes`: every drawn row is a stored transition in one
+    /// of the scene's poses, exactly the poses the flags allow occur (each of them), and
+    /// without any flag the rows are the buffer's own.
     #[test]
-    fn symmetry_and_mirror_show_each_row_in_one_of_the_allowed_poses() {
+    fn symmetry_mirror_and_spokes_show_each_row_in_one_of_the_allowed_poses() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let config = EnvConfig::new(Task::TurnUniform);
         let seeds: Vec<u64> = (0..8).collect();
@@ -908,16 +910,21 @@ mod tests {
         }
         let mut learner = LearnerConfig::new(crate::agent::Algo::Visa);
         learner.batch = 8;
-        for (symmetry, mirror) in [(false, false), (true, false), (false, true), (true, true)] {
+        let poses: Vec<ClawSymmetry> = (0..3)
+            .flat_map(|j| ClawSymmetry::ALL.map(|s| s.with_spokes(j)))
+            .collect();
+        for flags in 0..8 {
+            let (symmetry, mirror, spokes) = (flags & 1 != 0, flags & 2 != 0, flags & 4 != 0);
             learner.symmetry = symmetry;
             learner.mirror = mirror;
-            let mut seen = [0usize; 6];
-            for _ in 0..40 {
+            learner.spokes = spokes;
+            let mut seen = [0usize; 18];
+            for _ in 0..60 {
                 for row in draw_rows(&buffer, &learner, &mut rng).unwrap() {
                     let (ei, t, v, _) = row.indices;
                     let e = &episodes[ei];
-                    let k = ClawSymmetry::ALL
-                        .into_iter()
+                    let k = poses
+                        .iter()
                         .position(|sym| {
                             row.action == sym.joints(&e.actions[t])
                                 && row.state == sym.state(&e.states[t])
@@ -929,13 +936,14 @@ mod tests {
                 }
             }
             for (k, &n) in seen.iter().enumerate() {
-                let allowed = (symmetry || k % 3 == 0) && (mirror || k < 3);
-                let poses = (1 + 2 * symmetry as usize) * (1 + mirror as usize);
+                let (pose, shift) = (k % 6, k / 6);
+                let allowed = (symmetry || pose % 3 == 0) && (mirror || pose < 3) && (spokes || shift == 0);
+                let n_allowed = (1 + 2 * symmetry as usize) * (1 + mirror as usize) * (1 + 2 * spokes as usize);
                 if allowed {
-                    // 320 rows over the allowed poses: each well above zero.
-                    assert!(n > 320 / poses / 2, "{symmetry} {mirror}: {seen:?}");
+                    // 480 rows over the allowed poses: each well above zero.
+                    assert!(n > 480 / n_allowed / 2, "{flags:03b}: {seen:?}");
                 } else {
-                    assert_eq!(n, 0, "{symmetry} {mirror}: {seen:?}");
+                    assert_eq!(n, 0, "{flags:03b}: {seen:?}");
                 }
             }
         }

@@ -418,6 +418,12 @@ struct TrainArgs {
     /// anticlockwise one. With the symmetry, the rows are spread over all six poses.
     #[arg(long)]
     mirror: bool,
+    /// Also shift each minibatch row's valve and goals by a whole spoke (+2π/3 times 0, 1
+    /// or 2, drawn per row), the fingers left in place: the valve's three spokes are
+    /// identical, so the scene and the task are the same, and each collected transition
+    /// also teaches the valve two spokes on. Combines with the symmetry and the mirror.
+    #[arg(long)]
+    spokes: bool,
 }
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
@@ -487,6 +493,7 @@ impl TrainArgs {
             critic_layer_norm: self.critic_layer_norm,
             symmetry: !self.no_symmetry,
             mirror: self.mirror,
+            spokes: self.spokes,
             ..LearnerConfig::new(self.algo)
         };
         let mut c = TrainConfig::new(self.task, learner);
