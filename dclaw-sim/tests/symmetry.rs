@@ -139,6 +139,12 @@ fn a_valve_one_spoke_on_moves_as_the_original() {
     let (m1, mh) = (median(&mut one), median(&mut half_spoke));
     // Measured: 3.0 mrad against 139 mrad in the median (the turns' probe gives 2.5–3.4 mrad);
     // the worst single step differs by up to about 0.1 rad in hard contact, for the turns too.
-    assert!(m1 < 0.01, "one spoke on: the valve moves {m1} rad differently in the median");
-    assert!(mh > 0.05 && mh > 10.0 * m1, "half a spoke on: {mh} rad, not far from one spoke's {m1}");
+    assert!(
+        m1 < 0.01,
+        "one spoke on: the valve moves {m1} rad differently in the median"
+    );
+    assert!(
+        mh > 0.05 && mh > 10.0 * m1,
+        "half a spoke on: {mh} rad, not far from one spoke's {m1}"
+    );
 }
