@@ -211,7 +211,7 @@ impl ActorInput {
 /// axis. A transformed transition is therefore one a claw with slightly different contacts
 /// could have made. Training may show the critic each stored transition in any of the poses
 /// (`visa-train train` turns by default, `--no-symmetry` turns it off; `--mirror` adds the
-/// mirror).
+/// mirror, `--spokes` the valve's spoke shift below).
 ///
 /// The valve has a symmetry of its own: its three spokes are identical capsules 120° apart
 /// (only a painted mark tells them apart), so a valve at θ + 2π/3 with the goal at θ_g + 2π/3
@@ -276,11 +276,6 @@ impl ClawSymmetry {
     /// Whether the mirror comes first.
     pub fn mirrors(self) -> bool {
         self.mirror
-    }
-
-    /// Spokes the valve and the goal are shifted by first.
-    pub fn spokes(self) -> usize {
-        self.spokes as usize
     }
 
     /// A valve (or goal) angle after the map, rad.
