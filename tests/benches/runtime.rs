@@ -1,6 +1,7 @@
 //! `cargo bench -p visa-e2e --bench runtime`: the controller's figures against the HIL claw.
 //!
-//! 1. policy inference per tick (default 22-256-256-18 actor), median and p99;
+//! 1. policy inference per tick (the 22-256-256-18 and the main job's 22-256-256-256-18 actors),
+//!    median and p99;
 //! 2. the bus time of one read-infer-write cycle at 1 Mbaud, the harness pacing every reply at
 //!    wire speed, against the bound computed from the bytes sent and received;
 //! 3. loop jitter (tick start lateness) at 100 Hz over a 4 s episode.
@@ -14,7 +15,7 @@ use std::time::{Duration, Instant};
 use calib::Calibration;
 use dynamixel::timing::{fast_status_len, wire_time};
 use dynamixel::transport::SerialTransport;
-use visa_e2e::{random_policy, temp, InThreadHil};
+use visa_e2e::{random_policy, random_policy_with, temp, InThreadHil};
 use visa_runtime::controller::{Config, Controller, GoalMode, RunReport};
 use visa_runtime::model::{DType, Policy, Sampling, Scratch};
 
@@ -23,14 +24,13 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-fn main() {
-    let model = temp("bench.visa");
-    random_policy(&model, 3, DType::F32);
+/// Median and p99 of one deterministic inference, in µs.
+fn inference_times(hidden: &[usize]) -> (usize, f64, f64) {
+    let model = temp("bench-infer.visa");
+    random_policy_with(&model, 3, DType::F32, hidden);
     let bytes = std::fs::read(&model).unwrap();
     let mut storage = vec![0f32; bytes.len() + 1024];
     let policy = Policy::load(&bytes, &mut storage).unwrap();
-
-    // 1. Inference.
     let mut scratch = Scratch::default();
     let (state, goal) = ([0.1f32; 20], [1.0f32, 0.0]);
     for _ in 0..2000 {
@@ -43,12 +43,24 @@ fn main() {
             s.elapsed().as_secs_f64() * 1e6
         })
         .collect();
-    println!(
-        "inference, 22-256-256-18 actor ({} parameters): median {:.1} µs, p99 {:.1} µs (target p99 <= 20 µs)",
-        policy.parameters(),
-        pct(&mut t, 0.5),
-        pct(&mut t, 0.99)
-    );
+    (policy.parameters(), pct(&mut t, 0.5), pct(&mut t, 0.99))
+}
+
+fn main() {
+    // 1. Inference: the paper's 256×256 actor and the main job's 256×256×256 one.
+    for hidden in [&[256, 256][..], &[256, 256, 256]] {
+        let (params, median, p99) = inference_times(hidden);
+        let shape: Vec<String> = hidden.iter().map(|w| w.to_string()).collect();
+        println!(
+            "inference, 22-{}-18 actor ({params} parameters): median {median:.1} µs, p99 {p99:.1} µs (target p99 <= 20 µs)",
+            shape.join("-")
+        );
+    }
+    let model = temp("bench.visa");
+    random_policy(&model, 3, DType::F32);
+    let bytes = std::fs::read(&model).unwrap();
+    let mut storage = vec![0f32; bytes.len() + 1024];
+    let policy = Policy::load(&bytes, &mut storage).unwrap();
 
     // A paced HIL claw on a pty, in this process.
     let hil = InThreadHil::dclaw("bench");

@@ -154,6 +154,11 @@ impl Drop for InThreadHil {
 /// A 22-256-256-18 actor with random weights (small output weights, so that its actions
 /// are moderate), written as a model file.
 pub fn random_policy(path: &Path, seed: u64, dtype: DType) {
+    random_policy_with(path, seed, dtype, &[256, 256]);
+}
+
+/// [`random_policy`] with the given hidden widths (the main job's actor has three).
+pub fn random_policy_with(path: &Path, seed: u64, dtype: DType, hidden: &[usize]) {
     let mut rng = StdRng::seed_from_u64(seed);
     let mut layer = |i: usize, o: usize, act: Activation, scale: f32| DenseF32 {
         inputs: i,
@@ -164,11 +169,18 @@ pub fn random_policy(path: &Path, seed: u64, dtype: DType) {
         bias: vec![0.0; o],
         activation: act,
     };
-    let layers = vec![
-        layer(22, 256, Activation::Relu, 1.0),
-        layer(256, 256, Activation::Relu, 1.0),
-        layer(256, 18, Activation::Linear, 0.5),
-    ];
+    let mut widths = vec![22];
+    widths.extend(hidden);
+    let mut layers: Vec<DenseF32> = widths
+        .windows(2)
+        .map(|w| layer(w[0], w[1], Activation::Relu, 1.0))
+        .collect();
+    layers.push(layer(
+        *widths.last().expect("the input width"),
+        18,
+        Activation::Linear,
+        0.5,
+    ));
     let meta = ExportMeta {
         task: "dclaw-turn-uniform".into(),
         control_rate_hz: 10.0,

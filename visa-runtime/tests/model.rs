@@ -103,6 +103,28 @@ fn inference_matches_an_independent_forward_pass() {
     assert!(worst < 1e-5, "max |error| {worst}");
 }
 
+/// Three hidden layers (the main job's actor) and widths that are not multiples of the
+/// inference core's 32- and 8-wide blocks, so every path of its dot product is compared
+/// with the reference.
+#[test]
+fn deeper_and_odd_width_models_match_the_reference() {
+    let (meta, _) = actor(3);
+    let mut rng = StdRng::seed_from_u64(4);
+    for widths in [[256, 256, 256], [45, 37, 71], [33, 8, 7]] {
+        let layers = vec![
+            layer(&mut rng, 22, widths[0], Activation::Relu),
+            layer(&mut rng, widths[0], widths[1], Activation::Relu),
+            layer(&mut rng, widths[1], widths[2], Activation::Relu),
+            layer(&mut rng, widths[2], 18, Activation::Linear),
+        ];
+        let file = write_model(&meta, &layers, DType::F32).unwrap();
+        let mut storage = vec![0f32; 300_000];
+        let policy = Policy::load(&file, &mut storage).unwrap();
+        let worst = worst_error(&policy, &meta, &layers, &mut StdRng::seed_from_u64(5));
+        assert!(worst < 1e-5, "{widths:?}: max |error| {worst}");
+    }
+}
+
 /// A model with the relative actor input: 24 inputs, the layout named in the file, and
 /// the runtime builds the two extra values itself.
 #[test]

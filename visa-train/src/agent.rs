@@ -108,8 +108,13 @@ pub struct LearnerConfig {
     pub gamma: f64,
     /// Minibatch rows (each from its own episode).
     pub batch: usize,
-    /// Hidden widths of every MLP.
+    /// Hidden widths of the actor, and of the critics unless `critic_hidden` says otherwise.
     pub hidden: Vec<usize>,
+    /// Hidden widths of the critics' networks (ψ, φ, φ̂; C-learning's classifiers) where they
+    /// differ from the actor's, so the critic can grow without changing the exported policy
+    /// (the runtime's inference budget). `None` (the paper's): the same as `hidden`.
+    #[serde(default)]
+    pub critic_hidden: Option<Vec<usize>>,
     /// Representation width of ψ, φ, φ̂.
     pub repr: usize,
     /// Critic learning rate.
@@ -204,6 +209,7 @@ impl LearnerConfig {
             gamma: 0.99,
             batch: 256,
             hidden: vec![256, 256],
+            critic_hidden: None,
             repr: 64,
             lr_critic: 3e-4,
             lr_actor: 3e-4,
@@ -241,7 +247,8 @@ impl LearnerConfig {
         if !(0.0..1.0).contains(&self.gamma) {
             return bad(format!("--gamma must be in [0, 1), got {}", self.gamma));
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) || self.repr == 0 {
+        let bad_widths = |h: &[usize]| h.is_empty() || h.contains(&0);
+        if bad_widths(&self.hidden) || self.critic_hidden.as_deref().is_some_and(bad_widths) || self.repr == 0 {
             return bad("network widths must be positive".into());
         }
         let contrastive = "(visa, crl-cpc, crl-nce)";
@@ -327,12 +334,27 @@ impl LearnerConfig {
         (self.near_negatives * self.batch as f32).round() as usize
     }
 
-    fn widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {
-        let mut v = vec![inputs];
-        v.extend(&self.hidden);
-        v.push(outputs);
-        v
+    /// The critics' hidden widths: `critic_hidden`, else the actor's.
+    pub fn critic_hidden(&self) -> &[usize] {
+        self.critic_hidden.as_deref().unwrap_or(&self.hidden)
     }
+
+    /// Layer widths of the actor, inputs to outputs.
+    fn actor_widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {
+        widths(inputs, &self.hidden, outputs)
+    }
+
+    /// Layer widths of a critic network, inputs to outputs.
+    fn critic_widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {
+        widths(inputs, self.critic_hidden(), outputs)
+    }
+}
+
+fn widths(inputs: usize, hidden: &[usize], outputs: usize) -> Vec<usize> {
+    let mut v = vec![inputs];
+    v.extend(hidden);
+    v.push(outputs);
+    v
 }
 
 /// A learner setting an update cannot run with; the message names the flag.
@@ -600,21 +622,21 @@ impl Agent {
     pub fn new(config: LearnerConfig, seed: u64) -> Agent {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sa = STATE_DIM + JOINTS;
-        let actor = Mlp::new(&config.widths(config.actor_input.width(), 2 * JOINTS), &mut rng);
+        let actor = Mlp::new(&config.actor_widths(config.actor_input.width(), 2 * JOINTS), &mut rng);
         let (sa_in, g_in) = (config.sa_width(), config.goal_width());
         let mut critics: Vec<Mlp> = match config.algo {
             Algo::CrlNce | Algo::CrlCpc => vec![
-                Mlp::new(&config.widths(sa_in, config.repr), &mut rng),
-                Mlp::new(&config.widths(g_in, config.repr), &mut rng),
+                Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
+                Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
             ],
             Algo::Visa => vec![
-                Mlp::new(&config.widths(sa_in, config.repr), &mut rng),
-                Mlp::new(&config.widths(g_in, config.repr), &mut rng),
-                Mlp::new(&config.widths(2 * g_in, config.repr), &mut rng),
+                Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
+                Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
+                Mlp::new(&config.critic_widths(2 * g_in, config.repr), &mut rng),
             ],
             Algo::CLearning => vec![
-                Mlp::new(&config.widths(sa + GOAL_DIM, 1), &mut rng),
-                Mlp::new(&config.widths(sa + GOAL_DIM, 1), &mut rng),
+                Mlp::new(&config.critic_widths(sa + GOAL_DIM, 1), &mut rng),
+                Mlp::new(&config.critic_widths(sa + GOAL_DIM, 1), &mut rng),
             ],
             Algo::Gcbc => vec![],
         };
@@ -662,7 +684,9 @@ impl Agent {
         } else if algo == Algo::Visa {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let hat = Mlp::new(
-                &self.config.widths(2 * self.config.goal_width(), self.config.repr),
+                &self
+                    .config
+                    .critic_widths(2 * self.config.goal_width(), self.config.repr),
                 &mut rng,
             )
             .with_layer_norm(self.config.critic_layer_norm);
@@ -1362,51 +1386,88 @@ mod tests {
             for c in agent.critics.iter_mut().chain(&mut agent.targets) {
                 c.layer_norm = layer_norm;
             }
-            let batch = Batch::random(6, &mut rng);
-            let mut eps = vec![0.0; 2 * 6 * JOINTS];
-            normals(&mut rng, &mut eps);
-            let (e1, e2) = eps.split_at(6 * JOINTS);
-            agent.gradients(&batch, e1, e2).expect("finite");
-            let nets = agent.critics.len() + 1;
-            for net in 0..nets {
-                let grad = if net == 0 {
-                    agent.work.actor_grad.clone()
-                } else {
-                    agent.work.grads[net - 1].clone()
-                };
-                let n = grad.len();
-                let mut d: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
-                d.iter_mut().for_each(|x| *x /= norm);
-                let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
-                // A normalised layer puts every unit near its ReLU's kink (the standardised
-                // product is O(1) around 0): CRL-NCE's φ crosses one within 2e-3 here, and
-                // the difference converges to the analytic value from 1e-3 down.
-                let h = if layer_norm { 1e-3 } else { 2e-3 };
-                let loss_at = |sign: f32| {
-                    let mut a = agent.clone();
-                    let params = if net == 0 {
-                        &mut a.actor.params
-                    } else {
-                        &mut a.critics[net - 1].params
-                    };
-                    for (p, x) in params.iter_mut().zip(&d) {
-                        *p += sign * h * x;
-                    }
-                    let st = a.gradients(&batch, e1, e2).expect("finite");
-                    if net == 0 {
-                        st.actor_loss
-                    } else {
-                        st.critic_loss
-                    }
-                };
-                let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
-                assert!(
-                    (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
-                    "{algo} (bc {bc}, octaves {octaves}, energy {energy}, layer norm {layer_norm}) network {net}: finite difference {fd} vs analytic {analytic}"
-                );
-            }
+            // A normalised layer puts every unit near its ReLU's kink (the standardised
+            // product is O(1) around 0): CRL-NCE's φ crosses one within 2e-3 here, and
+            // the difference converges to the analytic value from 1e-3 down.
+            let h = if layer_norm { 1e-3 } else { 2e-3 };
+            let label = format!("{algo} (bc {bc}, octaves {octaves}, energy {energy}, layer norm {layer_norm})");
+            assert_gradients_match(&mut agent, &mut rng, h, &label);
         }
+    }
+
+    /// Checks every network's analytic gradient of its loss (the actor's and each critic's)
+    /// along a random direction against a central difference of step `h`.
+    fn assert_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, h: f32, label: &str) {
+        let batch = Batch::random(6, rng);
+        let mut eps = vec![0.0; 2 * 6 * JOINTS];
+        normals(rng, &mut eps);
+        let (e1, e2) = eps.split_at(6 * JOINTS);
+        agent.gradients(&batch, e1, e2).expect("finite");
+        let nets = agent.critics.len() + 1;
+        for net in 0..nets {
+            let grad = if net == 0 {
+                agent.work.actor_grad.clone()
+            } else {
+                agent.work.grads[net - 1].clone()
+            };
+            let n = grad.len();
+            let mut d: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+            d.iter_mut().for_each(|x| *x /= norm);
+            let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
+            let loss_at = |sign: f32| {
+                let mut a = agent.clone();
+                let params = if net == 0 {
+                    &mut a.actor.params
+                } else {
+                    &mut a.critics[net - 1].params
+                };
+                for (p, x) in params.iter_mut().zip(&d) {
+                    *p += sign * h * x;
+                }
+                let st = a.gradients(&batch, e1, e2).expect("finite");
+                if net == 0 {
+                    st.actor_loss
+                } else {
+                    st.critic_loss
+                }
+            };
+            let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
+            assert!(
+                (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
+                "{label} network {net}: finite difference {fd} vs analytic {analytic}"
+            );
+        }
+    }
+
+    /// A critic deeper than the actor (`critic_hidden`): the critics get the extra layer, the
+    /// actor (the exported policy) keeps its shape, and every gradient still matches.
+    #[test]
+    fn critics_can_be_deeper_than_the_actor() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        for algo in [Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning] {
+            let config = LearnerConfig {
+                batch: 6,
+                hidden: vec![8, 8],
+                critic_hidden: Some(vec![8, 8, 8]),
+                repr: 4,
+                ..LearnerConfig::new(algo)
+            };
+            config.validate().expect("valid");
+            let mut agent = Agent::new(config, 5);
+            assert_eq!(agent.actor.sizes.len(), 4, "{algo}: input, two hidden, output");
+            assert!(!agent.critics.is_empty());
+            for c in agent.critics.iter().chain(&agent.targets) {
+                assert_eq!(c.sizes.len(), 5, "{algo}: input, three hidden, output");
+                assert_eq!(&c.sizes[1..4], &[8, 8, 8]);
+            }
+            assert_gradients_match(&mut agent, &mut rng, 2e-3, &format!("{algo} with a deeper critic"));
+        }
+        let empty = LearnerConfig {
+            critic_hidden: Some(vec![]),
+            ..LearnerConfig::new(Algo::Visa)
+        };
+        assert!(empty.validate().is_err(), "a critic without hidden layers is refused");
     }
 
     /// bf16 products perturb each gradient (measured 0.5–6.5 % of its norm here: bf16 keeps 8

@@ -75,16 +75,17 @@ pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<
 /// `2F`; the actor's pass through ψ is a forward and an input-gradient backward.
 pub fn macs_per_row(config: &crate::agent::LearnerConfig) -> f64 {
     use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
-    let f = |i: usize, o: usize| {
+    let f = |i: usize, hidden: &[usize], o: usize| {
         let mut w = vec![i];
-        w.extend(&config.hidden);
+        w.extend(hidden);
         w.push(o);
         w.windows(2).map(|p| (p[0] * p[1]) as f64).sum::<f64>()
     };
-    let psi = f(STATE_DIM + JOINTS, config.repr);
-    let phi = f(GOAL_DIM, config.repr);
-    let hat = f(2 * GOAL_DIM, config.repr);
-    let actor = f(config.actor_input.width(), 2 * JOINTS);
+    let critic = config.critic_hidden();
+    let psi = f(STATE_DIM + JOINTS, critic, config.repr);
+    let phi = f(GOAL_DIM, critic, config.repr);
+    let hat = f(2 * GOAL_DIM, critic, config.repr);
+    let actor = f(config.actor_input.width(), &config.hidden, 2 * JOINTS);
     let b = config.batch as f64;
     let r = config.repr as f64;
     match config.algo {

@@ -442,6 +442,13 @@ fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
     if (l.gamma - 0.99).abs() > 1e-12 {
         tags += &format!(" g={}", l.gamma);
     }
+    let widths = |h: &[usize]| h.iter().map(|w| w.to_string()).collect::<Vec<_>>().join("x");
+    if l.hidden != [256, 256] {
+        tags += &format!(" {}", widths(&l.hidden));
+    }
+    if l.critic_hidden() != l.hidden.as_slice() {
+        tags += &format!(" critic={}", widths(l.critic_hidden()));
+    }
     if l.symmetry {
         tags += " sym";
     }

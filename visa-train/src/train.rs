@@ -101,7 +101,9 @@ impl TrainConfig {
         TrainConfig {
             task: task.name().to_string(),
             random_dynamics: false,
-            env_steps: 1_500_000,
+            // The main job's: with the deeper networks (`train --hidden`) its success plateaus
+            // from about 0.9M steps on, and 1.2M fit 20 minutes with room (results/main-job).
+            env_steps: 1_200_000,
             seed: 0,
             envs: 16,
             warmup: 10_000,
@@ -423,7 +425,7 @@ pub struct Checkpoint {
 /// v6: integer angle harmonics, the actor's input and near-twin negatives; v7: the critics'
 /// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon; v9: the
 /// mirror augmentation; v10: the valve's spoke shifts.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v10";
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v11";
 
 impl Checkpoint {
     /// Reads `DIR/checkpoint.bin`.

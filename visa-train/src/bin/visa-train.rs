@@ -34,11 +34,12 @@ struct Cli {
 enum Command {
     /// Train a goal-conditioned policy in simulation.
     ///
-    /// With no arguments: ViSA on dclaw-turn-uniform for 1.5M env steps into
-    /// runs/dclaw-turn-uniform-visa-s0 (about 15 minutes on two cores with AMX bf16 products;
-    /// f32 machines take longer), its critic trained on the claw's three symmetric poses of
-    /// every transition and fed three angle octaves (--no-symmetry and --angle-octaves 0
-    /// give the paper's learner).
+    /// With no arguments: ViSA on dclaw-turn-uniform for 1.2M env steps into
+    /// runs/dclaw-turn-uniform-visa-s0 (about 16 minutes on two cores with AMX bf16 products;
+    /// f32 machines take longer), with three hidden layers of 256 in every network, its
+    /// critic trained on the claw's three symmetric poses of every transition and fed three
+    /// angle octaves (--hidden 256,256, --no-symmetry and --angle-octaves 0 give the
+    /// paper's learner).
     /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
     /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
     /// continues it exactly), and DIR/policy.visa, the exported actor.
@@ -272,7 +273,7 @@ struct TrainArgs {
     /// Learner: visa, crl-nce, crl-cpc, c-learning, gcbc.
     #[arg(long, default_value = "visa")]
     algo: Algo,
-    /// Environment steps to train for (with --resume: the new total).
+    /// Environment steps to train for (with --resume: the new total). Default: 1.2M.
     #[arg(long)]
     env_steps: Option<u64>,
     /// Seed of networks, collection and evaluation.
@@ -330,9 +331,18 @@ struct TrainArgs {
     /// Minibatch rows (default: 128 for visa, 256 otherwise, as in the paper).
     #[arg(long)]
     batch: Option<usize>,
-    /// Hidden widths of every MLP, comma-separated.
-    #[arg(long, default_value = "256,256", value_delimiter = ',')]
+    /// Hidden widths of every MLP (the actor, and the critics unless --critic-hidden is
+    /// given), comma-separated. The default has one layer more than the paper's 256,256: on
+    /// the main job it lifted success from 76.75 % to over 80 % (results/main-job), where a
+    /// deeper critic alone did not; it costs about 40 % more time per update, and the
+    /// exported actor's inference stays within the runtime's budget.
+    #[arg(long, default_value = "256,256,256", value_delimiter = ',')]
     hidden: Vec<usize>,
+    /// Hidden widths of the critics' networks (ψ, φ, φ̂; C-learning's classifiers),
+    /// comma-separated, where they differ from the actor's: the critic grows while the
+    /// exported policy, and so the robot's inference time, stays the same. Default: --hidden.
+    #[arg(long, value_delimiter = ',')]
+    critic_hidden: Option<Vec<usize>>,
     /// Representation width of ψ, φ, φ̂.
     #[arg(long, default_value_t = 64)]
     repr: usize,
@@ -467,6 +477,7 @@ impl TrainArgs {
             gamma: self.gamma,
             batch: self.batch.unwrap_or(if self.algo == Algo::Visa { 128 } else { 256 }),
             hidden: self.hidden.clone(),
+            critic_hidden: self.critic_hidden.clone(),
             repr: self.repr,
             lr_critic: self.lr_critic.unwrap_or(self.lr),
             lr_actor: self.lr_actor.unwrap_or(self.lr),
