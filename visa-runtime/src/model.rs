@@ -501,33 +501,19 @@ impl<'s> Policy<'s> {
     }
 }
 
-/// Dot product with 32 accumulators in four independent groups of eight. A single group
-/// keeps one chain of dependent adds, so each step waits for the last one's latency; four
-/// chains keep the SIMD units busy (the 256-wide rows of the actor are 8 steps of 32). The
-/// sum's order is fixed, so the result is deterministic for a given model.
+/// Dot product with eight accumulators, which the compiler keeps in SIMD registers.
 #[inline]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 32];
-    let (ac, ar) = a.split_at(a.len() / 32 * 32);
+    let mut acc = [0f32; 8];
+    let (ac, ar) = a.split_at(a.len() / 8 * 8);
     let (bc, br) = b.split_at(ac.len());
-    for (x, y) in ac.chunks_exact(32).zip(bc.chunks_exact(32)) {
-        for k in 0..32 {
+    for (x, y) in ac.chunks_exact(8).zip(bc.chunks_exact(8)) {
+        for k in 0..8 {
             acc[k] += x[k] * y[k];
         }
     }
-    let mut lanes = [0f32; 8];
-    for (k, l) in lanes.iter_mut().enumerate() {
-        *l = (acc[k] + acc[k + 8]) + (acc[k + 16] + acc[k + 24]);
-    }
-    let (ar8, ar1) = ar.split_at(ar.len() / 8 * 8);
-    let (br8, br1) = br.split_at(ar8.len());
-    for (x, y) in ar8.chunks_exact(8).zip(br8.chunks_exact(8)) {
-        for k in 0..8 {
-            lanes[k] += x[k] * y[k];
-        }
-    }
-    let mut s = (lanes[0] + lanes[4]) + (lanes[1] + lanes[5]) + (lanes[2] + lanes[6]) + (lanes[3] + lanes[7]);
-    for (x, y) in ar1.iter().zip(br1) {
+    let mut s = (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]);
+    for (x, y) in ar.iter().zip(br) {
         s += x * y;
     }
     s
