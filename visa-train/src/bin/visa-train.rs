@@ -334,8 +334,9 @@ struct TrainArgs {
     /// Hidden widths of every MLP (the actor, and the critics unless --critic-hidden is
     /// given), comma-separated. The default has one layer more than the paper's 256,256: on
     /// the main job it lifted success from 76.75 % to over 80 % (results/main-job), where a
-    /// deeper critic alone did not; it costs about 40 % more time per update, and the
-    /// exported actor's inference stays within the runtime's budget.
+    /// deeper critic alone did not. It costs about 1.5× the time per update, and the
+    /// exported actor's inference about twice as long (20 µs median on the project's VM,
+    /// against a 100 ms control period).
     #[arg(long, default_value = "256,256,256", value_delimiter = ',')]
     hidden: Vec<usize>,
     /// Hidden widths of the critics' networks (ψ, φ, φ̂; C-learning's classifiers),
