@@ -104,8 +104,8 @@ fn inference_matches_an_independent_forward_pass() {
 }
 
 /// Three hidden layers (the main job's actor) and widths that are not multiples of the
-/// inference core's 32- and 8-wide blocks, so every path of its dot product is compared
-/// with the reference.
+/// inference core's 8-wide blocks, so both paths of its dot product (blocks and remainder)
+/// are compared with the reference.
 #[test]
 fn deeper_and_odd_width_models_match_the_reference() {
     let (meta, _) = actor(3);

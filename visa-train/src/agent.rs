@@ -350,7 +350,8 @@ impl LearnerConfig {
     }
 }
 
-fn widths(inputs: usize, hidden: &[usize], outputs: usize) -> Vec<usize> {
+/// Layer widths of an MLP, inputs to outputs.
+pub(crate) fn widths(inputs: usize, hidden: &[usize], outputs: usize) -> Vec<usize> {
     let mut v = vec![inputs];
     v.extend(hidden);
     v.push(outputs);

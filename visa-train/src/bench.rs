@@ -76,9 +76,7 @@ pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<
 pub fn macs_per_row(config: &crate::agent::LearnerConfig) -> f64 {
     use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
     let f = |i: usize, hidden: &[usize], o: usize| {
-        let mut w = vec![i];
-        w.extend(hidden);
-        w.push(o);
+        let w = crate::agent::widths(i, hidden, o);
         w.windows(2).map(|p| (p[0] * p[1]) as f64).sum::<f64>()
     };
     let critic = config.critic_hidden();
