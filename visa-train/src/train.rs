@@ -424,7 +424,7 @@ pub struct Checkpoint {
 /// v4: the critic's angle harmonics; v5: the critic's energy and greedy collecting environments;
 /// v6: integer angle harmonics, the actor's input and near-twin negatives; v7: the critics'
 /// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon; v9: the
-/// mirror augmentation; v10: the valve's spoke shifts.
+/// mirror augmentation; v10: the valve's spoke shifts; v11: the critics' own hidden widths.
 pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v11";
 
 impl Checkpoint {

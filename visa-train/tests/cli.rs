@@ -293,6 +293,8 @@ fn train_eval_export_and_curves_through_the_binary() {
         "crl-nce",
         "--hidden",
         "16,16",
+        "--critic-hidden",
+        "16,16,16",
         "--repr",
         "8",
         "--batch",
@@ -330,6 +332,13 @@ fn train_eval_export_and_curves_through_the_binary() {
     assert_eq!(config["learner"]["mirror"], false, "{config}");
     assert_eq!(config["learner"]["angle_octaves"], 3, "{config}");
     assert_eq!(config["learner"]["gamma"], 0.99, "{config}");
+    // The critics' own widths reach the learner; the actor keeps --hidden's.
+    assert_eq!(config["learner"]["hidden"], serde_json::json!([16, 16]), "{config}");
+    assert_eq!(
+        config["learner"]["critic_hidden"],
+        serde_json::json!([16, 16, 16]),
+        "{config}"
+    );
     let csv = dir.join("episodes.csv");
     let out = run(&[
         "eval",
