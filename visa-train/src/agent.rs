@@ -79,25 +79,72 @@ impl FromStr for Algo {
     }
 }
 
-/// Which sign the CLUB and CRL terms of I_SaFE take.
+/// Which reading of I_SaFE ViSA maximises (`../shared/docs/algorithm.md`, "Sign reading"),
+/// each a function of `losses` over the same logits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum SafeSign {
-    /// Our reading: I_BO(L_va) + I_NCE(L_v) − λ·I_CLUB(L_va) (maximised).
+pub enum SafeObjective {
+    /// I_BO(L_va) + I_NCE(L_v) − λ·I_CLUB(L_va), every gradient on: degenerate, since
+    /// I_NCE − I_CLUB ignores the positives and L_va goes flat ([`losses::safe_ours`]).
     Ours,
-    /// The paper's eq. (14) taken literally: I_BO(L_va) − I_NCE(L_v) + λ·I_CLUB(L_va).
+    /// The paper's eq. (14) taken literally: I_BO(L_va) − I_NCE(L_v) + λ·I_CLUB(L_va):
+    /// divergent, since it is unbounded in the logit scale ([`losses::safe_literal`]).
     Literal,
+    /// I_NCE(L_va) + I_NCE(L_v), with I_CLUB reported only ([`losses::safe_boosted`]).
+    Boosted,
+    /// `boosted` plus λ·I_CLUB of a separate critic fitted by InfoNCE in its own optimiser
+    /// and frozen for the encoders ([`losses::safe_factorcl`]).
+    FactorCl,
+    /// `boosted` plus λ times a conditional CLUB on ψᵀφ̂ with negatives from p(s_a | s_v),
+    /// its gradient into ψ only ([`losses::safe_conditional`]).
+    Conditional,
 }
 
-impl FromStr for SafeSign {
-    type Err = String;
-    fn from_str(s: &str) -> Result<SafeSign, String> {
-        match s {
-            "ours" => Ok(SafeSign::Ours),
-            "literal" => Ok(SafeSign::Literal),
-            _ => Err(format!("unknown --safe-sign `{s}`: expected ours or literal")),
+impl SafeObjective {
+    /// Every reading, in `--safe` order.
+    pub const ALL: [SafeObjective; 5] = [
+        SafeObjective::Ours,
+        SafeObjective::Literal,
+        SafeObjective::Boosted,
+        SafeObjective::FactorCl,
+        SafeObjective::Conditional,
+    ];
+
+    /// The `--safe` name.
+    pub fn name(self) -> &'static str {
+        match self {
+            SafeObjective::Ours => "ours",
+            SafeObjective::Literal => "literal",
+            SafeObjective::Boosted => "boosted",
+            SafeObjective::FactorCl => "factorcl",
+            SafeObjective::Conditional => "conditional",
         }
     }
+
+    /// Whether the reading keeps the boosted critic informative (`ours` flattens it,
+    /// `literal` diverges).
+    pub fn is_sound(self) -> bool {
+        !matches!(self, SafeObjective::Ours | SafeObjective::Literal)
+    }
 }
+
+impl fmt::Display for SafeObjective {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for SafeObjective {
+    type Err = String;
+    fn from_str(s: &str) -> Result<SafeObjective, String> {
+        SafeObjective::ALL.into_iter().find(|o| o.name() == s).ok_or_else(|| {
+            format!("unknown --safe `{s}`: expected one of ours, literal, boosted, factorcl, conditional")
+        })
+    }
+}
+
+/// Hidden width of `factorcl`'s CLUB critic c_ω(ψ, φ + φ̂) = g_ω(ψ)ᵀh_ω(φ + φ̂), two MLPs of one
+/// hidden layer over the 64-d features: a few percent of the update's work.
+pub const CLUB_CRITIC_HIDDEN: usize = 256;
 
 /// Every learner setting; stored in checkpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -133,8 +180,9 @@ pub struct LearnerConfig {
     pub lambda_club: f32,
     /// Weight of CPC's logsumexp² term on L_v (CRL-CPC and ViSA).
     pub lse_coef: f32,
-    /// Sign reading of I_SaFE.
-    pub safe_sign: SafeSign,
+    /// The reading of I_SaFE that ViSA maximises (`safe_sign` in runs before it had five).
+    #[serde(alias = "safe_sign")]
+    pub safe: SafeObjective,
     /// Augmented-state distribution (ViSA).
     pub aug: Augmentation,
     /// Polyak rate of C-learning's target critics.
@@ -219,7 +267,7 @@ impl LearnerConfig {
             random_goal_frac: 0.5,
             lambda_club: 1.0,
             lse_coef: 0.01,
-            safe_sign: SafeSign::Ours,
+            safe: SafeObjective::Boosted,
             aug: Augmentation::Strong,
             tau: 0.005,
             w_clip: 20.0,
@@ -250,6 +298,9 @@ impl LearnerConfig {
         let bad_widths = |h: &[usize]| h.is_empty() || h.contains(&0);
         if bad_widths(&self.hidden) || self.critic_hidden.as_deref().is_some_and(bad_widths) || self.repr == 0 {
             return bad("network widths must be positive".into());
+        }
+        if self.safe == SafeObjective::Conditional && self.energy != Energy::Dot {
+            return bad("--safe conditional scores ψᵀφ̂, the dot energy's split of L_va: it needs --energy dot".into());
         }
         let contrastive = "(visa, crl-cpc, crl-nce)";
         if (self.angle_octaves > 0 || self.angle_harmonics > 0) && !self.algo.is_contrastive() {
@@ -329,6 +380,11 @@ impl LearnerConfig {
         out
     }
 
+    /// Whether each minibatch row needs a second augmented state ([`Batch::alt_augmented_goal`]).
+    pub fn needs_alt_augmented(&self) -> bool {
+        self.algo == Algo::Visa && self.safe == SafeObjective::Conditional
+    }
+
     /// Rows of each minibatch drawn as near twins (`near_negatives` of the batch).
     pub fn twins(&self) -> usize {
         (self.near_negatives * self.batch as f32).round() as usize
@@ -348,6 +404,12 @@ impl LearnerConfig {
     fn critic_widths(&self, inputs: usize, outputs: usize) -> Vec<usize> {
         widths(inputs, self.critic_hidden(), outputs)
     }
+}
+
+/// `factorcl`'s CLUB critic: g_ω over ψ(s,a) and h_ω over φ + φ̂, each `repr → 256 → repr`.
+fn club_critic(repr: usize, rng: &mut ChaCha8Rng) -> [Mlp; 2] {
+    let w = [repr, CLUB_CRITIC_HIDDEN, repr];
+    [Mlp::new(&w, rng), Mlp::new(&w, rng)]
 }
 
 /// Layer widths of an MLP, inputs to outputs.
@@ -376,6 +438,8 @@ pub struct Batch {
     pub future_goal: Vec<f32>,
     /// goal(s_a), `rows × 2`.
     pub augmented_goal: Vec<f32>,
+    /// goal(s_a′), a second draw from p(s_a | s_v) (`--safe conditional`'s negative), `rows × 2`.
+    pub alt_augmented_goal: Vec<f32>,
     /// s_{t+1}, `rows × 20`.
     pub next_state: Vec<f32>,
     /// goal(s_{t+1}), `rows × 2`.
@@ -391,6 +455,7 @@ impl Batch {
             action: rows.iter().flat_map(|r| r.action).collect(),
             future_goal: rows.iter().flat_map(|r| r.future_goal).collect(),
             augmented_goal: rows.iter().flat_map(|r| r.augmented_goal).collect(),
+            alt_augmented_goal: rows.iter().flat_map(|r| r.alt_augmented_goal).collect(),
             next_state: rows.iter().flat_map(|r| r.next_state).collect(),
             next_goal: rows.iter().flat_map(|r| r.next_goal).collect(),
         }
@@ -407,6 +472,7 @@ impl Batch {
             augmented_goal: v(GOAL_DIM, -1.0, 1.0),
             next_state: v(STATE_DIM, -1.0, 1.0),
             next_goal: v(GOAL_DIM, -1.0, 1.0),
+            alt_augmented_goal: v(GOAL_DIM, -1.0, 1.0),
         }
     }
 
@@ -449,8 +515,12 @@ pub struct UpdateStats {
     pub i_nce: f32,
     /// I_BO(L_va) (ViSA).
     pub i_bo: f32,
-    /// I_CLUB(L_va) (ViSA).
+    /// The reading's CLUB estimate (ViSA; see [`losses::SafeTerms::i_club`]).
     pub i_club: f32,
+    /// I_NCE of `factorcl`'s CLUB critic c_ω, the fit it maximises in its own optimiser
+    /// (−this is c_ω's loss); 0 for the other learners.
+    #[serde(default)]
+    pub club_fit: f32,
 }
 
 /// Networks of one learner and their optimisers.
@@ -482,7 +552,11 @@ struct Work {
     through: Tape,
     through2: Tape,
     target: [Tape; 2],
-    grads: [Vec<f32>; 3],
+    /// `factorcl`'s CLUB critic (g_ω, h_ω).
+    club: [Tape; 2],
+    /// φ̂ at the conditional negatives (`conditional`).
+    hat_alt: Tape,
+    grads: [Vec<f32>; 5],
     actor_grad: Vec<f32>,
     lv: Vec<f32>,
     lva: Vec<f32>,
@@ -496,6 +570,9 @@ struct Work {
     phi_buf: Vec<f32>,
     sm_v: Softmax,
     sm_va: Softmax,
+    /// The CLUB estimators' gradients into ψ and into the goal side φ + φ̂.
+    dz_club: Vec<f32>,
+    dw_club: Vec<f32>,
 }
 
 impl Work {
@@ -506,12 +583,15 @@ impl Work {
             through,
             through2,
             target,
+            club,
+            hat_alt,
             ..
         } = self;
         for t in tapes
             .iter_mut()
-            .chain([actor, through, through2])
+            .chain([actor, through, through2, hat_alt])
             .chain(target.iter_mut())
+            .chain(club.iter_mut())
         {
             t.precision = p;
         }
@@ -630,11 +710,17 @@ impl Agent {
                 Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
                 Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
             ],
-            Algo::Visa => vec![
-                Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
-                Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
-                Mlp::new(&config.critic_widths(2 * g_in, config.repr), &mut rng),
-            ],
+            Algo::Visa => {
+                let mut nets = vec![
+                    Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
+                    Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
+                    Mlp::new(&config.critic_widths(2 * g_in, config.repr), &mut rng),
+                ];
+                if config.safe == SafeObjective::FactorCl {
+                    nets.extend(club_critic(config.repr, &mut rng));
+                }
+                nets
+            }
             Algo::CLearning => vec![
                 Mlp::new(&config.critic_widths(sa + GOAL_DIM, 1), &mut rng),
                 Mlp::new(&config.critic_widths(sa + GOAL_DIM, 1), &mut rng),
@@ -691,9 +777,13 @@ impl Agent {
                 &mut rng,
             )
             .with_layer_norm(self.config.critic_layer_norm);
-            self.critic_opts
-                .push(Adam::new(hat.params.len(), self.config.lr_critic));
             self.critics.push(hat);
+            if self.config.safe == SafeObjective::FactorCl {
+                self.critics.extend(club_critic(self.config.repr, &mut rng));
+            }
+            for c in &self.critics[2..] {
+                self.critic_opts.push(Adam::new(c.params.len(), self.config.lr_critic));
+            }
         }
         self.config.algo = algo;
         Ok(self)
@@ -944,6 +1034,10 @@ fn contrastive(
         sm_va,
         z_buf,
         phi_buf,
+        club: club_tapes,
+        hat_alt,
+        dz_club,
+        dw_club,
         ..
     } = work;
     let [t_psi, t_phi, t_hat] = tapes;
@@ -1006,6 +1100,10 @@ fn contrastive(
             cfg.lse_coef * losses::lse_squared(sm_v, b, cfg.lse_coef, dlv)
         }
     };
+    dz_club.clear();
+    dz_club.resize(b * r, 0.0);
+    dw_club.clear();
+    dw_club.resize(b * r, 0.0);
     if visa {
         sum.clear();
         sum.extend(phi.iter().zip(t_hat.output()).map(|(a, c)| a + c));
@@ -1013,19 +1111,37 @@ fn contrastive(
         cfg.energy.logits(cfg.precision, b, r, z, sum, lva);
         dlva.clear();
         dlva.resize(b * b, 0.0);
-        // Maximise J + σ·I_NCE(L_v) − σ·λ·I_CLUB(L_va), σ = +1 (ours), −1 (literal), 0 (only J).
-        let sigma = match (cfg.aug, cfg.safe_sign) {
-            (Augmentation::OnlyAugment, _) => 0.0,
-            (_, SafeSign::Ours) => 1.0,
-            (_, SafeSign::Literal) => -1.0,
-        };
         sm_va.compute(lva, b);
-        stats.i_bo = losses::infonce(lva, sm_va, b, -1.0, dlva);
-        stats.i_club = losses::club(lva, b, sigma * cfg.lambda_club, dlva);
-        if sigma != 0.0 {
-            losses::infonce(lv, sm_v, b, -sigma, dlv);
-        }
-        loss += -stats.i_bo - sigma * stats.i_nce + sigma * cfg.lambda_club * stats.i_club;
+        let v = losses::Logits { l: lv, sm: sm_v, b };
+        let va = losses::Logits { l: lva, sm: sm_va, b };
+        let terms = match (cfg.aug, cfg.safe) {
+            (Augmentation::OnlyAugment, _) => losses::safe_only_bo(v, va, dlva),
+            (_, SafeObjective::Ours) => losses::safe_ours(v, va, cfg.lambda_club, dlv, dlva),
+            (_, SafeObjective::Literal) => losses::safe_literal(v, va, cfg.lambda_club, dlv, dlva),
+            (_, SafeObjective::Boosted) => losses::safe_boosted(v, va, dlv, dlva),
+            (_, SafeObjective::FactorCl) => factorcl(
+                cfg,
+                &critics[3..5],
+                club_tapes,
+                (z, sum),
+                (v, va),
+                [dlv, dlva],
+                &mut grads[3..5],
+                (dz_club, dw_club),
+            ),
+            (_, SafeObjective::Conditional) => {
+                let alt = cfg.goal_input(&batch.alt_augmented_goal, b);
+                concat(&[(&future, g_in), (&alt, g_in)], b, hat_alt.input_mut(b, 2 * g_in));
+                let hat_alt = critics[2].forward_tape(b, hat_alt);
+                let hat = t_hat.output();
+                losses::safe_conditional(v, va, z, hat, hat_alt, cfg.lambda_club, [dlv, dlva, dz_club])
+            }
+        };
+        stats.i_nce = terms.i_nce;
+        stats.i_bo = terms.i_bo;
+        stats.i_club = terms.i_club;
+        stats.club_fit = terms.club_fit;
+        loss += terms.loss;
         if !stats.i_bo.is_finite() {
             return Err("I_BO term");
         }
@@ -1070,6 +1186,16 @@ fn contrastive(
             }
         }
     }
+    if visa && matches!(cfg.safe, SafeObjective::FactorCl | SafeObjective::Conditional) {
+        // The CLUB estimators' gradients: into ψ, and into the goal side φ + φ̂ of L_va.
+        for (d, c) in dz.iter_mut().zip(dz_club.iter()) {
+            *d += c;
+        }
+        for ((p, h), w) in dphi.iter_mut().zip(dphihat.iter_mut()).zip(dw_club.iter()) {
+            *p += w;
+            *h += w;
+        }
+    }
     // The actor's loss mean(α·log π(ã|s,g) − E(ψ(s,ã), φ(g))) with the critic frozen; φ(g)
     // reuses the critic's φ rows, because the actor's goals are rows' future goals.
     let zpi = through.output();
@@ -1108,6 +1234,48 @@ fn contrastive(
         },
     );
     Ok(lp)
+}
+
+/// `factorcl`'s CLUB critic c_ω(ψ_i, w_j) = g_ω(ψ_i)ᵀh_ω(w_j), w = φ + φ̂ the boosted goal
+/// side: fitted by InfoNCE (its parameter gradients into `grads`, the features held fixed),
+/// and, frozen, giving the encoders the gradient of λ·I_CLUB into ψ (`dz`) and into w (`dw`).
+/// Both steps of FactorCL's alternation in every update, from the same parameters.
+#[allow(clippy::too_many_arguments)]
+fn factorcl(
+    cfg: &LearnerConfig,
+    nets: &[Mlp],
+    tapes: &mut [Tape; 2],
+    (z, w): (&[f32], &[f32]),
+    (v, va): (losses::Logits, losses::Logits),
+    [dlv, dlva]: [&mut [f32]; 2],
+    grads: &mut [Vec<f32>],
+    (dz, dw): (&mut [f32], &mut [f32]),
+) -> losses::SafeTerms {
+    let (b, rc) = (v.b, nets[0].outputs());
+    let [tg, th] = tapes;
+    let gz = nets[0].forward(z, b, tg).to_vec();
+    let hw = nets[1].forward(w, b, th).to_vec();
+    let mut lc = vec![0.0; b * b];
+    gemm(cfg.precision, b, rc, b, 1.0, &gz, false, &hw, true, 0.0, &mut lc);
+    let sm = Softmax::of(&lc, b);
+    let (mut fit, mut enc) = (vec![0.0; b * b], vec![0.0; b * b]);
+    let c = losses::Logits { l: &lc, sm: &sm, b };
+    let terms = losses::safe_factorcl(v, va, c, cfg.lambda_club, [dlv, dlva, &mut fit, &mut enc]);
+    // L_c = G·Hᵀ: dG = dL_c·H, dH = dL_cᵀ·G, once per gradient.
+    let (mut dg, mut dh) = (vec![0.0; b * rc], vec![0.0; b * rc]);
+    for (d, into_params) in [(&fit, true), (&enc, false)] {
+        gemm(cfg.precision, b, b, rc, 1.0, d, false, &hw, false, 0.0, &mut dg);
+        gemm(cfg.precision, b, b, rc, 1.0, d, true, &gz, false, 0.0, &mut dh);
+        let (g0, g1) = grads.split_at_mut(1);
+        if into_params {
+            nets[0].backward(tg, &dg, ParamGrad::Set(&mut g0[0]), None);
+            nets[1].backward(th, &dh, ParamGrad::Set(&mut g1[0]), None);
+        } else {
+            nets[0].backward(tg, &dg, ParamGrad::Skip, Some(&mut *dz));
+            nets[1].backward(th, &dh, ParamGrad::Skip, Some(&mut *dw));
+        }
+    }
+    terms
 }
 
 /// Behaviour cloning: `scale · ∂(−mean log π(a_data | s, goal(s_v)))` into the actor gradient,
@@ -1396,6 +1564,74 @@ mod tests {
         }
     }
 
+    /// Every SaFE reading's gradients, `factorcl`'s CLUB critic and `conditional`'s
+    /// ψ-only CLUB included, against central differences of the loss each network descends.
+    #[test]
+    fn every_safe_reading_has_the_gradient_of_its_loss() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for safe in SafeObjective::ALL {
+            for seed in 0..4 {
+                let config = LearnerConfig {
+                    safe,
+                    lambda_club: 0.7,
+                    ..tiny_with_octaves(Algo::Visa, 2 * (seed % 2) as usize).config
+                };
+                let mut agent = Agent::new(config, seed);
+                let nets = if safe == SafeObjective::FactorCl { 5 } else { 3 };
+                assert_eq!(agent.critics.len(), nets, "{safe}");
+                let label = format!("visa --safe {safe}, seed {seed}");
+                assert_critic_gradients_match(&mut agent, &mut rng, &label);
+            }
+        }
+    }
+
+    /// [`assert_gradients_match`] for the critics along directions in their output layers
+    /// alone: the losses are smooth functions of the features, so no ReLU kink lies in the
+    /// way of the central difference and the check is exact to f32 rounding at any seed. The
+    /// deeper layers' backward is the shared [`Mlp::backward`], checked above.
+    fn assert_critic_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, label: &str) {
+        let batch = Batch::random(6, rng);
+        let mut eps = vec![0.0; 2 * 6 * JOINTS];
+        normals(rng, &mut eps);
+        let (e1, e2) = eps.split_at(6 * JOINTS);
+        agent.gradients(&batch, e1, e2).expect("finite");
+        for net in 0..agent.critics.len() {
+            let grad = agent.work.grads[net].clone();
+            let (i, o, _, _) = agent.critics[net].layers().last().expect("a layer");
+            let last = grad.len() - (i * o + o);
+            let mut d: Vec<f32> = (0..grad.len())
+                .map(|k| if k >= last { rng.random_range(-1.0..1.0) } else { 0.0 })
+                .collect();
+            let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+            d.iter_mut().for_each(|x| *x /= norm);
+            let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
+            let h = 5e-3;
+            let loss_at = |sign: f32| {
+                let mut a = agent.clone();
+                for (p, x) in a.critics[net].params.iter_mut().zip(&d) {
+                    *p += sign * h * x;
+                }
+                let st = a.gradients(&batch, e1, e2).expect("finite");
+                critic_loss_of(&a.config, net, &st)
+            };
+            let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
+            assert!(
+                (fd - analytic).abs() < 0.01 * analytic.abs() + 2e-4,
+                "{label} critic network {net}: finite difference {fd} vs analytic {analytic}"
+            );
+        }
+    }
+
+    /// The loss that critic network `net` descends: the critic loss, less what a reading
+    /// keeps away from that network (`conditional`'s CLUB from φ̂), or c_ω's own InfoNCE fit.
+    fn critic_loss_of(cfg: &LearnerConfig, net: usize, st: &UpdateStats) -> f32 {
+        match (cfg.algo, cfg.safe, net) {
+            (Algo::Visa, SafeObjective::FactorCl, 3 | 4) => -st.club_fit,
+            (Algo::Visa, SafeObjective::Conditional, 2) => st.critic_loss - cfg.lambda_club * st.i_club,
+            _ => st.critic_loss,
+        }
+    }
+
     /// Checks every network's analytic gradient of its loss (the actor's and each critic's)
     /// along a random direction against a central difference of step `h`.
     fn assert_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, h: f32, label: &str) {
@@ -1430,7 +1666,7 @@ mod tests {
                 if net == 0 {
                     st.actor_loss
                 } else {
-                    st.critic_loss
+                    critic_loss_of(&a.config, net - 1, &st)
                 }
             };
             let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);

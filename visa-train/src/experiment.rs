@@ -11,7 +11,7 @@ use dclaw_sim::Task;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::agent::{Algo, LearnerConfig, SafeSign};
+use crate::agent::{Algo, LearnerConfig, SafeObjective};
 use crate::plot::{mean_band, save_grid, Plot, Series};
 use crate::replay::{strong_unbias, truncated_geometric, Augmentation};
 use crate::train::{metrics_column, read_metrics, Progress, Run, TrainConfig};
@@ -138,15 +138,16 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
             add(Task::ScrewRandom, "CRL (CPC)", learner(Algo::CrlCpc, t));
         }
         "sign" => {
-            add(Task::ScrewRandom, "ViSA ours", learner(Algo::Visa, t));
-            add(
-                Task::ScrewRandom,
-                "ViSA literal",
-                LearnerConfig {
-                    safe_sign: SafeSign::Literal,
-                    ..learner(Algo::Visa, t)
-                },
-            );
+            for safe in SafeObjective::ALL {
+                add(
+                    Task::ScrewRandom,
+                    &format!("ViSA {safe}"),
+                    LearnerConfig {
+                        safe,
+                        ..learner(Algo::Visa, t)
+                    },
+                );
+            }
         }
         "embedding" => add(Task::TurnUniform, "ViSA", learner(Algo::Visa, t)),
         "mi-estimation" => {}

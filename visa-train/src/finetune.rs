@@ -348,9 +348,17 @@ pub fn finetune(
     let before = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
     let (gamma, aug) = (agent.config.gamma, agent.config.aug);
     for u in 0..config.updates {
+        let alt = agent.config.needs_alt_augmented();
         let mut rows: Vec<Row> = log_buffer.sample(&mut rng, rows_log, gamma, aug)?;
+        if alt {
+            log_buffer.redraw_augmented(&mut rows, &mut rng, gamma, aug);
+        }
         if rows_sim > 0 {
-            rows.extend(ck.buffer.sample(&mut rng, rows_sim, gamma, aug)?);
+            let mut sim = ck.buffer.sample(&mut rng, rows_sim, gamma, aug)?;
+            if alt {
+                ck.buffer.redraw_augmented(&mut sim, &mut rng, gamma, aug);
+            }
+            rows.extend(sim);
         }
         // Shuffle so the actor's "other rows' goals" mix log and simulated rows.
         rows.shuffle(&mut rng);

@@ -433,8 +433,8 @@ fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
         if cfg.learner.aug != crate::replay::Augmentation::Strong {
             label += &format!(" {}", cfg.learner.aug.name());
         }
-        if cfg.learner.safe_sign == crate::agent::SafeSign::Literal {
-            label += " literal";
+        if cfg.learner.safe != crate::agent::LearnerConfig::new(crate::agent::Algo::Visa).safe {
+            label += &format!(" {}", cfg.learner.safe);
         }
     }
     let l = &cfg.learner;

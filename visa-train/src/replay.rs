@@ -126,6 +126,10 @@ pub struct Row {
     pub future_goal: [f32; GOAL_DIM],
     /// goal(s_a) of the augmented state.
     pub augmented_goal: [f32; GOAL_DIM],
+    /// goal(s_a′), a second augmented state of the same episode and positive (the
+    /// conditional CLUB's negative, [`ReplayBuffer::redraw_augmented`]); `augmented_goal`
+    /// until redrawn.
+    pub alt_augmented_goal: [f32; GOAL_DIM],
     /// (episode, t, v, a) indices, for coverage statistics.
     pub indices: (usize, usize, usize, usize),
 }
@@ -142,6 +146,7 @@ impl Row {
             next_goal: sym.goal(&self.next_goal),
             future_goal: sym.goal(&self.future_goal),
             augmented_goal: sym.goal(&self.augmented_goal),
+            alt_augmented_goal: sym.goal(&self.alt_augmented_goal),
             indices: self.indices,
         }
     }
@@ -293,8 +298,19 @@ impl ReplayBuffer {
         (t, t + truncated_geometric(rng, gamma, big_t - t))
     }
 
-    /// The row of episode `ei` at anchor t and positive v, with its augmented state.
-    fn row(&self, ei: usize, t: usize, v: usize, rng: &mut impl Rng, gamma: f64, aug: Augmentation) -> Row {
+    /// Draws each row's `alt_augmented_goal` afresh from p(s_a | s_v): the same episode and
+    /// positive, by `aug` (for `--safe conditional`). Call it on rows just drawn from this
+    /// buffer, before any symmetry maps them.
+    pub fn redraw_augmented(&self, rows: &mut [Row], rng: &mut impl Rng, gamma: f64, aug: Augmentation) {
+        for r in rows {
+            let (ei, _, v, _) = r.indices;
+            r.alt_augmented_goal = self.augmented(ei, v, rng, gamma, aug).1;
+        }
+    }
+
+    /// The augmented state's index (`usize::MAX` for another episode's) and goal for the
+    /// positive v of episode `ei`.
+    fn augmented(&self, ei: usize, v: usize, rng: &mut impl Rng, gamma: f64, aug: Augmentation) -> (usize, [f32; GOAL_DIM]) {
         let n = self.episodes.len();
         let e = &self.episodes[ei];
         let big_t = e.len();
@@ -307,7 +323,7 @@ impl ReplayBuffer {
             Augmentation::Weak => v + truncated_geometric(rng, gamma, big_t - v),
             Augmentation::Middle => v + truncated_geometric(rng, 0.995, big_t - v),
         };
-        let augmented_goal = if a == usize::MAX {
+        let goal = if a == usize::MAX {
             // Another episode's random state (the same one when it is the only episode).
             let other = if n > 1 { (ei + rng.random_range(1..n)) % n } else { ei };
             let o = &self.episodes[other];
@@ -315,6 +331,13 @@ impl ReplayBuffer {
         } else {
             e.achieved[a]
         };
+        (a, goal)
+    }
+
+    /// The row of episode `ei` at anchor t and positive v, with its augmented state.
+    fn row(&self, ei: usize, t: usize, v: usize, rng: &mut impl Rng, gamma: f64, aug: Augmentation) -> Row {
+        let e = &self.episodes[ei];
+        let (a, augmented_goal) = self.augmented(ei, v, rng, gamma, aug);
         Row {
             state: e.states[t],
             action: e.actions[t],
@@ -322,6 +345,7 @@ impl ReplayBuffer {
             next_goal: e.achieved[t + 1],
             future_goal: e.achieved[v],
             augmented_goal,
+            alt_augmented_goal: augmented_goal,
             indices: (ei, t, v, if a == usize::MAX { 0 } else { a }),
         }
     }

@@ -227,7 +227,68 @@ pub struct Outcome {
     pub diverged: bool,
 }
 
+/// How far an episode's goal starts from the valve, |goal − initial angle| wrapped to
+/// [0, π], in thirds of π: the paper's claim is about the hard-to-visit goals, and on Turn the
+/// far ones are the rarely visited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DistanceBin {
+    /// [0, π/3).
+    Near,
+    /// [π/3, 2π/3).
+    Middle,
+    /// [2π/3, π].
+    Far,
+}
+
+impl DistanceBin {
+    /// The bins, nearest first.
+    pub const ALL: [DistanceBin; 3] = [DistanceBin::Near, DistanceBin::Middle, DistanceBin::Far];
+
+    /// The bin of a goal distance in [0, π] (rad).
+    pub fn of(distance: f64) -> DistanceBin {
+        let third = std::f64::consts::PI / 3.0;
+        if distance < third {
+            DistanceBin::Near
+        } else if distance < 2.0 * third {
+            DistanceBin::Middle
+        } else {
+            DistanceBin::Far
+        }
+    }
+
+    /// Its name in printouts, JSON and CSV.
+    pub fn name(self) -> &'static str {
+        match self {
+            DistanceBin::Near => "near",
+            DistanceBin::Middle => "middle",
+            DistanceBin::Far => "far",
+        }
+    }
+}
+
+impl Outcome {
+    /// |goal at reset − valve at reset|, wrapped to [0, π], rad.
+    pub fn goal_distance(&self) -> f64 {
+        visa_runtime::contract::wrap_angle(self.goal_start - self.start).abs()
+    }
+
+    /// The goal-distance bin of the episode.
+    pub fn distance_bin(&self) -> DistanceBin {
+        DistanceBin::of(self.goal_distance())
+    }
+}
+
 impl Evaluation {
+    /// [`Evaluation::of`] for the episodes of each goal-distance bin, nearest first (a bin
+    /// with no episodes has `episodes` 0 and zero rates).
+    pub fn by_distance(outcomes: &[Outcome]) -> [(DistanceBin, Evaluation); 3] {
+        DistanceBin::ALL.map(|bin| {
+            let of_bin: Vec<Outcome> = outcomes.iter().filter(|o| o.distance_bin() == bin).copied().collect();
+            (bin, Evaluation::of(&of_bin))
+        })
+    }
+
     /// Success rates and mean final error over `outcomes`.
     pub fn of(outcomes: &[Outcome]) -> Evaluation {
         let n = outcomes.len().max(1) as f64;
@@ -789,6 +850,7 @@ fn accumulate(sum: &mut UpdateStats, s: &UpdateStats) {
     sum.i_nce += s.i_nce;
     sum.i_bo += s.i_bo;
     sum.i_club += s.i_club;
+    sum.club_fit += s.club_fit;
 }
 
 fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
@@ -805,6 +867,7 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
         i_nce: sum.i_nce * k,
         i_bo: sum.i_bo * k,
         i_club: sum.i_club * k,
+        club_fit: sum.club_fit * k,
     }
 }
 
@@ -814,6 +877,9 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
 /// by a whole spoke before that.
 fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng) -> Result<Vec<Row>> {
     let mut rows = buffer.sample_with_twins(rng, learner.batch, learner.twins(), learner.gamma, learner.aug)?;
+    if learner.needs_alt_augmented() {
+        buffer.redraw_augmented(&mut rows, rng, learner.gamma, learner.aug);
+    }
     if learner.symmetry || learner.mirror || learner.spokes {
         for r in &mut rows {
             let turns = if learner.symmetry { rng.random_range(0..3) } else { 0 };

@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use dclaw_sim::{EnvConfig, Task};
 use visa_runtime::contract::ActorInput;
 use visa_runtime::model::DType;
-use visa_train::agent::{Algo, LearnerConfig, SafeSign};
+use visa_train::agent::{Algo, LearnerConfig, SafeObjective};
 use visa_train::energy::Energy;
 use visa_train::gemm::Precision;
 use visa_train::replay::Augmentation;
@@ -374,9 +374,16 @@ struct TrainArgs {
     /// Weight of CPC's logsumexp² term (crl-cpc, visa).
     #[arg(long, default_value_t = 0.01)]
     lse_coef: f32,
-    /// Sign reading of I_SaFE: `ours` (algorithm.md) or `literal` (the paper's eq. 14).
-    #[arg(long, default_value = "ours")]
-    safe_sign: SafeSign,
+    /// The reading of ViSA's I_SaFE objective (../shared/docs/algorithm.md, "Sign reading"):
+    /// `boosted` (the default: maximise I_NCE(L_va) + I_NCE(L_v); I_CLUB is only reported);
+    /// `factorcl` (boosted, and λ·I_CLUB of a separate critic fitted by InfoNCE in its own
+    /// optimiser and frozen for the encoders); `conditional` (boosted, and λ times a CLUB on
+    /// ψᵀφ̂ whose negatives are other augmented states of the same positive, into ψ only);
+    /// `ours` (I_BO + I_NCE − λ·I_CLUB with every gradient: degenerate, since I_NCE − I_CLUB
+    /// ignores the positives, so L_va goes flat and ViSA becomes CRL); `literal` (eq. 14 as
+    /// printed: divergent, unbounded in the logits' scale). `--safe-sign` is its old name.
+    #[arg(long, alias = "safe-sign", value_name = "OBJECTIVE")]
+    safe: Option<SafeObjective>,
     /// Augmented-state distribution: strong, weak, middle, random-time, random-goal, only-augment.
     #[arg(long, default_value = "strong", value_parser = parse_aug)]
     aug: Augmentation,
@@ -474,6 +481,9 @@ impl TrainArgs {
                     .map_err(|_| anyhow::anyhow!("--alpha must be `auto` or a number, got `{v}`"))?,
             ),
         };
+        if let (Some(safe), false) = (self.safe, self.algo == Algo::Visa) {
+            bail!("--safe {safe} chooses ViSA's objective; --algo {} has none", self.algo);
+        }
         let learner = LearnerConfig {
             gamma: self.gamma,
             batch: self.batch.unwrap_or(if self.algo == Algo::Visa { 128 } else { 256 }),
@@ -488,7 +498,7 @@ impl TrainArgs {
             random_goal_frac: self.random_goal_frac,
             lambda_club: self.lambda,
             lse_coef: self.lse_coef,
-            safe_sign: self.safe_sign,
+            safe: self.safe.unwrap_or(LearnerConfig::new(Algo::Visa).safe),
             aug: self.aug,
             precision: self.precision,
             angle_octaves: self
@@ -704,10 +714,18 @@ fn run(cli: Cli) -> Result<()> {
                 write_episodes_csv(&path, &outcomes)?;
             }
             let e = train::Evaluation::of(&outcomes);
+            let bins = train::Evaluation::by_distance(&outcomes);
             if json {
+                let by_distance: serde_json::Map<String, serde_json::Value> = bins
+                    .iter()
+                    .map(|(bin, b)| {
+                        let v = serde_json::json!({"episodes": b.episodes, "success": b.success, "success_unit_circle": b.success_unit_circle, "final_error": b.final_error});
+                        (bin.name().to_string(), v)
+                    })
+                    .collect();
                 println!(
                     "{}",
-                    serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error})
+                    serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error, "by_distance": by_distance})
                 );
             } else {
                 println!(
@@ -716,6 +734,20 @@ fn run(cli: Cli) -> Result<()> {
                     100.0 * e.success_unit_circle,
                     e.final_error
                 );
+                let thirds = ["[0, π/3)", "[π/3, 2π/3)", "[2π/3, π]"];
+                for ((bin, b), range) in bins.iter().zip(thirds) {
+                    if b.episodes == 0 {
+                        println!("  {:<6} goal {range:<12} rad from the valve: no episodes", bin.name());
+                    } else {
+                        println!(
+                            "  {:<6} goal {range:<12} rad from the valve: success {:.1}%, final error {:.3} rad over {} episodes",
+                            bin.name(),
+                            100.0 * b.success,
+                            b.final_error,
+                            b.episodes
+                        );
+                    }
+                }
             }
             Ok(())
         }
@@ -1033,21 +1065,22 @@ fn main() -> ExitCode {
 /// One row per evaluated episode; angles in radians, errors wrapped to [0, π].
 fn write_episodes_csv(path: &Path, outcomes: &[train::Outcome]) -> Result<()> {
     let mut out = String::from(
-        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged,final_rad\n",
+        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged,final_rad,distance_bin\n",
     );
     for o in outcomes {
         out.push_str(&format!(
-            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5}\n",
+            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{}\n",
             o.seed,
             o.start,
             o.goal_start,
             o.goal_final,
-            visa_runtime::contract::wrap_angle(o.goal_start - o.start).abs(),
+            o.goal_distance(),
             o.final_error,
             o.success as u8,
             o.success_unit_circle as u8,
             o.diverged as u8,
-            o.final_angle
+            o.final_angle,
+            o.distance_bin().name()
         ));
     }
     std::fs::write(path, out).with_context(|| format!("write {}", path.display()))
