@@ -407,7 +407,7 @@ impl LearnerConfig {
 }
 
 /// `factorcl`'s CLUB critic: g_ω over ψ(s,a) and h_ω over φ + φ̂, each `repr → 256 → repr`.
-fn club_critic(repr: usize, rng: &mut ChaCha8Rng) -> [Mlp; 2] {
+pub(crate) fn club_critic(repr: usize, rng: &mut ChaCha8Rng) -> [Mlp; 2] {
     let w = [repr, CLUB_CRITIC_HIDDEN, repr];
     [Mlp::new(&w, rng), Mlp::new(&w, rng)]
 }
@@ -1120,7 +1120,7 @@ fn contrastive(
             (_, SafeObjective::Literal) => losses::safe_literal(v, va, cfg.lambda_club, dlv, dlva),
             (_, SafeObjective::Boosted) => losses::safe_boosted(v, va, dlv, dlva),
             (_, SafeObjective::FactorCl) => factorcl(
-                cfg,
+                (cfg.precision, cfg.lambda_club),
                 &critics[3..5],
                 club_tapes,
                 (z, sum),
@@ -1240,9 +1240,10 @@ fn contrastive(
 /// side: fitted by InfoNCE (its parameter gradients into `grads`, the features held fixed),
 /// and, frozen, giving the encoders the gradient of λ·I_CLUB into ψ (`dz`) and into w (`dw`).
 /// Both steps of FactorCL's alternation in every update, from the same parameters.
+/// The estimator study (`mi`) runs this same step on its Gaussians.
 #[allow(clippy::too_many_arguments)]
-fn factorcl(
-    cfg: &LearnerConfig,
+pub(crate) fn factorcl(
+    (precision, lambda): (Precision, f32),
     nets: &[Mlp],
     tapes: &mut [Tape; 2],
     (z, w): (&[f32], &[f32]),
@@ -1256,16 +1257,16 @@ fn factorcl(
     let gz = nets[0].forward(z, b, tg).to_vec();
     let hw = nets[1].forward(w, b, th).to_vec();
     let mut lc = vec![0.0; b * b];
-    gemm(cfg.precision, b, rc, b, 1.0, &gz, false, &hw, true, 0.0, &mut lc);
+    gemm(precision, b, rc, b, 1.0, &gz, false, &hw, true, 0.0, &mut lc);
     let sm = Softmax::of(&lc, b);
     let (mut fit, mut enc) = (vec![0.0; b * b], vec![0.0; b * b]);
     let c = losses::Logits { l: &lc, sm: &sm, b };
-    let terms = losses::safe_factorcl(v, va, c, cfg.lambda_club, [dlv, dlva, &mut fit, &mut enc]);
+    let terms = losses::safe_factorcl(v, va, c, lambda, [dlv, dlva, &mut fit, &mut enc]);
     // L_c = G·Hᵀ: dG = dL_c·H, dH = dL_cᵀ·G, once per gradient.
     let (mut dg, mut dh) = (vec![0.0; b * rc], vec![0.0; b * rc]);
     for (d, into_params) in [(&fit, true), (&enc, false)] {
-        gemm(cfg.precision, b, b, rc, 1.0, d, false, &hw, false, 0.0, &mut dg);
-        gemm(cfg.precision, b, b, rc, 1.0, d, true, &gz, false, 0.0, &mut dh);
+        gemm(precision, b, b, rc, 1.0, d, false, &hw, false, 0.0, &mut dg);
+        gemm(precision, b, b, rc, 1.0, d, true, &gz, false, 0.0, &mut dh);
         let (g0, g1) = grads.split_at_mut(1);
         if into_params {
             nets[0].backward(tg, &dg, ParamGrad::Set(&mut g0[0]), None);

@@ -427,99 +427,148 @@ pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
     Ok((path, table))
 }
 
-/// The project page's synthetic study: each estimator against the analytic truth at batch 256,
-/// for I(x; y) ∈ {3.5, 4.5, 5.5} nats and I(y; z) = ½·I(x; y), over `seeds`.
+/// The estimator study of `algorithm.md` (`crate::mi`): every objective on three Gaussians with
+/// analytic D, J and U, trained at B = 128 on unbiased and on near-only positives, evaluated on
+/// unbiased held-out pairs at K = 128 and 1024, over `seeds`. `steps` gradient steps each.
 pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String) -> Result<Vec<PathBuf>> {
-    let mut csv = String::from("mi,seed,truth,log_b,infonce,boosted,club,safe_bo,safe_nce,safe_club\n");
-    let mis = [3.5, 4.5, 5.5];
-    let mut per: Vec<Vec<crate::mi::MiResult>> = Vec::new();
-    for &mi in &mis {
-        let mut rs = Vec::new();
+    use crate::mi::{run, MiRow, MiSetup, Objective, Positives};
+    let mut csv = String::from(
+        "positives,seed,objective,k,d,j,u,log_k,i_nce,i_bo,i_club,safe,lva_row_std,max_abs_logit,pmi_error,pmi_error_near,pmi_error_far,diverged_at\n",
+    );
+    let g = MiSetup::new(Positives::Unbiased).gaussians;
+    let mut all: Vec<(Positives, MiRow)> = Vec::new();
+    for positives in [Positives::Unbiased, Positives::Near] {
         for seed in 0..seeds {
-            let r = crate::mi::run(&crate::mi::MiSetup {
+            let setup = MiSetup {
                 seed,
                 steps,
-                ..crate::mi::MiSetup::new(mi)
-            });
-            let _ = writeln!(
-                csv,
-                "{mi},{seed},{},{},{},{},{},{},{},{}",
-                r.truth, r.log_b, r.infonce, r.boosted, r.club, r.safe_bo, r.safe_nce, r.safe_club
-            );
-            rs.push(r);
+                ..MiSetup::new(positives)
+            };
+            for r in run(&setup) {
+                let _ = writeln!(
+                    csv,
+                    "{},{seed},{},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{}",
+                    positives.name(),
+                    r.objective.name(),
+                    r.k,
+                    g.d(),
+                    g.j(),
+                    g.u(),
+                    r.log_k,
+                    r.i_nce,
+                    r.i_bo,
+                    r.i_club,
+                    r.safe,
+                    r.lva_row_std,
+                    r.max_abs_logit,
+                    r.pmi_error,
+                    r.pmi_error_near,
+                    r.pmi_error_far,
+                    r.diverged_at.map(|d| d.to_string()).unwrap_or_default()
+                );
+                all.push((positives, r));
+            }
         }
-        per.push(rs);
     }
     let csv_path = out.join("mi-estimation.csv");
     std::fs::write(&csv_path, csv).with_context(|| format!("write {}", csv_path.display()))?;
-    let pick = |f: fn(&crate::mi::MiResult) -> f64| -> (Vec<f64>, Vec<(f64, f64)>) {
-        per.iter()
-            .map(|rs| {
-                let v: Vec<f64> = rs.iter().map(f).collect();
-                let (m, s) = mean_std(&v);
+    let objectives = Objective::all();
+    let stat = |positives: Positives, k: usize, o: Objective, f: fn(&MiRow) -> f64| {
+        let v: Vec<f64> = all
+            .iter()
+            .filter(|(p, r)| *p == positives && r.k == k && r.objective == o)
+            .map(|(_, r)| f(r))
+            .collect();
+        mean_std(&v)
+    };
+    let _ = writeln!(
+        summary,
+        "\nThree Gaussians per dimension (d = {}, ρ = {}, a = {}, b = {}): **D = I(x; y) = {:.3}**, **J = I(x; (y, z)) = {:.3}**, U = J − D = {:.3} nats. Critics: linear maps of [x, 1], [y, y²] and [y, z, y², z², yz] (the true PMI is representable), B = 128, {steps} Adam steps, {seeds} seed(s); held-out unbiased pairs. Mean ± std over seeds. `near` trains on positives with |ε| ≤ {} in every dimension only; the far error is at held-out positives outside that region.",
+        g.dim,
+        g.rho,
+        g.a,
+        g.b,
+        g.d(),
+        g.j(),
+        g.u(),
+        crate::mi::NEAR
+    );
+    let fmt = |(m, s): (f64, f64)| format!("{m:.3} ± {s:.3}");
+    for positives in [Positives::Unbiased, Positives::Near] {
+        for k in [128, 1024] {
+            let _ = writeln!(
+                summary,
+                "\n**{} positives, K = {k}** (log K = {:.2})\n\n| objective | I_NCE(L_v) | I_BO | I_CLUB(L_va) | SaFE value | L_va row std | max abs logit | PMI error | near | far |\n|---|---|---|---|---|---|---|---|---|---|",
+                positives.name(),
+                (k as f64).ln()
+            );
+            for &o in &objectives {
+                let _ = writeln!(
+                    summary,
+                    "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    o.name(),
+                    fmt(stat(positives, k, o, |r| r.i_nce)),
+                    fmt(stat(positives, k, o, |r| r.i_bo)),
+                    fmt(stat(positives, k, o, |r| r.i_club)),
+                    fmt(stat(positives, k, o, |r| r.safe)),
+                    fmt(stat(positives, k, o, |r| r.lva_row_std)),
+                    fmt(stat(positives, k, o, |r| r.max_abs_logit)),
+                    fmt(stat(positives, k, o, |r| r.pmi_error)),
+                    fmt(stat(positives, k, o, |r| r.pmi_error_near)),
+                    fmt(stat(positives, k, o, |r| r.pmi_error_far)),
+                );
+            }
+        }
+    }
+    // Panels: the estimates against D and J, and L_v's errors, per objective (x = its index).
+    let x: Vec<f64> = (0..objectives.len()).map(|i| i as f64).collect();
+    let per = |positives, f: fn(&MiRow) -> f64| -> (Vec<f64>, Vec<(f64, f64)>) {
+        objectives
+            .iter()
+            .map(|&o| {
+                let (m, s) = stat(positives, 1024, o, f);
                 (m, (m - s, m + s))
             })
             .unzip()
     };
-    let x: Vec<f64> = mis.to_vec();
-    let mut series = vec![Series {
-        label: "truth I(x;y)".into(),
+    let line = |label: &str, v: f64| Series {
+        label: label.into(),
         x: x.clone(),
-        y: x.clone(),
+        y: vec![v; x.len()],
         band: vec![],
-    }];
-    let log_b = (256f64).ln();
-    series.push(Series {
-        label: "log B".into(),
+    };
+    let series = |label: &str, (y, band): (Vec<f64>, Vec<(f64, f64)>)| Series {
+        label: label.into(),
         x: x.clone(),
-        y: vec![log_b; 3],
-        band: vec![],
-    });
-    let _ = writeln!(
-        summary,
-        "\n| I(x;y) | InfoNCE | I_BO (boosted) | CLUB | SaFE: I_BO | SaFE: I_NCE(L_v) |\n|---|---|---|---|---|---|"
-    );
-    for (name, f) in [
-        (
-            "InfoNCE",
-            (|r: &crate::mi::MiResult| r.infonce) as fn(&crate::mi::MiResult) -> f64,
-        ),
-        ("I_BO (boosted)", |r| r.boosted),
-        ("CLUB (upper)", |r| r.club),
-        ("SaFE-trained I_BO", |r| r.safe_bo),
-    ] {
-        let (y, band) = pick(f);
-        series.push(Series {
-            label: name.into(),
-            x: x.clone(),
-            y,
-            band,
-        });
-    }
-    for (i, mi) in mis.iter().enumerate() {
-        let ms = |f: fn(&crate::mi::MiResult) -> f64| {
-            let (m, s) = mean_std(&per[i].iter().map(f).collect::<Vec<_>>());
-            format!("{m:.2} ± {s:.2}")
-        };
-        let _ = writeln!(
-            summary,
-            "| {mi} | {} | {} | {} | {} | {} |",
-            ms(|r| r.infonce),
-            ms(|r| r.boosted),
-            ms(|r| r.club),
-            ms(|r| r.safe_bo),
-            ms(|r| r.safe_nce)
-        );
-    }
-    let p = Plot {
-        title: "mutual information estimates, batch 256".into(),
-        x_label: "true I(x;y), nats".into(),
-        y_label: "estimate, nats".into(),
-        y_range: Some((0.0, 12.0)),
-        series,
+        y,
+        band,
+    };
+    let names = objectives.iter().map(|o| o.name()).collect::<Vec<_>>().join(", ");
+    let estimates = Plot {
+        title: "estimates at K = 1024, unbiased positives".into(),
+        x_label: format!("objective: {names}"),
+        y_label: "nats".into(),
+        y_range: Some((-1.0, 3.0)),
+        series: vec![
+            line("D", g.d()),
+            line("J", g.j()),
+            series("I_NCE(L_v)", per(Positives::Unbiased, |r| r.i_nce)),
+            series("I_BO(L_va)", per(Positives::Unbiased, |r| r.i_bo)),
+        ],
+    };
+    let errors = Plot {
+        title: "row-centred L_v against the true PMI, K = 1024".into(),
+        x_label: format!("objective: {names}"),
+        y_label: "RMS error, nats".into(),
+        y_range: Some((0.0, 3.0)),
+        series: vec![
+            series("unbiased positives", per(Positives::Unbiased, |r| r.pmi_error)),
+            series("near-only: near pairs", per(Positives::Near, |r| r.pmi_error_near)),
+            series("near-only: far pairs", per(Positives::Near, |r| r.pmi_error_far)),
+        ],
     };
     let png = out.join("mi-estimation.png");
-    p.save(&png, 720, 440)?;
+    crate::plot::save_grid(&[estimates, errors], 2, &png, 760, 460)?;
     Ok(vec![csv_path, png])
 }
 
@@ -770,7 +819,7 @@ pub fn run_experiment(
             ));
         }
         "mi-estimation" => {
-            let steps = if scale.tiny { 50 } else { 1500 };
+            let steps = if scale.tiny { 100 } else { 3000 };
             files.extend(mi_estimation(out, scale.seeds, steps, &mut summary)?);
         }
         _ => {}

@@ -310,7 +310,14 @@ impl ReplayBuffer {
 
     /// The augmented state's index (`usize::MAX` for another episode's) and goal for the
     /// positive v of episode `ei`.
-    fn augmented(&self, ei: usize, v: usize, rng: &mut impl Rng, gamma: f64, aug: Augmentation) -> (usize, [f32; GOAL_DIM]) {
+    fn augmented(
+        &self,
+        ei: usize,
+        v: usize,
+        rng: &mut impl Rng,
+        gamma: f64,
+        aug: Augmentation,
+    ) -> (usize, [f32; GOAL_DIM]) {
         let n = self.episodes.len();
         let e = &self.episodes[ei];
         let big_t = e.len();

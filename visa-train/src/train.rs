@@ -894,6 +894,43 @@ fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn goal_distances_fall_in_thirds_of_a_half_turn() {
+        use std::f64::consts::PI;
+        let at = |start: f64, goal: f64| Outcome {
+            seed: 0,
+            start,
+            goal_start: goal,
+            goal_final: goal,
+            final_error: 0.0,
+            final_angle: goal,
+            success: true,
+            success_unit_circle: true,
+            diverged: false,
+        };
+        assert_eq!(at(0.0, 0.5).distance_bin(), DistanceBin::Near);
+        assert_eq!(at(0.0, PI / 3.0 + 1e-9).distance_bin(), DistanceBin::Middle);
+        assert_eq!(at(0.0, 2.0 * PI / 3.0 + 1e-9).distance_bin(), DistanceBin::Far);
+        // Wrapped: 3 rad on from −3 rad is 0.28 rad away, not 6.
+        assert_eq!(at(-3.0, 3.0).distance_bin(), DistanceBin::Near);
+        assert!((at(-3.0, 3.0).goal_distance() - (2.0 * PI - 6.0)).abs() < 1e-12);
+        let outcomes = [
+            at(0.0, 0.1),
+            at(0.0, 3.0),
+            at(0.0, -3.0),
+            Outcome {
+                success: false,
+                ..at(0.0, 2.5)
+            },
+        ];
+        let bins = Evaluation::by_distance(&outcomes);
+        assert_eq!(
+            bins.map(|(b, e)| (b, e.episodes)),
+            [(DistanceBin::Near, 1), (DistanceBin::Middle, 0), (DistanceBin::Far, 3)]
+        );
+        assert!((bins[2].1.success - 2.0 / 3.0).abs() < 1e-12);
+    }
     use dclaw_sim::Env;
 
     /// On Screw the target moves every step; the collected actions must be the policy's

@@ -353,13 +353,21 @@ fn train_eval_export_and_curves_through_the_binary() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["episodes"], 3);
     assert!((0.0..=1.0).contains(&v["success"].as_f64().unwrap()));
+    // Turn Fixed's goal is half a turn from the valve: every episode is a far one.
+    assert_eq!(v["by_distance"]["far"]["episodes"], 3, "{v}");
+    assert_eq!(v["by_distance"]["far"]["success"], v["success"], "{v}");
+    for bin in ["near", "middle"] {
+        assert_eq!(v["by_distance"][bin]["episodes"], 0, "{v}");
+    }
     // The per-episode rows are the episodes behind the summary: same count, same means; on
     // Turn Fixed every episode starts at 0 with the target at π.
     let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.lines().next().unwrap().ends_with(",distance_bin"), "{text}");
+    assert!(text.lines().skip(1).all(|l| l.ends_with(",far")), "{text}");
     let rows: Vec<Vec<f64>> = text
         .lines()
         .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .map(|l| l.split(',').take(10).map(|x| x.parse().unwrap()).collect())
         .collect();
     assert_eq!(rows.len(), 3, "{text}");
     let mean = |col: usize| rows.iter().map(|r| r[col]).sum::<f64>() / 3.0;
@@ -457,4 +465,29 @@ fn train_plant_centres_the_simulator_on_an_identified_plant() {
     assert_eq!(cfg["plant"]["kp"], 1.25);
     assert_eq!(cfg["plant"]["valve_damping"], 0.2);
     assert_eq!(cfg["plant"]["valve_friction"], 0.0);
+}
+
+/// `--safe` names ViSA's five readings in `train --help`, takes `--safe-sign` as its old name,
+/// and is refused for a learner that has no SaFE objective or for a name it does not know.
+#[test]
+fn the_safe_objectives_are_listed_and_checked() {
+    let out = run(&["train", "--help"]);
+    let help = String::from_utf8_lossy(&out.stdout);
+    for name in ["boosted", "factorcl", "conditional", "ours", "literal"] {
+        assert!(help.contains(&format!("`{name}`")), "{name} in\n{help}");
+    }
+    for flag in ["--safe", "--safe-sign"] {
+        let out = run(&["train", "--algo", "crl-cpc", flag, "literal", "--out", "/nonexistent/x"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("chooses ViSA's objective"),
+            "{flag}: {err}"
+        );
+    }
+    let out = run(&["train", "--safe", "club", "--out", "/nonexistent/x"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("expected one of ours, literal, boosted, factorcl, conditional"),
+        "{err}"
+    );
 }

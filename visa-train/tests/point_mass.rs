@@ -5,7 +5,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
-use visa_train::agent::{Agent, Algo, Batch, LearnerConfig};
+use visa_train::agent::{Agent, Algo, Batch, LearnerConfig, SafeObjective, UpdateStats};
 use visa_train::gemm::Precision;
 use visa_train::losses::tanh_gaussian;
 use visa_train::nn::Tape;
@@ -64,7 +64,13 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
 }
 
 fn success_after_training(algo: Algo, precision: Precision, seed: u64) -> f64 {
+    train(algo, SafeObjective::Boosted, precision, seed).0
+}
+
+/// Success of the deterministic policy after training, and the last update's statistics.
+fn train(algo: Algo, safe: SafeObjective, precision: Precision, seed: u64) -> (f64, UpdateStats) {
     let config = LearnerConfig {
+        safe,
         precision,
         batch: 64,
         hidden: vec![64, 64],
@@ -81,10 +87,11 @@ fn success_after_training(algo: Algo, precision: Precision, seed: u64) -> f64 {
     for _ in 0..160 {
         buffer.push(episode(None, false, &mut rng).0);
     }
+    let mut last = UpdateStats::default();
     for _ in 0..160 {
         for _ in 0..50 {
             let rows = buffer.sample(&mut rng, batch, gamma, aug).expect("enough episodes");
-            agent.update(&Batch::from_rows(&rows)).expect("finite update");
+            last = agent.update(&Batch::from_rows(&rows)).expect("finite update");
         }
         for _ in 0..4 {
             buffer.push(episode(Some(&agent), false, &mut rng).0);
@@ -94,14 +101,34 @@ fn success_after_training(algo: Algo, precision: Precision, seed: u64) -> f64 {
     let hits = (0..n)
         .filter(|_| episode(Some(&agent), true, &mut rng).1 < SUCCESS)
         .count();
-    hits as f64 / n as f64
+    (hits as f64 / n as f64, last)
+}
+
+/// The check in miniature: the default reading keeps I_BO(L_va) clearly above −log B
+/// once learning has started, where `ours` leaves it flat at −log B.
+#[test]
+fn the_default_visa_keeps_its_boosted_critic_informative() {
+    let log_b = 64f32.ln();
+    assert_eq!(LearnerConfig::new(Algo::Visa).safe, SafeObjective::Boosted);
+    let (_, boosted) = train(Algo::Visa, SafeObjective::Boosted, Precision::F32, 2);
+    assert!(
+        boosted.i_bo > -log_b + 1.0,
+        "boosted I_BO {} vs −log B {}",
+        boosted.i_bo,
+        -log_b
+    );
+    let (_, ours) = train(Algo::Visa, SafeObjective::Ours, Precision::F32, 2);
+    assert!(ours.i_bo < -log_b + 0.3, "ours I_BO {} vs −log B {}", ours.i_bo, -log_b);
 }
 
 #[test]
 fn visa_learns_to_reach_goals_on_a_plane() {
-    // A random policy ends within 0.15 of the goal about 2% of the time.
+    // A random policy ends within 0.15 of the goal about 2% of the time. The default reading
+    // (`boosted`) learns this plane less well than the degenerate `ours` (which is CRL): seeds
+    // 1–4 gave 0.77, 0.84, 0.89, 0.65 against 0.94, 0.99, 0.95, 0.89 (measured when `boosted`
+    // became the default), so the bar is learning, not CRL's level.
     let s = success_after_training(Algo::Visa, Precision::F32, 1);
-    assert!(s >= 0.8, "ViSA success {s}");
+    assert!(s >= 0.6, "ViSA success {s}");
 }
 
 #[test]

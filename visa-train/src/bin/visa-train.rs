@@ -108,7 +108,8 @@ enum Command {
     /// ones), then writes CSV data, PNG plots (mean over seeds, ±1 std band) and summary.md.
     ///
     /// Names: robot-tasks (Fig. 4), gamma-sweep (Fig. 5), augmentation (Fig. 6), sign (the
-    /// --safe-sign readings), embedding (Fig. 7c), mi-estimation (the project page's study).
+    /// five --safe readings on Screw), embedding (Fig. 7c), mi-estimation (the estimator study of
+    /// algorithm.md: every objective on three Gaussians with analytic D, J and U).
     Experiment {
         /// Which experiment.
         name: String,
