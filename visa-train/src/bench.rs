@@ -86,8 +86,16 @@ pub fn macs_per_row(config: &crate::agent::LearnerConfig) -> f64 {
     let actor = f(config.actor_input.width(), &config.hidden, 2 * JOINTS);
     let b = config.batch as f64;
     let r = config.repr as f64;
+    // `conditional`: one more φ̂ forward; `factorcl`: c_ω's two MLPs forward, the fit's backward
+    // (2F), the encoders' input-gradient backward (F), and L_c with its two gradient products.
+    let club = 2.0 * f(config.repr, &[crate::agent::CLUB_CRITIC_HIDDEN], config.repr);
+    let reading = match config.safe {
+        crate::agent::SafeObjective::Conditional => hat,
+        crate::agent::SafeObjective::FactorCl => 4.0 * club + 5.0 * b * r,
+        _ => 0.0,
+    };
     match config.algo {
-        crate::agent::Algo::Visa => 3.0 * (psi + phi + hat + actor) + 2.0 * psi + 6.0 * b * r,
+        crate::agent::Algo::Visa => 3.0 * (psi + phi + hat + actor) + 2.0 * psi + 6.0 * b * r + reading,
         crate::agent::Algo::CrlCpc | crate::agent::Algo::CrlNce => 3.0 * (psi + phi + actor) + 2.0 * psi + 3.0 * b * r,
         _ => f64::NAN,
     }

@@ -199,6 +199,36 @@ fn bench_update_ends_with_a_json_figure() {
     let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
     assert!(last["updates_per_s"].as_f64().unwrap() > 0.0, "{text}");
     assert_eq!(last["algo"], "crl-cpc");
+    // ViSA's reading reaches the bench, and its extra products the FLOP count.
+    let flops = |safe: &str| {
+        let out = run(&[
+            "bench-update",
+            "--algo",
+            "visa",
+            "--batch",
+            "16",
+            "--seconds",
+            "0.2",
+            "--safe",
+            safe,
+            "--json",
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        assert_eq!(last["safe"], safe, "{text}");
+        let line = text
+            .lines()
+            .find(|l| l.contains("MFLOP per update"))
+            .expect("a FLOP line")
+            .to_string();
+        line.split_whitespace().nth(3).unwrap().parse::<f64>().unwrap()
+    };
+    let (boosted, factorcl, conditional) = (flops("boosted"), flops("factorcl"), flops("conditional"));
+    assert!(
+        factorcl > conditional && conditional > boosted,
+        "{boosted} {factorcl} {conditional}"
+    );
 }
 
 #[test]

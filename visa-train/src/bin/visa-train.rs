@@ -234,6 +234,10 @@ enum Command {
         /// Layer-normalise the critics' hidden layers, as `train --critic-layer-norm`.
         #[arg(long)]
         critic_layer_norm: bool,
+        /// ViSA's objective, as `train --safe` (default: train's). `factorcl` and `conditional`
+        /// add work (`visa-train/PERF.md`).
+        #[arg(long, value_name = "OBJECTIVE")]
+        safe: Option<SafeObjective>,
         /// End with a JSON line: {"updates_per_s": ...}.
         #[arg(long)]
         json: bool,
@@ -976,6 +980,7 @@ fn run(cli: Cli) -> Result<()> {
             precision,
             energy,
             critic_layer_norm,
+            safe,
             json,
         } => {
             if !(seconds > 0.0 && seconds <= 600.0) {
@@ -983,12 +988,17 @@ fn run(cli: Cli) -> Result<()> {
             }
             let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+            if let (Some(safe), false) = (safe, algo == Algo::Visa) {
+                bail!("--safe {safe} chooses ViSA's objective; --algo {algo} has none");
+            }
+            let defaults = visa_train::agent::LearnerConfig::new(algo);
             let config = visa_train::agent::LearnerConfig {
                 batch,
                 precision,
                 energy,
                 critic_layer_norm,
-                ..visa_train::agent::LearnerConfig::new(algo)
+                safe: safe.unwrap_or(defaults.safe),
+                ..defaults
             };
             config.validate()?;
             match precision {
@@ -996,6 +1006,7 @@ fn run(cli: Cli) -> Result<()> {
                 Precision::Bf16 => println!("bf16 products: {}", visa_train::gemm::bf16_backend()),
             }
             let macs = bench::macs_per_row(&config) * batch as f64;
+            let config_safe = (algo == Algo::Visa).then(|| config.safe.name());
             let ups = pool.install(|| bench::updates(config, Duration::from_secs_f64(seconds)))?;
             if macs.is_finite() {
                 println!(
@@ -1007,7 +1018,7 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "energy": energy.name(), "critic_layer_norm": critic_layer_norm, "updates_per_s": ups})
+                    serde_json::json!({"algo": algo.name(), "batch": batch, "threads": threads, "precision": precision.name(), "energy": energy.name(), "critic_layer_norm": critic_layer_norm, "safe": config_safe, "updates_per_s": ups})
                 );
             } else {
                 println!("{algo} batch {batch} {precision}: {ups:.1} updates/s");

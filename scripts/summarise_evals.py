@@ -1,0 +1,98 @@
+#!/usr/bin/env python3
+"""Success of paired runs from their held-out evaluations, as a Markdown table.
+
+    scripts/summarise_evals.py RESULTS_DIR|LABEL=RUN,RUN,... ... [--sets 12345,777]
+
+Every run directory NAME-sS under a RESULTS_DIR counts, grouped by NAME; LABEL=RUN,RUN,... names
+a group's run directories directly. A run's evaluation set E is eval-200-seedE.json (written by
+`visa-train eval --json`, e.g. by scripts/safe_objectives.sh) or, failing that, the episode
+rows eval-200-seedE.csv (`eval --episodes-csv`, whose start_error_rad is the goal distance), so
+older runs count too. A seed's success is the
+mean over the evaluation sets, each set equally weighted; the table gives mean ± sample standard
+deviation over seeds, overall and by goal distance (near / middle / far thirds of a half turn),
+and every seed's own figure, so nothing is hidden behind the mean.
+"""
+import argparse
+import csv
+import json
+import math
+import re
+import statistics
+import sys
+from pathlib import Path
+
+
+def mean_std(v):
+    if not v:
+        return float("nan"), float("nan")
+    return statistics.fmean(v), (statistics.stdev(v) if len(v) > 1 else float("nan"))
+
+
+def load_set(d, s):
+    """(success, {bin: success}, final error) of one evaluation set of run `d`, or None."""
+    j, c = d / f"eval-200-seed{s}.json", d / f"eval-200-seed{s}.csv"
+    if j.exists():
+        e = json.loads(j.read_text())
+        return e["success"], {b: e["by_distance"][b]["success"] for b in BINS}, e["final_error"]
+    if c.exists():
+        with c.open() as f:
+            rows = list(csv.DictReader(f))
+        third = math.pi / 3
+        def bin_of(r):
+            dist = float(r["start_error_rad"])
+            return "near" if dist < third else "middle" if dist < 2 * third else "far"
+        by = {b: [int(r["success"]) for r in rows if bin_of(r) == b] for b in BINS}
+        return (
+            statistics.fmean(int(r["success"]) for r in rows),
+            {b: statistics.fmean(v) if v else float("nan") for b, v in by.items()},
+            statistics.fmean(float(r["final_error_rad"]) for r in rows),
+        )
+    return None
+
+
+BINS = ("near", "middle", "far")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("sources", nargs="+", help="a results directory, or LABEL=RUN,RUN,...")
+    p.add_argument("--sets", default="12345,777", help="evaluation seeds, comma-separated")
+    a = p.parse_args()
+    sets = a.sets.split(",")
+    runs = []
+    for src in a.sources:
+        if "=" in src:
+            label, dirs = src.split("=", 1)
+            runs += [(label, i, Path(d)) for i, d in enumerate(dirs.split(","))]
+        else:
+            for d in sorted(Path(src).iterdir()):
+                m = re.fullmatch(r"(.+)-s(\d+)", d.name)
+                if d.is_dir() and m:
+                    runs.append((m.group(1), int(m.group(2)), d))
+    groups = {}
+    for name, seed, d in runs:
+        evals = [load_set(d, s) for s in sets]
+        if any(e is None for e in evals):
+            print(f"skipping {d}: not every evaluation set is there", file=sys.stderr)
+            continue
+        row = {"all": statistics.fmean(e[0] for e in evals), "error": statistics.fmean(e[2] for e in evals)}
+        for b in BINS:
+            row[b] = statistics.fmean(e[1][b] for e in evals)
+        groups.setdefault(name, {})[seed] = row
+    if not groups:
+        sys.exit(f"no evaluated runs under {a.results}")
+    pct = lambda ms: f"{100 * ms[0]:.1f} ± {100 * ms[1]:.1f}"
+    print("| run | seeds | success | near | middle | far | final error (rad) | per seed |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, seeds in groups.items():
+        col = lambda k: [seeds[s][k] for s in sorted(seeds)]
+        per_seed = ", ".join(f"s{s}: {100 * seeds[s]['all']:.1f}" for s in sorted(seeds))
+        err = mean_std(col("error"))
+        print(
+            f"| {name} | {len(seeds)} | {pct(mean_std(col('all')))} | {pct(mean_std(col('near')))} "
+            f"| {pct(mean_std(col('middle')))} | {pct(mean_std(col('far')))} | {err[0]:.3f} ± {err[1]:.3f} | {per_seed} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
