@@ -488,14 +488,27 @@ impl Batch {
     }
 }
 
-/// A loss term or gradient that stopped being a number.
+/// Why an update changed no weights.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("update {update}: the {term} is not finite (NaN or infinite); no weights were changed")]
-pub struct NonFinite {
-    /// Updates completed before this one.
-    pub update: u64,
-    /// Which term.
-    pub term: &'static str,
+pub enum UpdateError {
+    /// A loss term or gradient stopped being a number.
+    #[error("update {update}: the {term} is not finite (NaN or infinite); no weights were changed")]
+    NonFinite {
+        /// Updates completed before this one.
+        update: u64,
+        /// Which term.
+        term: &'static str,
+    },
+    /// `--safe conditional` was given a batch whose second augmented states are all its
+    /// first ones: its CLUB would be 0 and the run silently `boosted`.
+    #[error(
+        "update {update}: --safe conditional needs a second augmented state per row, and every row's is its first \
+         (draw the rows with ReplayBuffer::redraw_augmented); no weights were changed"
+    )]
+    NoConditionalNegatives {
+        /// Updates completed before this one.
+        update: u64,
+    },
 }
 
 /// What one update measured.
@@ -811,7 +824,7 @@ impl Agent {
 
     /// One gradient step on `batch`, with subnormals flushed to zero ([`crate::denormals`]).
     /// On a non-finite term nothing is changed.
-    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, NonFinite> {
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
         let b = batch.rows;
         let mut eps = vec![0.0; 2 * b * JOINTS];
         normals(&mut self.rng, &mut eps);
@@ -826,14 +839,17 @@ impl Agent {
     /// Every loss term's gradient, into the update's buffers, for the given policy noise
     /// (`eps` for the actor's samples, `eps_next` for C-learning's bootstrap). Checks each term
     /// and gradient for NaN.
-    fn gradients(&mut self, batch: &Batch, eps: &[f32], eps_next: &[f32]) -> Result<UpdateStats, NonFinite> {
+    fn gradients(&mut self, batch: &Batch, eps: &[f32], eps_next: &[f32]) -> Result<UpdateStats, UpdateError> {
         let b = batch.rows;
         assert!(b >= 2, "a contrastive batch needs at least two rows");
         let alpha = self.alpha();
-        let fail = |term| NonFinite {
+        let fail = |term| UpdateError::NonFinite {
             update: self.updates,
             term,
         };
+        if self.config.needs_alt_augmented() && batch.alt_augmented_goal == batch.augmented_goal {
+            return Err(UpdateError::NoConditionalNegatives { update: self.updates });
+        }
         let mut stats = UpdateStats {
             alpha,
             ..UpdateStats::default()
@@ -893,10 +909,10 @@ impl Agent {
     }
 
     /// Applies the gradients of the last [`Agent::gradients`]: optimisers, temperature, targets.
-    fn step(&mut self, stats: &UpdateStats) -> Result<(), NonFinite> {
+    fn step(&mut self, stats: &UpdateStats) -> Result<(), UpdateError> {
         let (alpha, log_prob_mean) = (stats.alpha, stats.log_prob);
         let work = &self.work;
-        let fail = |term| NonFinite {
+        let fail = |term| UpdateError::NonFinite {
             update: self.updates,
             term,
         };
@@ -1623,6 +1639,27 @@ mod tests {
         }
     }
 
+    /// `conditional` refuses a batch whose rows' second augmented states were never drawn
+    /// (its CLUB would be 0), and changes no weight.
+    #[test]
+    fn conditional_refuses_rows_without_a_second_augmented_state() {
+        let config = LearnerConfig {
+            safe: SafeObjective::Conditional,
+            ..tiny(Algo::Visa).config
+        };
+        let mut agent = Agent::new(config, 1);
+        let before = agent.clone();
+        let mut batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(4));
+        batch.alt_augmented_goal = batch.augmented_goal.clone();
+        let err = agent.update(&batch).unwrap_err();
+        assert_eq!(err, UpdateError::NoConditionalNegatives { update: 0 });
+        assert!(err.to_string().contains("redraw_augmented"), "{err}");
+        assert_eq!((&agent.actor, &agent.critics), (&before.actor, &before.critics));
+        // The other readings do not need them.
+        let mut boosted = tiny(Algo::Visa);
+        assert!(boosted.update(&batch).is_ok());
+    }
+
     /// The loss that critic network `net` descends: the critic loss, less what a reading
     /// keeps away from that network (`conditional`'s CLUB from φ̂), or c_ω's own InfoNCE fit.
     fn critic_loss_of(cfg: &LearnerConfig, net: usize, st: &UpdateStats) -> f32 {
@@ -1771,7 +1808,7 @@ mod tests {
             let mut batch = Batch::random(6, &mut rng);
             batch.state[3] = f32::NAN;
             let err = agent.update(&batch).expect_err("NaN must be refused");
-            assert_eq!(err.update, 0);
+            assert!(matches!(err, UpdateError::NonFinite { update: 0, .. }), "{err}");
             assert_eq!(agent.actor, before.actor, "{algo}");
             assert_eq!(agent.critics, before.critics, "{algo}");
             assert!(err.to_string().contains("not finite"), "{err}");

@@ -55,7 +55,7 @@ pub fn all_cores(config: EnvConfig, threads: usize, budget: Duration) -> f64 {
 
 /// Full learner updates (critic, actor, entropy, optimisers) per second at `batch` rows, on a
 /// fixed random batch, after `warmup` untimed updates; runs for about `budget`.
-pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<f64, crate::agent::NonFinite> {
+pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<f64, crate::agent::UpdateError> {
     let mut rng = StdRng::seed_from_u64(3);
     let batch = crate::agent::Batch::random(config.batch, &mut rng);
     let mut agent = crate::agent::Agent::new(config, 0);

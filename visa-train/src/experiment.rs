@@ -520,55 +520,78 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
             }
         }
     }
-    // Panels: the estimates against D and J, and L_v's errors, per objective (x = its index).
-    let x: Vec<f64> = (0..objectives.len()).map(|i| i as f64).collect();
-    let per = |positives, f: fn(&MiRow) -> f64| -> (Vec<f64>, Vec<(f64, f64)>) {
-        objectives
+    // Panels: one short segment per objective (x = its index, ±1 std band over seeds), so that
+    // no line joins two objectives, and the truth as a horizontal line.
+    let panel = |title: &str, y_label: &str, positives, f: fn(&MiRow) -> f64, truth: Option<(&str, f64)>| {
+        let mut series: Vec<Series> = objectives
             .iter()
-            .map(|&o| {
+            .enumerate()
+            .map(|(i, &o)| {
                 let (m, s) = stat(positives, 1024, o, f);
-                (m, (m - s, m + s))
+                let x = i as f64;
+                Series {
+                    label: format!("{i} {}", o.name()),
+                    x: vec![x - 0.3, x + 0.3],
+                    y: vec![m, m],
+                    band: vec![(m - s, m + s); 2],
+                }
             })
-            .unzip()
+            .collect();
+        if let Some((label, v)) = truth {
+            series.push(Series {
+                label: label.into(),
+                x: vec![-0.5, objectives.len() as f64 - 0.5],
+                y: vec![v, v],
+                band: vec![],
+            });
+        }
+        // Divergent readings (literal) leave the axes: clip the range to the others.
+        let finite: Vec<f64> = series
+            .iter()
+            .flat_map(|s| s.y.iter().copied())
+            .filter(|v| v.abs() < 50.0)
+            .collect();
+        let (lo, hi) = finite.iter().fold((0.0f64, 1.0f64), |(a, b), &v| (a.min(v), b.max(v)));
+        Plot {
+            title: title.into(),
+            x_label: "objective (index, see legend)".into(),
+            y_label: y_label.into(),
+            y_range: Some((lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))),
+            series,
+        }
     };
-    let line = |label: &str, v: f64| Series {
-        label: label.into(),
-        x: x.clone(),
-        y: vec![v; x.len()],
-        band: vec![],
-    };
-    let series = |label: &str, (y, band): (Vec<f64>, Vec<(f64, f64)>)| Series {
-        label: label.into(),
-        x: x.clone(),
-        y,
-        band,
-    };
-    let names = objectives.iter().map(|o| o.name()).collect::<Vec<_>>().join(", ");
-    let estimates = Plot {
-        title: "estimates at K = 1024, unbiased positives".into(),
-        x_label: format!("objective: {names}"),
-        y_label: "nats".into(),
-        y_range: Some((-1.0, 3.0)),
-        series: vec![
-            line("D", g.d()),
-            line("J", g.j()),
-            series("I_NCE(L_v)", per(Positives::Unbiased, |r| r.i_nce)),
-            series("I_BO(L_va)", per(Positives::Unbiased, |r| r.i_bo)),
-        ],
-    };
-    let errors = Plot {
-        title: "row-centred L_v against the true PMI, K = 1024".into(),
-        x_label: format!("objective: {names}"),
-        y_label: "RMS error, nats".into(),
-        y_range: Some((0.0, 3.0)),
-        series: vec![
-            series("unbiased positives", per(Positives::Unbiased, |r| r.pmi_error)),
-            series("near-only: near pairs", per(Positives::Near, |r| r.pmi_error_near)),
-            series("near-only: far pairs", per(Positives::Near, |r| r.pmi_error_far)),
-        ],
-    };
+    let panels = [
+        panel(
+            "I_NCE(L_v) + log K, unbiased, K = 1024",
+            "nats",
+            Positives::Unbiased,
+            |r| r.i_nce,
+            Some(("D", g.d())),
+        ),
+        panel(
+            "I_BO(L_va) + log K, unbiased, K = 1024",
+            "nats",
+            Positives::Unbiased,
+            |r| r.i_bo,
+            Some(("J", g.j())),
+        ),
+        panel(
+            "PMI error of L_v, unbiased positives",
+            "RMS error, nats",
+            Positives::Unbiased,
+            |r| r.pmi_error,
+            None,
+        ),
+        panel(
+            "PMI error of L_v at far pairs, near-only positives",
+            "RMS error, nats",
+            Positives::Near,
+            |r| r.pmi_error_far,
+            None,
+        ),
+    ];
     let png = out.join("mi-estimation.png");
-    crate::plot::save_grid(&[estimates, errors], 2, &png, 760, 460)?;
+    crate::plot::save_grid(&panels, 2, &png, 760, 460)?;
     Ok(vec![csv_path, png])
 }
 

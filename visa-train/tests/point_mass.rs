@@ -90,7 +90,10 @@ fn train(algo: Algo, safe: SafeObjective, precision: Precision, seed: u64) -> (f
     let mut last = UpdateStats::default();
     for _ in 0..160 {
         for _ in 0..50 {
-            let rows = buffer.sample(&mut rng, batch, gamma, aug).expect("enough episodes");
+            let mut rows = buffer.sample(&mut rng, batch, gamma, aug).expect("enough episodes");
+            if agent.config.needs_alt_augmented() {
+                buffer.redraw_augmented(&mut rows, &mut rng, gamma, aug);
+            }
             last = agent.update(&Batch::from_rows(&rows)).expect("finite update");
         }
         for _ in 0..4 {
@@ -125,8 +128,8 @@ fn the_default_visa_keeps_its_boosted_critic_informative() {
 fn visa_learns_to_reach_goals_on_a_plane() {
     // A random policy ends within 0.15 of the goal about 2% of the time. The default reading
     // (`boosted`) learns this plane less well than the degenerate `ours` (which is CRL): seeds
-    // 1–4 gave 0.77, 0.84, 0.89, 0.65 against 0.94, 0.99, 0.95, 0.89 (measured when `boosted`
-    // became the default), so the bar is learning, not CRL's level.
+    // 1–4 gave 0.77, 0.84, 0.89, 0.65 against 0.94, 0.99, 0.95, 0.89, and `conditional` 0.78,
+    // 0.63, 0.74, 0.92 (measured when the readings came in), so the bar is learning, not CRL's.
     let s = success_after_training(Algo::Visa, Precision::F32, 1);
     assert!(s >= 0.6, "ViSA success {s}");
 }
