@@ -64,7 +64,7 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
 }
 
 fn success_after_training(algo: Algo, precision: Precision, seed: u64) -> f64 {
-    train(algo, SafeObjective::Boosted, precision, seed).0
+    train(algo, LearnerConfig::new(algo).safe, precision, seed).0
 }
 
 /// Success of the deterministic policy after training, and the last update's statistics.
@@ -112,22 +112,18 @@ fn train(algo: Algo, safe: SafeObjective, precision: Precision, seed: u64) -> (f
 #[test]
 fn the_default_visa_keeps_its_boosted_critic_informative() {
     let log_b = 64f32.ln();
-    assert_eq!(LearnerConfig::new(Algo::Visa).safe, SafeObjective::Boosted);
-    let (_, boosted) = train(Algo::Visa, SafeObjective::Boosted, Precision::F32, 2);
-    assert!(
-        boosted.i_bo > -log_b + 1.0,
-        "boosted I_BO {} vs −log B {}",
-        boosted.i_bo,
-        -log_b
-    );
+    let default = LearnerConfig::new(Algo::Visa).safe;
+    assert!(default.is_sound(), "{default}");
+    let (_, st) = train(Algo::Visa, default, Precision::F32, 2);
+    assert!(st.i_bo > -log_b + 1.0, "{default} I_BO {} vs −log B {}", st.i_bo, -log_b);
     let (_, ours) = train(Algo::Visa, SafeObjective::Ours, Precision::F32, 2);
     assert!(ours.i_bo < -log_b + 0.3, "ours I_BO {} vs −log B {}", ours.i_bo, -log_b);
 }
 
 #[test]
 fn visa_learns_to_reach_goals_on_a_plane() {
-    // A random policy ends within 0.15 of the goal about 2% of the time. The default reading
-    // (`boosted`) learns this plane less well than the degenerate `ours` (which is CRL): seeds
+    // A random policy ends within 0.15 of the goal about 2% of the time. The sound readings
+    // learn this plane less well than the degenerate `ours` (which is CRL): `boosted` at seeds
     // 1–4 gave 0.77, 0.84, 0.89, 0.65 against 0.94, 0.99, 0.95, 0.89, and `conditional` 0.78,
     // 0.63, 0.74, 0.92 (measured when the readings came in), so the bar is learning, not CRL's.
     let s = success_after_training(Algo::Visa, Precision::F32, 1);
