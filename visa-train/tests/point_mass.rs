@@ -115,7 +115,12 @@ fn the_default_visa_keeps_its_boosted_critic_informative() {
     let default = LearnerConfig::new(Algo::Visa).safe;
     assert!(default.is_sound(), "{default}");
     let (_, st) = train(Algo::Visa, default, Precision::F32, 2);
-    assert!(st.i_bo > -log_b + 1.0, "{default} I_BO {} vs −log B {}", st.i_bo, -log_b);
+    assert!(
+        st.i_bo > -log_b + 1.0,
+        "{default} I_BO {} vs −log B {}",
+        st.i_bo,
+        -log_b
+    );
     let (_, ours) = train(Algo::Visa, SafeObjective::Ours, Precision::F32, 2);
     assert!(ours.i_bo < -log_b + 0.3, "ours I_BO {} vs −log B {}", ours.i_bo, -log_b);
 }
