@@ -78,6 +78,34 @@ pub struct PlantParams {
     pub valve_friction: Option<f64>,
 }
 
+impl PlantParams {
+    /// Every present field is a finite number in its physical range for a D'Claw, or `Err`
+    /// naming it (`plant.kp`, ...): a gain or time constant above zero, a delay, damping and
+    /// friction at or above zero, none absurdly large. TOML accepts `nan` and `inf`, and a
+    /// least-squares fit on poor data can come out negative; neither may reach a simulator.
+    pub fn check(&self) -> Result<(), CalibError> {
+        let fields = [
+            ("kp", self.kp, false, 50.0, "N·m/rad"),
+            ("time_constant", self.time_constant, false, 2.0, "s"),
+            ("delay", self.delay, true, 0.5, "s"),
+            ("valve_damping", self.valve_damping, true, 5.0, "N·m·s/rad"),
+            ("valve_friction", self.valve_friction, true, 5.0, "N·m"),
+        ];
+        for (name, value, zero_ok, max, unit) in fields {
+            let Some(v) = value else { continue };
+            let low_ok = if zero_ok { v >= 0.0 } else { v > 0.0 };
+            if !(v.is_finite() && low_ok && v <= max) {
+                let low = if zero_ok { "[0" } else { "(0" };
+                return Err(field(
+                    format!("plant.{name}"),
+                    format!("{v} {unit} is not physical: expected a number in {low}, {max}]"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct JointEntry {
@@ -204,6 +232,9 @@ impl Calibration {
         if !valve.offset.is_finite() {
             return Err(field("valve.zero", "must be a finite angle"));
         }
+        if let Some(p) = &f.plant {
+            p.check()?;
+        }
         let calib = Calibration {
             joints: joints.try_into().expect("nine joints"),
             valve,
@@ -295,7 +326,7 @@ fn validate_joint(j: &JointCalibration, at: &str) -> Result<(), CalibError> {
     // In position mode a servo reaches ticks 0..=4095 (its position limits).
     let (lo, hi) = (table::MIN_POSITION_LIMIT.min, table::MAX_POSITION_LIMIT.max);
     for (name, v) in [("min", j.min), ("max", j.max)] {
-        let t = j.to_ticks(v).0;
+        let t = j.to_ticks(v).map_or(i32::MAX, |t| t.0);
         if !(lo..=hi).contains(&t) {
             return Err(field(
                 format!("{at}.{name}"),
@@ -401,5 +432,29 @@ mod tests {
         });
         let back = Calibration::from_toml(&c.to_toml()).unwrap();
         assert_eq!(back.plant, c.plant);
+    }
+
+    #[test]
+    fn plant_fields_must_be_physical() {
+        let msg = |f: &str| {
+            let text = format!("{}\n[plant]\n{f}\n", Calibration::dclaw_default().to_toml());
+            Calibration::from_toml(&text).unwrap_err().to_string()
+        };
+        assert!(
+            msg("kp = nan").contains("`plant.kp`: NaN N·m/rad is not physical"),
+            "{}",
+            msg("kp = nan")
+        );
+        assert!(msg("kp = -1.0").contains("`plant.kp`"));
+        assert!(msg("kp = 0.0").contains("`plant.kp`"), "a zero gain moves nothing");
+        assert!(msg("valve_damping = -0.1").contains("`plant.valve_damping`"));
+        assert!(msg("valve_friction = inf").contains("`plant.valve_friction`"));
+        assert!(msg("time_constant = 0.0").contains("`plant.time_constant`"));
+        assert!(msg("delay = -0.01").contains("`plant.delay`"));
+        let ok = format!(
+            "{}\n[plant]\nkp = 1.2\nvalve_damping = 0.0\nvalve_friction = 0.02\ndelay = 0.0\n",
+            Calibration::dclaw_default().to_toml()
+        );
+        assert!(Calibration::from_toml(&ok).is_ok());
     }
 }

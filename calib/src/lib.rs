@@ -22,6 +22,30 @@ pub use file::{CalibError, PlantParams};
 /// Radians per tick in f64 (the `dynamixel` crate's constant is f32, for no_std targets).
 const RAD_PER_TICK: f64 = 2.0 * PI / 4096.0;
 
+/// The widest goal an X-series servo accepts (Extended Position Mode, ±256 turns).
+const MAX_TICK: f64 = 1_048_575.0;
+/// See [`MAX_TICK`].
+const MIN_TICK: f64 = -1_048_575.0;
+
+/// An angle that has no servo position.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum TickError {
+    /// NaN or infinite.
+    #[error("servo {id}: angle is not finite")]
+    NotFinite {
+        /// The servo.
+        id: u8,
+    },
+    /// Beyond ±256 turns.
+    #[error("servo {id}: {radians} rad is beyond the servo's position range")]
+    OutOfRange {
+        /// The servo.
+        id: u8,
+        /// The angle asked for.
+        radians: f64,
+    },
+}
+
 /// One joint's calibration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointCalibration {
@@ -48,8 +72,25 @@ impl JointCalibration {
     }
 
     /// Nearest servo position for a joint angle.
-    pub fn to_ticks(&self, radians: f64) -> Ticks {
-        Ticks(((radians - self.offset) / (RAD_PER_TICK * self.scale)).round() as i32)
+    ///
+    /// A NaN or infinite angle, or one beyond the servo's multi-turn range, is refused rather
+    /// than saturated: a float cast would turn NaN into tick 0, a real goal on a real servo.
+    pub fn to_ticks(&self, radians: f64) -> Result<Ticks, TickError> {
+        if !radians.is_finite() {
+            return Err(TickError::NotFinite { id: self.id });
+        }
+        let t = ((radians - self.offset) / (RAD_PER_TICK * self.scale)).round();
+        if !(MIN_TICK..=MAX_TICK).contains(&t) {
+            return Err(TickError::OutOfRange { id: self.id, radians });
+        }
+        Ok(Ticks(t as i32))
+    }
+
+    /// An angle as this servo's encoder reports it: through ticks and back (2π/4096 rad
+    /// resolution). An angle with no tick (NaN, or beyond the servo's range) comes back
+    /// unchanged, for the caller's checks to see.
+    pub fn quantize(&self, radians: f64) -> f64 {
+        self.to_ticks(radians).map_or(radians, |t| self.to_radians(t))
     }
 
     /// Joint velocity in rad/s for a servo velocity in rad/s (the sign follows the mount).
@@ -125,11 +166,10 @@ impl Calibration {
         }
     }
 
-    /// A joint angle as the encoder reports it: through ticks and back, so that a simulated
-    /// observation has the resolution the robot's has (2π/4096 rad).
+    /// A joint angle as the encoder reports it ([`JointCalibration::quantize`]), so that a
+    /// simulated observation has the resolution the robot's has.
     pub fn quantize(&self, joint: usize, radians: f64) -> f64 {
-        let j = &self.joints[joint];
-        j.to_radians(j.to_ticks(radians))
+        self.joints[joint].quantize(radians)
     }
 
     /// Every calibrated servo: the nine joints, then the valve.
@@ -161,13 +201,13 @@ mod tests {
         let c = Calibration::dclaw_default();
         assert_eq!(c.ids(), [10, 11, 12, 20, 21, 22, 30, 31, 32, 50]);
         // 0 rad is tick 1024 for base joints and 2048 for the others.
-        assert_eq!(c.by_id(10).unwrap().to_ticks(0.0), Ticks(1024));
-        assert_eq!(c.by_id(21).unwrap().to_ticks(0.0), Ticks(2048));
-        assert_eq!(c.valve.to_ticks(0.0), Ticks(2048));
+        assert_eq!(c.by_id(10).unwrap().to_ticks(0.0), Ok(Ticks(1024)));
+        assert_eq!(c.by_id(21).unwrap().to_ticks(0.0), Ok(Ticks(2048)));
+        assert_eq!(c.valve.to_ticks(0.0), Ok(Ticks(2048)));
         assert!((c.by_id(32).unwrap().to_radians(Ticks(3072)) - FRAC_PI_2).abs() < 1e-12);
         for j in c.all() {
             for t in [0, 1000, 2048, 4095] {
-                assert_eq!(j.to_ticks(j.to_radians(Ticks(t))), Ticks(t));
+                assert_eq!(j.to_ticks(j.to_radians(Ticks(t))), Ok(Ticks(t)));
             }
         }
     }
@@ -178,7 +218,18 @@ mod tests {
             scale: -1.0,
             ..Calibration::dclaw_default().joints[1]
         };
-        assert_eq!(j.to_ticks(j.to_radians(Ticks(1500))), Ticks(1500));
+        assert_eq!(j.to_ticks(j.to_radians(Ticks(1500))), Ok(Ticks(1500)));
         assert!(j.to_radians(Ticks(2100)) < j.to_radians(Ticks(2000)));
+    }
+
+    #[test]
+    fn angles_without_a_servo_position_are_refused() {
+        let j = Calibration::dclaw_default().joints[4];
+        assert_eq!(j.to_ticks(f64::NAN), Err(TickError::NotFinite { id: 21 }));
+        assert_eq!(j.to_ticks(f64::INFINITY), Err(TickError::NotFinite { id: 21 }));
+        assert!(matches!(j.to_ticks(1e9), Err(TickError::OutOfRange { id: 21, .. })));
+        assert!(j.to_ticks(-1e9).is_err());
+        // Many turns are still positions (extended position mode).
+        assert_eq!(j.to_ticks(20.0 * core::f64::consts::PI), Ok(Ticks(2048 + 40960)));
     }
 }

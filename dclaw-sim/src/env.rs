@@ -276,7 +276,7 @@ impl Env {
         let q = self.sim.joints();
         let mut joints: [f64; JOINTS] = core::array::from_fn(|i| self.calib.quantize(i, q[i]));
         let v = &self.calib.valve;
-        let mut valve = v.to_radians(v.to_ticks(self.sim.valve()));
+        let mut valve = v.quantize(self.sim.valve());
         if self.config.random_dynamics {
             for (q, n) in joints.iter_mut().zip(&self.noise) {
                 *q += n * (self.rng.random::<f64>() - 0.5);

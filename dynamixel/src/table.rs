@@ -200,7 +200,7 @@ registers! {
     POSITION_P_GAIN = "position_p_gain", 84, 2, ReadWrite, Ram, Raw, false, 0, 16383, 800;
     FEEDFORWARD_2ND_GAIN = "feedforward_2nd_gain", 88, 2, ReadWrite, Ram, Raw, false, 0, 16383, 0;
     FEEDFORWARD_1ST_GAIN = "feedforward_1st_gain", 90, 2, ReadWrite, Ram, Raw, false, 0, 16383, 0;
-    BUS_WATCHDOG = "bus_watchdog", 98, 1, ReadWrite, Ram, Watchdog, false, 0, 127, 0;
+    BUS_WATCHDOG = "bus_watchdog", 98, 1, ReadWrite, Ram, Watchdog, true, 0, 127, 0;
     GOAL_PWM = "goal_pwm", 100, 2, ReadWrite, Ram, Pwm, true, -885, 885, 0;
     GOAL_CURRENT = "goal_current", 102, 2, ReadWrite, Ram, Current, true, -1193, 1193, 0;
     GOAL_VELOCITY = "goal_velocity", 104, 4, ReadWrite, Ram, Velocity, true, -1023, 1023, 0;

@@ -37,7 +37,7 @@ fn main() {
         black_box(bus.handle(&p, req.len()));
     });
     let tick = Duration::from_millis(100);
-    let advance = per_call(|| bus.advance(black_box(tick)));
+    let advance = per_call(|| bus.advance(black_box(tick)).expect("the plant stays finite"));
     println!("virtual D'Claw (10 servos, 0.5 ms physics step)");
     println!(
         "  answer one sync read of 10 × 10 bytes   {:>8.2} µs",

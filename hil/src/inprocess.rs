@@ -51,9 +51,9 @@ impl InProcess {
         &mut self.bus
     }
 
-    /// Advances plant time.
-    pub fn advance(&mut self, dt: Duration) {
-        self.bus.advance(dt);
+    /// Advances plant time; `Err` if the plant diverged.
+    pub fn advance(&mut self, dt: Duration) -> Result<(), crate::vbus::PlantDiverged> {
+        self.bus.advance(dt)
     }
 
     fn unplugged() -> io::Error {

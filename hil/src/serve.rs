@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use dynamixel::{DecodeError, Decoder, PREFIX_LEN};
 use serialport::SerialPort;
 
-use crate::vbus::VirtualBus;
+use crate::vbus::{PlantDiverged, VirtualBus};
 
 /// How long a reply may wait for room in the pseudo-terminal before it is given up.
 const WRITE_TIMEOUT: Duration = Duration::from_millis(100);
@@ -88,15 +88,16 @@ impl Drop for PtyLink {
 }
 
 /// Serves `bus` on `pty` until `stop` is set. With `pace`, each reply waits for its wire-time
-/// due date; without, it goes out at once (injected delays are always honoured).
-pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBool>) {
+/// due date; without, it goes out at once (injected delays are always honoured). Returns
+/// `Err` (closing the link, as a dead adapter would) if the plant diverges.
+pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBool>) -> Result<(), PlantDiverged> {
     let mut pty = Some(pty);
     let mut decoder: Decoder = Decoder::new();
     let mut in_flight: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
     let mut last = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
-        bus.advance(now - last);
+        bus.advance(now - last)?;
         last = now;
         if bus.hung_up() {
             // The adapter vanished: close the pty (clients read EIO) and remove the link.
@@ -148,4 +149,5 @@ pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBo
             }
         }
     }
+    Ok(())
 }

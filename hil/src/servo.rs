@@ -12,6 +12,14 @@ pub const FIRMWARE_VERSION: u8 = 46;
 /// The indirect-address blocks: (first address register, first data register, count).
 const INDIRECT: [(u16, u16, u16); 2] = [(168, 224, 28), (578, 634, 28)];
 
+/// The goal registers a tripped bus watchdog makes read-only (e-manual, Bus Watchdog).
+const GOALS: [u16; 4] = [
+    table::GOAL_PWM.address,
+    table::GOAL_CURRENT.address,
+    table::GOAL_VELOCITY.address,
+    table::GOAL_POSITION.address,
+];
+
 /// What an address is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Slot {
@@ -108,6 +116,30 @@ impl VirtualServo {
         self.mem[reg.address as usize..][..reg.size as usize].copy_from_slice(&bytes[..reg.size as usize]);
     }
 
+    /// Whether the bus watchdog has tripped (Bus Watchdog reads −1): the goal registers are
+    /// read-only until a write of 0 to Bus Watchdog clears it.
+    pub fn watchdog_tripped(&self) -> bool {
+        self.get(&table::BUS_WATCHDOG) == -1
+    }
+
+    /// The e-manual's watchdog: with torque on and Bus Watchdog at 1–127 (× 20 ms), an
+    /// interval `silent` without an instruction for this servo longer than that trips it.
+    /// The servo stops where it is (its goal becomes its present position) and Bus Watchdog
+    /// reads −1. Returns whether it tripped now.
+    pub fn watch(&mut self, silent: std::time::Duration) -> bool {
+        let w = self.get(&table::BUS_WATCHDOG);
+        if !(1..=127).contains(&w) || !self.torque_enabled() {
+            return false;
+        }
+        if silent.as_secs_f64() * 1e3 <= 20.0 * w as f64 {
+            return false;
+        }
+        self.set(&table::BUS_WATCHDOG, -1);
+        let here = self.get(&table::PRESENT_POSITION);
+        self.set(&table::GOAL_POSITION, here);
+        true
+    }
+
     /// Whether torque is on.
     pub fn torque_enabled(&self) -> bool {
         self.get(&table::TORQUE_ENABLE) == 1
@@ -200,6 +232,9 @@ impl VirtualServo {
                         return Err(ErrorNumber::DataLength);
                     }
                     if r.access == Access::Read || (r.area == Area::Eeprom && torque) {
+                        return Err(ErrorNumber::Access);
+                    }
+                    if self.watchdog_tripped() && GOALS.contains(&r.address) {
                         return Err(ErrorNumber::Access);
                     }
                     let off = (r.address - address) as usize;

@@ -56,6 +56,8 @@ struct Motor {
     torque: f64,
     temperature: f64,
     saturated_for: f64,
+    /// When the servo last received an instruction meant for it (its watchdog's clock).
+    last_heard: Duration,
 }
 
 /// Virtual servos on one bus, driving a plant.
@@ -72,6 +74,25 @@ pub struct VirtualBus {
     fault_delay: Duration,
     /// Position gain at the default Position P Gain, N·m/rad.
     servo_kp: f64,
+    /// Set when the plant's state stopped being finite; the registers then keep their last values.
+    diverged: Option<PlantDiverged>,
+}
+
+/// The plant's state is no longer a number (NaN or infinite): the simulation has blown up, and
+/// nothing the servos could report would be true.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("the plant diverged at t = {time:?}: joint {joint} (servo {id}) is at {position} rad, {velocity} rad/s")]
+pub struct PlantDiverged {
+    /// Plant time.
+    pub time: Duration,
+    /// The joint index.
+    pub joint: usize,
+    /// Its servo.
+    pub id: u8,
+    /// Its position.
+    pub position: f64,
+    /// Its velocity.
+    pub velocity: f64,
 }
 
 impl std::fmt::Debug for VirtualBus {
@@ -104,6 +125,7 @@ impl VirtualBus {
                 torque: 0.0,
                 temperature: AMBIENT_C,
                 saturated_for: 0.0,
+                last_heard: Duration::ZERO,
             })
             .collect();
         let n = motors.len();
@@ -118,6 +140,7 @@ impl VirtualBus {
             torques: vec![0.0; n],
             fault_delay: Duration::ZERO,
             servo_kp: NOMINAL_KP,
+            diverged: None,
         };
         bus.update_registers();
         bus
@@ -226,7 +249,12 @@ impl VirtualBus {
     }
 
     /// Advances time by `dt`: servo model, plant, heat, faults, then the present-value registers.
-    pub fn advance(&mut self, dt: Duration) {
+    /// `Err` once the plant's state is not finite (and from then on): a harness that reported
+    /// such a state as positions would lie to the client.
+    pub fn advance(&mut self, dt: Duration) -> Result<(), PlantDiverged> {
+        if let Some(d) = &self.diverged {
+            return Err(d.clone());
+        }
         let end = self.time + dt;
         while self.time < end {
             let h = self.physics_dt.min(end - self.time);
@@ -234,11 +262,17 @@ impl VirtualBus {
             self.time += h;
         }
         self.update_registers();
+        self.diverged.clone().map_or(Ok(()), Err)
     }
 
     fn step(&mut self, h: f64) {
         for (j, m) in self.motors.iter_mut().enumerate() {
             let id = m.servo.id();
+            // The watchdog counts only while torque is on.
+            if !m.servo.torque_enabled() {
+                m.last_heard = self.time;
+            }
+            m.servo.watch(self.time.saturating_sub(m.last_heard));
             let due = self.faults.hardware(id, self.time);
             if due & !m.servo.hardware_errors().0 != 0 {
                 m.servo.force_hardware_error(due);
@@ -288,8 +322,21 @@ impl VirtualBus {
         let ms = self.time.as_millis() as i32;
         for (j, m) in self.motors.iter_mut().enumerate() {
             let s = &mut m.servo;
-            let ticks = m.calib.to_ticks(self.plant.position(j));
-            let servo_v = self.plant.velocity(j) * m.calib.scale;
+            let (position, velocity) = (self.plant.position(j), self.plant.velocity(j));
+            let ticks = match m.calib.to_ticks(position) {
+                Ok(t) if velocity.is_finite() => t,
+                _ => {
+                    self.diverged.get_or_insert(PlantDiverged {
+                        time: self.time,
+                        joint: j,
+                        id: s.id(),
+                        position,
+                        velocity,
+                    });
+                    continue;
+                }
+            };
+            let servo_v = velocity * m.calib.scale;
             let vel_units = (servo_v / RAD_S_PER_VELOCITY_UNIT as f64).round() as i32;
             let ma = s.model().milliamps_per_unit() as f64;
             let servo_tau = m.torque * m.calib.scale;
@@ -414,6 +461,7 @@ impl VirtualBus {
         let srl = |bus: &Self, i: usize| bus.motors[i].servo.get(&table::STATUS_RETURN_LEVEL);
         let unicast = id != BROADCAST_ID;
 
+        self.hear(id, params, code);
         let Some(instruction) = Instruction::from_code(code) else {
             if let Some(i) = self.listening(id).filter(|&i| srl(self, i) == 2) {
                 self.push_status(&mut out, &mut t, i, Some(ErrorNumber::Instruction), &[]);
@@ -573,6 +621,35 @@ impl VirtualBus {
             }
         }
         out
+    }
+
+    /// Feeds the watchdog of each servo an instruction is meant for: the one it is addressed
+    /// to, each servo a sync or bulk instruction lists, or every servo for another broadcast.
+    /// (Stricter than counting every packet on the wire, so what passes here passes there.)
+    fn hear(&mut self, id: u8, params: &[u8], code: u8) {
+        let now = self.time;
+        let listed: Vec<u8> = match Instruction::from_code(code) {
+            _ if id != BROADCAST_ID => vec![id],
+            Some(Instruction::SyncRead | Instruction::FastSyncRead) => params.get(4..).unwrap_or_default().to_vec(),
+            Some(Instruction::SyncWrite) if params.len() >= 4 => {
+                let len = u16::from_le_bytes([params[2], params[3]]) as usize;
+                params[4..].iter().step_by(1 + len).copied().collect()
+            }
+            Some(Instruction::BulkRead | Instruction::FastBulkRead) => params.iter().step_by(5).copied().collect(),
+            Some(Instruction::BulkWrite) => {
+                let mut ids = Vec::new();
+                let mut k = 0;
+                while k + 5 <= params.len() {
+                    ids.push(params[k]);
+                    k += 5 + u16::from_le_bytes([params[k + 3], params[k + 4]]) as usize;
+                }
+                ids
+            }
+            _ => self.ids(),
+        };
+        for m in self.motors.iter_mut().filter(|m| listed.contains(&m.servo.id())) {
+            m.last_heard = now;
+        }
     }
 
     /// Sync, bulk and their fast variants: each listed servo reads its block; plain variants

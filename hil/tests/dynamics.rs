@@ -32,12 +32,12 @@ fn position_servo_tracks_its_goal() {
     assert_eq!(read(&mut bus, 1, &table::PRESENT_POSITION), 2048);
     bus.write_register(1, &table::TORQUE_ENABLE, 1).unwrap();
     bus.write_register(1, &table::GOAL_POSITION, 2048 + 652).unwrap(); // +1 rad
-    bus.transport_mut().advance(Duration::from_millis(30));
+    bus.transport_mut().advance(Duration::from_millis(30)).unwrap();
     // On its way: moving, drawing current toward the goal.
     assert!(read(&mut bus, 1, &table::PRESENT_VELOCITY) > 0);
     assert!(read(&mut bus, 1, &table::PRESENT_CURRENT) > 0);
     assert_eq!(read(&mut bus, 1, &table::MOVING), 1);
-    bus.transport_mut().advance(Duration::from_secs(1));
+    bus.transport_mut().advance(Duration::from_secs(1)).unwrap();
     let p = read(&mut bus, 1, &table::PRESENT_POSITION);
     assert!((p - 2700).abs() <= 6, "settles at the goal: {p}");
     assert_eq!(read(&mut bus, 1, &table::PRESENT_VELOCITY), 0);
@@ -49,7 +49,7 @@ fn position_servo_tracks_its_goal() {
 fn torque_off_means_no_motion_and_current_limit_caps_the_drive() {
     let mut bus = generic(&[1, 2]);
     bus.write_register(1, &table::GOAL_POSITION, 3000).unwrap();
-    bus.transport_mut().advance(Duration::from_millis(500));
+    bus.transport_mut().advance(Duration::from_millis(500)).unwrap();
     assert_eq!(
         read(&mut bus, 1, &table::PRESENT_POSITION),
         2048,
@@ -61,7 +61,7 @@ fn torque_off_means_no_motion_and_current_limit_caps_the_drive() {
         bus.write_register(id, &table::TORQUE_ENABLE, 1).unwrap();
         bus.write_register(id, &table::GOAL_POSITION, 3500).unwrap();
     }
-    bus.transport_mut().advance(Duration::from_millis(40));
+    bus.transport_mut().advance(Duration::from_millis(40)).unwrap();
     let fast = read(&mut bus, 1, &table::PRESENT_POSITION) - 2048;
     let slow = read(&mut bus, 2, &table::PRESENT_POSITION) - 2048;
     assert!(slow < fast / 2, "current limit: {slow} vs {fast} ticks");
@@ -189,17 +189,17 @@ fn a_plant_block_sets_servo_gain_and_valve_damping() {
         let p = read_dclaw(bus, 11, &table::PRESENT_POSITION);
         bus.write_register(11, &table::TORQUE_ENABLE, 1).unwrap();
         bus.write_register(11, &table::GOAL_POSITION, p + 130).unwrap();
-        bus.transport_mut().advance(Duration::from_millis(2));
+        bus.transport_mut().advance(Duration::from_millis(2)).unwrap();
         let current = read_dclaw(bus, 11, &table::PRESENT_CURRENT).abs();
         // Spin the valve with motor 50, let go, and read its speed after a short coast.
         bus.write_register(50, &table::TORQUE_ENABLE, 1).unwrap();
         let v0 = read_dclaw(bus, 50, &table::PRESENT_POSITION);
         let goal = if v0 > 2048 { v0 - 1200 } else { v0 + 1200 };
         bus.write_register(50, &table::GOAL_POSITION, goal).unwrap();
-        bus.transport_mut().advance(Duration::from_millis(150));
+        bus.transport_mut().advance(Duration::from_millis(150)).unwrap();
         bus.write_register(50, &table::TORQUE_ENABLE, 0).unwrap();
         let spin = read_dclaw(bus, 50, &table::PRESENT_VELOCITY).abs();
-        bus.transport_mut().advance(Duration::from_millis(COAST_MS));
+        bus.transport_mut().advance(Duration::from_millis(COAST_MS)).unwrap();
         let coast = read_dclaw(bus, 50, &table::PRESENT_VELOCITY).abs();
         (current, spin, coast)
     };

@@ -120,9 +120,9 @@ fn delayed_replies_fail_or_succeed_but_never_hang() {
 #[test]
 fn unplugged_servo_goes_silent_at_its_time() {
     let mut bus = claw("unplug=31@1s", 0);
-    bus.transport_mut().advance(Duration::from_millis(500));
+    bus.transport_mut().advance(Duration::from_millis(500)).unwrap();
     sync_read(&mut bus).1.unwrap();
-    bus.transport_mut().advance(Duration::from_millis(500));
+    bus.transport_mut().advance(Duration::from_millis(500)).unwrap();
     let (got, r, took) = sync_read(&mut bus);
     assert!(matches!(r, Err(BusError::NoReply { missing, .. }) if missing == IdSet::of(&[31])));
     assert_eq!(got.len(), 9);
@@ -140,10 +140,10 @@ fn unplugged_servo_goes_silent_at_its_time() {
 fn injected_hardware_error_raises_the_alert_and_drops_torque() {
     let mut bus = claw("hw=12:overheat@0.5s", 0);
     bus.write_register(12, &table::TORQUE_ENABLE, 1).unwrap();
-    bus.transport_mut().advance(Duration::from_millis(400));
+    bus.transport_mut().advance(Duration::from_millis(400)).unwrap();
     let (_, s) = bus.read_register(12, &table::PRESENT_POSITION).unwrap();
     assert!(!s.alert());
-    bus.transport_mut().advance(Duration::from_millis(200));
+    bus.transport_mut().advance(Duration::from_millis(200)).unwrap();
     let (_, s) = bus.read_register(12, &table::PRESENT_POSITION).unwrap();
     assert!(s.alert(), "the alert bit is set on every reply");
     let (hw, _) = bus.read_register(12, &table::HARDWARE_ERROR_STATUS).unwrap();
@@ -174,12 +174,12 @@ fn temperature_rises_under_load_until_the_servo_protects_itself() {
     let j = calib.by_id(11).unwrap();
     // Drive the middle joint far past its stop: the motor stalls at its current limit.
     bus.write_register(11, &table::TORQUE_ENABLE, 1).unwrap();
-    bus.write_register(11, &table::GOAL_POSITION, j.to_ticks(2.5).0)
+    bus.write_register(11, &table::GOAL_POSITION, j.to_ticks(2.5).unwrap().0)
         .unwrap();
     let mut last = 0;
     let mut alert = false;
     for _ in 0..100 {
-        bus.transport_mut().advance(Duration::from_millis(100));
+        bus.transport_mut().advance(Duration::from_millis(100)).unwrap();
         let (t, s) = bus.read_register(11, &table::PRESENT_TEMPERATURE).unwrap();
         if s.alert() {
             alert = true;
@@ -197,7 +197,7 @@ fn temperature_rises_under_load_until_the_servo_protects_itself() {
     assert_eq!(bus.read_register(11, &table::TORQUE_ENABLE).unwrap().0, 0);
     // With torque off it cools again.
     let hot = bus.read_register(11, &table::PRESENT_TEMPERATURE).unwrap().0;
-    bus.transport_mut().advance(Duration::from_secs(20));
+    bus.transport_mut().advance(Duration::from_secs(20)).unwrap();
     assert!(bus.read_register(11, &table::PRESENT_TEMPERATURE).unwrap().0 < hot);
     // An unloaded neighbour stays cool.
     assert!(bus.read_register(10, &table::PRESENT_TEMPERATURE).unwrap().0 <= 31);
@@ -206,7 +206,7 @@ fn temperature_rises_under_load_until_the_servo_protects_itself() {
 #[test]
 fn bus_disconnect_silences_everyone() {
     let mut bus = claw("disconnect@1", 0);
-    bus.transport_mut().advance(Duration::from_secs(1));
+    bus.transport_mut().advance(Duration::from_secs(1)).unwrap();
     let (got, r, took) = sync_read(&mut bus);
     assert!(got.is_empty());
     assert!(matches!(r, Err(BusError::NoReply { missing, .. }) if missing == IdSet::of(&IDS)));
@@ -217,7 +217,7 @@ fn bus_disconnect_silences_everyone() {
 fn adapter_hangup_is_an_io_error_at_once() {
     let mut bus = claw("hangup@1", 0);
     sync_read(&mut bus).1.unwrap();
-    bus.transport_mut().advance(Duration::from_secs(1));
+    bus.transport_mut().advance(Duration::from_secs(1)).unwrap();
     let t = Instant::now();
     assert!(matches!(sync_read(&mut bus).1, Err(BusError::Io(_))));
     assert!(t.elapsed() < SLACK);

@@ -188,3 +188,54 @@ fn reboot_and_backup_over_the_bus() {
         "EEPROM survives a reboot"
     );
 }
+
+/// The e-manual's Bus Watchdog: with torque on, a servo that hears no instruction meant for it
+/// for longer than the set time stops, reads −1 and refuses goals until 0 is written.
+#[test]
+fn the_bus_watchdog_trips_on_silence_and_clears_on_zero() {
+    let mut bus = vbus(&[1, 2]);
+    let mut b = [0u8; 64];
+    let ms = Duration::from_millis;
+    let error_of = |bus: &mut VirtualBus, req: &[u8]| status_of(&request(bus, req)[0]).1.error();
+    for id in [1, 2] {
+        request(&mut bus, encode::write(&mut b, id, 98, &[5]).unwrap()); // 5 × 20 ms
+        request(&mut bus, encode::write(&mut b, id, 64, &[1]).unwrap());
+    }
+    request(&mut bus, encode::write(&mut b, 2, 64, &[0]).unwrap());
+    let read_wd = encode::read(&mut b, 1, 98, 1).unwrap().to_vec();
+    // Fed every 60 ms, servo 1 holds; a sync read that lists it feeds it too.
+    for _ in 0..5 {
+        bus.advance(ms(60)).unwrap();
+        let sr = encode::sync_read(&mut b, 132, 4, &[1, 2]).unwrap().to_vec();
+        request(&mut bus, &sr);
+    }
+    assert_eq!(status_of(&request(&mut bus, &read_wd)[0]).2, vec![5]);
+    // Talking only to servo 2 for 150 ms starves servo 1 (torque on), not servo 2 (torque off).
+    for _ in 0..5 {
+        bus.advance(ms(30)).unwrap();
+        request(&mut bus, encode::ping(&mut b, 2).unwrap());
+    }
+    assert_eq!(status_of(&request(&mut bus, &read_wd)[0]).2, vec![0xFF], "reads −1");
+    let read2 = encode::read(&mut b, 2, 98, 1).unwrap().to_vec();
+    assert_eq!(
+        status_of(&request(&mut bus, &read2)[0]).2,
+        vec![5],
+        "torque off: not watched"
+    );
+    let goal = encode::write(&mut b, 1, 116, &2100i32.to_le_bytes()).unwrap().to_vec();
+    assert_eq!(
+        error_of(&mut bus, &goal),
+        Some(ErrorNumber::Access),
+        "goals are read-only"
+    );
+    // Other registers still take writes; writing 0 clears the error and goals work again.
+    assert_eq!(
+        error_of(&mut bus, encode::write(&mut b, 1, 84, &[0x20, 0x03]).unwrap()),
+        None
+    );
+    assert_eq!(error_of(&mut bus, encode::write(&mut b, 1, 98, &[0]).unwrap()), None);
+    assert_eq!(error_of(&mut bus, &goal), None);
+    // Switched off (0), silence does nothing.
+    bus.advance(ms(500)).unwrap();
+    assert_eq!(status_of(&request(&mut bus, &read_wd)[0]).2, vec![0]);
+}

@@ -110,7 +110,7 @@ fn main() {
          wire-time bound {bound:.0} µs ({read_bytes} + {write_bytes} bytes); median/bound {:.2} (target <= 1.25)",
         med / bound
     );
-    c.torque_off();
+    c.shutdown().expect("torque off");
     drop(c);
 
     // 3. Jitter at 100 Hz.
@@ -131,7 +131,7 @@ fn main() {
     )
     .unwrap();
     let r = c.run().unwrap();
-    c.torque_off();
+    c.shutdown().expect("torque off");
     let mut late: Vec<f64> = r.lateness_us.iter().map(|&x| x as f64).collect();
     println!(
         "100 Hz loop, {} ticks: start lateness median {:.0} µs, p99 {:.0} µs, max {:.0} µs, {} overruns (target p99 <= 1000 µs)",

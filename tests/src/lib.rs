@@ -132,7 +132,9 @@ impl InThreadHil {
         let thread = std::thread::spawn(move || {
             let calib = calib::Calibration::dclaw_default();
             let mut bus = hil::VirtualBus::dclaw(&calib, 1_000_000, faults);
-            hil::serve::serve(&mut bus, pty, true, &flag);
+            if let Err(e) = hil::serve::serve(&mut bus, pty, true, &flag) {
+                eprintln!("in-thread hil: {e}");
+            }
         });
         InThreadHil {
             link,

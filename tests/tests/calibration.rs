@@ -169,7 +169,7 @@ fn zero_procedures_measure_a_mis_assembled_claw() {
             bus.write_register(
                 j.id,
                 &dynamixel::table::GOAL_POSITION,
-                j.to_ticks(visa_runtime::contract::RESET_POSE[k]).0,
+                j.to_ticks(visa_runtime::contract::RESET_POSE[k]).unwrap().0,
             )
             .unwrap();
             bus.write_register(j.id, &dynamixel::table::TORQUE_ENABLE, 1).unwrap();

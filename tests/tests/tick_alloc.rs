@@ -11,7 +11,7 @@ use calib::Calibration;
 use dynamixel::transport::SerialTransport;
 use visa_e2e::{random_policy, temp, InThreadHil};
 use visa_runtime::controller::log::Logger;
-use visa_runtime::controller::{Config, Controller, GoalMode, RunReport};
+use visa_runtime::controller::{Config, Controller, GoalMode, RunReport, TorqueNotOff};
 use visa_runtime::model::{DType, Policy};
 
 #[path = "../../dynamixel/tests/support/counting_alloc.rs"]
@@ -20,7 +20,8 @@ use counting_alloc::allocations_during;
 
 #[test]
 fn ticks_allocate_nothing() {
-    let report = fifty_ticks("alloc", hil::Injector::none(), 3, None);
+    let (report, off) = fifty_ticks("alloc", hil::Injector::none(), 3, None);
+    assert_eq!(off, Ok(()), "every servo confirms torque off");
     // On a loaded machine the in-thread claw can miss a tick's read deadline; such a tick
     // holds (counted as failed, no action) and is no test of the hot path, so most must run.
     assert!(
@@ -36,12 +37,15 @@ fn failing_reads_allocate_nothing() {
     // happened; startup and the first ticks run well before it.
     let spec = hil::FaultSpec::parse("unplug=50@1s").unwrap();
     let t0 = Instant::now();
-    let report = fifty_ticks(
+    let (report, off) = fifty_ticks(
         "alloc-unplug",
         hil::Injector::new(spec, 7),
         u32::MAX,
         Some(t0 + Duration::from_millis(1300)),
     );
+    // The unplugged valve servo cannot confirm its torque is off, and the shutdown says so.
+    let off = off.unwrap_err();
+    assert_eq!(off.ids, vec![50], "{off}");
     assert!(
         report.failed_ticks >= 25,
         "{} ticks failed: the unplug did not bite",
@@ -51,9 +55,14 @@ fn failing_reads_allocate_nothing() {
 }
 
 /// Fifty-three ticks on a claw with `faults`, the last fifty counted; panics on any
-/// allocation among them. Aborts after `max_failed_ticks` consecutive failures. With
+/// allocation among them; returns the report and the shutdown's verdict on the torque. Aborts after `max_failed_ticks` consecutive failures. With
 /// `pause_until`, the counted ticks stop half way and wait (allocation-free) until then.
-fn fifty_ticks(name: &str, faults: hil::Injector, max_failed_ticks: u32, pause_until: Option<Instant>) -> RunReport {
+fn fifty_ticks(
+    name: &str,
+    faults: hil::Injector,
+    max_failed_ticks: u32,
+    pause_until: Option<Instant>,
+) -> (RunReport, Result<(), TorqueNotOff>) {
     let hil = InThreadHil::dclaw_with_faults(name, faults);
     let link = hil.link.clone();
     let model = temp(&format!("{name}.visa"));
@@ -100,7 +109,7 @@ fn fifty_ticks(name: &str, faults: hil::Injector, max_failed_ticks: u32, pause_u
     });
     assert_eq!(report.ticks + report.failed_ticks, 53);
     assert_eq!(allocations, 0, "{allocations} heap allocations in 50 ticks");
-    c.torque_off();
+    let off = c.shutdown();
     drop(c.take_log());
     drop(c);
     let stats = logger.finish().unwrap();
@@ -111,5 +120,5 @@ fn fifty_ticks(name: &str, faults: hil::Injector, max_failed_ticks: u32, pause_u
     );
     drop(hil);
     let _ = std::fs::remove_file(log_path);
-    report
+    (report, off)
 }

@@ -91,6 +91,38 @@ impl ActionTransform {
         }
     }
 
+    /// This transform at `rate_hz`, with the joints' speed capped at `speed_limit` rad/s:
+    /// the per-step bound is the trained speed (`max_step` × `trained_rate_hz`) or the limit,
+    /// whichever is lower, over one period at the new rate. A policy run at 100 Hz then moves
+    /// the joints no faster than at the 10 Hz it was trained at.
+    pub fn at_rate(&self, trained_rate_hz: f64, rate_hz: f64, speed_limit: f64) -> ActionTransform {
+        let speed = (self.max_step * trained_rate_hz).min(speed_limit);
+        ActionTransform {
+            max_step: speed / rate_hz,
+            ..*self
+        }
+    }
+
+    /// Whether the transform is usable: finite, positive half-ranges and per-step bound, and
+    /// `min < max` for every joint (`clamp` would panic otherwise). `Err` names the field.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !(self.max_step.is_finite() && self.max_step > 0.0) {
+            return Err("max_step must be finite and positive");
+        }
+        for i in 0..JOINTS {
+            if !(self.half_range[i].is_finite() && self.half_range[i] > 0.0) {
+                return Err("half_range must be finite and positive");
+            }
+            if !(self.min[i].is_finite() && self.max[i].is_finite()) {
+                return Err("joint limits must be finite");
+            }
+            if self.min[i] >= self.max[i] {
+                return Err("joint limit min must be below max");
+            }
+        }
+        Ok(())
+    }
+
     /// The joint targets for `action` given the measured joint angles `current`.
     ///
     /// Components a hair outside [−1, 1] (float rounding in a tanh) are clipped; beyond

@@ -93,6 +93,18 @@ pub struct ActionMeta {
     pub max_step: f32,
 }
 
+impl ActionMeta {
+    /// The transform in the contract's terms (f64).
+    pub fn transform(&self) -> crate::contract::ActionTransform {
+        crate::contract::ActionTransform {
+            half_range: self.half_range.map(f64::from),
+            min: self.min.map(f64::from),
+            max: self.max.map(f64::from),
+            max_step: self.max_step as f64,
+        }
+    }
+}
+
 /// What the model was trained on and how to feed it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Meta<'a> {
@@ -166,6 +178,9 @@ pub enum ModelError {
     /// The observation layout is none this build can build the actor's input for.
     #[error("model observation layout is none this build reads ({})", KnownLayouts)]
     Layout,
+    /// The action block cannot drive a claw: the field is named.
+    #[error("model action transform: {0}")]
+    Action(&'static str),
     /// A weight, bias or normalisation value is not finite.
     #[error("model holds non-finite values")]
     NotFinite,
@@ -345,6 +360,7 @@ impl<'s> Policy<'s> {
         if !(m.control_rate_hz.is_finite() && m.control_rate_hz > 0.0) || m.episode_len == 0 {
             return Err(ModelError::Shape("control rate or episode length"));
         }
+        m.action.transform().check().map_err(ModelError::Action)?;
         let n_in = input.width();
         if m.input_mean.len() != 4 * n_in || m.input_std.len() != 4 * n_in {
             return Err(ModelError::Shape("normalisation vectors"));

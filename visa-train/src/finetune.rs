@@ -129,13 +129,25 @@ pub fn read_logs(paths: &[PathBuf]) -> LoggedData {
                     "{what}: incomplete (the run stopped inside it); its {n} ticks are used"
                 ));
             }
-            // Tick t logged (s_t, a_t): the last tick's action has no logged successor state.
-            out.episodes.push(Episode {
-                states: e.states.clone(),
-                achieved: e.achieved_goals.clone(),
-                actions: e.actions[..n - 1].to_vec(),
-            });
-            out.goals.push(e.desired_goals.clone());
+            // A failed tick or a dropped record is a hole: each gap-free run of ticks is an
+            // episode of its own, so no transition is stitched across the hole.
+            let segments = e.segments();
+            if segments.len() > 1 || !e.gaps.is_empty() {
+                out.warnings.push(format!(
+                    "{what}: gaps at step(s) {:?}; used as {} gap-free piece(s)",
+                    e.gaps,
+                    segments.iter().filter(|r| r.len() >= 2).count()
+                ));
+            }
+            for r in segments.into_iter().filter(|r| r.len() >= 2) {
+                // Tick t logged (s_t, a_t): the last tick's action has no logged successor state.
+                out.episodes.push(Episode {
+                    states: e.states[r.clone()].to_vec(),
+                    achieved: e.achieved_goals[r.clone()].to_vec(),
+                    actions: e.actions[r.start..r.end - 1].to_vec(),
+                });
+                out.goals.push(e.desired_goals[r].to_vec());
+            }
         }
         if out.episodes.len() > before {
             out.files_used += 1;

@@ -5,6 +5,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context, Result};
@@ -60,7 +61,104 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-fn write_reg<T: Transport>(bus: &mut Bus<T>, id: u8, reg: &table::Register, value: i32) -> Result<()> {
+/// A procedure's hold on the claw. Every bus access goes through [`Session::bus`], which
+/// refuses once `stop` is set (SIGINT/SIGTERM), so a signal ends the procedure at its next
+/// access. On every way out — [`Session::release`], an error's early return, a panic — torque
+/// goes off on every servo, is read back, and the registers the procedure changed through
+/// [`Session::change`] are put back.
+pub struct Session<'b, T: Transport> {
+    bus: &'b mut Bus<T>,
+    ids: Vec<u8>,
+    changed: Vec<(u8, table::Register, i32)>,
+    stop: &'b AtomicBool,
+    released: bool,
+}
+
+impl<'b, T: Transport> Session<'b, T> {
+    /// A session over servos `ids` of `bus`.
+    pub fn new(bus: &'b mut Bus<T>, ids: &[u8], stop: &'b AtomicBool) -> Self {
+        Session {
+            bus,
+            ids: ids.to_vec(),
+            changed: Vec::new(),
+            stop,
+            released: false,
+        }
+    }
+
+    /// The bus, unless a signal has asked the procedure to stop.
+    pub fn bus(&mut self) -> Result<&mut Bus<T>> {
+        if self.stop.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        Ok(self.bus)
+    }
+
+    /// Writes `value` to `reg` of servo `id`, remembering the value before (once) to restore.
+    pub fn change(&mut self, id: u8, reg: &table::Register, value: i32) -> Result<()> {
+        if !self
+            .changed
+            .iter()
+            .any(|(i, r, _)| *i == id && r.address == reg.address)
+        {
+            let bus = self.bus()?;
+            let (before, _) = retry_transient(3, || bus.read_register(id, reg))
+                .with_context(|| format!("read {} of servo {id}", reg.name))?;
+            self.changed.push((id, *reg, before));
+        }
+        write_reg(self.bus()?, id, reg, value)
+    }
+
+    /// Ends the session: torque off on every servo (read back), then the changed registers
+    /// restored. `Err` when a servo's torque cannot be confirmed off or a register not restored.
+    pub fn release(mut self) -> Result<()> {
+        self.shutdown()
+    }
+
+    fn shutdown(&mut self) -> Result<()> {
+        if self.released {
+            return Ok(());
+        }
+        self.released = true;
+        let bus = &mut *self.bus;
+        let mut doubt = Vec::new();
+        for &id in &self.ids {
+            let _ = retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 0));
+        }
+        for &id in &self.ids {
+            match retry_transient(3, || bus.read_register(id, &table::TORQUE_ENABLE)) {
+                Ok((0, _)) => {}
+                Ok((v, _)) => doubt.push(format!("servo {id} reads Torque Enable {v}")),
+                Err(e) => doubt.push(format!("servo {id}: Torque Enable unreadable ({e})")),
+            }
+        }
+        let mut unrestored = Vec::new();
+        for (id, reg, before) in self.changed.iter().rev() {
+            if retry_transient(3, || bus.write_register(*id, reg, *before)).is_err() {
+                unrestored.push(format!("{} of servo {id} (was {before})", reg.name));
+            }
+        }
+        match (doubt.is_empty(), unrestored.is_empty()) {
+            (true, true) => Ok(()),
+            (false, _) => bail!(
+                "TORQUE IS NOT CONFIRMED OFF: {}; cut the claw's power",
+                doubt.join("; ")
+            ),
+            (true, false) => bail!("torque is off, but could not restore {}", unrestored.join(", ")),
+        }
+    }
+}
+
+impl<T: Transport> Drop for Session<'_, T> {
+    fn drop(&mut self) {
+        if let Err(e) = self.shutdown() {
+            eprintln!("visa-calib: {e:#}");
+        }
+    }
+}
+
+/// Writes a register, retrying lost replies, with the servo and register in the error.
+pub fn write_reg<T: Transport>(bus: &mut Bus<T>, id: u8, reg: &table::Register, value: i32) -> Result<()> {
     retry_transient(3, || bus.write_register(id, reg, value))
         .with_context(|| format!("write {} of servo {id}", reg.name))?;
     Ok(())
@@ -154,9 +252,20 @@ pub struct ExciteReport {
 /// sampling at `rate_hz`; then, with the fingers at the reset pose (clear of the valve), spins
 /// the valve with its motor and lets it coast with the motor off, sampling its speed as fast
 /// as the bus allows. Everything goes to an MCAP log in the runtime's format.
-pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: ExciteConfig) -> Result<ExciteReport> {
+///
+/// Torque is off on every servo when it returns, whether it succeeded or not, and it stops
+/// at its next bus access once `stop` is set.
+pub fn excite<T: Transport>(
+    bus: &mut Bus<T>,
+    c: &Calibration,
+    out: &Path,
+    cfg: ExciteConfig,
+    stop: &AtomicBool,
+) -> Result<ExciteReport> {
     let ids = c.ids();
+    let mut s = Session::new(bus, &ids, stop);
     for &id in &ids {
+        let bus = s.bus()?;
         retry_transient(3, || bus.ping(id)).with_context(|| format!("servo {id} does not answer a ping"))?;
     }
     let coast_eps: Vec<u32> = (0..cfg.spins as u32).map(|n| 100 + n).collect();
@@ -178,10 +287,10 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
         targets: reset.map(|x| x as f32),
     };
     // Hold the claw at the reset pose, valve motor off.
-    write_reg(bus, c.valve.id, &table::TORQUE_ENABLE, 0)?;
+    write_reg(s.bus()?, c.valve.id, &table::TORQUE_ENABLE, 0)?;
     for (k, j) in c.joints.iter().enumerate() {
-        write_reg(bus, j.id, &table::GOAL_POSITION, j.to_ticks(reset[k]).0)?;
-        write_reg(bus, j.id, &table::TORQUE_ENABLE, 1)?;
+        write_reg(s.bus()?, j.id, &table::GOAL_POSITION, j.to_ticks(reset[k])?.0)?;
+        write_reg(s.bus()?, j.id, &table::TORQUE_ENABLE, 1)?;
     }
     std::thread::sleep(Duration::from_millis(800));
     let period = Duration::from_secs_f64(1.0 / cfg.rate_hz);
@@ -195,14 +304,14 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
             // The runtime's convention: a sample's targets are the goals written right after
             // its read, i.e. in force until the next sample.
             rec.targets[k] = goal as f32;
-            let r = read_all(bus, &ids)?;
+            let r = read_all(s.bus()?, &ids)?;
             rec.record(ep, step, &r);
             step += 1;
-            write_reg(bus, j.id, &table::GOAL_POSITION, j.to_ticks(goal).0)?;
+            write_reg(s.bus()?, j.id, &table::GOAL_POSITION, j.to_ticks(goal)?.0)?;
             let start = Instant::now();
             let mut next = start;
             while start.elapsed().as_secs_f64() < cfg.hold {
-                let r = read_all(bus, &ids)?;
+                let r = read_all(s.bus()?, &ids)?;
                 rec.record(ep, step, &r);
                 step += 1;
                 joint_samples += 1;
@@ -219,19 +328,21 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
     let mut coast_samples = 0;
     for (n, &ep) in coast_eps.iter().enumerate() {
         rec.start(ep);
+        let bus = s.bus()?;
         let (p, _) = retry_transient(3, || bus.read_register(v.id, &table::PRESENT_POSITION))
             .with_context(|| format!("read the valve servo {}", v.id))?;
         let dir = if n % 2 == 0 { 1.0 } else { -1.0 };
-        let goal = v.to_ticks(v.to_radians(Ticks(p)) + dir * 3.0).0.clamp(0, 4095);
-        write_reg(bus, v.id, &table::GOAL_POSITION, goal)?;
-        write_reg(bus, v.id, &table::TORQUE_ENABLE, 1)?;
+        let goal = v.to_ticks(v.to_radians(Ticks(p)) + dir * 3.0)?.0.clamp(0, 4095);
+        write_reg(s.bus()?, v.id, &table::GOAL_POSITION, goal)?;
+        write_reg(s.bus()?, v.id, &table::TORQUE_ENABLE, 1)?;
         std::thread::sleep(Duration::from_secs_f64(cfg.spin_up));
-        write_reg(bus, v.id, &table::TORQUE_ENABLE, 0)?;
+        write_reg(s.bus()?, v.id, &table::TORQUE_ENABLE, 0)?;
         let start = Instant::now();
         let mut step = 0;
-        let mut last = read_all(bus, &ids)?;
+        let mut last = read_all(s.bus()?, &ids)?;
         while start.elapsed().as_secs_f64() < cfg.coast {
             // Only the valve's speed changes fast: read it alone, as fast as the bus goes.
+            let bus = s.bus()?;
             let (vel, _) = retry_transient(3, || bus.read_register(v.id, &table::PRESENT_VELOCITY))
                 .with_context(|| format!("read the valve servo {}", v.id))?;
             last[9].1 = vel;
@@ -241,9 +352,7 @@ pub fn excite<T: Transport>(bus: &mut Bus<T>, c: &Calibration, out: &Path, cfg: 
         }
         rec.end(ep);
     }
-    for j in c.all() {
-        let _ = write_reg(bus, j.id, &table::TORQUE_ENABLE, 0);
-    }
+    s.release()?;
     let dropped = rec.sender.dropped();
     drop(rec);
     logger.finish().map_err(anyhow::Error::msg)?;
@@ -283,7 +392,15 @@ pub struct Identification {
 
 impl Identification {
     /// The plant block: the median of the joints' gains and time constants, and the valve.
-    pub fn plant(&self) -> PlantParams {
+    /// `Err` names a parameter whose fit is not physical (a negative gain, damping or
+    /// friction): poor excitation or a wrong torque constant, never something to train on.
+    pub fn plant(&self) -> Result<PlantParams, calib::CalibError> {
+        let p = self.plant_unchecked();
+        p.check()?;
+        Ok(p)
+    }
+
+    fn plant_unchecked(&self) -> PlantParams {
         let median = |mut v: Vec<f64>| -> Option<f64> {
             if v.is_empty() {
                 return None;
@@ -301,7 +418,7 @@ impl Identification {
             ),
             delay: None,
             valve_damping: self.valve.map(|v| v.damping),
-            valve_friction: self.valve.map(|v| v.friction.max(0.0)),
+            valve_friction: self.valve.map(|v| v.friction),
         }
     }
 }
@@ -385,12 +502,20 @@ pub fn identify(
             let mut sorted = dts.clone();
             sorted.sort_by(f64::total_cmp);
             let dt = sorted.get(sorted.len() / 2).copied().unwrap_or(0.1);
+            if !e.gaps.is_empty() {
+                warnings.push(format!(
+                    "{name}: episode {}: gaps at step(s) {:?}; no sample spans one",
+                    e.number, e.gaps
+                ));
+            }
+            // Each gap-free run of ticks on its own: a sample pairs tick t with tick t − 1.
+            let segments: Vec<_> = e.segments().into_iter().map(|r| r.start..r.end.min(n)).collect();
             for (k, jc) in c.joints.iter().enumerate() {
                 // The servo tapers its drive near Velocity Limit: those samples misstate the gain.
                 let v_limit = VelocityUnits(jc.model.default_value(&table::VELOCITY_LIMIT))
                     .to_rad_per_sec()
                     .0 as f64;
-                for t in 1..n {
+                for t in segments.iter().flat_map(|r| r.start + 1..r.end) {
                     let v = e.velocities[t][k] as f64 * jc.scale;
                     if v.abs() > 0.8 * v_limit {
                         continue;
@@ -401,9 +526,11 @@ pub fn identify(
                         torque: e.currents_ma[t][k] as f64 / 1000.0 * torque_constant * jc.scale,
                     });
                 }
-                let q: Vec<f64> = e.joints[..n].iter().map(|q| q[k] as f64).collect();
-                let g: Vec<f64> = e.targets[..n].iter().map(|g| g[k] as f64).collect();
-                responses[k].push((q, g, dt));
+                for r in segments.iter().filter(|r| r.len() >= 3) {
+                    let q: Vec<f64> = e.joints[r.clone()].iter().map(|q| q[k] as f64).collect();
+                    let g: Vec<f64> = e.targets[r.clone()].iter().map(|g| g[k] as f64).collect();
+                    responses[k].push((q, g, dt));
+                }
             }
         }
         calibration.get_or_insert(c);
@@ -449,4 +576,30 @@ pub fn identify(
         calibration,
         warnings,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fit_that_is_not_physical_is_refused_by_name() {
+        let id = |damping: f64, friction: f64| Identification {
+            joints: Vec::new(),
+            valve: Some(ValveFit {
+                damping,
+                friction,
+                rms_residual: 0.0,
+                samples: 100,
+            }),
+            calibration: Calibration::dclaw_default(),
+            warnings: Vec::new(),
+        };
+        let e = id(-0.02, 0.01).plant().unwrap_err().to_string();
+        assert!(e.contains("`plant.valve_damping`"), "{e}");
+        let e = id(0.02, -0.001).plant().unwrap_err().to_string();
+        assert!(e.contains("`plant.valve_friction`"), "{e}");
+        let p = id(0.02, 0.01).plant().unwrap();
+        assert_eq!((p.valve_damping, p.valve_friction), (Some(0.02), Some(0.01)));
+    }
 }

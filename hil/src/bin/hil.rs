@@ -166,7 +166,7 @@ fn run_serve(args: ServeArgs) -> Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
         .context("cannot install the SIGINT/SIGTERM handler")?;
-    serve(&mut bus, pty, pace, &stop);
+    serve(&mut bus, pty, pace, &stop).context("hil: the virtual claw stopped")?;
     eprintln!("hil: stopped after {:.1} s; link removed", bus.time().as_secs_f64());
     Ok(())
 }
@@ -185,7 +185,9 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
         let calib = calib.clone();
         std::thread::spawn(move || {
             let mut bus = VirtualBus::dclaw(&calib, 1_000_000, Injector::none());
-            serve(&mut bus, pty, true, &stop);
+            if let Err(e) = serve(&mut bus, pty, true, &stop) {
+                eprintln!("hil: {e}");
+            }
         })
     };
     let result = (|| -> Result<()> {
@@ -252,8 +254,8 @@ fn run_demo(seconds: f64, rate: f64) -> Result<()> {
                 .joints
                 .iter()
                 .zip(goal)
-                .map(|(j, g)| j.to_ticks(g).0.to_le_bytes())
-                .collect();
+                .map(|(j, g)| j.to_ticks(g).map(|t| t.0.to_le_bytes()))
+                .collect::<Result<_, _>>()?;
             bus.sync_write(
                 table::GOAL_POSITION.address,
                 4,

@@ -11,7 +11,7 @@ use calib::Calibration;
 use clap::{Parser, ValueEnum};
 use dynamixel::transport::SerialTransport;
 use visa_runtime::controller::log::Logger;
-use visa_runtime::controller::{Abort, Config, Controller, GoalMode, TaskKind};
+use visa_runtime::controller::{Abort, Config, Controller, GoalMode, TaskKind, TorqueNotOff, EXIT_TORQUE_NOT_OFF};
 use visa_runtime::model::Policy;
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -33,9 +33,13 @@ enum TaskArg {
                   tick reads all servos with one fast sync read, builds the trainer's observation, runs the \
                   policy, applies ROBEL's action transform and the calibrated limits, and writes goals with \
                   one sync write, on absolute deadlines.\n\n\
-                  Faults turn torque off and exit with a distinct code: 2 start-up, 3 bus failure (after \
-                  --max-failed-ticks), 4 a hardware error or alert, 5 over-temperature or under-voltage. \
-                  SIGINT/SIGTERM turn torque off, finish the log and exit 0.",
+                  Every exit path turns torque off on every servo, reads Torque Enable back, clears the bus \
+                  watchdog and restores what start-up changed (Return Delay Time, the valve's operating \
+                  mode). Exit codes: 0 done or stopped by SIGINT/SIGTERM (within one tick, in any phase; \
+                  a second signal cannot skip the torque-off), 1 bad arguments or files, 2 start-up, 3 bus \
+                  failure (after --max-failed-ticks, or a tripped watchdog), 4 a hardware error or alert, 5 \
+                  over-temperature, under-voltage or health unreadable, 6 the policy produced a NaN or \
+                  out-of-range action, 7 torque could NOT be confirmed off (cut the power), 8 internal error.",
     after_help = "Example (against the HIL harness):\n  hil serve --robot dclaw --link /tmp/dclaw --pace &\n  \
                   visa-runtime --port /tmp/dclaw --model policy.visa --episodes 5 --log logs/"
 )]
@@ -52,7 +56,8 @@ struct Cli {
     /// Bus baud rate.
     #[arg(long, default_value_t = 1_000_000)]
     baud: u32,
-    /// Control rate, Hz (default: the model's).
+    /// Control rate, Hz (default: the model's). Joint speed stays capped in rad/s (the model's
+    /// speed or the calibration's `max_velocity`, whichever is lower) at any rate.
     #[arg(long)]
     rate: Option<f64>,
     /// Task.
@@ -91,6 +96,8 @@ struct Cli {
 enum Failure {
     Setup(anyhow::Error),
     Abort(Abort),
+    TorqueNotOff(TorqueNotOff),
+    Panic,
 }
 
 fn run(cli: Cli) -> Result<(), Failure> {
@@ -177,22 +184,49 @@ fn run(cli: Cli) -> Result<(), Failure> {
     };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
-        .context("install the signal handler")
-        .map_err(setup)?;
-    let result = Controller::start(transport, calib, &policy, config, sender, &stop).and_then(|mut c| {
+    // The first signal asks for a stop within a tick; later ones cannot cut the shutdown
+    // short (torque goes off before the process exits), and say so.
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::Relaxed) {
+            eprintln!("visa-runtime: already stopping: turning torque off before exiting");
+        }
+    })
+    .context("install the signal handler")
+    .map_err(setup)?;
+    // A panic unwinds through the controller, whose drop turns torque off; catching it here
+    // lets the log still be finished and the exit code say what happened.
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let mut c = Controller::start(transport, calib, &policy, config, sender, &stop)?;
         let r = c.run();
-        c.torque_off();
+        let torque = c.shutdown();
         drop(c.take_log());
-        r
-    });
+        Ok((r, torque))
+    }));
     let log_stats = logger.map(|l| (l.path().to_path_buf(), l.finish()));
     if let Some((path, stats)) = &log_stats {
         match stats {
+            Ok(s) if s.dropped > 0 => eprintln!(
+                "visa-runtime: log {} ({} messages; {} records dropped because the disk fell behind, marked in the log)",
+                path.display(),
+                s.messages,
+                s.dropped
+            ),
             Ok(s) => eprintln!("visa-runtime: log {} ({} messages)", path.display(), s.messages),
             Err(e) => eprintln!("visa-runtime: log {} failed: {e}", path.display()),
         }
     }
+    let result = match outcome {
+        Err(_) => return Err(Failure::Panic),
+        // Start-up failed: the half-built controller turned torque off as it dropped.
+        Ok(Err(a)) => Err(a),
+        Ok(Ok((r, Err(torque)))) => {
+            if let Err(a) = &r {
+                eprintln!("visa-runtime: {a}");
+            }
+            return Err(Failure::TorqueNotOff(torque));
+        }
+        Ok(Ok((r, Ok(())))) => r,
+    };
     let report = result.map_err(Failure::Abort)?;
     let n = report.successes.len().max(1);
     let ok = report.successes.iter().filter(|&&s| s).count();
@@ -211,6 +245,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
     Ok(())
 }
 
+/// Exit code after a panic (torque was turned off as the controller unwound).
+const EXIT_PANIC: u8 = 8;
+
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
@@ -218,9 +255,21 @@ fn main() -> ExitCode {
             eprintln!("visa-runtime: {e:#}");
             ExitCode::from(1)
         }
+        Err(Failure::Abort(Abort::Interrupted)) => {
+            eprintln!("visa-runtime: interrupted before the first episode; torque off");
+            ExitCode::SUCCESS
+        }
         Err(Failure::Abort(a)) => {
             eprintln!("visa-runtime: {a}; torque off");
             ExitCode::from(a.exit_code() as u8)
+        }
+        Err(Failure::TorqueNotOff(e)) => {
+            eprintln!("visa-runtime: DANGER: {e}; the claw may still hold torque: cut its power");
+            ExitCode::from(EXIT_TORQUE_NOT_OFF as u8)
+        }
+        Err(Failure::Panic) => {
+            eprintln!("visa-runtime: internal error (a panic, above); torque off; please report it");
+            ExitCode::from(EXIT_PANIC)
         }
     }
 }

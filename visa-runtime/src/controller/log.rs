@@ -79,6 +79,13 @@ pub enum EpisodeEvent {
         /// Valve angle at the start, rad.
         valve: f32,
     },
+    /// A tick that failed (its read did not come back): no state or action at this step.
+    Gap {
+        /// Episode number.
+        episode: u32,
+        /// The step that has no record.
+        step: u32,
+    },
     /// An episode ended.
     End {
         /// Episode number.
@@ -145,6 +152,9 @@ pub struct LogStats {
     pub messages: u64,
     /// Chunks finished by the once-a-second flush.
     pub flushes: u64,
+    /// Records the tick could not queue because the logger fell behind (each is also an
+    /// `event: "dropped"` message in the log, where it happened).
+    pub dropped: u64,
 }
 
 fn schema(properties: serde_json::Value) -> Vec<u8> {
@@ -162,6 +172,7 @@ impl Logger {
         let file = File::create(path).map_err(|e| format!("cannot create log {}: {e}", path.display()))?;
         let (producer, mut consumer) = rtrb::RingBuffer::<LogItem>::new(4096);
         let dropped = Arc::new(AtomicU64::new(0));
+        let dropped_in_thread = dropped.clone();
         let thread = std::thread::Builder::new()
             .name("mcap-logger".into())
             .spawn(move || -> Result<LogStats, String> {
@@ -187,9 +198,12 @@ impl Logger {
                     "read_us": {"type": "number"}, "infer_us": {"type": "number"}, "tick_us": {"type": "number"},
                     "late_us": {"type": "number"}, "overruns": {"type": "integer"}}))?;
                 let episode = channel(&mut w, EPISODE_TOPIC, "visa.Episode", json!({
-                    "event": {"type": "string"}, "episode": {"type": "integer"}, "goal": {"type": "number"},
-                    "valve": {"type": "number"}, "angle_error": {"type": "number"}, "success": {"type": "boolean"}}))?;
+                    "event": {"type": "string"}, "episode": {"type": "integer"}, "step": {"type": "integer"},
+                    "goal": {"type": "number"}, "valve": {"type": "number"}, "angle_error": {"type": "number"},
+                    "success": {"type": "boolean"}, "dropped": {"type": "integer"}}))?;
                 let mut stats = LogStats::default();
+                let mut reported_drops = 0u64;
+                let mut last_time = 0u64;
                 let mut seq = 0u32;
                 let mut last_flush = Instant::now();
                 let mut write = |w: &mut mcap::Writer<BufWriter<File>>, ch: u16, t: u64, v: serde_json::Value, stats: &mut LogStats| {
@@ -202,8 +216,16 @@ impl Logger {
                     let mut idle = true;
                     while let Ok(item) = consumer.pop() {
                         idle = false;
+                        // Records the queue had no room for are said in the log itself, in order,
+                        // so that a reader knows the file has holes and where they begin.
+                        let drops = dropped_in_thread.load(Ordering::Relaxed);
+                        if drops > reported_drops {
+                            write(&mut w, episode, last_time, json!({"event": "dropped", "dropped": drops - reported_drops}), &mut stats)?;
+                            reported_drops = drops;
+                        }
                         match item {
                             LogItem::Tick(r) => {
+                                last_time = r.time_ns;
                                 write(&mut w, state, r.time_ns, json!({"episode": r.episode, "step": r.step,
                                     "joints": r.joints, "velocities": r.velocities, "currents_ma": r.currents,
                                     "valve": r.valve, "valve_velocity": r.valve_velocity}), &mut stats)?;
@@ -218,6 +240,10 @@ impl Logger {
                             LogItem::Episode(t, EpisodeEvent::Start { episode: e, goal, valve }) => {
                                 write(&mut w, episode, t, json!({"event": "start", "episode": e, "goal": goal, "valve": valve}), &mut stats)?;
                             }
+                            LogItem::Episode(t, EpisodeEvent::Gap { episode: e, step }) => {
+                                last_time = t;
+                                write(&mut w, episode, t, json!({"event": "gap", "episode": e, "step": step}), &mut stats)?;
+                            }
                             LogItem::Episode(t, EpisodeEvent::End { episode: e, angle_error, success }) => {
                                 write(&mut w, episode, t, json!({"event": "end", "episode": e, "angle_error": angle_error, "success": success}), &mut stats)?;
                             }
@@ -229,6 +255,11 @@ impl Logger {
                         last_flush = Instant::now();
                     }
                     if consumer.is_abandoned() && consumer.is_empty() {
+                        let drops = dropped_in_thread.load(Ordering::Relaxed);
+                        if drops > reported_drops {
+                            write(&mut w, episode, last_time, json!({"event": "dropped", "dropped": drops - reported_drops}), &mut stats)?;
+                        }
+                        stats.dropped = drops;
                         w.finish().map_err(err)?;
                         return Ok(stats);
                     }
@@ -288,10 +319,35 @@ pub struct LoggedEpisode {
     pub times_ns: Vec<u64>,
     /// Joint targets sent at each tick, rad.
     pub targets: Vec<[f32; JOINTS]>,
+    /// The step number of each tick above: consecutive except across a gap.
+    pub steps: Vec<u32>,
+    /// Steps the log says have no record (failed ticks), and where records were dropped.
+    pub gaps: Vec<u32>,
     /// Whether the episode's end event is in the log (a crash can cut an episode short).
     pub complete: bool,
     /// Success, if the episode ended.
     pub success: Option<bool>,
+}
+
+impl LoggedEpisode {
+    /// Index ranges of ticks whose steps follow one another without a gap: a transition
+    /// (tick t → t + 1) is real only inside one of them.
+    pub fn segments(&self) -> Vec<core::ops::Range<usize>> {
+        let mut out = Vec::new();
+        let mut start = 0;
+        for i in 1..=self.steps.len() {
+            if i == self.steps.len() || self.steps[i] != self.steps[i - 1] + 1 {
+                out.push(start..i);
+                start = i;
+            }
+        }
+        out
+    }
+
+    /// Whether the episode's ticks run without a gap from step 0.
+    pub fn contiguous(&self) -> bool {
+        self.steps.first().is_none_or(|&s| s == 0) && self.segments().len() <= 1
+    }
 }
 
 /// What a log file holds.
@@ -301,8 +357,10 @@ pub struct LogContents {
     pub metadata: BTreeMap<String, String>,
     /// Episodes in order.
     pub episodes: Vec<LoggedEpisode>,
-    /// Problems met, with where: a torn tail, malformed messages.
+    /// Problems met, with where: a torn tail, malformed messages, dropped records.
     pub warnings: Vec<String>,
+    /// Records the logger said it dropped.
+    pub dropped: u64,
 }
 
 fn floats<const N: usize>(v: &serde_json::Value) -> Option<[f32; N]> {
@@ -317,29 +375,91 @@ fn floats<const N: usize>(v: &serde_json::Value) -> Option<[f32; N]> {
     Some(out)
 }
 
-/// The episode a tick message belongs to: the current one, or a new one when the number moves on.
-fn episode_for<'a>(
-    current: &'a mut Option<LoggedEpisode>,
-    done: &mut Vec<LoggedEpisode>,
-    v: &serde_json::Value,
-) -> &'a mut LoggedEpisode {
-    let number = v["episode"].as_u64().unwrap_or(0) as u32;
-    if current.as_ref().is_some_and(|c| c.number != number) {
-        done.extend(current.take());
+/// One step's two messages, joined by (episode, step) rather than by arrival order.
+#[derive(Default)]
+struct StepParts {
+    state: Option<(serde_json::Value, u64)>,
+    policy: Option<serde_json::Value>,
+}
+
+/// An episode being read: its messages by step, and its end.
+#[derive(Default)]
+struct Pending {
+    number: u32,
+    steps: BTreeMap<u32, StepParts>,
+    gaps: Vec<u32>,
+    complete: bool,
+    success: Option<bool>,
+}
+
+impl Pending {
+    /// Assembles the episode from the steps that have both their state and their policy
+    /// message; a step with only one of them is a gap, with a warning.
+    fn finish(self, warnings: &mut Vec<String>) -> LoggedEpisode {
+        let mut e = LoggedEpisode {
+            number: self.number,
+            complete: self.complete,
+            success: self.success,
+            gaps: self.gaps,
+            ..LoggedEpisode::default()
+        };
+        for (step, parts) in self.steps {
+            let (Some((st, time)), Some(p)) = (parts.state, parts.policy) else {
+                warnings.push(format!(
+                    "episode {} step {step}: only one of its state and policy messages; left out",
+                    self.number
+                ));
+                e.gaps.push(step);
+                continue;
+            };
+            let fields = (
+                floats(&p["state"]),
+                floats(&p["action"]),
+                floats(&p["desired_goal"]),
+                floats(&p["achieved_goal"]),
+                floats(&st["joints"]),
+                st["valve"].as_f64(),
+            );
+            let (Some(s), Some(a), Some(d), Some(g), Some(q), Some(valve)) = fields else {
+                warnings.push(format!(
+                    "episode {} step {step}: missing or malformed fields; left out",
+                    self.number
+                ));
+                e.gaps.push(step);
+                continue;
+            };
+            e.steps.push(step);
+            e.states.push(s);
+            e.actions.push(a);
+            e.desired_goals.push(d);
+            e.achieved_goals.push(g);
+            e.targets.push(floats(&p["targets"]).unwrap_or([f32::NAN; JOINTS]));
+            e.joints.push(q);
+            e.valve.push(valve as f32);
+            e.velocities
+                .push(floats(&st["velocities"]).unwrap_or([f32::NAN; JOINTS]));
+            e.currents_ma
+                .push(floats(&st["currents_ma"]).unwrap_or([f32::NAN; JOINTS]));
+            e.valve_velocity
+                .push(st["valve_velocity"].as_f64().map_or(f32::NAN, |x| x as f32));
+            e.times_ns.push(time);
+        }
+        e.gaps.sort_unstable();
+        e.gaps.dedup();
+        e
     }
-    current.get_or_insert_with(|| LoggedEpisode {
-        number,
-        ..LoggedEpisode::default()
-    })
 }
 
 /// Reads a run log message by message, without needing its summary section, so that the log
 /// of a crashed run is read up to where it was cut. Malformed messages are skipped with a
-/// warning naming the message.
+/// warning naming the message. A tick's state and policy messages are joined by their
+/// (episode, step), so a lost message leaves a gap, never a misaligned pair; gaps are listed
+/// per episode ([`LoggedEpisode::gaps`], [`LoggedEpisode::segments`]).
 pub fn read(bytes: &[u8]) -> Result<LogContents, String> {
     let mut out = LogContents::default();
     let stream = mcap::MessageStream::new(bytes).map_err(|e| format!("not an MCAP file: {e}"))?;
-    let mut current: Option<LoggedEpisode> = None;
+    let mut current: Option<Pending> = None;
+    let mut dropped = 0u64;
     for (i, m) in stream.enumerate() {
         let m = match m {
             Ok(m) => m,
@@ -354,57 +474,62 @@ pub fn read(bytes: &[u8]) -> Result<LogContents, String> {
                 .push(format!("message {i} on {}: not JSON", m.channel.topic));
             continue;
         };
-        match m.channel.topic.as_str() {
-            POLICY_TOPIC => {
-                let e = episode_for(&mut current, &mut out.episodes, &v);
-                match (
-                    floats(&v["state"]),
-                    floats(&v["action"]),
-                    floats(&v["desired_goal"]),
-                    floats(&v["achieved_goal"]),
-                ) {
-                    (Some(s), Some(a), Some(d), Some(g)) => {
-                        e.states.push(s);
-                        e.actions.push(a);
-                        e.desired_goals.push(d);
-                        e.achieved_goals.push(g);
-                        e.targets.push(floats(&v["targets"]).unwrap_or([f32::NAN; JOINTS]));
-                    }
-                    _ => out
-                        .warnings
-                        .push(format!("message {i} on {POLICY_TOPIC}: missing or malformed fields")),
+        let topic = m.channel.topic.as_str();
+        if topic != POLICY_TOPIC && topic != STATE_TOPIC && topic != EPISODE_TOPIC {
+            continue;
+        }
+        if topic == EPISODE_TOPIC && v["event"] == "dropped" {
+            let n = v["dropped"].as_u64().unwrap_or(1);
+            dropped += n;
+            out.warnings
+                .push(format!("message {i}: the logger dropped {n} record(s) here"));
+            continue;
+        }
+        let (Some(number), step) = (v["episode"].as_u64(), v["step"].as_u64()) else {
+            out.warnings
+                .push(format!("message {i} on {topic}: no episode number; skipped"));
+            continue;
+        };
+        let number = number as u32;
+        if current.as_ref().is_some_and(|c| c.number != number) {
+            let done = current.take().expect("checked");
+            out.episodes.push(done.finish(&mut out.warnings));
+        }
+        let e = current.get_or_insert_with(|| Pending {
+            number,
+            ..Pending::default()
+        });
+        match (topic, step) {
+            (EPISODE_TOPIC, _) if v["event"] == "end" => {
+                e.complete = true;
+                e.success = v["success"].as_bool();
+                let done = current.take().expect("just set");
+                out.episodes.push(done.finish(&mut out.warnings));
+            }
+            (EPISODE_TOPIC, Some(step)) if v["event"] == "gap" => e.gaps.push(step as u32),
+            (EPISODE_TOPIC, _) => {}
+            (_, None) => out
+                .warnings
+                .push(format!("message {i} on {topic}: no step number; skipped")),
+            (_, Some(step)) => {
+                let parts = e.steps.entry(step as u32).or_default();
+                let slot_taken = if topic == STATE_TOPIC {
+                    parts.state.replace((v, m.log_time)).is_some()
+                } else {
+                    parts.policy.replace(v).is_some()
+                };
+                if slot_taken {
+                    out.warnings.push(format!(
+                        "message {i} on {topic}: step {step} of episode {number} twice; the later kept"
+                    ));
                 }
             }
-            STATE_TOPIC => {
-                let e = episode_for(&mut current, &mut out.episodes, &v);
-                match (floats(&v["joints"]), v["valve"].as_f64()) {
-                    (Some(q), Some(valve)) => {
-                        e.joints.push(q);
-                        e.valve.push(valve as f32);
-                        e.velocities
-                            .push(floats(&v["velocities"]).unwrap_or([f32::NAN; JOINTS]));
-                        e.currents_ma
-                            .push(floats(&v["currents_ma"]).unwrap_or([f32::NAN; JOINTS]));
-                        e.valve_velocity
-                            .push(v["valve_velocity"].as_f64().map_or(f32::NAN, |x| x as f32));
-                        e.times_ns.push(m.log_time);
-                    }
-                    _ => out
-                        .warnings
-                        .push(format!("message {i} on {STATE_TOPIC}: missing or malformed fields")),
-                }
-            }
-            EPISODE_TOPIC if v["event"] == "end" => {
-                if let Some(e) = current.as_mut() {
-                    e.complete = true;
-                    e.success = v["success"].as_bool();
-                }
-                out.episodes.extend(current.take());
-            }
-            _ => {}
         }
     }
-    out.episodes.extend(current.take());
+    if let Some(done) = current.take() {
+        out.episodes.push(done.finish(&mut out.warnings));
+    }
+    out.dropped = dropped;
     // Metadata sits in the data section too; read it the same tolerant way.
     if let Ok(records) = mcap::read::LinearReader::new(bytes) {
         for r in records {

@@ -99,7 +99,7 @@ pub enum Abort {
         /// What it reported.
         cause: String,
     },
-    /// A servo ran too hot or its supply sagged.
+    /// A servo ran too hot or its supply sagged, or its health could not be read.
     #[error("servo {id}: {cause}")]
     Health {
         /// The servo.
@@ -107,18 +107,53 @@ pub enum Abort {
         /// Temperature or voltage, with the limit.
         cause: String,
     },
+    /// The policy produced an action with no joint goal: NaN, infinite, or out of range.
+    #[error("the policy produced a bad action: {0}")]
+    BadAction(String),
+    /// SIGINT or SIGTERM asked the run to stop (not a fault).
+    #[error("interrupted")]
+    Interrupted,
 }
 
+/// Exit code when torque could not be confirmed off at exit, whatever else happened: the claw
+/// may still be powered and needs a person.
+pub const EXIT_TORQUE_NOT_OFF: i32 = 7;
+
 impl Abort {
-    /// The process exit code: 2 start-up, 3 bus, 4 hardware error, 5 temperature or voltage.
+    /// The process exit code: 0 interrupted, 2 start-up, 3 bus, 4 hardware error,
+    /// 5 temperature or voltage, 6 a bad action ([`EXIT_TORQUE_NOT_OFF`] overrides them all).
     pub fn exit_code(&self) -> i32 {
         match self {
+            Abort::Interrupted => 0,
             Abort::Startup(_) => 2,
             Abort::Bus(_) => 3,
             Abort::Hardware { .. } => 4,
             Abort::Health { .. } => 5,
+            Abort::BadAction(_) => 6,
         }
     }
+}
+
+/// Torque could not be confirmed off: the servos named either refused the write, did not
+/// answer, or still read Torque Enable 1.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("torque is not confirmed off on servo(s) {ids:?}: {reason}")]
+pub struct TorqueNotOff {
+    /// The servos in doubt.
+    pub ids: Vec<u8>,
+    /// The first failure met.
+    pub reason: String,
+}
+
+/// What start-up changed on the servos, to put back at exit.
+#[derive(Debug, Clone, Copy, Default)]
+struct Restore {
+    /// Return Delay Time before start-up, per servo in bus order (EEPROM).
+    return_delay: [Option<i32>; 10],
+    /// Bus Watchdog before start-up, per finger servo (RAM; `None` where it was not set).
+    watchdog: [Option<i32>; JOINTS],
+    /// The valve's Operating Mode before start-up, if start-up switched it to extended position.
+    valve_mode: Option<i32>,
 }
 
 /// What a finished run reports.
@@ -190,6 +225,11 @@ pub struct Controller<'p, T: Transport> {
     start: Instant,
     epoch_ns: u64,
     stop: &'p std::sync::atomic::AtomicBool,
+    restore: Restore,
+    /// Whether [`Controller::shutdown`] has run (drop then does nothing more).
+    released: bool,
+    /// Consecutive health reads that did not cover every servo.
+    health_failures: u32,
 }
 
 fn startup_err(id: u8, what: impl std::fmt::Display) -> Abort {
@@ -197,7 +237,9 @@ fn startup_err(id: u8, what: impl std::fmt::Display) -> Abort {
 }
 
 impl<'p, T: Transport> Controller<'p, T> {
-    /// Runs the start-up checks and enables torque. On error nothing has been enabled.
+    /// Runs the start-up checks and enables torque. On any error, and on SIGINT/SIGTERM
+    /// meanwhile, every servo's torque is turned off and what start-up changed is put back
+    /// before the error returns (the half-built controller's drop does it).
     pub fn start(
         transport: T,
         calib: Calibration,
@@ -212,7 +254,35 @@ impl<'p, T: Transport> Controller<'p, T> {
                 config.rate_hz
             )));
         }
-        let mut bus = Bus::with_config(
+        // The calibration must be the one the policy was trained with, and the joints' speed
+        // limit holds in rad/s at this rate, not per tick of the model's rate.
+        let trained = policy.action.transform();
+        for (i, j) in calib.joints.iter().enumerate() {
+            if j.min > trained.min[i] + 1e-3 || j.max < trained.max[i] - 1e-3 {
+                return Err(startup_err(
+                    j.id,
+                    format!(
+                        "calibrated limits [{:.3}, {:.3}] rad are narrower than the model's [{:.3}, {:.3}]",
+                        j.min, j.max, trained.min[i], trained.max[i]
+                    ),
+                ));
+            }
+        }
+        let speed_limit = calib
+            .joints
+            .iter()
+            .map(|j| j.max_velocity)
+            .fold(f64::INFINITY, f64::min);
+        let transform = trained.at_rate(policy.control_rate_hz as f64, config.rate_hz, speed_limit);
+        let rate = policy.control_rate_hz as f64;
+        if (rate - config.rate_hz).abs() > 1e-6 {
+            eprintln!(
+                "visa-runtime: running at {} Hz; the model was trained at {rate} Hz (joint speed still capped at {:.3} rad/s)",
+                config.rate_hz,
+                transform.max_step * config.rate_hz
+            );
+        }
+        let bus = Bus::with_config(
             transport,
             BusConfig {
                 margin: config.margin,
@@ -220,11 +290,43 @@ impl<'p, T: Transport> Controller<'p, T> {
             },
         );
         let ids = calib.ids();
-        let mut models = [Model::Xh430V350; 10];
+        let mut c = Controller {
+            bus,
+            calib,
+            ids,
+            models: [Model::Xh430V350; 10],
+            policy,
+            transform,
+            rng: NoiseRng::new(config.seed),
+            config,
+            scratch: Scratch::default(),
+            log,
+            start: Instant::now(),
+            epoch_ns: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
+            stop,
+            restore: Restore::default(),
+            released: false,
+            health_failures: 0,
+        };
+        // From here an early return drops `c`, which turns torque off and restores.
+        c.prepare()?;
+        Ok(c)
+    }
+
+    /// Start-up proper: every servo answers with a known model and no hardware error; torque
+    /// off, position mode (the valve in extended position, once), Return Delay Time 0, the
+    /// fingers' bus watchdog; then hold the present pose and enable the fingers.
+    fn prepare(&mut self) -> Result<(), Abort> {
+        let ids = self.ids;
         // 1. Every servo answers, with a model we know.
-        for (slot, &id) in models.iter_mut().zip(&ids) {
+        for k in 0..ids.len() {
+            self.check_stop()?;
+            let id = ids[k];
+            let bus = &mut self.bus;
             let p = retry_transient(3, || bus.ping(id)).map_err(|e| startup_err(id, e))?;
-            *slot = Model::from_number(p.model).ok_or_else(|| {
+            self.models[k] = Model::from_number(p.model).ok_or_else(|| {
                 startup_err(
                     id,
                     format!(
@@ -245,88 +347,90 @@ impl<'p, T: Transport> Controller<'p, T> {
                 ));
             }
         }
-        // 2. Position mode, torque off, Return Delay Time 0, the bus watchdog where allowed.
-        let watchdog = ((3.0 / config.rate_hz) / 0.02).ceil().clamp(1.0, 127.0) as i32;
-        for &id in &ids {
+        // 2. Torque off, the operating mode, Return Delay Time 0.
+        let position = table::operating_mode::POSITION as i32;
+        let extended = table::operating_mode::EXTENDED_POSITION as i32;
+        for (k, &id) in ids.iter().enumerate() {
+            self.check_stop()?;
+            let bus = &mut self.bus;
+            retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 0)).map_err(|e| startup_err(id, e))?;
             let (mode, _) =
                 retry_transient(3, || bus.read_register(id, &table::OPERATING_MODE)).map_err(|e| startup_err(id, e))?;
-            if mode != table::operating_mode::POSITION as i32 {
+            let is_valve = k == 9;
+            if is_valve && mode == position {
+                // The valve turns many times: extended position mode, set once per run (an
+                // EEPROM write), so that resets never rewrite EEPROM.
+                retry_transient(3, || bus.write_register(id, &table::OPERATING_MODE, extended))
+                    .map_err(|e| startup_err(id, e))?;
+                self.restore.valve_mode = Some(mode);
+            } else if !(mode == position || (is_valve && mode == extended)) {
+                let expected = if is_valve {
+                    "3 (position) or 4 (extended position)"
+                } else {
+                    "3 (position)"
+                };
                 return Err(startup_err(
                     id,
                     format!(
-                        "operating mode {mode}, expected 3 (position); set it with `dxl write {id} operating_mode 3`"
+                        "operating mode {mode}, expected {expected}; set it with `dxl write {id} operating_mode 3`"
                     ),
                 ));
             }
-            retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 0)).map_err(|e| startup_err(id, e))?;
-            retry_transient(3, || bus.write_register(id, &table::RETURN_DELAY_TIME, 0))
+            let (delay, _) = retry_transient(3, || bus.read_register(id, &table::RETURN_DELAY_TIME))
                 .map_err(|e| startup_err(id, e))?;
+            if delay != 0 {
+                retry_transient(3, || bus.write_register(id, &table::RETURN_DELAY_TIME, 0))
+                    .map_err(|e| startup_err(id, e))?;
+                self.restore.return_delay[k] = Some(delay);
+            }
         }
-        bus.set_config(BusConfig {
+        self.bus.set_config(BusConfig {
             return_delay: Duration::ZERO,
-            ..bus.config()
+            ..self.bus.config()
         });
-        for &id in &ids[..9] {
-            match retry_transient(3, || bus.write_register(id, &table::BUS_WATCHDOG, watchdog)) {
-                Ok(_) => {}
+        // 3. The fingers' bus watchdog: three periods, so a dead host stops them within three
+        // ticks. Every phase keeps every finger fed (ticks, resets, waits).
+        let watchdog = ((3.0 / self.config.rate_hz) / 0.02).ceil().clamp(1.0, 127.0) as i32;
+        for k in 0..JOINTS {
+            let id = ids[k];
+            let bus = &mut self.bus;
+            let before = match retry_transient(3, || bus.read_register(id, &table::BUS_WATCHDOG)) {
+                Ok((v, _)) => v.max(0),
                 Err(BusError::Status { .. }) => {
-                    eprintln!("visa-runtime: servo {id} has no bus watchdog; continuing without it")
+                    eprintln!("visa-runtime: servo {id} has no bus watchdog; continuing without it");
+                    continue;
+                }
+                Err(e) => return Err(startup_err(id, e)),
+            };
+            match retry_transient(3, || bus.write_register(id, &table::BUS_WATCHDOG, watchdog)) {
+                Ok(_) => self.restore.watchdog[k] = Some(before),
+                Err(BusError::Status { .. }) => {
+                    eprintln!("visa-runtime: servo {id} refused a bus watchdog; continuing without it")
                 }
                 Err(e) => return Err(startup_err(id, e)),
             }
         }
-        // 3. The calibration must be the one the policy was trained with.
-        let transform = ActionTransform {
-            half_range: policy.action.half_range.map(f64::from),
-            min: policy.action.min.map(f64::from),
-            max: policy.action.max.map(f64::from),
-            max_step: policy.action.max_step as f64,
-        };
-        for (i, j) in calib.joints.iter().enumerate() {
-            if j.min > transform.min[i] + 1e-3 || j.max < transform.max[i] - 1e-3 {
-                return Err(startup_err(
-                    j.id,
-                    format!(
-                        "calibrated limits [{:.3}, {:.3}] rad are narrower than the model's [{:.3}, {:.3}]",
-                        j.min, j.max, transform.min[i], transform.max[i]
-                    ),
-                ));
-            }
-        }
-        let rate = policy.control_rate_hz as f64;
-        if (rate - config.rate_hz).abs() > 1e-6 {
-            eprintln!(
-                "visa-runtime: running at {} Hz; the model was trained at {rate} Hz",
-                config.rate_hz
-            );
-        }
-        let mut c = Controller {
-            bus,
-            calib,
-            ids,
-            models,
-            policy,
-            transform,
-            rng: NoiseRng::new(config.seed),
-            config,
-            scratch: Scratch::default(),
-            log,
-            start: Instant::now(),
-            epoch_ns: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as u64),
-            stop,
-        };
         // 4. Hold the present pose, then torque on.
-        let r = c.read_retrying().map_err(|e| Abort::Startup(e.to_string()))?;
-        for (k, &id) in c.ids[..9].iter().enumerate() {
+        self.check_stop()?;
+        let r = self.read_retrying().map_err(|e| Abort::Startup(e.to_string()))?;
+        for (k, &id) in ids[..JOINTS].iter().enumerate() {
+            self.check_stop()?;
             let goal = r.position[k];
-            retry_transient(3, || c.bus.write_register(id, &table::GOAL_POSITION, goal))
+            let bus = &mut self.bus;
+            retry_transient(3, || bus.write_register(id, &table::GOAL_POSITION, goal))
                 .map_err(|e| startup_err(id, e))?;
-            retry_transient(3, || c.bus.write_register(id, &table::TORQUE_ENABLE, 1))
-                .map_err(|e| startup_err(id, e))?;
+            retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 1)).map_err(|e| startup_err(id, e))?;
         }
-        Ok(c)
+        Ok(())
+    }
+
+    /// `Err(Interrupted)` once SIGINT/SIGTERM has asked the run to stop.
+    fn check_stop(&self) -> Result<(), Abort> {
+        if self.stop.load(std::sync::atomic::Ordering::Relaxed) {
+            Err(Abort::Interrupted)
+        } else {
+            Ok(())
+        }
     }
 
     /// The bus (tests and tools).
@@ -358,11 +462,89 @@ impl<'p, T: Transport> Controller<'p, T> {
         (joints, self.calib.valve.to_radians(Ticks(r.position[9])))
     }
 
-    /// Turns torque off everywhere (best effort: on a dead bus there is nothing to tell).
-    pub fn torque_off(&mut self) {
+    /// Turns torque off on every servo and reads Torque Enable back from each; `Err` names
+    /// every servo that refused, did not answer or still reads 1. Safe to call again.
+    pub fn torque_off(&mut self) -> Result<(), TorqueNotOff> {
+        let mut doubt = TorqueNotOff {
+            ids: Vec::new(),
+            reason: String::new(),
+        };
+        let note = |id: u8, why: String, d: &mut TorqueNotOff| {
+            if !d.ids.contains(&id) {
+                d.ids.push(id);
+            }
+            if d.reason.is_empty() {
+                d.reason = why;
+            }
+        };
         for &id in &self.ids {
-            let _ = retry_transient(3, || self.bus.write_register(id, &table::TORQUE_ENABLE, 0));
+            let bus = &mut self.bus;
+            if let Err(e) = retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 0)) {
+                note(id, format!("servo {id}: {e}"), &mut doubt);
+            }
         }
+        for &id in &self.ids {
+            let bus = &mut self.bus;
+            match retry_transient(3, || bus.read_register(id, &table::TORQUE_ENABLE)) {
+                Ok((0, _)) => {}
+                Ok((v, _)) => note(id, format!("servo {id} reads Torque Enable {v}"), &mut doubt),
+                Err(e) => note(id, format!("servo {id}: Torque Enable unreadable ({e})"), &mut doubt),
+            }
+        }
+        if doubt.ids.is_empty() {
+            Ok(())
+        } else {
+            Err(doubt)
+        }
+    }
+
+    /// Ends the run on the servos: torque off (verified), then what start-up changed put back
+    /// (bus watchdog, Return Delay Time, the valve's operating mode). Restoring is best effort
+    /// and reported on stderr; the torque is what the result is about. Runs once; the
+    /// controller's drop calls it if nobody did.
+    pub fn shutdown(&mut self) -> Result<(), TorqueNotOff> {
+        if self.released {
+            return Ok(());
+        }
+        self.released = true;
+        let torque = self.torque_off();
+        let ids = self.ids;
+        let r = self.restore;
+        let bus = &mut self.bus;
+        let mut failed = Vec::new();
+        for (k, before) in r.watchdog.iter().enumerate() {
+            // Writing 0 first also clears a tripped watchdog (−1), which a write of the old value could not.
+            if let Some(before) = *before {
+                let id = ids[k];
+                let ok = retry_transient(3, || bus.write_register(id, &table::BUS_WATCHDOG, 0)).is_ok()
+                    && (before == 0
+                        || retry_transient(3, || bus.write_register(id, &table::BUS_WATCHDOG, before)).is_ok());
+                if !ok {
+                    failed.push(format!("servo {id} bus watchdog"));
+                }
+            }
+        }
+        if torque.is_ok() {
+            // EEPROM: writable only with torque off.
+            if let Some(mode) = r.valve_mode {
+                let id = ids[9];
+                if retry_transient(3, || bus.write_register(id, &table::OPERATING_MODE, mode)).is_err() {
+                    failed.push(format!("servo {id} operating mode"));
+                }
+            }
+            for (k, delay) in r.return_delay.iter().enumerate() {
+                if let Some(delay) = *delay {
+                    let id = ids[k];
+                    if retry_transient(3, || bus.write_register(id, &table::RETURN_DELAY_TIME, delay)).is_err() {
+                        failed.push(format!("servo {id} return delay time"));
+                    }
+                }
+            }
+        }
+        if !failed.is_empty() {
+            eprintln!("visa-runtime: could not restore {}", failed.join(", "));
+        }
+        torque
     }
 
     fn hardware_abort(&mut self, k: usize) -> Abort {
@@ -374,13 +556,22 @@ impl<'p, T: Transport> Controller<'p, T> {
         Abort::Hardware { id, cause }
     }
 
-    /// Temperature and voltage of every servo, once a second.
+    /// Temperature and voltage of every servo, and the fingers' bus watchdog, once a second.
+    ///
+    /// A read that leaves a servo out is not a pass: after `max_failed_ticks` such reads in a
+    /// row the run stops, because it can no longer see a servo overheat. A tripped watchdog
+    /// stops it at once: that servo now refuses every goal, silently (sync writes have no reply).
     fn health(&mut self) -> Result<(), Abort> {
         let mut worst: Option<Abort> = None;
         let (max_t, min_v) = (self.config.max_temperature_c, self.config.min_voltage_v);
-        let _ = self
+        let mut seen = [false; 10];
+        let ids = self.ids;
+        let read = self
             .bus
-            .sync_read(table::PRESENT_INPUT_VOLTAGE.address, 3, &self.ids, |id, _, d| {
+            .sync_read(table::PRESENT_INPUT_VOLTAGE.address, 3, &ids, |id, _, d| {
+                if let Some(k) = ids.iter().position(|&x| x == id) {
+                    seen[k] = true;
+                }
                 let volts = u16::from_le_bytes([d[0], d[1]]) as f64 * 0.1;
                 let temp = d[2] as i32;
                 if temp > max_t {
@@ -395,7 +586,52 @@ impl<'p, T: Transport> Controller<'p, T> {
                     });
                 }
             });
-        worst.map_or(Ok(()), Err)
+        if let Some(a) = worst {
+            return Err(a);
+        }
+        let watched: heapless::Vec<u8, JOINTS> = (0..JOINTS)
+            .filter(|&k| self.restore.watchdog[k].is_some())
+            .map(|k| ids[k])
+            .collect();
+        let mut tripped = None;
+        let wd = self
+            .bus
+            .sync_read(table::BUS_WATCHDOG.address, 1, &watched, |id, _, d| {
+                if d[0] as i8 == -1 {
+                    tripped.get_or_insert(id);
+                }
+            });
+        if let Some(id) = tripped {
+            return Err(Abort::Bus(format!(
+                "servo {id}: its bus watchdog tripped (no instruction for three periods); it refuses goals until cleared"
+            )));
+        }
+        match (read, seen.iter().position(|&s| !s)) {
+            (Ok(()), None) if wd.is_ok() => {
+                self.health_failures = 0;
+                Ok(())
+            }
+            (r, missing) => {
+                self.health_failures += 1;
+                let id = missing.map_or(ids[0], |k| ids[k]);
+                let why = r.err().map_or_else(|| "no reading".to_string(), |e| e.to_string());
+                eprintln!(
+                    "visa-runtime: health read failed ({why}); {} in a row",
+                    self.health_failures
+                );
+                if self.health_failures >= self.config.max_failed_ticks {
+                    Err(Abort::Health {
+                        id,
+                        cause: format!(
+                            "temperature and voltage unreadable {} times in a row ({why}): the run cannot see the servos' health",
+                            self.health_failures
+                        ),
+                    })
+                } else {
+                    Ok(())
+                }
+            }
+        }
     }
 
     /// Log time: nanoseconds since the Unix epoch (MCAP's convention), on the monotonic clock
@@ -415,7 +651,10 @@ impl<'p, T: Transport> Controller<'p, T> {
     ) -> Result<bool, Abort> {
         let mut goals = [[0u8; 4]; JOINTS];
         for &k in which {
-            goals[k] = self.calib.joints[k].to_ticks(targets[k]).0.to_le_bytes();
+            let t = self.calib.joints[k]
+                .to_ticks(targets[k])
+                .map_err(|e| Abort::Bus(e.to_string()))?;
+            goals[k] = t.0.to_le_bytes();
         }
         let ids = self.ids;
         self.bus
@@ -427,7 +666,9 @@ impl<'p, T: Transport> Controller<'p, T> {
             .map_err(|e| Abort::Bus(e.to_string()))?;
         let t = Instant::now();
         while t.elapsed() < timeout {
+            // Polls every servo (which also feeds the fingers' watchdog) and a stop request.
             std::thread::sleep(Duration::from_millis(20));
+            self.check_stop()?;
             if let Ok(r) = self.read() {
                 let (q, _) = self.angles(&r);
                 if which.iter().all(|&k| (q[k] - targets[k]).abs() < tol) {
@@ -455,36 +696,40 @@ impl<'p, T: Transport> Controller<'p, T> {
         if !ok {
             eprintln!("visa-runtime: the claw did not reach its reset pose after 3 tries; continuing");
         }
-        // Valve: torque on, drive to the start angle (shortest way), torque off again so it spins freely.
+        // Valve: torque on, drive to the start angle (shortest way), torque off again so it
+        // spins freely. It is in extended position mode for the whole run (start-up).
         let Some(valve_start) = valve_start else { return Ok(()) };
         let v = self.calib.valve;
         let r = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
         let now = v.to_radians(Ticks(r.position[9]));
         let target = now + wrap_angle(valve_start - now);
+        let goal = v
+            .to_ticks(target)
+            .map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
         let id = v.id;
         let bus = &mut self.bus;
-        let step = |b: &mut Bus<T>| -> Result<(), BusError> {
-            let extended = table::operating_mode::EXTENDED_POSITION as i32;
-            retry_transient(3, || b.write_register(id, &table::OPERATING_MODE, extended))?;
-            retry_transient(3, || b.write_register(id, &table::GOAL_POSITION, v.to_ticks(target).0))?;
-            retry_transient(3, || b.write_register(id, &table::TORQUE_ENABLE, 1))?;
-            Ok(())
-        };
-        step(bus).map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
+        retry_transient(3, || bus.write_register(id, &table::GOAL_POSITION, goal.0))
+            .and_then(|_| retry_transient(3, || bus.write_register(id, &table::TORQUE_ENABLE, 1)))
+            .map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
         let t = Instant::now();
+        let mut outcome = Ok(());
         while t.elapsed() < Duration::from_secs(10) {
             std::thread::sleep(Duration::from_millis(20));
-            if let Ok((p, _)) = self.bus.read_register(id, &table::PRESENT_POSITION) {
-                if (v.to_radians(Ticks(p)) - target).abs() < 0.05 {
+            if let Err(a) = self.check_stop() {
+                outcome = Err(a);
+                break;
+            }
+            // All servos, not just the valve: the fingers' watchdog must not starve.
+            if let Ok(r) = self.read() {
+                if (v.to_radians(Ticks(r.position[9])) - target).abs() < 0.05 {
                     break;
                 }
             }
         }
         let b = &mut self.bus;
-        let _ = retry_transient(3, || b.write_register(id, &table::TORQUE_ENABLE, 0));
-        let position = table::operating_mode::POSITION as i32;
-        let _ = retry_transient(3, || b.write_register(id, &table::OPERATING_MODE, position));
-        Ok(())
+        retry_transient(3, || b.write_register(id, &table::TORQUE_ENABLE, 0))
+            .map_err(|e| Abort::Bus(format!("valve reset: cannot release the valve: {e}")))?;
+        outcome
     }
 
     fn choose_goal(&mut self) -> f64 {
@@ -568,8 +813,18 @@ impl<'p, T: Transport> Controller<'p, T> {
             Err(e) => {
                 report.failed_ticks += 1;
                 ep.failures += 1;
+                // The log says where its gap is, so that no reader stitches across it.
+                let t = self.elapsed_ns();
+                if let Some(l) = self.log.as_mut() {
+                    l.episode(
+                        t,
+                        EpisodeEvent::Gap {
+                            episode: ep.number,
+                            step: ep.step - 1,
+                        },
+                    );
+                }
                 if matches!(e, BusError::Io(_)) || ep.failures >= self.config.max_failed_ticks {
-                    self.torque_off();
                     return Err(Abort::Bus(format!(
                         "{} consecutive failed ticks; last: {e}",
                         ep.failures
@@ -579,9 +834,7 @@ impl<'p, T: Transport> Controller<'p, T> {
             }
         };
         if let Some(k) = r.alert.iter().position(|&a| a) {
-            let abort = self.hardware_abort(k);
-            self.torque_off();
-            return Err(abort);
+            return Err(self.hardware_abort(k));
         }
         let (joints, valve) = self.angles(&r);
         let input = ObservationInput {
@@ -608,32 +861,28 @@ impl<'p, T: Transport> Controller<'p, T> {
             self.policy.act(&state, &g, &mut self.scratch, Sampling::Deterministic)
         };
         let infer_us = t_infer.elapsed().as_secs_f64() * 1e6;
-        let targets = match self.transform.apply(&action, &joints) {
-            Ok(t) => t,
-            Err(e) => {
-                self.torque_off();
-                return Err(Abort::Bus(format!("the policy produced a bad action: {e}")));
-            }
-        };
+        let targets = self
+            .transform
+            .apply(&action, &joints)
+            .map_err(|e| Abort::BadAction(e.to_string()))?;
         // ROBEL's transform, then the calibrated limits.
         let mut goals = [[0u8; 4]; JOINTS];
         for (k, slot) in goals.iter_mut().enumerate() {
             let j = &self.calib.joints[k];
-            *slot = j.to_ticks(targets[k].clamp(j.min, j.max)).0.to_le_bytes();
+            let t = j
+                .to_ticks(targets[k].clamp(j.min, j.max))
+                .map_err(|e| Abort::BadAction(e.to_string()))?;
+            *slot = t.0.to_le_bytes();
         }
         let ids = self.ids;
         let entries = ids[..9].iter().copied().zip(goals.iter().map(|g| &g[..]));
         if let Err(e) = self.bus.sync_write(table::GOAL_POSITION.address, 4, entries) {
-            self.torque_off();
             return Err(Abort::Bus(format!("sync write: {e}")));
         }
         ep.last_action = action;
         report.ticks += 1;
         if report.ticks.is_multiple_of((self.config.rate_hz.ceil() as u64).max(1)) {
-            if let Err(a) = self.health() {
-                self.torque_off();
-                return Err(a);
-            }
+            self.health()?;
         }
         let valve_velocity = (valve - ep.last_valve) * self.config.rate_hz;
         ep.last_valve = valve;
@@ -705,7 +954,14 @@ impl<'p, T: Transport> Controller<'p, T> {
                 report.interrupted = true;
                 break;
             }
-            let mut ep = self.begin_episode(episode)?;
+            let mut ep = match self.begin_episode(episode) {
+                Ok(ep) => ep,
+                Err(Abort::Interrupted) => {
+                    report.interrupted = true;
+                    break;
+                }
+                Err(a) => return Err(a),
+            };
             let t0 = Instant::now();
             for step in 0..self.config.episode_len {
                 if stopped(self) {
@@ -739,5 +995,15 @@ impl<'p, T: Transport> Controller<'p, T> {
     /// Takes the log sender back (to drop it and let the logger finish).
     pub fn take_log(&mut self) -> Option<LogSender> {
         self.log.take()
+    }
+}
+
+impl<T: Transport> Drop for Controller<'_, T> {
+    /// Every way out (an error, an early return, a panic unwinding) passes here: torque off,
+    /// verified, and start-up's changes put back, unless [`Controller::shutdown`] already ran.
+    fn drop(&mut self) {
+        if let Err(e) = self.shutdown() {
+            eprintln!("visa-runtime: {e}");
+        }
     }
 }

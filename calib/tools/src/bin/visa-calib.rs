@@ -2,9 +2,11 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use calib::{Calibration, JOINT_NAMES};
+use calib_tools::{write_reg, Session};
 use clap::{Parser, Subcommand};
 use dynamixel::bus::{retry_transient, Bus, BusConfig};
 use dynamixel::table;
@@ -152,7 +154,7 @@ fn show(c: &Calibration) {
             j.min,
             j.max,
             j.max_velocity,
-            j.to_ticks(0.0).0
+            j.to_ticks(0.0).map_or_else(|e| e.to_string(), |t| t.0.to_string())
         );
     }
     let v = &c.valve;
@@ -163,7 +165,7 @@ fn show(c: &Calibration) {
         v.model.name(),
         v.offset,
         v.scale,
-        v.to_ticks(0.0).0
+        v.to_ticks(0.0).map_or_else(|e| e.to_string(), |t| t.0.to_string())
     );
     match &c.plant {
         Some(p) => println!("plant parameters: {p:?}"),
@@ -196,12 +198,6 @@ fn open_bus(args: &BusArgs) -> Result<Bus<SerialTransport>> {
             ..BusConfig::default()
         },
     ))
-}
-
-fn write_reg(bus: &mut Bus<SerialTransport>, id: u8, reg: &table::Register, value: i32) -> Result<()> {
-    retry_transient(3, || bus.write_register(id, reg, value))
-        .with_context(|| format!("write {} of servo {id}", reg.name))?;
-    Ok(())
 }
 
 fn present_ticks(bus: &mut Bus<SerialTransport>, id: u8) -> Result<Ticks> {
@@ -311,22 +307,25 @@ fn check(bus_args: &BusArgs, file: &std::path::Path, speed: f64, joints: Option<
         "The claw will move each joint slowly through its limits; keep clear",
         yes,
     )?;
+    // Torque goes off and the gains come back on every way out, not only on success.
+    let mut s = Session::new(&mut bus, &c.ids(), &STOP);
     // Hold every joint where it is.
     let mut start = [0.0; 9];
     for (k, j) in c.joints.iter().enumerate() {
-        let t = present_ticks(&mut bus, j.id)?;
+        let t = present_ticks(s.bus()?, j.id)?;
         start[k] = j.to_radians(t);
-        write_reg(&mut bus, j.id, &table::GOAL_POSITION, t.0)?;
-        write_reg(&mut bus, j.id, &table::TORQUE_ENABLE, 1)?;
+        write_reg(s.bus()?, j.id, &table::GOAL_POSITION, t.0)?;
+        write_reg(s.bus()?, j.id, &table::TORQUE_ENABLE, 1)?;
     }
     let step = std::time::Duration::from_millis(20);
     let mut all_ok = true;
     for (k, j) in c.joints.iter().enumerate().filter(|(k, _)| selected.contains(k)) {
+        let bus = s.bus()?;
         let gain = retry_transient(3, || bus.read_register(j.id, &table::POSITION_P_GAIN))
             .with_context(|| format!("read position_p_gain of servo {}", j.id))?
             .0;
-        // Low torque: half the position gain for the sweep.
-        write_reg(&mut bus, j.id, &table::POSITION_P_GAIN, gain / 2)?;
+        // Low torque: half the position gain for the sweep (restored below, or by the session).
+        s.change(j.id, &table::POSITION_P_GAIN, gain / 2)?;
         let margin = 0.02;
         let legs = [j.min + margin, j.max - margin, start[k]];
         let mut finding = Finding::Ok;
@@ -335,16 +334,16 @@ fn check(bus_args: &BusArgs, file: &std::path::Path, speed: f64, joints: Option<
             while (target - commanded).abs() > 1e-9 {
                 let d = (target - commanded).clamp(-speed * 0.02, speed * 0.02);
                 commanded += d;
-                write_reg(&mut bus, j.id, &table::GOAL_POSITION, j.to_ticks(commanded).0)?;
+                write_reg(s.bus()?, j.id, &table::GOAL_POSITION, j.to_ticks(commanded)?.0)?;
                 std::thread::sleep(step);
-                let q = j.to_radians(present_ticks(&mut bus, j.id)?);
+                let q = j.to_radians(present_ticks(s.bus()?, j.id)?);
                 if (commanded - q).abs() > 0.25 {
                     finding = Finding::Hit { at: q, commanded };
                     break 'legs;
                 }
             }
             std::thread::sleep(std::time::Duration::from_millis(300));
-            let q = j.to_radians(present_ticks(&mut bus, j.id)?);
+            let q = j.to_radians(present_ticks(s.bus()?, j.id)?);
             if (q - target).abs() > 0.1 {
                 finding = Finding::NoFollow {
                     reached: q,
@@ -354,9 +353,9 @@ fn check(bus_args: &BusArgs, file: &std::path::Path, speed: f64, joints: Option<
             }
         }
         // Back to the start, full gain.
-        write_reg(&mut bus, j.id, &table::GOAL_POSITION, j.to_ticks(start[k]).0)?;
+        write_reg(s.bus()?, j.id, &table::GOAL_POSITION, j.to_ticks(start[k])?.0)?;
         std::thread::sleep(std::time::Duration::from_millis(400));
-        write_reg(&mut bus, j.id, &table::POSITION_P_GAIN, gain)?;
+        write_reg(s.bus()?, j.id, &table::POSITION_P_GAIN, gain)?;
         match finding {
             Finding::Ok => println!(
                 "{:<16} servo {:>3}: ok over [{:.3}, {:.3}] rad",
@@ -378,9 +377,7 @@ fn check(bus_args: &BusArgs, file: &std::path::Path, speed: f64, joints: Option<
             }
         }
     }
-    for j in &c.joints {
-        let _ = write_reg(&mut bus, j.id, &table::TORQUE_ENABLE, 0);
-    }
+    s.release()?;
     Ok(all_ok)
 }
 
@@ -426,7 +423,7 @@ fn run(cli: Cli) -> Result<()> {
                 step,
                 ..calib_tools::ExciteConfig::default()
             };
-            let r = calib_tools::excite(&mut bus, &c, &out, cfg)?;
+            let r = calib_tools::excite(&mut bus, &c, &out, cfg, &STOP)?;
             println!(
                 "wrote {}: {} joint samples, {} valve coast-down samples",
                 r.log.display(),
@@ -477,7 +474,7 @@ fn run(cli: Cli) -> Result<()> {
                 ),
                 None => println!("valve hinge: not identified"),
             }
-            let plant = id.plant();
+            let plant = id.plant().context("sysid refuses to write this fit")?;
             if plant.kp.is_none() && plant.valve_damping.is_none() {
                 anyhow::bail!("nothing could be identified from these logs");
             }
@@ -497,8 +494,20 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// Set by SIGINT/SIGTERM: the procedure stops at its next bus access, with torque off.
+static STOP: AtomicBool = AtomicBool::new(false);
+
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    if let Err(e) = ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::Relaxed) {
+            eprintln!("visa-calib: already stopping: turning torque off before exiting");
+        }
+    }) {
+        eprintln!("visa-calib: cannot install the signal handler: {e}");
+        return ExitCode::FAILURE;
+    }
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("visa-calib: {e:#}");
