@@ -55,6 +55,8 @@ pub struct VirtualServo {
     backup: Option<Box<[u8; CONTROL_TABLE_SIZE]>>,
     /// Hardware errors forced by fault injection; they survive a reboot.
     forced_errors: u8,
+    /// Writes that changed EEPROM (flash wears; a controller should not write it every episode).
+    eeprom_writes: u32,
 }
 
 impl VirtualServo {
@@ -66,6 +68,7 @@ impl VirtualServo {
             registered: None,
             backup: None,
             forced_errors: 0,
+            eeprom_writes: 0,
         };
         s.factory_defaults(true, true);
         s.set(&table::ID, id as i32);
@@ -309,9 +312,17 @@ impl VirtualServo {
         Ok(())
     }
 
+    /// How many accepted writes have touched the EEPROM area (addresses below Torque Enable).
+    pub fn eeprom_writes(&self) -> u32 {
+        self.eeprom_writes
+    }
+
     /// Applies a write that [`VirtualServo::check_write`] accepted.
     pub fn write(&mut self, address: u16, data: &[u8]) -> Result<(), ErrorNumber> {
         self.check_write(address, data)?;
+        if address < table::TORQUE_ENABLE.address {
+            self.eeprom_writes += 1;
+        }
         for (i, &b) in data.iter().enumerate() {
             let a = address + i as u16;
             let target = match slot(a) {

@@ -194,3 +194,99 @@ pub fn random_policy_with(path: &Path, seed: u64, dtype: DType, hidden: &[usize]
     };
     std::fs::write(path, write_model(&meta, &layers, dtype).expect("serialise")).expect("write model");
 }
+
+/// A paced virtual D'Claw in this process whose plant runs in real time, shared with the test
+/// so that it can look at the servos after the client has gone (even after a failed start-up
+/// or a panic), with an optional filter that swallows requests (a servo that stops answering
+/// one kind of request, exactly when the test wants).
+#[derive(Clone)]
+pub struct LiveClaw {
+    inner: std::sync::Arc<std::sync::Mutex<LiveInner>>,
+}
+
+/// Decides whether a request is swallowed.
+type Swallow = Box<dyn FnMut(&dynamixel::Packet<'_>) -> bool + Send>;
+
+struct LiveInner {
+    link: hil::InProcess,
+    last: std::time::Instant,
+    swallow: Option<Swallow>,
+}
+
+impl LiveClaw {
+    /// ROBEL's claw with `calib`, no faults.
+    pub fn dclaw(calib: &calib::Calibration) -> LiveClaw {
+        let bus = hil::VirtualBus::dclaw(calib, 1_000_000, hil::Injector::none());
+        LiveClaw {
+            inner: std::sync::Arc::new(std::sync::Mutex::new(LiveInner {
+                link: hil::InProcess::new(bus).paced(true),
+                last: std::time::Instant::now(),
+                swallow: None,
+            })),
+        }
+    }
+
+    /// Requests for which `f` returns true never reach the servos (no reply).
+    pub fn swallow(&self, f: impl FnMut(&dynamixel::Packet<'_>) -> bool + Send + 'static) {
+        self.lock().swallow = Some(Box::new(f));
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, LiveInner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Looks at the virtual bus (plant time brought up to now first).
+    pub fn with_bus<R>(&self, f: impl FnOnce(&hil::VirtualBus) -> R) -> R {
+        let mut g = self.lock();
+        g.catch_up();
+        f(g.link.bus())
+    }
+}
+
+impl LiveInner {
+    fn catch_up(&mut self) {
+        let now = std::time::Instant::now();
+        self.link
+            .advance(now - self.last)
+            .expect("the virtual claw's plant stays finite");
+        self.last = now;
+    }
+}
+
+impl dynamixel::transport::Transport for LiveClaw {
+    fn write_all(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        let mut g = self.lock();
+        g.catch_up();
+        if let Some(f) = g.swallow.as_mut() {
+            let mut d: dynamixel::Decoder = dynamixel::Decoder::new();
+            d.push(bytes);
+            if let Some(Ok(p)) = d.decode() {
+                if f(&p) {
+                    return Ok(());
+                }
+            }
+        }
+        g.link.write_all(bytes)
+    }
+
+    fn read_until(&mut self, buf: &mut [u8], deadline: std::time::Instant) -> std::io::Result<usize> {
+        // Poll in short slices so that the plant keeps moving while the client waits.
+        loop {
+            let mut g = self.lock();
+            g.catch_up();
+            let slice = (std::time::Instant::now() + std::time::Duration::from_micros(500)).min(deadline);
+            let n = g.link.read_until(buf, slice)?;
+            if n > 0 || slice >= deadline {
+                return Ok(n);
+            }
+        }
+    }
+
+    fn clear_input(&mut self) -> std::io::Result<()> {
+        self.lock().link.clear_input()
+    }
+
+    fn baud_rate(&self) -> u32 {
+        self.lock().link.baud_rate()
+    }
+}

@@ -174,9 +174,15 @@ const FAULTS: &[(&str, &[&str], i32, &str)] = &[
     ("crc=0.03", &[], 0, ""),
     ("truncate=0.03", &[], 0, ""),
     ("delay=1@0.05", &[], 0, ""),
-    ("unplug=31@10s", &[], 3, "did not answer"),
-    ("disconnect@10s", &[], 3, "did not answer"),
-    ("hangup@10s", &[], 3, "bus failure"),
+    // A servo that no longer answers cannot confirm its torque is off: exit 7 says so.
+    ("unplug=31@10s", &[], 7, "torque is not confirmed off on servo(s) [31]"),
+    (
+        "disconnect@10s",
+        &[],
+        7,
+        "torque is not confirmed off on servo(s) [10, 11",
+    ),
+    ("hangup@10s", &[], 7, "torque is not confirmed off"),
     ("hw=12:overheat@10s", &[], 4, "servo 12: hardware error: overheating"),
     ("hw=21:overload@10s", &[], 4, "servo 21: hardware error: overload"),
     ("heat=11:2000", &["--max-temperature", "35"], 5, "servo 11: temperature"),
@@ -205,7 +211,8 @@ fn every_fault_has_its_documented_outcome() {
                     assert_eq!(o.status.code(), Some(*code), "{spec}: {out}\n{err}");
                     if !needle.is_empty() {
                         let last = err.trim().lines().last().unwrap_or("");
-                        assert!(last.contains(needle) && last.contains("torque off"), "{spec}: {err}");
+                        let verdict = if *code == 7 { "cut its power" } else { "torque off" };
+                        assert!(last.contains(needle) && last.contains(verdict), "{spec}: {err}");
                     }
                 });
             }
@@ -229,19 +236,74 @@ fn sigint_turns_torque_off_and_finishes_the_log() {
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_secs(5));
-    Command::new("kill")
-        .arg("-INT")
-        .arg(child.id().to_string())
-        .status()
-        .unwrap();
+    // Twice, as an impatient user does: the second cannot skip the torque-off.
+    for _ in 0..2 {
+        Command::new("kill")
+            .arg("-INT")
+            .arg(child.id().to_string())
+            .status()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let o = child.wait_with_output().unwrap();
     let (out, err) = text(&o);
     assert_eq!(o.status.code(), Some(0), "{out}\n{err}");
     assert!(out.contains("interrupted"), "{out}");
+    assert_torque_off(&hil);
     let log = only_log(&dir);
     let bytes = std::fs::read(&log).unwrap();
     assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "the log was finished");
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Reads Torque Enable and Bus Watchdog back from every servo of the claw.
+fn assert_torque_off(hil: &Hil) {
+    let mut bus = hil.patient_bus();
+    for id in calib::Calibration::dclaw_default().ids() {
+        let (t, _) = bus.read_register(id, &dynamixel::table::TORQUE_ENABLE).unwrap();
+        let (w, _) = bus.read_register(id, &dynamixel::table::BUS_WATCHDOG).unwrap();
+        assert_eq!((t, w), (0, 0), "servo {id}: torque enable, bus watchdog");
+    }
+}
+
+#[test]
+fn a_nan_action_stops_the_run_with_its_own_exit_code() {
+    use visa_runtime::export::{write_model, DenseF32, ExportMeta};
+    use visa_runtime::model::Activation;
+    // Finite weights whose products overflow: h = 3e38, then +10·h + (−10·h) = inf − inf = NaN.
+    let layers = vec![
+        DenseF32 {
+            inputs: 22,
+            outputs: 2,
+            weights: vec![0.0; 44],
+            bias: vec![3.0e38; 2],
+            activation: Activation::Relu,
+        },
+        DenseF32 {
+            inputs: 2,
+            outputs: 18,
+            weights: (0..36).map(|k| if k % 2 == 0 { 10.0 } else { -10.0 }).collect(),
+            bias: vec![0.0; 18],
+            activation: Activation::Linear,
+        },
+    ];
+    let meta = ExportMeta {
+        task: "dclaw-turn-uniform".into(),
+        control_rate_hz: 10.0,
+        episode_len: 40,
+        input: visa_runtime::contract::ActorInput::Absolute,
+        input_mean: vec![0.0; 22],
+        input_std: vec![1.0; 22],
+        action: visa_runtime::contract::ActionTransform::dclaw(),
+    };
+    let m = temp("nan.visa");
+    std::fs::write(&m, write_model(&meta, &layers, DType::F32).unwrap()).unwrap();
+    let hil = Hil::dclaw("nan", &[]);
+    let o = runtime(&hil, &m, &["--goal", "0.5"]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(6), "{out}\n{err}");
+    assert!(err.contains("bad action: action component 0 is not finite"), "{err}");
+    assert_torque_off(&hil);
 }
 
 #[test]

@@ -532,6 +532,43 @@ mod tests {
     }
 
     #[test]
+    fn at_another_rate_the_speed_limit_holds_in_rad_per_second() {
+        let t = ActionTransform::dclaw();
+        let fast = t.at_rate(10.0, 100.0, f64::INFINITY);
+        assert!((fast.max_step - MAX_JOINT_SPEED / 100.0).abs() < 1e-12);
+        // A slower calibrated limit wins; a faster one does not raise the trained speed.
+        assert!((t.at_rate(10.0, 10.0, 1.0).max_step - 0.1).abs() < 1e-12);
+        assert!((t.at_rate(10.0, 10.0, 50.0).max_step - t.max_step).abs() < 1e-12);
+        // 100 Hz from rest toward a far target: one tick moves a tenth of a 10 Hz tick.
+        let q = [0.0; JOINTS];
+        let out = fast.apply(&[1.0; JOINTS], &q).unwrap();
+        assert!(
+            out.iter().all(|x| (x - MAX_JOINT_SPEED / 100.0).abs() < 1e-12),
+            "{out:?}"
+        );
+    }
+
+    #[test]
+    fn a_transform_that_cannot_drive_a_claw_is_named() {
+        let good = ActionTransform::dclaw();
+        assert_eq!(good.check(), Ok(()));
+        let mut t = good;
+        t.min[3] = 1.0;
+        t.max[3] = -1.0;
+        assert_eq!(t.check(), Err("joint limit min must be below max"));
+        let mut t = good;
+        t.half_range[0] = f64::NAN;
+        assert_eq!(t.check(), Err("half_range must be finite and positive"));
+        for bad in [0.0, -0.1, f64::INFINITY, f64::NAN] {
+            let t = ActionTransform { max_step: bad, ..good };
+            assert_eq!(t.check(), Err("max_step must be finite and positive"), "{bad}");
+        }
+        let mut t = good;
+        t.max[8] = f64::INFINITY;
+        assert_eq!(t.check(), Err("joint limits must be finite"));
+    }
+
+    #[test]
     fn transform_scales_clips_and_rate_limits() {
         let t = ActionTransform::dclaw();
         let reset = [

@@ -301,6 +301,30 @@ fn bad_files_are_refused_with_the_reason() {
 }
 
 #[test]
+fn an_action_block_that_cannot_drive_a_claw_is_refused_at_load() {
+    let (meta, layers) = actor(11);
+    let mut storage = vec![0f32; 100_000];
+    type Edit = fn(&mut ActionTransform);
+    let cases: [(&str, Edit); 4] = [
+        ("joint limit min must be below max", |a| {
+            a.min[2] = 0.5;
+            a.max[2] = -0.5;
+        }),
+        ("max_step must be finite and positive", |a| a.max_step = 0.0),
+        ("max_step must be finite and positive", |a| a.max_step = f64::NAN),
+        ("half_range must be finite and positive", |a| a.half_range[4] = -1.0),
+    ];
+    for (why, edit) in cases {
+        let mut m = meta.clone();
+        edit(&mut m.action);
+        let bytes = write_model(&m, &layers, DType::F32).unwrap();
+        let e = Policy::load(&bytes, &mut storage).map(|_| ()).unwrap_err();
+        assert_eq!(e, ModelError::Action(why));
+        assert!(e.to_string().contains(why));
+    }
+}
+
+#[test]
 fn random_corruption_never_panics() {
     let (meta, layers) = actor(8);
     let good = write_model(&meta, &layers, DType::I8).unwrap();

@@ -409,3 +409,86 @@ pub fn finetune(
         .with_context(|| format!("write {}", out.join("finetune.json").display()))?;
     Ok((ck, report))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use visa_runtime::controller::log::{EpisodeEvent, Logger, TickRecord};
+
+    /// A runtime-format log of one ten-step episode whose step 4 failed (a gap event, no tick).
+    fn log_with_a_gap(path: &Path) {
+        let meta = std::collections::BTreeMap::from([
+            ("observation_layout".to_string(), OBSERVATION_LAYOUT.to_string()),
+            ("calibration".to_string(), calib::Calibration::dclaw_default().to_toml()),
+        ]);
+        let (logger, mut tx) = Logger::start(path, meta).unwrap();
+        tx.episode(
+            0,
+            EpisodeEvent::Start {
+                episode: 0,
+                goal: 1.0,
+                valve: 0.0,
+            },
+        );
+        for step in 0..10u32 {
+            if step == 4 {
+                tx.episode(10 * step as u64, EpisodeEvent::Gap { episode: 0, step });
+                continue;
+            }
+            let mut state = [0.0f32; 20];
+            state[9] = 1.0;
+            state[0] = step as f32;
+            tx.tick(&TickRecord {
+                time_ns: 10 * step as u64,
+                episode: 0,
+                step,
+                joints: [0.0; 9],
+                velocities: [0.0; 9],
+                currents: [0.0; 9],
+                valve: 0.0,
+                valve_velocity: 0.0,
+                state,
+                action: [0.1; 9],
+                targets: [0.0; 9],
+                goal: 1.0,
+                read_us: 0.0,
+                infer_us: 0.0,
+                tick_us: 0.0,
+                late_us: 0.0,
+                overruns: 0,
+            });
+        }
+        tx.episode(
+            200,
+            EpisodeEvent::End {
+                episode: 0,
+                angle_error: 1.0,
+                success: false,
+            },
+        );
+        drop(tx);
+        logger.finish().unwrap();
+    }
+
+    #[test]
+    fn a_gap_in_a_log_splits_its_episode_and_no_transition_spans_it() {
+        let path = std::env::temp_dir().join(format!("visa-finetune-gap-{}.mcap", std::process::id()));
+        log_with_a_gap(&path);
+        let data = read_logs(std::slice::from_ref(&path));
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(data.files_used, 1, "{:?}", data.warnings);
+        // Steps 0–3 and 5–9: two episodes of 4 and 5 states, 3 and 4 transitions.
+        let lens: Vec<(usize, usize)> = data
+            .episodes
+            .iter()
+            .map(|e| (e.states.len(), e.actions.len()))
+            .collect();
+        assert_eq!(lens, vec![(4, 3), (5, 4)]);
+        assert_eq!(data.episodes[1].states[0][0], 5.0, "the second piece starts at step 5");
+        assert!(
+            data.warnings.iter().any(|w| w.contains("gaps at step(s) [4]")),
+            "{:?}",
+            data.warnings
+        );
+    }
+}

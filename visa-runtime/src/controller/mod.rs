@@ -228,8 +228,8 @@ pub struct Controller<'p, T: Transport> {
     restore: Restore,
     /// Whether [`Controller::shutdown`] has run (drop then does nothing more).
     released: bool,
-    /// Consecutive health reads that did not cover every servo.
-    health_failures: u32,
+    /// Per servo, consecutive health reads it was missing from.
+    health_missed: [u32; 10],
 }
 
 fn startup_err(id: u8, what: impl std::fmt::Display) -> Abort {
@@ -308,7 +308,7 @@ impl<'p, T: Transport> Controller<'p, T> {
             stop,
             restore: Restore::default(),
             released: false,
-            health_failures: 0,
+            health_missed: [0; 10],
         };
         // From here an early return drops `c`, which turns torque off and restores.
         c.prepare()?;
@@ -321,9 +321,8 @@ impl<'p, T: Transport> Controller<'p, T> {
     fn prepare(&mut self) -> Result<(), Abort> {
         let ids = self.ids;
         // 1. Every servo answers, with a model we know.
-        for k in 0..ids.len() {
+        for (k, &id) in ids.iter().enumerate() {
             self.check_stop()?;
-            let id = ids[k];
             let bus = &mut self.bus;
             let p = retry_transient(3, || bus.ping(id)).map_err(|e| startup_err(id, e))?;
             self.models[k] = Model::from_number(p.model).ok_or_else(|| {
@@ -391,8 +390,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         // 3. The fingers' bus watchdog: three periods, so a dead host stops them within three
         // ticks. Every phase keeps every finger fed (ticks, resets, waits).
         let watchdog = ((3.0 / self.config.rate_hz) / 0.02).ceil().clamp(1.0, 127.0) as i32;
-        for k in 0..JOINTS {
-            let id = ids[k];
+        for (k, &id) in ids[..JOINTS].iter().enumerate() {
             let bus = &mut self.bus;
             let before = match retry_transient(3, || bus.read_register(id, &table::BUS_WATCHDOG)) {
                 Ok((v, _)) => v.max(0),
@@ -558,9 +556,12 @@ impl<'p, T: Transport> Controller<'p, T> {
 
     /// Temperature and voltage of every servo, and the fingers' bus watchdog, once a second.
     ///
-    /// A read that leaves a servo out is not a pass: after `max_failed_ticks` such reads in a
-    /// row the run stops, because it can no longer see a servo overheat. A tripped watchdog
-    /// stops it at once: that servo now refuses every goal, silently (sync writes have no reply).
+    /// A servo left out of the read is not a pass: once one has been missing from
+    /// `max_failed_ticks` health reads in a row the run stops, because it can no longer see
+    /// that servo overheat. (Per servo, so that a noisy bus losing a reply now and then does
+    /// not stop a run.) A tripped watchdog stops it at once: that servo now refuses every goal,
+    /// silently, since sync writes have no reply. A watchdog read that fails is tried again at
+    /// the next health tick.
     fn health(&mut self) -> Result<(), Abort> {
         let mut worst: Option<Abort> = None;
         let (max_t, min_v) = (self.config.max_temperature_c, self.config.min_voltage_v);
@@ -589,48 +590,36 @@ impl<'p, T: Transport> Controller<'p, T> {
         if let Some(a) = worst {
             return Err(a);
         }
+        for (k, missed) in self.health_missed.iter_mut().enumerate() {
+            *missed = if seen[k] { 0 } else { *missed + 1 };
+        }
+        if let Some(k) = (0..10).find(|&k| self.health_missed[k] >= self.config.max_failed_ticks) {
+            let why = read.err().map_or_else(|| "no reply".to_string(), |e| e.to_string());
+            return Err(Abort::Health {
+                id: ids[k],
+                cause: format!(
+                    "temperature and voltage unreadable {} times in a row ({why}): the run cannot see this servo's health",
+                    self.health_missed[k]
+                ),
+            });
+        }
         let watched: heapless::Vec<u8, JOINTS> = (0..JOINTS)
             .filter(|&k| self.restore.watchdog[k].is_some())
             .map(|k| ids[k])
             .collect();
         let mut tripped = None;
-        let wd = self
+        let _ = self
             .bus
             .sync_read(table::BUS_WATCHDOG.address, 1, &watched, |id, _, d| {
                 if d[0] as i8 == -1 {
                     tripped.get_or_insert(id);
                 }
             });
-        if let Some(id) = tripped {
-            return Err(Abort::Bus(format!(
+        match tripped {
+            Some(id) => Err(Abort::Bus(format!(
                 "servo {id}: its bus watchdog tripped (no instruction for three periods); it refuses goals until cleared"
-            )));
-        }
-        match (read, seen.iter().position(|&s| !s)) {
-            (Ok(()), None) if wd.is_ok() => {
-                self.health_failures = 0;
-                Ok(())
-            }
-            (r, missing) => {
-                self.health_failures += 1;
-                let id = missing.map_or(ids[0], |k| ids[k]);
-                let why = r.err().map_or_else(|| "no reading".to_string(), |e| e.to_string());
-                eprintln!(
-                    "visa-runtime: health read failed ({why}); {} in a row",
-                    self.health_failures
-                );
-                if self.health_failures >= self.config.max_failed_ticks {
-                    Err(Abort::Health {
-                        id,
-                        cause: format!(
-                            "temperature and voltage unreadable {} times in a row ({why}): the run cannot see the servos' health",
-                            self.health_failures
-                        ),
-                    })
-                } else {
-                    Ok(())
-                }
-            }
+            ))),
+            None => Ok(()),
         }
     }
 
