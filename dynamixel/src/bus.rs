@@ -851,6 +851,7 @@ mod tests {
                 id: 31,
                 received: 1,
                 computed: 2,
+                len: 14,
             }),
         };
         assert!(e

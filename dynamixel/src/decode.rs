@@ -27,6 +27,8 @@ pub enum DecodeError {
         received: u16,
         /// CRC of the bytes received.
         computed: u16,
+        /// The damaged packet's length on the wire, header to CRC, bytes.
+        len: u16,
     },
     /// A reply whose parameters have another length than the request implies.
     #[error("reply from ID {id} has {actual} parameter bytes, expected {expected}")]
@@ -258,7 +260,12 @@ fn frame(bytes: &mut [u8]) -> Result<Option<(Packet<'_>, usize)>, DecodeError> {
     let computed = crc::checksum(&bytes[..total - 2]);
     let id = bytes[4];
     if received != computed {
-        return Err(DecodeError::Crc { id, received, computed });
+        return Err(DecodeError::Crc {
+            id,
+            received,
+            computed,
+            len: total.min(u16::MAX as usize) as u16,
+        });
     }
     let instruction = bytes[PREFIX_LEN];
     let body = &mut bytes[PREFIX_LEN + 1..total - 2];

@@ -17,7 +17,8 @@ FAULT SPEC (--faults): items separated by ',' ';' or newlines; '@FILE' reads the
   truncate=P[/ID]      cut a reply short
   noise=P[/ID]         put 1-8 random bytes in front of a reply
   unplug=ID@T          servo ID stops answering from time T
-  hw=ID:KIND@T         hardware error on servo ID from T; KIND is overload, overheat or voltage
+  hw=ID:KIND@T         hardware error on servo ID from T; KIND is overload, overheat, voltage,
+                       encoder or shock
   heat=ID:FACTOR       servo ID heats FACTOR times faster under load (until it overheats)
   disconnect@T         the whole bus goes silent from T (cable pulled between adapter and servos)
   hangup@T             the adapter itself disappears at T: the pseudo-terminal closes
@@ -111,7 +112,7 @@ fn parse_time(s: &str) -> Result<Duration, String> {
     if !(v.is_finite() && v >= 0.0) {
         return Err(format!("time `{s}` must be finite and non-negative"));
     }
-    Ok(Duration::from_secs_f64(v * scale))
+    Duration::try_from_secs_f64(v * scale).map_err(|_| format!("time `{s}` is too far away to represent"))
 }
 
 fn parse_prob(s: &str) -> Result<f64, String> {
@@ -178,8 +179,9 @@ fn parse_item(item: &str) -> Result<Fault, String> {
             if !(ms.is_finite() && ms >= 0.0) {
                 return Err("delay must be finite and non-negative".into());
             }
+            let delay = Duration::try_from_secs_f64(ms / 1e3).map_err(|_| format!("delay `{ms}` ms is too long"))?;
             Ok(Fault::Reply {
-                fault: ReplyFault::Delay(Duration::from_secs_f64(ms / 1e3)),
+                fault: ReplyFault::Delay(delay),
                 p,
                 id,
             })
@@ -455,6 +457,27 @@ mod tests {
             .unwrap_err()
             .reason
             .contains("cannot read"));
+    }
+
+    #[test]
+    fn times_and_delays_beyond_any_duration_are_refused_not_a_panic() {
+        for spec in [
+            "unplug=22@1e20",
+            "hw=12:overload@1e300s",
+            "disconnect@1e25ms",
+            "delay=1e300",
+        ] {
+            let e = FaultSpec::parse(spec).unwrap_err();
+            assert!(e.reason.contains("too"), "{spec}: {}", e.reason);
+        }
+    }
+
+    #[test]
+    fn the_help_names_every_hardware_error_kind() {
+        for kind in ["overload", "overheat", "voltage", "encoder", "shock"] {
+            assert!(SPEC_HELP.contains(kind), "{kind}");
+            assert!(FaultSpec::parse(&format!("hw=11:{kind}@1")).is_ok(), "{kind}");
+        }
     }
 
     #[test]

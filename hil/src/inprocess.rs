@@ -9,7 +9,7 @@ use std::io;
 use std::time::{Duration, Instant};
 
 use dynamixel::transport::Transport;
-use dynamixel::{DecodeError, Decoder, PREFIX_LEN};
+use dynamixel::Decoder;
 
 use crate::vbus::VirtualBus;
 
@@ -74,16 +74,8 @@ impl Transport for InProcess {
         while !rest.is_empty() {
             let n = self.decoder.push(rest);
             rest = &rest[n..];
-            loop {
-                let replies = match self.decoder.decode() {
-                    None => break,
-                    Some(Ok(p)) => {
-                        let len = PREFIX_LEN + 1 + p.params().len() + 2;
-                        self.bus.handle(&p, len)
-                    }
-                    Some(Err(DecodeError::Crc { id, .. })) => self.bus.handle_corrupt(id, bytes.len()),
-                    Some(Err(_)) => Vec::new(),
-                };
+            while let Some(found) = self.decoder.decode() {
+                let replies = self.bus.answer(found);
                 for r in replies {
                     let due = sent + if self.pace { r.after } else { r.fault_delay };
                     self.in_flight.push_back((due, r.bytes));

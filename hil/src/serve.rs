@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use dynamixel::{DecodeError, Decoder, PREFIX_LEN};
+use dynamixel::Decoder;
 use serialport::SerialPort;
 
 use crate::vbus::{PlantDiverged, VirtualBus};
@@ -28,6 +28,14 @@ pub enum ServeError {
     /// The link path exists and is not a symlink, so we will not replace it.
     #[error("{0} exists and is not a symlink; refusing to replace it")]
     LinkOccupied(PathBuf),
+    /// The link points at a pseudo-terminal that still exists: another server is using it.
+    #[error("{link} points at {target}, which is still open (another `hil serve`?); stop it or choose another --link")]
+    LinkInUse {
+        /// The link path.
+        link: PathBuf,
+        /// Where it points.
+        target: PathBuf,
+    },
     /// The link could not be made.
     #[error("cannot create the link {path}: {source}")]
     Link {
@@ -47,8 +55,17 @@ pub struct PtyLink {
 }
 
 impl PtyLink {
-    /// Opens a pty and symlinks its device at `link` (replacing a stale symlink).
+    /// Opens a pty and symlinks its device at `link`, replacing a stale symlink (one whose
+    /// pseudo-terminal is gone) but never a live server's.
     pub fn open(link: &Path, baud: u32) -> Result<PtyLink, ServeError> {
+        if let Ok(target) = std::fs::read_link(link) {
+            if target.exists() {
+                return Err(ServeError::LinkInUse {
+                    link: link.to_path_buf(),
+                    target,
+                });
+            }
+        }
         let (mut master, slave) = serialport::TTYPort::pair()?;
         let device = PathBuf::from(slave.name().unwrap_or_default());
         // Clients open (and lock) the slave themselves.
@@ -115,16 +132,8 @@ pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBo
             Ok(n) => {
                 let arrived = Instant::now();
                 decoder.commit(n);
-                loop {
-                    let replies = match decoder.decode() {
-                        None => break,
-                        Some(Ok(p)) => {
-                            let len = PREFIX_LEN + 1 + p.params().len() + 2;
-                            bus.handle(&p, len)
-                        }
-                        Some(Err(DecodeError::Crc { id, .. })) => bus.handle_corrupt(id, n),
-                        Some(Err(_)) => Vec::new(),
-                    };
+                while let Some(found) = decoder.decode() {
+                    let replies = bus.answer(found);
                     for r in replies {
                         let due = arrived + if pace { r.after } else { r.fault_delay };
                         in_flight.push_back((due, r.bytes));
@@ -150,4 +159,29 @@ pub fn serve(bus: &mut VirtualBus, pty: PtyLink, pace: bool, stop: &Arc<AtomicBo
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_live_servers_link_is_never_replaced_but_a_stale_one_is() {
+        let link = std::env::temp_dir().join(format!("hil-link-test-{}", std::process::id()));
+        let first = PtyLink::open(&link, 1_000_000).unwrap();
+        match PtyLink::open(&link, 1_000_000) {
+            Err(ServeError::LinkInUse { target, .. }) => assert_eq!(target, first.device()),
+            other => panic!("a second server took the link: {other:?}"),
+        }
+        assert_eq!(
+            std::fs::read_link(&link).unwrap(),
+            first.device(),
+            "still the first server's"
+        );
+        drop(first);
+        // A crashed server leaves its link behind, pointing at a terminal that is gone.
+        std::os::unix::fs::symlink("/dev/pts/this-one-is-gone", &link).unwrap();
+        let second = PtyLink::open(&link, 1_000_000).unwrap();
+        assert_eq!(std::fs::read_link(&link).unwrap(), second.device());
+    }
 }

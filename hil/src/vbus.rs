@@ -8,8 +8,8 @@ use dynamixel::table::{self, Model};
 use dynamixel::timing::{return_delay, wire_time};
 use dynamixel::units::{Ticks, RAD_S_PER_VELOCITY_UNIT};
 use dynamixel::{
-    encode, BackupOp, ClearOp, ErrorNumber, HardwareErrorStatus, Instruction, Packet, PacketKind, PacketWriter,
-    BROADCAST_ID,
+    encode, BackupOp, ClearOp, DecodeError, ErrorNumber, HardwareErrorStatus, Instruction, Packet, PacketKind,
+    PacketWriter, BROADCAST_ID, PREFIX_LEN,
 };
 
 use crate::faults::Injector;
@@ -386,6 +386,21 @@ impl VirtualBus {
             .filter(|&i| self.faults.answers(self.motors[i].servo.id(), self.time))
     }
 
+    /// Answers what a decoder found in the request stream: a packet (timed from its own
+    /// length), or a packet whose CRC failed (the servo it names reports a CRC error, timed
+    /// from the damaged packet's length); other garbage gets no answer. The one entry point
+    /// of `serve` and [`crate::InProcess`].
+    pub fn answer(&mut self, found: Result<Packet<'_>, DecodeError>) -> Vec<Reply> {
+        match found {
+            Ok(p) => {
+                let len = PREFIX_LEN + 1 + p.params().len() + 2;
+                self.handle(&p, len)
+            }
+            Err(DecodeError::Crc { id, len, .. }) => self.handle_corrupt(id, len as usize),
+            Err(_) => Vec::new(),
+        }
+    }
+
     /// Answers a request whose CRC failed: the servo it names reports a CRC error.
     pub fn handle_corrupt(&mut self, id: u8, request_len: usize) -> Vec<Reply> {
         let mut out = Vec::new();
@@ -673,6 +688,15 @@ impl VirtualBus {
             return;
         }
         let total: usize = entries.iter().map(|e| e.2 as usize).sum();
+        // Error and ID per segment, a CRC between segments, the error byte and CRC at the end:
+        // blocks that add up past one packet's 16-bit length field fit no reply, and the
+        // first servo says so instead.
+        if 4 * entries.len() + total + 3 > u16::MAX as usize {
+            if let Some(i) = entries.first().and_then(|e| self.listening(e.0)) {
+                self.push_status(out, t, i, Some(ErrorNumber::DataLength), &[]);
+            }
+            return;
+        }
         let mut buf = vec![0u8; 16 + 4 * entries.len() + total];
         let mut w = PacketWriter::fast_status(&mut buf, entries.len(), total);
         let mut complete = true;
@@ -701,7 +725,14 @@ impl VirtualBus {
         }
         let Some(first) = first else { return };
         let bytes = if complete {
-            w.finish().expect("sized").to_vec()
+            match w.finish() {
+                Ok(b) => b.to_vec(),
+                // Checked above; kept so that a layout error can never panic the server.
+                Err(_) => {
+                    self.push_status(out, t, first, Some(ErrorNumber::DataLength), &[]);
+                    return;
+                }
+            }
         } else {
             // The chain broke: what was sent so far, without a valid end.
             w.partial().to_vec()

@@ -215,3 +215,49 @@ fn a_plant_block_sets_servo_gain_and_valve_damping() {
         "more damping keeps less speed: {kept_soft} vs {kept_nom}"
     );
 }
+
+/// A plant that blows up after a while: its state becomes NaN.
+struct Diverging {
+    t: f64,
+}
+
+impl hil::plant::Plant for Diverging {
+    fn joints(&self) -> usize {
+        1
+    }
+    fn position(&self, _: usize) -> f64 {
+        if self.t > 0.1 {
+            f64::NAN
+        } else {
+            0.5
+        }
+    }
+    fn velocity(&self, _: usize) -> f64 {
+        0.0
+    }
+    fn step(&mut self, _: &[f64], dt: f64) {
+        self.t += dt;
+    }
+}
+
+#[test]
+fn a_plant_that_diverges_is_an_error_not_a_position() {
+    let calib = Calibration::dclaw_default().joints[0];
+    let servo = hil::servo::VirtualServo::new(calib.id, Model::Xh430V350);
+    let mut bus = VirtualBus::new(
+        vec![servo],
+        vec![calib],
+        Box::new(Diverging { t: 0.0 }),
+        1_000_000,
+        Injector::none(),
+    );
+    bus.advance(Duration::from_millis(50)).unwrap();
+    let before = bus.servo(10).unwrap().get(&table::PRESENT_POSITION);
+    assert_eq!(before, calib.to_ticks(0.5).unwrap().0);
+    let e = bus.advance(Duration::from_millis(100)).unwrap_err();
+    assert_eq!((e.id, e.joint), (10, 0));
+    assert!(e.to_string().contains("diverged") && e.position.is_nan(), "{e}");
+    // The registers keep the last true reading (not tick 0), and the error stays.
+    assert_eq!(bus.servo(10).unwrap().get(&table::PRESENT_POSITION), before);
+    assert!(bus.advance(Duration::from_millis(1)).is_err());
+}

@@ -19,9 +19,8 @@ fn request(bus: &mut VirtualBus, bytes: &[u8]) -> Vec<Reply> {
     let mut d: Decoder = Decoder::new();
     d.push(bytes);
     match d.decode().expect("one packet") {
-        Ok(p) => bus.handle(&p, bytes.len()),
-        Err(dynamixel::DecodeError::Crc { id, .. }) => bus.handle_corrupt(id, bytes.len()),
-        Err(e) => panic!("{e}"),
+        Err(e @ dynamixel::DecodeError::BadLength { .. }) => panic!("{e}"),
+        found => bus.answer(found),
     }
 }
 
@@ -238,4 +237,24 @@ fn the_bus_watchdog_trips_on_silence_and_clears_on_zero() {
     // Switched off (0), silence does nothing.
     bus.advance(ms(500)).unwrap();
     assert_eq!(status_of(&request(&mut bus, &read_wd)[0]).2, vec![0]);
+}
+
+/// A damaged request that arrives in one read with another packet is answered on its own
+/// length's timing, not the whole chunk's.
+#[test]
+fn a_corrupt_request_is_timed_by_its_own_length() {
+    let mut bus = vbus(&[1, 2]);
+    let mut b = [0u8; 64];
+    let ping = encode::ping(&mut b, 2).unwrap().to_vec();
+    let mut read = encode::read(&mut b, 1, 132, 4).unwrap().to_vec();
+    let n = read.len();
+    read[n - 1] ^= 0x55;
+    let chunk = [ping.clone(), read.clone()].concat();
+    let mut d: Decoder = Decoder::new();
+    d.push(&chunk);
+    assert_eq!(bus.answer(d.decode().unwrap()).len(), 1, "the ping");
+    let r = bus.answer(d.decode().unwrap());
+    assert_eq!(status_of(&r[0]).1.error(), Some(ErrorNumber::Crc));
+    let expect = wire_time(read.len(), 1_000_000) + return_delay(250) + wire_time(status_len(0), 1_000_000);
+    assert_eq!(r[0].after, expect);
 }
