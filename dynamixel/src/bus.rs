@@ -371,10 +371,12 @@ impl<T: Transport> Bus<T> {
                 }
                 None => {}
             }
-            let n = self.transport.read_until(self.decoder.space(), deadline)?;
-            if n == 0 && Instant::now() >= deadline {
+            // The deadline holds however much arrives: a peer that keeps talking (garbage,
+            // other servos' packets) cannot stretch a transaction.
+            if Instant::now() >= deadline {
                 return Ok(Err(garbled));
             }
+            let n = self.transport.read_until(self.decoder.space(), deadline)?;
             self.decoder.commit(n);
         }
     }
@@ -647,8 +649,12 @@ impl<T: Transport> Bus<T> {
                 id: BROADCAST_ID,
                 source,
             };
-            for (index, (segment, &want)) in p.fast_segments(lengths.clone()).zip(ids).enumerate() {
-                let s = segment.map_err(malformed)?;
+            let mut segments = p.fast_segments(lengths.clone());
+            for (index, &want) in ids.iter().enumerate() {
+                let s = segments
+                    .next()
+                    .unwrap_or(Err(DecodeError::FastSegment { index }))
+                    .map_err(malformed)?;
                 if s.id != want || !expected.contains(s.id) {
                     return Err(malformed(DecodeError::FastSegment { index }));
                 }
@@ -660,6 +666,10 @@ impl<T: Transport> Bus<T> {
                 } else {
                     on_reply(s.id, s.error, s.data);
                 }
+            }
+            // Bytes after the last segment: the reply does not have the layout asked for.
+            if let Some(Err(e)) = segments.next() {
+                return Err(malformed(e));
             }
             Ok(Flow::Done)
         })?;

@@ -46,6 +46,18 @@ pub enum DecodeError {
         /// Zero-based segment index.
         index: usize,
     },
+    /// A fast reply's segment whose own CRC does not match: that servo's data was damaged.
+    #[error("fast reply segment {index} (servo {id}): CRC 0x{received:04X}, computed 0x{computed:04X}")]
+    FastSegmentCrc {
+        /// Zero-based segment index.
+        index: usize,
+        /// The servo the segment names.
+        id: u8,
+        /// CRC in the segment.
+        received: u16,
+        /// CRC of the bytes received.
+        computed: u16,
+    },
 }
 
 /// What a packet is: an instruction (raw code, so that a servo can answer an unknown one with
@@ -153,12 +165,29 @@ impl<'a> Packet<'a> {
     /// The segments of a fast reply, given each segment's data length in order
     /// (the same length for every servo of a fast sync read).
     pub fn fast_segments<I: IntoIterator<Item = usize>>(&self, lengths: I) -> FastSegments<'a, I::IntoIter> {
+        let body = if self.is_fast_reply() { self.body } else { &[] };
+        // Each intermediate segment's CRC covers the packet from its header up to the end of
+        // that segment's data (fast replies are not stuffed, so the body is the wire bytes).
+        let length = (body.len() + 3).min(u16::MAX as usize) as u16;
+        let [lo, hi] = length.to_le_bytes();
+        let prefix = [
+            HEADER[0],
+            HEADER[1],
+            HEADER[2],
+            HEADER[3],
+            self.id,
+            lo,
+            hi,
+            self.instruction,
+        ];
         FastSegments {
-            body: if self.is_fast_reply() { self.body } else { &[] },
+            body,
             lengths: lengths.into_iter(),
             pos: 0,
             index: 0,
             failed: !self.is_fast_reply(),
+            crc: crc::checksum(&prefix),
+            crc_pos: 0,
         }
     }
 }
@@ -185,6 +214,9 @@ pub struct FastSegments<'a, I> {
     pos: usize,
     index: usize,
     failed: bool,
+    /// Running CRC of the packet up to `body[..crc_pos]`.
+    crc: u16,
+    crc_pos: usize,
 }
 
 impl<'a, I: Iterator<Item = usize>> Iterator for FastSegments<'a, I> {
@@ -207,7 +239,8 @@ impl<'a, I: Iterator<Item = usize>> Iterator for FastSegments<'a, I> {
             self.failed = true;
             return Some(Err(DecodeError::FastSegment { index: self.index }));
         };
-        // Intermediate segments carry a CRC; the last one ends the body.
+        // Intermediate segments carry a CRC, checked here; the last one ends the body (the
+        // packet's own CRC, checked by the decoder).
         self.pos = if data_end == self.body.len() {
             data_end
         } else {
@@ -216,6 +249,21 @@ impl<'a, I: Iterator<Item = usize>> Iterator for FastSegments<'a, I> {
         if self.pos > self.body.len() {
             self.failed = true;
             return Some(Err(DecodeError::FastSegment { index: self.index }));
+        }
+        if self.pos > data_end {
+            self.crc = crc::update(self.crc, &self.body[self.crc_pos..data_end]);
+            let received = u16::from_le_bytes([self.body[data_end], self.body[data_end + 1]]);
+            if received != self.crc {
+                self.failed = true;
+                return Some(Err(DecodeError::FastSegmentCrc {
+                    index: self.index,
+                    id: self.body[start + 1],
+                    received,
+                    computed: self.crc,
+                }));
+            }
+            self.crc = crc::update(self.crc, &self.body[data_end..self.pos]);
+            self.crc_pos = self.pos;
         }
         self.index += 1;
         Some(Ok(FastSegment {

@@ -282,3 +282,105 @@ fn pseudo_terminal_hangup_is_an_io_error() {
     assert!(matches!(e, BusError::Io(_)), "{e:?}");
     assert!(t.elapsed() < Duration::from_millis(150));
 }
+
+/// A peer that never stops talking: every read returns bytes at once (no header among them).
+struct Chatty;
+
+impl Transport for Chatty {
+    fn write_all(&mut self, _: &[u8]) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn read_until(&mut self, buf: &mut [u8], _: Instant) -> std::io::Result<usize> {
+        let n = buf.len().min(16);
+        buf[..n].fill(0xAA);
+        Ok(n)
+    }
+    fn clear_input(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+    fn baud_rate(&self) -> u32 {
+        1_000_000
+    }
+}
+
+#[test]
+fn a_chatty_peer_cannot_stretch_a_transaction_past_its_deadline() {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let margin = Duration::from_millis(20);
+        let mut bus = Bus::with_config(Chatty, BusConfig { margin, ..quick() });
+        let window = bus.timing().response_window(14, 1, dynamixel::timing::status_len(4));
+        let t = Instant::now();
+        let r = bus.read_register(11, &table::PRESENT_POSITION).map(|_| ());
+        let _ = tx.send((r, t.elapsed(), window));
+    });
+    let (r, waited, window) = rx
+        .recv_timeout(Duration::from_secs(5))
+        .expect("the read never returned: the deadline did not hold");
+    assert!(matches!(r, Err(BusError::NoReply { .. })), "{r:?}");
+    assert!(
+        waited < window + Duration::from_millis(50),
+        "{waited:?} for a {window:?} window"
+    );
+}
+
+/// A fast reply from servos `ids` (4 data bytes each), built as a servo chain would.
+fn fast_reply(ids: &[u8]) -> Vec<u8> {
+    let mut buf = vec![0u8; 256];
+    let mut w = dynamixel::PacketWriter::fast_status(&mut buf, ids.len(), 4 * ids.len());
+    for (k, &id) in ids.iter().enumerate() {
+        w.fast_segment(StatusError::NONE, id, &[id, 0, 0, 0], k + 1 == ids.len());
+    }
+    w.finish().unwrap().to_vec()
+}
+
+fn fast_bus(reply: Vec<u8>) -> (Bus<dynamixel::transport::PipeEnd>, Responder) {
+    let (host, device) = pipe(1_000_000);
+    let r = Responder::spawn(device, Duration::ZERO, move |_| vec![reply.clone()]);
+    (Bus::with_config(host, quick()), r)
+}
+
+#[test]
+fn a_fast_reply_segment_with_a_bad_crc_is_refused() {
+    let mut reply = fast_reply(&[1, 2, 3]);
+    // Segment 0 ends at byte 14 (header 7, instruction, error, ID, 4 data): damage its CRC and
+    // re-seal the packet, as a servo that miscomputed it would.
+    reply[14] ^= 0x01;
+    let n = reply.len();
+    let c = dynamixel::crc::checksum(&reply[..n - 2]);
+    reply[n - 2..].copy_from_slice(&c.to_le_bytes());
+    let (mut bus, _r) = fast_bus(reply);
+    let mut got = Vec::new();
+    let e = bus.fast_sync_read(132, 4, &[1, 2, 3], |id, _, _| got.push(id));
+    assert!(
+        matches!(
+            e,
+            Err(BusError::Malformed {
+                source: dynamixel::DecodeError::FastSegmentCrc { index: 0, id: 1, .. },
+                ..
+            })
+        ),
+        "{e:?}"
+    );
+    assert!(got.is_empty(), "no data from a damaged reply");
+    // The same reply intact is accepted.
+    let (mut bus, _r) = fast_bus(fast_reply(&[1, 2, 3]));
+    bus.fast_sync_read(132, 4, &[1, 2, 3], |_, _, _| {}).unwrap();
+}
+
+#[test]
+fn bytes_after_the_last_asked_segment_make_a_fast_reply_malformed() {
+    // Asked for servos 1 and 2; the reply carries a third segment.
+    let (mut bus, _r) = fast_bus(fast_reply(&[1, 2, 3]));
+    let e = bus.fast_sync_read(132, 4, &[1, 2], |_, _, _| {});
+    assert!(
+        matches!(
+            e,
+            Err(BusError::Malformed {
+                source: dynamixel::DecodeError::FastSegment { index: 2 },
+                ..
+            })
+        ),
+        "{e:?}"
+    );
+}

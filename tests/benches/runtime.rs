@@ -3,7 +3,8 @@
 //! 1. policy inference per tick (the 22-256-256-18 and the main job's 22-256-256-256-18 actors),
 //!    median and p99;
 //! 2. the bus time of one read-infer-write cycle at 1 Mbaud, the harness pacing every reply at
-//!    wire speed, against the bound computed from the bytes sent and received;
+//!    wire speed, against the bound computed from the bytes sent and received; and apart, the
+//!    once-a-second health ticks, which add two sync reads;
 //! 3. loop jitter (tick start lateness) at 100 Hz over a 4 s episode.
 //!
 //! Prints figures; asserts nothing. Results: `visa-runtime/PERF.md`.
@@ -92,15 +93,18 @@ fn main() {
     let read_bytes = (7 + 1 + 4 + 10 + 2) + fast_status_len(10, 100);
     let bound = wire_time(read_bytes + write_bytes, 1_000_000).as_secs_f64() * 1e6;
     let write_wire = wire_time(write_bytes, 1_000_000).as_secs_f64() * 1e6;
-    let mut cycles = Vec::new();
+    let (mut cycles, mut health_cycles) = (Vec::new(), Vec::new());
     for k in 0..300 {
         let s = Instant::now();
         c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
         // The bus is busy until the sync write's bytes are out.
         let cycle = s.elapsed().as_secs_f64() * 1e6 + write_wire;
-        // Every rate-th tick also reads temperatures and voltages; time the plain cycle.
+        // Every rate-th tick also reads temperatures, voltages and the bus watchdogs (two
+        // sync reads more): timed apart, since the bound below is the plain cycle's.
         if (k + 1) % 10 != 0 {
             cycles.push(cycle);
+        } else {
+            health_cycles.push(cycle);
         }
         std::thread::sleep(Duration::from_millis(3));
     }
@@ -109,6 +113,11 @@ fn main() {
         "read-infer-write cycle, 10 servos, fast sync read + sync write, paced 1 Mbaud: median {med:.0} µs, p99 {p99:.0} µs; \
          wire-time bound {bound:.0} µs ({read_bytes} + {write_bytes} bytes); median/bound {:.2} (target <= 1.25)",
         med / bound
+    );
+    let (hmed, hp99) = (pct(&mut health_cycles, 0.5), pct(&mut health_cycles, 0.99));
+    println!(
+        "health ticks (one in ten at 10 Hz: the cycle plus a sync read of voltage and temperature and one of the watchdogs), {} of them: median {hmed:.0} µs, p99 {hp99:.0} µs",
+        health_cycles.len()
     );
     c.shutdown().expect("torque off");
     drop(c);
