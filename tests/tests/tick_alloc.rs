@@ -115,8 +115,8 @@ fn fifty_ticks(
     let stats = logger.finish().unwrap();
     assert_eq!(
         stats.messages,
-        3 * report.ticks + 1,
-        "three messages a tick that ran and the episode start"
+        3 * report.ticks + report.failed_ticks + 1,
+        "three messages a tick that ran, a gap event a tick that failed, and the episode start"
     );
     drop(hil);
     let _ = std::fs::remove_file(log_path);

@@ -8,6 +8,17 @@
 //! with subnormal inputs read as zero (DAZ) and subnormal results written as zero (FTZ) while
 //! an update runs, and the previous mode is restored after. Acting, evaluation, the simulator
 //! and the runtime never run under it, so what the robot computes is unaffected.
+//!
+//! The contract, stated plainly: Rust and LLVM compile every float operation for the default
+//! floating-point environment, and changing MXCSR between `asm!` blocks is outside what the
+//! language defines (the standard library's `_mm_setcsr` docs call it undefined behaviour).
+//! What goes wrong in practice is narrow: LLVM may fold or reorder float arithmetic as if
+//! subnormals were kept, so a value computed at compile time (or moved across the mode switch)
+//! can differ from the same expression at run time in whether a subnormal became zero. The
+//! flushed region is the learner's update: float results there feed weights and statistics,
+//! never an index, a length or a pointer, so such a difference changes numbers below 1.2·10⁻³⁸
+//! and nothing else. Code that needs bit-exact IEEE subnormals must not run inside
+//! [`flushed`].
 
 /// Runs `f` with subnormals flushed to zero on this thread (x86-64; elsewhere `f` runs as is).
 pub fn flushed<R>(f: impl FnOnce() -> R) -> R {

@@ -726,9 +726,12 @@ mod pack {
                         let i = i0 + li;
                         *r = if i < lines && m != 0 {
                             // SAFETY: masked-off lanes are not read; the first lane is in bounds.
+                            // `wrapping_add`: when fewer than 17 lanes remain, `base + 16` may lie
+                            // past the allocation, which `add` may not even form (its mask is 0
+                            // then, so nothing is read through it).
                             let base = s.add(i * ls + p0);
                             let lo = _mm512_maskz_loadu_ps(m as u16, base);
-                            let hi = _mm512_maskz_loadu_ps((m >> 16) as u16, base.add(16));
+                            let hi = _mm512_maskz_loadu_ps((m >> 16) as u16, base.wrapping_add(16));
                             core::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo))
                         } else {
                             _mm512_setzero_si512()
@@ -833,14 +836,18 @@ mod amx {
         if std::env::var_os("VISA_NO_AMX").is_some() {
             return false;
         }
-        // CPUID leaf 7: EBX bit 16 AVX-512F, bit 30 AVX-512BW; EDX bit 22 AMX-BF16, bit 24 AMX-TILE.
+        // The AVX-512 parts through the standard library's detection, which also checks that
+        // the OS saves the AVX-512 state (XGETBV), and with every extension the kernels use:
+        // F and BW (packing), BF16 (the conversion), VL (the epilogue's 256-bit masked ops).
+        let avx512 = is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512bw")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx512bf16");
+        // CPUID leaf 7 EDX: bit 22 AMX-BF16, bit 24 AMX-TILE (the tile state's OS support is
+        // the arch_prctl request below, which fails without it).
         let leaf = __cpuid_count(7, 0);
-        let cpu = leaf.ebx & (1 << 16) != 0
-            && leaf.ebx & (1 << 30) != 0
-            && leaf.edx & (1 << 22) != 0
-            && leaf.edx & (1 << 24) != 0;
-        // Leaf 7 subleaf 1: EAX bit 5 AVX512-BF16 (the packing converts with it).
-        if !cpu || __cpuid_count(7, 1).eax & (1 << 5) == 0 {
+        let amx = leaf.edx & (1 << 22) != 0 && leaf.edx & (1 << 24) != 0;
+        if !(avx512 && amx) {
             return false;
         }
         // Linux hands out the 8 KiB tile state only on request (Documentation/arch/x86/xstate.rst).

@@ -61,6 +61,10 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// Set once a [`Session`] in this process could not confirm torque off (its drop cannot
+/// return an error): `visa-calib` then exits with its own code whatever else failed.
+pub static TORQUE_IN_DOUBT: AtomicBool = AtomicBool::new(false);
+
 /// A procedure's hold on the claw. Every bus access goes through [`Session::bus`], which
 /// refuses once `stop` is set (SIGINT/SIGTERM), so a signal ends the procedure at its next
 /// access. On every way out — [`Session::release`], an error's early return, a panic — torque
@@ -137,6 +141,9 @@ impl<'b, T: Transport> Session<'b, T> {
             if retry_transient(3, || bus.write_register(*id, reg, *before)).is_err() {
                 unrestored.push(format!("{} of servo {id} (was {before})", reg.name));
             }
+        }
+        if !doubt.is_empty() {
+            TORQUE_IN_DOUBT.store(true, Ordering::Relaxed);
         }
         match (doubt.is_empty(), unrestored.is_empty()) {
             (true, true) => Ok(()),
@@ -418,7 +425,17 @@ impl Identification {
             ),
             delay: None,
             valve_damping: self.valve.map(|v| v.damping),
-            valve_friction: self.valve.map(|v| v.friction),
+            // A hinge with no friction fits to a small number of either sign. Within three
+            // standard errors of zero (the regressor is sign ω, so the error is about
+            // rms / √n) it is zero; further below, it is refused by `check`.
+            valve_friction: self.valve.map(|v| {
+                let noise = 3.0 * v.rms_residual / (v.samples.max(1) as f64).sqrt();
+                if v.friction < 0.0 && v.friction >= -noise {
+                    0.0
+                } else {
+                    v.friction
+                }
+            }),
         }
     }
 }
@@ -599,6 +616,17 @@ mod tests {
         assert!(e.contains("`plant.valve_damping`"), "{e}");
         let e = id(0.02, -0.001).plant().unwrap_err().to_string();
         assert!(e.contains("`plant.valve_friction`"), "{e}");
+        // Within the fit's noise of zero, friction is zero.
+        let noisy = Identification {
+            valve: Some(ValveFit {
+                damping: 0.02,
+                friction: -0.0004,
+                rms_residual: 0.002,
+                samples: 100,
+            }),
+            ..id(0.0, 0.0)
+        };
+        assert_eq!(noisy.plant().unwrap().valve_friction, Some(0.0));
         let p = id(0.02, 0.01).plant().unwrap();
         assert_eq!((p.valve_damping, p.valve_friction), (Some(0.02), Some(0.01)));
     }

@@ -62,11 +62,24 @@ fn no_servo_sample_spans_a_gap() {
     logger.finish().unwrap();
     let id = identify(std::slice::from_ref(&path), None, XH430_TORQUE_CONSTANT).unwrap();
     let _ = std::fs::remove_file(&path);
-    assert!(id.warnings.iter().any(|w| w.contains("gaps at step(s)")), "{:?}", id.warnings);
+    assert!(
+        id.warnings.iter().any(|w| w.contains("gaps at step(s)")),
+        "{:?}",
+        id.warnings
+    );
     for j in &id.joints {
         let fit = j.servo.expect("a fit");
         // Exact data: any sample across a gap would pull the fit off the true law.
-        assert!((fit.kp - KP).abs() < 1e-3 && (fit.kd - KD).abs() < 1e-3, "{}: {fit:?}", j.name);
-        assert_eq!(fit.samples, 60 - 6 - 1 - 6, "{}: every tick with a logged predecessor", j.name);
+        assert!(
+            (fit.kp - KP).abs() < 1e-3 && (fit.kd - KD).abs() < 1e-3,
+            "{}: {fit:?}",
+            j.name
+        );
+        assert_eq!(
+            fit.samples,
+            60 - 6 - 1 - 6,
+            "{}: every tick with a logged predecessor",
+            j.name
+        );
     }
 }

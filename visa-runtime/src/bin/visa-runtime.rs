@@ -216,6 +216,13 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
     }
     let result = match outcome {
+        // The unwinding controller's drop ran the shutdown; it said on stderr what it found.
+        Err(_) if visa_runtime::controller::torque_in_doubt() => {
+            return Err(Failure::TorqueNotOff(TorqueNotOff {
+                ids: Vec::new(),
+                reason: "after a panic (see above)".into(),
+            }))
+        }
         Err(_) => return Err(Failure::Panic),
         // Start-up failed: the half-built controller turned torque off as it dropped.
         Ok(Err(a)) => Err(a),
@@ -258,6 +265,11 @@ fn main() -> ExitCode {
         Err(Failure::Abort(Abort::Interrupted)) => {
             eprintln!("visa-runtime: interrupted before the first episode; torque off");
             ExitCode::SUCCESS
+        }
+        // A start-up failure says itself whether torque went off everywhere.
+        Err(Failure::Abort(a @ Abort::Startup(_))) => {
+            eprintln!("visa-runtime: {a}");
+            ExitCode::from(a.exit_code() as u8)
         }
         Err(Failure::Abort(a)) => {
             eprintln!("visa-runtime: {a}; torque off");

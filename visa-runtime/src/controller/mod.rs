@@ -85,7 +85,8 @@ impl Default for Config {
 /// Why a run stopped early. Each maps to its own exit code.
 #[derive(Debug, thiserror::Error)]
 pub enum Abort {
-    /// Start-up found a problem; nothing was moved.
+    /// Start-up found a problem; every servo was turned off again and start-up's changes undone
+    /// (the message says so, or names a servo that could not confirm it).
     #[error("start-up: {0}")]
     Startup(String),
     /// The bus failed for too many consecutive ticks.
@@ -132,6 +133,17 @@ impl Abort {
             Abort::BadAction(_) => 6,
         }
     }
+}
+
+/// Set once any controller in this process could not confirm torque off (see
+/// [`torque_in_doubt`]).
+static TORQUE_IN_DOUBT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether a controller's shutdown in this process (including one run by a drop while a panic
+/// unwound) could not confirm torque off on some servo: the binary then exits with
+/// [`EXIT_TORQUE_NOT_OFF`] whatever else happened.
+pub fn torque_in_doubt() -> bool {
+    TORQUE_IN_DOUBT.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Torque could not be confirmed off: the servos named either refused the write, did not
@@ -310,8 +322,19 @@ impl<'p, T: Transport> Controller<'p, T> {
             released: false,
             health_missed: [0; 10],
         };
-        // From here an early return drops `c`, which turns torque off and restores.
-        c.prepare()?;
+        // On a failure, turn torque off and restore before saying so; the message tells
+        // whether every servo confirmed it (one that never answered cannot).
+        if let Err(a) = c.prepare() {
+            let off = c.shutdown();
+            return Err(match (a, off) {
+                (Abort::Startup(m), Ok(())) => Abort::Startup(format!("{m}; torque off")),
+                (Abort::Startup(m), Err(t)) => Abort::Startup(format!(
+                    "{m}; torque off except on servo(s) {:?}, which cannot confirm it ({})",
+                    t.ids, t.reason
+                )),
+                (other, _) => other,
+            });
+        }
         Ok(c)
     }
 
@@ -541,6 +564,9 @@ impl<'p, T: Transport> Controller<'p, T> {
         }
         if !failed.is_empty() {
             eprintln!("visa-runtime: could not restore {}", failed.join(", "));
+        }
+        if torque.is_err() {
+            TORQUE_IN_DOUBT.store(true, std::sync::atomic::Ordering::Relaxed);
         }
         torque
     }

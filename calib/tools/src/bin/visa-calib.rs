@@ -22,7 +22,11 @@ use dynamixel::units::Ticks;
                   offset), position and velocity limits, the valve zero, and identified plant parameters. The same \
                   file is read by visa-runtime --calib and hil serve --calib.\n\n`zero`, `valve-zero`, `check` and \
                   `excite` work over the claw's bus; `sysid` fits the plant (servo gain and time constant, valve \
-                  damping and friction) from visa-runtime or excite logs, for visa-train train --plant."
+                  damping and friction) from visa-runtime or excite logs, for visa-train train --plant.\n\n\
+                  `check` and `excite` turn torque off on every servo on every way out (done, error, SIGINT or \
+                  SIGTERM, which stop them at their next bus access) and read it back; `check` restores the \
+                  gains it lowered. Exit codes: 0 done, 1 failed, 7 a servo's torque could not be confirmed \
+                  off (cut the claw's power)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -494,6 +498,9 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// Exit code when a servo's torque could not be confirmed off (as `visa-runtime`'s).
+const EXIT_TORQUE_NOT_OFF: u8 = 7;
+
 /// Set by SIGINT/SIGTERM: the procedure stops at its next bus access, with torque off.
 static STOP: AtomicBool = AtomicBool::new(false);
 
@@ -507,11 +514,17 @@ fn main() -> ExitCode {
         eprintln!("visa-calib: cannot install the signal handler: {e}");
         return ExitCode::FAILURE;
     }
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("visa-calib: {e:#}");
-            ExitCode::FAILURE
-        }
+    let r = run(cli);
+    if let Err(e) = &r {
+        eprintln!("visa-calib: {e:#}");
+    }
+    if calib_tools::TORQUE_IN_DOUBT.load(Ordering::Relaxed) {
+        eprintln!("visa-calib: DANGER: a servo's torque could not be confirmed off; cut the claw's power");
+        return ExitCode::from(EXIT_TORQUE_NOT_OFF);
+    }
+    if r.is_err() {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
     }
 }
