@@ -201,6 +201,10 @@ pub struct Report {
     pub joint_rms: f64,
     /// Joint RMS error of a model that tracks its targets perfectly, for scale.
     pub tracking_lag_rms: f64,
+    /// Per-step valve angle RMS error against the reference, rad.
+    pub valve_rms: f64,
+    /// Per episode (in file order): |our final valve angle − the reference's|, rad.
+    pub final_valve_errors: Vec<(u32, f64)>,
     /// Per kind: (kind, reference stats, our stats).
     pub valve: Vec<(String, ValveStats, ValveStats)>,
     /// Episodes compared.
@@ -211,7 +215,16 @@ pub struct Report {
 pub fn compare(reference: &[TraceEpisode], ours: &[TraceEpisode]) -> Report {
     let transform = ActionTransform::dclaw();
     let (mut se, mut lag, mut n) = (0.0, 0.0, 0usize);
+    let (mut valve_se, mut valve_n) = (0.0, 0usize);
+    let mut final_valve_errors = Vec::with_capacity(reference.len());
     for (r, o) in reference.iter().zip(ours) {
+        for (vr, vo) in r.valve.iter().zip(&o.valve) {
+            valve_se += (vr - vo).powi(2);
+            valve_n += 1;
+        }
+        if let (Some(vr), Some(vo)) = (r.valve.last(), o.valve.last()) {
+            final_valve_errors.push((r.episode, (vr - vo).abs()));
+        }
         let mut prev = RESET_POSE;
         for ((qr, qo), a) in r.joints.iter().zip(&o.joints).zip(&r.actions) {
             let target = transform.apply(a, &prev).unwrap_or(prev);
@@ -238,6 +251,8 @@ pub fn compare(reference: &[TraceEpisode], ours: &[TraceEpisode]) -> Report {
     Report {
         joint_rms: (se / n.max(1) as f64).sqrt(),
         tracking_lag_rms: (lag / n.max(1) as f64).sqrt(),
+        valve_rms: (valve_se / valve_n.max(1) as f64).sqrt(),
+        final_valve_errors,
         valve,
         episodes: reference.len(),
     }

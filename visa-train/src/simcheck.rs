@@ -40,11 +40,30 @@ struct KindJson {
 }
 
 #[derive(Debug, Serialize)]
+struct EpisodeJson {
+    episode: u32,
+    final_valve_error: f64,
+}
+
+#[derive(Debug, Serialize)]
 struct ReportJson {
     episodes: usize,
     joint_rms_error: f64,
     perfect_tracker_rms_error: f64,
+    valve_rms_error: f64,
+    worst_final_valve_error: f64,
+    /// Per episode, |ours − MuJoCo| of the final valve angle.
+    per_episode: Vec<EpisodeJson>,
     valve: Vec<KindJson>,
+}
+
+/// The episode whose final valve angle is furthest from the reference's: (episode, error).
+fn worst(report: &Report) -> (u32, f64) {
+    report
+        .final_valve_errors
+        .iter()
+        .copied()
+        .fold((0, 0.0), |w, e| if e.1 > w.1 { e } else { w })
 }
 
 fn rel(ours: f64, reference: f64) -> f64 {
@@ -74,6 +93,16 @@ pub fn to_json(report: &Report) -> String {
         episodes: report.episodes,
         joint_rms_error: report.joint_rms,
         perfect_tracker_rms_error: report.tracking_lag_rms,
+        valve_rms_error: report.valve_rms,
+        worst_final_valve_error: worst(report).1,
+        per_episode: report
+            .final_valve_errors
+            .iter()
+            .map(|&(episode, final_valve_error)| EpisodeJson {
+                episode,
+                final_valve_error,
+            })
+            .collect(),
         valve: report
             .valve
             .iter()
@@ -90,12 +119,19 @@ pub fn to_json(report: &Report) -> String {
 
 /// The report as a table.
 pub fn to_text(report: &Report) -> String {
+    let (worst_episode, worst_error) = worst(report);
+    let mut finals: Vec<f64> = report.final_valve_errors.iter().map(|e| e.1).collect();
+    finals.sort_by(f64::total_cmp);
+    let median = finals.get(finals.len() / 2).copied().unwrap_or(0.0);
     let mut s = format!(
         "{} episodes replayed from the reference's initial valve angles and actions\n\
-         joint position RMS error vs MuJoCo: {:.4} rad per step (target <= 0.025; a model that tracks its \
-         targets perfectly scores {:.4})\n\n\
+         joint position RMS error vs MuJoCo: {:.4} rad per step (target <= 0.01; a model that tracks its \
+         targets perfectly scores {:.4})\n\
+         valve angle RMS error vs MuJoCo: {:.4} rad per step (target <= 0.02)\n\
+         final valve angle error per episode: median {median:.4} rad, worst {worst_error:.4} rad (episode {worst_episode}); \
+         every episode's in --json\n\n\
          valve statistic                    MuJoCo     ours   ours/MuJoCo-1 (target within +-35%)\n",
-        report.episodes, report.joint_rms, report.tracking_lag_rms
+        report.episodes, report.joint_rms, report.tracking_lag_rms, report.valve_rms
     );
     for (k, r, o) in &report.valve {
         let e = relative(o, r);

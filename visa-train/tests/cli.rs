@@ -35,10 +35,14 @@ fn sim_check_on_the_shipped_traces() {
     // The reference itself lags its targets by 0.063 rad RMS (docs/dclaw.md).
     let lag = v["perfect_tracker_rms_error"].as_f64().unwrap();
     assert!((lag - 0.063).abs() < 0.001, "{lag}");
-    // The figure: joint RMS error against MuJoCo at most 0.025 rad (0.0085 measured).
+    // The figures `dclaw-sim/PERF.md` claims on this set (the set its contact model was tuned
+    // on), guarded at what is claimed, not at a loose target: joint RMS 0.0085 rad, valve RMS
+    // 0.0116 rad, valve statistics within 2.9 %.
     let rms = v["joint_rms_error"].as_f64().unwrap();
-    assert!(rms > 0.0 && rms <= 0.025, "joint RMS {rms}");
-    // Valve statistics within ±35% of MuJoCo's, per kind.
+    assert!(rms > 0.0 && rms <= 0.0090, "joint RMS {rms}");
+    let valve_rms = v["valve_rms_error"].as_f64().unwrap();
+    assert!(valve_rms <= 0.0125, "valve RMS {valve_rms}");
+    assert_eq!(v["per_episode"].as_array().unwrap().len(), 200);
     let kinds = v["valve"].as_array().unwrap();
     assert_eq!(kinds.len(), 2);
     for k in kinds {
@@ -49,7 +53,7 @@ fn sim_check_on_the_shipped_traces() {
                 < 1e-3
         );
         for e in k["relative_error"].as_array().unwrap() {
-            assert!(e.as_f64().unwrap().abs() <= 0.35, "{k}");
+            assert!(e.as_f64().unwrap().abs() <= 0.035, "{k}");
         }
     }
     // --write: our trajectories in the input's columns, which parse back.
@@ -59,6 +63,32 @@ fn sim_check_on_the_shipped_traces() {
     let ours = dclaw_sim::traces::parse(&text).unwrap();
     assert_eq!(ours.len(), 200);
     std::fs::remove_file(written).unwrap();
+}
+
+/// A held-out set never used for tuning: `scripts/mujoco_traces.py generate --seed 2026`
+/// (MuJoCo 4.0.1, its own action generator). The figures guarded are the ones measured and
+/// reported in `dclaw-sim/PERF.md`, including the miss of the 0.01 rad joint target.
+#[test]
+fn sim_check_on_the_held_out_traces() {
+    let held_out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../dclaw-sim/data/mujoco-heldout-seed2026.csv");
+    let out = run(&["sim-check", "--traces", held_out.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["episodes"], 200);
+    let rms = v["joint_rms_error"].as_f64().unwrap();
+    assert!(rms > 0.0 && rms <= 0.0130, "held-out joint RMS {rms} (0.0125 measured)");
+    let valve_rms = v["valve_rms_error"].as_f64().unwrap();
+    assert!(
+        valve_rms <= 0.0140,
+        "held-out valve RMS {valve_rms} (0.0134 measured; target 0.02)"
+    );
+    let worst = v["worst_final_valve_error"].as_f64().unwrap();
+    assert!(worst <= 0.70, "worst final valve error {worst} (0.675 measured)");
+    for k in v["valve"].as_array().unwrap() {
+        for e in k["relative_error"].as_array().unwrap() {
+            assert!(e.as_f64().unwrap().abs() <= 0.03, "{k}");
+        }
+    }
 }
 
 #[test]
