@@ -14,6 +14,7 @@
 //! packet code of its own, so it tests the client against the specification, not against a
 //! second reading of it.
 
+pub mod drive;
 pub mod faults;
 pub mod inprocess;
 pub mod plant;
@@ -21,6 +22,7 @@ pub mod serve;
 pub mod servo;
 pub mod vbus;
 
+pub use drive::Drive;
 pub use faults::{FaultSpec, Injector};
 pub use inprocess::InProcess;
 pub use vbus::VirtualBus;

@@ -12,6 +12,7 @@ use dynamixel::{
     PacketWriter, BROADCAST_ID, PREFIX_LEN,
 };
 
+use crate::drive::Drive;
 use crate::faults::Injector;
 use crate::plant::{DClawPlant, InertiaPlant, JointParams, Plant};
 use crate::servo::VirtualServo;
@@ -76,6 +77,8 @@ pub struct VirtualBus {
     servo_kp: f64,
     /// Set when the plant's state stopped being finite; the registers then keep their last values.
     diverged: Option<PlantDiverged>,
+    /// The drive's imperfections (none by default).
+    drive: Drive,
 }
 
 /// The plant's state is no longer a number (NaN or infinite): the simulation has blown up, and
@@ -141,6 +144,7 @@ impl VirtualBus {
             fault_delay: Duration::ZERO,
             servo_kp: NOMINAL_KP,
             diverged: None,
+            drive: Drive::default(),
         };
         bus.update_registers();
         bus
@@ -197,6 +201,13 @@ impl VirtualBus {
         let plant = InertiaPlant::new(params, vec![0.0; ids.len()]);
         let servos = ids.iter().map(|&id| VirtualServo::new(id, model)).collect();
         Self::new(servos, calib, Box::new(plant), baud, faults)
+    }
+
+    /// Gives every servo `drive`'s imperfections (current-loop lag, dead band, gearbox
+    /// friction), so that the claw is no longer the model `sysid` fits.
+    pub fn with_drive(mut self, drive: Drive) -> VirtualBus {
+        self.drive = drive;
+        self
     }
 
     /// Time since start.
@@ -281,7 +292,7 @@ impl VirtualBus {
             let v = self.plant.velocity(j);
             let ma = m.servo.model().milliamps_per_unit() as f64;
             let tau_max = m.servo.get(&table::CURRENT_LIMIT) as f64 * ma / 1000.0 * TORQUE_CONSTANT;
-            m.torque = if m.servo.torque_enabled() {
+            let command = if m.servo.torque_enabled() {
                 let goal = m.calib.to_radians(Ticks(m.servo.get(&table::GOAL_POSITION)));
                 let p_gain = m.servo.get(&table::POSITION_P_GAIN) as f64;
                 let kp = self.servo_kp * p_gain / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
@@ -294,10 +305,13 @@ impl VirtualBus {
                     let cap = (VELOCITY_LIMIT_GAIN * (v_limit - v.abs())).max(0.0);
                     tau = tau.signum() * tau.abs().min(cap);
                 }
-                tau
+                self.drive.after_deadband(tau)
             } else {
                 0.0
             };
+            // The current loop lags its command; Present Current reports the drive's torque,
+            // while the joint also feels the gearbox's friction, which no register shows.
+            m.torque = self.drive.follow(m.torque, command, h);
             // Heat: I²-heating, relaxing toward ambient.
             let amps = m.torque.abs() / TORQUE_CONSTANT;
             let heat = HEATING_C_PER_S_A2 * self.faults.heat_factor(id) * amps * amps;
@@ -313,7 +327,7 @@ impl VirtualBus {
             if m.saturated_for > OVERLOAD_S {
                 m.servo.raise_hardware_error(HardwareErrorStatus::OVERLOAD);
             }
-            self.torques[j] = m.torque;
+            self.torques[j] = m.torque + self.drive.friction(v);
         }
         self.plant.step(&self.torques, h);
     }

@@ -261,3 +261,64 @@ fn a_plant_that_diverges_is_an_error_not_a_position() {
     assert_eq!(bus.servo(10).unwrap().get(&table::PRESENT_POSITION), before);
     assert!(bus.advance(Duration::from_millis(1)).is_err());
 }
+
+/// The realistic drive: a small goal offset (torque below the dead band) leaves the joint
+/// where it is; a large one gets there, but the current rises through the loop's lag; a
+/// joint spun with torque off stops sooner against gearbox friction.
+#[test]
+fn a_realistic_drive_is_not_the_ideal_law() {
+    let drive = hil::Drive::REALISTIC;
+    let mk = |d: hil::Drive| {
+        let bus = VirtualBus::servos(&[1], Model::Xh430V350, 1_000_000, Injector::none()).with_drive(d);
+        Bus::with_config(
+            InProcess::new(bus),
+            BusConfig {
+                margin: Duration::from_millis(10),
+                ..BusConfig::default()
+            },
+        )
+    };
+    // 3 ticks ≈ 4.6 mrad: 0.009 N·m at the nominal gain, inside the 0.01 N·m dead band.
+    let (mut ideal, mut real) = (mk(hil::Drive::default()), mk(drive));
+    for bus in [&mut ideal, &mut real] {
+        bus.write_register(1, &table::TORQUE_ENABLE, 1).unwrap();
+        bus.write_register(1, &table::GOAL_POSITION, 2048 + 3).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(500)).unwrap();
+    }
+    assert!(
+        read(&mut ideal, 1, &table::PRESENT_POSITION) >= 2050,
+        "the ideal drive moves"
+    );
+    assert_eq!(
+        read(&mut real, 1, &table::PRESENT_POSITION),
+        2048,
+        "the dead band holds it"
+    );
+    // A 1 rad step: after 0.5 ms the lagging current is well below the ideal drive's.
+    for bus in [&mut ideal, &mut real] {
+        bus.write_register(1, &table::GOAL_POSITION, 2048 + 652).unwrap();
+        bus.transport_mut().advance(Duration::from_micros(500)).unwrap();
+    }
+    let (ci, cr) = (
+        read(&mut ideal, 1, &table::PRESENT_CURRENT),
+        read(&mut real, 1, &table::PRESENT_CURRENT),
+    );
+    assert!(cr > 0 && (cr as f64) < 0.5 * ci as f64, "current {cr} vs ideal {ci}");
+    for bus in [&mut ideal, &mut real] {
+        bus.transport_mut().advance(Duration::from_secs(1)).unwrap();
+        let p = read(bus, 1, &table::PRESENT_POSITION);
+        assert!((p - 2700).abs() <= 12, "both settle near the goal: {p}");
+    }
+    // Torque off from a spin: friction stops the real one sooner.
+    for bus in [&mut ideal, &mut real] {
+        bus.write_register(1, &table::GOAL_POSITION, 2048).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(60)).unwrap();
+        bus.write_register(1, &table::TORQUE_ENABLE, 0).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(40)).unwrap();
+    }
+    let (vi, vr) = (
+        read(&mut ideal, 1, &table::PRESENT_VELOCITY).abs(),
+        read(&mut real, 1, &table::PRESENT_VELOCITY).abs(),
+    );
+    assert!(vr < vi, "coasting: {vr} vs ideal {vi} velocity units");
+}

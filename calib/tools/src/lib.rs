@@ -398,13 +398,29 @@ pub struct Identification {
 }
 
 impl Identification {
-    /// The plant block: the median of the joints' gains and time constants, and the valve.
-    /// `Err` names a parameter whose fit is not physical (a negative gain, damping or
-    /// friction): poor excitation or a wrong torque constant, never something to train on.
-    pub fn plant(&self) -> Result<PlantParams, calib::CalibError> {
-        let p = self.plant_unchecked();
-        p.check()?;
-        Ok(p)
+    /// The plant block: the median of the joints' gains and time constants, and the valve;
+    /// a parameter whose fit is not physical (a negative gain, damping or friction: poor
+    /// excitation, a wrong torque constant, a hinge that stops too soon to fit) is left out,
+    /// and each one left out comes back with its reason, naming it. Never something to train on.
+    pub fn plant(&self) -> (PlantParams, Vec<calib::CalibError>) {
+        let mut p = self.plant_unchecked();
+        let mut refused = Vec::new();
+        // Drop the field `check` names, until what is left passes.
+        while let Err(e) = p.check() {
+            let calib::CalibError::Field { field, .. } = &e else {
+                break;
+            };
+            match field.as_str() {
+                "plant.kp" => p.kp = None,
+                "plant.time_constant" => p.time_constant = None,
+                "plant.delay" => p.delay = None,
+                "plant.valve_damping" => p.valve_damping = None,
+                "plant.valve_friction" => p.valve_friction = None,
+                _ => break,
+            }
+            refused.push(e);
+        }
+        (p, refused)
     }
 
     fn plant_unchecked(&self) -> PlantParams {
@@ -612,10 +628,18 @@ mod tests {
             calibration: Calibration::dclaw_default(),
             warnings: Vec::new(),
         };
-        let e = id(-0.02, 0.01).plant().unwrap_err().to_string();
-        assert!(e.contains("`plant.valve_damping`"), "{e}");
-        let e = id(0.02, -0.001).plant().unwrap_err().to_string();
-        assert!(e.contains("`plant.valve_friction`"), "{e}");
+        let (p, refused) = id(-0.02, 0.01).plant();
+        assert_eq!(
+            (p.valve_damping, p.valve_friction),
+            (None, Some(0.01)),
+            "the rest is kept"
+        );
+        assert!(refused[0].to_string().contains("`plant.valve_damping`"), "{refused:?}");
+        let (p, refused) = id(0.02, -0.001).plant();
+        assert_eq!((p.valve_damping, p.valve_friction), (Some(0.02), None));
+        assert!(refused[0].to_string().contains("`plant.valve_friction`"), "{refused:?}");
+        let (_, refused) = id(-0.02, -0.001).plant();
+        assert_eq!(refused.len(), 2, "each refusal named: {refused:?}");
         // Within the fit's noise of zero, friction is zero.
         let noisy = Identification {
             valve: Some(ValveFit {
@@ -626,8 +650,9 @@ mod tests {
             }),
             ..id(0.0, 0.0)
         };
-        assert_eq!(noisy.plant().unwrap().valve_friction, Some(0.0));
-        let p = id(0.02, 0.01).plant().unwrap();
+        assert_eq!(noisy.plant().0.valve_friction, Some(0.0));
+        let (p, refused) = id(0.02, 0.01).plant();
+        assert!(refused.is_empty());
         assert_eq!((p.valve_damping, p.valve_friction), (Some(0.02), Some(0.01)));
     }
 }

@@ -45,7 +45,7 @@ enum Command {
     /// Serve a virtual bus on a pseudo-terminal until SIGINT or SIGTERM.
     ///
     /// Prints the pty device path on the first line of stdout, then serves; on exit removes the link.
-    #[command(after_help = SPEC_HELP)]
+    #[command(after_help = format!("{SPEC_HELP}\n\n{}", hil::drive::DRIVE_HELP))]
     Serve(ServeArgs),
     /// Run a short closed loop against a virtual D'Claw through the real bus client and print
     /// what the controller sees (no hardware needed).
@@ -89,6 +89,10 @@ struct ServeArgs {
     /// as a `visa-calib` file. Default: ROBEL's.
     #[arg(long)]
     calib: Option<PathBuf>,
+    /// The servos' drive: `ideal` (the default: exactly the law `visa-calib sysid` fits),
+    /// `realistic`, or `current_tau=2ms,deadband=0.01,friction=0.02` (see below).
+    #[arg(long, default_value = "ideal")]
+    drive: String,
 }
 
 fn build_bus(
@@ -138,7 +142,11 @@ fn run_serve(args: ServeArgs) -> Result<()> {
         faults,
         seed,
         calib,
+        drive,
     } = args;
+    let drive = hil::Drive::parse(&drive)
+        .map_err(anyhow::Error::msg)
+        .context("--drive")?;
     let spec = match faults {
         Some(s) => FaultSpec::load(&s)?,
         None => FaultSpec::default(),
@@ -150,7 +158,8 @@ fn run_serve(args: ServeArgs) -> Result<()> {
         baud,
         Injector::new(spec, seed),
         calib.as_deref(),
-    )?;
+    )?
+    .with_drive(drive);
     let pty = PtyLink::open(&link, baud)?;
     println!("{}", pty.device().display());
     std::io::stdout().flush()?;

@@ -478,7 +478,10 @@ fn run(cli: Cli) -> Result<()> {
                 ),
                 None => println!("valve hinge: not identified"),
             }
-            let plant = id.plant().context("sysid refuses to write this fit")?;
+            let (plant, refused) = id.plant();
+            for e in &refused {
+                println!("not written, the fit is not physical: {e}");
+            }
             if plant.kp.is_none() && plant.valve_damping.is_none() {
                 anyhow::bail!("nothing could be identified from these logs");
             }
