@@ -4,7 +4,7 @@
 //!    median and p99;
 //! 2. the bus time of one read-infer-write cycle at 1 Mbaud, the harness pacing every reply at
 //!    wire speed, against the bound computed from the bytes sent and received; and apart, the
-//!    once-a-second health ticks, which add two sync reads;
+//!    once-a-second health ticks, which add two fast sync reads;
 //! 3. loop jitter (tick start lateness) at 100 Hz over a 4 s episode.
 //!
 //! Prints figures; asserts nothing. Results: `visa-runtime/PERF.md`.
@@ -100,7 +100,7 @@ fn main() {
         // The bus is busy until the sync write's bytes are out.
         let cycle = s.elapsed().as_secs_f64() * 1e6 + write_wire;
         // Every rate-th tick also reads temperatures, voltages and the bus watchdogs (two
-        // sync reads more): timed apart, since the bound below is the plain cycle's.
+        // fast sync reads more): timed apart, since the bound below is the plain cycle's.
         if (k + 1) % 10 != 0 {
             cycles.push(cycle);
         } else {
@@ -116,7 +116,7 @@ fn main() {
     );
     let (hmed, hp99) = (pct(&mut health_cycles, 0.5), pct(&mut health_cycles, 0.99));
     println!(
-        "health ticks (one in ten at 10 Hz: the cycle plus a sync read of voltage and temperature and one of the watchdogs), {} of them: median {hmed:.0} µs, p99 {hp99:.0} µs",
+        "health ticks (one in ten at 10 Hz: the cycle plus a fast sync read of voltage and temperature and one of the watchdogs), {} of them: median {hmed:.0} µs, p99 {hp99:.0} µs",
         health_cycles.len()
     );
     c.shutdown().expect("torque off");

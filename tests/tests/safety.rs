@@ -19,7 +19,6 @@ use visa_runtime::controller::{Abort, Config, Controller, GoalMode, RunReport};
 use visa_runtime::model::{DType, NoiseRng, Policy};
 
 const WRITE: u8 = 0x03;
-const SYNC_READ: u8 = 0x82;
 const FAST_SYNC_READ: u8 = 0x8A;
 
 fn policy_bytes(name: &str) -> Vec<u8> {
@@ -265,7 +264,7 @@ fn health_that_cannot_be_read_stops_the_run() {
     let calib = Calibration::dclaw_default();
     let claw = LiveClaw::dclaw(&calib);
     // The once-a-second temperature and voltage read (address 144) never comes back.
-    claw.swallow(|p| is(p, SYNC_READ) && p.params()[..2] == [144, 0]);
+    claw.swallow(|p| is(p, FAST_SYNC_READ) && p.params()[..2] == [144, 0]);
     let bytes = policy_bytes("health");
     let mut storage = vec![0f32; bytes.len() + 1024];
     let policy = Policy::load(&bytes, &mut storage).unwrap();

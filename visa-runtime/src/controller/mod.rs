@@ -593,9 +593,11 @@ impl<'p, T: Transport> Controller<'p, T> {
         let (max_t, min_v) = (self.config.max_temperature_c, self.config.min_voltage_v);
         let mut seen = [false; 10];
         let ids = self.ids;
+        // Fast sync reads: one reply packet each, so a health tick costs little more bus time
+        // than a plain one (two plain sync reads took about 6 ms over a pty at 1 Mbaud).
         let read = self
             .bus
-            .sync_read(table::PRESENT_INPUT_VOLTAGE.address, 3, &ids, |id, _, d| {
+            .fast_sync_read(table::PRESENT_INPUT_VOLTAGE.address, 3, &ids, |id, _, d| {
                 if let Some(k) = ids.iter().position(|&x| x == id) {
                     seen[k] = true;
                 }
@@ -636,7 +638,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         let mut tripped = None;
         let _ = self
             .bus
-            .sync_read(table::BUS_WATCHDOG.address, 1, &watched, |id, _, d| {
+            .fast_sync_read(table::BUS_WATCHDOG.address, 1, &watched, |id, _, d| {
                 if d[0] as i8 == -1 {
                     tripped.get_or_insert(id);
                 }
