@@ -183,7 +183,13 @@ pub fn random_policy_with(path: &Path, seed: u64, dtype: DType, hidden: &[usize]
         Activation::Linear,
         0.5,
     ));
-    let meta = ExportMeta {
+    std::fs::write(path, write_model(&turn_meta(), &layers, dtype).expect("serialise")).expect("write model");
+}
+
+/// A Turn model's metadata: 10 Hz, 40 steps, the absolute input, no normalisation, ROBEL's
+/// action transform.
+pub fn turn_meta() -> ExportMeta {
+    ExportMeta {
         task: "dclaw-turn-uniform".into(),
         control_rate_hz: 10.0,
         episode_len: 40,
@@ -191,8 +197,7 @@ pub fn random_policy_with(path: &Path, seed: u64, dtype: DType, hidden: &[usize]
         input_mean: vec![0.0; 22],
         input_std: vec![1.0; 22],
         action: ActionTransform::dclaw(),
-    };
-    std::fs::write(path, write_model(&meta, &layers, dtype).expect("serialise")).expect("write model");
+    }
 }
 
 /// A paced virtual D'Claw in this process whose plant runs in real time, shared with the test

@@ -268,7 +268,7 @@ fn assert_torque_off(hil: &Hil) {
 
 #[test]
 fn a_nan_action_stops_the_run_with_its_own_exit_code() {
-    use visa_runtime::export::{write_model, DenseF32, ExportMeta};
+    use visa_runtime::export::{write_model, DenseF32};
     use visa_runtime::model::Activation;
     // Finite weights whose products overflow: h = 3e38, then +10·h + (−10·h) = inf − inf = NaN.
     let layers = vec![
@@ -287,17 +287,8 @@ fn a_nan_action_stops_the_run_with_its_own_exit_code() {
             activation: Activation::Linear,
         },
     ];
-    let meta = ExportMeta {
-        task: "dclaw-turn-uniform".into(),
-        control_rate_hz: 10.0,
-        episode_len: 40,
-        input: visa_runtime::contract::ActorInput::Absolute,
-        input_mean: vec![0.0; 22],
-        input_std: vec![1.0; 22],
-        action: visa_runtime::contract::ActionTransform::dclaw(),
-    };
     let m = temp("nan.visa");
-    std::fs::write(&m, write_model(&meta, &layers, DType::F32).unwrap()).unwrap();
+    std::fs::write(&m, write_model(&visa_e2e::turn_meta(), &layers, DType::F32).unwrap()).unwrap();
     let hil = Hil::dclaw("nan", &[]);
     let o = runtime(&hil, &m, &["--goal", "0.5"]);
     let (out, err) = text(&o);

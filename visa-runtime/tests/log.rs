@@ -102,25 +102,7 @@ fn state_and_policy_are_joined_by_step_not_by_position() {
 fn dropped_records_are_counted_in_the_log_and_read_back() {
     let path = temp("drops.mcap");
     let (logger, mut sender) = Logger::start(&path, BTreeMap::new()).unwrap();
-    let rec = TickRecord {
-        time_ns: 1,
-        episode: 0,
-        step: 0,
-        joints: [0.0; 9],
-        velocities: [0.0; 9],
-        currents: [0.0; 9],
-        valve: 0.0,
-        valve_velocity: 0.0,
-        state: [0.0; 20],
-        action: [0.0; 9],
-        targets: [0.0; 9],
-        goal: 0.0,
-        read_us: 0.0,
-        infer_us: 0.0,
-        tick_us: 0.0,
-        late_us: 0.0,
-        overruns: 0,
-    };
+    let rec = TickRecord::default();
     sender.episode(
         0,
         EpisodeEvent::Start {
@@ -135,6 +117,10 @@ fn dropped_records_are_counted_in_the_log_and_read_back() {
     }
     let dropped = sender.dropped();
     assert!(dropped > 0, "the queue never filled");
+    // Once the logger has caught up (a 4,096-record queue drains in well under 100 ms; two
+    // seconds leave room for a loaded machine), one more tick: the dropped ones lie before it.
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    assert!(sender.tick(&TickRecord { step: 20_000, ..rec }));
     drop(sender);
     let stats = logger.finish().unwrap();
     assert_eq!(stats.dropped, dropped);
@@ -147,6 +133,6 @@ fn dropped_records_are_counted_in_the_log_and_read_back() {
         contents.warnings
     );
     let e = &contents.episodes[0];
-    assert_eq!(e.steps.len() as u64 + dropped, 20_000);
+    assert_eq!(e.steps.len() as u64 + dropped, 20_001);
     assert!(e.segments().len() > 1, "the holes show as gaps in the steps");
 }

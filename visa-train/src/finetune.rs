@@ -440,22 +440,11 @@ mod tests {
             state[0] = step as f32;
             tx.tick(&TickRecord {
                 time_ns: 10 * step as u64,
-                episode: 0,
                 step,
-                joints: [0.0; 9],
-                velocities: [0.0; 9],
-                currents: [0.0; 9],
-                valve: 0.0,
-                valve_velocity: 0.0,
                 state,
                 action: [0.1; 9],
-                targets: [0.0; 9],
                 goal: 1.0,
-                read_us: 0.0,
-                infer_us: 0.0,
-                tick_us: 0.0,
-                late_us: 0.0,
-                overruns: 0,
+                ..TickRecord::default()
             });
         }
         tx.episode(

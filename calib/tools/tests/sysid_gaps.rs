@@ -40,22 +40,12 @@ fn no_servo_sample_spans_a_gap() {
         let ma = (torque / XH430_TORQUE_CONSTANT * 1000.0) as f32;
         tx.tick(&TickRecord {
             time_ns: t as u64 * 100_000_000,
-            episode: 0,
             step: t,
             joints: [q(t); 9],
             velocities: [v(t); 9],
             currents: [ma; 9],
-            valve: 0.0,
-            valve_velocity: 0.0,
-            state: [0.0; 20],
-            action: [0.0; 9],
             targets: [target(t); 9],
-            goal: 0.0,
-            read_us: 0.0,
-            infer_us: 0.0,
-            tick_us: 0.0,
-            late_us: 0.0,
-            overruns: 0,
+            ..TickRecord::default()
         });
     }
     drop(tx);

@@ -29,7 +29,7 @@ pub const TIMING_TOPIC: &str = "/dclaw/timing";
 pub const EPISODE_TOPIC: &str = "/dclaw/episode";
 
 /// One control tick, as the tick records it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TickRecord {
     /// Nanoseconds since the Unix epoch.
     pub time_ns: u64,
