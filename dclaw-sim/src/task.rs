@@ -5,7 +5,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use rand::Rng;
-use visa_runtime::contract::wrap_angle;
+use visa_runtime::contract::{wrap_angle, TaskKind};
 
 /// ROBEL's reset pose, from the runtime's contract: the simulator starts episodes where the
 /// robot does.
@@ -52,22 +52,24 @@ impl Task {
         matches!(self, Task::ScrewFixed | Task::ScrewRandom)
     }
 
+    /// The task family, whose rules (episode length, success threshold, Screw's speed) the
+    /// runtime's contract defines for the simulator and the robot alike.
+    pub fn kind(self) -> TaskKind {
+        if self.is_screw() {
+            TaskKind::Screw
+        } else {
+            TaskKind::Turn
+        }
+    }
+
     /// Control steps per episode: 40 (4 s) for Turn, 80 (8 s) for Screw.
     pub fn episode_len(self) -> usize {
-        if self.is_screw() {
-            80
-        } else {
-            40
-        }
+        self.kind().episode_len() as usize
     }
 
     /// ROBEL's success threshold on the final-step angle error, rad.
     pub fn success_threshold(self) -> f64 {
-        if self.is_screw() {
-            0.2
-        } else {
-            0.1
-        }
+        self.kind().success_threshold()
     }
 
     /// Draws an episode's start: finger pose, valve angle, goal angle and goal velocity.
@@ -94,7 +96,7 @@ impl Task {
             }
             Task::ScrewFixed => {
                 s.goal = 0.0;
-                s.goal_velocity = 0.5;
+                s.goal_velocity = TaskKind::Screw.goal_speed();
             }
             Task::ScrewRandom => {
                 s.valve = u(rng, -PI, PI);

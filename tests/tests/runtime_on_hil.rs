@@ -297,6 +297,36 @@ fn a_nan_action_stops_the_run_with_its_own_exit_code() {
     assert_torque_off(&hil);
 }
 
+/// Without `--task`, a run follows the model's own task and episode length.
+#[test]
+fn a_run_follows_the_models_task_and_episode_length() {
+    let layers_of = |path: &Path| std::fs::read(path).unwrap();
+    let turn = model("own-task");
+    let bytes = layers_of(&turn);
+    let mut storage = vec![0f32; bytes.len() + 1024];
+    let p = visa_runtime::model::Policy::load(&bytes, &mut storage).unwrap();
+    assert_eq!(p.task.as_str(), "dclaw-turn-uniform");
+    // The same weights, exported as a 12-step Screw policy.
+    let body_bytes = &bytes[..bytes.len() - 32];
+    let mut body: visa_runtime::model::ModelBody<'_> = postcard::from_bytes(body_bytes).unwrap();
+    body.meta.task = "dclaw-screw-random";
+    body.meta.episode_len = 12;
+    let mut screw = postcard::to_allocvec(&body).unwrap();
+    let h = visa_runtime::model::content_hash(&screw);
+    screw.extend_from_slice(&h);
+    let m = temp("own-task-screw.visa");
+    std::fs::write(&m, screw).unwrap();
+    let hil = Hil::dclaw("own-task", &["--pace"]);
+    let dir = temp("own-task-logs");
+    let o = runtime(&hil, &m, &["--goal", "0.5", "--log", dir.to_str().unwrap()]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{out}\n{err}");
+    assert!(out.contains("12 ticks"), "the model's 12 steps: {out}");
+    let contents = visa_runtime::controller::log::read(&std::fs::read(only_log(&dir)).unwrap()).unwrap();
+    assert_eq!(contents.metadata["task"], "screw");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 #[test]
 fn startup_refuses_what_it_cannot_run() {
     let hil = Hil::dclaw("startup", &["--faults", "unplug=22@0"]);

@@ -23,6 +23,54 @@ pub const HALF_RANGE: [f64; 3] = [0.48, FRAC_PI_3, FRAC_PI_2];
 /// ROBEL's joint-velocity limit used by the rate limit, rad/s.
 pub const MAX_JOINT_SPEED: f64 = 2.0 * PI / 3.0;
 
+/// ROBEL's two valve task families, and their rules: one definition for the simulator's tasks
+/// and the controller's episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskKind {
+    /// Turn the valve to a fixed goal and hold it.
+    Turn,
+    /// Follow a goal that advances at a constant speed.
+    Screw,
+}
+
+impl TaskKind {
+    /// Control steps per episode at the tasks' 10 Hz: 40 (4 s) for Turn, 80 (8 s) for Screw.
+    pub const fn episode_len(self) -> u32 {
+        match self {
+            TaskKind::Turn => 40,
+            TaskKind::Screw => 80,
+        }
+    }
+
+    /// ROBEL's success threshold on the final-step |wrap(goal − valve)|, rad.
+    pub const fn success_threshold(self) -> f64 {
+        match self {
+            TaskKind::Turn => 0.1,
+            TaskKind::Screw => 0.2,
+        }
+    }
+
+    /// The goal's speed in a fixed-speed episode (Screw's `fixed` variant, and the robot's
+    /// Screw episodes), rad/s.
+    pub const fn goal_speed(self) -> f64 {
+        match self {
+            TaskKind::Turn => 0.0,
+            TaskKind::Screw => 0.5,
+        }
+    }
+
+    /// The family a model's task name belongs to (`dclaw-turn-…`, `dclaw-screw-…`).
+    pub fn from_task_name(name: &str) -> Option<TaskKind> {
+        if name.starts_with("dclaw-turn") {
+            Some(TaskKind::Turn)
+        } else if name.starts_with("dclaw-screw") {
+            Some(TaskKind::Screw)
+        } else {
+            None
+        }
+    }
+}
+
 /// Why an action was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum ActionError {

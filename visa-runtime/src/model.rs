@@ -244,9 +244,14 @@ pub struct Policy<'s> {
     pub control_rate_hz: f32,
     /// Control steps per episode.
     pub episode_len: u32,
+    /// The task it was trained on (`dclaw-turn-uniform`, ...), copied out of the file.
+    pub task: heapless::String<MAX_TASK_NAME>,
     /// The content hash.
     pub hash: [u8; 32],
 }
+
+/// The longest task name a model file may carry, bytes.
+pub const MAX_TASK_NAME: usize = 64;
 
 /// Scratch space for one inference.
 #[derive(Debug, Clone)]
@@ -445,7 +450,10 @@ impl<'s> Policy<'s> {
         }
         let mut h = [0u8; 32];
         h.copy_from_slice(hash);
+        let task =
+            heapless::String::try_from(m.task).map_err(|_| ModelError::Shape("task name longer than 64 bytes"))?;
         Ok(Policy {
+            task,
             storage,
             layers,
             mean,

@@ -60,9 +60,9 @@ struct Cli {
     /// speed or the calibration's `max_velocity`, whichever is lower) at any rate.
     #[arg(long)]
     rate: Option<f64>,
-    /// Task.
-    #[arg(long, value_enum, default_value = "turn")]
-    task: TaskArg,
+    /// Task (default: the model's own, from its `task` field).
+    #[arg(long, value_enum)]
+    task: Option<TaskArg>,
     /// Goal: an angle in rad, `random`, or `guide` (read from guide motor 60).
     #[arg(long, default_value = "random", allow_hyphen_values = true)]
     goal: String,
@@ -128,9 +128,30 @@ fn run(cli: Cli) -> Result<(), Failure> {
     if !(cli.explore >= 0.0 && cli.explore.is_finite()) {
         return Err(setup(anyhow::anyhow!("--explore must be a non-negative number")));
     }
-    let (task, episode_len) = match cli.task {
-        TaskArg::Turn => (TaskKind::Turn, 40),
-        TaskArg::Screw => (TaskKind::Screw, 80),
+    let model_task = TaskKind::from_task_name(&policy.task);
+    let task = match (cli.task, model_task) {
+        (Some(TaskArg::Turn), _) => TaskKind::Turn,
+        (Some(TaskArg::Screw), _) => TaskKind::Screw,
+        (None, Some(t)) => t,
+        (None, None) => {
+            return Err(setup(anyhow::anyhow!(
+                "the model's task `{}` is neither a Turn nor a Screw task: pass --task",
+                policy.task
+            )))
+        }
+    };
+    if model_task.is_some_and(|t| t != task) {
+        eprintln!(
+            "visa-runtime: warning: running {task:?} with a model trained on `{}`",
+            policy.task
+        );
+    }
+    // The model's own episode length when it was trained on this task family, else the
+    // task's; in seconds, so that another --rate keeps the episode's duration.
+    let episode_len = if model_task == Some(task) {
+        policy.episode_len
+    } else {
+        task.episode_len()
     };
     let rate = cli.rate.unwrap_or(policy.control_rate_hz as f64);
     let config = Config {
@@ -138,7 +159,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         task,
         goal,
         episodes: cli.episodes,
-        episode_len: (episode_len as f64 * rate / 10.0).round() as u32,
+        episode_len: ((episode_len as f64 * rate / policy.control_rate_hz as f64).round() as u32).max(1),
         explore: cli.explore,
         seed: cli.seed,
         max_failed_ticks: cli.max_failed_ticks.max(1),
@@ -166,7 +187,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 ("model_hash".to_string(), hash),
                 ("model_file".to_string(), cli.model.display().to_string()),
                 ("rate_hz".to_string(), rate.to_string()),
-                ("task".to_string(), format!("{:?}", cli.task).to_lowercase()),
+                ("task".to_string(), format!("{task:?}").to_lowercase()),
                 ("calibration".to_string(), calib.to_toml()),
                 (
                     "visa_runtime_version".to_string(),

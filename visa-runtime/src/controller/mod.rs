@@ -12,18 +12,10 @@ use dynamixel::transport::Transport;
 use dynamixel::units::Ticks;
 use dynamixel::{HardwareErrorStatus, StatusError};
 
+pub use crate::contract::TaskKind;
 use crate::contract::{wrap_angle, ActionTransform, ObservationInput, JOINTS};
 use crate::model::{NoiseRng, Policy, Sampling, Scratch};
 use log::{EpisodeEvent, LogSender, TickRecord};
-
-/// Which task the episodes follow.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TaskKind {
-    /// Fixed goal per episode; success within 0.1 rad.
-    Turn,
-    /// Goal advancing each step; success within 0.2 rad.
-    Screw,
-}
 
 /// Where each episode's goal comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -774,10 +766,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         };
         self.reset(valve_start)?;
         let goal = self.choose_goal();
-        let goal_velocity = match self.config.task {
-            TaskKind::Turn => 0.0,
-            TaskKind::Screw => 0.5,
-        };
+        let goal_velocity = self.config.task.goal_speed();
         let r0 = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
         let (_, valve) = self.angles(&r0);
         let t = self.elapsed_ns();
@@ -936,10 +925,7 @@ impl<'p, T: Transport> Controller<'p, T> {
         let r = self.read_retrying().map_err(|e| Abort::Bus(e.to_string()))?;
         let (_, valve) = self.angles(&r);
         let err = wrap_angle(ep.goal - valve).abs();
-        let threshold = match self.config.task {
-            TaskKind::Turn => 0.1,
-            TaskKind::Screw => 0.2,
-        };
+        let threshold = self.config.task.success_threshold();
         report.angle_errors.push(err);
         report.successes.push(err < threshold);
         let t = self.elapsed_ns();
