@@ -47,15 +47,17 @@ impl Drive {
             let (key, value) = item
                 .split_once('=')
                 .ok_or_else(|| format!("`{item}`: expected KEY=VALUE ({DRIVE_HELP})"))?;
-            let number = |v: &str| -> Result<f64, String> {
+            // Every value, in its unit (s or N·m), within [0, 1].
+            let number = |v: &str, scale: f64| -> Result<f64, String> {
                 let x: f64 = v
                     .trim()
                     .parse()
                     .map_err(|_| format!("`{item}`: `{v}` is not a number"))?;
+                let x = x * scale;
                 if x.is_finite() && (0.0..=1.0).contains(&x) {
                     Ok(x)
                 } else {
-                    Err(format!("`{item}`: must be in [0, 1]"))
+                    Err(format!("`{item}`: must be in [0, 1] (s or N·m)"))
                 }
             };
             match key.trim() {
@@ -65,10 +67,10 @@ impl Drive {
                         v if v.ends_with('s') => (&v[..v.len() - 1], 1.0),
                         v => (v, 1.0),
                     };
-                    d.current_tau = Duration::from_secs_f64(number(v)? * scale);
+                    d.current_tau = Duration::from_secs_f64(number(v, scale)?);
                 }
-                "deadband" => d.deadband = number(value)?,
-                "friction" => d.gear_friction = number(value)?,
+                "deadband" => d.deadband = number(value, 1.0)?,
+                "friction" => d.gear_friction = number(value, 1.0)?,
                 other => return Err(format!("unknown drive item `{other}` ({DRIVE_HELP})")),
             }
         }
@@ -113,6 +115,13 @@ mod tests {
         assert_eq!((d.deadband, d.gear_friction), (0.0, 0.03));
         assert!(Drive::parse("friction=-1").unwrap_err().contains("`friction=-1`"));
         assert!(Drive::parse("friction=nan").is_err());
+        assert!(Drive::parse("current_tau=2s")
+            .unwrap_err()
+            .contains("must be in [0, 1]"));
+        assert_eq!(
+            Drive::parse("current_tau=0.002").unwrap().current_tau,
+            Duration::from_millis(2)
+        );
         assert!(Drive::parse("backlash=0.1")
             .unwrap_err()
             .contains("unknown drive item `backlash`"));
