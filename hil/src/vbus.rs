@@ -652,8 +652,9 @@ impl VirtualBus {
         out
     }
 
-    /// Feeds the watchdog of each servo an instruction is meant for: the one it is addressed
-    /// to, each servo a sync or bulk instruction lists, or every servo for another broadcast.
+    /// Feeds the watchdog of each connected servo an instruction is meant for: the one it is
+    /// addressed to, each servo a sync or bulk instruction lists, or every servo for another
+    /// broadcast.
     /// (Stricter than counting every packet on the wire, so what passes here passes there.)
     fn hear(&mut self, id: u8, params: &[u8], code: u8) {
         let now = self.time;
@@ -676,7 +677,14 @@ impl VirtualBus {
             }
             _ => self.ids(),
         };
-        for m in self.motors.iter_mut().filter(|m| listed.contains(&m.servo.id())) {
+        // A servo cut off the bus (fault `unplug`, `disconnect`) hears nothing: that is what
+        // its watchdog is for.
+        let faults = &self.faults;
+        for m in self
+            .motors
+            .iter_mut()
+            .filter(|m| listed.contains(&m.servo.id()) && faults.answers(m.servo.id(), now))
+        {
             m.last_heard = now;
         }
     }

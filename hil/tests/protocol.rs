@@ -258,3 +258,25 @@ fn a_corrupt_request_is_timed_by_its_own_length() {
     let expect = wire_time(read.len(), 1_000_000) + return_delay(250) + wire_time(status_len(0), 1_000_000);
     assert_eq!(r[0].after, expect);
 }
+
+/// A servo cut off the bus hears nothing, however often the host writes to it: its watchdog
+/// trips and it holds where it is, which is the watchdog's purpose.
+#[test]
+fn an_unplugged_servo_trips_its_watchdog() {
+    let spec = hil::FaultSpec::parse("unplug=2@100ms").unwrap();
+    let mut bus = VirtualBus::servos(&[1, 2], Model::Xh430V350, 1_000_000, Injector::new(spec, 1));
+    let mut b = [0u8; 64];
+    for id in [1, 2] {
+        request(&mut bus, encode::write(&mut b, id, 98, &[5]).unwrap());
+        request(&mut bus, encode::write(&mut b, id, 64, &[1]).unwrap());
+    }
+    for _ in 0..10 {
+        bus.advance(Duration::from_millis(40)).unwrap();
+        request(&mut bus, &encode::sync_read(&mut b, 132, 4, &[1, 2]).unwrap().to_vec());
+    }
+    assert_eq!(bus.servo(1).unwrap().get(&table::BUS_WATCHDOG), 5, "servo 1 is fed");
+    assert!(
+        bus.servo(2).unwrap().watchdog_tripped(),
+        "servo 2 has been silent for 300 ms"
+    );
+}
