@@ -272,7 +272,7 @@ fn an_unplugged_servo_trips_its_watchdog() {
     }
     for _ in 0..10 {
         bus.advance(Duration::from_millis(40)).unwrap();
-        request(&mut bus, &encode::sync_read(&mut b, 132, 4, &[1, 2]).unwrap().to_vec());
+        request(&mut bus, encode::sync_read(&mut b, 132, 4, &[1, 2]).unwrap());
     }
     assert_eq!(bus.servo(1).unwrap().get(&table::BUS_WATCHDOG), 5, "servo 1 is fed");
     assert!(
