@@ -3,9 +3,12 @@
 //! `visa-calib` tool's job.
 //!
 //! - Servo gain: an X-series servo in position mode applies τ = kp·(goal − q) − kd·q̇ (until the
-//!   current limit), and its Present Current measures τ through the torque constant. A fit of
-//!   τ on (goal − q, −q̇) gives the effective kp and kd; the instantaneous relation holds at any
-//!   sampling rate, so runtime logs at 10 Hz serve as well as an excitation run.
+//!   current limit), less a dead band d·sign(goal − q) that real drives have, and its Present
+//!   Current measures τ through the torque constant. A fit of τ on (goal − q, −q̇, −sign(goal −
+//!   q)) gives the effective kp, kd and d; left out, the dead band reads as a weaker gain (a
+//!   third weaker on the HIL's realistic drive, `results/sysid-truth`). The instantaneous
+//!   relation holds at any sampling rate, so runtime logs at 10 Hz serve as well as an
+//!   excitation run.
 //! - Response time constant: the first-order fit q_{k+1} − q_k = α·(goal_k − q_k), with
 //!   α = 1 − exp(−Δt/τ).
 //! - Valve hinge: coasting with its motor off, I·ω̇ = −b·ω − f·sign(ω); a fit of the finite-
@@ -30,6 +33,9 @@ pub struct ServoFit {
     pub kp: f64,
     /// Effective velocity damping, N·m·s/rad.
     pub kd: f64,
+    /// The drive's dead band, N·m (0 when the errors never change sign, so it cannot be told
+    /// apart from a constant load).
+    pub deadband: f64,
     /// RMS torque residual, N·m.
     pub rms_residual: f64,
     /// RMS torque of the samples used, N·m (the residual's scale).
@@ -55,25 +61,69 @@ fn lsq2(rows: &[(f64, f64, f64)]) -> Option<(f64, f64)> {
     Some(((s1y * s22 - s2y * s12) / det, (s2y * s11 - s1y * s12) / det))
 }
 
-/// Fits kp and kd to samples whose torque stayed below `torque_limit` (saturated samples say
-/// nothing about the gain). `None` with fewer than 10 usable samples or no excitation.
+/// Solves min Σ (y − x·β)² for three regressors by the normal equations (Cramer's rule);
+/// `None` when they are (nearly) collinear.
+fn lsq3(rows: &[([f64; 3], f64)]) -> Option<[f64; 3]> {
+    let mut a = [[0.0f64; 3]; 3];
+    let mut b = [0.0f64; 3];
+    for (x, y) in rows {
+        for i in 0..3 {
+            b[i] += x[i] * y;
+            for j in 0..3 {
+                a[i][j] += x[i] * x[j];
+            }
+        }
+    }
+    let det3 = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let det = det3(&a);
+    let scale = a[0][0] * a[1][1] * a[2][2];
+    if det.is_nan() || det.abs() <= 1e-9 * scale.max(1e-300) {
+        return None;
+    }
+    Some(core::array::from_fn(|k| {
+        let mut m = a;
+        for (row, bi) in m.iter_mut().zip(b) {
+            row[k] = bi;
+        }
+        det3(&m) / det
+    }))
+}
+
+/// Fits kp, kd and the dead band to samples whose torque stayed below `torque_limit`
+/// (saturated samples say nothing about the gain). Falls back to kp and kd alone when the
+/// errors keep one sign. `None` with fewer than 10 usable samples or no excitation.
 pub fn fit_servo(samples: &[ServoSample], torque_limit: f64) -> Option<ServoFit> {
-    let rows: Vec<(f64, f64, f64)> = samples
+    let rows: Vec<([f64; 3], f64)> = samples
         .iter()
         .filter(|s| s.error.is_finite() && s.velocity.is_finite() && s.torque.is_finite())
         .filter(|s| s.torque.abs() < 0.95 * torque_limit)
-        .map(|s| (s.error, -s.velocity, s.torque))
+        .map(|s| ([s.error, -s.velocity, -s.error.signum()], s.torque))
         .collect();
     if rows.len() < 10 {
         return None;
     }
-    let (kp, kd) = lsq2(&rows)?;
+    // With errors of one sign, sign(e) is a constant: a dead band then cannot be told from a
+    // constant load, and is not fitted.
+    let both_signs = rows.iter().any(|(x, _)| x[2] > 0.0) && rows.iter().any(|(x, _)| x[2] < 0.0);
+    let [kp, kd, deadband] = match lsq3(&rows).filter(|_| both_signs) {
+        Some(beta) => beta,
+        None => {
+            let two: Vec<(f64, f64, f64)> = rows.iter().map(|(x, y)| (x[0], x[1], *y)).collect();
+            let (kp, kd) = lsq2(&two)?;
+            [kp, kd, 0.0]
+        }
+    };
     let n = rows.len() as f64;
-    let rms_residual = (rows.iter().map(|(e, v, t)| (t - kp * e - kd * v).powi(2)).sum::<f64>() / n).sqrt();
-    let rms_torque = (rows.iter().map(|r| r.2 * r.2).sum::<f64>() / n).sqrt();
+    let predicted = |x: &[f64; 3]| kp * x[0] + kd * x[1] + deadband * x[2];
+    let rms_residual = (rows.iter().map(|(x, y)| (y - predicted(x)).powi(2)).sum::<f64>() / n).sqrt();
+    let rms_torque = (rows.iter().map(|r| r.1 * r.1).sum::<f64>() / n).sqrt();
     Some(ServoFit {
         kp,
         kd,
+        deadband,
         rms_residual,
         rms_torque,
         samples: rows.len(),
@@ -183,8 +233,48 @@ mod tests {
         }
         let f = fit_servo(&s, 0.5).unwrap();
         assert!((f.kp - 1.4).abs() < 1e-6 && (f.kd - 0.05).abs() < 1e-6, "{f:?}");
+        assert!(f.deadband.abs() < 1e-6, "no dead band: {f:?}");
         assert!(f.samples < 200, "saturated samples left out");
         assert!(fit_servo(&s[..5], 0.5).is_none());
+    }
+
+    #[test]
+    fn a_dead_band_is_fitted_not_read_as_a_weaker_gain() {
+        let law = |e: f64, v: f64| {
+            let t = 2.0 * e - 0.05 * v;
+            // The drive gives nothing below 0.01 N·m, and 0.01 N·m less above it.
+            if t.abs() <= 0.01 {
+                0.0
+            } else {
+                t - 0.01 * t.signum()
+            }
+        };
+        let s: Vec<ServoSample> = (0..400)
+            .map(|k| {
+                // Mostly small errors, as near a goal, with both signs.
+                let e = ((k as f64) * 0.37).sin() * 0.03 + 0.01 * ((k as f64) * 1.3).cos();
+                let v = ((k as f64) * 0.21).cos() * 0.05;
+                ServoSample {
+                    error: e,
+                    velocity: v,
+                    torque: law(e, v),
+                }
+            })
+            .collect();
+        let f = fit_servo(&s, 1.0).unwrap();
+        assert!((f.kp - 2.0).abs() < 0.1, "{f:?}");
+        assert!((f.deadband - 0.01).abs() < 0.003, "{f:?}");
+        // Errors of one sign: the dead band is a constant offset, not identifiable; no fit of it.
+        let one_sign: Vec<ServoSample> = s
+            .iter()
+            .map(|x| ServoSample {
+                error: x.error.abs() + 0.05,
+                torque: 2.0 * (x.error.abs() + 0.05) - 0.05 * x.velocity,
+                ..*x
+            })
+            .collect();
+        let f = fit_servo(&one_sign, 1.0).unwrap();
+        assert!((f.kp - 2.0).abs() < 1e-6 && f.deadband == 0.0, "{f:?}");
     }
 
     #[test]

@@ -453,16 +453,17 @@ fn run(cli: Cli) -> Result<()> {
                 eprintln!("visa-calib: warning: {w}");
             }
             println!(
-                "{:<16} {:>8} {:>9} {:>14} {:>8} {:>12}",
-                "joint", "kp", "kd", "fit error", "samples", "time const"
+                "{:<16} {:>8} {:>9} {:>10} {:>14} {:>8} {:>12}",
+                "joint", "kp", "kd", "dead band", "fit error", "samples", "time const"
             );
             for j in &id.joints {
                 match j.servo {
                     Some(s) => println!(
-                        "{:<16} {:>8.3} {:>9.4} {:>8.4} N·m ({:>4.1} %) {:>8} {:>12}",
+                        "{:<16} {:>8.3} {:>9.4} {:>6.4} N·m {:>8.4} N·m ({:>4.1} %) {:>8} {:>12}",
                         j.name,
                         s.kp,
                         s.kd,
+                        s.deadband,
                         s.rms_residual,
                         100.0 * s.rms_residual / s.rms_torque.max(1e-12),
                         s.samples,
