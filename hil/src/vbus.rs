@@ -48,6 +48,29 @@ pub struct Reply {
     pub bytes: Vec<u8>,
 }
 
+/// The (servo, address, data) blocks of a Sync Write or Bulk Write's parameters, up to the first
+/// block that is cut short (empty for any other instruction).
+fn write_blocks(instruction: Instruction, params: &[u8]) -> impl Iterator<Item = (u8, u16, &[u8])> + '_ {
+    let u16_at = |k: usize| u16::from_le_bytes([params[k], params[k + 1]]);
+    let (sync, mut k) = match instruction {
+        Instruction::SyncWrite if params.len() >= 4 => (Some((u16_at(0), u16_at(2) as usize)), 4),
+        Instruction::BulkWrite => (None, 0),
+        _ => (None, params.len()),
+    };
+    core::iter::from_fn(move || {
+        let (id, address, len, head) = match sync {
+            // Sync: one address and length for all, then ID and data per servo.
+            Some((address, len)) => (*params.get(k)?, address, len, 1),
+            // Bulk: ID, address and length per servo, then its data.
+            None if k + 5 <= params.len() => (params[k], u16_at(k + 1), u16_at(k + 3) as usize, 5),
+            None => return None,
+        };
+        let data = params.get(k + head..k + head + len)?;
+        k += head + len;
+        Some((id, address, data))
+    })
+}
+
 /// Per-servo state the bus keeps beside the control table.
 #[derive(Debug, Clone)]
 struct Motor {
@@ -599,35 +622,15 @@ impl VirtualBus {
                     answer(self, &mut out, &mut t, i, r);
                 }
             }
-            Instruction::SyncWrite => {
-                if unicast || params.len() < 4 {
-                    return out;
-                }
-                let (address, len) = (u16_at(0), u16_at(2) as usize);
-                for chunk in params[4..].chunks(1 + len) {
-                    if chunk.len() != 1 + len {
-                        break;
-                    }
-                    if let Some(i) = self.listening(chunk[0]) {
-                        // No reply: a refused write only shows in later reads.
-                        let _ = self.motors[i].servo.write(address, &chunk[1..]);
-                    }
-                }
-            }
-            Instruction::BulkWrite => {
+            Instruction::SyncWrite | Instruction::BulkWrite => {
                 if unicast {
                     return out;
                 }
-                let mut k = 0;
-                while k + 5 <= params.len() {
-                    let (sid, address, len) = (params[k], u16_at(k + 1), u16_at(k + 3) as usize);
-                    let Some(data) = params.get(k + 5..k + 5 + len) else {
-                        break;
-                    };
+                for (sid, address, data) in write_blocks(instruction, params) {
                     if let Some(i) = self.listening(sid) {
+                        // No reply: a refused write only shows in later reads.
                         let _ = self.motors[i].servo.write(address, data);
                     }
-                    k += 5 + len;
                 }
             }
             Instruction::SyncRead | Instruction::FastSyncRead => {
@@ -661,20 +664,10 @@ impl VirtualBus {
         let listed: Vec<u8> = match Instruction::from_code(code) {
             _ if id != BROADCAST_ID => vec![id],
             Some(Instruction::SyncRead | Instruction::FastSyncRead) => params.get(4..).unwrap_or_default().to_vec(),
-            Some(Instruction::SyncWrite) if params.len() >= 4 => {
-                let len = u16::from_le_bytes([params[2], params[3]]) as usize;
-                params[4..].iter().step_by(1 + len).copied().collect()
+            Some(i @ (Instruction::SyncWrite | Instruction::BulkWrite)) => {
+                write_blocks(i, params).map(|(id, _, _)| id).collect()
             }
             Some(Instruction::BulkRead | Instruction::FastBulkRead) => params.iter().step_by(5).copied().collect(),
-            Some(Instruction::BulkWrite) => {
-                let mut ids = Vec::new();
-                let mut k = 0;
-                while k + 5 <= params.len() {
-                    ids.push(params[k]);
-                    k += 5 + u16::from_le_bytes([params[k + 3], params[k + 4]]) as usize;
-                }
-                ids
-            }
             _ => self.ids(),
         };
         // A servo cut off the bus (fault `unplug`, `disconnect`) hears nothing: that is what

@@ -280,3 +280,34 @@ fn an_unplugged_servo_trips_its_watchdog() {
         "servo 2 has been silent for 300 ms"
     );
 }
+
+/// Sync and bulk writes reach every servo they list, block by block, and a packet cut short
+/// applies its complete blocks only.
+#[test]
+fn sync_and_bulk_writes_reach_the_servos_they_list() {
+    let mut bus = vbus(&[1, 2, 3]);
+    let mut b = [0u8; 128];
+    let led = |bus: &VirtualBus, id: u8| bus.servo(id).unwrap().get(&table::LED);
+    let entries = [(1u8, &[1u8][..]), (3, &[1])];
+    let sw = encode::sync_write(&mut b, 65, 1, entries).unwrap().to_vec();
+    assert!(request(&mut bus, &sw).is_empty(), "no replies");
+    assert_eq!((led(&bus, 1), led(&bus, 2), led(&bus, 3)), (1, 0, 1));
+    // Bulk: LED of 2, Profile Velocity of 3 (4 bytes at 112).
+    let bw = encode::bulk_write(&mut b, [(2u8, 65u16, &[1u8][..]), (3, 112, &100i32.to_le_bytes()[..])])
+        .unwrap()
+        .to_vec();
+    assert!(request(&mut bus, &bw).is_empty());
+    assert_eq!(led(&bus, 2), 1);
+    assert_eq!(bus.servo(3).unwrap().get(&table::PROFILE_VELOCITY), 100);
+    // A bulk write whose second block is cut short: the first applies, the second does not.
+    let mut w = PacketWriter::instruction(&mut b, BROADCAST_ID, dynamixel::Instruction::BulkWrite);
+    w.put(&[1, 65, 0, 1, 0, 0]).put(&[2, 112, 0, 4, 0, 7, 0]);
+    let cut = w.finish().unwrap().to_vec();
+    request(&mut bus, &cut);
+    assert_eq!(led(&bus, 1), 0, "the complete first block");
+    assert_eq!(
+        bus.servo(2).unwrap().get(&table::PROFILE_VELOCITY),
+        0,
+        "the truncated block"
+    );
+}
