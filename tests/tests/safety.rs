@@ -21,12 +21,14 @@ use visa_runtime::model::{DType, NoiseRng, Policy};
 const WRITE: u8 = 0x03;
 const FAST_SYNC_READ: u8 = 0x8A;
 
-fn policy_bytes(name: &str) -> Vec<u8> {
+/// A random 22-256-256-18 policy, loaded. Its weight storage lives for the test process.
+fn policy(name: &str) -> Policy<'static> {
     let p = temp(&format!("{name}.visa"));
     random_policy(&p, 4, DType::F32);
     let bytes = std::fs::read(&p).unwrap();
     let _ = std::fs::remove_file(p);
-    bytes
+    let storage = Box::leak(vec![0f32; bytes.len() + 1024].into_boxed_slice());
+    Policy::load(&bytes, storage).unwrap()
 }
 
 fn is(p: &dynamixel::Packet<'_>, code: u8) -> bool {
@@ -71,9 +73,7 @@ fn a_start_up_that_fails_part_way_leaves_every_servo_off_and_restored() {
     let claw = LiveClaw::dclaw(&calib);
     // Servo 22 never gets its torque-enable: fingers 10–21 are already on when start-up fails.
     claw.swallow(|p| p.id() == 22 && is(p, WRITE) && p.params() == [64, 0, 1]);
-    let bytes = policy_bytes("startup-partway");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("startup-partway");
     let stop = AtomicBool::new(false);
     let r = Controller::start(claw.clone(), calib.clone(), &policy, Config::default(), None, &stop);
     match r {
@@ -88,9 +88,7 @@ fn a_start_up_that_fails_part_way_leaves_every_servo_off_and_restored() {
 fn a_stop_before_start_up_enables_nothing() {
     let calib = Calibration::dclaw_default();
     let claw = LiveClaw::dclaw(&calib);
-    let bytes = policy_bytes("startup-stop");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("startup-stop");
     let stop = AtomicBool::new(true);
     let r = Controller::start(claw.clone(), calib.clone(), &policy, Config::default(), None, &stop);
     assert!(matches!(r, Err(Abort::Interrupted)), "{:?}", r.err());
@@ -101,9 +99,7 @@ fn a_stop_before_start_up_enables_nothing() {
 fn a_panic_in_the_loop_leaves_every_servo_off() {
     let calib = Calibration::dclaw_default();
     let claw = LiveClaw::dclaw(&calib);
-    let bytes = policy_bytes("panic");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("panic");
     let stop = AtomicBool::new(false);
     let config = Config {
         goal: GoalMode::Fixed(0.5),
@@ -127,9 +123,7 @@ fn a_panic_in_the_loop_leaves_every_servo_off() {
 fn a_stop_request_ends_a_valve_reset_within_a_tick() {
     let calib = Calibration::dclaw_default();
     let claw = LiveClaw::dclaw(&calib);
-    let bytes = policy_bytes("reset-stop");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("reset-stop");
     let stop = AtomicBool::new(false);
     let config = Config {
         goal: GoalMode::Random,
@@ -167,9 +161,7 @@ fn a_stop_request_ends_a_valve_reset_within_a_tick() {
 /// The largest |target − measured joint| over a run's log, rad.
 fn largest_step(rate_hz: f64, calib: Calibration, name: &str) -> f64 {
     let claw = LiveClaw::dclaw(&calib);
-    let bytes = policy_bytes(name);
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy(name);
     let stop = AtomicBool::new(false);
     let path = temp(&format!("{name}.mcap"));
     let (logger, sender) = Logger::start(&path, Default::default()).unwrap();
@@ -220,9 +212,7 @@ fn joint_speed_is_capped_in_rad_per_second_at_every_rate() {
 fn resets_keep_the_watchdog_fed_and_leave_eeprom_alone() {
     let calib = Calibration::dclaw_default();
     let claw = LiveClaw::dclaw(&calib);
-    let bytes = policy_bytes("watchdog");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("watchdog");
     let stop = AtomicBool::new(false);
     // 100 Hz: the watchdog is 2 × 20 ms, shorter than any valve reset.
     let config = Config {
@@ -265,9 +255,7 @@ fn health_that_cannot_be_read_stops_the_run() {
     let claw = LiveClaw::dclaw(&calib);
     // The once-a-second temperature and voltage read (address 144) never comes back.
     claw.swallow(|p| is(p, FAST_SYNC_READ) && p.params()[..2] == [144, 0]);
-    let bytes = policy_bytes("health");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("health");
     let stop = AtomicBool::new(false);
     let config = Config {
         goal: GoalMode::Fixed(0.5),
@@ -301,9 +289,7 @@ fn failed_ticks_leave_marked_gaps_that_the_reader_keeps() {
             && started
                 .is_some_and(|s| (Duration::from_millis(1020)..Duration::from_millis(1180)).contains(&s.elapsed()))
     });
-    let bytes = policy_bytes("gaps");
-    let mut storage = vec![0f32; bytes.len() + 1024];
-    let policy = Policy::load(&bytes, &mut storage).unwrap();
+    let policy = policy("gaps");
     let stop = AtomicBool::new(false);
     let path = temp("gaps.mcap");
     let (logger, sender) = Logger::start(&path, Default::default()).unwrap();

@@ -96,7 +96,9 @@ struct Cli {
 enum Failure {
     Setup(anyhow::Error),
     Abort(Abort),
-    TorqueNotOff(TorqueNotOff),
+    /// Torque not confirmed off: by a shutdown that says where, or (`None`) by a drop that ran
+    /// while a panic unwound and reported on stderr.
+    TorqueNotOff(Option<TorqueNotOff>),
     Panic,
 }
 
@@ -227,7 +229,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
     if let Some((path, stats)) = &log_stats {
         match stats {
             Ok(s) if s.dropped > 0 => eprintln!(
-                "visa-runtime: log {} ({} messages; {} records dropped because the disk fell behind, marked in the log)",
+                "visa-runtime: log {} ({} messages; {} records dropped because the logger fell behind, marked in the log)",
                 path.display(),
                 s.messages,
                 s.dropped
@@ -238,20 +240,16 @@ fn run(cli: Cli) -> Result<(), Failure> {
     }
     let result = match outcome {
         // The unwinding controller's drop ran the shutdown; it said on stderr what it found.
-        Err(_) if visa_runtime::controller::torque_in_doubt() => {
-            return Err(Failure::TorqueNotOff(TorqueNotOff {
-                ids: Vec::new(),
-                reason: "after a panic (see above)".into(),
-            }))
-        }
+        Err(_) if visa_runtime::controller::torque_in_doubt() => return Err(Failure::TorqueNotOff(None)),
         Err(_) => return Err(Failure::Panic),
-        // Start-up failed: the half-built controller turned torque off as it dropped.
+        // Start-up failed: it turned torque off first, and its message says whether every servo
+        // confirmed it.
         Ok(Err(a)) => Err(a),
         Ok(Ok((r, Err(torque)))) => {
             if let Err(a) = &r {
                 eprintln!("visa-runtime: {a}");
             }
-            return Err(Failure::TorqueNotOff(torque));
+            return Err(Failure::TorqueNotOff(Some(torque)));
         }
         Ok(Ok((r, Ok(())))) => r,
     };
@@ -297,7 +295,11 @@ fn main() -> ExitCode {
             ExitCode::from(a.exit_code() as u8)
         }
         Err(Failure::TorqueNotOff(e)) => {
-            eprintln!("visa-runtime: DANGER: {e}; the claw may still hold torque: cut its power");
+            let what = e.map_or_else(
+                || "after a panic, torque is not confirmed off (see above)".into(),
+                |e| e.to_string(),
+            );
+            eprintln!("visa-runtime: DANGER: {what}; the claw may still hold torque: cut its power");
             ExitCode::from(EXIT_TORQUE_NOT_OFF as u8)
         }
         Err(Failure::Panic) => {
