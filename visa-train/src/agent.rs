@@ -11,6 +11,7 @@ use std::str::FromStr;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{ActorInput, GOAL_DIM, JOINTS, MAX_ACTOR_INPUT, STATE_DIM, VALVE_IN_STATE};
@@ -657,18 +658,9 @@ fn finite(x: &[f32]) -> bool {
     x.iter().all(|v| v.is_finite())
 }
 
-/// Standard normal draws (Box–Muller), from the agent's own serialisable RNG.
+/// Standard normal draws, from the agent's own serialisable RNG.
 fn normals(rng: &mut ChaCha8Rng, out: &mut [f32]) {
-    for pair in out.chunks_mut(2) {
-        let u1: f32 = 1.0 - rng.random::<f32>();
-        let u2: f32 = rng.random();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (2.0 * std::f32::consts::PI * u2).sin_cos();
-        pair[0] = r * c;
-        if pair.len() > 1 {
-            pair[1] = r * s;
-        }
-    }
+    out.iter_mut().for_each(|x| *x = rng.sample(StandardNormal));
 }
 
 /// The actor's reparameterised samples: actions, log π, and the per-row gradient pieces.

@@ -16,6 +16,7 @@ use anyhow::{bail, Context, Result};
 use dclaw_sim::{EnvConfig, Task, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{ActorInput, ClawSymmetry, GOAL_DIM, JOINTS};
 
@@ -427,9 +428,7 @@ fn run_episodes(
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f32 = 1.0 - rng.random::<f32>();
-    let u2: f32 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos()
+    rng.sample(StandardNormal)
 }
 
 /// Seeds of evaluation episodes: disjoint from the training seeds.

@@ -4,6 +4,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 use visa_train::agent::{Agent, Algo, Batch, LearnerConfig, SafeObjective, UpdateStats};
 use visa_train::gemm::Precision;
@@ -44,8 +45,7 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
                     if deterministic {
                         out[k].tanh()
                     } else {
-                        let u1: f32 = 1.0 - rng.random::<f32>();
-                        let eps = (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * rng.random::<f32>()).cos();
+                        let eps: f32 = rng.sample(StandardNormal);
                         tanh_gaussian(out[k], out[JOINTS + k], eps).action
                     }
                 })
