@@ -193,7 +193,6 @@ pub fn turn_meta() -> ExportMeta {
         task: "dclaw-turn-uniform".into(),
         control_rate_hz: 10.0,
         episode_len: 40,
-        input: visa_runtime::contract::ActorInput::Absolute,
         input_mean: vec![0.0; 22],
         input_std: vec![1.0; 22],
         action: ActionTransform::dclaw(),

@@ -2,7 +2,6 @@
 //! `docs/dclaw.md`).
 
 use core::f64::consts::{FRAC_PI_2, FRAC_PI_3, PI};
-use core::ops::Neg;
 
 /// Finger joints: three fingers × (base, middle, distal), qpos order 0..8.
 pub const JOINTS: usize = 9;
@@ -197,228 +196,33 @@ impl ActionTransform {
     }
 }
 
-/// How the actor's input row is built from the state and the goal. One definition: the
-/// trainer's actor, the exported model (its observation layout names the choice) and the
-/// controller all build the row here, so the robot feeds the network what it was trained on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-pub enum ActorInput {
-    /// `[state, goal]`: the paper's (and CRL's) actor.
-    #[default]
-    Absolute,
-    /// `[state, goal, cos(θ_g − θ), sin(θ_g − θ)]`: also the goal as seen from the valve, so
-    /// which way to turn is the sign of one input rather than a product of four that the
-    /// network must learn (`sin θ_g cos θ − cos θ_g sin θ`). Arithmetic on the cos/sin pairs,
-    /// no trigonometry.
-    Relative,
+/// Width of the actor's input row, `[state, goal]`: the paper's (and CRL's) actor.
+pub const ACTOR_INPUT: usize = STATE_DIM + GOAL_DIM;
+
+/// The model file's name for the actor's input row ([`actor_input`]); a model that names
+/// another was trained on another observation and is refused.
+pub const ACTOR_INPUT_LAYOUT: &str = "dclaw-state20-goal2-v1";
+
+/// Writes the actor's input row `[state, goal]` into `out[..ACTOR_INPUT]`. One definition:
+/// the trainer's actor, the exported model and the controller all build the row here, so the
+/// robot feeds the network what it was trained on.
+///
+/// # Panics
+/// If `state`, `goal` or `out` is shorter than the contract's widths (a caller's bug).
+pub fn actor_input(state: &[f32], goal: &[f32], out: &mut [f32]) {
+    out[..STATE_DIM].copy_from_slice(&state[..STATE_DIM]);
+    out[STATE_DIM..ACTOR_INPUT].copy_from_slice(&goal[..GOAL_DIM]);
 }
 
-/// The widest actor input of any [`ActorInput`].
-pub const MAX_ACTOR_INPUT: usize = STATE_DIM + GOAL_DIM + 2;
-
-impl ActorInput {
-    /// Every choice, for parsing and tests.
-    pub const ALL: [ActorInput; 2] = [ActorInput::Absolute, ActorInput::Relative];
-
-    /// Width of the actor's input row.
-    pub const fn width(self) -> usize {
-        match self {
-            ActorInput::Absolute => STATE_DIM + GOAL_DIM,
-            ActorInput::Relative => STATE_DIM + GOAL_DIM + 2,
-        }
+/// [`actor_input`] for `rows` rows of states and goals, one after another.
+pub fn actor_input_rows(states: &[f32], goals: &[f32], rows: usize, out: &mut [f32]) {
+    for r in 0..rows {
+        actor_input(
+            &states[r * STATE_DIM..(r + 1) * STATE_DIM],
+            &goals[r * GOAL_DIM..(r + 1) * GOAL_DIM],
+            &mut out[r * ACTOR_INPUT..(r + 1) * ACTOR_INPUT],
+        );
     }
-
-    /// The model file's observation layout for this input.
-    pub const fn layout(self) -> &'static str {
-        match self {
-            ActorInput::Absolute => "dclaw-state20-goal2-v1",
-            ActorInput::Relative => "dclaw-state20-goal2-rel2-v1",
-        }
-    }
-
-    /// The input a model's observation layout names, if this build knows it.
-    pub fn from_layout(layout: &str) -> Option<ActorInput> {
-        Self::ALL.into_iter().find(|a| a.layout() == layout)
-    }
-
-    /// Writes the row for `state` and `goal` into `out[..self.width()]`.
-    ///
-    /// # Panics
-    /// If `state`, `goal` or `out` is shorter than the contract's widths (a caller's bug).
-    pub fn write(self, state: &[f32], goal: &[f32], out: &mut [f32]) {
-        out[..STATE_DIM].copy_from_slice(&state[..STATE_DIM]);
-        out[STATE_DIM..STATE_DIM + GOAL_DIM].copy_from_slice(&goal[..GOAL_DIM]);
-        if self == ActorInput::Relative {
-            let (c, s) = (state[VALVE_IN_STATE], state[VALVE_IN_STATE + 1]);
-            let (cg, sg) = (goal[0], goal[1]);
-            out[STATE_DIM + GOAL_DIM] = cg * c + sg * s;
-            out[STATE_DIM + GOAL_DIM + 1] = sg * c - cg * s;
-        }
-    }
-
-    /// [`ActorInput::write`] for `rows` rows of states and goals, one after another.
-    pub fn write_rows(self, states: &[f32], goals: &[f32], rows: usize, out: &mut [f32]) {
-        let w = self.width();
-        for r in 0..rows {
-            self.write(
-                &states[r * STATE_DIM..(r + 1) * STATE_DIM],
-                &goals[r * GOAL_DIM..(r + 1) * GOAL_DIM],
-                &mut out[r * w..(r + 1) * w],
-            );
-        }
-    }
-}
-
-/// A symmetry of the D'Claw's scene: an optional shift of the valve by whole spokes, an
-/// optional mirror, then a turn by a multiple of −120° about the valve axis (the six
-/// elements of the claw's dihedral group D₃, each with one of the valve's three shifts).
-///
-/// The three fingers are identical and mounted 120° apart, and the valve's three spokes are
-/// 120° apart, so turning everything by −120° (finger 2 where finger 0 was, 0 where 1 was,
-/// 1 where 2 was, and the valve at θ − 2π/3) gives the same scene seen from another side.
-/// Each finger is also its own mirror image across the vertical plane through its axis, and
-/// the plane through finger 2 and the valve's zero spoke is the claw's mirror plane: the
-/// mirror swaps fingers 0 and 1, negates every finger's base (abduction) joint and keeps
-/// the flexion joints, and takes the valve (and the goal) from θ to −θ, so that turning
-/// clockwise becomes turning anticlockwise.
-///
-/// Kinematically exact up to the model's rounded mounting angles (0.52 and 2.6 rad for π/6
-/// and 5π/6: up to 4 mm at the fingertips, 6 mm for a mirrored turn). The dynamics are not
-/// exactly symmetric: over one control step the valve's motion in a mapped scene differs
-/// from the mapped motion of the original by a few mrad typically and up to about 0.1 rad in
-/// hard contact, for the turns and the mirror alike; and the mirror is broken further
-/// by the base joint's one-sided hard limit (−0.45, 1.35) rad, which the ±0.48 rad targets
-/// can press on only at the negative end, and by the servo housing's offset from the finger
-/// axis. A transformed transition is therefore one a claw with slightly different contacts
-/// could have made. Training may show the critic each stored transition in any of the poses
-/// (`visa-train train` turns by default, `--no-symmetry` turns it off; `--mirror` adds the
-/// mirror, `--spokes` the valve's spoke shift below).
-///
-/// The valve has a symmetry of its own: its three spokes are identical capsules 120° apart
-/// (only a painted mark tells them apart), so a valve at θ + 2π/3 with the goal at θ_g + 2π/3
-/// and the fingers where they were is the same scene for the fingers and the same task — the
-/// physics sees the same spokes and success depends on θ_g − θ alone. [`ClawSymmetry::with_spokes`]
-/// adds such a shift before the rest of the map; unlike the claw's turns it needs no rounded
-/// mounting angles (the model's spokes agree to 1 mm), and it tells the learner something the
-/// turns do not: that the fingers in one pose face the same valve at θ and at θ ± 2π/3.
-///
-/// The map acts on the contract's own rows (states, goals, actions), so it lives beside them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct ClawSymmetry {
-    turns: u8,
-    mirror: bool,
-    spokes: u8,
-}
-
-impl ClawSymmetry {
-    /// All six: the three turns, then the three mirrored turns.
-    pub const ALL: [ClawSymmetry; 6] = [
-        ClawSymmetry::turn(0),
-        ClawSymmetry::turn(1),
-        ClawSymmetry::turn(2),
-        ClawSymmetry::new(0, true),
-        ClawSymmetry::new(1, true),
-        ClawSymmetry::new(2, true),
-    ];
-
-    /// `k` turns of −120° (taken mod 3), after the mirror when `mirror`.
-    pub const fn new(k: usize, mirror: bool) -> ClawSymmetry {
-        ClawSymmetry {
-            turns: (k % 3) as u8,
-            mirror,
-            spokes: 0,
-        }
-    }
-
-    /// The same map after first turning the valve and the goal (not the fingers) by `j`
-    /// spokes, +2π/3 each (taken mod 3).
-    pub const fn with_spokes(self, j: usize) -> ClawSymmetry {
-        ClawSymmetry {
-            spokes: (j % 3) as u8,
-            ..self
-        }
-    }
-
-    /// `k` turns of −120°, no mirror.
-    pub const fn turn(k: usize) -> ClawSymmetry {
-        ClawSymmetry::new(k, false)
-    }
-
-    /// The mirror alone.
-    pub const fn mirror() -> ClawSymmetry {
-        ClawSymmetry::new(0, true)
-    }
-
-    /// How far the turn turns the scene, rad.
-    pub fn turn_radians(self) -> f64 {
-        -2.0 * PI / 3.0 * self.turns as f64
-    }
-
-    /// Whether the mirror comes first.
-    pub fn mirrors(self) -> bool {
-        self.mirror
-    }
-
-    /// A valve (or goal) angle after the map, rad.
-    pub fn valve(self, theta: f64) -> f64 {
-        let theta = theta + 2.0 * PI / 3.0 * self.spokes as f64;
-        let theta = if self.mirror { -theta } else { theta };
-        theta + self.turn_radians()
-    }
-
-    /// Per-finger values (joint angles, actions) after the map. The mirror swaps fingers 0
-    /// and 1 and negates base joints; the turn then gives finger f the values of finger
-    /// f − k (mod 3), the finger whose place it now occupies.
-    pub fn joints<T: Copy + Neg<Output = T>>(self, x: &[T; JOINTS]) -> [T; JOINTS] {
-        let mirrored: [T; JOINTS] = if self.mirror {
-            core::array::from_fn(|i| {
-                let v = x[[1, 0, 2][i / 3] * 3 + i % 3];
-                if i % 3 == 0 {
-                    -v
-                } else {
-                    v
-                }
-            })
-        } else {
-            *x
-        };
-        let k = self.turns as usize;
-        core::array::from_fn(|i| mirrored[((i / 3 + 3 - k) % 3) * 3 + i % 3])
-    }
-
-    /// A (cos θ, sin θ) pair after the map.
-    pub fn angle(self, cs: [f32; 2]) -> [f32; 2] {
-        let cs = rotate(cs, self.spokes);
-        let cs = if self.mirror { [cs[0], -cs[1]] } else { cs };
-        rotate(cs, (3 - self.turns) % 3)
-    }
-
-    /// A state after the map: fingers moved, valve turned, last action moved.
-    pub fn state(self, state: &[f32; STATE_DIM]) -> [f32; STATE_DIM] {
-        let mut out = *state;
-        let joints: [f32; JOINTS] = core::array::from_fn(|i| state[i]);
-        let last: [f32; JOINTS] = core::array::from_fn(|i| state[VALVE_IN_STATE + 2 + i]);
-        out[..JOINTS].copy_from_slice(&self.joints(&joints));
-        let v = self.angle([state[VALVE_IN_STATE], state[VALVE_IN_STATE + 1]]);
-        out[VALVE_IN_STATE..VALVE_IN_STATE + 2].copy_from_slice(&v);
-        out[VALVE_IN_STATE + 2..].copy_from_slice(&self.joints(&last));
-        out
-    }
-
-    /// A goal (cos θ_g, sin θ_g) after the map.
-    pub fn goal(self, goal: &[f32; GOAL_DIM]) -> [f32; GOAL_DIM] {
-        self.angle(*goal)
-    }
-}
-
-/// (cos θ, sin θ) turned by +120° `k` times.
-fn rotate([c0, s0]: [f32; 2], k: u8) -> [f32; 2] {
-    // cos and sin of ±120°, exact in f32 to half an ulp.
-    let (c, s) = match k % 3 {
-        0 => return [c0, s0],
-        1 => (-0.5f32, 0.866_025_4f32),
-        _ => (-0.5f32, -0.866_025_4f32),
-    };
-    [c * c0 - s * s0, s * c0 + c * s0]
 }
 
 /// What the observation is built from.
@@ -479,104 +283,20 @@ fn libm_sin(x: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// Mapping an observation's inputs (fingers moved, base joints negated under the mirror,
-    /// valve and goal mapped) and then building its rows gives the mapped rows; three turns
-    /// are none, two mirrors are none, and the six maps are distinct.
+    /// The actor's row is the state, then the goal, and nothing after.
     #[test]
-    fn a_claw_symmetry_commutes_with_building_the_observation() {
+    fn the_actor_input_is_the_state_then_the_goal() {
         let o = ObservationInput {
-            joints: core::array::from_fn(|i| 0.1 * i as f64 - 0.4),
-            valve: 2.7,
-            last_action: core::array::from_fn(|i| 0.05 * i as f32 - 0.3),
-            goal: -1.9,
+            joints: [0.1; JOINTS],
+            valve: 0.3,
+            last_action: [0.0; JOINTS],
+            goal: 2.9,
         };
-        let with_spokes = ClawSymmetry::ALL.iter().flat_map(|s| (0..3).map(|j| s.with_spokes(j)));
-        for sym in with_spokes.clone() {
-            let moved = ObservationInput {
-                joints: sym.joints(&o.joints),
-                valve: sym.valve(o.valve),
-                last_action: sym.joints(&o.last_action),
-                goal: sym.valve(o.goal),
-            };
-            for (a, b) in sym.state(&o.state()).iter().zip(moved.state()) {
-                assert!((a - b).abs() < 1e-6, "{sym:?}: {a} vs {b}");
-            }
-            for (a, b) in sym.goal(&o.goal()).iter().zip(moved.goal()) {
-                assert!((a - b).abs() < 1e-6, "{sym:?}: {a} vs {b}");
-            }
-        }
-        // Finger 0 of the −120° turn is finger 2 of the original.
-        assert_eq!(ClawSymmetry::turn(1).joints(&o.joints)[..3], o.joints[6..]);
-        // The mirror: finger 0 is finger 1 with its base negated, finger 2 keeps its place.
-        let m = ClawSymmetry::mirror().joints(&o.joints);
-        assert_eq!(m[..3], [-o.joints[3], o.joints[4], o.joints[5]]);
-        assert_eq!(m[6..], [-o.joints[6], o.joints[7], o.joints[8]]);
-        assert_eq!(ClawSymmetry::mirror().valve(0.4), -0.4);
-        let s = o.state();
-        let close = |a: [f32; STATE_DIM], b: [f32; STATE_DIM]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
-        let turn = |s: [f32; STATE_DIM]| ClawSymmetry::turn(1).state(&s);
-        assert!(close(turn(turn(turn(s))), s));
-        let mirror = |s: [f32; STATE_DIM]| ClawSymmetry::mirror().state(&s);
-        assert!(close(mirror(mirror(s)), s));
-        // Mirror then turn is the composition of the two.
-        assert!(close(ClawSymmetry::new(1, true).state(&s), turn(mirror(s))));
-        for (i, a) in ClawSymmetry::ALL.iter().enumerate() {
-            for b in &ClawSymmetry::ALL[i + 1..] {
-                assert!(!close(a.state(&s), b.state(&s)), "{a:?} and {b:?} agree");
-            }
-        }
-        assert_eq!(ClawSymmetry::turn(4), ClawSymmetry::turn(1));
-        // A spoke shift turns the valve and the goal by +120° and leaves the fingers, the last
-        // action and the goal as seen from the valve alone; three shifts are none.
-        let spoke = ClawSymmetry::default().with_spokes(1);
-        let shifted = spoke.state(&s);
-        assert_eq!(shifted[..JOINTS], s[..JOINTS]);
-        assert_eq!(shifted[VALVE_IN_STATE + 2..], s[VALVE_IN_STATE + 2..]);
-        let v = shifted[VALVE_IN_STATE + 1].atan2(shifted[VALVE_IN_STATE]) as f64;
-        assert!(wrap_angle(v - o.valve - 2.0 * PI / 3.0).abs() < 1e-6);
-        let rel = |s: &[f32; STATE_DIM], g: &[f32; GOAL_DIM]| {
-            let mut x = [0f32; STATE_DIM + GOAL_DIM + 2];
-            ActorInput::Relative.write(s, g, &mut x);
-            [x[STATE_DIM + GOAL_DIM], x[STATE_DIM + GOAL_DIM + 1]]
-        };
-        let (a, b) = (rel(&s, &o.goal()), rel(&shifted, &spoke.goal(&o.goal())));
-        assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6);
-        let spoke3 = |s: [f32; STATE_DIM]| spoke.state(&spoke.state(&spoke.state(&s)));
-        assert!(close(spoke3(s), s));
-        let all: Vec<ClawSymmetry> = with_spokes.collect();
-        for (i, a) in all.iter().enumerate() {
-            for b in &all[i + 1..] {
-                assert!(!close(a.state(&s), b.state(&s)), "{a:?} and {b:?} agree");
-            }
-        }
-    }
-
-    /// The relative input is the goal's angle less the valve's, as a unit vector; both
-    /// inputs start with the state and the goal; each layout names one input.
-    #[test]
-    fn the_actor_input_adds_the_goal_seen_from_the_valve() {
-        for (valve, goal) in [(0.3, 2.9), (-3.0, 3.0), (1.0, 1.0), (2.0, -2.5)] {
-            let o = ObservationInput {
-                joints: [0.1; JOINTS],
-                valve,
-                last_action: [0.0; JOINTS],
-                goal,
-            };
-            let mut row = [9f32; MAX_ACTOR_INPUT];
-            ActorInput::Relative.write(&o.state(), &o.goal(), &mut row);
-            assert_eq!(&row[..STATE_DIM], &o.state());
-            assert_eq!(&row[STATE_DIM..STATE_DIM + GOAL_DIM], &o.goal());
-            let d = wrap_angle(goal - valve);
-            assert!((f64::from(row[22]) - d.cos()).abs() < 1e-6 && (f64::from(row[23]) - d.sin()).abs() < 1e-6);
-            let mut row = [9f32; MAX_ACTOR_INPUT];
-            ActorInput::Absolute.write(&o.state(), &o.goal(), &mut row);
-            assert_eq!(&row[STATE_DIM + GOAL_DIM..], &[9.0, 9.0], "absolute writes 22 values");
-        }
-        for a in ActorInput::ALL {
-            assert_eq!(ActorInput::from_layout(a.layout()), Some(a));
-            assert!(a.width() <= MAX_ACTOR_INPUT);
-        }
-        assert_eq!(ActorInput::from_layout("dclaw-state21-v9"), None);
+        let mut row = [9f32; ACTOR_INPUT + 2];
+        actor_input(&o.state(), &o.goal(), &mut row);
+        assert_eq!(&row[..STATE_DIM], &o.state());
+        assert_eq!(&row[STATE_DIM..ACTOR_INPUT], &o.goal());
+        assert_eq!(&row[ACTOR_INPUT..], &[9.0, 9.0]);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use std::vec::Vec;
 
-use crate::contract::{ActionTransform, ActorInput, GOAL_DIM, JOINTS, STATE_DIM};
+use crate::contract::{ActionTransform, ACTOR_INPUT, GOAL_DIM, JOINTS, STATE_DIM};
 use crate::model::{content_hash, ActionMeta, Activation, DType, Layer, Meta, ModelBody, FORMAT_VERSION, MAGIC};
 
 /// A dense layer in f32, row-major `[outputs][inputs]`.
@@ -30,8 +30,6 @@ pub struct ExportMeta {
     pub control_rate_hz: f32,
     /// Steps per episode.
     pub episode_len: u32,
-    /// How the actor's input row is built (the file's observation layout).
-    pub input: ActorInput,
     /// Input normalisation mean, one per input of the actor's row.
     pub input_mean: Vec<f32>,
     /// Input normalisation std.
@@ -46,11 +44,7 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 
 /// Serialises an actor as a model file with weights stored as `dtype`.
 pub fn write_model(meta: &ExportMeta, layers: &[DenseF32], dtype: DType) -> Result<Vec<u8>, postcard::Error> {
-    assert_eq!(
-        meta.input_mean.len(),
-        meta.input.width(),
-        "normalisation over the actor's row"
-    );
+    assert_eq!(meta.input_mean.len(), ACTOR_INPUT, "normalisation over the actor's row");
     let stored: Vec<(Vec<u8>, Vec<u8>, f32)> = layers
         .iter()
         .map(|l| match dtype {
@@ -93,7 +87,7 @@ pub fn write_model(meta: &ExportMeta, layers: &[DenseF32], dtype: DType) -> Resu
         version: FORMAT_VERSION,
         meta: Meta {
             task: &meta.task,
-            observation_layout: meta.input.layout(),
+            observation_layout: crate::model::OBSERVATION_LAYOUT,
             goal: "valve-cos-sin",
             state_dim: STATE_DIM as u16,
             goal_dim: GOAL_DIM as u16,

@@ -10,16 +10,15 @@ use heapless::Vec as HVec;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::contract::{ActorInput, GOAL_DIM, JOINTS, MAX_ACTOR_INPUT, STATE_DIM};
+use crate::contract::{actor_input, ACTOR_INPUT, ACTOR_INPUT_LAYOUT, GOAL_DIM, JOINTS, STATE_DIM};
 
 /// The file magic.
 pub const MAGIC: [u8; 4] = *b"VISA";
 /// The format version this build reads and writes.
 pub const FORMAT_VERSION: u16 = 1;
 /// The observation layout of the D'Claw contract ([`crate::contract`]): state (20) then goal
-/// (2), what the controller logs and fine-tuning reads. A model's own layout names its
-/// [`ActorInput`], built from these: this one for [`ActorInput::Absolute`].
-pub const OBSERVATION_LAYOUT: &str = ActorInput::Absolute.layout();
+/// (2), what the controller logs, fine-tuning reads, and the actor's input row is.
+pub const OBSERVATION_LAYOUT: &str = ACTOR_INPUT_LAYOUT;
 /// Lower clip of the actor's log σ, as the trainer applies it (CRL's bounds).
 pub const LOG_STD_MIN: f32 = -5.0;
 /// Upper clip of the actor's log σ.
@@ -110,7 +109,7 @@ impl ActionMeta {
 pub struct Meta<'a> {
     /// Task name (`dclaw-turn-uniform`, ...).
     pub task: &'a str,
-    /// How the actor's input is built from the observation: an [`ActorInput::layout`].
+    /// How the actor's input is built from the observation: [`OBSERVATION_LAYOUT`].
     pub observation_layout: &'a str,
     /// Goal definition (`valve-cos-sin`).
     pub goal: &'a str,
@@ -175,8 +174,8 @@ pub enum ModelError {
     /// The layers do not chain, or do not fit the contract.
     #[error("model shape mismatch: {0}")]
     Shape(&'static str),
-    /// The observation layout is none this build can build the actor's input for.
-    #[error("model observation layout is none this build reads ({})", KnownLayouts)]
+    /// The observation layout is not the one this build builds the actor's input for.
+    #[error("model observation layout is not {OBSERVATION_LAYOUT}, the only one this build reads")]
     Layout,
     /// The action block cannot drive a claw: the field is named.
     #[error("model action transform: {0}")]
@@ -192,22 +191,6 @@ pub enum ModelError {
         /// Values available.
         available: usize,
     },
-}
-
-/// Every layout of [`ActorInput::ALL`], comma-separated, for [`ModelError::Layout`] (written
-/// without allocating, and never out of step with the contract).
-struct KnownLayouts;
-
-impl core::fmt::Display for KnownLayouts {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        for (k, input) in ActorInput::ALL.iter().enumerate() {
-            if k > 0 {
-                f.write_str(", ")?;
-            }
-            f.write_str(input.layout())?;
-        }
-        Ok(())
-    }
 }
 
 /// The SHA-256 of `body`.
@@ -236,8 +219,6 @@ pub struct Policy<'s> {
     layers: HVec<LayerView, MAX_LAYERS>,
     mean: usize,
     std: usize,
-    /// How the actor's input is built (from the model's observation layout).
-    pub input: ActorInput,
     /// The model's metadata, copied out of the file (strings dropped).
     pub action: ActionMeta,
     /// Control rate, Hz.
@@ -356,7 +337,9 @@ impl<'s> Policy<'s> {
         }
         let body: ModelBody<'_> = postcard::from_bytes(body_bytes).map_err(|_| ModelError::Decode("postcard"))?;
         let m = &body.meta;
-        let input = ActorInput::from_layout(m.observation_layout).ok_or(ModelError::Layout)?;
+        if m.observation_layout != OBSERVATION_LAYOUT {
+            return Err(ModelError::Layout);
+        }
         if (m.state_dim as usize, m.goal_dim as usize, m.action_dim as usize) != (STATE_DIM, GOAL_DIM, JOINTS) {
             return Err(ModelError::Shape(
                 "state, goal or action width differs from the D'Claw contract",
@@ -366,7 +349,7 @@ impl<'s> Policy<'s> {
             return Err(ModelError::Shape("control rate or episode length"));
         }
         m.action.transform().check().map_err(ModelError::Action)?;
-        let n_in = input.width();
+        let n_in = ACTOR_INPUT;
         if m.input_mean.len() != 4 * n_in || m.input_std.len() != 4 * n_in {
             return Err(ModelError::Shape("normalisation vectors"));
         }
@@ -458,7 +441,6 @@ impl<'s> Policy<'s> {
             layers,
             mean,
             std,
-            input,
             action: m.action,
             control_rate_hz: m.control_rate_hz,
             episode_len: m.episode_len,
@@ -478,11 +460,10 @@ impl<'s> Policy<'s> {
         goal: &[f32; GOAL_DIM],
         scratch: &mut Scratch,
     ) -> ([f32; JOINTS], [f32; JOINTS]) {
-        let n_in = self.input.width();
         let s = self.storage;
-        let mut row = [0f32; MAX_ACTOR_INPUT];
-        self.input.write(state, goal, &mut row);
-        for (i, x) in row[..n_in].iter().enumerate() {
+        let mut row = [0f32; ACTOR_INPUT];
+        actor_input(state, goal, &mut row);
+        for (i, x) in row.iter().enumerate() {
             scratch.a[i] = (x - s[self.mean + i]) / s[self.std + i];
         }
         let (mut input, mut output) = (&mut scratch.a, &mut scratch.b);

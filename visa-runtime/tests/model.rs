@@ -3,7 +3,7 @@
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use visa_runtime::contract::{ActionTransform, ActorInput};
+use visa_runtime::contract::ActionTransform;
 use visa_runtime::export::{write_model, DenseF32, ExportMeta};
 use visa_runtime::model::{Activation, DType, ModelError, NoiseRng, Policy, Sampling, Scratch};
 
@@ -29,7 +29,6 @@ fn actor(seed: u64) -> (ExportMeta, Vec<DenseF32>) {
         task: "dclaw-turn-uniform".into(),
         control_rate_hz: 10.0,
         episode_len: 40,
-        input: visa_runtime::contract::ActorInput::Absolute,
         input_mean: (0..22).map(|_| rng.random_range(-0.2..0.2)).collect(),
         input_std: (0..22).map(|_| rng.random_range(0.5..1.5)).collect(),
         action: ActionTransform::dclaw(),
@@ -37,14 +36,9 @@ fn actor(seed: u64) -> (ExportMeta, Vec<DenseF32>) {
     (meta, layers)
 }
 
-/// The forward pass written out again in f64, as the reference; the relative input's two
-/// values from the angles themselves (atan2), not from the contract's cos/sin arithmetic.
+/// The forward pass written out again in f64, as the reference.
 fn reference(meta: &ExportMeta, layers: &[DenseF32], state: &[f32; 20], goal: &[f32; 2]) -> [f64; 9] {
-    let mut row: Vec<f64> = state.iter().chain(goal).map(|&v| v as f64).collect();
-    if meta.input == ActorInput::Relative {
-        let d = (goal[1] as f64).atan2(goal[0] as f64) - (state[10] as f64).atan2(state[9] as f64);
-        row.extend([d.cos(), d.sin()]);
-    }
+    let row: Vec<f64> = state.iter().chain(goal).map(|&v| v as f64).collect();
     let mut x: Vec<f64> = row
         .iter()
         .enumerate()
@@ -125,30 +119,26 @@ fn deeper_and_odd_width_models_match_the_reference() {
     }
 }
 
-/// A model with the relative actor input: 24 inputs, the layout named in the file, and
-/// the runtime builds the two extra values itself.
+/// A model whose observation layout is not the contract's (here the relative actor input of
+/// earlier builds, removed since) is refused, naming the one layout this build reads.
 #[test]
-fn a_relative_input_model_matches_the_reference() {
-    let mut rng = StdRng::seed_from_u64(11);
-    let (mut meta, mut layers) = actor(11);
-    meta.input = ActorInput::Relative;
-    meta.input_mean = (0..24).map(|_| rng.random_range(-0.2..0.2)).collect();
-    meta.input_std = (0..24).map(|_| rng.random_range(0.5..1.5)).collect();
-    layers[0] = layer(&mut rng, 24, 256, Activation::Relu);
+fn a_model_of_another_observation_layout_is_refused() {
+    let (meta, layers) = actor(11);
     let file = write_model(&meta, &layers, DType::F32).unwrap();
+    let (body, _) = file.split_at(file.len() - 32);
+    let (ours, other) = (b"dclaw-state20-goal2-v1", b"dclaw-state20-goal2-v2");
+    let at = body
+        .windows(ours.len())
+        .position(|w| w == ours)
+        .expect("the layout in the body");
+    let mut body = body.to_vec();
+    body[at..at + other.len()].copy_from_slice(other);
+    let mut file = body.clone();
+    file.extend(visa_runtime::model::content_hash(&body));
     let mut storage = vec![0f32; 100_000];
-    let policy = Policy::load(&file, &mut storage).unwrap();
-    assert_eq!(policy.input, ActorInput::Relative);
-    let worst = worst_error(&policy, &meta, &layers, &mut rng);
-    assert!(worst < 1e-5, "max |error| {worst}");
-    // The same layers under the absolute layout do not chain (22 inputs, a 24-wide layer).
-    meta.input = ActorInput::Absolute;
-    meta.input_mean.truncate(22);
-    meta.input_std.truncate(22);
-    assert!(matches!(
-        Policy::load(&write_model(&meta, &layers, DType::F32).unwrap(), &mut storage),
-        Err(ModelError::Shape(_))
-    ));
+    let err = Policy::load(&file, &mut storage).unwrap_err();
+    assert_eq!(err, ModelError::Layout);
+    assert!(err.to_string().contains("dclaw-state20-goal2-v1"), "{err}");
 }
 
 #[test]

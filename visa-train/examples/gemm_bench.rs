@@ -7,7 +7,7 @@
 //! ```
 use std::time::Instant;
 
-use visa_train::gemm::{f32_backend, gemm, Precision};
+use visa_train::nn::gemm::{f32_backend, gemm, Precision};
 
 fn main() {
     println!("f32 products on {}", f32_backend());

@@ -1,31 +1,22 @@
 //! The offline trainer: CRL (NCE and CPC), ViSA, C-learning and GCBC on simulated rollouts
 //! and on the robot's MCAP logs, and the tools around them.
 //!
-//! - [`gemm`], [`denormals`]: the matrix products, in f32 or bf16 (AMX tiles where the CPU has them), and
-//!   the flush-to-zero mode the updates run in;
-//! - [`nn`], [`energy`], [`losses`], [`agent`]: the networks (a hand-derived reverse-mode tape),
-//!   the critic's energy, the contrastive estimators and policy terms as pure functions, and one
-//!   update per learner;
-//! - [`replay`]: the episode buffer with geometric future sampling and ViSA's augmented states;
-//! - [`train`]: concurrent collection and learning, evaluation, metrics, exact checkpoints;
-//! - [`export`]: the actor as the runtime's model file (the runtime owns the format);
-//! - [`finetune`]: offline updates from `visa-runtime` logs;
-//! - [`experiment`], [`mi`], [`plot`]: the paper's figures, the Gaussian MI study, PNG plots;
-//! - [`simcheck`], [`bench`](mod@bench), [`render`]: the simulator's checks, benchmarks and pictures.
+//! - [`learners`]: one file per learner (its update read top to bottom), the shared actor and
+//!   contrastive machinery, and [`learners::config`], every setting with its default;
+//! - [`losses`]: the estimators and policy terms as small pure functions named after the
+//!   paper's symbols (I_NCE, I_CLUB, binary NCE, the tanh-Gaussian);
+//! - [`nn`]: the networks (a hand-derived reverse-mode tape), Adam, the matrix products in f32
+//!   or bf16 (AMX tiles where the CPU has them) and the flush-to-zero mode of the updates;
+//! - [`replay`]: the episode buffer, the laws of the positive and augmented states, and the
+//!   claw's turn symmetry;
+//! - [`run`]: training (concurrent collection and learning, evaluation, metrics, exact
+//!   checkpoints), export to the runtime's model file, fine-tuning on `visa-runtime` logs;
+//! - [`report`]: plots, renders, the paper's experiments, the estimator study, the simulator's
+//!   checks and the benchmarks.
 
-pub mod agent;
-pub mod bench;
-pub mod denormals;
-pub mod energy;
-pub mod experiment;
-pub mod export;
-pub mod finetune;
-pub mod gemm;
+pub mod learners;
 pub mod losses;
-pub mod mi;
 pub mod nn;
-pub mod plot;
-pub mod render;
 pub mod replay;
-pub mod simcheck;
-pub mod train;
+pub mod report;
+pub mod run;

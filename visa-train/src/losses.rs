@@ -95,7 +95,7 @@ fn sum(x: &[f32]) -> f32 {
 
 /// InfoNCE lower bound, up to + log B: `mean_i (L[i,i] − logsumexp_j L[i,j])`.
 /// Adds `scale · ∂/∂L` to `grad`.
-pub fn infonce(l: &[f32], sm: &Softmax, b: usize, scale: f32, grad: &mut [f32]) -> f32 {
+pub fn i_nce(l: &[f32], sm: &Softmax, b: usize, scale: f32, grad: &mut [f32]) -> f32 {
     let k = scale / b as f32;
     let mut value = 0.0;
     for i in 0..b {
@@ -126,7 +126,7 @@ pub fn lse_squared(sm: &Softmax, b: usize, scale: f32, grad: &mut [f32]) -> f32 
 }
 
 /// The NCE-CLUB upper bound `mean_i L[i,i] − mean_{i,j} L[i,j]`. Adds `scale · ∂/∂L`.
-pub fn club(l: &[f32], b: usize, scale: f32, grad: &mut [f32]) -> f32 {
+pub fn i_club(l: &[f32], b: usize, scale: f32, grad: &mut [f32]) -> f32 {
     let n = b as f32;
     let diag: f32 = (0..b).map(|i| l[i * b + i]).sum::<f32>() / n;
     let all: f32 = l.iter().sum::<f32>() / (n * n);
@@ -172,112 +172,13 @@ pub struct Logits<'a> {
     pub b: usize,
 }
 
-/// What one SaFE reading measured on a batch, nats (before + log B).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct SafeTerms {
-    /// I_NCE(L_v): the lower bound of the critic the actor uses.
-    pub i_nce: f32,
-    /// I_BO = I_NCE(L_va): the boosted critic's lower bound on J.
-    pub i_bo: f32,
-    /// The CLUB estimate: of L_va for `ours`, `literal` and `boosted`, of the fitted CLUB
-    /// critic for `factorcl`, the conditional one for `conditional`.
-    pub i_club: f32,
-    /// The loss the reading minimises (without the CPC logsumexp² term, which is common).
-    pub loss: f32,
-    /// `factorcl`: I_NCE of the CLUB critic's logits, which that critic maximises.
-    pub club_fit: f32,
-}
-
-impl SafeTerms {
-    /// The value I_SaFE = I_BO + I_NCE − I_CLUB, reported for every reading alike (a value;
-    /// which of its terms carries a gradient is the reading's business).
-    pub fn safe(&self) -> f32 {
-        self.i_bo + self.i_nce - self.i_club
-    }
-}
-
-/// `ours` (algorithm.md's sign, λ = 1 by default): maximise I_BO(L_va) + I_NCE(L_v) −
-/// λ·I_CLUB(L_va) with every gradient. **Degenerate**: I_NCE(L) − I_CLUB(L) =
-/// mean_i(mean_j L_ij − logsumexp_j L_ij) ≤ 0 ignores the positives and peaks at constant
-/// rows, so L_va goes flat (I_BO → −log B) and ψ, φ get CRL's gradient. Adds ∂loss/∂L to
-/// `dlv`, `dlva`.
-pub fn safe_ours(v: Logits, va: Logits, lambda: f32, dlv: &mut [f32], dlva: &mut [f32]) -> SafeTerms {
-    signed_safe(v, va, lambda, 1.0, dlv, dlva)
-}
-
-/// `literal` (eq. 14 as printed): maximise I_BO(L_va) − I_NCE(L_v) + λ·I_CLUB(L_va).
-/// **Divergent**: the L_va part grows linearly with the logit scale and −I_NCE(L_v) is
-/// unbounded below. Adds ∂loss/∂L to `dlv`, `dlva`.
-pub fn safe_literal(v: Logits, va: Logits, lambda: f32, dlv: &mut [f32], dlva: &mut [f32]) -> SafeTerms {
-    signed_safe(v, va, lambda, -1.0, dlv, dlva)
-}
-
-/// `only-augment` (Fig. 6): maximise J's bound I_BO(L_va) alone; I_NCE(L_v) and I_CLUB(L_va)
-/// are reported without a gradient. Adds ∂loss/∂L to `dlva`.
-pub fn safe_only_bo(v: Logits, va: Logits, dlva: &mut [f32]) -> SafeTerms {
-    signed_safe(v, va, 0.0, 0.0, &mut [], dlva)
-}
-
-/// I_BO(L_va) + σ·I_NCE(L_v) − σ·λ·I_CLUB(L_va), the two printed readings' shared form.
-fn signed_safe(v: Logits, va: Logits, lambda: f32, sigma: f32, dlv: &mut [f32], dlva: &mut [f32]) -> SafeTerms {
-    let i_bo = infonce(va.l, va.sm, va.b, -1.0, dlva);
-    let i_club = club(va.l, va.b, sigma * lambda, dlva);
-    let i_nce = infonce(v.l, v.sm, v.b, -sigma, dlv);
-    SafeTerms {
-        i_nce,
-        i_bo,
-        i_club,
-        loss: -i_bo - sigma * i_nce + sigma * lambda * i_club,
-        club_fit: 0.0,
-    }
-}
-
-/// `boosted` (the auxiliary-information reading, l. 280 and 304): maximise I_NCE(L_va) +
-/// I_NCE(L_v); I_CLUB(L_va) is reported with no gradient. The boosted critic is a second
-/// InfoNCE head over (s_v, s_a) that shapes the shared ψ and φ. Adds ∂loss/∂L to `dlv`, `dlva`.
-pub fn safe_boosted(v: Logits, va: Logits, dlv: &mut [f32], dlva: &mut [f32]) -> SafeTerms {
-    let i_bo = infonce(va.l, va.sm, va.b, -1.0, dlva);
-    let i_nce = infonce(v.l, v.sm, v.b, -1.0, dlv);
-    SafeTerms {
-        i_nce,
-        i_bo,
-        i_club: club(va.l, va.b, 0.0, &mut []),
-        loss: -i_bo - i_nce,
-        club_fit: 0.0,
-    }
-}
-
-/// `factorcl` (FactorCL's scheme): `boosted`'s two bounds, and a separate CLUB critic c_ω
-/// whose logits `c` score ψ(s,a) against the pair (s_v, s_a) (see the trainer). Two
-/// gradients on `c`: `dc_fit` (∂/∂L_c of −I_NCE(L_c), for c_ω's own optimiser, over
-/// stop-gradient features) and `dc_enc` (∂/∂L_c of λ·I_CLUB(L_c), for the encoders through c_ω
-/// frozen). CLUB bounds the information from above only for a critic fitted to the data,
-/// which is why the critic fits and the encoders minimise. Adds ∂loss/∂L to every buffer.
-pub fn safe_factorcl(
-    v: Logits,
-    va: Logits,
-    c: Logits,
-    lambda: f32,
-    [dlv, dlva, dc_fit, dc_enc]: [&mut [f32]; 4],
-) -> SafeTerms {
-    let boosted = safe_boosted(v, va, dlv, dlva);
-    let club_fit = infonce(c.l, c.sm, c.b, -1.0, dc_fit);
-    let i_club = club(c.l, c.b, lambda, dc_enc);
-    SafeTerms {
-        i_club,
-        club_fit,
-        loss: boosted.loss + lambda * i_club,
-        ..boosted
-    }
-}
-
-/// The conditional CLUB of `conditional`: `mean_i ψ_iᵀ(φ̂_i − φ̂′_i)`, where `hat` holds
+/// The conditional CLUB of ViSA's `conditional` reading: `mean_i ψ_iᵀ(φ̂_i − φ̂′_i)`, where `hat` holds
 /// φ̂(s_v, s_a) of each row and `hat_alt` φ̂(s_v, s_a′) with s_a′ a second draw from
 /// p(s_a | s_v) (the same episode and positive), the conditional negative. An estimate of
 /// how much ψ depends on s_a beyond s_v (ψᵀφ's share cancels, s_v being the same). Adds
 /// `scale · ∂/∂ψ` to `dz` only: φ̂ is trained by I_BO, and ψ alone is asked not to depend on
 /// what s_v does not explain. Rows are `r` wide.
-pub fn conditional_club(z: &[f32], hat: &[f32], hat_alt: &[f32], r: usize, scale: f32, dz: &mut [f32]) -> f32 {
+pub fn i_club_conditional(z: &[f32], hat: &[f32], hat_alt: &[f32], r: usize, scale: f32, dz: &mut [f32]) -> f32 {
     let b = z.len() / r;
     let k = scale / b as f32;
     let mut value = 0.0;
@@ -293,29 +194,6 @@ pub fn conditional_club(z: &[f32], hat: &[f32], hat_alt: &[f32], r: usize, scale
         }
     }
     value / b as f32
-}
-
-/// `conditional`: `boosted`'s two bounds, and λ times the conditional CLUB
-/// ([`conditional_club`]) minimised through ψ only. Adds ∂loss/∂L to `dlv`, `dlva` and
-/// ∂loss/∂ψ to `dz`.
-#[allow(clippy::too_many_arguments)]
-pub fn safe_conditional(
-    v: Logits,
-    va: Logits,
-    z: &[f32],
-    hat: &[f32],
-    hat_alt: &[f32],
-    lambda: f32,
-    [dlv, dlva, dz]: [&mut [f32]; 3],
-) -> SafeTerms {
-    let boosted = safe_boosted(v, va, dlv, dlva);
-    let r = z.len() / v.b;
-    let i_club = conditional_club(z, hat, hat_alt, r, lambda, dz);
-    SafeTerms {
-        i_club,
-        loss: boosted.loss + lambda * i_club,
-        ..boosted
-    }
 }
 
 /// The actor's log-std bounds: the runtime's, so collection on the robot samples the
@@ -419,9 +297,9 @@ mod tests {
 
     #[test]
     fn estimator_gradients_match_finite_differences() {
-        check("infonce", |l, b, k, g| infonce(l, &Softmax::of(l, b), b, k, g));
+        check("i_nce", |l, b, k, g| i_nce(l, &Softmax::of(l, b), b, k, g));
         check("lse_squared", |l, b, k, g| lse_squared(&Softmax::of(l, b), b, k, g));
-        check("club", club);
+        check("i_club", i_club);
         check("binary_nce", binary_nce);
     }
 
@@ -431,10 +309,10 @@ mod tests {
         let mut g = vec![0.0; b * b];
         // A perfect critic: the bound approaches 0 (i.e. log B after the + log B).
         let perfect: Vec<f32> = (0..b * b).map(|k| if k % (b + 1) == 0 { 50.0 } else { 0.0 }).collect();
-        assert!(infonce(&perfect, &Softmax::of(&perfect, b), b, 1.0, &mut g).abs() < 1e-6);
+        assert!(i_nce(&perfect, &Softmax::of(&perfect, b), b, 1.0, &mut g).abs() < 1e-6);
         let flat = vec![3.0; b * b];
-        assert!((infonce(&flat, &Softmax::of(&flat, b), b, 1.0, &mut g) + (b as f32).ln()).abs() < 1e-5);
-        assert!(club(&flat, b, 1.0, &mut g).abs() < 1e-6);
+        assert!((i_nce(&flat, &Softmax::of(&flat, b), b, 1.0, &mut g) + (b as f32).ln()).abs() < 1e-5);
+        assert!(i_club(&flat, b, 1.0, &mut g).abs() < 1e-6);
     }
 
     #[test]

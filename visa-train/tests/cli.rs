@@ -177,7 +177,6 @@ fn render_runs_an_exported_policy() {
         task: "dclaw-turn-fixed".into(),
         control_rate_hz: 10.0,
         episode_len: 40,
-        input: visa_runtime::contract::ActorInput::Absolute,
         input_mean: vec![0.0; 22],
         input_std: vec![1.0; 22],
         action: visa_runtime::contract::ActionTransform::dclaw(),
@@ -273,25 +272,17 @@ fn bad_learner_input_gets_clear_errors() {
             &["--algo", "gcbc", "--angle-octaves", "2"],
             &["--angle-octaves", "gcbc"],
         ),
-        (&["--angle-harmonics", "1"], &["--angle-harmonics", "2…64"]),
-        (
-            &["--actor-input", "egocentric"],
-            &["egocentric", "absolute or relative"],
-        ),
-        (
-            &["--angle-octaves", "2", "--angle-harmonics", "4"],
-            &["--angle-octaves", "--angle-harmonics"],
-        ),
-        (&["--algo", "c-learning", "--energy", "l2"], &["--energy", "c-learning"]),
-        (&["--energy", "cosine"], &["dot or l2"]),
         (&["--precision", "fp8"], &["fp8", "bf16"]),
-        (&["--greedy-envs", "16"], &["--greedy-envs", "--envs"]),
-        (&["--near-negatives", "0.8"], &["--near-negatives", "[0, 0.5]"]),
-        (&["--train-horizon", "10"], &["--train-horizon", "40"]),
-        (
-            &["--algo", "gcbc", "--near-negatives", "0.2"],
-            &["--near-negatives", "gcbc"],
-        ),
+        // The options measured as not helping are gone (results/main-job/summary.md).
+        (&["--mirror"], &["--mirror"]),
+        (&["--spokes"], &["--spokes"]),
+        (&["--greedy-envs", "2"], &["--greedy-envs"]),
+        (&["--near-negatives", "0.2"], &["--near-negatives"]),
+        (&["--energy", "l2"], &["--energy"]),
+        (&["--critic-layer-norm"], &["--critic-layer-norm"]),
+        (&["--train-horizon", "80"], &["--train-horizon"]),
+        (&["--angle-harmonics", "4"], &["--angle-harmonics"]),
+        (&["--actor-input", "relative"], &["--actor-input"]),
     ];
     let out_dir = tmp("bad");
     for (flags, named) in cases {
@@ -303,24 +294,25 @@ fn bad_learner_input_gets_clear_errors() {
         assert!(named.iter().all(|n| err.contains(n)), "{flags:?}: {err}");
     }
     // bench-update checks the same learner settings.
-    let out = run(&["bench-update", "--algo", "gcbc", "--energy", "l2", "--seconds", "1"]);
+    let out = run(&["bench-update", "--algo", "gcbc", "--safe", "ours", "--seconds", "1"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("--energy") && err.contains("gcbc"),
+        !out.status.success() && err.contains("--safe") && err.contains("gcbc"),
         "{err}"
     );
     // A checkpoint of an older format is named as such, not as a damaged file.
     let old = tmp("old-format");
     std::fs::create_dir_all(&old).unwrap();
-    let mut bytes = postcard::to_allocvec("visa-train-checkpoint-v1").unwrap();
+    let mut bytes = postcard::to_allocvec("visa-train-checkpoint-v11").unwrap();
     bytes.extend([7u8; 64]);
     std::fs::write(old.join("checkpoint.bin"), bytes).unwrap();
     let out = run(&["eval", old.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success()
-            && err.contains("visa-train-checkpoint-v1")
-            && err.contains(visa_train::train::CHECKPOINT_FORMAT),
+            && err.contains("visa-train-checkpoint-v11")
+            && err.contains(visa_train::run::CHECKPOINT_FORMAT)
+            && err.contains("the last commit that reads it is 88b1caf"),
         "{err}"
     );
     std::fs::remove_dir_all(&old).unwrap();
@@ -535,6 +527,20 @@ fn the_safe_objectives_are_listed_and_checked() {
     let help = String::from_utf8_lossy(&out.stdout);
     for name in ["boosted", "factorcl", "conditional", "ours", "literal"] {
         assert!(help.contains(&format!("`{name}`")), "{name} in\n{help}");
+    }
+    // The options measured as not helping are no longer offered.
+    for gone in [
+        "--mirror",
+        "--spokes",
+        "--greedy-envs",
+        "--near-negatives",
+        "--energy",
+        "--critic-layer-norm",
+        "--train-horizon",
+        "--angle-harmonics",
+        "--actor-input",
+    ] {
+        assert!(!help.contains(gone), "{gone} in\n{help}");
     }
     for flag in ["--safe", "--safe-sign"] {
         let out = run(&["train", "--algo", "crl-cpc", flag, "literal", "--out", "/nonexistent/x"]);

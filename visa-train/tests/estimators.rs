@@ -1,4 +1,4 @@
-//! The estimator study of `algorithm.md` at CI scale (`visa_train::mi`): three Gaussians with
+//! The estimator study of `algorithm.md` at CI scale (`visa_train::report::mi`): three Gaussians with
 //! analytic D, J and U, every objective through the trainer's own loss code. What is pinned
 //! here is what the study measures at full scale (`results/mi-estimation`):
 //! - CRL's InfoNCE reaches D from below and its L_v matches the true PMI up to a row constant;
@@ -7,8 +7,8 @@
 //! - `boosted` keeps L_va informative, its I_BO reaches J (above D) and L_v stays CRL's;
 //! - no reading's I_NCE(L_v) is above D: none is a tighter estimator of D than InfoNCE.
 
-use visa_train::agent::SafeObjective;
-use visa_train::mi::{run, MiRow, MiSetup, Objective, Positives};
+use visa_train::learners::SafeObjective;
+use visa_train::report::mi::{run, MiRow, MiSetup, Objective, Positives};
 
 fn setup(positives: Positives) -> MiSetup {
     MiSetup {

@@ -6,9 +6,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
-use visa_train::agent::{Agent, Algo, Batch, LearnerConfig, SafeObjective, UpdateStats};
-use visa_train::gemm::Precision;
+use visa_train::learners::{Agent, Algo, Batch, LearnerConfig, SafeObjective, UpdateStats};
 use visa_train::losses::tanh_gaussian;
+use visa_train::nn::gemm::Precision;
 use visa_train::nn::Tape;
 use visa_train::replay::{Episode, ReplayBuffer};
 

@@ -6,10 +6,10 @@ use std::path::PathBuf;
 use dclaw_sim::Task;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use visa_runtime::contract::{ActorInput, GOAL_DIM, STATE_DIM};
+use visa_runtime::contract::{GOAL_DIM, STATE_DIM};
 use visa_runtime::model::{DType, Policy, Scratch};
-use visa_train::agent::{Algo, LearnerConfig};
-use visa_train::train::{read_metrics, Checkpoint, Quiet, Run, TrainConfig};
+use visa_train::learners::{Algo, LearnerConfig};
+use visa_train::run::{read_metrics, Checkpoint, Quiet, Run, TrainConfig};
 
 fn temp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("visa-train-test-{}-{name}", std::process::id()));
@@ -75,23 +75,17 @@ fn a_resumed_run_continues_bit_for_bit() {
 
 #[test]
 fn the_exported_model_matches_the_trainers_forward_pass() {
-    // The relative actor input first: trained, exported, and rebuilt by the runtime.
-    for input in [ActorInput::Relative, ActorInput::Absolute] {
-        let dir = temp(&format!("export-{input:?}"));
-        let mut config = toy(Algo::Visa, 480);
-        config.learner.actor_input = input;
-        let mut run = Run::create(config, &dir).unwrap();
-        run.train(&mut Quiet).unwrap();
-        the_runtime_acts_like_the_trainer(&run, input);
-    }
+    let dir = temp("export");
+    let mut run = Run::create(toy(Algo::Visa, 480), &dir).unwrap();
+    run.train(&mut Quiet).unwrap();
+    the_runtime_acts_like_the_trainer(&run);
 }
 
-fn the_runtime_acts_like_the_trainer(run: &Run, input: ActorInput) {
+fn the_runtime_acts_like_the_trainer(run: &Run) {
     let agent = &run.state.agent;
-    let bytes = visa_train::export::model_bytes(agent, Task::TurnFixed, DType::F32).unwrap();
+    let bytes = visa_train::run::export::model_bytes(agent, Task::TurnFixed, DType::F32).unwrap();
     let mut storage = vec![0f32; bytes.len() + 1024];
     let policy = Policy::load(&bytes, &mut storage).unwrap();
-    assert_eq!(policy.input, input);
     let mut scratch = Scratch::default();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut worst = 0f32;
@@ -107,9 +101,9 @@ fn the_runtime_acts_like_the_trainer(run: &Run, input: ActorInput) {
     assert!(worst <= 1e-5, "runtime and trainer differ by {worst}");
     // Reduced precision stays close, and export measures it.
     let inputs = run.state.buffer.sample_inputs(200, 1);
-    let (max16, _) = visa_train::export::action_error(
+    let (max16, _) = visa_train::run::export::action_error(
         &bytes,
-        &visa_train::export::model_bytes(agent, Task::TurnFixed, DType::F16).unwrap(),
+        &visa_train::run::export::model_bytes(agent, Task::TurnFixed, DType::F16).unwrap(),
         &inputs,
     )
     .unwrap();

@@ -55,10 +55,10 @@ pub fn all_cores(config: EnvConfig, threads: usize, budget: Duration) -> f64 {
 
 /// Full learner updates (critic, actor, entropy, optimisers) per second at `batch` rows, on a
 /// fixed random batch, after `warmup` untimed updates; runs for about `budget`.
-pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<f64, crate::agent::UpdateError> {
+pub fn updates(config: crate::learners::LearnerConfig, budget: Duration) -> Result<f64, crate::learners::UpdateError> {
     let mut rng = StdRng::seed_from_u64(3);
-    let batch = crate::agent::Batch::random(config.batch, &mut rng);
-    let mut agent = crate::agent::Agent::new(config, 0);
+    let batch = crate::learners::Batch::random(config.batch, &mut rng);
+    let mut agent = crate::learners::Agent::new(config, 0);
     for _ in 0..10 {
         agent.update(&batch)?;
     }
@@ -73,30 +73,32 @@ pub fn updates(config: crate::agent::LearnerConfig, budget: Duration) -> Result<
 /// Multiply-accumulates of one contrastive update per batch row, counted from the shapes
 /// (see `PERF.md`): forward `F(net)` is Σ in·out; a backward with weight and input gradients is
 /// `2F`; the actor's pass through ψ is a forward and an input-gradient backward.
-pub fn macs_per_row(config: &crate::agent::LearnerConfig) -> f64 {
+pub fn macs_per_row(config: &crate::learners::LearnerConfig) -> f64 {
     use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
     let f = |i: usize, hidden: &[usize], o: usize| {
-        let w = crate::agent::widths(i, hidden, o);
+        let w = crate::learners::config::widths(i, hidden, o);
         w.windows(2).map(|p| (p[0] * p[1]) as f64).sum::<f64>()
     };
     let critic = config.critic_hidden();
     let psi = f(STATE_DIM + JOINTS, critic, config.repr);
     let phi = f(GOAL_DIM, critic, config.repr);
     let hat = f(2 * GOAL_DIM, critic, config.repr);
-    let actor = f(config.actor_input.width(), &config.hidden, 2 * JOINTS);
+    let actor = f(visa_runtime::contract::ACTOR_INPUT, &config.hidden, 2 * JOINTS);
     let b = config.batch as f64;
     let r = config.repr as f64;
     // `conditional`: one more φ̂ forward; `factorcl`: c_ω's two MLPs forward, the fit's backward
     // (2F), the encoders' input-gradient backward (F), and L_c with its two gradient products.
-    let club = 2.0 * f(config.repr, &[crate::agent::CLUB_CRITIC_HIDDEN], config.repr);
+    let club = 2.0 * f(config.repr, &[crate::learners::CLUB_CRITIC_HIDDEN], config.repr);
     let reading = match config.safe {
-        crate::agent::SafeObjective::Conditional => hat,
-        crate::agent::SafeObjective::FactorCl => 4.0 * club + 5.0 * b * r,
+        crate::learners::SafeObjective::Conditional => hat,
+        crate::learners::SafeObjective::FactorCl => 4.0 * club + 5.0 * b * r,
         _ => 0.0,
     };
     match config.algo {
-        crate::agent::Algo::Visa => 3.0 * (psi + phi + hat + actor) + 2.0 * psi + 6.0 * b * r + reading,
-        crate::agent::Algo::CrlCpc | crate::agent::Algo::CrlNce => 3.0 * (psi + phi + actor) + 2.0 * psi + 3.0 * b * r,
+        crate::learners::Algo::Visa => 3.0 * (psi + phi + hat + actor) + 2.0 * psi + 6.0 * b * r + reading,
+        crate::learners::Algo::CrlCpc | crate::learners::Algo::CrlNce => {
+            3.0 * (psi + phi + actor) + 2.0 * psi + 3.0 * b * r
+        }
         _ => f64::NAN,
     }
 }

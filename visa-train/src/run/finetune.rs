@@ -15,14 +15,14 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{GOAL_DIM, JOINTS};
+use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS};
 use visa_runtime::model::OBSERVATION_LAYOUT;
 
-use crate::agent::{Agent, Algo, Batch};
+use crate::learners::{Agent, Algo, Batch};
 use crate::losses;
 use crate::nn::Tape;
 use crate::replay::{Episode, ReplayBuffer, Row};
-use crate::train::Checkpoint;
+use crate::run::Checkpoint;
 
 /// Episodes rebuilt from logs, with what was skipped and why.
 #[derive(Debug, Clone, Default)]
@@ -241,12 +241,11 @@ pub fn offline_metrics(
     }
     let mut x = Vec::new();
     let mut acts = Vec::new();
-    let input = agent.config.actor_input;
     for (e, g) in data.iter().zip(goals) {
         for ((s, a), g) in e.states.iter().zip(&e.actions).zip(g) {
             let at = x.len();
-            x.resize(at + input.width(), 0.0);
-            input.write(s, g, &mut x[at..]);
+            x.resize(at + ACTOR_INPUT, 0.0);
+            actor_input(s, g, &mut x[at..]);
             acts.push(*a);
         }
     }
@@ -312,7 +311,7 @@ pub fn finetune(
     let mut agent = ck
         .agent
         .clone()
-        .convert(algo, config.seed)
+        .continue_as(algo, config.seed)
         .map_err(anyhow::Error::msg)?;
     agent.config.bc = config.bc;
     // Held-out episodes: a seeded shuffle, at least one held out when there are two or more.

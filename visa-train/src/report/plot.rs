@@ -374,14 +374,14 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
     type Curve = Vec<(f64, f64)>;
     // One group per configuration (its key), with its task, its label and a curve per seed.
     let mut groups: Vec<(String, String, String, Vec<Curve>)> = Vec::new();
-    let success = crate::train::metrics_column("success").expect("success column");
+    let success = crate::run::metrics_column("success").expect("success column");
     let mut tasks = Vec::new();
     for d in dirs {
         let cfg_path = d.join("config.json");
         let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("read {}", cfg_path.display()))?;
-        let cfg: crate::train::TrainConfig =
+        let cfg: crate::run::TrainConfig =
             serde_json::from_str(&text).with_context(|| format!("parse {}", cfg_path.display()))?;
-        let rows = crate::train::read_metrics(d)?;
+        let rows = crate::run::read_metrics(d)?;
         let pts: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], 100.0 * r[success])).collect();
         tasks.push(cfg.task.clone());
         let (key, label) = run_group(&cfg)?;
@@ -427,13 +427,13 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
 /// Which curve of [`curves`] a run belongs to, and that curve's label: runs merge when their
 /// whole configuration but the seed is the same (the key is that configuration), and the
 /// label names the algorithm and the settings in which it departs from the paper's.
-fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
+fn run_group(cfg: &crate::run::TrainConfig) -> Result<(String, String)> {
     let mut label = cfg.learner.algo.name().to_string();
-    if cfg.learner.algo == crate::agent::Algo::Visa {
+    if cfg.learner.algo == crate::learners::Algo::Visa {
         if cfg.learner.aug != crate::replay::Augmentation::Strong {
             label += &format!(" {}", cfg.learner.aug.name());
         }
-        if cfg.learner.safe != crate::agent::LearnerConfig::new(crate::agent::Algo::Visa).safe {
+        if cfg.learner.safe != crate::learners::LearnerConfig::new(crate::learners::Algo::Visa).safe {
             label += &format!(" {}", cfg.learner.safe);
         }
     }
@@ -452,34 +452,10 @@ fn run_group(cfg: &crate::train::TrainConfig) -> Result<(String, String)> {
     if l.symmetry {
         tags += " sym";
     }
-    if l.mirror {
-        tags += " mirror";
-    }
-    if l.spokes {
-        tags += " spokes";
-    }
     if l.angle_octaves > 0 {
         tags += &format!(" oct={}", l.angle_octaves);
     }
-    if l.angle_harmonics > 0 {
-        tags += &format!(" harm={}", l.angle_harmonics);
-    }
-    if l.energy != crate::energy::Energy::Dot {
-        tags += &format!(" {}", l.energy);
-    }
-    if l.near_negatives > 0.0 {
-        tags += &format!(" twins={}", l.near_negatives);
-    }
-    if l.critic_layer_norm {
-        tags += " ln";
-    }
-    if l.actor_input != visa_runtime::contract::ActorInput::Absolute {
-        tags += " rel";
-    }
-    if let Some(h) = cfg.train_horizon {
-        tags += &format!(" T={h}");
-    }
-    let unseeded = crate::train::TrainConfig { seed: 0, ..cfg.clone() };
+    let unseeded = crate::run::TrainConfig { seed: 0, ..cfg.clone() };
     let key = serde_json::to_string(&unseeded).context("encode a run's settings")?;
     Ok((key, label + &tags))
 }
@@ -558,9 +534,9 @@ mod tests {
     /// additions say which is which.
     #[test]
     fn runs_merge_over_seeds_only() {
-        use crate::agent::{Algo, LearnerConfig};
-        let base = crate::train::TrainConfig::new(dclaw_sim::Task::TurnUniform, LearnerConfig::new(Algo::Visa));
-        let other_seed = crate::train::TrainConfig {
+        use crate::learners::{Algo, LearnerConfig};
+        let base = crate::run::TrainConfig::new(dclaw_sim::Task::TurnUniform, LearnerConfig::new(Algo::Visa));
+        let other_seed = crate::run::TrainConfig {
             seed: 4,
             ..base.clone()
         };

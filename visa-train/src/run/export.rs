@@ -4,11 +4,11 @@
 
 use anyhow::{bail, Context, Result};
 use dclaw_sim::Task;
-use visa_runtime::contract::{ActionTransform, GOAL_DIM, JOINTS, STATE_DIM};
+use visa_runtime::contract::{ActionTransform, ACTOR_INPUT, GOAL_DIM, JOINTS, STATE_DIM};
 use visa_runtime::export::{write_model, DenseF32, ExportMeta};
 use visa_runtime::model::{Activation, DType, Policy, Sampling, Scratch};
 
-use crate::agent::Agent;
+use crate::learners::Agent;
 use crate::nn::Mlp;
 
 /// The actor's layers in the runtime's layout (`[outputs][inputs]`, ours is `[inputs][outputs]`).
@@ -37,18 +37,17 @@ pub fn model_bytes(agent: &Agent, task: Task, dtype: DType) -> Result<Vec<u8>> {
         task: task.name().to_string(),
         control_rate_hz: (1.0 / visa_runtime::contract::CONTROL_PERIOD_S) as f32,
         episode_len: task.episode_len() as u32,
-        input: agent.config.actor_input,
         // The trainer feeds raw observations: the normalisation is the identity.
-        input_mean: vec![0.0; agent.config.actor_input.width()],
-        input_std: vec![1.0; agent.config.actor_input.width()],
+        input_mean: vec![0.0; ACTOR_INPUT],
+        input_std: vec![1.0; ACTOR_INPUT],
         action: ActionTransform::dclaw(),
     };
-    if agent.actor.inputs() != agent.config.actor_input.width() || agent.actor.outputs() != 2 * JOINTS {
+    if agent.actor.inputs() != ACTOR_INPUT || agent.actor.outputs() != 2 * JOINTS {
         bail!(
             "the actor maps {} inputs to {} outputs; the D'Claw contract is {} → {}",
             agent.actor.inputs(),
             agent.actor.outputs(),
-            agent.config.actor_input.width(),
+            ACTOR_INPUT,
             2 * JOINTS
         );
     }

@@ -21,9 +21,11 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{club_critic, factorcl, SafeObjective};
-use crate::gemm::{gemm, Precision::F32};
+use crate::learners::visa::{
+    club_critic, factorcl_step, safe_boosted, safe_conditional, safe_literal, safe_only_bo, safe_ours, SafeObjective,
+};
 use crate::losses::{self, Logits, Softmax};
+use crate::nn::gemm::{gemm, Precision::F32};
 use crate::nn::{Adam, Mlp, ParamGrad, Tape};
 
 /// The three Gaussians.
@@ -356,22 +358,22 @@ impl Critic {
         losses::lse_squared(&sm_v, b, setup.lse_coef, &mut dlv);
         match self.objective {
             Objective::Crl => {
-                losses::infonce(&lv, &sm_v, b, -1.0, &mut dlv);
+                losses::i_nce(&lv, &sm_v, b, -1.0, &mut dlv);
             }
             Objective::BoOnly => {
-                losses::safe_only_bo(v, va, &mut dlva);
+                safe_only_bo(v, va, &mut dlva);
             }
             Objective::Safe(SafeObjective::Ours) => {
-                losses::safe_ours(v, va, setup.lambda, &mut dlv, &mut dlva);
+                safe_ours(v, va, setup.lambda, &mut dlv, &mut dlva);
             }
             Objective::Safe(SafeObjective::Literal) => {
-                losses::safe_literal(v, va, setup.lambda, &mut dlv, &mut dlva);
+                safe_literal(v, va, setup.lambda, &mut dlv, &mut dlva);
             }
             Objective::Safe(SafeObjective::Boosted) => {
-                losses::safe_boosted(v, va, &mut dlv, &mut dlva);
+                safe_boosted(v, va, &mut dlv, &mut dlva);
             }
             Objective::Safe(SafeObjective::FactorCl) => {
-                factorcl(
+                factorcl_step(
                     (F32, setup.lambda),
                     &self.nets[3..5],
                     &mut self.club_tapes,
@@ -384,7 +386,7 @@ impl Critic {
             }
             Objective::Safe(SafeObjective::Conditional) => {
                 let hat_alt = self.nets[2].forward(&data.fyz_alt, b, &mut self.hat_alt).to_vec();
-                losses::safe_conditional(
+                safe_conditional(
                     v,
                     va,
                     &z,
@@ -482,9 +484,9 @@ fn evaluate(c: &mut Critic, held: &[(Draw, Vec<f64>)], setup: &MiSetup, k: usize
     for (data, truth) in held {
         let Pass { lv, lva } = c.pass(data, setup, false);
         let (sm_v, sm_va) = (Softmax::of(&lv, k), Softmax::of(&lva, k));
-        i_nce += f64::from(losses::infonce(&lv, &sm_v, k, 0.0, &mut [])) / n;
-        i_bo += f64::from(losses::infonce(&lva, &sm_va, k, 0.0, &mut [])) / n;
-        i_club += f64::from(losses::club(&lva, k, 0.0, &mut [])) / n;
+        i_nce += f64::from(losses::i_nce(&lv, &sm_v, k, 0.0, &mut [])) / n;
+        i_bo += f64::from(losses::i_nce(&lva, &sm_va, k, 0.0, &mut [])) / n;
+        i_club += f64::from(losses::i_club(&lva, k, 0.0, &mut [])) / n;
         spread += lva
             .chunks_exact(k)
             .map(|row| {

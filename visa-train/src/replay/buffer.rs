@@ -1,12 +1,15 @@
-//! The episode replay buffer of CRL and ViSA: whole episodes, geometric future sampling
-//! truncated at the episode end, one row per episode in a minibatch, and ViSA's augmented-state
-//! distributions (`../shared/docs/algorithm.md`).
+//! The episode replay buffer of CRL and ViSA: whole episodes, one row per episode in a
+//! minibatch, the positive a geometric future truncated at the episode end and the augmented
+//! state drawn by one of [`super::sampling`]'s laws (`../shared/docs/algorithm.md`).
 
 use std::collections::VecDeque;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{ClawSymmetry, GOAL_DIM, JOINTS, STATE_DIM};
+use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+
+use super::sampling::{strong_unbias, truncated_geometric, Augmentation};
+use super::symmetry::ClawTurn;
 
 /// One stored episode: `T + 1` states (and their achieved goals) around `T` actions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -29,86 +32,6 @@ impl Episode {
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
     }
-}
-
-/// How the augmented state s_a = s_{v+k} is drawn relative to the positive s_v.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Augmentation {
-    /// The paper's "Strong Unbias": P(k) ∝ 1 − (1−γ)γ^(k−1), k ≥ 1, truncated at the end.
-    Strong,
-    /// "Weak Unbias": geometric over the future of s_v with the visited-state γ.
-    Weak,
-    /// "Middle Unbias": geometric with a wider spread, γ′ = 0.995.
-    Middle,
-    /// "Random Time": uniform over the whole episode, past states included.
-    RandomTime,
-    /// "Random Goal": a random state of another episode.
-    RandomGoal,
-    /// "Only Augment": Strong Unbias samples (the objective differs, not the sampling).
-    OnlyAugment,
-}
-
-impl Augmentation {
-    /// Every distribution, in `--aug` order.
-    pub const ALL: [Augmentation; 6] = [
-        Augmentation::Strong,
-        Augmentation::Weak,
-        Augmentation::Middle,
-        Augmentation::RandomTime,
-        Augmentation::RandomGoal,
-        Augmentation::OnlyAugment,
-    ];
-
-    /// The command-line names (`--aug`).
-    pub const NAMES: [&'static str; 6] = ["strong", "weak", "middle", "random-time", "random-goal", "only-augment"];
-
-    /// The command-line name.
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-
-    /// Parses a `--aug` name.
-    pub fn from_name(name: &str) -> Option<Augmentation> {
-        match name {
-            "strong" => Some(Augmentation::Strong),
-            "weak" => Some(Augmentation::Weak),
-            "middle" => Some(Augmentation::Middle),
-            "random-time" => Some(Augmentation::RandomTime),
-            "random-goal" => Some(Augmentation::RandomGoal),
-            "only-augment" => Some(Augmentation::OnlyAugment),
-            _ => None,
-        }
-    }
-}
-
-/// Draws k ∈ [1, max] with P(k) ∝ γ^(k−1) (inverse CDF of the truncated geometric).
-pub fn truncated_geometric(rng: &mut impl Rng, gamma: f64, max: usize) -> usize {
-    debug_assert!(max >= 1);
-    if max == 1 || gamma <= 0.0 {
-        return 1;
-    }
-    if gamma >= 1.0 {
-        return rng.random_range(1..=max);
-    }
-    let u: f64 = rng.random();
-    let mass = 1.0 - gamma.powi(max as i32);
-    let k = 1.0 + ((1.0 - u * mass).ln() / gamma.ln()).floor();
-    (k as usize).clamp(1, max)
-}
-
-/// Draws k ∈ [1, max] with P(k) ∝ 1 − (1−γ)γ^(k−1) (Strong Unbias): close to uniform, favouring
-/// late states.
-pub fn strong_unbias(rng: &mut impl Rng, gamma: f64, max: usize) -> usize {
-    let w = |k: usize| 1.0 - (1.0 - gamma) * gamma.powi(k as i32 - 1);
-    let total: f64 = (1..=max).map(w).sum();
-    let mut u = rng.random::<f64>() * total;
-    for k in 1..=max {
-        u -= w(k);
-        if u <= 0.0 {
-            return k;
-        }
-    }
-    max
 }
 
 /// One minibatch row.
@@ -135,10 +58,10 @@ pub struct Row {
 }
 
 impl Row {
-    /// The same transition with the whole scene mapped by `sym` (one of the claw's
-    /// symmetries, [`ClawSymmetry`]): states, action and goals move together, so the row stays
+    /// The same transition with the whole scene turned by `sym` (one of the claw's three
+    /// symmetric poses, [`ClawTurn`]): states, action and goals move together, so the row stays
     /// a transition the claw could have made and its positive stays its positive.
-    pub fn mapped(&self, sym: ClawSymmetry) -> Row {
+    pub fn turned(&self, sym: ClawTurn) -> Row {
         Row {
             state: sym.state(&self.state),
             action: sym.joints(&self.action),
@@ -234,61 +157,18 @@ impl ReplayBuffer {
         gamma: f64,
         aug: Augmentation,
     ) -> Result<Vec<Row>, SampleError> {
-        self.sample_with_twins(rng, batch, 0, gamma, aug)
-    }
-
-    /// [`ReplayBuffer::sample`] where the last `twins` rows are each the near twin of one of
-    /// the first: row `batch − twins + i` is, of [`TWIN_CANDIDATES`] rows drawn from unused
-    /// episodes, the one whose positive goal is closest to row i's. Every row still has its
-    /// own episode, but row i now meets a negative about 0.1 rad from its positive, which
-    /// random rows almost never put in front of the critic (two in a batch of 128 within
-    /// ±0.1 rad). With no twins the draws are exactly [`ReplayBuffer::sample`]'s.
-    pub fn sample_with_twins(
-        &self,
-        rng: &mut impl Rng,
-        batch: usize,
-        twins: usize,
-        gamma: f64,
-        aug: Augmentation,
-    ) -> Result<Vec<Row>, SampleError> {
         let n = self.episodes.len();
         if n < batch {
             return Err(SampleError::TooFewEpisodes { batch, episodes: n });
         }
-        let twins = twins.min(batch / 2);
-        let picks = rand::seq::index::sample(rng, n, batch - twins);
-        let mut rows = Vec::with_capacity(batch);
-        for ei in picks.iter() {
-            let (t, v) = self.anchor(ei, rng, gamma);
-            rows.push(self.row(ei, t, v, rng, gamma, aug));
-        }
-        if twins == 0 {
-            return Ok(rows);
-        }
-        let mut used: std::collections::HashSet<usize> = picks.iter().collect();
-        for i in 0..twins {
-            let target = rows[i].future_goal;
-            let mut best: Option<(f32, usize, usize, usize)> = None;
-            for _ in 0..TWIN_CANDIDATES {
-                // An unused episode: the buffer holds at least `batch` of them.
-                let ei = loop {
-                    let e = rng.random_range(0..n);
-                    if !used.contains(&e) {
-                        break e;
-                    }
-                };
+        let picks = rand::seq::index::sample(rng, n, batch);
+        Ok(picks
+            .iter()
+            .map(|ei| {
                 let (t, v) = self.anchor(ei, rng, gamma);
-                let g = self.episodes[ei].achieved[v];
-                let cos: f32 = g.iter().zip(&target).map(|(a, b)| a * b).sum();
-                if best.is_none_or(|b| cos > b.0) {
-                    best = Some((cos, ei, t, v));
-                }
-            }
-            let (_, ei, t, v) = best.expect("at least one candidate");
-            used.insert(ei);
-            rows.push(self.row(ei, t, v, rng, gamma, aug));
-        }
-        Ok(rows)
+                self.row(ei, t, v, rng, gamma, aug)
+            })
+            .collect())
     }
 
     /// Anchor t uniform in episode `ei` and its positive v = t + truncated-geometric(γ).
@@ -358,10 +238,6 @@ impl ReplayBuffer {
     }
 }
 
-/// Rows drawn for each near twin, of which the closest is kept: the nearest of 32 uniform
-/// angles lies on average π/33 ≈ 0.095 rad from the target, about ROBEL's 0.1 rad.
-pub const TWIN_CANDIDATES: usize = 32;
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -374,92 +250,6 @@ mod tests {
             achieved: (0..=len).map(|t| [id, t as f32]).collect(),
             actions: (0..len).map(|t| [t as f32; JOINTS]).collect(),
         }
-    }
-
-    fn histogram(draws: impl Iterator<Item = usize>, max: usize) -> Vec<f64> {
-        let mut h = vec![0.0; max + 1];
-        let mut n = 0.0;
-        for k in draws {
-            h[k] += 1.0;
-            n += 1.0;
-        }
-        h.iter().map(|c| c / n).collect()
-    }
-
-    #[test]
-    fn geometric_matches_its_law() {
-        let mut rng = StdRng::seed_from_u64(1);
-        let (gamma, max) = (0.9, 12);
-        let h = histogram((0..200_000).map(|_| truncated_geometric(&mut rng, gamma, max)), max);
-        let z: f64 = (1..=max).map(|k| gamma.powi(k as i32 - 1)).sum();
-        for (k, hk) in h.iter().enumerate().skip(1) {
-            let p = gamma.powi(k as i32 - 1) / z;
-            assert!((hk - p).abs() < 0.005, "k={k}: {hk} vs {p}");
-        }
-        assert_eq!(h[0], 0.0);
-        assert_eq!(truncated_geometric(&mut rng, 0.99, 1), 1);
-    }
-
-    #[test]
-    fn strong_unbias_matches_its_law() {
-        let mut rng = StdRng::seed_from_u64(2);
-        let (gamma, max) = (0.5, 6);
-        let h = histogram((0..200_000).map(|_| strong_unbias(&mut rng, gamma, max)), max);
-        let w = |k: usize| 1.0 - (1.0 - gamma) * gamma.powi(k as i32 - 1);
-        let z: f64 = (1..=max).map(w).sum();
-        for (k, hk) in h.iter().enumerate().skip(1) {
-            assert!((hk - w(k) / z).abs() < 0.005, "k={k}");
-        }
-        // Late states are favoured.
-        assert!(h[max] > h[1]);
-    }
-
-    /// Near twins: still one episode per row, and each twin's positive goal far closer to
-    /// its partner's than independent rows' are.
-    #[test]
-    fn near_twins_share_goals_but_not_episodes() {
-        let mut buf = ReplayBuffer::new(100_000);
-        let mut rng = StdRng::seed_from_u64(8);
-        for _ in 0..500 {
-            let (start, speed) = (rng.random_range(-3.2f32..3.2), rng.random_range(-0.1f32..0.1));
-            buf.push(Episode {
-                states: (0..=40).map(|_| [0.0; STATE_DIM]).collect(),
-                achieved: (0..=40)
-                    .map(|t| {
-                        let th = start + speed * t as f32;
-                        [th.cos(), th.sin()]
-                    })
-                    .collect(),
-                actions: (0..40).map(|_| [0.0; JOINTS]).collect(),
-            });
-        }
-        let gap = |a: &Row, b: &Row| {
-            let c: f32 = a.future_goal.iter().zip(&b.future_goal).map(|(x, y)| x * y).sum();
-            c.clamp(-1.0, 1.0).acos()
-        };
-        let (mut twin_gap, mut other_gap, mut count) = (0.0, 0.0, 0.0);
-        for _ in 0..200 {
-            let rows = buf
-                .sample_with_twins(&mut rng, 64, 16, 0.99, Augmentation::Strong)
-                .unwrap();
-            assert_eq!(rows.len(), 64);
-            let mut eps: Vec<usize> = rows.iter().map(|r| r.indices.0).collect();
-            eps.sort_unstable();
-            eps.dedup();
-            assert_eq!(eps.len(), 64, "one row per episode");
-            for i in 0..16 {
-                twin_gap += gap(&rows[i], &rows[48 + i]);
-                other_gap += gap(&rows[i], &rows[16 + i]);
-                count += 1.0;
-            }
-        }
-        let (twin_gap, other_gap) = (twin_gap / count, other_gap / count);
-        // Nearest of 32 uniform angles: π/33 ≈ 0.095 rad on average; independent rows: π/2.
-        assert!((0.06..0.13).contains(&twin_gap), "twins {twin_gap} rad apart");
-        assert!(
-            (1.4..1.75).contains(&other_gap),
-            "independent rows {other_gap} rad apart"
-        );
     }
 
     #[test]

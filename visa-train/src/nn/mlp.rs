@@ -1,7 +1,7 @@
-//! Multilayer perceptrons with hand-derived reverse-mode gradients, and Adam.
+//! Multilayer perceptrons with hand-derived reverse-mode gradients.
 //!
-//! Every network in CRL and ViSA is the same shape: dense layers, ReLU between them (optionally
-//! after a layer normalisation), a linear output. For that one graph a tape of the layer
+//! Every network in CRL and ViSA is the same shape: dense layers, ReLU between them, a linear
+//! output. For that one graph a tape of the layer
 //! activations is the whole of reverse-mode autodiff, and it lets the update reuse buffers,
 //! skip weight gradients where the loss stops them (the actor's pass through the critic) and
 //! run independent branches on both cores. The measurements that chose this over burn and
@@ -14,7 +14,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::gemm::{gemm, Precision};
+use super::gemm::{gemm, Precision};
 
 /// A dense ReLU network with a linear output; parameters in one flat vector
 /// (layer by layer: `W` then `b`), which keeps Adam and checkpoints trivial.
@@ -24,16 +24,7 @@ pub struct Mlp {
     pub sizes: Vec<usize>,
     /// All weights and biases.
     pub params: Vec<f32>,
-    /// Layer-normalise every hidden layer's product before its bias and ReLU:
-    /// `h = relu((z − mean z) / std z + b)` with `z = x·W`. The bias is the normalisation's
-    /// shift; its gain is left out because a positive per-unit gain passes through the ReLU
-    /// into the next layer's weights, so the parameters (and their layout) are the plain
-    /// network's. The output layer is never normalised.
-    pub layer_norm: bool,
 }
-
-/// Variance floor of the layer normalisation (flax's default).
-const LN_EPS: f32 = 1e-6;
 
 /// The activations of one forward pass, kept for the backward pass.
 #[derive(Debug, Clone, Default)]
@@ -41,10 +32,6 @@ pub struct Tape {
     rows: usize,
     /// `acts[0]` is the input; `acts[l]` the output of layer `l` (after ReLU, linear for the last).
     acts: Vec<Vec<f32>>,
-    /// Of a layer-normalised network: `normed[l]` is hidden layer `l`'s normalised product
-    /// `(z − mean z) / std z` (before the bias) and `inv_std[l]` each row's `1 / std z`.
-    normed: Vec<Vec<f32>>,
-    inv_std: Vec<Vec<f32>>,
     /// Scratch for the gradient flowing back.
     grad: [Vec<f32>; 2],
     /// The rounding of every product of the passes recorded here.
@@ -88,14 +75,7 @@ impl Mlp {
         Mlp {
             sizes: sizes.to_vec(),
             params,
-            layer_norm: false,
         }
-    }
-
-    /// The same network with its hidden layers layer-normalised ([`Mlp::layer_norm`]) or not.
-    pub fn with_layer_norm(mut self, on: bool) -> Mlp {
-        self.layer_norm = on;
-        self
     }
 
     /// Parameters of a network of these widths.
@@ -130,10 +110,6 @@ impl Mlp {
         let layers = self.sizes.len() - 1;
         tape.rows = rows;
         tape.acts.resize_with(layers + 1, Vec::new);
-        if self.layer_norm {
-            tape.normed.resize_with(layers, Vec::new);
-            tape.inv_std.resize_with(layers, Vec::new);
-        }
         assert_eq!(tape.acts[0].len(), rows * self.inputs(), "input width");
         for (l, (i, o, w, b)) in self.layers().enumerate() {
             let (prev, next) = tape.acts.split_at_mut(l + 1);
@@ -142,25 +118,6 @@ impl Mlp {
             y.resize(rows * o, 0.0);
             gemm(tape.precision, rows, i, o, 1.0, x, false, w, false, 0.0, y);
             let relu = l + 1 < layers;
-            if relu && self.layer_norm {
-                let (normed, inv_std) = (&mut tape.normed[l], &mut tape.inv_std[l]);
-                normed.resize(rows * o, 0.0);
-                inv_std.resize(rows, 0.0);
-                for ((row, n), s) in y
-                    .chunks_exact_mut(o)
-                    .zip(normed.chunks_exact_mut(o))
-                    .zip(inv_std.iter_mut())
-                {
-                    let mean = row.iter().sum::<f32>() / o as f32;
-                    let var = row.iter().map(|z| (z - mean) * (z - mean)).sum::<f32>() / o as f32;
-                    *s = 1.0 / (var + LN_EPS).sqrt();
-                    for ((v, n), b) in row.iter_mut().zip(n.iter_mut()).zip(b) {
-                        *n = (*v - mean) * *s;
-                        *v = (*n + b).max(0.0);
-                    }
-                }
-                continue;
-            }
             // Bias and ReLU in one pass over the product.
             for row in y.chunks_exact_mut(o) {
                 for (v, b) in row.iter_mut().zip(b) {
@@ -216,8 +173,8 @@ impl Mlp {
                 }
                 None => (None, None),
             };
-            // `cur` is the gradient at this layer's pre-activation (`z + b`, or `n + b` when
-            // normalised), which is also the bias gradient.
+            // `cur` is the gradient at this layer's pre-activation `z + b`, which is also the
+            // bias gradient.
             if let Some(gb) = gb {
                 if !add {
                     gb.fill(0.0);
@@ -225,17 +182,6 @@ impl Mlp {
                 for row in cur.chunks_exact(o) {
                     for (b, d) in gb.iter_mut().zip(row) {
                         *b += d;
-                    }
-                }
-            }
-            if self.layer_norm && l + 1 < layers {
-                // Through the normalisation: dz = (dn − mean dn − n·mean(dn·n)) / std.
-                let (normed, inv_std) = (&tape.normed[l], &tape.inv_std[l]);
-                for ((d, n), s) in cur.chunks_exact_mut(o).zip(normed.chunks_exact(o)).zip(inv_std) {
-                    let mean_d = d.iter().sum::<f32>() / o as f32;
-                    let mean_dn = d.iter().zip(n).map(|(d, n)| d * n).sum::<f32>() / o as f32;
-                    for (d, n) in d.iter_mut().zip(n) {
-                        *d = (*d - mean_d - n * mean_dn) * s;
                     }
                 }
             }
@@ -288,54 +234,6 @@ pub enum ParamGrad<'a> {
     Add(&'a mut [f32]),
 }
 
-/// Adam (Kingma & Ba) over one flat parameter vector, as optax's `adam` (eps outside the root).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Adam {
-    /// Learning rate.
-    pub lr: f32,
-    m: Vec<f32>,
-    v: Vec<f32>,
-    t: u64,
-}
-
-impl Adam {
-    /// First-moment decay.
-    const B1: f32 = 0.9;
-    /// Second-moment decay.
-    const B2: f32 = 0.999;
-    /// Denominator floor.
-    const EPS: f32 = 1e-8;
-
-    /// State for `n` parameters.
-    pub fn new(n: usize, lr: f32) -> Adam {
-        Adam {
-            lr,
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-            t: 0,
-        }
-    }
-
-    /// Steps taken.
-    pub fn steps(&self) -> u64 {
-        self.t
-    }
-
-    /// One descent step of `params` along `grad`.
-    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
-        assert_eq!(params.len(), self.m.len(), "Adam state size");
-        self.t += 1;
-        let c1 = 1.0 - Self::B1.powi(self.t.min(i32::MAX as u64) as i32);
-        let c2 = 1.0 - Self::B2.powi(self.t.min(i32::MAX as u64) as i32);
-        let lr = self.lr;
-        for (((p, g), m), v) in params.iter_mut().zip(grad).zip(&mut self.m).zip(&mut self.v) {
-            *m = Self::B1 * *m + (1.0 - Self::B1) * g;
-            *v = Self::B2 * *v + (1.0 - Self::B2) * g * g;
-            *p -= lr * (*m / c1) / ((*v / c2).sqrt() + Self::EPS);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -345,50 +243,11 @@ mod tests {
     /// The loss Σ y·r for a fixed random r: its gradients against central differences in f64
     /// terms (f32 parameters, so the tolerance is relative 1e-2 on a well-scaled step).
     #[test]
-    fn backward_matches_finite_differences() {
-        check_gradients(false);
-    }
-
-    /// The same through the layer normalisation, whose backward pass couples a row's units.
-    #[test]
-    fn layer_norm_backward_matches_finite_differences() {
-        check_gradients(true);
-    }
-
-    /// A normalised hidden layer has zero mean and unit variance before its bias, whatever
-    /// the scale of its input.
-    #[test]
-    fn layer_norm_standardises_each_row() {
-        let mut rng = StdRng::seed_from_u64(5);
-        let mut net = Mlp::new(&[3, 8, 2], &mut rng).with_layer_norm(true);
-        // Zero biases, so the hidden activations are relu of the normalised product.
-        let hidden_bias = 3 * 8..3 * 8 + 8;
-        net.params[hidden_bias].fill(0.0);
-        let x = [100.0, -50.0, 7.0, 0.1, 0.2, -0.1];
-        let mut tape = Tape::default();
-        net.forward(&x, 2, &mut tape);
-        for (r, n) in tape.normed[0].chunks_exact(8).enumerate() {
-            let mean = n.iter().sum::<f32>() / 8.0;
-            let var = n.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / 8.0;
-            assert!(
-                mean.abs() < 1e-5 && (var - 1.0).abs() < 1e-2,
-                "row {r}: mean {mean}, var {var}"
-            );
-            for (a, n) in tape.acts[1][r * 8..(r + 1) * 8].iter().zip(n) {
-                assert_eq!(*a, n.max(0.0));
-            }
-        }
-        // Without the flag the same weights give a different (unnormalised) network.
-        let plain = net.clone().with_layer_norm(false);
-        let mut t2 = Tape::default();
-        assert_ne!(plain.forward(&x, 2, &mut t2), net.forward(&x, 2, &mut tape));
-    }
-
     #[allow(clippy::needless_range_loop)]
-    fn check_gradients(layer_norm: bool) {
+    fn backward_matches_finite_differences() {
         let mut rng = StdRng::seed_from_u64(2);
-        let mut net = Mlp::new(&[4, 6, 5, 3], &mut rng).with_layer_norm(layer_norm);
-        // Nonzero biases, so a normalised unit's ReLU is not decided by the sign of n alone.
+        let mut net = Mlp::new(&[4, 6, 5, 3], &mut rng);
+        // Nonzero biases, so that the bias gradients are exercised away from zero.
         for p in net.params.iter_mut() {
             if *p == 0.0 {
                 *p = rng.random_range(-0.5..0.5);
@@ -429,17 +288,5 @@ mod tests {
             let fd = (loss(&net, &a) - loss(&net, &b)) / (2.0 * h as f64);
             assert!((fd - dx[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "input {i}");
         }
-    }
-
-    #[test]
-    fn adam_minimises_a_quadratic() {
-        let mut p = vec![3.0f32, -2.0];
-        let mut opt = Adam::new(2, 0.1);
-        for _ in 0..500 {
-            let g: Vec<f32> = p.iter().map(|x| 2.0 * x).collect();
-            opt.step(&mut p, &g);
-        }
-        assert!(p.iter().all(|x| x.abs() < 1e-2), "{p:?}");
-        assert_eq!(opt.steps(), 500);
     }
 }

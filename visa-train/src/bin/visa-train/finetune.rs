@@ -1,0 +1,111 @@
+//! `visa-train finetune`: continue a run offline on the robot's own rollouts (visa-runtime MCAP logs).
+
+use super::*;
+
+/// The arguments of `visa-train finetune`.
+#[derive(clap::Args, Debug)]
+pub(crate) struct Args {
+    /// Runtime logs.
+    #[arg(required = true)]
+    pub(crate) logs: Vec<PathBuf>,
+    /// The run to continue.
+    #[arg(long)]
+    pub(crate) from: PathBuf,
+    /// Where to write the fine-tuned run.
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Learner to continue as: visa or crl-cpc (default: the run's own).
+    #[arg(long)]
+    pub(crate) algo: Option<Algo>,
+    /// Weight of a behaviour-cloning term on the logged actions.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) bc: f32,
+    /// Gradient updates.
+    #[arg(long, default_value_t = 2000)]
+    pub(crate) updates: u64,
+    /// Fraction of each batch from the run's simulated replay.
+    #[arg(long, default_value_t = 0.5)]
+    pub(crate) sim_mix: f64,
+    /// Fraction of log episodes held out for the before/after metric.
+    #[arg(long, default_value_t = 0.2)]
+    pub(crate) holdout: f64,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+}
+
+pub(crate) fn run(args: Args) -> Result<()> {
+    let Args {
+        logs,
+        from,
+        out,
+        algo,
+        bc,
+        updates,
+        sim_mix,
+        holdout,
+        seed,
+    } = args;
+    let config = visa_train::run::finetune::FinetuneConfig {
+        algo,
+        bc,
+        updates,
+        sim_mix,
+        holdout,
+        seed,
+    };
+    let bar = progress_bar(updates, "updates");
+    struct P(indicatif::ProgressBar);
+    impl visa_train::run::finetune::FinetuneProgress for P {
+        fn update(&mut self, done: u64, _: u64, critic_loss: f32) {
+            self.0.set_position(done);
+            if done.is_multiple_of(50) {
+                self.0.set_message(format!("critic {critic_loss:.3}"));
+            }
+        }
+    }
+    let mut p = P(bar);
+    let result = visa_train::run::finetune::finetune(&logs, &from, &out, config, &mut p);
+    p.0.finish_and_clear();
+    let (ck, report) = result?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let task = ck.config.task()?;
+    let model = visa_train::run::export::model_bytes(&ck.agent, task, DType::F32)?;
+    std::fs::write(out.join("policy.visa"), model).context("write policy.visa")?;
+    println!(
+        "fine-tuned on {} episodes from {} of {} files ({} held out); batches of {} logged + {} simulated rows",
+        report.episodes_train,
+        report.files_used,
+        report.files.len(),
+        report.episodes_holdout,
+        report.rows_log,
+        report.rows_sim
+    );
+    if report.episodes_holdout > 0 {
+        let (b, a) = (report.before, report.after);
+        let accuracy = if a.accuracy_rows >= 2 {
+            format!(
+                "critic accuracy {:.3} -> {:.3} (batch {}, chance {:.3}); ",
+                b.critic_accuracy,
+                a.critic_accuracy,
+                a.accuracy_rows,
+                1.0 / a.accuracy_rows as f64
+            )
+        } else {
+            "critic accuracy n/a (fewer than 2 held-out episodes); ".to_string()
+        };
+        println!(
+            "held-out logs: {accuracy}log-likelihood of logged actions {:.3} -> {:.3}",
+            b.log_likelihood, a.log_likelihood
+        );
+    }
+    println!(
+        "wrote {}, {} and {}",
+        out.join("checkpoint.bin").display(),
+        out.join("policy.visa").display(),
+        out.join("finetune.json").display()
+    );
+    Ok(())
+}

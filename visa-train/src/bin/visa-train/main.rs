@@ -1,0 +1,240 @@
+//! `visa-train`: train and check D'Claw policies offline.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use dclaw_sim::{EnvConfig, Task};
+use visa_runtime::model::DType;
+use visa_train::learners::{Algo, LearnerConfig, SafeObjective};
+use visa_train::nn::gemm::Precision;
+use visa_train::replay::Augmentation;
+use visa_train::run::{self, TrainConfig};
+
+mod bench_sim;
+mod bench_update;
+mod curves;
+mod eval;
+mod experiment;
+mod export;
+mod finetune;
+mod plot_csv;
+mod render;
+mod sim_check;
+mod train;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "visa-train",
+    version,
+    about = "Offline ViSA / CRL training for the ROBEL D'Claw, and the simulator's checks",
+    long_about = "Offline ViSA / CRL training for the ROBEL D'Claw, and the simulator's checks.\n\n\
+                  Tasks: dclaw-turn-fixed, dclaw-turn-random, dclaw-turn-uniform, dclaw-screw-fixed, dclaw-screw-random.\n\
+                  Learners: visa, crl-cpc, crl-nce, c-learning, gcbc."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train a goal-conditioned policy in simulation.
+    ///
+    /// With no arguments: ViSA on dclaw-turn-uniform for 1.2M env steps into
+    /// runs/dclaw-turn-uniform-visa-s0 (about 16 minutes on two cores with AMX bf16 products;
+    /// f32 machines take longer), with three hidden layers of 256 in every network, its
+    /// critic trained on the claw's three symmetric poses of every transition and fed three
+    /// angle octaves (--hidden 256,256, --no-symmetry and --angle-octaves 0 give the
+    /// paper's learner).
+    /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
+    /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
+    /// continues it exactly), and DIR/policy.visa, the exported actor.
+    Train(Box<train::Args>),
+    /// Evaluate a run's deterministic policy: success rate and final angle error.
+    Eval(eval::Args),
+    /// Continue a run offline on the robot's own rollouts (visa-runtime MCAP logs).
+    ///
+    /// Reads the logs (files cut short by a crash included), checks them against the run's
+    /// observation layout and joint order, skips corrupt files and episodes with a warning,
+    /// runs offline ViSA or CRL updates mixed with the run's simulated replay, and writes a new
+    /// run: checkpoint, policy.visa and finetune.json with a before/after offline metric on
+    /// held-out log episodes (critic accuracy and the actor's log-likelihood of logged actions).
+    Finetune(finetune::Args),
+    /// Reproduce one of the paper's figures: trains the runs it needs (resuming unfinished
+    /// ones), then writes CSV data, PNG plots (mean over seeds, ±1 std band) and summary.md.
+    ///
+    /// Names: robot-tasks (Fig. 4), gamma-sweep (Fig. 5), augmentation (Fig. 6), sign (the
+    /// five --safe readings on Screw), embedding (Fig. 7c), mi-estimation (the estimator study of
+    /// algorithm.md: every objective on three Gaussians with analytic D, J and U).
+    Experiment(experiment::Args),
+    /// Overlay learning curves of runs: success against env steps, runs that differ only in
+    /// seed merged into a mean with a ±1 std band.
+    Curves(curves::Args),
+    /// Plot a column of a CSV file against another, one line per value of a label column
+    /// (with --band: mean and ±1 std band over rows sharing x), e.g. the sim-to-real rounds.
+    PlotCsv(plot_csv::Args),
+    /// Write a run's actor as the runtime's compact postcard model.
+    ///
+    /// Reports the action error of f16 and int8 weights against f32 on the run's replayed states.
+    Export(export::Args),
+    /// Replay MuJoCo's recorded open-loop episodes in our simulator and compare.
+    ///
+    /// Prints the per-step joint-position RMS error against MuJoCo and, per action kind,
+    /// the valve statistics: mean |displacement| per episode, median, fraction above 0.5 rad
+    /// and mean total travel.
+    SimCheck(sim_check::Args),
+    /// Environment steps per second, on one core and on all cores.
+    BenchSim(bench_sim::Args),
+    /// Time the full learner update (critic, actor, entropy, optimisers) at the standard shapes.
+    ///
+    /// Shapes: obs 20, goal 2, action 9, MLPs 256×256, repr 64. The last line is the figure:
+    /// updates per second, or with --json a JSON object with the key `updates_per_s`.
+    BenchUpdate(bench_update::Args),
+    /// Draw an episode: top view of fingertips, spokes and goal, and the valve angle over time.
+    ///
+    /// `.png` gives a still with the angle plot; `.gif` an animation of the top view.
+    /// Colours: fingertips red, blue, orange; goal green; valve angle blue; marked spoke dark grey.
+    Render(render::Args),
+}
+
+fn parse_precision(s: &str) -> Result<Precision, String> {
+    match s {
+        "auto" => Ok(visa_train::nn::gemm::fastest()),
+        other => other
+            .parse()
+            .map_err(|_: String| format!("unknown precision `{other}` (expected auto, f32 or bf16)")),
+    }
+}
+
+fn parse_aug(s: &str) -> Result<Augmentation, String> {
+    Augmentation::from_name(s).ok_or_else(|| {
+        format!(
+            "unknown --aug `{s}`: expected one of {}",
+            Augmentation::NAMES.join(", ")
+        )
+    })
+}
+
+/// The progress bar: env steps, updates/s, last evaluation and losses; one line per evaluation.
+struct Bar {
+    bar: indicatif::ProgressBar,
+    last_eval: String,
+}
+
+/// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
+fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{wide_bar}}] {{pos}}/{{len}} {unit} ({{eta}} left) {{msg}}"
+        ))
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    bar
+}
+
+impl Bar {
+    fn new(total: u64, done: u64) -> Bar {
+        let bar = progress_bar(total, "env steps");
+        bar.set_position(done);
+        Bar {
+            bar,
+            last_eval: "eval –".into(),
+        }
+    }
+}
+
+impl run::Progress for Bar {
+    fn iteration(&mut self, env_steps: u64, _: u64, ups: f64, s: &visa_train::learners::UpdateStats) {
+        self.bar.set_position(env_steps);
+        self.bar.set_message(format!(
+            "| {ups:.0} upd/s | {} | critic {:.3} actor {:.3} α {:.3}",
+            self.last_eval, s.critic_loss, s.actor_loss, s.alpha
+        ));
+    }
+
+    fn evaluation(&mut self, row: &run::MetricsRow) {
+        self.last_eval = format!("eval {:.0}%", 100.0 * row.eval.success);
+        self.bar.println(format!(
+            "env steps {:>8}  updates {:>8}  {:>6.0} s  success {:>5.1}% (unit circle {:>5.1}%)  final error {:.3} rad  critic acc {:.2}",
+            row.env_steps,
+            row.updates,
+            row.wall_s,
+            100.0 * row.eval.success,
+            100.0 * row.eval.success_unit_circle,
+            row.eval.final_error,
+            row.stats.accuracy
+        ));
+    }
+}
+
+/// The experiment's bar: one run's env steps placed after the runs before it, so the ETA
+/// covers the whole experiment.
+struct ExperimentBar {
+    inner: Bar,
+    offset: std::rc::Rc<std::cell::Cell<u64>>,
+}
+
+impl run::Progress for ExperimentBar {
+    fn iteration(&mut self, env_steps: u64, total: u64, ups: f64, s: &visa_train::learners::UpdateStats) {
+        self.inner.iteration(self.offset.get() + env_steps, total, ups, s);
+    }
+
+    fn evaluation(&mut self, row: &run::MetricsRow) {
+        self.inner.evaluation(row);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(args),
+        Command::Finetune(args) => finetune::run(args),
+        Command::Experiment(args) => experiment::run(args),
+        Command::PlotCsv(args) => plot_csv::run(args),
+        Command::Curves(args) => curves::run(args),
+        Command::Export(args) => export::run(args),
+        Command::SimCheck(args) => sim_check::run(args),
+        Command::BenchSim(args) => bench_sim::run(args),
+        Command::BenchUpdate(args) => bench_update::run(args),
+        Command::Render(args) => render::run(args),
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("visa-train: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// One row per evaluated episode; angles in radians, errors wrapped to [0, π].
+fn write_episodes_csv(path: &Path, outcomes: &[run::EpisodeOutcome]) -> Result<()> {
+    let mut out = String::from(
+        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged,final_rad,distance_bin\n",
+    );
+    for o in outcomes {
+        out.push_str(&format!(
+            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{}\n",
+            o.seed,
+            o.start,
+            o.goal_start,
+            o.goal_final,
+            o.goal_distance(),
+            o.final_error,
+            o.success as u8,
+            o.success_unit_circle as u8,
+            o.diverged as u8,
+            o.final_angle,
+            o.distance_bin().name()
+        ));
+    }
+    std::fs::write(path, out).with_context(|| format!("write {}", path.display()))
+}

@@ -1,0 +1,338 @@
+//! The learners' gradient checks and refusals.
+
+use rand::{Rng, SeedableRng};
+
+use super::actor::normals;
+use super::contrastive::harmonics;
+use super::*;
+
+fn tiny(algo: Algo) -> Agent {
+    tiny_with_octaves(algo, 0)
+}
+
+fn tiny_with_octaves(algo: Algo, angle_octaves: usize) -> Agent {
+    let config = LearnerConfig {
+        batch: 6,
+        hidden: vec![8, 8],
+        repr: 4,
+        angle_octaves,
+        ..LearnerConfig::new(algo)
+    };
+    Agent::new(config, 5)
+}
+
+#[test]
+fn harmonics_are_the_multiple_angles() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let theta: Vec<f64> = (0..50).map(|_| rng.random_range(-3.2..3.2)).collect();
+    // Rows of width 3 with the unit vector at column 1.
+    let x: Vec<f32> = theta
+        .iter()
+        .flat_map(|t| [7.0, t.cos() as f32, t.sin() as f32])
+        .collect();
+    // The octaves, every integer multiple up to 9, and a sparse mixture.
+    for multiples in [vec![2, 4, 8], (2..=9).collect(), vec![3, 6, 7, 14]] {
+        let n = multiples.len();
+        let h = harmonics(&x, 3, 1, theta.len(), &multiples);
+        for (r, t) in theta.iter().enumerate() {
+            for (k, &m) in multiples.iter().enumerate() {
+                let a = f64::from(m) * t;
+                let (c, s) = (h[r * 2 * n + 2 * k], h[r * 2 * n + 2 * k + 1]);
+                assert!(
+                    (f64::from(c) - a.cos()).abs() < 1e-5 && (f64::from(s) - a.sin()).abs() < 1e-5,
+                    "θ {t}, m {m}"
+                );
+            }
+        }
+    }
+    assert!(harmonics(&x, 3, 1, theta.len(), &[]).is_empty());
+}
+
+/// The critic's inputs with harmonics: the valve's are taken from the state's valve
+/// columns (the contract's layout), the goal's from the goal.
+#[test]
+fn the_critic_sees_the_harmonics_of_the_state_valve_and_of_the_goal() {
+    let cfg = tiny_with_octaves(Algo::Visa, 2).config;
+    let obs = visa_runtime::contract::ObservationInput {
+        joints: [0.1; JOINTS],
+        valve: 0.7,
+        last_action: [0.2; JOINTS],
+        goal: -1.1,
+    };
+    let mut x = vec![0.0; cfg.sa_width()];
+    cfg.sa_input(&obs.state(), &[0.3; JOINTS], 1, &mut x);
+    assert_eq!(&x[..STATE_DIM], &obs.state());
+    assert_eq!(&x[STATE_DIM..STATE_DIM + JOINTS], &[0.3; JOINTS]);
+    for (k, m) in [2.0f64, 4.0].iter().enumerate() {
+        let (c, s) = (x[STATE_DIM + JOINTS + 2 * k], x[STATE_DIM + JOINTS + 2 * k + 1]);
+        assert!((f64::from(c) - (m * 0.7).cos()).abs() < 1e-5 && (f64::from(s) - (m * 0.7).sin()).abs() < 1e-5);
+    }
+    let g = cfg.goal_input(&obs.goal(), 1);
+    assert_eq!(g.len(), cfg.goal_width());
+    assert!((f64::from(g[4]) - (-4.4f64).cos()).abs() < 1e-5 && (f64::from(g[5]) - (-4.4f64).sin()).abs() < 1e-5);
+}
+
+/// Every learner's critic and actor gradients against central differences of its own
+/// losses, along a random direction per network (f32 losses, so a directional check is
+/// far better conditioned than per-parameter ones).
+#[test]
+fn update_gradients_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    // Every learner, and ViSA and CRL with fine-tuning's behaviour-cloning term.
+    let cases = Algo::ALL
+        .map(|a| (a, 0.0))
+        .into_iter()
+        .chain([(Algo::Visa, 0.5), (Algo::CrlCpc, 0.5)])
+        .map(|(a, bc)| (a, bc, 0))
+        // And the contrastive critics with angle octaves in their inputs.
+        .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2)));
+    for (algo, bc, octaves) in cases {
+        let mut agent = tiny_with_octaves(algo, octaves);
+        agent.config.bc = bc;
+        let label = format!("{algo} (bc {bc}, octaves {octaves})");
+        assert_gradients_match(&mut agent, &mut rng, 2e-3, &label);
+    }
+}
+
+/// Every SaFE reading's gradients, `factorcl`'s CLUB critic and `conditional`'s
+/// ψ-only CLUB included, against central differences of the loss each network descends.
+#[test]
+fn every_safe_reading_has_the_gradient_of_its_loss() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    for safe in SafeObjective::ALL {
+        for seed in 0..4 {
+            let config = LearnerConfig {
+                safe,
+                lambda_club: 0.7,
+                ..tiny_with_octaves(Algo::Visa, 2 * (seed % 2) as usize).config
+            };
+            let mut agent = Agent::new(config, seed);
+            let nets = if safe == SafeObjective::FactorCl { 5 } else { 3 };
+            assert_eq!(agent.critics.len(), nets, "{safe}");
+            let label = format!("visa --safe {safe}, seed {seed}");
+            assert_critic_gradients_match(&mut agent, &mut rng, &label);
+        }
+    }
+}
+
+/// [`assert_gradients_match`] for the critics along directions in their output layers
+/// alone: the losses are smooth functions of the features, so no ReLU kink lies in the
+/// way of the central difference and the check is exact to f32 rounding at any seed. The
+/// deeper layers' backward is the shared [`Mlp::backward`], checked above.
+fn assert_critic_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, label: &str) {
+    let batch = Batch::random(6, rng);
+    let mut eps = vec![0.0; 2 * 6 * JOINTS];
+    normals(rng, &mut eps);
+    let (e1, e2) = eps.split_at(6 * JOINTS);
+    agent.gradients(&batch, e1, e2).expect("finite");
+    for net in 0..agent.critics.len() {
+        let grad = agent.buffers.grads[net].clone();
+        let (i, o, _, _) = agent.critics[net].layers().last().expect("a layer");
+        let last = grad.len() - (i * o + o);
+        let mut d: Vec<f32> = (0..grad.len())
+            .map(|k| if k >= last { rng.random_range(-1.0..1.0) } else { 0.0 })
+            .collect();
+        let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+        d.iter_mut().for_each(|x| *x /= norm);
+        let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
+        let h = 5e-3;
+        let loss_at = |sign: f32| {
+            let mut a = agent.clone();
+            for (p, x) in a.critics[net].params.iter_mut().zip(&d) {
+                *p += sign * h * x;
+            }
+            let st = a.gradients(&batch, e1, e2).expect("finite");
+            critic_loss_of(&a.config, net, &st)
+        };
+        let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
+        assert!(
+            (fd - analytic).abs() < 0.01 * analytic.abs() + 2e-4,
+            "{label} critic network {net}: finite difference {fd} vs analytic {analytic}"
+        );
+    }
+}
+
+/// `conditional` refuses a batch whose rows' second augmented states were never drawn
+/// (its CLUB would be 0), and changes no weight.
+#[test]
+fn conditional_refuses_rows_without_a_second_augmented_state() {
+    let config = LearnerConfig {
+        safe: SafeObjective::Conditional,
+        ..tiny(Algo::Visa).config
+    };
+    let mut agent = Agent::new(config, 1);
+    let before = agent.clone();
+    let mut batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(4));
+    batch.alt_augmented_goal = batch.augmented_goal.clone();
+    let err = agent.update(&batch).unwrap_err();
+    assert_eq!(err, UpdateError::NoConditionalNegatives { update: 0 });
+    assert!(err.to_string().contains("redraw_augmented"), "{err}");
+    assert_eq!((&agent.actor, &agent.critics), (&before.actor, &before.critics));
+    // The other readings do not need them.
+    let mut boosted = tiny(Algo::Visa);
+    assert!(boosted.update(&batch).is_ok());
+}
+
+/// The loss that critic network `net` descends: the critic loss, less what a reading
+/// keeps away from that network (`conditional`'s CLUB from φ̂), or c_ω's own InfoNCE fit.
+fn critic_loss_of(cfg: &LearnerConfig, net: usize, st: &UpdateStats) -> f32 {
+    match (cfg.algo, cfg.safe, net) {
+        (Algo::Visa, SafeObjective::FactorCl, 3 | 4) => -st.club_fit,
+        (Algo::Visa, SafeObjective::Conditional, 2) => st.critic_loss - cfg.lambda_club * st.i_club,
+        _ => st.critic_loss,
+    }
+}
+
+/// Checks every network's analytic gradient of its loss (the actor's and each critic's)
+/// along a random direction against a central difference of step `h`.
+fn assert_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, h: f32, label: &str) {
+    let batch = Batch::random(6, rng);
+    let mut eps = vec![0.0; 2 * 6 * JOINTS];
+    normals(rng, &mut eps);
+    let (e1, e2) = eps.split_at(6 * JOINTS);
+    agent.gradients(&batch, e1, e2).expect("finite");
+    let nets = agent.critics.len() + 1;
+    for net in 0..nets {
+        let grad = if net == 0 {
+            agent.buffers.actor_grad.clone()
+        } else {
+            agent.buffers.grads[net - 1].clone()
+        };
+        let n = grad.len();
+        let mut d: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let norm = d.iter().map(|x| x * x).sum::<f32>().sqrt();
+        d.iter_mut().for_each(|x| *x /= norm);
+        let analytic: f32 = grad.iter().zip(&d).map(|(g, x)| g * x).sum();
+        let loss_at = |sign: f32| {
+            let mut a = agent.clone();
+            let params = if net == 0 {
+                &mut a.actor.params
+            } else {
+                &mut a.critics[net - 1].params
+            };
+            for (p, x) in params.iter_mut().zip(&d) {
+                *p += sign * h * x;
+            }
+            let st = a.gradients(&batch, e1, e2).expect("finite");
+            if net == 0 {
+                st.actor_loss
+            } else {
+                critic_loss_of(&a.config, net - 1, &st)
+            }
+        };
+        let fd = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h);
+        assert!(
+            (fd - analytic).abs() < 0.02 * analytic.abs() + 1e-3,
+            "{label} network {net}: finite difference {fd} vs analytic {analytic}"
+        );
+    }
+}
+
+/// A critic deeper than the actor (`critic_hidden`): the critics get the extra layer, the
+/// actor (the exported policy) keeps its shape, and every gradient still matches.
+#[test]
+fn critics_can_be_deeper_than_the_actor() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    for algo in [Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning] {
+        let config = LearnerConfig {
+            batch: 6,
+            hidden: vec![8, 8],
+            critic_hidden: Some(vec![8, 8, 8]),
+            repr: 4,
+            ..LearnerConfig::new(algo)
+        };
+        config.validate().expect("valid");
+        let mut agent = Agent::new(config, 5);
+        assert_eq!(agent.actor.sizes.len(), 4, "{algo}: input, two hidden, output");
+        assert!(!agent.critics.is_empty());
+        for c in agent.critics.iter().chain(&agent.targets) {
+            assert_eq!(c.sizes.len(), 5, "{algo}: input, three hidden, output");
+            assert_eq!(&c.sizes[1..4], &[8, 8, 8]);
+        }
+        assert_gradients_match(&mut agent, &mut rng, 2e-3, &format!("{algo} with a deeper critic"));
+    }
+    let empty = LearnerConfig {
+        critic_hidden: Some(vec![]),
+        ..LearnerConfig::new(Algo::Visa)
+    };
+    assert!(empty.validate().is_err(), "a critic without hidden layers is refused");
+}
+
+/// bf16 products perturb each gradient (measured 0.5–6.5 % of its norm here: bf16 keeps 8
+/// bits, and a gradient is a sum with much cancellation) but not its direction; a wrong
+/// packing or transpose would be off by ~100 %.
+#[test]
+fn bf16_gradients_agree_with_f32_ones() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for algo in [Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning, Algo::Gcbc] {
+        let config = LearnerConfig {
+            batch: 64,
+            hidden: vec![64, 64],
+            repr: 16,
+            ..LearnerConfig::new(algo)
+        };
+        let batch = Batch::random(64, &mut rng);
+        let mut eps = vec![0.0; 2 * 64 * JOINTS];
+        normals(&mut rng, &mut eps);
+        let (e1, e2) = eps.split_at(64 * JOINTS);
+        let grads = |precision| {
+            let mut agent = Agent::new(
+                LearnerConfig {
+                    precision,
+                    ..config.clone()
+                },
+                3,
+            );
+            agent.gradients(&batch, e1, e2).expect("finite");
+            let mut all = vec![agent.buffers.actor_grad.clone()];
+            all.extend(agent.buffers.grads[..agent.critics.len()].iter().cloned());
+            all
+        };
+        let (exact, rounded) = (grads(Precision::F32), grads(Precision::Bf16));
+        for (net, (g, h)) in exact.iter().zip(&rounded).enumerate() {
+            let dot: f64 = g.iter().zip(h).map(|(a, b)| *a as f64 * *b as f64).sum();
+            let (ng, nh) = (
+                g.iter().map(|a| (*a as f64).powi(2)).sum::<f64>().sqrt(),
+                h.iter().map(|a| (*a as f64).powi(2)).sum::<f64>().sqrt(),
+            );
+            let err: f64 = g
+                .iter()
+                .zip(h)
+                .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(ng > 0.0, "{algo} network {net}: zero gradient");
+            assert!(
+                err < 0.1 * ng && dot / (ng * nh) > 0.995,
+                "{algo} network {net}: bf16 gradient off by {:.2} % (cosine {})",
+                100.0 * err / ng,
+                dot / (ng * nh)
+            );
+        }
+    }
+}
+
+#[test]
+fn a_nan_in_the_batch_is_refused_without_touching_the_weights() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for algo in Algo::ALL {
+        let mut agent = tiny(algo);
+        let before = agent.clone();
+        let mut batch = Batch::random(6, &mut rng);
+        batch.state[3] = f32::NAN;
+        let err = agent.update(&batch).expect_err("NaN must be refused");
+        assert!(matches!(err, UpdateError::NonFinite { update: 0, .. }), "{err}");
+        assert_eq!(agent.actor, before.actor, "{algo}");
+        assert_eq!(agent.critics, before.critics, "{algo}");
+        assert!(err.to_string().contains("not finite"), "{err}");
+    }
+}
+
+#[test]
+fn algo_names_round_trip_and_unknown_ones_are_named() {
+    for a in Algo::ALL {
+        assert_eq!(a.name().parse::<Algo>(), Ok(a));
+    }
+    let e = "sac".parse::<Algo>().unwrap_err().to_string();
+    assert!(e.contains("sac") && e.contains("visa"), "{e}");
+}

@@ -1,0 +1,16 @@
+//! Running the learners: a training run ([`train`]) with its collection ([`collect`]),
+//! evaluation ([`eval`]), `metrics.csv` ([`metrics`]) and exact checkpoints ([`checkpoint`]);
+//! export to the runtime's model file ([`export`]); fine-tuning on robot logs ([`finetune`]).
+
+pub mod checkpoint;
+pub mod collect;
+pub mod eval;
+pub mod export;
+pub mod finetune;
+pub mod metrics;
+pub mod train;
+
+pub use checkpoint::{Checkpoint, CHECKPOINT_FORMAT};
+pub use eval::{evaluate, evaluate_episodes, DistanceBin, EpisodeOutcome, Evaluation};
+pub use metrics::{metrics_column, read_metrics, MetricsRow, Progress, Quiet, METRICS_HEADER};
+pub use train::{Plant, Run, TrainConfig};
