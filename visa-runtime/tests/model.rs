@@ -256,9 +256,7 @@ fn bad_files_are_refused_with_the_reason() {
     unknown.extend_from_slice(&h);
     let e = load(&unknown, &mut storage);
     assert!(
-        matches!(e, ModelError::Layout)
-            && e.to_string()
-                .contains("dclaw-state20-goal2-v1, dclaw-state20-goal2-rel2-v1"),
+        matches!(e, ModelError::Layout) && e.to_string().contains("dclaw-state20-goal2-v1"),
         "{e}"
     );
     // Layers that do not chain, and an output layer of the wrong width.

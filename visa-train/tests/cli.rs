@@ -260,6 +260,47 @@ fn bench_update_ends_with_a_json_figure() {
     );
 }
 
+/// `train` and `bench-update` build the same learner from the library's defaults: the main
+/// job's networks unless told otherwise, and `bench-update` takes the network flags.
+#[test]
+fn train_and_bench_update_share_the_library_defaults() {
+    let out = run(&["train", "--print-config"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed: visa_train::run::TrainConfig = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(printed, visa_train::run::TrainConfig::main_job());
+    let out = run(&[
+        "train",
+        "--algo",
+        "crl-cpc",
+        "--hidden",
+        "32,32",
+        "--no-symmetry",
+        "--print-config",
+    ]);
+    let printed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(printed["learner"]["networks"]["hidden"], serde_json::json!([32, 32]));
+    assert_eq!(printed["learner"]["sampling"]["batch"], 256, "the paper's CRL batch");
+    assert_eq!(printed["learner"]["sampling"]["symmetry"], false);
+    // The FLOP count follows --hidden: the main job's three layers cost more than two.
+    let mflop = |hidden: Option<&str>| {
+        let mut args = vec!["bench-update", "--algo", "crl-cpc", "--batch", "16", "--seconds", "0.2"];
+        if let Some(h) = hidden {
+            args.extend(["--hidden", h]);
+        }
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        let line = text
+            .lines()
+            .find(|l| l.contains("MFLOP per update"))
+            .expect("a FLOP line")
+            .to_string();
+        line.split_whitespace().nth(3).unwrap().parse::<f64>().unwrap()
+    };
+    let (deep, paper) = (mflop(None), mflop(Some("256,256")));
+    assert!(deep > 1.3 * paper, "{deep} vs {paper}");
+}
+
 #[test]
 fn bad_learner_input_gets_clear_errors() {
     // Each bad `train` flag set, and what its error must name.
@@ -376,18 +417,21 @@ fn train_eval_export_and_curves_through_the_binary() {
     ] {
         assert!(dir.join(f).exists(), "{f}");
     }
-    // The CLI's defaults for a contrastive learner: the claw's symmetry (no mirror), three
-    // octaves and the paper's γ.
+    // The CLI's defaults for a contrastive learner (the library's main job): the claw's
+    // symmetry, three octaves and the paper's γ.
     let config: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
-    assert_eq!(config["learner"]["symmetry"], true, "{config}");
-    assert_eq!(config["learner"]["mirror"], false, "{config}");
-    assert_eq!(config["learner"]["angle_octaves"], 3, "{config}");
-    assert_eq!(config["learner"]["gamma"], 0.99, "{config}");
+    assert_eq!(config["learner"]["sampling"]["symmetry"], true, "{config}");
+    assert_eq!(config["learner"]["networks"]["angle_octaves"], 3, "{config}");
+    assert_eq!(config["learner"]["sampling"]["gamma"], 0.99, "{config}");
     // The critics' own widths reach the learner; the actor keeps --hidden's.
-    assert_eq!(config["learner"]["hidden"], serde_json::json!([16, 16]), "{config}");
     assert_eq!(
-        config["learner"]["critic_hidden"],
+        config["learner"]["networks"]["hidden"],
+        serde_json::json!([16, 16]),
+        "{config}"
+    );
+    assert_eq!(
+        config["learner"]["networks"]["critic_hidden"],
         serde_json::json!([16, 16, 16]),
         "{config}"
     );
@@ -448,9 +492,33 @@ fn train_eval_export_and_curves_through_the_binary() {
     let out = run(&["curves", d, d, "--out", png.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(image::open(&png).is_ok());
-    let out = run(&["train", "--resume", d, "--env-steps", "640"]);
+    // --resume refuses a setting it would ignore, naming it, and changes nothing.
+    let out = run(&[
+        "train",
+        "--resume",
+        d,
+        "--env-steps",
+        "640",
+        "--hidden",
+        "8",
+        "--utd",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("--hidden")
+            && err.contains("--utd")
+            && err.contains("only --env-steps and --precision"),
+        "{err}"
+    );
+    // It takes a new precision (a run moving to a machine without AMX) and says so in config.json.
+    let out = run(&["train", "--resume", d, "--env-steps", "640", "--precision", "f32"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stderr).contains("resuming"));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["learner"]["precision"], "F32", "{config}");
     let rows = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     assert!(rows.lines().last().unwrap().starts_with("640,"), "{rows}");
     // config.json follows the run's new end.

@@ -64,23 +64,24 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
 }
 
 fn success_after_training(algo: Algo, precision: Precision, seed: u64) -> f64 {
-    train(algo, LearnerConfig::new(algo).safe, precision, seed).0
+    train(algo, LearnerConfig::new(algo).objective.safe, precision, seed).0
 }
 
 /// Success of the deterministic policy after training, and the last update's statistics.
 fn train(algo: Algo, safe: SafeObjective, precision: Precision, seed: u64) -> (f64, UpdateStats) {
-    let config = LearnerConfig {
-        safe,
-        precision,
-        batch: 64,
-        hidden: vec![64, 64],
-        repr: 16,
-        lr_critic: 1e-3,
-        lr_actor: 1e-3,
-        lr_alpha: 1e-3,
-        ..LearnerConfig::new(algo)
+    let config = {
+        let mut c = LearnerConfig::new(algo);
+        c.objective.safe = safe;
+        c.precision = precision;
+        c.sampling.batch = 64;
+        c.networks.hidden = vec![64, 64];
+        c.networks.repr = 16;
+        c.optimiser.lr_critic = 1e-3;
+        c.optimiser.lr_actor = 1e-3;
+        c.optimiser.lr_alpha = 1e-3;
+        c
     };
-    let (batch, gamma, aug) = (config.batch, config.gamma, config.aug);
+    let (batch, gamma, aug) = (config.sampling.batch, config.sampling.gamma, config.sampling.aug);
     let mut agent = Agent::new(config, seed);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut buffer = ReplayBuffer::new(100_000);
@@ -112,7 +113,7 @@ fn train(algo: Algo, safe: SafeObjective, precision: Precision, seed: u64) -> (f
 #[test]
 fn the_default_visa_keeps_its_boosted_critic_informative() {
     let log_b = 64f32.ln();
-    let default = LearnerConfig::new(Algo::Visa).safe;
+    let default = LearnerConfig::new(Algo::Visa).objective.safe;
     assert!(default.is_sound(), "{default}");
     let (_, st) = train(Algo::Visa, default, Precision::F32, 2);
     assert!(

@@ -18,11 +18,12 @@ fn temp(name: &str) -> PathBuf {
 }
 
 fn toy(algo: Algo, env_steps: u64) -> TrainConfig {
-    let learner = LearnerConfig {
-        batch: 8,
-        hidden: vec![16, 16],
-        repr: 8,
-        ..LearnerConfig::new(algo)
+    let learner = {
+        let mut c = LearnerConfig::new(algo);
+        c.sampling.batch = 8;
+        c.networks.hidden = vec![16, 16];
+        c.networks.repr = 8;
+        c
     };
     let mut c = TrainConfig::new(Task::TurnFixed, learner);
     c.env_steps = env_steps;

@@ -23,7 +23,7 @@ pub(super) fn gradients(
     stats: &mut UpdateStats,
 ) -> TermResult {
     let b = batch.rows;
-    let gamma = cfg.gamma as f32;
+    let gamma = cfg.sampling.gamma as f32;
     let w_in = STATE_DIM + JOINTS + GOAL_DIM;
     let half = b / 2;
     // Goals: positives are goal(s_{t+1}); negatives another row's future goal.
@@ -57,7 +57,7 @@ pub(super) fn gradients(
     let w: Vec<f32> = f1
         .iter()
         .zip(f2)
-        .map(|(a, c)| a.min(*c).exp().clamp(0.0, cfg.w_clip))
+        .map(|(a, c)| a.min(*c).exp().clamp(0.0, cfg.c_learning.w_clip))
         .collect();
     // Classifier loss on the data.
     let mut xd = vec![0.0; b * w_in];
@@ -84,7 +84,9 @@ pub(super) fn gradients(
     }
     stats.critic_loss = critic_loss;
     // Actor: mean(α·log π − min(f₁, f₂)) at (s, ã, g) with the actor's goals.
-    let goal_rows: Vec<usize> = (0..b).map(|i| batch.actor_goal_row(i, cfg.random_goal_frac)).collect();
+    let goal_rows: Vec<usize> = (0..b)
+        .map(|i| batch.actor_goal_row(i, cfg.objective.random_goal_frac))
+        .collect();
     let ag: Vec<f32> = goal_rows
         .iter()
         .flat_map(|&g| batch.future_goal[g * GOAL_DIM..(g + 1) * GOAL_DIM].to_vec())

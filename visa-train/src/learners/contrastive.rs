@@ -16,7 +16,7 @@ use crate::nn::{Mlp, ParamGrad};
 impl LearnerConfig {
     /// The multiples m of the valve angle whose (cos mθ, sin mθ) the critic also sees.
     pub(crate) fn frequencies(&self) -> Vec<u32> {
-        (1..=self.angle_octaves as u32).map(|k| 1 << k).collect()
+        (1..=self.networks.angle_octaves as u32).map(|k| 1 << k).collect()
     }
 
     /// Width of a contrastive critic's state-action input: `[s, a, harmonics of s's valve]`.
@@ -141,7 +141,9 @@ pub(super) fn forward(
         phi_buf,
         ..
     } = buf;
-    let goal_rows: Vec<usize> = (0..b).map(|i| batch.actor_goal_row(i, cfg.random_goal_frac)).collect();
+    let goal_rows: Vec<usize> = (0..b)
+        .map(|i| batch.actor_goal_row(i, cfg.objective.random_goal_frac))
+        .collect();
     let (sa_in, g_in) = (cfg.sa_width(), cfg.goal_width());
     cfg.sa_input(&batch.state, &batch.action, b, t_psi.input_mut(b, sa_in));
     let future = cfg.goal_input(&batch.future_goal, b);
@@ -178,7 +180,7 @@ pub(super) fn forward(
     phi_buf.clear();
     phi_buf.extend_from_slice(t_phi.output());
     lv.resize(b * b, 0.0);
-    logits(cfg.precision, b, cfg.repr, z_buf, phi_buf, lv);
+    logits(cfg.precision, b, cfg.networks.repr, z_buf, phi_buf, lv);
     stats.accuracy = accuracy(lv, b);
     dlv.clear();
     dlv.resize(b * b, 0.0);
@@ -213,7 +215,7 @@ pub(super) fn actor_and_backward(
     buf: &mut UpdateBuffers,
     stats: &mut UpdateStats,
 ) -> f32 {
-    let r = cfg.repr;
+    let r = cfg.networks.repr;
     let b = fwd.goal_rows.len();
     let sa_in = cfg.sa_width();
     let UpdateBuffers {

@@ -34,12 +34,12 @@ pub(super) fn gradients(
     buf: &mut UpdateBuffers,
     stats: &mut UpdateStats,
 ) -> TermResult {
-    let (b, r) = (batch.rows, cfg.repr);
+    let (b, r) = (batch.rows, cfg.networks.repr);
     let fwd = contrastive::forward(cfg, critics, actor, batch, eps, false, buf, stats);
     let UpdateBuffers { lv, dlv, sm_v, .. } = &mut *buf;
     stats.critic_loss = match cfg.algo {
         Algo::CrlNce => nce_loss(lv, sm_v, b, dlv, stats),
-        _ => cpc_loss(lv, sm_v, b, cfg.lse_coef, dlv, stats),
+        _ => cpc_loss(lv, sm_v, b, cfg.objective.lse_coef, dlv, stats),
     };
     if !stats.i_nce.is_finite() {
         return Err("I_NCE term");

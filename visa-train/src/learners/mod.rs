@@ -263,17 +263,17 @@ impl Agent {
         let (sa_in, g_in) = (config.sa_width(), config.goal_width());
         let critics: Vec<Mlp> = match config.algo {
             Algo::CrlNce | Algo::CrlCpc => vec![
-                Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
-                Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
+                Mlp::new(&config.critic_widths(sa_in, config.networks.repr), &mut rng),
+                Mlp::new(&config.critic_widths(g_in, config.networks.repr), &mut rng),
             ],
             Algo::Visa => {
                 let mut nets = vec![
-                    Mlp::new(&config.critic_widths(sa_in, config.repr), &mut rng),
-                    Mlp::new(&config.critic_widths(g_in, config.repr), &mut rng),
-                    Mlp::new(&config.critic_widths(2 * g_in, config.repr), &mut rng),
+                    Mlp::new(&config.critic_widths(sa_in, config.networks.repr), &mut rng),
+                    Mlp::new(&config.critic_widths(g_in, config.networks.repr), &mut rng),
+                    Mlp::new(&config.critic_widths(2 * g_in, config.networks.repr), &mut rng),
                 ];
-                if config.safe == SafeObjective::FactorCl {
-                    nets.extend(visa::club_critic(config.repr, &mut rng));
+                if config.objective.safe == SafeObjective::FactorCl {
+                    nets.extend(visa::club_critic(config.networks.repr, &mut rng));
                 }
                 nets
             }
@@ -289,12 +289,12 @@ impl Agent {
             vec![]
         };
         Agent {
-            actor_opt: Adam::new(actor.params.len(), config.lr_actor),
+            actor_opt: Adam::new(actor.params.len(), config.optimiser.lr_actor),
             critic_opts: critics
                 .iter()
-                .map(|c| Adam::new(c.params.len(), config.lr_critic))
+                .map(|c| Adam::new(c.params.len(), config.optimiser.lr_critic))
                 .collect(),
-            alpha_opt: Adam::new(1, config.lr_alpha),
+            alpha_opt: Adam::new(1, config.optimiser.lr_alpha),
             log_alpha: 0.0,
             actor,
             critics,
@@ -326,15 +326,17 @@ impl Agent {
             let hat = Mlp::new(
                 &self
                     .config
-                    .critic_widths(2 * self.config.goal_width(), self.config.repr),
+                    .critic_widths(2 * self.config.goal_width(), self.config.networks.repr),
                 &mut rng,
             );
             self.critics.push(hat);
-            if self.config.safe == SafeObjective::FactorCl {
-                self.critics.extend(visa::club_critic(self.config.repr, &mut rng));
+            if self.config.objective.safe == SafeObjective::FactorCl {
+                self.critics
+                    .extend(visa::club_critic(self.config.networks.repr, &mut rng));
             }
             for c in &self.critics[2..] {
-                self.critic_opts.push(Adam::new(c.params.len(), self.config.lr_critic));
+                self.critic_opts
+                    .push(Adam::new(c.params.len(), self.config.optimiser.lr_critic));
             }
         }
         self.config.algo = algo;
@@ -348,7 +350,7 @@ impl Agent {
 
     /// The entropy temperature in use.
     pub fn alpha(&self) -> f32 {
-        self.config.alpha.unwrap_or(self.log_alpha.exp())
+        self.config.optimiser.alpha.unwrap_or(self.log_alpha.exp())
     }
 
     /// The critic networks (ψ, φ, φ̂ for the contrastive learners).
@@ -435,9 +437,9 @@ impl Agent {
             Algo::Gcbc => gcbc::gradients(&self.actor, batch, work, &mut stats),
         }
         .map_err(fail)?;
-        if self.config.bc > 0.0 && self.config.algo != Algo::Gcbc {
-            let lp = actor::behaviour_cloning(&self.actor, batch, self.config.bc, true, work);
-            stats.actor_loss -= self.config.bc * lp;
+        if self.config.objective.bc > 0.0 && self.config.algo != Algo::Gcbc {
+            let lp = actor::behaviour_cloning(&self.actor, batch, self.config.objective.bc, true, work);
+            stats.actor_loss -= self.config.objective.bc * lp;
         }
         stats.log_prob = log_prob_mean;
         if !stats.critic_loss.is_finite() {
@@ -466,7 +468,7 @@ impl Agent {
             term,
         };
         // Entropy tuning: loss α·mean(−log π − H̄), gradient with respect to log α.
-        let alpha_grad = alpha * (-log_prob_mean - self.config.target_entropy);
+        let alpha_grad = alpha * (-log_prob_mean - self.config.optimiser.target_entropy);
         if self.config.algo != Algo::Gcbc && !alpha_grad.is_finite() {
             return Err(fail("entropy temperature gradient"));
         }
@@ -483,12 +485,12 @@ impl Agent {
         );
         jobs.into_par_iter()
             .for_each(|(net, opt, g)| flushed(|| opt.step(&mut net.params, g)));
-        if self.config.alpha.is_none() && self.config.algo != Algo::Gcbc {
+        if self.config.optimiser.alpha.is_none() && self.config.algo != Algo::Gcbc {
             let mut la = [self.log_alpha];
             self.alpha_opt.step(&mut la, &[alpha_grad]);
             self.log_alpha = la[0];
         }
-        let tau = self.config.tau;
+        let tau = self.config.c_learning.tau;
         for (t, c) in self.targets.iter_mut().zip(&self.critics) {
             for (tp, cp) in t.params.iter_mut().zip(&c.params) {
                 *tp += tau * (cp - *tp);
@@ -517,7 +519,7 @@ impl Agent {
         let z = self.encode_state_actions(&batch.state, &batch.action, b);
         let phi = self.encode_goals(&batch.future_goal, b);
         let mut l = vec![0.0; b * b];
-        contrastive::logits(Precision::F32, b, self.config.repr, &z, &phi, &mut l);
+        contrastive::logits(Precision::F32, b, self.config.networks.repr, &z, &phi, &mut l);
         Some(l)
     }
 

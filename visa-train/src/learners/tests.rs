@@ -11,12 +11,13 @@ fn tiny(algo: Algo) -> Agent {
 }
 
 fn tiny_with_octaves(algo: Algo, angle_octaves: usize) -> Agent {
-    let config = LearnerConfig {
-        batch: 6,
-        hidden: vec![8, 8],
-        repr: 4,
-        angle_octaves,
-        ..LearnerConfig::new(algo)
+    let config = {
+        let mut c = LearnerConfig::new(algo);
+        c.sampling.batch = 6;
+        c.networks.hidden = vec![8, 8];
+        c.networks.repr = 4;
+        c.networks.angle_octaves = angle_octaves;
+        c
     };
     Agent::new(config, 5)
 }
@@ -88,7 +89,7 @@ fn update_gradients_match_finite_differences() {
         .chain([Algo::Visa, Algo::CrlCpc, Algo::CrlNce].map(|a| (a, 0.0, 2)));
     for (algo, bc, octaves) in cases {
         let mut agent = tiny_with_octaves(algo, octaves);
-        agent.config.bc = bc;
+        agent.config.objective.bc = bc;
         let label = format!("{algo} (bc {bc}, octaves {octaves})");
         assert_gradients_match(&mut agent, &mut rng, 2e-3, &label);
     }
@@ -101,10 +102,11 @@ fn every_safe_reading_has_the_gradient_of_its_loss() {
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     for safe in SafeObjective::ALL {
         for seed in 0..4 {
-            let config = LearnerConfig {
-                safe,
-                lambda_club: 0.7,
-                ..tiny_with_octaves(Algo::Visa, 2 * (seed % 2) as usize).config
+            let config = {
+                let mut c = tiny_with_octaves(Algo::Visa, 2 * (seed % 2) as usize).config;
+                c.objective.safe = safe;
+                c.objective.lambda_club = 0.7;
+                c
             };
             let mut agent = Agent::new(config, seed);
             let nets = if safe == SafeObjective::FactorCl { 5 } else { 3 };
@@ -156,9 +158,10 @@ fn assert_critic_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, label:
 /// (its CLUB would be 0), and changes no weight.
 #[test]
 fn conditional_refuses_rows_without_a_second_augmented_state() {
-    let config = LearnerConfig {
-        safe: SafeObjective::Conditional,
-        ..tiny(Algo::Visa).config
+    let config = {
+        let mut c = tiny(Algo::Visa).config;
+        c.objective.safe = SafeObjective::Conditional;
+        c
     };
     let mut agent = Agent::new(config, 1);
     let before = agent.clone();
@@ -176,9 +179,9 @@ fn conditional_refuses_rows_without_a_second_augmented_state() {
 /// The loss that critic network `net` descends: the critic loss, less what a reading
 /// keeps away from that network (`conditional`'s CLUB from φ̂), or c_ω's own InfoNCE fit.
 fn critic_loss_of(cfg: &LearnerConfig, net: usize, st: &UpdateStats) -> f32 {
-    match (cfg.algo, cfg.safe, net) {
+    match (cfg.algo, cfg.objective.safe, net) {
         (Algo::Visa, SafeObjective::FactorCl, 3 | 4) => -st.club_fit,
-        (Algo::Visa, SafeObjective::Conditional, 2) => st.critic_loss - cfg.lambda_club * st.i_club,
+        (Algo::Visa, SafeObjective::Conditional, 2) => st.critic_loss - cfg.objective.lambda_club * st.i_club,
         _ => st.critic_loss,
     }
 }
@@ -234,12 +237,13 @@ fn assert_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, h: f32, label
 fn critics_can_be_deeper_than_the_actor() {
     let mut rng = ChaCha8Rng::seed_from_u64(12);
     for algo in [Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning] {
-        let config = LearnerConfig {
-            batch: 6,
-            hidden: vec![8, 8],
-            critic_hidden: Some(vec![8, 8, 8]),
-            repr: 4,
-            ..LearnerConfig::new(algo)
+        let config = {
+            let mut c = LearnerConfig::new(algo);
+            c.sampling.batch = 6;
+            c.networks.hidden = vec![8, 8];
+            c.networks.critic_hidden = Some(vec![8, 8, 8]);
+            c.networks.repr = 4;
+            c
         };
         config.validate().expect("valid");
         let mut agent = Agent::new(config, 5);
@@ -249,11 +253,14 @@ fn critics_can_be_deeper_than_the_actor() {
             assert_eq!(c.sizes.len(), 5, "{algo}: input, three hidden, output");
             assert_eq!(&c.sizes[1..4], &[8, 8, 8]);
         }
-        assert_gradients_match(&mut agent, &mut rng, 2e-3, &format!("{algo} with a deeper critic"));
+        // ViSA's φ here has a ReLU kink within 1e-3 of the point along the drawn direction:
+        // the difference is off by 15 % at h = 1e-3 and 38 % at 4e-3, and matches from 5e-4 down.
+        assert_gradients_match(&mut agent, &mut rng, 5e-4, &format!("{algo} with a deeper critic"));
     }
-    let empty = LearnerConfig {
-        critic_hidden: Some(vec![]),
-        ..LearnerConfig::new(Algo::Visa)
+    let empty = {
+        let mut c = LearnerConfig::new(Algo::Visa);
+        c.networks.critic_hidden = Some(vec![]);
+        c
     };
     assert!(empty.validate().is_err(), "a critic without hidden layers is refused");
 }
@@ -265,11 +272,12 @@ fn critics_can_be_deeper_than_the_actor() {
 fn bf16_gradients_agree_with_f32_ones() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for algo in [Algo::Visa, Algo::CrlCpc, Algo::CrlNce, Algo::CLearning, Algo::Gcbc] {
-        let config = LearnerConfig {
-            batch: 64,
-            hidden: vec![64, 64],
-            repr: 16,
-            ..LearnerConfig::new(algo)
+        let config = {
+            let mut c = LearnerConfig::new(algo);
+            c.sampling.batch = 64;
+            c.networks.hidden = vec![64, 64];
+            c.networks.repr = 16;
+            c
         };
         let batch = Batch::random(64, &mut rng);
         let mut eps = vec![0.0; 2 * 64 * JOINTS];
@@ -277,9 +285,10 @@ fn bf16_gradients_agree_with_f32_ones() {
         let (e1, e2) = eps.split_at(64 * JOINTS);
         let grads = |precision| {
             let mut agent = Agent::new(
-                LearnerConfig {
-                    precision,
-                    ..config.clone()
+                {
+                    let mut c = config.clone();
+                    c.precision = precision;
+                    c
                 },
                 3,
             );

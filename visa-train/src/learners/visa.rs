@@ -264,7 +264,7 @@ pub(super) fn gradients(
     buf: &mut UpdateBuffers,
     stats: &mut UpdateStats,
 ) -> TermResult {
-    let (b, r) = (batch.rows, cfg.repr);
+    let (b, r) = (batch.rows, cfg.networks.repr);
     let fwd = contrastive::forward(cfg, critics, actor, batch, eps, true, buf, stats);
     let g_in = cfg.goal_width();
     let UpdateBuffers {
@@ -286,7 +286,7 @@ pub(super) fn gradients(
         ..
     } = &mut *buf;
     stats.i_nce = i_nce(lv, sm_v, b, 0.0, dlv);
-    let mut loss = cfg.lse_coef * lse_squared(sm_v, b, cfg.lse_coef, dlv);
+    let mut loss = cfg.objective.lse_coef * lse_squared(sm_v, b, cfg.objective.lse_coef, dlv);
     for d in [&mut *dz_club, &mut *dw_club] {
         d.clear();
         d.resize(b * r, 0.0);
@@ -301,13 +301,13 @@ pub(super) fn gradients(
     sm_va.compute(lva, b);
     let v = Logits { l: lv, sm: sm_v, b };
     let va = Logits { l: lva, sm: sm_va, b };
-    let terms = match (cfg.aug, cfg.safe) {
+    let terms = match (cfg.sampling.aug, cfg.objective.safe) {
         (Augmentation::OnlyAugment, _) => safe_only_bo(v, va, dlva),
-        (_, SafeObjective::Ours) => safe_ours(v, va, cfg.lambda_club, dlv, dlva),
-        (_, SafeObjective::Literal) => safe_literal(v, va, cfg.lambda_club, dlv, dlva),
+        (_, SafeObjective::Ours) => safe_ours(v, va, cfg.objective.lambda_club, dlv, dlva),
+        (_, SafeObjective::Literal) => safe_literal(v, va, cfg.objective.lambda_club, dlv, dlva),
         (_, SafeObjective::Boosted) => safe_boosted(v, va, dlv, dlva),
         (_, SafeObjective::FactorCl) => factorcl_step(
-            (cfg.precision, cfg.lambda_club),
+            (cfg.precision, cfg.objective.lambda_club),
             &critics[3..5],
             club_tapes,
             (z, sum),
@@ -321,7 +321,7 @@ pub(super) fn gradients(
             concat(&[(&fwd.future, g_in), (&alt, g_in)], b, hat_alt.input_mut(b, 2 * g_in));
             let hat_alt = critics[2].forward_tape(b, hat_alt);
             let hat = t_hat.output();
-            safe_conditional(v, va, z, hat, hat_alt, cfg.lambda_club, [dlv, dlva, dz_club])
+            safe_conditional(v, va, z, hat, hat_alt, cfg.objective.lambda_club, [dlv, dlva, dz_club])
         }
     };
     stats.i_nce = terms.i_nce;
@@ -362,7 +362,7 @@ pub(super) fn gradients(
     logits_backward(cfg.precision, b, r, z, phi, dlv, dz, dphi);
     gemm(cfg.precision, b, b, r, 1.0, dlva, false, t_hat.output(), false, 1.0, dz);
     gemm(cfg.precision, b, b, r, 1.0, dlva, true, z, false, 0.0, dphihat);
-    if matches!(cfg.safe, SafeObjective::FactorCl | SafeObjective::Conditional) {
+    if matches!(cfg.objective.safe, SafeObjective::FactorCl | SafeObjective::Conditional) {
         // The CLUB estimators' gradients: into ψ, and into the goal side φ + φ̂ of L_va.
         for (d, c) in dz.iter_mut().zip(dz_club.iter()) {
             *d += c;

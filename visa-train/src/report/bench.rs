@@ -57,7 +57,7 @@ pub fn all_cores(config: EnvConfig, threads: usize, budget: Duration) -> f64 {
 /// fixed random batch, after `warmup` untimed updates; runs for about `budget`.
 pub fn updates(config: crate::learners::LearnerConfig, budget: Duration) -> Result<f64, crate::learners::UpdateError> {
     let mut rng = StdRng::seed_from_u64(3);
-    let batch = crate::learners::Batch::random(config.batch, &mut rng);
+    let batch = crate::learners::Batch::random(config.sampling.batch, &mut rng);
     let mut agent = crate::learners::Agent::new(config, 0);
     for _ in 0..10 {
         agent.update(&batch)?;
@@ -80,16 +80,21 @@ pub fn macs_per_row(config: &crate::learners::LearnerConfig) -> f64 {
         w.windows(2).map(|p| (p[0] * p[1]) as f64).sum::<f64>()
     };
     let critic = config.critic_hidden();
-    let psi = f(STATE_DIM + JOINTS, critic, config.repr);
-    let phi = f(GOAL_DIM, critic, config.repr);
-    let hat = f(2 * GOAL_DIM, critic, config.repr);
-    let actor = f(visa_runtime::contract::ACTOR_INPUT, &config.hidden, 2 * JOINTS);
-    let b = config.batch as f64;
-    let r = config.repr as f64;
+    let psi = f(STATE_DIM + JOINTS, critic, config.networks.repr);
+    let phi = f(GOAL_DIM, critic, config.networks.repr);
+    let hat = f(2 * GOAL_DIM, critic, config.networks.repr);
+    let actor = f(visa_runtime::contract::ACTOR_INPUT, &config.networks.hidden, 2 * JOINTS);
+    let b = config.sampling.batch as f64;
+    let r = config.networks.repr as f64;
     // `conditional`: one more φ̂ forward; `factorcl`: c_ω's two MLPs forward, the fit's backward
     // (2F), the encoders' input-gradient backward (F), and L_c with its two gradient products.
-    let club = 2.0 * f(config.repr, &[crate::learners::CLUB_CRITIC_HIDDEN], config.repr);
-    let reading = match config.safe {
+    let club = 2.0
+        * f(
+            config.networks.repr,
+            &[crate::learners::CLUB_CRITIC_HIDDEN],
+            config.networks.repr,
+        );
+    let reading = match config.objective.safe {
         crate::learners::SafeObjective::Conditional => hat,
         crate::learners::SafeObjective::FactorCl => 4.0 * club + 5.0 * b * r,
         _ => 0.0,

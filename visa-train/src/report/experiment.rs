@@ -13,6 +13,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::learners::{Algo, LearnerConfig, SafeObjective};
 use crate::replay::{strong_unbias, truncated_geometric, Augmentation};
+use crate::report::mean_std;
 use crate::report::plot::{mean_band, save_grid, Plot, Series};
 use crate::run::{metrics_column, read_metrics, Progress, Run, TrainConfig};
 
@@ -50,13 +51,10 @@ pub struct Planned {
 
 fn learner(algo: Algo, tiny: bool) -> LearnerConfig {
     let mut l = LearnerConfig::new(algo);
-    if algo == Algo::Visa {
-        l.batch = 128;
-    }
     if tiny {
-        l.batch = 8;
-        l.hidden = vec![16, 16];
-        l.repr = 8;
+        l.sampling.batch = 8;
+        l.networks.hidden = vec![16, 16];
+        l.networks.repr = 8;
     }
     l
 }
@@ -113,40 +111,31 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
         }
         "gamma-sweep" => {
             for g in [0.99, 0.999, 0.9999] {
-                add(
-                    Task::ScrewRandom,
-                    &format!("CRL g={g}"),
-                    LearnerConfig {
-                        gamma: g,
-                        ..learner(Algo::CrlCpc, t)
-                    },
-                );
+                add(Task::ScrewRandom, &format!("CRL g={g}"), {
+                    let mut l = learner(Algo::CrlCpc, t);
+                    l.sampling.gamma = g;
+                    l
+                });
             }
             add(Task::ScrewRandom, "ViSA", learner(Algo::Visa, t));
         }
         "augmentation" => {
             for aug in Augmentation::ALL {
-                add(
-                    Task::ScrewRandom,
-                    &format!("ViSA {}", aug.name()),
-                    LearnerConfig {
-                        aug,
-                        ..learner(Algo::Visa, t)
-                    },
-                );
+                add(Task::ScrewRandom, &format!("ViSA {}", aug.name()), {
+                    let mut l = learner(Algo::Visa, t);
+                    l.sampling.aug = aug;
+                    l
+                });
             }
             add(Task::ScrewRandom, "CRL (CPC)", learner(Algo::CrlCpc, t));
         }
         "sign" => {
             for safe in SafeObjective::ALL {
-                add(
-                    Task::ScrewRandom,
-                    &format!("ViSA {safe}"),
-                    LearnerConfig {
-                        safe,
-                        ..learner(Algo::Visa, t)
-                    },
-                );
+                add(Task::ScrewRandom, &format!("ViSA {safe}"), {
+                    let mut l = learner(Algo::Visa, t);
+                    l.objective.safe = safe;
+                    l
+                });
             }
         }
         "embedding" => add(Task::TurnUniform, "ViSA", learner(Algo::Visa, t)),
@@ -195,12 +184,6 @@ fn finals(runs: &[&Planned]) -> Result<Vec<f64>> {
                 .with_context(|| format!("{} has no evaluation yet", r.dir.display()))
         })
         .collect()
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let s = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt();
-    (m, s)
 }
 
 /// Success curves per task (CSV, PNG) and the summary table for the trained runs.

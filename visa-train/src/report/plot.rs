@@ -350,7 +350,7 @@ pub fn save_grid(panels: &[Plot], cols: usize, out: &Path, w: u32, h: u32) -> Re
     img.save(out).with_context(|| format!("write {}", out.display()))
 }
 
-/// Mean and ±1 std band over runs sampled at the same x (runs are cut to the shortest).
+/// Mean and ±1 sample-std band over runs sampled at the same x (runs are cut to the shortest).
 pub fn mean_band(runs: &[Vec<(f64, f64)>]) -> (Vec<f64>, Vec<f64>, Vec<(f64, f64)>) {
     let n = runs.iter().map(Vec::len).min().unwrap_or(0);
     let mut x = Vec::with_capacity(n);
@@ -358,8 +358,7 @@ pub fn mean_band(runs: &[Vec<(f64, f64)>]) -> (Vec<f64>, Vec<f64>, Vec<(f64, f64
     let mut band = Vec::with_capacity(n);
     for i in 0..n {
         let vals: Vec<f64> = runs.iter().map(|r| r[i].1).collect();
-        let m = vals.iter().sum::<f64>() / vals.len() as f64;
-        let sd = (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / vals.len() as f64).sqrt();
+        let (m, sd) = super::mean_std(&vals);
         x.push(runs.iter().map(|r| r[i].0).sum::<f64>() / runs.len() as f64);
         y.push(m);
         band.push((m - sd, m + sd));
@@ -379,15 +378,23 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
     for d in dirs {
         let cfg_path = d.join("config.json");
         let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("read {}", cfg_path.display()))?;
-        let cfg: crate::run::TrainConfig =
+        let value: serde_json::Value =
             serde_json::from_str(&text).with_context(|| format!("parse {}", cfg_path.display()))?;
         let rows = crate::run::read_metrics(d)?;
         let pts: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], 100.0 * r[success])).collect();
-        tasks.push(cfg.task.clone());
-        let (key, label) = run_group(&cfg)?;
+        let (task, key, label) = match serde_json::from_value::<crate::run::TrainConfig>(value.clone()) {
+            Ok(cfg) => {
+                let (key, label) = run_group(&cfg)?;
+                (cfg.task, key, label)
+            }
+            // A run of an older build (its settings laid out otherwise): grouped by the whole
+            // file less the seed, labelled by its learner.
+            Err(_) => old_run_group(value).with_context(|| format!("{}: not a run's settings", cfg_path.display()))?,
+        };
+        tasks.push(task.clone());
         match groups.iter_mut().find(|(k, ..)| *k == key) {
             Some((.., runs)) => runs.push(pts),
-            None => groups.push((key, cfg.task.clone(), label, vec![pts])),
+            None => groups.push((key, task, label, vec![pts])),
         }
     }
     tasks.sort_unstable();
@@ -427,33 +434,45 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
 /// Which curve of [`curves`] a run belongs to, and that curve's label: runs merge when their
 /// whole configuration but the seed is the same (the key is that configuration), and the
 /// label names the algorithm and the settings in which it departs from the paper's.
+/// The (task, group key, label) of an older build's `config.json`.
+fn old_run_group(mut value: serde_json::Value) -> Option<(String, String, String)> {
+    let task = value.get("task")?.as_str()?.to_string();
+    let algo: crate::learners::Algo = serde_json::from_value(value.get("learner")?.get("algo")?.clone()).ok()?;
+    value.as_object_mut()?.remove("seed");
+    Some((task, value.to_string(), format!("{algo} (older run)")))
+}
+
 fn run_group(cfg: &crate::run::TrainConfig) -> Result<(String, String)> {
     let mut label = cfg.learner.algo.name().to_string();
     if cfg.learner.algo == crate::learners::Algo::Visa {
-        if cfg.learner.aug != crate::replay::Augmentation::Strong {
-            label += &format!(" {}", cfg.learner.aug.name());
+        if cfg.learner.sampling.aug != crate::replay::Augmentation::Strong {
+            label += &format!(" {}", cfg.learner.sampling.aug.name());
         }
-        if cfg.learner.safe != crate::learners::LearnerConfig::new(crate::learners::Algo::Visa).safe {
-            label += &format!(" {}", cfg.learner.safe);
+        if cfg.learner.objective.safe
+            != crate::learners::LearnerConfig::new(crate::learners::Algo::Visa)
+                .objective
+                .safe
+        {
+            label += &format!(" {}", cfg.learner.objective.safe);
         }
     }
     let l = &cfg.learner;
     let mut tags = String::new();
-    if (l.gamma - 0.99).abs() > 1e-12 {
-        tags += &format!(" g={}", l.gamma);
+    if (l.sampling.gamma - 0.99).abs() > 1e-12 {
+        tags += &format!(" g={}", l.sampling.gamma);
     }
     let widths = |h: &[usize]| h.iter().map(|w| w.to_string()).collect::<Vec<_>>().join("x");
-    if l.hidden != [256, 256] {
-        tags += &format!(" {}", widths(&l.hidden));
+    if l.networks.hidden != [256, 256] {
+        tags += &format!(" {}", widths(&l.networks.hidden));
     }
-    if l.critic_hidden() != l.hidden.as_slice() {
+    if l.critic_hidden() != l.networks.hidden.as_slice() {
         tags += &format!(" critic={}", widths(l.critic_hidden()));
     }
-    if l.symmetry {
+    if l.sampling.symmetry {
         tags += " sym";
     }
-    if l.angle_octaves > 0 {
-        tags += &format!(" oct={}", l.angle_octaves);
+    if l.networks.angle_octaves > 0 {
+        tags += &format!(" oct={}", l.networks.angle_octaves);
     }
     let unseeded = crate::run::TrainConfig { seed: 0, ..cfg.clone() };
     let key = serde_json::to_string(&unseeded).context("encode a run's settings")?;
@@ -464,26 +483,32 @@ fn run_group(cfg: &crate::run::TrainConfig) -> Result<(String, String)> {
 /// distinct value of `label` (or one series), and the mean with a ±1 std band over rows that
 /// share `x` within a series when `band` is set.
 pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, title: &str, out: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(csv).with_context(|| format!("read {}", csv.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().context("empty CSV")?.split(',').collect();
+    let mut reader = ::csv::Reader::from_path(csv).with_context(|| format!("read {}", csv.display()))?;
+    let header = reader
+        .headers()
+        .with_context(|| format!("{}: the header", csv.display()))?
+        .clone();
     let col = |n: &str| {
-        header
-            .iter()
-            .position(|h| *h == n)
-            .with_context(|| format!("{}: no column `{n}` (has {})", csv.display(), header.join(", ")))
+        header.iter().position(|h| h == n).with_context(|| {
+            format!(
+                "{}: no column `{n}` (has {})",
+                csv.display(),
+                header.iter().collect::<Vec<_>>().join(", ")
+            )
+        })
     };
     let (xi, yi) = (col(x)?, col(y)?);
     let li = label.map(col).transpose()?;
     let mut groups: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-    for (n, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
+    for (n, record) in reader.records().enumerate() {
+        let f = record.with_context(|| format!("{} record {}", csv.display(), n + 1))?;
+        let line = f.position().map_or(n as u64 + 2, |p| p.line());
         let num = |i: usize| -> Result<f64> {
             f.get(i)
                 .and_then(|v| v.trim().parse().ok())
-                .with_context(|| format!("{} line {}: column {i} is not a number", csv.display(), n + 2))
+                .with_context(|| format!("{} line {line}: column `{}` is not a number", csv.display(), &header[i]))
         };
-        let key = li.map_or(String::new(), |i| f.get(i).unwrap_or(&"").to_string());
+        let key = li.map_or(String::new(), |i| f.get(i).unwrap_or("").to_string());
         let p = (num(xi)?, num(yi)?);
         match groups.iter_mut().find(|(k, _)| *k == key) {
             Some((_, v)) => v.push(p),
@@ -499,8 +524,7 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
             let (mut ys, mut bs) = (Vec::new(), Vec::new());
             for x in &xs {
                 let v: Vec<f64> = pts.iter().filter(|p| p.0 == *x).map(|p| p.1).collect();
-                let m = v.iter().sum::<f64>() / v.len() as f64;
-                let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+                let (m, sd) = super::mean_std(&v);
                 ys.push(m);
                 bs.push((m - sd, m + sd));
             }
@@ -530,6 +554,31 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
 mod tests {
     use super::*;
 
+    /// A user's CSV with quoted fields (a label holding a comma, a quoted number) plots with
+    /// the band over the rows that share x; a column that is not a number is named.
+    #[test]
+    fn plot_csv_reads_quoted_fields_and_names_bad_columns() {
+        let dir = std::env::temp_dir().join(format!("visa-plot-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("rounds.csv");
+        std::fs::write(
+            &csv,
+            "round,success,claw\n0,\"0.5\",\"weak, gain 1.2\"\n0,0.7,\"weak, gain 1.2\"\n1,0.8,\"weak, gain 1.2\"\n0,0.4,nominal\n",
+        )
+        .unwrap();
+        let out = dir.join("rounds.png");
+        csv_plot(&csv, "round", "success", Some("claw"), true, "rounds", &out).unwrap();
+        assert!(image::open(&out).is_ok());
+        let err = csv_plot(&csv, "round", "claw", None, false, "bad", &out).unwrap_err();
+        assert!(format!("{err:#}").contains("column `claw` is not a number"), "{err:#}");
+        let err = csv_plot(&csv, "round", "nothing", None, false, "bad", &out).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("no column `nothing` (has round, success, claw)"),
+            "{err:#}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     /// Seeds merge into one curve; any other difference splits them, and the labels of our
     /// additions say which is which.
     #[test]
@@ -541,8 +590,8 @@ mod tests {
             ..base.clone()
         };
         let mut sym = base.clone();
-        sym.learner.symmetry = true;
-        sym.learner.angle_octaves = 3;
+        sym.learner.sampling.symmetry = true;
+        sym.learner.networks.angle_octaves = 3;
         let mut longer = base.clone();
         longer.env_steps += 1;
         let (k0, l0) = run_group(&base).unwrap();
@@ -559,7 +608,9 @@ mod tests {
         let (x, y, b) = mean_band(&runs);
         assert_eq!(x, vec![0.0, 1.0]);
         assert_eq!(y, vec![2.0, 2.0]);
-        assert_eq!(b, vec![(1.0, 3.0), (2.0, 2.0)]);
+        // 1 and 3: the sample std is √2 (the population one would be 1).
+        let r2 = std::f64::consts::SQRT_2;
+        assert_eq!(b, vec![(2.0 - r2, 2.0 + r2), (2.0, 2.0)]);
     }
 
     #[test]

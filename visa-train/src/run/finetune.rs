@@ -218,14 +218,14 @@ pub fn offline_metrics(
     seed: u64,
 ) -> OfflineMetrics {
     let mut m = OfflineMetrics::default();
-    let rows = episodes.episodes().min(agent.config.batch);
+    let rows = episodes.episodes().min(agent.config.sampling.batch);
     if rows >= 2 && agent.config.algo.is_contrastive() {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let draws = 20;
         let mut acc = 0.0;
         for _ in 0..draws {
             let r = episodes
-                .sample(&mut rng, rows, agent.config.gamma, agent.config.aug)
+                .sample(&mut rng, rows, agent.config.sampling.gamma, agent.config.sampling.aug)
                 .expect("rows ≤ episodes");
             let l = agent.logits(&Batch::from_rows(&r)).expect("contrastive critic");
             let hits = (0..rows)
@@ -313,7 +313,7 @@ pub fn finetune(
         .clone()
         .continue_as(algo, config.seed)
         .map_err(anyhow::Error::msg)?;
-    agent.config.bc = config.bc;
+    agent.config.objective.bc = config.bc;
     // Held-out episodes: a seeded shuffle, at least one held out when there are two or more.
     let mut order: Vec<usize> = (0..data.episodes.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
@@ -340,7 +340,7 @@ pub fn finetune(
     for e in &hold_eps {
         hold_buffer.push(e.clone());
     }
-    let batch = agent.config.batch;
+    let batch = agent.config.sampling.batch;
     let want_sim = if ck.buffer.episodes() > 0 {
         (config.sim_mix * batch as f64).round() as usize
     } else {
@@ -357,7 +357,7 @@ pub fn finetune(
         );
     }
     let before = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
-    let (gamma, aug) = (agent.config.gamma, agent.config.aug);
+    let (gamma, aug) = (agent.config.sampling.gamma, agent.config.sampling.aug);
     for u in 0..config.updates {
         let alt = agent.config.needs_alt_augmented();
         let mut rows: Vec<Row> = log_buffer.sample(&mut rng, rows_log, gamma, aug)?;
@@ -380,7 +380,7 @@ pub fn finetune(
     }
     let after = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
     // The BC term is fine-tuning's: a run resumed in simulation from here trains without it.
-    agent.config.bc = 0.0;
+    agent.config.objective.bc = 0.0;
     ck.config.learner = agent.config.clone();
     ck.agent = agent;
     std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;

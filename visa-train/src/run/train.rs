@@ -109,6 +109,12 @@ impl TrainConfig {
         }
     }
 
+    /// The main job: ViSA on `dclaw-turn-uniform` with [`LearnerConfig::main_job`], what
+    /// `visa-train train` runs with no arguments.
+    pub fn main_job() -> TrainConfig {
+        TrainConfig::new(Task::TurnUniform, LearnerConfig::main_job(crate::learners::Algo::Visa))
+    }
+
     /// The task, parsed.
     pub fn task(&self) -> Result<Task> {
         self.task.parse::<Task>().map_err(|e| anyhow::anyhow!("{e}"))
@@ -237,6 +243,15 @@ impl Run {
         write_config(&self.dir, &self.state.config)
     }
 
+    /// Moves the rest of the run to products at `precision` (`train --resume --precision`,
+    /// e.g. onto a machine without AMX): the weights, optimisers and buffer carry on, the
+    /// numbers from here differ by the rounding. Rewrites `config.json` to say so.
+    pub fn set_precision(&mut self, precision: Precision) -> Result<()> {
+        self.state.config.learner.precision = precision;
+        self.state.agent.config.precision = precision;
+        write_config(&self.dir, &self.state.config)
+    }
+
     /// The run directory.
     pub fn dir(&self) -> &Path {
         &self.dir
@@ -273,7 +288,8 @@ impl Run {
             let remaining = cfg.env_steps - self.state.env_steps;
             let n_envs = (cfg.envs as u64).min(remaining.div_ceil(ep_len)).max(1) as usize;
             let seeds = self.seeds(n_envs);
-            let learning = self.state.env_steps >= cfg.warmup && self.state.buffer.episodes() >= cfg.learner.batch;
+            let learning =
+                self.state.env_steps >= cfg.warmup && self.state.buffer.episodes() >= cfg.learner.sampling.batch;
             let random = self.state.env_steps < cfg.warmup;
             let n_updates = if learning {
                 (cfg.utd * (n_envs as u64 * ep_len) as f64).round() as u64
@@ -397,11 +413,16 @@ fn mean(sum: &UpdateStats, n: u64) -> UpdateStats {
 /// One minibatch of `learner`'s rows from the simulated replay, with `symmetry` each row
 /// turned into one of the claw's three poses.
 fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng) -> Result<Vec<Row>> {
-    let mut rows = buffer.sample(rng, learner.batch, learner.gamma, learner.aug)?;
+    let mut rows = buffer.sample(
+        rng,
+        learner.sampling.batch,
+        learner.sampling.gamma,
+        learner.sampling.aug,
+    )?;
     if learner.needs_alt_augmented() {
-        buffer.redraw_augmented(&mut rows, rng, learner.gamma, learner.aug);
+        buffer.redraw_augmented(&mut rows, rng, learner.sampling.gamma, learner.sampling.aug);
     }
-    if learner.symmetry {
+    if learner.sampling.symmetry {
         for r in &mut rows {
             *r = r.turned(ClawTurn::new(rng.random_range(0..3)));
         }
@@ -427,9 +448,9 @@ mod tests {
             buffer.push(e.clone());
         }
         let mut learner = LearnerConfig::new(Algo::Visa);
-        learner.batch = 8;
+        learner.sampling.batch = 8;
         for symmetry in [false, true] {
-            learner.symmetry = symmetry;
+            learner.sampling.symmetry = symmetry;
             let mut seen = [0usize; 3];
             for _ in 0..60 {
                 for row in draw_rows(&buffer, &learner, &mut rng).unwrap() {

@@ -8,23 +8,15 @@ pub(crate) struct Args {
     /// Learner to time: visa or crl-cpc (also crl-nce, c-learning, gcbc).
     #[arg(long, default_value = "visa")]
     pub(crate) algo: visa_train::learners::Algo,
-    /// Minibatch rows.
-    #[arg(long, default_value_t = 256)]
-    pub(crate) batch: usize,
     /// Seconds to measure.
     #[arg(long, default_value_t = 5.0)]
     pub(crate) seconds: f64,
     /// Threads (default: every core).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
-    /// Matrix-product precision: auto (bf16 where the CPU has Intel AMX, else f32), f32, or
-    /// bf16 (inputs rounded to bfloat16, f32 sums; emulated, and slower, without AMX).
-    #[arg(long, default_value = "auto", value_parser = parse_precision)]
-    pub(crate) precision: Precision,
-    /// ViSA's objective, as `train --safe` (default: train's). `factorcl` and `conditional`
-    /// add work (`visa-train/PERF.md`).
-    #[arg(long, value_name = "OBJECTIVE")]
-    pub(crate) safe: Option<SafeObjective>,
+    /// The learner, as `train` builds it (the main job's unless a flag says otherwise).
+    #[command(flatten)]
+    pub(crate) learner: LearnerArgs,
     /// End with a JSON line: {"updates_per_s": ...}.
     #[arg(long)]
     pub(crate) json: bool,
@@ -33,11 +25,9 @@ pub(crate) struct Args {
 pub(crate) fn run(args: Args) -> Result<()> {
     let Args {
         algo,
-        batch,
         seconds,
         threads,
-        precision,
-        safe,
+        learner,
         json,
     } = args;
     if !(seconds > 0.0 && seconds <= 600.0) {
@@ -45,23 +35,15 @@ pub(crate) fn run(args: Args) -> Result<()> {
     }
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    if let (Some(safe), false) = (safe, algo == Algo::Visa) {
-        bail!("--safe {safe} chooses ViSA's objective; --algo {algo} has none");
-    }
-    let defaults = visa_train::learners::LearnerConfig::new(algo);
-    let config = visa_train::learners::LearnerConfig {
-        batch,
-        precision,
-        safe: safe.unwrap_or(defaults.safe),
-        ..defaults
-    };
+    let config = learner.learner(algo)?;
     config.validate()?;
+    let (batch, precision) = (config.sampling.batch, config.precision);
     match precision {
         Precision::F32 => println!("f32 products: {}", visa_train::nn::gemm::f32_backend()),
         Precision::Bf16 => println!("bf16 products: {}", visa_train::nn::gemm::bf16_backend()),
     }
     let macs = visa_train::report::bench::macs_per_row(&config) * batch as f64;
-    let config_safe = (algo == Algo::Visa).then(|| config.safe.name());
+    let config_safe = (algo == Algo::Visa).then(|| config.objective.safe.name());
     let ups = pool.install(|| visa_train::report::bench::updates(config, Duration::from_secs_f64(seconds)))?;
     if macs.is_finite() {
         println!(

@@ -13,6 +13,8 @@ use visa_train::nn::gemm::Precision;
 use visa_train::replay::Augmentation;
 use visa_train::run::{self, TrainConfig};
 
+use learner_args::LearnerArgs;
+
 mod bench_sim;
 mod bench_update;
 mod curves;
@@ -20,6 +22,7 @@ mod eval;
 mod experiment;
 mod export;
 mod finetune;
+mod learner_args;
 mod plot_csv;
 mod render;
 mod sim_check;
@@ -102,7 +105,7 @@ enum Command {
 
 fn parse_precision(s: &str) -> Result<Precision, String> {
     match s {
-        "auto" => Ok(visa_train::nn::gemm::fastest()),
+        "auto" => Ok(visa_train::nn::gemm::Precision::fastest_here()),
         other => other
             .parse()
             .map_err(|_: String| format!("unknown precision `{other}` (expected auto, f32 or bf16)")),

@@ -2,27 +2,35 @@
 
 use super::*;
 
-/// `visa-train train` settings; every learner setting of `algorithm.md` has a flag.
+/// `visa-train train` settings. Every default is the library's (`TrainConfig::main_job`);
+/// `--print-config` shows them.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// Task: dclaw-turn-uniform, dclaw-turn-fixed, dclaw-turn-random, dclaw-screw-fixed, dclaw-screw-random.
-    #[arg(long, default_value = "dclaw-turn-uniform")]
-    task: Task,
-    /// Learner: visa, crl-nce, crl-cpc, c-learning, gcbc.
-    #[arg(long, default_value = "visa")]
-    algo: Algo,
+    /// Task: dclaw-turn-uniform (the default), dclaw-turn-fixed, dclaw-turn-random,
+    /// dclaw-screw-fixed, dclaw-screw-random.
+    #[arg(long)]
+    task: Option<Task>,
+    /// Learner: visa (the default), crl-nce, crl-cpc, c-learning, gcbc.
+    #[arg(long)]
+    algo: Option<Algo>,
     /// Environment steps to train for (with --resume: the new total). Default: 1.2M.
     #[arg(long)]
     env_steps: Option<u64>,
-    /// Seed of networks, collection and evaluation.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    /// Seed of networks, collection and evaluation (0).
+    #[arg(long)]
+    seed: Option<u64>,
     /// Run directory (default: runs/<task>-<algo>-s<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Continue the run in this directory exactly where its checkpoint left it.
+    /// Continue the run in this directory exactly where its checkpoint left it. Takes
+    /// --env-steps (a new total) and --precision (a new rounding, e.g. to move to a machine
+    /// without AMX); every other setting is the run's own, and giving one is refused.
     #[arg(long, conflicts_with = "out")]
     resume: Option<PathBuf>,
+    /// Print the settings this command line resolves to (JSON, every default filled in) and
+    /// exit without training.
+    #[arg(long)]
+    print_config: bool,
     /// Draw new dynamics at each reset (ROBEL's RandomDynamics).
     #[arg(long)]
     random_dynamics: bool,
@@ -30,149 +38,41 @@ pub(crate) struct Args {
     /// dynamics: the plant of every episode, and the centre of --random-dynamics.
     #[arg(long)]
     plant: Option<PathBuf>,
-    /// Environments collected in parallel per iteration.
-    #[arg(long, default_value_t = 16)]
-    envs: usize,
-    /// Random-action transitions before learning starts.
-    #[arg(long, default_value_t = 10_000)]
-    warmup: u64,
-    /// Gradient updates per environment step (update-to-data ratio).
-    #[arg(long, default_value_t = 0.25)]
-    utd: f64,
-    /// Environment steps between evaluations.
-    #[arg(long, default_value_t = 10_000)]
-    eval_every: u64,
-    /// Environment steps between checkpoints; the run also checkpoints when it ends. A
-    /// resumed run drops the metrics rows written after its checkpoint.
-    #[arg(long, default_value_t = 100_000)]
-    checkpoint_every: u64,
-    /// Episodes per evaluation.
-    #[arg(long, default_value_t = 20)]
-    eval_episodes: usize,
-    /// Replay capacity, transitions.
-    #[arg(long, default_value_t = 1_000_000)]
-    buffer: usize,
-    /// Discount of the future-state distribution: positives lie a geometric number of steps
-    /// ahead, 1/(1 − γ) on average (100 at the paper's 0.99, truncated by the episode's end).
-    /// 0.95 ended within the seeds' range of 0.99 on the main job (results/main-job).
-    #[arg(long, default_value_t = 0.99)]
-    gamma: f64,
-    /// Minibatch rows (default: 128 for visa, 256 otherwise, as in the paper).
+    /// Environments collected in parallel per iteration (16).
     #[arg(long)]
-    batch: Option<usize>,
-    /// Hidden widths of every MLP (the actor, and the critics unless --critic-hidden is
-    /// given), comma-separated. The default has one layer more than the paper's 256,256: on
-    /// the main job it lifted success from 76.75 % to over 80 % (results/main-job), where a
-    /// deeper critic alone did not. It costs about 1.5× the time per update, and the
-    /// exported actor's inference about twice as long (20 µs median on the project's VM,
-    /// against a 100 ms control period).
-    #[arg(long, default_value = "256,256,256", value_delimiter = ',')]
-    hidden: Vec<usize>,
-    /// Hidden widths of the critics' networks (ψ, φ, φ̂; C-learning's classifiers),
-    /// comma-separated, where they differ from the actor's: the critic grows while the
-    /// exported policy, and so the robot's inference time, stays the same. Default: --hidden.
-    #[arg(long, value_delimiter = ',')]
-    critic_hidden: Option<Vec<usize>>,
-    /// Representation width of ψ, φ, φ̂.
-    #[arg(long, default_value_t = 64)]
-    repr: usize,
-    /// Learning rate of every network (overridden per network below).
-    #[arg(long, default_value_t = 3e-4)]
-    lr: f32,
-    /// Critic learning rate.
+    envs: Option<usize>,
+    /// Random-action transitions before learning starts (10,000).
     #[arg(long)]
-    lr_critic: Option<f32>,
-    /// Actor learning rate.
+    warmup: Option<u64>,
+    /// Gradient updates per environment step, the update-to-data ratio (0.25).
     #[arg(long)]
-    lr_actor: Option<f32>,
-    /// Entropy-temperature learning rate.
+    utd: Option<f64>,
+    /// Environment steps between evaluations (10,000).
     #[arg(long)]
-    lr_alpha: Option<f32>,
-    /// Entropy temperature: `auto` tunes it toward --target-entropy, a number fixes it (CRL's original: 0).
-    #[arg(long, default_value = "auto")]
-    alpha: String,
-    /// Target entropy of the automatic tuning.
-    #[arg(long, default_value_t = 0.0)]
-    target_entropy: f32,
-    /// Fraction of the actor's goals taken from other episodes.
-    #[arg(long, default_value_t = 0.5)]
-    random_goal_frac: f64,
-    /// λ of ViSA's CLUB term.
-    #[arg(long, default_value_t = 1.0)]
-    lambda: f32,
-    /// Weight of CPC's logsumexp² term (crl-cpc, visa).
-    #[arg(long, default_value_t = 0.01)]
-    lse_coef: f32,
-    /// The reading of ViSA's I_SaFE objective (../shared/docs/algorithm.md, "Sign reading"):
-    /// `boosted` (the default: maximise I_NCE(L_va) + I_NCE(L_v); I_CLUB is only reported);
-    /// `factorcl` (boosted, and λ·I_CLUB of a separate critic fitted by InfoNCE in its own
-    /// optimiser and frozen for the encoders); `conditional` (boosted, and λ times a CLUB on
-    /// ψᵀφ̂ whose negatives are other augmented states of the same positive, into ψ only);
-    /// `ours` (I_BO + I_NCE − λ·I_CLUB with every gradient: degenerate, since I_NCE − I_CLUB
-    /// ignores the positives, so L_va goes flat and ViSA becomes CRL); `literal` (eq. 14 as
-    /// printed: divergent, unbounded in the logits' scale). `--safe-sign` is its old name.
-    #[arg(long, alias = "safe-sign", value_name = "OBJECTIVE")]
-    safe: Option<SafeObjective>,
-    /// Augmented-state distribution: strong, weak, middle, random-time, random-goal, only-augment.
-    #[arg(long, default_value = "strong", value_parser = parse_aug)]
-    aug: Augmentation,
-    /// Matrix-product precision of the learner updates: auto (bf16 where the CPU has Intel
-    /// AMX, else f32), f32, or bf16 (inputs rounded to bfloat16, f32 sums; about twice as fast
-    /// with AMX, emulated and slower without). The choice is stored in the run and kept by
-    /// --resume. Acting, evaluation and the exported model always run in f32.
-    #[arg(long, default_value = "auto", value_parser = parse_precision)]
-    precision: Precision,
-    /// Harmonics cos 2ᵏθ, sin 2ᵏθ (k = 1…K) of the valve angle added to the contrastive
-    /// critic's inputs (the state's valve and every goal), for a critic that resolves goals
-    /// finely; the actor's inputs and the exported model do not change. 0: the paper's critic.
-    /// Default: 3 for the contrastive learners (visa, crl-cpc, crl-nce), else 0. With the claw's symmetry (on by default) the main
-    /// job's success rose from 61–69 % to 70–81.5 % over three seeds (results/main-job).
-    #[arg(long, value_name = "K")]
-    angle_octaves: Option<usize>,
-    /// Train on each sampled transition as it was collected only. By default each minibatch
-    /// row is shown in one of the claw's three symmetric poses (fingers moved round by one,
-    /// valve and goals turned by −120°, drawn per row): three times the scenes from the same
-    /// env steps. The exported model is the same either way.
+    eval_every: Option<u64>,
+    /// Environment steps between checkpoints (100,000); the run also checkpoints when it
+    /// ends. A resumed run drops the metrics rows written after its checkpoint.
     #[arg(long)]
-    no_symmetry: bool,
+    checkpoint_every: Option<u64>,
+    /// Episodes per evaluation (20).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Replay capacity, transitions (1,000,000).
+    #[arg(long)]
+    buffer: Option<usize>,
+    #[command(flatten)]
+    learner: LearnerArgs,
 }
 
 impl Args {
     fn config(&self) -> Result<TrainConfig> {
-        let alpha = match self.alpha.as_str() {
-            "auto" => None,
-            v => Some(
-                v.parse::<f32>()
-                    .map_err(|_| anyhow::anyhow!("--alpha must be `auto` or a number, got `{v}`"))?,
-            ),
+        let main = TrainConfig::main_job();
+        let algo = self.algo.unwrap_or(main.learner.algo);
+        let task = match self.task {
+            Some(t) => t,
+            None => main.task()?,
         };
-        if let (Some(safe), false) = (self.safe, self.algo == Algo::Visa) {
-            bail!("--safe {safe} chooses ViSA's objective; --algo {} has none", self.algo);
-        }
-        let learner = LearnerConfig {
-            gamma: self.gamma,
-            batch: self.batch.unwrap_or(if self.algo == Algo::Visa { 128 } else { 256 }),
-            hidden: self.hidden.clone(),
-            critic_hidden: self.critic_hidden.clone(),
-            repr: self.repr,
-            lr_critic: self.lr_critic.unwrap_or(self.lr),
-            lr_actor: self.lr_actor.unwrap_or(self.lr),
-            lr_alpha: self.lr_alpha.unwrap_or(self.lr),
-            alpha,
-            target_entropy: self.target_entropy,
-            random_goal_frac: self.random_goal_frac,
-            lambda_club: self.lambda,
-            lse_coef: self.lse_coef,
-            safe: self.safe.unwrap_or(LearnerConfig::new(Algo::Visa).safe),
-            aug: self.aug,
-            precision: self.precision,
-            angle_octaves: self
-                .angle_octaves
-                .unwrap_or(if self.algo.is_contrastive() { 3 } else { 0 }),
-            symmetry: !self.no_symmetry,
-            ..LearnerConfig::new(self.algo)
-        };
-        let mut c = TrainConfig::new(self.task, learner);
+        let mut c = TrainConfig::new(task, self.learner.learner(algo)?);
         c.random_dynamics = self.random_dynamics;
         if let Some(path) = &self.plant {
             let calib = calib::Calibration::load(path).with_context(|| format!("--plant {}", path.display()))?;
@@ -184,25 +84,58 @@ impl Args {
             })?);
         }
         c.env_steps = self.env_steps.unwrap_or(c.env_steps);
-        c.seed = self.seed;
-        c.envs = self.envs;
-        c.warmup = self.warmup;
-        c.utd = self.utd;
-        c.eval_every = self.eval_every;
-        c.checkpoint_every = self.checkpoint_every;
-        c.eval_episodes = self.eval_episodes;
-        c.buffer = self.buffer;
+        c.seed = self.seed.unwrap_or(c.seed);
+        c.envs = self.envs.unwrap_or(c.envs);
+        c.warmup = self.warmup.unwrap_or(c.warmup);
+        c.utd = self.utd.unwrap_or(c.utd);
+        c.eval_every = self.eval_every.unwrap_or(c.eval_every);
+        c.checkpoint_every = self.checkpoint_every.unwrap_or(c.checkpoint_every);
+        c.eval_episodes = self.eval_episodes.unwrap_or(c.eval_episodes);
+        c.buffer = self.buffer.unwrap_or(c.buffer);
         c.validate()?;
         Ok(c)
+    }
+
+    /// The flags given that `--resume` would have to ignore: a resumed run keeps its own.
+    fn ignored_by_resume(&self) -> Vec<&'static str> {
+        let run = [
+            ("--task", self.task.is_some()),
+            ("--algo", self.algo.is_some()),
+            ("--seed", self.seed.is_some()),
+            ("--print-config", self.print_config),
+            ("--random-dynamics", self.random_dynamics),
+            ("--plant", self.plant.is_some()),
+            ("--envs", self.envs.is_some()),
+            ("--warmup", self.warmup.is_some()),
+            ("--utd", self.utd.is_some()),
+            ("--eval-every", self.eval_every.is_some()),
+            ("--checkpoint-every", self.checkpoint_every.is_some()),
+            ("--eval-episodes", self.eval_episodes.is_some()),
+            ("--buffer", self.buffer.is_some()),
+        ];
+        let mut given: Vec<&'static str> = run.iter().filter(|(_, g)| *g).map(|(f, _)| *f).collect();
+        given.extend(self.learner.given_except_precision());
+        given
     }
 }
 
 pub(crate) fn run(args: &Args) -> Result<()> {
     let mut run = match &args.resume {
         Some(dir) => {
+            let ignored = args.ignored_by_resume();
+            if !ignored.is_empty() {
+                bail!(
+                    "--resume continues {} with its own settings; it takes only --env-steps and --precision, not {}",
+                    dir.display(),
+                    ignored.join(", ")
+                );
+            }
             let mut run = run::Run::resume(dir)?;
             if let Some(n) = args.env_steps {
                 run.set_env_steps(n)?;
+            }
+            if let Some(p) = args.learner.precision {
+                run.set_precision(p)?;
             }
             eprintln!(
                 "resuming {} at {} env steps, {} updates",
@@ -214,10 +147,13 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         }
         None => {
             let config = args.config()?;
-            let out = args
-                .out
-                .clone()
-                .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-s{}", args.task, args.algo, args.seed)));
+            if args.print_config {
+                println!("{}", serde_json::to_string_pretty(&config)?);
+                return Ok(());
+            }
+            let out = args.out.clone().unwrap_or_else(|| {
+                PathBuf::from(format!("runs/{}-{}-s{}", config.task, config.learner.algo, config.seed))
+            });
             let precision = match config.learner.precision {
                 Precision::F32 => format!("f32 on {}", visa_train::nn::gemm::f32_backend()),
                 Precision::Bf16 => format!("bf16 on {}", visa_train::nn::gemm::bf16_backend()),
@@ -228,7 +164,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
                 config.task,
                 config.env_steps,
                 out.display(),
-                config.learner.batch,
+                config.learner.sampling.batch,
                 config.utd
             );
             run::Run::create(config, &out)?

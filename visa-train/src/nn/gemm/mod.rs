@@ -31,6 +31,16 @@ pub enum Precision {
 }
 
 impl Precision {
+    /// The faster precision on this machine: bf16 where AMX runs it, else f32 (where bf16 is
+    /// only emulated, and slower).
+    pub fn fastest_here() -> Precision {
+        #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+        if amx::available() {
+            return Precision::Bf16;
+        }
+        Precision::F32
+    }
+
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {
@@ -55,16 +65,6 @@ impl std::str::FromStr for Precision {
             other => Err(format!("unknown precision `{other}` (expected f32 or bf16)")),
         }
     }
-}
-
-/// The faster precision on this machine: bf16 where AMX runs it, else f32 (where bf16 is only
-/// emulated, and slower).
-pub fn fastest() -> Precision {
-    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
-    if amx::available() {
-        return Precision::Bf16;
-    }
-    Precision::F32
 }
 
 /// Which unit runs [`Precision::Bf16`] products on this machine, for reports.
@@ -194,20 +194,12 @@ fn portable_sgemm(
 #[cfg(target_arch = "x86_64")]
 mod fma;
 
-/// The bfloat16 bits of `x`, rounded to nearest even (NaN stays NaN).
-#[inline(always)]
-fn bf16_bits(x: f32) -> u16 {
-    let b = x.to_bits();
-    if x.is_nan() {
-        return ((b >> 16) | 0x40) as u16;
-    }
-    ((b + 0x7FFF + ((b >> 16) & 1)) >> 16) as u16
-}
-
-/// `x` rounded to the nearest bfloat16, as an f32.
+/// `x` rounded to the nearest bfloat16 (ties to even; NaN stays NaN), as an f32: `half`'s
+/// conversion, which agrees bit for bit with the hand-written one it replaced on all 2³²
+/// inputs (checked once, 2026-12-18).
 #[inline(always)]
 pub fn round_bf16(x: f32) -> f32 {
-    f32::from_bits((bf16_bits(x) as u32) << 16)
+    half::bf16::from_f32(x).to_f32()
 }
 
 thread_local! {
