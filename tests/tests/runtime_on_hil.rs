@@ -100,7 +100,7 @@ fn ten_hertz_episodes_with_a_log() {
     let (py_out, py_err) = text(&py);
     assert!(
         !py_err.contains("ModuleNotFoundError"),
-        "the mcap Python package is missing: pip install mcap\n{py_err}"
+        "the mcap or jsonschema Python package is missing: pip install mcap jsonschema\n{py_err}"
     );
     assert!(py.status.success(), "{py_err}");
     let v: serde_json::Value = serde_json::from_str(py_out.trim()).unwrap();
@@ -108,6 +108,8 @@ fn ten_hertz_episodes_with_a_log() {
     assert_eq!(v["counts"]["/dclaw/episode"], 4);
     assert!(v["metadata"].as_array().unwrap().iter().any(|k| k == "model_hash"));
     assert!(v["valve"].as_f64().unwrap().is_finite());
+    // Every message validates against its channel's schema, generated from the message types.
+    assert_eq!(v["invalid"], serde_json::json!([]), "{v}");
     // The runtime's own reader (what `finetune` uses): episodes rebuilt, metadata present.
     let bytes = std::fs::read(&log).unwrap();
     let contents = visa_runtime::controller::log::read(&bytes).unwrap();

@@ -121,10 +121,39 @@ fn dropped_records_are_counted_in_the_log_and_read_back() {
     // seconds leave room for a loaded machine), one more tick: the dropped ones lie before it.
     std::thread::sleep(std::time::Duration::from_secs(2));
     assert!(sender.tick(&TickRecord { step: 20_000, ..rec }));
+    sender.episode(
+        1,
+        EpisodeEvent::Gap {
+            episode: 0,
+            step: 20_001,
+        },
+    );
+    sender.episode(
+        2,
+        EpisodeEvent::End {
+            episode: 0,
+            angle_error: 0.5,
+            success: false,
+        },
+    );
     drop(sender);
     let stats = logger.finish().unwrap();
     assert_eq!(stats.dropped, dropped);
     let contents = log::read(&std::fs::read(&path).unwrap()).unwrap();
+    // Every kind of message (state, policy, timing, and the start, gap, dropped and end
+    // events) validates against its channel's generated schema, checked by the `jsonschema`
+    // Python package (CI installs it with `mcap`).
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/tests/read_mcap.py");
+    let py = std::process::Command::new("python3")
+        .arg(script)
+        .arg(&path)
+        .output()
+        .expect("run python3");
+    let py_err = String::from_utf8_lossy(&py.stderr);
+    assert!(py.status.success(), "pip install mcap jsonschema\n{py_err}");
+    let v: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
+    assert_eq!(v["invalid"], json!([]), "{v}");
+    assert!(v["counts"]["/dclaw/episode"].as_u64().unwrap() >= 4, "{v}");
     let _ = std::fs::remove_file(path);
     assert_eq!(contents.dropped, dropped);
     assert!(

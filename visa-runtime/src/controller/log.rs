@@ -15,8 +15,6 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use serde_json::json;
-
 use crate::contract::{JOINTS, STATE_DIM};
 
 /// Topics.
@@ -27,6 +25,98 @@ pub const POLICY_TOPIC: &str = "/dclaw/policy";
 pub const TIMING_TOPIC: &str = "/dclaw/timing";
 /// Episode start and end.
 pub const EPISODE_TOPIC: &str = "/dclaw/episode";
+
+/// The messages of the four topics, one type each: the writer serialises these, and the
+/// channels' JSON schemas are generated from them ([`schemars`]), so the two cannot disagree.
+mod messages {
+    use schemars::JsonSchema;
+    use serde::Serialize;
+
+    use crate::contract::{JOINTS, STATE_DIM};
+
+    /// `/dclaw/state`: what the bus read at one tick.
+    #[derive(Serialize, JsonSchema)]
+    pub(super) struct ClawState {
+        pub episode: u32,
+        pub step: u32,
+        /// Joint angles, rad.
+        pub joints: [f32; JOINTS],
+        /// Joint velocities, rad/s.
+        pub velocities: [f32; JOINTS],
+        /// Joint currents, mA.
+        pub currents_ma: [f32; JOINTS],
+        /// Valve angle, rad (counts turns).
+        pub valve: f32,
+        /// Valve velocity, rad/s.
+        pub valve_velocity: f32,
+    }
+
+    /// `/dclaw/policy`: the policy's input and output at one tick.
+    #[derive(Serialize, JsonSchema)]
+    pub(super) struct Policy {
+        pub episode: u32,
+        pub step: u32,
+        /// The contract's state row.
+        pub state: [f32; STATE_DIM],
+        /// The action, in [−1, 1].
+        pub action: [f32; JOINTS],
+        /// The joint targets sent, rad.
+        pub targets: [f32; JOINTS],
+        /// Goal angle, rad.
+        pub goal: f32,
+        /// (cos, sin) of the goal.
+        pub desired_goal: [f64; 2],
+        /// (cos, sin) of the valve.
+        pub achieved_goal: [f64; 2],
+    }
+
+    /// `/dclaw/timing`: one tick's timing.
+    #[derive(Serialize, JsonSchema)]
+    pub(super) struct Timing {
+        pub read_us: f32,
+        pub infer_us: f32,
+        pub tick_us: f32,
+        pub late_us: f32,
+        pub overruns: u32,
+    }
+
+    /// `/dclaw/episode`: episode events, tagged by `event`.
+    #[derive(Serialize, JsonSchema)]
+    #[serde(tag = "event", rename_all = "lowercase")]
+    pub(super) enum Episode {
+        /// An episode started.
+        Start { episode: u32, goal: f32, valve: f32 },
+        /// A tick whose read failed: no state or action at this step.
+        Gap { episode: u32, step: u32 },
+        /// An episode ended.
+        End {
+            episode: u32,
+            angle_error: f32,
+            success: bool,
+        },
+        /// Records the logger had no room for, since the last such message.
+        Dropped { dropped: u64 },
+    }
+
+    /// The JSON schema of message type `T`, as a channel's schema data.
+    pub(super) fn schema<T: JsonSchema>() -> Vec<u8> {
+        serde_json::to_vec(&schemars::schema_for!(T)).expect("a schema serialises")
+    }
+}
+
+/// Object-safe JSON encoding of the message types, so one write closure takes any of them.
+mod erased {
+    /// A message that encodes itself as JSON.
+    pub(super) trait Message {
+        fn json(&self) -> Vec<u8>;
+    }
+
+    impl<T: serde::Serialize> Message for T {
+        fn json(&self) -> Vec<u8> {
+            serde_json::to_vec(self).expect("a message serialises")
+        }
+    }
+}
 
 /// One control tick, as the tick records it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -157,14 +247,6 @@ pub struct LogStats {
     pub dropped: u64,
 }
 
-fn schema(properties: serde_json::Value) -> Vec<u8> {
-    serde_json::to_vec(&json!({"type": "object", "properties": properties})).expect("schema")
-}
-
-fn arr(n: usize) -> serde_json::Value {
-    json!({"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n})
-}
-
 impl Logger {
     /// Creates `path` and starts the logger; `metadata` goes into the file's "run" metadata
     /// record (model hash, calibration, rate, versions).
@@ -178,39 +260,64 @@ impl Logger {
             .spawn(move || -> Result<LogStats, String> {
                 let err = |e: mcap::McapError| e.to_string();
                 // Uncompressed, small chunks: a reader needs no codec, and a crash loses little.
-                let opts = mcap::WriteOptions::new().compression(None).chunk_size(Some(64 * 1024)).profile("visa");
+                let opts = mcap::WriteOptions::new()
+                    .compression(None)
+                    .chunk_size(Some(64 * 1024))
+                    .profile("visa");
                 let mut w = mcap::Writer::with_options(BufWriter::new(file), opts).map_err(err)?;
-                w.write_metadata(&mcap::records::Metadata { name: "run".into(), metadata }).map_err(err)?;
+                w.write_metadata(&mcap::records::Metadata {
+                    name: "run".into(),
+                    metadata,
+                })
+                .map_err(err)?;
                 let none = BTreeMap::new();
-                let channel = |w: &mut mcap::Writer<BufWriter<File>>, topic: &str, name: &str, props: serde_json::Value| {
-                    let s = w.add_schema(name, "jsonschema", &schema(props)).map_err(err)?;
+                let channel = |w: &mut mcap::Writer<BufWriter<File>>, topic: &str, name: &str, schema: Vec<u8>| {
+                    let s = w.add_schema(name, "jsonschema", &schema).map_err(err)?;
                     w.add_channel(s, topic, "json", &none).map_err(err)
                 };
-                let state = channel(&mut w, STATE_TOPIC, "visa.ClawState", json!({
-                    "episode": {"type": "integer"}, "step": {"type": "integer"},
-                    "joints": arr(JOINTS), "velocities": arr(JOINTS), "currents_ma": arr(JOINTS),
-                    "valve": {"type": "number"}, "valve_velocity": {"type": "number"}}))?;
-                let policy = channel(&mut w, POLICY_TOPIC, "visa.Policy", json!({
-                    "episode": {"type": "integer"}, "step": {"type": "integer"},
-                    "state": arr(STATE_DIM), "action": arr(JOINTS), "targets": arr(JOINTS),
-                    "goal": {"type": "number"}, "desired_goal": arr(2), "achieved_goal": arr(2)}))?;
-                let timing = channel(&mut w, TIMING_TOPIC, "visa.Timing", json!({
-                    "read_us": {"type": "number"}, "infer_us": {"type": "number"}, "tick_us": {"type": "number"},
-                    "late_us": {"type": "number"}, "overruns": {"type": "integer"}}))?;
-                let episode = channel(&mut w, EPISODE_TOPIC, "visa.Episode", json!({
-                    "event": {"type": "string"}, "episode": {"type": "integer"}, "step": {"type": "integer"},
-                    "goal": {"type": "number"}, "valve": {"type": "number"}, "angle_error": {"type": "number"},
-                    "success": {"type": "boolean"}, "dropped": {"type": "integer"}}))?;
+                let state = channel(
+                    &mut w,
+                    STATE_TOPIC,
+                    "visa.ClawState",
+                    messages::schema::<messages::ClawState>(),
+                )?;
+                let policy = channel(
+                    &mut w,
+                    POLICY_TOPIC,
+                    "visa.Policy",
+                    messages::schema::<messages::Policy>(),
+                )?;
+                let timing = channel(
+                    &mut w,
+                    TIMING_TOPIC,
+                    "visa.Timing",
+                    messages::schema::<messages::Timing>(),
+                )?;
+                let episode = channel(
+                    &mut w,
+                    EPISODE_TOPIC,
+                    "visa.Episode",
+                    messages::schema::<messages::Episode>(),
+                )?;
                 let mut stats = LogStats::default();
                 let mut reported_drops = 0u64;
                 let mut last_time = 0u64;
                 let mut seq = 0u32;
                 let mut last_flush = Instant::now();
-                let mut write = |w: &mut mcap::Writer<BufWriter<File>>, ch: u16, t: u64, v: serde_json::Value, stats: &mut LogStats| {
+                let mut write = |w: &mut mcap::Writer<BufWriter<File>>,
+                                 ch: u16,
+                                 t: u64,
+                                 v: &dyn erased::Message,
+                                 stats: &mut LogStats| {
                     seq = seq.wrapping_add(1);
-                    let header = mcap::records::MessageHeader { channel_id: ch, sequence: seq, log_time: t, publish_time: t };
+                    let header = mcap::records::MessageHeader {
+                        channel_id: ch,
+                        sequence: seq,
+                        log_time: t,
+                        publish_time: t,
+                    };
                     stats.messages += 1;
-                    w.write_to_known_channel(&header, &serde_json::to_vec(&v).expect("json")).map_err(err)
+                    w.write_to_known_channel(&header, &v.json()).map_err(err)
                 };
                 loop {
                     let mut idle = true;
@@ -220,32 +327,116 @@ impl Logger {
                         // so that a reader knows the file has holes and where they begin.
                         let drops = dropped_in_thread.load(Ordering::Relaxed);
                         if drops > reported_drops {
-                            write(&mut w, episode, last_time, json!({"event": "dropped", "dropped": drops - reported_drops}), &mut stats)?;
+                            write(
+                                &mut w,
+                                episode,
+                                last_time,
+                                &messages::Episode::Dropped {
+                                    dropped: drops - reported_drops,
+                                },
+                                &mut stats,
+                            )?;
                             reported_drops = drops;
                         }
                         match item {
                             LogItem::Tick(r) => {
                                 last_time = r.time_ns;
-                                write(&mut w, state, r.time_ns, json!({"episode": r.episode, "step": r.step,
-                                    "joints": r.joints, "velocities": r.velocities, "currents_ma": r.currents,
-                                    "valve": r.valve, "valve_velocity": r.valve_velocity}), &mut stats)?;
+                                write(
+                                    &mut w,
+                                    state,
+                                    r.time_ns,
+                                    &messages::ClawState {
+                                        episode: r.episode,
+                                        step: r.step,
+                                        joints: r.joints,
+                                        velocities: r.velocities,
+                                        currents_ma: r.currents,
+                                        valve: r.valve,
+                                        valve_velocity: r.valve_velocity,
+                                    },
+                                    &mut stats,
+                                )?;
                                 let g = r.goal as f64;
                                 let v = r.valve as f64;
-                                write(&mut w, policy, r.time_ns, json!({"episode": r.episode, "step": r.step,
-                                    "state": r.state.to_vec(), "action": r.action, "targets": r.targets, "goal": r.goal,
-                                    "desired_goal": [g.cos(), g.sin()], "achieved_goal": [v.cos(), v.sin()]}), &mut stats)?;
-                                write(&mut w, timing, r.time_ns, json!({"read_us": r.read_us, "infer_us": r.infer_us,
-                                    "tick_us": r.tick_us, "late_us": r.late_us, "overruns": r.overruns}), &mut stats)?;
+                                write(
+                                    &mut w,
+                                    policy,
+                                    r.time_ns,
+                                    &messages::Policy {
+                                        episode: r.episode,
+                                        step: r.step,
+                                        state: r.state,
+                                        action: r.action,
+                                        targets: r.targets,
+                                        goal: r.goal,
+                                        desired_goal: [g.cos(), g.sin()],
+                                        achieved_goal: [v.cos(), v.sin()],
+                                    },
+                                    &mut stats,
+                                )?;
+                                write(
+                                    &mut w,
+                                    timing,
+                                    r.time_ns,
+                                    &messages::Timing {
+                                        read_us: r.read_us,
+                                        infer_us: r.infer_us,
+                                        tick_us: r.tick_us,
+                                        late_us: r.late_us,
+                                        overruns: r.overruns,
+                                    },
+                                    &mut stats,
+                                )?;
                             }
-                            LogItem::Episode(t, EpisodeEvent::Start { episode: e, goal, valve }) => {
-                                write(&mut w, episode, t, json!({"event": "start", "episode": e, "goal": goal, "valve": valve}), &mut stats)?;
+                            LogItem::Episode(
+                                t,
+                                EpisodeEvent::Start {
+                                    episode: e,
+                                    goal,
+                                    valve,
+                                },
+                            ) => {
+                                write(
+                                    &mut w,
+                                    episode,
+                                    t,
+                                    &messages::Episode::Start {
+                                        episode: e,
+                                        goal,
+                                        valve,
+                                    },
+                                    &mut stats,
+                                )?;
                             }
                             LogItem::Episode(t, EpisodeEvent::Gap { episode: e, step }) => {
                                 last_time = t;
-                                write(&mut w, episode, t, json!({"event": "gap", "episode": e, "step": step}), &mut stats)?;
+                                write(
+                                    &mut w,
+                                    episode,
+                                    t,
+                                    &messages::Episode::Gap { episode: e, step },
+                                    &mut stats,
+                                )?;
                             }
-                            LogItem::Episode(t, EpisodeEvent::End { episode: e, angle_error, success }) => {
-                                write(&mut w, episode, t, json!({"event": "end", "episode": e, "angle_error": angle_error, "success": success}), &mut stats)?;
+                            LogItem::Episode(
+                                t,
+                                EpisodeEvent::End {
+                                    episode: e,
+                                    angle_error,
+                                    success,
+                                },
+                            ) => {
+                                write(
+                                    &mut w,
+                                    episode,
+                                    t,
+                                    &messages::Episode::End {
+                                        episode: e,
+                                        angle_error,
+                                        success,
+                                    },
+                                    &mut stats,
+                                )?;
                             }
                         }
                     }
@@ -257,7 +448,15 @@ impl Logger {
                     if consumer.is_abandoned() && consumer.is_empty() {
                         let drops = dropped_in_thread.load(Ordering::Relaxed);
                         if drops > reported_drops {
-                            write(&mut w, episode, last_time, json!({"event": "dropped", "dropped": drops - reported_drops}), &mut stats)?;
+                            write(
+                                &mut w,
+                                episode,
+                                last_time,
+                                &messages::Episode::Dropped {
+                                    dropped: drops - reported_drops,
+                                },
+                                &mut stats,
+                            )?;
                         }
                         stats.dropped = drops;
                         w.finish().map_err(err)?;
