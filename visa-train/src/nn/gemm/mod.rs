@@ -428,4 +428,136 @@ mod tests {
         assert_eq!("f32".parse::<Precision>(), Ok(Precision::F32));
         assert!("fp8".parse::<Precision>().unwrap_err().contains("fp8"));
     }
+
+    /// `n` floats in their own mapping, flush against an inaccessible page on the side
+    /// `after` says (and the other side too when the floats fill whole pages): a read of one
+    /// float past the operand's end (or before its start) faults at once, which no test of
+    /// the numbers alone would catch. The address sanitizer and Miri need a nightly compiler,
+    /// and valgrind does not decode AVX-512 or AMX; this runs the real kernels.
+    #[cfg(target_os = "linux")]
+    struct Guarded {
+        map: *mut libc::c_void,
+        map_len: usize,
+        data: *mut f32,
+        n: usize,
+    }
+
+    #[cfg(target_os = "linux")]
+    impl Guarded {
+        fn new(values: &[f32], after: bool) -> Guarded {
+            let page = 4096;
+            let bytes = values.len() * 4;
+            let body = bytes.div_ceil(page).max(1) * page;
+            let map_len = body + 2 * page;
+            // SAFETY: a fresh anonymous mapping; the guard pages are its first and last.
+            unsafe {
+                let map = libc::mmap(
+                    std::ptr::null_mut(),
+                    map_len,
+                    libc::PROT_READ | libc::PROT_WRITE,
+                    libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
+                    -1,
+                    0,
+                );
+                assert_ne!(map, libc::MAP_FAILED, "mmap");
+                let base = map as *mut u8;
+                assert_eq!(libc::mprotect(map, page, libc::PROT_NONE), 0);
+                assert_eq!(
+                    libc::mprotect(base.add(page + body) as *mut _, page, libc::PROT_NONE),
+                    0
+                );
+                let start = if after {
+                    base.add(page + body - bytes)
+                } else {
+                    base.add(page)
+                };
+                let data = start as *mut f32;
+                std::ptr::copy_nonoverlapping(values.as_ptr(), data, values.len());
+                Guarded {
+                    map,
+                    map_len,
+                    data,
+                    n: values.len(),
+                }
+            }
+        }
+
+        fn get(&self) -> &[f32] {
+            // SAFETY: `n` initialised floats inside the mapping, which lives as long as `self`.
+            unsafe { std::slice::from_raw_parts(self.data, self.n) }
+        }
+
+        fn get_mut(&mut self) -> &mut [f32] {
+            // SAFETY: as `get`, borrowed mutably through `self`.
+            unsafe { std::slice::from_raw_parts_mut(self.data, self.n) }
+        }
+    }
+
+    #[cfg(target_os = "linux")]
+    impl Drop for Guarded {
+        fn drop(&mut self) {
+            // SAFETY: the mapping made in `new`.
+            unsafe {
+                libc::munmap(self.map, self.map_len);
+            }
+        }
+    }
+
+    /// Every kernel (both f32 ones, and the bf16 path: AMX where the CPU has it) reads and
+    /// writes only inside its operands: each operand sits flush against an inaccessible page,
+    /// after its end and then before its start, on shapes whose k leaves a partial block of 32
+    /// (and of 16, the AMX packing's edge), every transpose; and the results still match.
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn kernels_stay_inside_their_operands() {
+        let mut rng = StdRng::seed_from_u64(9);
+        let mut f32_kernels: Vec<(&str, Sgemm)> = vec![("portable", portable_sgemm)];
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            f32_kernels.push(("fma", fma::sgemm));
+        }
+        for (m, k, n) in [
+            (1, 1, 1),
+            (3, 7, 5),
+            (16, 15, 16),
+            (17, 33, 31),
+            (29, 47, 64),
+            (64, 64, 64),
+            (5, 100, 3),
+        ] {
+            for (a_t, b_t) in [(false, false), (true, false), (false, true), (true, true)] {
+                let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let want = reference(m, k, n, &a, a_t, &b, b_t, |x| x);
+                for after in [true, false] {
+                    let (ga, gb) = (Guarded::new(&a, after), Guarded::new(&b, after));
+                    for (name, kernel) in &f32_kernels {
+                        let mut gc = Guarded::new(&vec![0.0; m * n], after);
+                        kernel(m, k, n, 1.0, ga.get(), a_t, gb.get(), b_t, 0.0, gc.get_mut());
+                        for (got, w) in gc.get().iter().zip(&want) {
+                            assert!((*got as f64 - w).abs() < 1e-4 * (1.0 + k as f64), "{name} {m}×{k}×{n}");
+                        }
+                    }
+                    let mut gc = Guarded::new(&vec![0.0; m * n], after);
+                    gemm(
+                        Precision::Bf16,
+                        m,
+                        k,
+                        n,
+                        1.0,
+                        ga.get(),
+                        a_t,
+                        gb.get(),
+                        b_t,
+                        0.0,
+                        gc.get_mut(),
+                    );
+                    let rounded = reference(m, k, n, &a, a_t, &b, b_t, round_bf16);
+                    for (got, w) in gc.get().iter().zip(&rounded) {
+                        assert!((*got as f64 - w).abs() < 1e-4 * (1.0 + k as f64), "bf16 {m}×{k}×{n}");
+                    }
+                }
+            }
+        }
+    }
 }
