@@ -14,6 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::learners::{Algo, LearnerConfig, SafeObjective};
 use crate::replay::{strong_unbias, truncated_geometric, Augmentation};
 use crate::report::mean_std;
+use crate::report::mi::{run as mi_run, MiRow, MiSetup, Objective, Positives};
 use crate::report::plot::{mean_band, save_grid, Plot, Series};
 use crate::run::{metrics_column, read_metrics, Progress, Run, TrainConfig};
 
@@ -414,12 +415,24 @@ pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
 /// analytic D, J and U, trained at B = 128 on unbiased and on near-only positives, evaluated on
 /// unbiased held-out pairs at K = 128 and 1024, over `seeds`. `steps` gradient steps each.
 pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String) -> Result<Vec<PathBuf>> {
-    use crate::report::mi::{run, MiRow, MiSetup, Objective, Positives};
+    let (csv, all) = mi_rows(seeds, steps);
+    let csv_path = out.join("mi-estimation.csv");
+    std::fs::write(&csv_path, csv).with_context(|| format!("write {}", csv_path.display()))?;
+    let stats = MiStats(&all);
+    mi_tables(&stats, seeds, steps, summary);
+    let png = out.join("mi-estimation.png");
+    crate::report::plot::save_grid(&mi_panels(&stats), 2, &png, 760, 460)?;
+    Ok(vec![csv_path, png])
+}
+
+/// Every objective's rows of the study over `seeds` seeds, both positive laws: the CSV and
+/// the rows.
+fn mi_rows(seeds: u64, steps: usize) -> (String, Vec<(Positives, MiRow)>) {
+    let g = MiSetup::new(Positives::Unbiased).gaussians;
+    let mut all: Vec<(Positives, MiRow)> = Vec::new();
     let mut csv = String::from(
         "positives,seed,objective,k,d,j,u,log_k,i_nce,i_bo,i_club,safe,lva_row_std,max_abs_logit,pmi_error,pmi_error_near,pmi_error_far,diverged_at\n",
     );
-    let g = MiSetup::new(Positives::Unbiased).gaussians;
-    let mut all: Vec<(Positives, MiRow)> = Vec::new();
     for positives in [Positives::Unbiased, Positives::Near] {
         for seed in 0..seeds {
             let setup = MiSetup {
@@ -427,7 +440,7 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
                 steps,
                 ..MiSetup::new(positives)
             };
-            for r in run(&setup) {
+            for r in mi_run(&setup) {
                 let _ = writeln!(
                     csv,
                     "{},{seed},{},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{}",
@@ -453,17 +466,29 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
             }
         }
     }
-    let csv_path = out.join("mi-estimation.csv");
-    std::fs::write(&csv_path, csv).with_context(|| format!("write {}", csv_path.display()))?;
-    let objectives = Objective::all();
-    let stat = |positives: Positives, k: usize, o: Objective, f: fn(&MiRow) -> f64| {
-        let v: Vec<f64> = all
+    (csv, all)
+}
+
+/// Mean and sample std over seeds of one figure of the study's rows.
+struct MiStats<'a>(&'a [(Positives, MiRow)]);
+
+impl MiStats<'_> {
+    fn stat(&self, positives: Positives, k: usize, o: Objective, f: fn(&MiRow) -> f64) -> (f64, f64) {
+        let v: Vec<f64> = self
+            .0
             .iter()
             .filter(|(p, r)| *p == positives && r.k == k && r.objective == o)
             .map(|(_, r)| f(r))
             .collect();
         mean_std(&v)
-    };
+    }
+}
+
+/// The study's tables, one per positive law and K, into `summary`.
+fn mi_tables(stats: &MiStats, seeds: u64, steps: usize, summary: &mut String) {
+    let g = MiSetup::new(Positives::Unbiased).gaussians;
+    let objectives = Objective::all();
+    let stat = |p, k, o, f| stats.stat(p, k, o, f);
     let _ = writeln!(
         summary,
         "\nThree Gaussians per dimension (d = {}, ρ = {}, a = {}, b = {}): **D = I(x; y) = {:.3}**, **J = I(x; (y, z)) = {:.3}**, U = J − D = {:.3} nats. Critics: linear maps of [x, 1], [y, y²] and [y, z, y², z², yz] (the true PMI is representable), B = 128, {steps} Adam steps, {seeds} seed(s); held-out unbiased pairs. Mean ± std over seeds. `near` trains on positives with |ε| ≤ {} in every dimension only; the far error is at held-out positives outside that region.",
@@ -503,6 +528,13 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
             }
         }
     }
+}
+
+/// The study's four panels at K = 1024.
+fn mi_panels(stats: &MiStats) -> [Plot; 4] {
+    let g = MiSetup::new(Positives::Unbiased).gaussians;
+    let objectives = Objective::all();
+    let stat = |p, k, o, f| stats.stat(p, k, o, f);
     // Panels: one short segment per objective (x = its index, ±1 std band over seeds), so that
     // no line joins two objectives, and the truth as a horizontal line.
     let panel = |title: &str, y_label: &str, positives, f: fn(&MiRow) -> f64, truth: Option<(&str, f64)>| {
@@ -543,7 +575,7 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
             series,
         }
     };
-    let panels = [
+    [
         panel(
             "I_NCE(L_v) + log K, unbiased, K = 1024",
             "nats",
@@ -572,10 +604,7 @@ pub fn mi_estimation(out: &Path, seeds: u64, steps: usize, summary: &mut String)
             |r| r.pmi_error_far,
             None,
         ),
-    ];
-    let png = out.join("mi-estimation.png");
-    crate::report::plot::save_grid(&panels, 2, &png, 760, 460)?;
-    Ok(vec![csv_path, png])
+    ]
 }
 
 /// Runs experiment `name` end to end into `out`: trains (resuming), then writes its data,

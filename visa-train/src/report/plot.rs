@@ -206,23 +206,7 @@ impl Plot {
         if x1 <= x0 {
             x1 = x0 + 1.0;
         }
-        let (y0, y1) = self.y_range.unwrap_or_else(|| {
-            let ys = self
-                .series
-                .iter()
-                .flat_map(|s| s.y.iter().copied().chain(s.band.iter().flat_map(|(a, b)| [*a, *b])));
-            let (a, b) = ys
-                .filter(|v| v.is_finite())
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-            if !a.is_finite() {
-                (0.0, 1.0)
-            } else if b - a < 1e-12 {
-                (a - 0.5, b + 0.5)
-            } else {
-                let pad = 0.05 * (b - a);
-                (a - pad, b + pad)
-            }
-        });
+        let (y0, y1) = self.y_range.unwrap_or_else(|| self.y_extent());
         let sx = |x: f64| ax as f64 + (x - x0) / (x1 - x0) * aw as f64;
         let sy = |y: f64| ay as f64 + (1.0 - (y - y0) / (y1 - y0)) * ah as f64;
         // Grid and ticks.
@@ -247,28 +231,7 @@ impl Plot {
         // Bands, then lines.
         for (k, s) in self.series.iter().enumerate() {
             let c = PALETTE[k % PALETTE.len()];
-            if s.band.len() == s.x.len() && s.x.len() > 1 {
-                for w in 0..s.x.len() - 1 {
-                    let (xa, xb) = (sx(s.x[w]), sx(s.x[w + 1]));
-                    let steps = (xb - xa).ceil().max(1.0) as usize;
-                    for q in 0..=steps {
-                        let f = q as f64 / steps as f64;
-                        let x = xa + (xb - xa) * f;
-                        let lo = s.band[w].0 + (s.band[w + 1].0 - s.band[w].0) * f;
-                        let hi = s.band[w].1 + (s.band[w + 1].1 - s.band[w].1) * f;
-                        let (ya, yb) = (sy(hi.min(y1)).max(ay as f64), sy(lo.max(y0)).min((ay + ah) as f64));
-                        let mut y = ya.round() as i64;
-                        while y <= yb.round() as i64 {
-                            let xi = x.round() as i64;
-                            if xi >= 0 && y >= 0 && (xi as u32) < img.width() && (y as u32) < img.height() {
-                                let p = *img.get_pixel(xi as u32, y as u32);
-                                img.put_pixel(xi as u32, y as u32, mix(p, c, 0.18));
-                            }
-                            y += 1;
-                        }
-                    }
-                }
-            }
+            shade_band(img, s, c, (&sx, &sy), (ay, ah), (y0, y1));
         }
         for (k, s) in self.series.iter().enumerate() {
             let c = Rgb(PALETTE[k % PALETTE.len()]);
@@ -326,9 +289,62 @@ impl Plot {
         }
     }
 
+    /// The series' y extent (bands included), padded by 5 %; (0, 1) when there is none.
+    fn y_extent(&self) -> (f64, f64) {
+        let ys = self
+            .series
+            .iter()
+            .flat_map(|s| s.y.iter().copied().chain(s.band.iter().flat_map(|(a, b)| [*a, *b])));
+        let (a, b) = ys
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        if !a.is_finite() {
+            (0.0, 1.0)
+        } else if b - a < 1e-12 {
+            (a - 0.5, b + 0.5)
+        } else {
+            let pad = 0.05 * (b - a);
+            (a - pad, b + pad)
+        }
+    }
+
     /// Renders the panel alone as a `w × h` PNG.
     pub fn save(&self, out: &Path, w: u32, h: u32) -> Result<()> {
         save_grid(std::slice::from_ref(self), 1, out, w, h)
+    }
+}
+
+/// Shades series `s`'s band in colour `c` between its points, clipped to the axes (`sx`, `sy`
+/// map data to pixels; the axes span rows `ay` to `ay + ah` and values `y0` to `y1`).
+fn shade_band(
+    img: &mut RgbImage,
+    s: &Series,
+    c: [u8; 3],
+    (sx, sy): (&dyn Fn(f64) -> f64, &dyn Fn(f64) -> f64),
+    (ay, ah): (i64, i64),
+    (y0, y1): (f64, f64),
+) {
+    if s.band.len() == s.x.len() && s.x.len() > 1 {
+        for w in 0..s.x.len() - 1 {
+            let (xa, xb) = (sx(s.x[w]), sx(s.x[w + 1]));
+            let steps = (xb - xa).ceil().max(1.0) as usize;
+            for q in 0..=steps {
+                let f = q as f64 / steps as f64;
+                let x = xa + (xb - xa) * f;
+                let lo = s.band[w].0 + (s.band[w + 1].0 - s.band[w].0) * f;
+                let hi = s.band[w].1 + (s.band[w + 1].1 - s.band[w].1) * f;
+                let (ya, yb) = (sy(hi.min(y1)).max(ay as f64), sy(lo.max(y0)).min((ay + ah) as f64));
+                let mut y = ya.round() as i64;
+                while y <= yb.round() as i64 {
+                    let xi = x.round() as i64;
+                    if xi >= 0 && y >= 0 && (xi as u32) < img.width() && (y as u32) < img.height() {
+                        let p = *img.get_pixel(xi as u32, y as u32);
+                        img.put_pixel(xi as u32, y as u32, mix(p, c, 0.18));
+                    }
+                    y += 1;
+                }
+            }
+        }
     }
 }
 

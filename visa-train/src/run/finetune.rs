@@ -274,6 +274,40 @@ impl FinetuneProgress for () {
     fn update(&mut self, _: u64, _: u64, _: f32) {}
 }
 
+/// Held-out episodes: a seeded shuffle, at least one held out when there are two or more.
+/// Returns the training episodes, the held-out ones and the held-out goals.
+#[allow(clippy::type_complexity)]
+fn split_holdout(
+    data: &LoggedData,
+    holdout: f64,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<Episode>, Vec<Episode>, Vec<Vec<[f32; GOAL_DIM]>>) {
+    let mut order: Vec<usize> = (0..data.episodes.len()).collect();
+    order.shuffle(rng);
+    let n_hold = if data.episodes.len() >= 2 {
+        ((data.episodes.len() as f64 * holdout).round() as usize).clamp(1, data.episodes.len() - 1)
+    } else {
+        0
+    };
+    let (hold_idx, train_idx) = order.split_at(n_hold);
+    let episodes = |idx: &[usize]| idx.iter().map(|&i| data.episodes[i].clone()).collect();
+    let goals = hold_idx.iter().map(|&i| data.goals[i].clone()).collect();
+    (episodes(train_idx), episodes(hold_idx), goals)
+}
+
+/// Writes the fine-tuned checkpoint into `out`, with the run's history (`config.json`,
+/// `metrics.csv`) from `from`, so curves and resumption keep working.
+fn save_beside(ck: &Checkpoint, from: &Path, out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
+    for f in ["config.json", "metrics.csv"] {
+        let src = from.join(f);
+        if src.exists() && out != from {
+            std::fs::copy(&src, out.join(f)).with_context(|| format!("copy {}", src.display()))?;
+        }
+    }
+    ck.save(out)
+}
+
 /// Fine-tunes the run in `from` on `logs` and writes a new run into `out`.
 pub fn finetune(
     logs: &[PathBuf],
@@ -314,24 +348,8 @@ pub fn finetune(
         .continue_as(algo, config.seed)
         .map_err(anyhow::Error::msg)?;
     agent.config.objective.bc = config.bc;
-    // Held-out episodes: a seeded shuffle, at least one held out when there are two or more.
-    let mut order: Vec<usize> = (0..data.episodes.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    order.shuffle(&mut rng);
-    let n_hold = if data.episodes.len() >= 2 {
-        ((data.episodes.len() as f64 * config.holdout).round() as usize).clamp(1, data.episodes.len() - 1)
-    } else {
-        0
-    };
-    let (hold_idx, train_idx) = order.split_at(n_hold);
-    let pick = |idx: &[usize]| -> (Vec<Episode>, Vec<Vec<[f32; GOAL_DIM]>>) {
-        (
-            idx.iter().map(|&i| data.episodes[i].clone()).collect(),
-            idx.iter().map(|&i| data.goals[i].clone()).collect(),
-        )
-    };
-    let (train_eps, _) = pick(train_idx);
-    let (hold_eps, hold_goals) = pick(hold_idx);
+    let (train_eps, hold_eps, hold_goals) = split_holdout(&data, config.holdout, &mut rng);
     let mut log_buffer = ReplayBuffer::new(usize::MAX);
     for e in &train_eps {
         log_buffer.push(e.clone());
@@ -383,15 +401,7 @@ pub fn finetune(
     agent.config.objective.bc = 0.0;
     ck.config.learner = agent.config.clone();
     ck.agent = agent;
-    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
-    // The run's history comes along, so curves and resumption keep working.
-    for f in ["config.json", "metrics.csv"] {
-        let src = from.join(f);
-        if src.exists() && out != from {
-            std::fs::copy(&src, out.join(f)).with_context(|| format!("copy {}", src.display()))?;
-        }
-    }
-    ck.save(out)?;
+    save_beside(&ck, from, out)?;
     let report = FinetuneReport {
         config,
         files: logs.iter().map(|p| p.display().to_string()).collect(),
