@@ -403,26 +403,23 @@ impl Agent {
         }
         work.actor_grad.resize(self.actor.params.len(), 0.0);
         let log_prob_mean = match self.config.algo {
-            Algo::CrlNce | Algo::CrlCpc => crl::gradients(
-                &self.config,
-                &self.critics,
-                &self.actor,
-                batch,
-                eps,
-                alpha,
-                work,
-                &mut stats,
-            ),
-            Algo::Visa => visa::gradients(
-                &self.config,
-                &self.critics,
-                &self.actor,
-                batch,
-                eps,
-                alpha,
-                work,
-                &mut stats,
-            ),
+            Algo::CrlNce | Algo::CrlCpc | Algo::Visa => {
+                let gradients = if self.config.algo == Algo::Visa {
+                    visa::gradients
+                } else {
+                    crl::gradients
+                };
+                gradients(
+                    &self.config,
+                    &self.critics,
+                    &self.actor,
+                    batch,
+                    eps,
+                    alpha,
+                    work,
+                    &mut stats,
+                )
+            }
             Algo::CLearning => c_learning::gradients(
                 &self.config,
                 &self.critics,
