@@ -267,7 +267,22 @@ fn train_and_bench_update_share_the_library_defaults() {
     let out = run(&["train", "--print-config"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let printed: visa_train::run::TrainConfig = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(printed, visa_train::run::TrainConfig::main_job());
+    let main = visa_train::run::TrainConfig::main_job();
+    assert_eq!(printed, main);
+    // The defaults `--help` quotes in words are the library's.
+    let help = String::from_utf8_lossy(&run(&["train", "--help"]).stdout).replace('\n', " ");
+    let says = |flag: &str, value: String| {
+        let at = help
+            .find(&format!("{flag} <"))
+            .unwrap_or_else(|| panic!("{flag} in --help"));
+        let text = &help[at..(at + 300).min(help.len())];
+        assert!(text.contains(&value), "{flag}: `{value}` not in `{text}`");
+    };
+    says("--envs", format!("({})", main.envs));
+    says("--utd", format!("({})", main.utd));
+    says("--eval-episodes", format!("({})", main.eval_episodes));
+    says("--repr", format!("({})", main.learner.networks.repr));
+    says("--seed", format!("({})", main.seed));
     let out = run(&[
         "train",
         "--algo",
