@@ -83,7 +83,28 @@ pub(super) fn gradients(
         critics[c].backward(&mut work.tapes[c], &df, ParamGrad::Set(&mut work.grads[c]), None);
     }
     stats.critic_loss = critic_loss;
-    // Actor: mean(α·log π − min(f₁, f₂)) at (s, ã, g) with the actor's goals.
+    let lp = actor_gradients(cfg, critics, actor, batch, eps[0], alpha, work, stats);
+    if !w.iter().all(|v| v.is_finite()) {
+        return Err("C-learning importance weight");
+    }
+    Ok(lp)
+}
+
+/// The actor's gradient into `work.actor_grad` for its loss mean(α·log π − min(f₁, f₂)) at
+/// (s, ã, g) with the actor's goals, the classifiers frozen. Returns the mean log π.
+#[allow(clippy::too_many_arguments)]
+fn actor_gradients(
+    cfg: &LearnerConfig,
+    critics: &[Mlp],
+    actor: &Mlp,
+    batch: &Batch,
+    eps: &[f32],
+    alpha: f32,
+    work: &mut UpdateBuffers,
+    stats: &mut UpdateStats,
+) -> f32 {
+    let b = batch.rows;
+    let w_in = STATE_DIM + JOINTS + GOAL_DIM;
     let goal_rows: Vec<usize> = (0..b)
         .map(|i| batch.actor_goal_row(i, cfg.objective.random_goal_frac))
         .collect();
@@ -93,7 +114,7 @@ pub(super) fn gradients(
         .collect();
     actor_input_rows(&batch.state, &ag, b, work.actor.input_mut(b, ACTOR_INPUT));
     let out = actor.forward_tape(b, &mut work.actor);
-    let s = sample_actor(out, b, eps[0]);
+    let s = sample_actor(out, b, eps);
     let mut xa = vec![0.0; b * w_in];
     concat(
         &[(&batch.state, STATE_DIM), (&s.actions, JOINTS), (&ag, GOAL_DIM)],
@@ -132,8 +153,5 @@ pub(super) fn gradients(
     let dout = actor_output_grad(&s, &da, alpha, b);
     actor.backward(&mut work.actor, &dout, ParamGrad::Set(&mut work.actor_grad), None);
     stats.actor_loss = alpha * lp - q / b as f32;
-    if !w.iter().all(|v| v.is_finite()) {
-        return Err("C-learning importance weight");
-    }
-    Ok(lp)
+    lp
 }
