@@ -92,7 +92,7 @@ pub(super) fn gradients(
 
 /// The actor's gradient into `work.actor_grad` for its loss mean(α·log π − min(f₁, f₂)) at
 /// (s, ã, g) with the actor's goals, the classifiers frozen. Returns the mean log π.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn actor_gradients(
     cfg: &LearnerConfig,
     critics: &[Mlp],
