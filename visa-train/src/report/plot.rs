@@ -453,9 +453,18 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
 /// The (task, group key, label) of an older build's `config.json`.
 fn old_run_group(mut value: serde_json::Value) -> Option<(String, String, String)> {
     let task = value.get("task")?.as_str()?.to_string();
-    let algo: crate::learners::Algo = serde_json::from_value(value.get("learner")?.get("algo")?.clone()).ok()?;
+    let learner = value.get("learner")?;
+    let algo: crate::learners::Algo = serde_json::from_value(learner.get("algo")?.clone()).ok()?;
+    // ViSA's reading, under its name of the time (`safe`, or `safe_sign` before it had five).
+    let safe = ["safe", "safe_sign"]
+        .iter()
+        .find_map(|k| serde_json::from_value::<crate::learners::SafeObjective>(learner.get(*k)?.clone()).ok());
+    let label = match safe {
+        Some(safe) if algo == crate::learners::Algo::Visa => format!("{algo} {safe} (older run)"),
+        _ => format!("{algo} (older run)"),
+    };
     value.as_object_mut()?.remove("seed");
-    Some((task, value.to_string(), format!("{algo} (older run)")))
+    Some((task, value.to_string(), label))
 }
 
 fn run_group(cfg: &crate::run::TrainConfig) -> Result<(String, String)> {
@@ -569,6 +578,24 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An older build's config.json (flat learner settings, `safe_sign`) still groups and is
+    /// labelled by learner and reading; seeds merge, other settings do not.
+    #[test]
+    fn older_runs_group_by_their_settings_less_the_seed() {
+        let old = |seed: u64, gamma: f64| {
+            serde_json::json!({"task": "dclaw-turn-uniform", "seed": seed,
+                "learner": {"algo": "Visa", "safe_sign": "Ours", "gamma": gamma, "mirror": false}})
+        };
+        let (task, key0, label) = old_run_group(old(0, 0.99)).unwrap();
+        assert_eq!(
+            (task.as_str(), label.as_str()),
+            ("dclaw-turn-uniform", "visa ours (older run)")
+        );
+        assert_eq!(old_run_group(old(1, 0.99)).unwrap().1, key0);
+        assert_ne!(old_run_group(old(0, 0.95)).unwrap().1, key0);
+        assert!(old_run_group(serde_json::json!({"task": "x"})).is_none());
+    }
 
     /// A user's CSV with quoted fields (a label holding a comma, a quoted number) plots with
     /// the band over the rows that share x; a column that is not a number is named.
