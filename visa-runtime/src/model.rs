@@ -250,52 +250,28 @@ impl Default for Scratch {
     }
 }
 
-/// A small, seeded generator for exploration noise (xoshiro128++), so that the `no_std`
-/// core needs no RNG crate and collection runs are reproducible.
+/// The seeded generator of exploration noise: `rand_xoshiro`'s xoshiro128++ (small, `no_std`)
+/// with `rand_distr`'s normal samples, so collection runs on the robot are reproducible.
 #[derive(Debug, Clone)]
-pub struct NoiseRng {
-    s: [u32; 4],
-}
+pub struct NoiseRng(rand_xoshiro::Xoshiro128PlusPlus);
 
 impl NoiseRng {
     /// Seeded generator.
     pub fn new(seed: u64) -> NoiseRng {
-        // SplitMix64 to spread the seed over the state.
-        let mut z = seed;
-        let mut next = || {
-            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut x = z;
-            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            x ^ (x >> 31)
-        };
-        let (a, b) = (next(), next());
-        NoiseRng {
-            s: [a as u32, (a >> 32) as u32, b as u32, (b >> 32) as u32 | 1],
-        }
-    }
-
-    fn next_u32(&mut self) -> u32 {
-        let r = self.s[0].wrapping_add(self.s[3]).rotate_left(7).wrapping_add(self.s[0]);
-        let t = self.s[1] << 9;
-        self.s[2] ^= self.s[0];
-        self.s[3] ^= self.s[1];
-        self.s[1] ^= self.s[2];
-        self.s[0] ^= self.s[3];
-        self.s[2] ^= t;
-        self.s[3] = self.s[3].rotate_left(11);
-        r
+        use rand::SeedableRng;
+        NoiseRng(rand_xoshiro::Xoshiro128PlusPlus::seed_from_u64(seed))
     }
 
     /// Uniform in (0, 1].
     pub fn uniform(&mut self) -> f32 {
-        ((self.next_u32() >> 8) as f32 + 1.0) / (1u32 << 24) as f32
+        use rand::Rng;
+        1.0 - self.0.random::<f32>()
     }
 
-    /// Standard normal (Box–Muller).
+    /// Standard normal.
     pub fn normal(&mut self) -> f32 {
-        let (u, v) = (self.uniform(), self.uniform());
-        libm::sqrtf(-2.0 * libm::logf(u)) * libm::cosf(core::f32::consts::TAU * v)
+        use rand::Rng;
+        self.0.sample(rand_distr::StandardNormal)
     }
 }
 
