@@ -193,7 +193,7 @@ impl LearnerConfig {
         Ok(())
     }
 
-    /// Whether each minibatch row needs a second augmented state ([`Batch::alt_augmented_goal`]).
+    /// Whether each minibatch row needs a second augmented state ([`super::Batch::alt_augmented_goal`]).
     pub fn needs_alt_augmented(&self) -> bool {
         self.algo == Algo::Visa && self.objective.safe == SafeObjective::Conditional
     }

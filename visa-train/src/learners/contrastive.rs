@@ -2,9 +2,9 @@
 //! L_ij = ψ(s_i, a_i)ᵀφ(g_j), and the two phases of their update around the objective each
 //! learner puts on the logits ([`super::crl`], [`super::visa`]).
 //!
-//! Two phases of two balanced branches each (multiply-accumulates per row in brackets, see
-//! `PERF.md`): forwards of ψ and φ [171k] beside φ̂, the actor and the actor's pass through ψ
-//! [248k]; then the backwards of ψ and φ [342k] beside the actor's side and φ̂ [407k].
+//! Two phases of two balanced branches each (multiply-accumulates per row in parentheses, see
+//! `PERF.md`): forwards of ψ and φ (171k) beside φ̂, the actor and the actor's pass through ψ
+//! (248k); then the backwards of ψ and φ (342k) beside the actor's side and φ̂ (407k).
 
 use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS, STATE_DIM, VALVE_IN_STATE};
 
