@@ -133,7 +133,7 @@ pub(super) fn forward(
     let UpdateBuffers {
         tapes: [t_psi, t_phi, t_hat],
         actor: actor_tape,
-        at_policy: [through_psi, _],
+        at_policy: [psi_at_policy, _],
         lv,
         dlv,
         sm_v,
@@ -169,8 +169,8 @@ pub(super) fn forward(
                 critics[2].forward_tape(b, t_hat);
             }
             let s = sample_actor(actor.forward_tape(b, actor_tape), b, eps);
-            cfg.sa_input(&batch.state, &s.actions, b, through_psi.input_mut(b, sa_in));
-            critics[0].forward_tape(b, through_psi);
+            cfg.sa_input(&batch.state, &s.actions, b, psi_at_policy.input_mut(b, sa_in));
+            critics[0].forward_tape(b, psi_at_policy);
             s
         },
     );
@@ -221,7 +221,7 @@ pub(super) fn actor_and_backward(
     let UpdateBuffers {
         tapes: [t_psi, t_phi, t_hat],
         actor: actor_tape,
-        at_policy: [through_psi, _],
+        at_policy: [psi_at_policy, _],
         grads,
         actor_grad,
         dz,
@@ -230,7 +230,7 @@ pub(super) fn actor_and_backward(
         phi_buf: phi,
         ..
     } = buf;
-    let zpi = through_psi.output();
+    let zpi = psi_at_policy.output();
     let mut q = 0.0;
     let mut dzpi = vec![0.0; b * r];
     for (i, &gi) in fwd.goal_rows.iter().enumerate() {
@@ -254,7 +254,7 @@ pub(super) fn actor_and_backward(
         },
         || {
             let mut dx = vec![0.0; b * sa_in];
-            critics[0].backward(through_psi, &dzpi, ParamGrad::Skip, Some(&mut dx));
+            critics[0].backward(psi_at_policy, &dzpi, ParamGrad::Skip, Some(&mut dx));
             let da: Vec<f32> = dx
                 .chunks_exact(sa_in)
                 .flat_map(|row| row[STATE_DIM..STATE_DIM + JOINTS].iter().copied())
