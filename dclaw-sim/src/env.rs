@@ -10,6 +10,7 @@ use visa_runtime::contract::{
     STATE_DIM,
 };
 
+use crate::gaps::{EpisodeGaps, Gaps};
 use crate::model::DClawModel;
 use crate::sim::{Params, Sim};
 use crate::task::{dense_reward, robel_success, unit_circle_success, Task};
@@ -32,6 +33,9 @@ pub struct EnvConfig {
     /// the dynamics of every episode without `random_dynamics`, and the centre of the draws
     /// with it.
     pub plant: PlantCentre,
+    /// The sim-to-real gaps drawn at each reset, on top of the plant (and of
+    /// `random_dynamics`); none by default.
+    pub gaps: Gaps,
 }
 
 /// The identified (or nominal) plant parameters an environment is centred on.
@@ -88,6 +92,7 @@ impl EnvConfig {
             substeps: 40,
             horizon: task.episode_len(),
             plant: PlantCentre::default(),
+            gaps: Gaps::NONE,
         }
     }
 }
@@ -155,6 +160,13 @@ pub struct Env {
     goal_velocity: f64,
     last_action: [f32; JOINTS],
     noise: [f64; JOINTS + 1],
+    /// This episode's draw of `config.gaps`.
+    gaps: EpisodeGaps,
+    /// The servo targets in effect (what a latency keeps applying), in the true joint frame.
+    applied: [f64; JOINTS],
+    /// The joints as last read through the encoders: with gaps on, the action transform sees
+    /// these, as the controller on the robot does.
+    seen_joints: [f64; JOINTS],
     active: bool,
     diverged: u64,
     calib: calib::Calibration,
@@ -173,6 +185,9 @@ impl Env {
             goal_velocity: 0.0,
             last_action: [0.0; JOINTS],
             noise: [0.0; JOINTS + 1],
+            gaps: EpisodeGaps::default(),
+            applied: [0.0; JOINTS],
+            seen_joints: [0.0; JOINTS],
             active: false,
             diverged: 0,
             calib: calib::Calibration::dclaw_default(),
@@ -242,14 +257,21 @@ impl Env {
     /// Starts an episode from `seed`; bit-for-bit reproducible on one machine.
     pub fn reset(&mut self, seed: u64) -> Observation {
         self.rng = StdRng::seed_from_u64(seed);
-        let params = if self.config.random_dynamics {
+        let mut params = if self.config.random_dynamics {
             self.randomise()
         } else {
             self.config.plant.params()
         };
-        self.sim.set_params(params);
         let limits: [(f64, f64); JOINTS] = core::array::from_fn(|i| (self.transform.min[i], self.transform.max[i]));
         let start = self.config.task.sample_start(&mut self.rng, &limits);
+        // Drawn after the start, so an episode's start and goal do not depend on the gaps:
+        // evaluations with and without them are paired episode for episode.
+        self.gaps = if self.config.gaps.any() {
+            self.config.gaps.draw(&mut self.rng, &mut params, self.config.substeps)
+        } else {
+            EpisodeGaps::default()
+        };
+        self.sim.set_params(params);
         self.noise = [0.0; JOINTS + 1];
         if self.config.random_dynamics {
             // 0.05 × range × U(−0.5, 0.5), per joint and for the valve (range 2π).
@@ -263,6 +285,7 @@ impl Env {
             }
         }
         self.sim.reset(start.joints, start.valve);
+        self.applied = start.joints;
         self.goal = start.goal;
         self.goal_velocity = start.goal_velocity;
         self.last_action = [0.0; JOINTS];
@@ -277,6 +300,17 @@ impl Env {
         let mut joints: [f64; JOINTS] = core::array::from_fn(|i| self.calib.quantize(i, q[i]));
         let v = &self.calib.valve;
         let mut valve = v.quantize(self.sim.valve());
+        if self.config.gaps.any() {
+            // Through the episode's miscalibrated, noisy encoders, then quantised as the real
+            // ones report.
+            for (i, q) in joints.iter_mut().enumerate() {
+                *q = self
+                    .calib
+                    .quantize(i, self.gaps.read(&mut self.rng, i, self.sim.joints()[i]));
+            }
+            valve = v.quantize(self.gaps.read(&mut self.rng, JOINTS, self.sim.valve()));
+            self.seen_joints = joints;
+        }
         if self.config.random_dynamics {
             for (q, n) in joints.iter_mut().zip(&self.noise) {
                 *q += n * (self.rng.random::<f64>() - 0.5);
@@ -309,14 +343,36 @@ impl Env {
         if self.config.task.is_screw() {
             self.goal += self.goal_velocity * CONTROL_PERIOD_S;
         }
-        let target = self.transform.apply(&action, &self.sim.joints())?;
-        self.sim.set_ctrl(target);
         let mut diverged = false;
-        for _ in 0..self.config.substeps {
-            self.sim.step();
-            if !self.sim.is_sane() {
-                diverged = true;
-                break;
+        if self.config.gaps.any() {
+            // The target is computed in the encoders' frame, from what they read; the servo
+            // reaches it in the true frame, off by the calibration's error, after the latency.
+            let seen = self.transform.apply(&action, &self.seen_joints)?;
+            let target: [f64; JOINTS] = core::array::from_fn(|i| seen[i] - self.gaps.offsets[i]);
+            let substeps = self.gaps.substeps(&mut self.rng, self.config.substeps);
+            for k in 0..substeps {
+                if k == self.gaps.latency_substeps.min(substeps) {
+                    self.applied = target;
+                }
+                self.sim.set_ctrl(self.applied);
+                self.sim.step();
+                if !self.sim.is_sane() {
+                    diverged = true;
+                    break;
+                }
+            }
+            // A latency of a whole (jitter-shortened) period: the target lands at the start
+            // of the next one.
+            self.applied = target;
+        } else {
+            let target = self.transform.apply(&action, &self.sim.joints())?;
+            self.sim.set_ctrl(target);
+            for _ in 0..self.config.substeps {
+                self.sim.step();
+                if !self.sim.is_sane() {
+                    diverged = true;
+                    break;
+                }
             }
         }
         self.t += 1;

@@ -31,10 +31,12 @@
 //! [`model`] holds the numbers, [`chain`] a finger's kinematics and dynamics, [`geometry`]
 //! the contact geometry of capsules and boxes, [`solver`] the constraint problem, [`sim`] the
 //! physics step, [`task`] and [`mod@env`] the tasks and the
-//! environment API, [`traces`] the replay of MuJoCo's recorded episodes.
+//! environment API, [`gaps`] the sim-to-real gaps an environment can randomise, [`traces`] the
+//! replay of MuJoCo's recorded episodes.
 
 pub mod chain;
 pub mod env;
+pub mod gaps;
 pub mod geometry;
 pub mod model;
 pub mod sim;
@@ -43,6 +45,7 @@ pub mod task;
 pub mod traces;
 
 pub use env::{Env, EnvConfig, EnvError, Observation, PlantCentre, StepResult, VecEnv};
+pub use gaps::{Gap, Gaps};
 pub use model::DClawModel;
 pub use sim::{Params, Sim};
 pub use task::Task;

@@ -640,3 +640,106 @@ fn the_safe_objectives_are_listed_and_checked() {
         "{err}"
     );
 }
+
+#[test]
+fn robust_training_and_evaluation_across_the_gaps() {
+    let config = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["train", "--print-config"];
+        args.extend(extra);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    // None by default; --robust turns every gap on at its preset; --gaps picks some.
+    let none = config(&[]);
+    assert!(none["gaps"].as_object().unwrap().values().all(|v| v == 0.0), "{none}");
+    let robust = config(&["--robust"]);
+    assert_eq!(robust["gaps"]["servo_gain"], 0.5, "{robust}");
+    assert_eq!(robust["gaps"]["calibration_offset"], 0.05, "{robust}");
+    assert_eq!(robust["gaps"]["latency"], 1.0, "{robust}");
+    assert!(
+        robust["gaps"].as_object().unwrap().values().all(|v| v != 0.0),
+        "{robust}"
+    );
+    let some = config(&["--gaps", "latency,jitter"]);
+    let on: Vec<&String> = some["gaps"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(_, v)| **v != 0.0)
+        .map(|(k, _)| k)
+        .collect();
+    assert_eq!(on, ["jitter", "latency"], "{some}");
+    let out = run(&["train", "--gaps", "latency,backlash", "--print-config"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("`backlash`") && err.contains("encoder-noise"),
+        "{err}"
+    );
+    let out = run(&["train", "--robust", "--gaps", "latency", "--print-config"]);
+    assert!(!out.status.success(), "--robust and --gaps together were accepted");
+
+    // A tiny robust run, evaluated from its checkpoint and from its exported model on the
+    // same episodes: the runtime's inference gives the trainer's actions.
+    let dir = tmp("robust-run");
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let out = run(&[
+        "train",
+        "--robust",
+        "--task",
+        "dclaw-turn-uniform",
+        "--algo",
+        "crl-nce",
+        "--hidden",
+        "16,16",
+        "--repr",
+        "8",
+        "--batch",
+        "8",
+        "--envs",
+        "4",
+        "--warmup",
+        "320",
+        "--eval-every",
+        "320",
+        "--eval-episodes",
+        "2",
+        "--env-steps",
+        "480",
+        "--out",
+        d,
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    assert_eq!(saved["gaps"], robust["gaps"], "{saved}");
+    let eval = |what: &str, extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["eval", what, "--episodes", "6", "--json"];
+        args.extend(extra);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let model = dir.join("policy.visa");
+    let m = model.to_str().unwrap();
+    for gaps in [&[][..], &["--gaps", "all"][..]] {
+        let a = eval(d, gaps);
+        let b = eval(m, gaps);
+        assert_eq!(a["task"], b["task"]);
+        let (ea, eb) = (a["final_error"].as_f64().unwrap(), b["final_error"].as_f64().unwrap());
+        assert!((ea - eb).abs() < 0.02, "checkpoint {a} against model {b}");
+    }
+    // The gaps change the episodes; the exact simulator is the default.
+    assert_ne!(eval(m, &[])["final_error"], eval(m, &["--robust"])["final_error"]);
+    // Not a model: refused, naming the file.
+    let junk = dir.join("junk.visa");
+    std::fs::write(&junk, b"not a model").unwrap();
+    let out = run(&["eval", junk.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("junk.visa"), "{err}");
+    // --resume keeps the run's own gaps.
+    let out = run(&["train", "--resume", d, "--env-steps", "640", "--gaps", "none"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--gaps"), "{err}");
+}

@@ -40,12 +40,12 @@ pub struct Checkpoint {
 /// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon; v9: the
 /// mirror augmentation; v10: the valve's spoke shifts; v11: the critics' own hidden widths;
 /// v12: the options measured as not helping removed (their fields and branches); v13: the
-/// learner settings grouped by concern.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v13";
+/// learner settings grouped by concern; v14: the sim-to-real gaps (`train --robust`).
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v14";
 
 /// The last commit of this repository whose `visa-train` reads each older format, to name in
 /// the refusal: a run in one of them resumes with that build.
-const LAST_READER: [(&str, &str); 12] = [
+const LAST_READER: [(&str, &str); 13] = [
     ("visa-train-checkpoint-v1", "fd65eef"),
     ("visa-train-checkpoint-v2", "8d659bb"),
     ("visa-train-checkpoint-v3", "d31299d"),
@@ -58,6 +58,7 @@ const LAST_READER: [(&str, &str); 12] = [
     ("visa-train-checkpoint-v10", "8b0ea68"),
     ("visa-train-checkpoint-v11", "88b1caf"),
     ("visa-train-checkpoint-v12", "b125012"),
+    ("visa-train-checkpoint-v13", "d71982e"),
 ];
 
 impl Checkpoint {

@@ -32,6 +32,12 @@ pub(crate) enum Acting<'a> {
         /// The policy.
         actor: &'a Mlp,
     },
+    /// The mean action of an exported model, through the runtime's own inference: the file
+    /// that is deployed, evaluated as the robot runs it.
+    Exported {
+        /// The loaded model.
+        policy: &'a visa_runtime::model::Policy<'a>,
+    },
 }
 
 /// Runs one episode in each environment with `seeds`, in parallel; returns the episodes and
@@ -79,6 +85,17 @@ pub(crate) fn run_episodes(
             Acting::Random => (0..n)
                 .map(|_| core::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
                 .collect(),
+            Acting::Exported { policy } => {
+                let mut scratch = visa_runtime::model::Scratch::default();
+                episodes
+                    .iter()
+                    .zip(&goals)
+                    .map(|(e, g)| {
+                        let state = e.states.last().expect("reset state");
+                        policy.act(state, g, &mut scratch, visa_runtime::model::Sampling::Deterministic)
+                    })
+                    .collect()
+            }
             Acting::Stochastic { actor } | Acting::Deterministic { actor } => {
                 x.resize(n * ACTOR_INPUT, 0.0);
                 for (i, e) in episodes.iter().enumerate() {

@@ -145,6 +145,19 @@ pub fn evaluate_episodes(agent: &Agent, env: EnvConfig, episodes: usize, seed: u
     Ok(outcomes)
 }
 
+/// [`evaluate_episodes`] for an exported model (`policy.visa`), acting through the runtime's
+/// inference: the same episodes (seeds) as a checkpoint's evaluation.
+pub fn evaluate_model(
+    policy: &visa_runtime::model::Policy<'_>,
+    env: EnvConfig,
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<EpisodeOutcome>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (_, outcomes) = run_episodes(env, &eval_seeds(seed, episodes), Acting::Exported { policy }, &mut rng)?;
+    Ok(outcomes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

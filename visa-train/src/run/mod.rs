@@ -11,6 +11,6 @@ pub mod metrics;
 pub mod train;
 
 pub use checkpoint::{Checkpoint, CHECKPOINT_FORMAT};
-pub use eval::{evaluate, evaluate_episodes, DistanceBin, EpisodeOutcome, Evaluation};
+pub use eval::{evaluate, evaluate_episodes, evaluate_model, DistanceBin, EpisodeOutcome, Evaluation};
 pub use metrics::{metrics_column, read_metrics, MetricsRow, Progress, Quiet, METRICS_HEADER};
 pub use train::{Plant, Run, TrainConfig};

@@ -56,6 +56,9 @@ pub struct TrainConfig {
     /// The plant the simulator is centred on (`--plant`, from `visa-calib sysid`); `None`:
     /// ROBEL's nominal plant.
     pub plant: Option<Plant>,
+    /// The sim-to-real gaps drawn at each reset (`--robust`, `--gaps`); none by default.
+    #[serde(default)]
+    pub gaps: dclaw_sim::Gaps,
     /// The learner.
     pub learner: LearnerConfig,
 }
@@ -105,6 +108,7 @@ impl TrainConfig {
             eval_episodes: 20,
             buffer: 1_000_000,
             plant: None,
+            gaps: dclaw_sim::Gaps::NONE,
             learner,
         }
     }
@@ -133,6 +137,7 @@ impl TrainConfig {
         Ok(EnvConfig {
             random_dynamics: self.random_dynamics,
             plant,
+            gaps: self.gaps,
             ..EnvConfig::new(self.task()?)
         })
     }
@@ -155,6 +160,7 @@ impl TrainConfig {
                 bail!("the plant's kp must be positive and its valve damping and friction non-negative: {p:?}");
             }
         }
+        self.gaps.check().map_err(|e| anyhow::anyhow!("{e}"))?;
         if (self.buffer as u64) < self.warmup {
             bail!("--buffer ({}) must hold the warm-up ({})", self.buffer, self.warmup);
         }

@@ -1,21 +1,34 @@
-//! `visa-train eval`: evaluate a run's deterministic policy: success rate and final angle error.
+//! `visa-train eval`: evaluate a deterministic policy, a run's or an exported model's:
+//! success rate and final angle error, overall and by goal distance.
 
 use super::*;
 
 /// The arguments of `visa-train eval`.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// Run directory (holds checkpoint.bin).
+    /// A run directory (its checkpoint.bin), or an exported model (`.visa`), which is
+    /// evaluated through the runtime's own inference, as the robot runs it.
     pub(crate) dir: PathBuf,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     pub(crate) episodes: usize,
-    /// Task (default: the run's own).
+    /// Task (default: the run's or the model's own).
     #[arg(long)]
     pub(crate) task: Option<Task>,
-    /// Draw new dynamics at each reset.
+    /// Draw new dynamics at each reset (ROBEL's RandomDynamics).
     #[arg(long)]
     pub(crate) random_dynamics: bool,
+    /// Evaluate across every sim-to-real gap at its preset magnitude (`--gaps all`).
+    #[arg(long, conflicts_with = "gaps")]
+    pub(crate) robust: bool,
+    /// Sim-to-real gaps to draw at each reset, as `train --gaps` (all, none, or a list);
+    /// the episodes' starts and goals are the same with and without them. Default: none.
+    #[arg(long, value_name = "LIST", value_parser = parse_gaps)]
+    pub(crate) gaps: Option<dclaw_sim::Gaps>,
+    /// A calibration file whose plant block centres the simulator (default: the run's own
+    /// plant; for a model file, ROBEL's nominal plant).
+    #[arg(long)]
+    pub(crate) plant: Option<PathBuf>,
     /// Seed of the evaluation episodes.
     #[arg(long, default_value_t = 12345)]
     pub(crate) seed: u64,
@@ -28,12 +41,21 @@ pub(crate) struct Args {
     pub(crate) episodes_csv: Option<PathBuf>,
 }
 
+/// What is evaluated.
+enum Subject<'s> {
+    Run(Box<run::Checkpoint>),
+    Model(Box<visa_runtime::model::Policy<'s>>),
+}
+
 pub(crate) fn run(args: Args) -> Result<()> {
     let Args {
         dir,
         episodes,
         task,
         random_dynamics,
+        robust,
+        gaps,
+        plant,
         seed,
         json,
         episodes_csv,
@@ -41,18 +63,55 @@ pub(crate) fn run(args: Args) -> Result<()> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let ck = run::Checkpoint::load(&dir)?;
-    let task = match task {
-        Some(t) => t,
-        None => ck.config.task()?,
+    let bytes = if dir.is_file() {
+        Some(std::fs::read(&dir).with_context(|| format!("read {}", dir.display()))?)
+    } else {
+        None
     };
-    // The run's own plant (--plant), on whichever task.
+    let mut storage = vec![0f32; bytes.as_ref().map_or(0, |b| b.len() + 1024)];
+    let subject = match &bytes {
+        Some(b) => Subject::Model(Box::new(
+            visa_runtime::model::Policy::load(b, &mut storage)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?,
+        )),
+        None => Subject::Run(Box::new(run::Checkpoint::load(&dir)?)),
+    };
+    let own_task = match &subject {
+        Subject::Run(ck) => ck.config.task()?,
+        Subject::Model(p) => p
+            .task
+            .parse::<Task>()
+            .map_err(|e| anyhow::anyhow!("{}: the model's task: {e}", dir.display()))?,
+    };
+    let task = task.unwrap_or(own_task);
+    let plant = match (&plant, &subject) {
+        (Some(path), _) => {
+            let calib = calib::Calibration::load(path).with_context(|| format!("--plant {}", path.display()))?;
+            let p = calib.plant.as_ref().with_context(|| {
+                format!(
+                    "--plant {}: the file has no [plant] block (run visa-calib sysid)",
+                    path.display()
+                )
+            })?;
+            dclaw_sim::PlantCentre::from_plant(p)
+        }
+        (None, Subject::Run(ck)) => ck.config.env()?.plant,
+        (None, Subject::Model(_)) => dclaw_sim::PlantCentre::default(),
+    };
     let env = EnvConfig {
         random_dynamics,
-        plant: ck.config.env()?.plant,
+        plant,
+        gaps: if robust {
+            dclaw_sim::Gaps::robust()
+        } else {
+            gaps.unwrap_or_default()
+        },
         ..EnvConfig::new(task)
     };
-    let outcomes = run::evaluate_episodes(&ck.agent, env, episodes, seed)?;
+    let outcomes = match &subject {
+        Subject::Model(p) => run::evaluate_model(p, env, episodes, seed)?,
+        Subject::Run(ck) => run::evaluate_episodes(&ck.agent, env, episodes, seed)?,
+    };
     if let Some(path) = episodes_csv {
         write_episodes_csv(&path, &outcomes)?;
     }

@@ -112,6 +112,10 @@ fn parse_precision(s: &str) -> Result<Precision, String> {
     }
 }
 
+fn parse_gaps(s: &str) -> Result<dclaw_sim::Gaps, String> {
+    dclaw_sim::Gaps::parse(s).map_err(|e| e.to_string())
+}
+
 fn parse_aug(s: &str) -> Result<Augmentation, String> {
     Augmentation::from_name(s).ok_or_else(|| {
         format!(

@@ -34,6 +34,16 @@ pub(crate) struct Args {
     /// Draw new dynamics at each reset (ROBEL's RandomDynamics).
     #[arg(long)]
     random_dynamics: bool,
+    /// Train across every sim-to-real gap at its preset magnitude (`--gaps all`): servo
+    /// gain and damping, valve damping and friction, up to one tick of latency, encoder
+    /// noise, 0.05 rad calibration offsets and 10 % control-period jitter.
+    #[arg(long, conflicts_with = "gaps")]
+    robust: bool,
+    /// The sim-to-real gaps to draw at each reset: all, none, or a comma-separated list of
+    /// servo-gain, servo-damping, valve-damping, valve-friction, latency, encoder-noise,
+    /// calibration-offset, jitter (magnitudes in dclaw-sim's `gaps` module). Default: none.
+    #[arg(long, value_name = "LIST", value_parser = parse_gaps)]
+    gaps: Option<dclaw_sim::Gaps>,
     /// A calibration file whose plant block (`visa-calib sysid`) centres the simulator's
     /// dynamics: the plant of every episode, and the centre of --random-dynamics.
     #[arg(long)]
@@ -74,6 +84,11 @@ impl Args {
         };
         let mut c = TrainConfig::new(task, self.learner.learner(algo)?);
         c.random_dynamics = self.random_dynamics;
+        c.gaps = if self.robust {
+            dclaw_sim::Gaps::robust()
+        } else {
+            self.gaps.unwrap_or(c.gaps)
+        };
         if let Some(path) = &self.plant {
             let calib = calib::Calibration::load(path).with_context(|| format!("--plant {}", path.display()))?;
             c.plant = Some(run::Plant::from_calibration(&calib).with_context(|| {
@@ -104,6 +119,8 @@ impl Args {
             ("--seed", self.seed.is_some()),
             ("--print-config", self.print_config),
             ("--random-dynamics", self.random_dynamics),
+            ("--robust", self.robust),
+            ("--gaps", self.gaps.is_some()),
             ("--plant", self.plant.is_some()),
             ("--envs", self.envs.is_some()),
             ("--warmup", self.warmup.is_some()),
