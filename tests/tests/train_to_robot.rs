@@ -164,6 +164,42 @@ fn train_export_deploy_log_finetune_redeploy() {
     deploy(&hil, &model2, &logs2);
     assert_eq!(logs_in(&logs2).len(), 1);
 
+    // 8. A second round from the tuned run takes both rounds' logs (the first model is its
+    //    ancestor); the pre-trained run refuses the tuned model's log, naming it and why.
+    let second = logs_in(&logs2)[0].to_str().unwrap().to_string();
+    let round2 = root.join("round2");
+    let (_, err) = ok(
+        &visa_train(&[
+            "finetune",
+            &first,
+            &second,
+            "--from",
+            t,
+            "--out",
+            round2.to_str().unwrap(),
+            "--updates",
+            "10",
+        ]),
+        "finetune round 2",
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(round2.join("finetune.json")).unwrap()).unwrap();
+    assert_eq!(report["files_used"], 2, "{report}\n{err}");
+    let o = visa_train(&[
+        "finetune",
+        &second,
+        "--from",
+        r,
+        "--out",
+        root.join("y").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("{second}: skipped")) && err.contains("not this run's nor an ancestor's"),
+        "{err}"
+    );
+
     // Nothing usable at all is a clear refusal.
     let o = visa_train(&[
         "finetune",

@@ -2,8 +2,10 @@
 //! own rollouts, read from `visa-runtime`'s MCAP logs.
 //!
 //! Logs are read with the runtime's own reader (which accepts a file cut short by a crash),
-//! checked against the checkpoint's observation layout and joint order, and rebuilt into
-//! episodes; a corrupt file or episode is skipped with a warning naming it. Updates mix logged
+//! checked against the run ([`LogRules`]: observation layout, task, control rate, the models
+//! of the run's lineage, one calibration shared by every file) and rebuilt into episodes; a
+//! file or episode that does not fit is skipped with a warning naming it and the reason, so
+//! nothing is mixed in silently. Updates mix logged
 //! rows with simulated replay (`--sim-mix`), optionally with a behaviour-cloning term (`--bc`).
 //! Held-out log episodes give a before/after offline measure: the critic's accuracy at picking
 //! each row's own future among the batch, and the actor's log-likelihood of the logged actions.
@@ -16,7 +18,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS};
-use visa_runtime::model::OBSERVATION_LAYOUT;
+use visa_runtime::model::{DType, OBSERVATION_LAYOUT};
 
 use crate::learners::{Agent, Algo, Batch};
 use crate::losses;
@@ -41,10 +43,150 @@ fn finite<const N: usize>(rows: &[[f32; N]]) -> bool {
     rows.iter().all(|r| r.iter().all(|v| v.is_finite()))
 }
 
-/// Reads `paths`, keeping what matches the checkpoint's contract.
-pub fn read_logs(paths: &[PathBuf]) -> LoggedData {
-    let mut out = LoggedData::default();
+/// What a log must match to be trained on.
+#[derive(Debug, Clone)]
+pub struct LogRules {
+    /// The run's task family: a Screw log holds no Turn transitions.
+    pub task: visa_runtime::contract::TaskKind,
+    /// The run's control rate, Hz: a transition is one control period.
+    pub rate_hz: f64,
+    /// Hex content hashes of the models whose logs belong to this run (its own exports and
+    /// its ancestors'); `None` takes logs of any model.
+    pub models: Option<Vec<String>>,
+    /// The calibration every log must have been recorded with; `None`: the first usable
+    /// file's, so that all files at least agree with each other.
+    pub calibration: Option<calib::Calibration>,
+}
+
+impl LogRules {
+    /// Rules that check layout, joint order and one shared calibration only (any task,
+    /// rate and model): for reading logs outside a fine-tuning run.
+    pub fn lenient(task: visa_runtime::contract::TaskKind) -> LogRules {
+        LogRules {
+            task,
+            rate_hz: 1.0 / visa_runtime::contract::CONTROL_PERIOD_S,
+            models: None,
+            calibration: None,
+        }
+    }
+}
+
+/// The hex content hashes of the models whose logs belong to the run in `dir`: every export
+/// of its checkpoint `ck` (f32, f16, int8; export is a pure function of the weights, so a
+/// model exported anywhere is recognised) and its ancestors' (the `lineage` its
+/// `finetune.json` records).
+pub fn lineage(ck: &Checkpoint, dir: &Path) -> Result<Vec<String>> {
+    let task = ck.config.task()?;
+    let mut hashes = Vec::new();
+    for dtype in [DType::F32, DType::F16, DType::I8] {
+        let bytes = super::export::model_bytes(&ck.agent, task, dtype)?;
+        let mut storage = vec![0f32; bytes.len() + 1024];
+        let policy = visa_runtime::model::Policy::load(&bytes, &mut storage).context("load the run's own export")?;
+        hashes.push(hex(&policy.hash));
+    }
+    let report = dir.join("finetune.json");
+    if report.exists() {
+        let text = std::fs::read_to_string(&report).with_context(|| format!("read {}", report.display()))?;
+        let r: FinetuneReport =
+            serde_json::from_str(&text).with_context(|| format!("{} does not parse", report.display()))?;
+        hashes.extend(r.lineage);
+    }
+    hashes.sort();
+    hashes.dedup();
+    Ok(hashes)
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Why a log's metadata does not fit `rules` (`reference` is the calibration the files
+/// share so far, and the file it came from).
+fn misfit(
+    metadata: &std::collections::BTreeMap<String, String>,
+    rules: &LogRules,
+    reference: &Option<(calib::Calibration, String)>,
+) -> Option<String> {
+    let get = |k: &str| metadata.get(k).map(String::as_str);
+    match get("observation_layout") {
+        Some(l) if l == OBSERVATION_LAYOUT => {}
+        Some(l) => {
+            return Some(format!(
+                "its observation layout is `{l}`; this trainer's is `{OBSERVATION_LAYOUT}`"
+            ))
+        }
+        None => return Some("no observation_layout in its metadata (not a visa-runtime log?)".into()),
+    }
+    let task = format!("{:?}", rules.task).to_lowercase();
+    match get("task") {
+        Some(t) if t == task => {}
+        Some(t) => return Some(format!("it is a {t} log; the run learns a {task} task")),
+        None => return Some("no task in its metadata".into()),
+    }
+    match get("rate_hz").map(str::parse::<f64>) {
+        Some(Ok(r)) if (r - rules.rate_hz).abs() < 1e-6 => {}
+        Some(Ok(r)) => {
+            return Some(format!(
+                "it was logged at {r} Hz; the run's transitions are {} Hz control periods",
+                rules.rate_hz
+            ))
+        }
+        Some(Err(_)) | None => return Some("no readable rate_hz in its metadata".into()),
+    }
+    if let Some(models) = &rules.models {
+        match get("model_hash") {
+            Some(h) if models.iter().any(|m| m == h) => {}
+            Some(h) => {
+                return Some(format!(
+                    "it was recorded by model {}…, which is not this run's nor an ancestor's (--any-model takes it)",
+                    &h[..h.len().min(12)]
+                ))
+            }
+            None => return Some("no model_hash in its metadata (--any-model takes it)".into()),
+        }
+    }
+    let Some(text) = get("calibration") else {
+        return Some("no calibration in its metadata".into());
+    };
+    let c = match calib::Calibration::from_toml(text) {
+        Ok(c) => c,
+        Err(e) => return Some(format!("its calibration does not parse: {e}")),
+    };
     let default_ids = calib::Calibration::dclaw_default().ids();
+    if c.ids() != default_ids {
+        return Some(format!(
+            "its calibration orders the servos {:?}; training used {:?}",
+            c.ids(),
+            default_ids
+        ));
+    }
+    let differs = |r: &calib::Calibration| -> Vec<u8> {
+        c.all()
+            .zip(r.all())
+            .filter(|(a, b)| a != b)
+            .map(|(a, _)| a.id)
+            .collect()
+    };
+    if let Some(r) = &rules.calibration {
+        let ids = differs(r);
+        if !ids.is_empty() {
+            return Some(format!("its calibration differs from --calib's at servo(s) {ids:?}"));
+        }
+    } else if let Some((r, first)) = reference {
+        let ids = differs(r);
+        if !ids.is_empty() {
+            return Some(format!(
+                "its calibration differs at servo(s) {ids:?} from {first}'s, which the files before it share"
+            ));
+        }
+    }
+    None
+}
+
+/// Reads `paths`, keeping what fits `rules`.
+pub fn read_logs(paths: &[PathBuf], rules: &LogRules) -> LoggedData {
+    let mut out = LoggedData::default();
+    let mut reference: Option<(calib::Calibration, String)> = None;
     for path in paths {
         let name = path.display();
         let bytes = match std::fs::read(path) {
@@ -64,41 +206,8 @@ pub fn read_logs(paths: &[PathBuf]) -> LoggedData {
         for w in &log.warnings {
             out.warnings.push(format!("{name}: {w}"));
         }
-        match log.metadata.get("observation_layout") {
-            Some(l) if l == OBSERVATION_LAYOUT => {}
-            Some(l) => {
-                out.warnings.push(format!(
-                    "{name}: skipped, its observation layout is `{l}`; this trainer's is `{OBSERVATION_LAYOUT}`"
-                ));
-                continue;
-            }
-            None => {
-                out.warnings.push(format!(
-                    "{name}: skipped, no observation_layout in its metadata (not a visa-runtime log?)"
-                ));
-                continue;
-            }
-        }
-        if let Some(text) = log.metadata.get("calibration") {
-            match calib::Calibration::from_toml(text) {
-                Ok(c) if c.ids() == default_ids => {}
-                Ok(c) => {
-                    out.warnings.push(format!(
-                        "{name}: skipped, its calibration orders the servos {:?}; training used {:?}",
-                        c.ids(),
-                        default_ids
-                    ));
-                    continue;
-                }
-                Err(e) => {
-                    out.warnings
-                        .push(format!("{name}: skipped, its calibration does not parse: {e}"));
-                    continue;
-                }
-            }
-        } else {
-            out.warnings
-                .push(format!("{name}: skipped, no calibration in its metadata"));
+        if let Some(why) = misfit(&log.metadata, rules, &reference) {
+            out.warnings.push(format!("{name}: skipped, {why}"));
             continue;
         }
         let before = out.episodes.len();
@@ -151,6 +260,10 @@ pub fn read_logs(paths: &[PathBuf]) -> LoggedData {
         }
         if out.episodes.len() > before {
             out.files_used += 1;
+            if reference.is_none() {
+                let text = &log.metadata["calibration"];
+                reference = calib::Calibration::from_toml(text).ok().map(|c| (c, name.to_string()));
+            }
         }
     }
     out
@@ -171,6 +284,12 @@ pub struct FinetuneConfig {
     pub holdout: f64,
     /// Seed.
     pub seed: u64,
+    /// Train on logs of any model, not only the run's lineage.
+    #[serde(default)]
+    pub any_model: bool,
+    /// The calibration every log must carry (`--calib`); `None`: the files must agree.
+    #[serde(default)]
+    pub calibration: Option<PathBuf>,
 }
 
 /// The offline measures on held-out log episodes.
@@ -207,6 +326,10 @@ pub struct FinetuneReport {
     pub after: OfflineMetrics,
     /// Warnings met while reading.
     pub warnings: Vec<String>,
+    /// Hex hashes of the models whose logs this run accepted: the source run's exports and
+    /// their ancestors (the next round's fine-tuning adds this run's own export).
+    #[serde(default)]
+    pub lineage: Vec<String>,
 }
 
 /// The offline measures of `agent` on `episodes` (with their desired goals).
@@ -326,7 +449,17 @@ pub fn finetune(
         bail!("{} already holds a run; choose another --out", out.display());
     }
     let mut ck = Checkpoint::load(from)?;
-    let data = read_logs(logs);
+    let ancestors = lineage(&ck, from)?;
+    let rules = LogRules {
+        task: ck.config.task()?.kind(),
+        rate_hz: 1.0 / visa_runtime::contract::CONTROL_PERIOD_S,
+        models: (!config.any_model).then(|| ancestors.clone()),
+        calibration: match &config.calibration {
+            Some(p) => Some(calib::Calibration::load(p).with_context(|| format!("--calib {}", p.display()))?),
+            None => None,
+        },
+    };
+    let data = read_logs(logs, &rules);
     if data.episodes.is_empty() {
         bail!(
             "no usable episodes in {} log file(s):\n  {}",
@@ -413,6 +546,7 @@ pub fn finetune(
         before,
         after,
         warnings: data.warnings,
+        lineage: ancestors,
     };
     std::fs::write(out.join("finetune.json"), serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("write {}", out.join("finetune.json").display()))?;
@@ -424,12 +558,23 @@ mod tests {
     use super::*;
     use visa_runtime::controller::log::{EpisodeEvent, Logger, TickRecord};
 
+    /// The metadata `visa-runtime` writes, for a Turn run at 10 Hz of model `hash`.
+    fn metadata(hash: &str, calibration: &calib::Calibration) -> std::collections::BTreeMap<String, String> {
+        std::collections::BTreeMap::from([
+            ("observation_layout".to_string(), OBSERVATION_LAYOUT.to_string()),
+            ("calibration".to_string(), calibration.to_toml()),
+            ("task".to_string(), "turn".to_string()),
+            ("rate_hz".to_string(), "10".to_string()),
+            ("model_hash".to_string(), hash.to_string()),
+        ])
+    }
+
     /// A runtime-format log of one ten-step episode whose step 4 failed (a gap event, no tick).
     fn log_with_a_gap(path: &Path) {
-        let meta = std::collections::BTreeMap::from([
-            ("observation_layout".to_string(), OBSERVATION_LAYOUT.to_string()),
-            ("calibration".to_string(), calib::Calibration::dclaw_default().to_toml()),
-        ]);
+        write_log(path, metadata("aa", &calib::Calibration::dclaw_default()), Some(4));
+    }
+
+    fn write_log(path: &Path, meta: std::collections::BTreeMap<String, String>, gap_at: Option<u32>) {
         let (logger, mut tx) = Logger::start(path, meta).unwrap();
         tx.episode(
             0,
@@ -440,7 +585,7 @@ mod tests {
             },
         );
         for step in 0..10u32 {
-            if step == 4 {
+            if Some(step) == gap_at {
                 tx.episode(10 * step as u64, EpisodeEvent::Gap { episode: 0, step });
                 continue;
             }
@@ -469,10 +614,100 @@ mod tests {
     }
 
     #[test]
+    fn logs_that_do_not_fit_the_run_are_skipped_naming_file_and_reason() {
+        let dir = std::env::temp_dir().join(format!("visa-finetune-rules-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let nominal = calib::Calibration::dclaw_default();
+        let mut moved = nominal.clone();
+        moved.joints[4].offset += 0.05;
+        let with = |k: &str, v: &str| {
+            let mut m = metadata("aa", &nominal);
+            m.insert(k.to_string(), v.to_string());
+            m
+        };
+        let cases: Vec<(&str, std::collections::BTreeMap<String, String>, &str)> = vec![
+            ("good", metadata("aa", &nominal), ""),
+            (
+                "other-model",
+                metadata("bb", &nominal),
+                "not this run's nor an ancestor's",
+            ),
+            (
+                "screw",
+                with("task", "screw"),
+                "it is a screw log; the run learns a turn task",
+            ),
+            ("fast", with("rate_hz", "100"), "logged at 100 Hz"),
+            ("other-calib", metadata("aa", &moved), "differs at servo(s) [21]"),
+            (
+                "old",
+                {
+                    let mut m = metadata("aa", &nominal);
+                    m.remove("task");
+                    m
+                },
+                "no task in its metadata",
+            ),
+        ];
+        let mut paths = Vec::new();
+        for (name, meta, _) in &cases {
+            let p = dir.join(format!("{name}.mcap"));
+            write_log(&p, meta.clone(), None);
+            paths.push(p);
+        }
+        // A file cut short: the reader keeps what it can and says so; one cut inside its
+        // header is skipped.
+        let bytes = std::fs::read(&paths[0]).unwrap();
+        let header_only = dir.join("cut.mcap");
+        std::fs::write(&header_only, &bytes[..12]).unwrap();
+        paths.push(header_only);
+        let rules = LogRules {
+            models: Some(vec!["aa".to_string()]),
+            ..LogRules::lenient(visa_runtime::contract::TaskKind::Turn)
+        };
+        let data = read_logs(&paths, &rules);
+        assert_eq!(data.files_used, 1, "{:#?}", data.warnings);
+        assert_eq!(data.episodes.len(), 1);
+        for (name, _, why) in cases.iter().skip(1) {
+            assert!(
+                data.warnings
+                    .iter()
+                    .any(|w| w.contains(&format!("{name}.mcap: skipped")) && w.contains(why)),
+                "{name}: {:#?}",
+                data.warnings
+            );
+        }
+        assert!(
+            data.warnings.iter().any(|w| w.contains("cut.mcap: skipped")),
+            "{:#?}",
+            data.warnings
+        );
+        // --any-model takes the other model's log; --calib with the moved calibration takes
+        // only the file recorded with it.
+        let any = LogRules::lenient(visa_runtime::contract::TaskKind::Turn);
+        assert_eq!(read_logs(&paths[..2], &any).files_used, 2);
+        let strict = LogRules {
+            calibration: Some(moved),
+            ..LogRules::lenient(visa_runtime::contract::TaskKind::Turn)
+        };
+        let d = read_logs(&paths, &strict);
+        assert_eq!(d.files_used, 1, "{:#?}", d.warnings);
+        assert!(d
+            .warnings
+            .iter()
+            .any(|w| w.contains("good.mcap: skipped") && w.contains("--calib")));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn a_gap_in_a_log_splits_its_episode_and_no_transition_spans_it() {
         let path = std::env::temp_dir().join(format!("visa-finetune-gap-{}.mcap", std::process::id()));
         log_with_a_gap(&path);
-        let data = read_logs(std::slice::from_ref(&path));
+        let data = read_logs(
+            std::slice::from_ref(&path),
+            &LogRules::lenient(visa_runtime::contract::TaskKind::Turn),
+        );
         let _ = std::fs::remove_file(&path);
         assert_eq!(data.files_used, 1, "{:?}", data.warnings);
         // Steps 0–3 and 5–9: two episodes of 4 and 5 states, 3 and 4 transitions.

@@ -5,7 +5,9 @@ use super::*;
 /// The arguments of `visa-train finetune`.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// Runtime logs.
+    /// Runtime logs. A log of another task, control rate or calibration, or recorded by a
+    /// model outside the run's lineage (its own exports and those of the runs it was
+    /// fine-tuned from), is skipped with a warning naming the file and the reason.
     #[arg(required = true)]
     pub(crate) logs: Vec<PathBuf>,
     /// The run to continue.
@@ -32,6 +34,13 @@ pub(crate) struct Args {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub(crate) seed: u64,
+    /// Also train on logs recorded by models outside the run's lineage.
+    #[arg(long)]
+    pub(crate) any_model: bool,
+    /// The calibration file every log must have been recorded with (default: the logs
+    /// must agree with each other).
+    #[arg(long)]
+    pub(crate) calib: Option<PathBuf>,
 }
 
 pub(crate) fn run(args: Args) -> Result<()> {
@@ -45,6 +54,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
         sim_mix,
         holdout,
         seed,
+        any_model,
+        calib,
     } = args;
     let config = visa_train::run::finetune::FinetuneConfig {
         algo,
@@ -53,6 +64,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
         sim_mix,
         holdout,
         seed,
+        any_model,
+        calibration: calib,
     };
     let bar = progress_bar(updates, "updates");
     struct P(indicatif::ProgressBar);
