@@ -3,7 +3,8 @@
 //! contain: a current loop that lags its command, a dead band below which the drive does not
 //! respond, and Coulomb friction in the gearbox, which the joint feels whether or not torque
 //! is on and which Present Current does not show. With them, a HIL claw is a plant that the
-//! identification cannot fit by construction, as a real claw is.
+//! identification cannot fit by construction, as a real claw is. A latency (the servo acting
+//! on each Goal Position some time after it arrives) stands for a slow bus or adapter.
 
 use std::time::Duration;
 
@@ -16,6 +17,8 @@ pub struct Drive {
     pub deadband: f64,
     /// Coulomb friction of the gearbox at the joint, N·m (smoothed over ±0.02 rad/s).
     pub gear_friction: f64,
+    /// How long after a Goal Position is written the servo starts acting on it.
+    pub latency: Duration,
 }
 
 /// Speed over which the friction's sign is smoothed, rad/s (no chatter at rest).
@@ -24,7 +27,8 @@ const FRICTION_SMOOTHING: f64 = 0.02;
 /// What `--drive` accepts.
 pub const DRIVE_HELP: &str = "\
 DRIVE SPEC (--drive): `ideal` (the default), `realistic` (current_tau=2ms,deadband=0.01,friction=0.02),
-or items separated by ',': current_tau=T (2ms, 0.002s), deadband=N·m, friction=N·m.";
+or items separated by ',': current_tau=T (2ms, 0.002s), deadband=N·m, friction=N·m,
+latency=T (the servo acts on each goal position T after it is written; 100ms is one 10 Hz tick).";
 
 impl Drive {
     /// A plausible XH430 drive: a 2 ms current loop, a 0.01 N·m dead band and 0.02 N·m of
@@ -33,6 +37,7 @@ impl Drive {
         current_tau: Duration::from_millis(2),
         deadband: 0.01,
         gear_friction: 0.02,
+        latency: Duration::ZERO,
     };
 
     /// Parses [`DRIVE_HELP`]'s spec; `Err` names the item.
@@ -60,15 +65,17 @@ impl Drive {
                     Err(format!("`{item}`: must be in [0, 1] (s or N·m)"))
                 }
             };
+            let time = |value: &str| -> Result<Duration, String> {
+                let (v, scale) = match value.trim() {
+                    v if v.ends_with("ms") => (&v[..v.len() - 2], 1e-3),
+                    v if v.ends_with('s') => (&v[..v.len() - 1], 1.0),
+                    v => (v, 1.0),
+                };
+                Ok(Duration::from_secs_f64(number(v, scale)?))
+            };
             match key.trim() {
-                "current_tau" => {
-                    let (v, scale) = match value.trim() {
-                        v if v.ends_with("ms") => (&v[..v.len() - 2], 1e-3),
-                        v if v.ends_with('s') => (&v[..v.len() - 1], 1.0),
-                        v => (v, 1.0),
-                    };
-                    d.current_tau = Duration::from_secs_f64(number(v, scale)?);
-                }
+                "current_tau" => d.current_tau = time(value)?,
+                "latency" => d.latency = time(value)?,
                 "deadband" => d.deadband = number(value, 1.0)?,
                 "friction" => d.gear_friction = number(value, 1.0)?,
                 other => return Err(format!("unknown drive item `{other}` ({DRIVE_HELP})")),
@@ -126,6 +133,11 @@ mod tests {
             .unwrap_err()
             .contains("unknown drive item `backlash`"));
         assert!(Drive::parse("deadband").unwrap_err().contains("KEY=VALUE"));
+        assert_eq!(
+            Drive::parse("latency=100ms").unwrap().latency,
+            Duration::from_millis(100)
+        );
+        assert!(Drive::parse("latency=3s").is_err());
     }
 
     #[test]

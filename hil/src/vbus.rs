@@ -82,6 +82,9 @@ struct Motor {
     saturated_for: f64,
     /// When the servo last received an instruction meant for it (its watchdog's clock).
     last_heard: Duration,
+    /// Goal Position values (ticks) with when each was first seen, oldest first, while the
+    /// drive has a latency: the front is the goal the servo acts on.
+    goals: std::collections::VecDeque<(Duration, i32)>,
 }
 
 /// Virtual servos on one bus, driving a plant.
@@ -152,6 +155,7 @@ impl VirtualBus {
                 temperature: AMBIENT_C,
                 saturated_for: 0.0,
                 last_heard: Duration::ZERO,
+                goals: std::collections::VecDeque::new(),
             })
             .collect();
         let n = motors.len();
@@ -316,7 +320,13 @@ impl VirtualBus {
             let ma = m.servo.model().milliamps_per_unit() as f64;
             let tau_max = m.servo.get(&table::CURRENT_LIMIT) as f64 * ma / 1000.0 * TORQUE_CONSTANT;
             let command = if m.servo.torque_enabled() {
-                let goal = m.calib.to_radians(Ticks(m.servo.get(&table::GOAL_POSITION)));
+                let written = m.servo.get(&table::GOAL_POSITION);
+                let goal = m.calib.to_radians(Ticks(delayed_goal(
+                    &mut m.goals,
+                    written,
+                    self.time,
+                    self.drive.latency,
+                )));
                 let p_gain = m.servo.get(&table::POSITION_P_GAIN) as f64;
                 let kp = self.servo_kp * p_gain / m.servo.model().default_value(&table::POSITION_P_GAIN) as f64;
                 let kd = KD_PER_UNIT * m.servo.get(&table::POSITION_D_GAIN) as f64;
@@ -356,6 +366,12 @@ impl VirtualBus {
     }
 
     fn update_registers(&mut self) {
+        // Torque off: the next goal acts at once (the queue only delays changes seen while on).
+        for m in &mut self.motors {
+            if !m.servo.torque_enabled() {
+                m.goals.clear();
+            }
+        }
         let ms = self.time.as_millis() as i32;
         for (j, m) in self.motors.iter_mut().enumerate() {
             let s = &mut m.servo;
@@ -763,4 +779,26 @@ impl VirtualBus {
             last.after = *t;
         }
     }
+}
+/// The goal (ticks) a servo whose drive has `latency` acts on at `now`, the register holding
+/// `written`: each new value joins `queue` when first seen and takes over `latency` later.
+/// With an empty queue (start-up, or torque just switched on) the present goal acts at once.
+fn delayed_goal(
+    queue: &mut std::collections::VecDeque<(Duration, i32)>,
+    written: i32,
+    now: Duration,
+    latency: Duration,
+) -> i32 {
+    if latency.is_zero() {
+        return written;
+    }
+    match queue.back() {
+        None => queue.push_back((now.saturating_sub(latency), written)),
+        Some(&(_, last)) if last != written => queue.push_back((now, written)),
+        Some(_) => {}
+    }
+    while queue.len() > 1 && queue[1].0 + latency <= now {
+        queue.pop_front();
+    }
+    queue[0].1
 }

@@ -322,3 +322,51 @@ fn a_realistic_drive_is_not_the_ideal_law() {
     );
     assert!(vr < vi, "coasting: {vr} vs ideal {vi} velocity units");
 }
+
+/// A drive latency: the servo holds its old goal for the latency after a new one is
+/// written, then moves as the ideal drive does; with torque switched on, the goal present
+/// then acts at once.
+#[test]
+fn a_drive_latency_delays_each_new_goal() {
+    let mk = |latency_ms: u64| {
+        let d = hil::Drive {
+            latency: Duration::from_millis(latency_ms),
+            ..hil::Drive::default()
+        };
+        let bus = VirtualBus::servos(&[1], Model::Xh430V350, 1_000_000, Injector::none()).with_drive(d);
+        Bus::with_config(
+            InProcess::new(bus),
+            BusConfig {
+                margin: Duration::from_millis(10),
+                ..BusConfig::default()
+            },
+        )
+    };
+    let (mut now, mut late) = (mk(0), mk(100));
+    for bus in [&mut now, &mut late] {
+        bus.write_register(1, &table::GOAL_POSITION, 2048 + 300).unwrap();
+        bus.write_register(1, &table::TORQUE_ENABLE, 1).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(50)).unwrap();
+    }
+    // Switched on with a goal already there: both move at once.
+    assert!(read(&mut late, 1, &table::PRESENT_POSITION) > 2048 + 30);
+    for bus in [&mut now, &mut late] {
+        bus.transport_mut().advance(Duration::from_millis(950)).unwrap();
+        bus.write_register(1, &table::GOAL_POSITION, 2048 - 300).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(80)).unwrap();
+    }
+    let (p_now, p_late) = (
+        read(&mut now, 1, &table::PRESENT_POSITION),
+        read(&mut late, 1, &table::PRESENT_POSITION),
+    );
+    assert!(p_now < 2048 + 200, "the ideal drive is on its way: {p_now}");
+    assert!(
+        (p_late - (2048 + 300)).abs() <= 12,
+        "80 ms into a 100 ms latency it holds: {p_late}"
+    );
+    for bus in [&mut now, &mut late] {
+        bus.transport_mut().advance(Duration::from_secs(1)).unwrap();
+        let p = read(bus, 1, &table::PRESENT_POSITION);
+        assert!((p - (2048 - 300)).abs() <= 12, "both reach the new goal: {p}");
+    }
+}
