@@ -230,6 +230,7 @@ pub fn report_runs(name: &str, runs: &[Planned], out: &Path, summary: &mut Strin
                 x,
                 y,
                 band,
+                dashed: false,
             });
         }
         panels.push(Plot {
@@ -274,6 +275,7 @@ pub fn gamma_distributions(out: &Path) -> Result<PathBuf> {
                 x: (1..=max).map(|k| k as f64).collect(),
                 y: h[1..].to_vec(),
                 band: vec![],
+                dashed: false,
             }
         })
         .collect();
@@ -326,6 +328,7 @@ pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
                 x: (0..=len).map(|k| k as f64).collect(),
                 y: h,
                 band: vec![],
+                dashed: false,
             }
         })
         .collect();
@@ -396,6 +399,7 @@ pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
                 x: vec![k as f64 + 0.8, k as f64 + 1.2],
                 y: vec![v2, a2],
                 band: vec![(v1, v3), (a1, a3)],
+                dashed: false,
             });
         }
     }
@@ -549,6 +553,7 @@ fn mi_panels(stats: &MiStats) -> [Plot; 4] {
                     x: vec![x - 0.3, x + 0.3],
                     y: vec![m, m],
                     band: vec![(m - s, m + s); 2],
+                    dashed: false,
                 }
             })
             .collect();
@@ -558,6 +563,7 @@ fn mi_panels(stats: &MiStats) -> [Plot; 4] {
                 x: vec![-0.5, objectives.len() as f64 - 0.5],
                 y: vec![v, v],
                 band: vec![],
+                dashed: false,
             });
         }
         // Divergent readings (literal) leave the axes: clip the range to the others.

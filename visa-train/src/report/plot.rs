@@ -18,6 +18,8 @@ pub struct Series {
     pub y: Vec<f64>,
     /// Lower and upper band edges (same length as `y`), or empty.
     pub band: Vec<(f64, f64)>,
+    /// Drawn dashed: a reference line (e.g. the simulated success beside the robot's).
+    pub dashed: bool,
 }
 
 /// A plot panel.
@@ -159,6 +161,19 @@ fn line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: Rgb<u
     }
 }
 
+/// A line drawn as 8-pixel dashes with 6-pixel gaps.
+fn dashed_line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: Rgb<u8>, width: f64) {
+    let len = (x1 - x0).hypot(y1 - y0);
+    let (dash, gap) = (8.0, 6.0);
+    let mut t = 0.0;
+    while t < len {
+        let e = (t + dash).min(len);
+        let at = |d: f64| (x0 + (x1 - x0) * d / len, y0 + (y1 - y0) * d / len);
+        line(img, at(t), at(e), c, width);
+        t = e + gap;
+    }
+}
+
 /// A "nice" tick step for a span.
 fn tick_step(span: f64) -> f64 {
     let raw = span / 5.0;
@@ -242,7 +257,11 @@ impl Plot {
                     .map(|(x, y)| (sx(*x), sy(y.clamp(y0, y1))))
                     .collect();
             for w in pts.windows(2) {
-                line(img, w[0], w[1], c, 2.0);
+                if s.dashed {
+                    dashed_line(img, w[0], w[1], c, 2.0);
+                } else {
+                    line(img, w[0], w[1], c, 2.0);
+                }
             }
             if pts.len() == 1 {
                 line(img, pts[0], pts[0], c, 4.0);
@@ -278,10 +297,11 @@ impl Plot {
             let c = Rgb(PALETTE[k % PALETTE.len()]);
             let y = ay + 8 + k as i64 * 14;
             let x = ax + 10;
-            line(
+            let sample = if s.dashed { dashed_line } else { line };
+            sample(
                 img,
                 (x as f64, (y + 3) as f64),
-                ((x + 18) as f64, (y + 3) as f64),
+                ((x + 22) as f64, (y + 3) as f64),
                 c,
                 3.0,
             );
@@ -430,6 +450,7 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
                 x,
                 y,
                 band: if runs.len() > 1 { band } else { Vec::new() },
+                dashed: false,
             }
         })
         .collect();
@@ -562,6 +583,7 @@ pub fn csv_plot(csv: &Path, x: &str, y: &str, label: Option<&str>, band: bool, t
                 x: xs,
                 y: ys,
                 band: if band { bs } else { Vec::new() },
+                dashed: false,
             }
         })
         .collect();
@@ -668,6 +690,7 @@ mod tests {
                 x: vec![0.0, 1.0],
                 y: vec![0.0, 1.0],
                 band: vec![],
+                dashed: false,
             }],
         };
         let mut img = RgbImage::from_pixel(300, 200, Rgb([255, 255, 255]));

@@ -8,6 +8,7 @@ pub mod eval;
 pub mod export;
 pub mod finetune;
 pub mod metrics;
+pub mod robot_learn;
 pub mod train;
 
 pub use checkpoint::{Checkpoint, CHECKPOINT_FORMAT};

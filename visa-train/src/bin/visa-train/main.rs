@@ -25,6 +25,7 @@ mod finetune;
 mod learner_args;
 mod plot_csv;
 mod render;
+mod robot_learn;
 mod sim_check;
 mod train;
 
@@ -66,6 +67,15 @@ enum Command {
     /// run: checkpoint, policy.visa and finetune.json with a before/after offline metric on
     /// held-out log episodes (critic accuracy and the actor's log-likelihood of logged actions).
     Finetune(finetune::Args),
+    /// Learn on the claw: rounds of deploy (through visa-runtime) → log → fine-tune → export.
+    ///
+    /// Round 0 evaluates the starting policy (--from, or a fresh one for --task); each round
+    /// then collects --episodes with exploration and fine-tunes on every log so far, and the
+    /// next round evaluates the new policy on the same goals. Writes DIR/rounds.csv and
+    /// DIR/curve.png (success per round on the robot, the simulated success dashed). Every
+    /// step's output appears only when complete, so rerunning the command resumes; a runtime
+    /// that fails stops the run (the runtime turns torque off itself) and says what happened.
+    RobotLearn(Box<robot_learn::Args>),
     /// Reproduce one of the paper's figures: trains the runs it needs (resuming unfinished
     /// ones), then writes CSV data, PNG plots (mean over seeds, ±1 std band) and summary.md.
     ///
@@ -201,6 +211,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(args),
         Command::Finetune(args) => finetune::run(args),
+        Command::RobotLearn(args) => robot_learn::run(*args),
         Command::Experiment(args) => experiment::run(args),
         Command::PlotCsv(args) => plot_csv::run(args),
         Command::Curves(args) => curves::run(args),
