@@ -20,7 +20,7 @@ for model in "$@"; do
   for c in "${conditions[@]}"; do
     for set in 12345 777; do
       json=$(RAYON_NUM_THREADS=1 "$bin" eval "$model" --episodes 200 --seed "$set" --gaps "$c" --json)
-      python3 -c 'import json,sys; v=json.loads(sys.argv[1]); print(f"{sys.argv[2]},{sys.argv[3]},{sys.argv[4]},{v[\"episodes\"]},{v[\"success\"]},{v[\"final_error\"]}")' \
+      python3 -c 'import json,sys; v=json.loads(sys.argv[1]); print(",".join(sys.argv[2:5] + [str(v[k]) for k in ("episodes", "success", "final_error")]))' \
         "$json" "$model" "$c" "$set" >> "$out.tmp"
     done
   done
