@@ -254,6 +254,15 @@ pub(crate) fn concat(blocks: &[(&[f32], usize)], rows: usize, out: &mut [f32]) {
     }
 }
 
+/// Which networks an update changes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Networks {
+    /// Actor, critics and temperature: a normal update.
+    All,
+    /// The critics only.
+    Critics,
+}
+
 impl Agent {
     /// Fresh networks for `config`, initialised from `seed`.
     pub fn new(config: LearnerConfig, seed: u64) -> Agent {
@@ -363,16 +372,42 @@ impl Agent {
         self.actor.params.len() + self.critics.iter().map(|c| c.params.len()).sum::<usize>()
     }
 
+    /// Sets the actor's and the critics' learning rates (in the settings and their optimisers,
+    /// whose moments are kept): fine-tuning on a robot's few episodes may want smaller steps.
+    pub fn set_learning_rates(&mut self, actor: Option<f32>, critic: Option<f32>) {
+        if let Some(lr) = actor {
+            self.config.optimiser.lr_actor = lr;
+            self.actor_opt.lr = lr;
+        }
+        if let Some(lr) = critic {
+            self.config.optimiser.lr_critic = lr;
+            for o in &mut self.critic_opts {
+                o.lr = lr;
+            }
+        }
+    }
+
     /// One gradient step on `batch`, with subnormals flushed to zero ([`crate::nn::denormals`]).
     /// On a non-finite term nothing is changed.
     pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
+        self.update_networks(batch, Networks::All)
+    }
+
+    /// One gradient step on `batch` that changes only the critics (and their targets): the
+    /// actor and the temperature stay where they are. Fine-tuning's `--critic-warmup` uses it,
+    /// so the actor is not pulled by a critic that has not yet seen the robot's dynamics.
+    pub fn update_critics(&mut self, batch: &Batch) -> Result<UpdateStats, UpdateError> {
+        self.update_networks(batch, Networks::Critics)
+    }
+
+    fn update_networks(&mut self, batch: &Batch, which: Networks) -> Result<UpdateStats, UpdateError> {
         let b = batch.rows;
         let mut eps = vec![0.0; 2 * b * JOINTS];
         actor::normals(&mut self.rng, &mut eps);
         let (eps1, eps2) = eps.split_at(b * JOINTS);
         flushed(|| {
             let stats = self.gradients(batch, eps1, eps2)?;
-            self.step(&stats)?;
+            self.step(&stats, which)?;
             Ok(stats)
         })
     }
@@ -457,7 +492,7 @@ impl Agent {
     }
 
     /// Applies the gradients of the last [`Agent::gradients`]: optimisers, temperature, targets.
-    fn step(&mut self, stats: &UpdateStats) -> Result<(), UpdateError> {
+    fn step(&mut self, stats: &UpdateStats, which: Networks) -> Result<(), UpdateError> {
         let (alpha, log_prob_mean) = (stats.alpha, stats.log_prob);
         let work = &self.buffers;
         let fail = |term| UpdateError::NonFinite {
@@ -472,7 +507,10 @@ impl Agent {
         // Optimiser steps, the networks split over both cores.
         let (critics, critic_opts, grads) = (&mut self.critics, &mut self.critic_opts, &work.grads);
         let (actor, actor_opt, actor_grad) = (&mut self.actor, &mut self.actor_opt, &work.actor_grad);
-        let mut jobs: Vec<(&mut Mlp, &mut Adam, &Vec<f32>)> = vec![(actor, actor_opt, actor_grad)];
+        let mut jobs: Vec<(&mut Mlp, &mut Adam, &Vec<f32>)> = match which {
+            Networks::All => vec![(actor, actor_opt, actor_grad)],
+            Networks::Critics => Vec::new(),
+        };
         jobs.extend(
             critics
                 .iter_mut()
@@ -482,7 +520,7 @@ impl Agent {
         );
         jobs.into_par_iter()
             .for_each(|(net, opt, g)| flushed(|| opt.step(&mut net.params, g)));
-        if self.config.optimiser.alpha.is_none() && self.config.algo != Algo::Gcbc {
+        if which == Networks::All && self.config.optimiser.alpha.is_none() && self.config.algo != Algo::Gcbc {
             let mut la = [self.log_alpha];
             self.alpha_opt.step(&mut la, &[alpha_grad]);
             self.log_alpha = la[0];

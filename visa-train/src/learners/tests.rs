@@ -345,3 +345,46 @@ fn algo_names_round_trip_and_unknown_ones_are_named() {
     let e = "sac".parse::<Algo>().unwrap_err().to_string();
     assert!(e.contains("sac") && e.contains("visa"), "{e}");
 }
+
+/// A critics-only update (fine-tuning's `--critic-warmup`) moves every critic and leaves the
+/// actor, its optimiser and the temperature exactly where they were; a normal update after it
+/// moves the actor again.
+#[test]
+fn a_critics_only_update_leaves_actor_and_temperature_alone() {
+    for algo in [Algo::Visa, Algo::CrlCpc, Algo::CLearning] {
+        let mut agent = tiny(algo);
+        let batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(9));
+        let before = agent.clone();
+        agent.update_critics(&batch).unwrap();
+        assert_eq!(agent.actor, before.actor, "{algo}: the actor moved");
+        assert_eq!(agent.actor_opt, before.actor_opt, "{algo}: the actor's Adam stepped");
+        assert_eq!(agent.log_alpha, before.log_alpha, "{algo}: α moved");
+        for (k, (c, b)) in agent.critics.iter().zip(&before.critics).enumerate() {
+            assert_ne!(c.params, b.params, "{algo}: critic {k} did not move");
+        }
+        assert_eq!(agent.updates(), 1);
+        agent.update(&batch).unwrap();
+        assert_ne!(agent.actor, before.actor, "{algo}: a normal update must move the actor");
+    }
+}
+
+/// New learning rates reach the optimisers: the same update from the same state with a ten
+/// times smaller actor rate moves the actor's first weight about ten times less (Adam's first
+/// step is lr·sign(g)).
+#[test]
+fn set_learning_rates_scales_the_steps() {
+    let batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(3));
+    let step = |lr: Option<f32>| {
+        let mut a = tiny(Algo::CrlCpc);
+        let w0 = a.actor.params.clone();
+        a.set_learning_rates(lr, None);
+        a.update(&batch).unwrap();
+        let d: f32 = a.actor.params.iter().zip(&w0).map(|(x, y)| (x - y).abs()).sum();
+        (d, a.config.optimiser.lr_actor)
+    };
+    let (full, lr) = step(None);
+    let (small, lr_small) = step(Some(lr / 10.0));
+    assert_eq!(lr_small, lr / 10.0);
+    let ratio = full / small;
+    assert!((9.0..11.0).contains(&ratio), "step ratio {ratio}");
+}

@@ -290,6 +290,15 @@ pub struct FinetuneConfig {
     /// The calibration every log must carry (`--calib`); `None`: the files must agree.
     #[serde(default)]
     pub calibration: Option<PathBuf>,
+    /// Of the `updates`, how many first change only the critics (`--critic-warmup`).
+    #[serde(default)]
+    pub critic_warmup: u64,
+    /// The actor's learning rate while fine-tuning (`None`: the run's).
+    #[serde(default)]
+    pub lr_actor: Option<f32>,
+    /// The critics' learning rate while fine-tuning (`None`: the run's).
+    #[serde(default)]
+    pub lr_critic: Option<f32>,
 }
 
 /// The offline measures on held-out log episodes.
@@ -445,6 +454,20 @@ pub fn finetune(
     if !(config.bc >= 0.0 && config.bc.is_finite()) {
         bail!("--bc must be a non-negative number, got {}", config.bc);
     }
+    if config.critic_warmup > config.updates {
+        bail!(
+            "--critic-warmup {} is more than the {} updates it is part of",
+            config.critic_warmup,
+            config.updates
+        );
+    }
+    for (flag, lr) in [("--lr-actor", config.lr_actor), ("--lr-critic", config.lr_critic)] {
+        if let Some(lr) = lr {
+            if !(lr > 0.0 && lr.is_finite()) {
+                bail!("{flag} must be a positive number, got {lr}");
+            }
+        }
+    }
     if out.join("checkpoint.bin").exists() && out != from {
         bail!("{} already holds a run; choose another --out", out.display());
     }
@@ -480,7 +503,9 @@ pub fn finetune(
         .clone()
         .continue_as(algo, config.seed)
         .map_err(anyhow::Error::msg)?;
+    let run_rates = (agent.config.optimiser.lr_actor, agent.config.optimiser.lr_critic);
     agent.config.objective.bc = config.bc;
+    agent.set_learning_rates(config.lr_actor, config.lr_critic);
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let (train_eps, hold_eps, hold_goals) = split_holdout(&data, config.holdout, &mut rng);
     let mut log_buffer = ReplayBuffer::new(usize::MAX);
@@ -524,14 +549,20 @@ pub fn finetune(
         }
         // Shuffle so the actor's "other rows' goals" mix log and simulated rows.
         rows.shuffle(&mut rng);
-        let stats = agent
-            .update(&Batch::from_rows(&rows))
-            .with_context(|| format!("fine-tuning update {u}"))?;
+        let batch = Batch::from_rows(&rows);
+        let stats = if u < config.critic_warmup {
+            agent.update_critics(&batch)
+        } else {
+            agent.update(&batch)
+        }
+        .with_context(|| format!("fine-tuning update {u}"))?;
         progress.update(u + 1, config.updates, stats.critic_loss);
     }
     let after = offline_metrics(&agent, &hold_buffer, &hold_goals, &hold_eps, config.seed);
-    // The BC term is fine-tuning's: a run resumed in simulation from here trains without it.
+    // The BC term and the learning rates are fine-tuning's: a run resumed in simulation from
+    // here trains with the run's own.
     agent.config.objective.bc = 0.0;
+    agent.set_learning_rates(Some(run_rates.0), Some(run_rates.1));
     ck.config.learner = agent.config.clone();
     ck.agent = agent;
     save_beside(&ck, from, out)?;
@@ -723,5 +754,60 @@ mod tests {
             "{:?}",
             data.warnings
         );
+    }
+
+    /// Settings that cannot work are refused before any file is read.
+    #[test]
+    fn impossible_settings_are_refused_naming_the_flag() {
+        let base = FinetuneConfig {
+            algo: None,
+            bc: 0.0,
+            updates: 10,
+            sim_mix: 0.5,
+            holdout: 0.2,
+            seed: 0,
+            any_model: false,
+            calibration: None,
+            critic_warmup: 0,
+            lr_actor: None,
+            lr_critic: None,
+        };
+        let missing = Path::new("/nonexistent/run");
+        let cases = [
+            (
+                FinetuneConfig {
+                    critic_warmup: 11,
+                    ..base.clone()
+                },
+                "--critic-warmup 11 is more than the 10 updates",
+            ),
+            (
+                FinetuneConfig {
+                    lr_actor: Some(0.0),
+                    ..base.clone()
+                },
+                "--lr-actor must be a positive number",
+            ),
+            (
+                FinetuneConfig {
+                    lr_critic: Some(f32::NAN),
+                    ..base.clone()
+                },
+                "--lr-critic must be a positive number",
+            ),
+            (
+                FinetuneConfig {
+                    sim_mix: 1.0,
+                    ..base.clone()
+                },
+                "--sim-mix must be in [0, 1)",
+            ),
+        ];
+        for (config, want) in cases {
+            let err = finetune(&[], missing, missing, config, &mut ())
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(want), "{err}");
+        }
     }
 }

@@ -40,6 +40,9 @@ pub struct RobotLearnConfig {
     pub sim_mix: f64,
     /// Behaviour-cloning weight while fine-tuning.
     pub bc: f32,
+    /// Of each round's updates, how many first train only the critics.
+    #[serde(default)]
+    pub critic_warmup: u64,
     /// Seed of exploration and fine-tuning (the goals of round r's collection: seed + r).
     pub seed: u64,
     /// Seed of the evaluation goals (the same each round: a paired comparison).
@@ -62,6 +65,13 @@ impl RobotLearnConfig {
         }
         if !(0.0..1.0).contains(&self.sim_mix) {
             bail!("--sim-mix must be in [0, 1), got {}", self.sim_mix);
+        }
+        if self.critic_warmup > self.updates {
+            bail!(
+                "--critic-warmup {} is more than the {} updates of a round",
+                self.critic_warmup,
+                self.updates
+            );
         }
         if self.sim_episodes == 0 {
             bail!("--sim-episodes must be at least 1");
@@ -364,6 +374,7 @@ mod tests {
             updates: 10,
             sim_mix: 0.5,
             bc: 0.0,
+            critic_warmup: 0,
             seed: 0,
             goal_seed: 1000,
             sim_episodes: 4,

@@ -41,6 +41,17 @@ pub(crate) struct Args {
     /// must agree with each other).
     #[arg(long)]
     pub(crate) calib: Option<PathBuf>,
+    /// Of the --updates, how many first train only the critics (actor and temperature held), so
+    /// the actor follows a critic that has already seen the robot's dynamics.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) critic_warmup: u64,
+    /// The actor's learning rate while fine-tuning (default: the run's, 3e-4 unless it was
+    /// trained with another); the fine-tuned run keeps the run's own.
+    #[arg(long)]
+    pub(crate) lr_actor: Option<f32>,
+    /// The critics' learning rate while fine-tuning (default: the run's).
+    #[arg(long)]
+    pub(crate) lr_critic: Option<f32>,
 }
 
 pub(crate) fn run(args: Args) -> Result<()> {
@@ -56,6 +67,9 @@ pub(crate) fn run(args: Args) -> Result<()> {
         seed,
         any_model,
         calib,
+        critic_warmup,
+        lr_actor,
+        lr_critic,
     } = args;
     let config = visa_train::run::finetune::FinetuneConfig {
         algo,
@@ -66,6 +80,9 @@ pub(crate) fn run(args: Args) -> Result<()> {
         seed,
         any_model,
         calibration: calib,
+        critic_warmup,
+        lr_actor,
+        lr_critic,
     };
     let bar = progress_bar(updates, "updates");
     struct P(indicatif::ProgressBar);

@@ -44,6 +44,10 @@ pub(crate) struct Args {
     /// Behaviour-cloning weight on logged actions while fine-tuning.
     #[arg(long, default_value_t = 0.0)]
     bc: f32,
+    /// Of each round's --updates, how many first train only the critics (`finetune
+    /// --critic-warmup`).
+    #[arg(long, default_value_t = 0)]
+    critic_warmup: u64,
     /// Seed of collection goals and exploration (round r collects with seed 1000·seed + r + 1)
     /// and of fine-tuning.
     #[arg(long, default_value_t = 0)]
@@ -160,6 +164,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         updates: args.updates,
         sim_mix: args.sim_mix.unwrap_or(if args.from.is_some() { 0.5 } else { 0.0 }),
         bc: args.bc,
+        critic_warmup: args.critic_warmup,
         seed: args.seed,
         goal_seed: args.goal_seed,
         sim_episodes: args.sim_episodes,
@@ -241,6 +246,9 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     seed: config.seed + u64::from(r),
                     any_model: false,
                     calibration: config.calib.clone(),
+                    critic_warmup: config.critic_warmup,
+                    lr_actor: None,
+                    lr_critic: None,
                 };
                 let bar = progress_bar(config.updates, "updates");
                 struct P(indicatif::ProgressBar);

@@ -1,0 +1,81 @@
+# The project's HIL claws (issue 24), sourced by scripts/hil_claws.sh and
+# scripts/finetune_levers.sh. Each is a `hil serve` whose plant is not the simulator's:
+#
+#   ideal         ROBEL's plant with the ideal drive (the simulator's own servo law)
+#   nominal       ROBEL's plant, the realistic drive
+#   weak          servo gain 1.2 N·m/rad (nominal 2), valve damping 0.2 (nominal 0.1)
+#   stiff         valve friction 0.03 N·m (nominal 0) and damping 0.3 (3x nominal)
+#   misassembled  every joint 0.05 rad off ROBEL's map (the runtime uses ROBEL's), and one
+#                 10 Hz tick (100 ms) of latency before each goal position acts
+# Every claw but `ideal` uses `hil serve --drive realistic` (a 2 ms current loop, a dead band,
+# gearbox friction), which no simulator here models.
+#
+# Needs $B (the release binaries) and $work (a scratch directory holding robel.toml, from
+# `visa-calib default`).
+
+claw_calib() { # claw -> the path of its true calibration (and plant)
+    local f="$work/$1.toml"
+    case $1 in
+        nominal | ideal) cp "$work/robel.toml" "$f" ;;
+        weak) cp "$work/robel.toml" "$f"; printf '\n[plant]\nkp = 1.2\nvalve_damping = 0.2\n' >> "$f" ;;
+        stiff) cp "$work/robel.toml" "$f"; printf '\n[plant]\nvalve_damping = 0.3\nvalve_friction = 0.03\n' >> "$f" ;;
+        misassembled) python3 - "$work/robel.toml" "$f" <<'PY'
+import re, sys
+text = open(sys.argv[1]).read()
+out = re.sub(r"^offset = (\S+)$", lambda m: f"offset = {float(m.group(1)) + 0.05}", text, flags=re.M)
+open(sys.argv[2], "w").write(out)
+PY
+        ;;
+        *) echo "unknown claw $1" >&2; return 2 ;;
+    esac
+    echo "$f"
+}
+
+claw_drive() { # claw -> its `hil serve --drive`
+    case $1 in
+        ideal) echo ideal ;;
+        misassembled) echo "current_tau=2ms,deadband=0.01,friction=0.02,latency=100ms" ;;
+        *) echo realistic ;;
+    esac
+}
+
+# start_claw CLAW NAME: serves CLAW on the pty $work/NAME.pty in the background; sets $claw_pid
+# and writes it to $work/NAME.pid, which stop_claws kills (a claw started in a subshell is not
+# one of the script's own jobs).
+start_claw() {
+    local calib drive
+    calib=$(claw_calib "$1") || return 2
+    drive=$(claw_drive "$1")
+    "$B/hil" serve --robot dclaw --calib "$calib" --drive "$drive" --link "$work/$2.pty" --pace \
+        > "$work/$2.hil.log" 2>&1 &
+    claw_pid=$!
+    echo "$claw_pid" > "$work/$2.pid"
+    sleep 1
+}
+
+# stop_claw NAME: stops the claw served as NAME.
+stop_claw() {
+    [[ -f $work/$1.pid ]] || return 0
+    kill "$(cat "$work/$1.pid")" 2>/dev/null || true
+    rm -f "$work/$1.pid"
+}
+
+# stop_claws: stops every claw still served (for an EXIT trap).
+stop_claws() {
+    local f
+    for f in "$work"/*.pid; do
+        [[ -f $f ]] && kill "$(cat "$f")" 2>/dev/null
+    done
+    return 0
+}
+
+# run_on_claw NAME MODEL EPISODES SEED [visa-runtime flags...]: one visa-runtime session on the
+# claw served as NAME; prints "successes episodes mean_final_error", or fails printing nothing.
+run_on_claw() {
+    local name=$1 model=$2 episodes=$3 seed=$4 line
+    shift 4
+    line=$("$B/visa-runtime" --port "$work/$name.pty" --model "$model" --episodes "$episodes" \
+        --goal random --seed "$seed" --margin-ms 40 --max-failed-ticks 20 "$@" 2> "$work/$name.err" | tail -1) || {
+        echo "$name: $model failed:" >&2; cat "$work/$name.err" >&2; return 1; }
+    echo "$line" | sed -E 's/.*success ([0-9]+)\/([0-9]+).*mean final angle error ([0-9.]+) rad.*/\1 \2 \3/'
+}

@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# Which fine-tuning settings make a policy better on an off-nominal claw (issue 24, item 3).
+# One collection of logged episodes, then every lever fine-tunes the same run on the same logs,
+# and each result runs on the claw on the same evaluation goals as the pre-trained policy (a
+# paired comparison), and on the nominal claw (which fine-tuning must not hurt).
+#
+#   scripts/finetune_levers.sh OUT RUN_DIR [NAME="FINETUNE FLAGS" ...]
+#   env: CLAW (weak; see scripts/claws.sh), EPISODES (100 collected), EXPLORE (0.3),
+#        EVAL (50 evaluation episodes), GOALS (1000, the evaluation goal seed), SEED (0, the
+#        collection's goals and noise, and fine-tuning's), PARALLEL (2 claws paced at once:
+#        with both cores busy training, four at once trip the claws' bus watchdogs)
+#
+# Without levers it measures: default (2000 updates, --sim-mix 0.5), critic-warmup
+# (--critic-warmup 1000), bc (--bc 0.5), sim-mix-0.9, logs-only (--sim-mix 0), slow-actor
+# (--lr-actor 3e-5), as-visa (--algo visa). Resumable: finished steps are kept.
+# Writes OUT/logs/ (the collection), OUT/LEVER/ (each fine-tuned run) and OUT/levers.csv:
+#   lever,claw,episodes,successes,mean_final_error
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=$1 run=$2
+shift 2
+CLAW=${CLAW:-weak}
+EPISODES=${EPISODES:-100}
+EXPLORE=${EXPLORE:-0.3}
+EVAL=${EVAL:-50}
+GOALS=${GOALS:-1000}
+SEED=${SEED:-0}
+PARALLEL=${PARALLEL:-2}
+levers=("$@")
+if [[ ${#levers[@]} -eq 0 ]]; then
+    levers=("default=" "critic-warmup=--critic-warmup 1000" "bc=--bc 0.5" "sim-mix-0.9=--sim-mix 0.9"
+        "logs-only=--sim-mix 0" "slow-actor=--lr-actor 3e-5" "as-visa=--algo visa")
+fi
+B=target/release
+cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
+mkdir -p "$out"
+work=$(mktemp -d)
+trap 'stop_claws; rm -rf "$work"' EXIT
+"$B/visa-calib" default --out "$work/robel.toml" > /dev/null
+# shellcheck source=scripts/claws.sh
+source scripts/claws.sh
+[[ -f $run/policy.visa ]] || "$B/visa-train" export "$run" --out "$run/policy.visa"
+
+if [[ ! -d $out/logs ]]; then
+    rm -rf "$out/logs.tmp"
+    start_claw "$CLAW" collect
+    run_on_claw collect "$run/policy.visa" "$EPISODES" "$SEED" --explore "$EXPLORE" --log "$out/logs.tmp" > /dev/null
+    stop_claw collect
+    mv "$out/logs.tmp" "$out/logs"
+fi
+models=("pretrained=$run/policy.visa")
+for l in "${levers[@]}"; do
+    name=${l%%=*} flags=${l#*=}
+    if [[ ! -f $out/$name/policy.visa ]]; then
+        rm -rf "$out/$name"
+        # shellcheck disable=SC2086
+        RAYON_NUM_THREADS=1 "$B/visa-train" finetune "$out"/logs/*.mcap --from "$run" --out "$out/$name" \
+            --seed "$SEED" $flags > "$out/$name.log" 2>&1 || { cat "$out/$name.log" >&2; exit 1; }
+    fi
+    models+=("$name=$out/$name/policy.visa")
+done
+
+# Every model on the off-nominal claw and on the nominal one, each on a claw of its own,
+# PARALLEL at a time.
+evaluate() { # lever model claw
+    local k="$1-$3" r ok n err
+    start_claw "$3" "$k" || return 1
+    r=$(run_on_claw "$k" "$2" "$EVAL" "$GOALS") || r=
+    stop_claw "$k"
+    [[ -n $r ]] || return 1
+    read -r ok n err <<< "$r"
+    echo "$1,$3,$n,$ok,$err" > "$work/$k.row"
+}
+status=0
+running=0
+for m in "${models[@]}"; do
+    for claw in "$CLAW" nominal; do
+        if ((running >= PARALLEL)); then wait -n || status=1; running=$((running - 1)); fi
+        evaluate "${m%%=*}" "${m#*=}" "$claw" &
+        running=$((running + 1))
+    done
+done
+while ((running > 0)); do wait -n || status=1; running=$((running - 1)); done
+echo "lever,claw,episodes,successes,mean_final_error" > "$out/levers.csv"
+cat "$work"/*.row >> "$out/levers.csv" 2>/dev/null || true
+cat "$out/levers.csv"
+exit $status
