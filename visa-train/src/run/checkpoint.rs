@@ -43,9 +43,12 @@ pub struct Checkpoint {
 /// learner settings grouped by concern; v14: the sim-to-real gaps (`train --robust`).
 pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v14";
 
+/// v13, which this build also reads: v14 less the gaps, which a v13 run did not have.
+const V13: &str = "visa-train-checkpoint-v13";
+
 /// The last commit of this repository whose `visa-train` reads each older format, to name in
 /// the refusal: a run in one of them resumes with that build.
-const LAST_READER: [(&str, &str); 13] = [
+const LAST_READER: [(&str, &str); 12] = [
     ("visa-train-checkpoint-v1", "fd65eef"),
     ("visa-train-checkpoint-v2", "8d659bb"),
     ("visa-train-checkpoint-v3", "d31299d"),
@@ -58,7 +61,6 @@ const LAST_READER: [(&str, &str); 13] = [
     ("visa-train-checkpoint-v10", "8b0ea68"),
     ("visa-train-checkpoint-v11", "88b1caf"),
     ("visa-train-checkpoint-v12", "b125012"),
-    ("visa-train-checkpoint-v13", "d71982e"),
 ];
 
 impl Checkpoint {
@@ -68,6 +70,16 @@ impl Checkpoint {
         let bytes = fs::read(&path).with_context(|| format!("read checkpoint {}", path.display()))?;
         // The tag comes first, so another version is named before its body is decoded.
         if let Ok((format, _)) = postcard::take_from_bytes::<String>(&bytes) {
+            if format == V13 {
+                let old: v13::Checkpoint = postcard::from_bytes(&bytes).with_context(|| {
+                    format!("{} is not a {V13} checkpoint (truncated or corrupted)", path.display())
+                })?;
+                let ck = old.into_current();
+                ck.config
+                    .validate()
+                    .with_context(|| format!("checkpoint {}", path.display()))?;
+                return Ok(ck);
+            }
             if format != CHECKPOINT_FORMAT && format.starts_with("visa-train-checkpoint") {
                 let reader = match LAST_READER.iter().find(|(f, _)| *f == format) {
                     Some((_, commit)) => format!("the last commit that reads it is {commit}"),
@@ -109,5 +121,147 @@ impl Checkpoint {
             .with_context(|| format!("write {}", tmp.display()))?;
         fs::rename(&tmp, dir.join("checkpoint.bin")).context("move the checkpoint into place")?;
         Ok(())
+    }
+}
+
+/// The v13 layout, read and brought forward: its run settings lack the gaps (v13 runs had none).
+mod v13 {
+    use serde::Deserialize;
+
+    use super::super::eval::Evaluation;
+    use super::super::train::{Plant, TrainConfig};
+    use crate::learners::{Agent, LearnerConfig};
+    use crate::replay::ReplayBuffer;
+
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    pub(super) struct Checkpoint {
+        format: String,
+        config: Config,
+        agent: Agent,
+        buffer: ReplayBuffer,
+        env_steps: u64,
+        episodes: u64,
+        iteration: u64,
+        last_eval: Option<Evaluation>,
+    }
+
+    /// [`TrainConfig`] without `gaps`, field for field in its order.
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    struct Config {
+        task: String,
+        random_dynamics: bool,
+        env_steps: u64,
+        seed: u64,
+        envs: usize,
+        warmup: u64,
+        utd: f64,
+        eval_every: u64,
+        checkpoint_every: u64,
+        eval_episodes: usize,
+        buffer: usize,
+        plant: Option<Plant>,
+        learner: LearnerConfig,
+    }
+
+    impl Checkpoint {
+        /// The same run in the current format, its format tag renewed.
+        pub(super) fn into_current(self) -> super::Checkpoint {
+            debug_assert_eq!(self.format, super::V13);
+            let c = self.config;
+            super::Checkpoint {
+                format: super::CHECKPOINT_FORMAT.to_string(),
+                config: TrainConfig {
+                    task: c.task,
+                    random_dynamics: c.random_dynamics,
+                    env_steps: c.env_steps,
+                    seed: c.seed,
+                    envs: c.envs,
+                    warmup: c.warmup,
+                    utd: c.utd,
+                    eval_every: c.eval_every,
+                    checkpoint_every: c.checkpoint_every,
+                    eval_episodes: c.eval_episodes,
+                    buffer: c.buffer,
+                    plant: c.plant,
+                    gaps: dclaw_sim::Gaps::NONE,
+                    learner: c.learner,
+                },
+                agent: self.agent,
+                buffer: self.buffer,
+                env_steps: self.env_steps,
+                episodes: self.episodes,
+                iteration: self.iteration,
+                last_eval: self.last_eval,
+            }
+        }
+    }
+
+    /// The v13 bytes of a current checkpoint that has no gaps: what v13's build wrote.
+    #[cfg(test)]
+    pub(super) fn bytes_of(ck: &super::Checkpoint) -> Vec<u8> {
+        assert_eq!(ck.config.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
+        let c = ck.config.clone();
+        let old = Checkpoint {
+            format: super::V13.to_string(),
+            config: Config {
+                task: c.task,
+                random_dynamics: c.random_dynamics,
+                env_steps: c.env_steps,
+                seed: c.seed,
+                envs: c.envs,
+                warmup: c.warmup,
+                utd: c.utd,
+                eval_every: c.eval_every,
+                checkpoint_every: c.checkpoint_every,
+                eval_episodes: c.eval_episodes,
+                buffer: c.buffer,
+                plant: c.plant,
+                learner: c.learner,
+            },
+            agent: ck.agent.clone(),
+            buffer: ck.buffer.clone(),
+            env_steps: ck.env_steps,
+            episodes: ck.episodes,
+            iteration: ck.iteration,
+            last_eval: ck.last_eval.clone(),
+        };
+        postcard::to_allocvec(&old).unwrap()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learners::{Algo, LearnerConfig};
+    use dclaw_sim::Task;
+
+    /// A v13 checkpoint (a run from before the gaps) loads as the same run with no gaps, so it
+    /// resumes with this build; a v13 file cut short is named as such.
+    #[test]
+    fn a_v13_checkpoint_loads_as_the_same_run_without_gaps() {
+        let dir = std::env::temp_dir().join(format!("visa-ck-v13-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let mut learner = LearnerConfig::new(Algo::CrlCpc);
+        learner.networks.hidden = vec![8, 8];
+        let ck = Checkpoint {
+            format: CHECKPOINT_FORMAT.to_string(),
+            config: TrainConfig::new(Task::TurnUniform, learner.clone()),
+            agent: Agent::new(learner, 3),
+            buffer: ReplayBuffer::new(100),
+            env_steps: 1234,
+            episodes: 17,
+            iteration: 5,
+            last_eval: None,
+        };
+        let bytes = v13::bytes_of(&ck);
+        fs::write(dir.join("checkpoint.bin"), &bytes).unwrap();
+        assert_eq!(Checkpoint::load(&dir).unwrap(), ck);
+        fs::write(dir.join("checkpoint.bin"), &bytes[..bytes.len() / 2]).unwrap();
+        let err = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
+        assert!(err.contains("is not a visa-train-checkpoint-v13 checkpoint"), "{err}");
+        let _ = fs::remove_dir_all(&dir);
     }
 }
