@@ -225,7 +225,7 @@ mod v13 {
             env_steps: ck.env_steps,
             episodes: ck.episodes,
             iteration: ck.iteration,
-            last_eval: ck.last_eval.clone(),
+            last_eval: ck.last_eval,
         };
         postcard::to_allocvec(&old).unwrap()
     }
