@@ -7,8 +7,11 @@
 #   scripts/finetune_levers.sh OUT RUN_DIR [NAME="FINETUNE FLAGS" ...]
 #   env: CLAW (weak; see scripts/claws.sh), EPISODES (100 collected), EXPLORE (0.3),
 #        EVAL (50 evaluation episodes), GOALS (1000, the evaluation goal seed), SEED (0, the
-#        collection's goals and noise, and fine-tuning's), PARALLEL (2 claws paced at once:
-#        with both cores busy training, four at once trip the claws' bus watchdogs)
+#        collection's goals and noise, and fine-tuning's), EVAL_CLAWS ("$CLAW nominal", the claws
+#        every model is evaluated on), PARALLEL (2 claws paced at once)
+# A paced claw needs a core of its own: on the project's 2-core VM, with both cores training
+# (even at SCHED_IDLE), a claw's replies came up to 0.6 s late in contact-heavy states and its
+# servos' bus watchdogs tripped; with one core training, PARALLEL=1 ran clean.
 #
 # Without levers it measures: default (2000 updates, --sim-mix 0.5), critic-warmup
 # (--critic-warmup 1000), bc (--bc 0.5), sim-mix-0.9, logs-only (--sim-mix 0), slow-actor
@@ -26,6 +29,7 @@ EVAL=${EVAL:-50}
 GOALS=${GOALS:-1000}
 SEED=${SEED:-0}
 PARALLEL=${PARALLEL:-2}
+EVAL_CLAWS=${EVAL_CLAWS:-"$CLAW nominal"}
 levers=("$@")
 if [[ ${#levers[@]} -eq 0 ]]; then
     levers=("default=" "critic-warmup=--critic-warmup 1000" "bc=--bc 0.5" "sim-mix-0.9=--sim-mix 0.9"
@@ -74,7 +78,7 @@ evaluate() { # lever model claw
 status=0
 running=0
 for m in "${models[@]}"; do
-    for claw in "$CLAW" nominal; do
+    for claw in $EVAL_CLAWS; do
         if ((running >= PARALLEL)); then wait -n || status=1; running=$((running - 1)); fi
         evaluate "${m%%=*}" "${m#*=}" "$claw" &
         running=$((running + 1))

@@ -9,9 +9,12 @@
 #   env: EPISODES (50), GOALS (1000, the goal seed), CLAWS ("ideal nominal weak stiff misassembled"),
 #        PARALLEL (2)
 #
-# PARALLEL claws run side by side (one pty each, paced in real time; on a 2-core machine whose
-# cores are busy training, four at once trip the claws' bus watchdogs, two do not); within a
-# claw the models run one after another. Writes OUT.csv: claw,model,episodes,successes,mean_final_error.
+# PARALLEL claws run side by side (one pty each, paced in real time); within a claw the models
+# run one after another. A paced claw needs a core of its own: on the project's 2-core VM with
+# both cores training (even at SCHED_IDLE) a claw's replies came up to 0.6 s late in
+# contact-heavy states and its servos' bus watchdogs tripped; with no training, four claws passed
+# a short check, and with one core training, one claw ran clean.
+# Writes OUT.csv: claw,model,episodes,successes,mean_final_error.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$1
