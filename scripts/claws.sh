@@ -13,8 +13,8 @@
 # Needs $B (the release binaries) and $work (a scratch directory holding robel.toml, from
 # `visa-calib default`).
 
-claw_calib() { # claw -> the path of its true calibration (and plant)
-    local f="$work/$1.toml"
+claw_calib() { # claw [name] -> the path of its true calibration (and plant), $work/NAME.toml
+    local f="$work/${2:-$1}.toml"
     case $1 in
         nominal | ideal) cp "$work/robel.toml" "$f" ;;
         weak) cp "$work/robel.toml" "$f"; printf '\n[plant]\nkp = 1.2\nvalve_damping = 0.2\n' >> "$f" ;;
@@ -44,7 +44,7 @@ claw_drive() { # claw -> its `hil serve --drive`
 # one of the script's own jobs).
 start_claw() {
     local calib drive
-    calib=$(claw_calib "$1") || return 2
+    calib=$(claw_calib "$1" "$2") || return 2
     drive=$(claw_drive "$1")
     "$B/hil" serve --robot dclaw --calib "$calib" --drive "$drive" --link "$work/$2.pty" --pace \
         > "$work/$2.hil.log" 2>&1 &
