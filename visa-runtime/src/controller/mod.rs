@@ -649,6 +649,13 @@ impl<'p, T: Transport> Controller<'p, T> {
         self.epoch_ns + self.start.elapsed().as_nanos() as u64
     }
 
+    /// How long the reset's waits sleep between polls: 20 ms, or half a control period when that
+    /// is shorter. The fingers' bus watchdog is three periods (40 ms at 100 Hz, in its 20 ms
+    /// units), so a 20 ms sleep plus a read, overshot on a loaded host, could starve it.
+    fn reset_poll(&self) -> Duration {
+        Duration::from_secs_f64((0.5 / self.config.rate_hz).min(0.02))
+    }
+
     /// Moves the listed servos to `targets` (rad, bus order for the nine joints) and waits up
     /// to `timeout` for them to arrive within `tol`.
     fn move_joints(
@@ -674,9 +681,10 @@ impl<'p, T: Transport> Controller<'p, T> {
             )
             .map_err(|e| Abort::Bus(e.to_string()))?;
         let t = Instant::now();
+        let poll = self.reset_poll();
         while t.elapsed() < timeout {
             // Polls every servo (which also feeds the fingers' watchdog) and a stop request.
-            std::thread::sleep(Duration::from_millis(20));
+            std::thread::sleep(poll);
             self.check_stop()?;
             if let Ok(r) = self.read() {
                 let (q, _) = self.angles(&r);
@@ -722,8 +730,9 @@ impl<'p, T: Transport> Controller<'p, T> {
             .map_err(|e| Abort::Bus(format!("valve reset: {e}")))?;
         let t = Instant::now();
         let mut outcome = Ok(());
+        let poll = self.reset_poll();
         while t.elapsed() < Duration::from_secs(10) {
-            std::thread::sleep(Duration::from_millis(20));
+            std::thread::sleep(poll);
             if let Err(a) = self.check_stop() {
                 outcome = Err(a);
                 break;
