@@ -19,22 +19,11 @@ B=target/release
 mkdir -p "$OUT"
 "$B/visa-calib" default --out "$OUT/robel.toml" > /dev/null
 
-truth() { # claw -> a calibration file with its true plant
-    local f="$OUT/$1-truth.toml"
-    case $1 in
-        weak) cp "$OUT/robel.toml" "$f"; printf '\n[plant]\nkp = 1.2\nvalve_damping = 0.2\n' >> "$f" ;;
-        stiff) cp "$OUT/robel.toml" "$f"; printf '\n[plant]\nvalve_damping = 0.3\nvalve_friction = 0.03\n' >> "$f" ;;
-        misassembled) python3 - "$OUT/robel.toml" "$f" <<'EOF'
-import re, sys
-text = open(sys.argv[1]).read()
-# Every joint's offset 0.05 rad off: the claw reads 0.05 rad from where ROBEL's map says.
-out = re.sub(r"^offset = (\S+)$", lambda m: f"offset = {float(m.group(1)) + 0.05}", text, flags=re.M)
-open(sys.argv[2], "w").write(out)
-EOF
-        ;;
-    esac
-    echo "$f"
-}
+# The claws' true calibrations, as the HIL claws scripts define them (scripts/claws.sh).
+work=$OUT
+# shellcheck source=scripts/claws.sh
+source scripts/claws.sh
+truth() { claw_calib "$1" "$1-truth"; } # claw -> $OUT/CLAW-truth.toml, its true plant
 
 echo "claw,drive,parameter,truth,identified,error_pct" > "$OUT/recovery.csv"
 for claw in weak stiff misassembled; do
