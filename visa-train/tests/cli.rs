@@ -540,6 +540,43 @@ fn train_eval_export_and_curves_through_the_binary() {
     let config: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     assert_eq!(config["env_steps"], 640, "{config}");
+    // --init-from keeps the run's learner: a learner flag is refused by name, and a warm
+    // start under another plant writes a run of its own steps that names its source.
+    let warm = tmp("cli-warm");
+    let _ = std::fs::remove_dir_all(&warm);
+    let w = warm.to_str().unwrap();
+    let small = [
+        "--env-steps",
+        "320",
+        "--envs",
+        "4",
+        "--warmup",
+        "320",
+        "--eval-every",
+        "320",
+        "--eval-episodes",
+        "2",
+    ];
+    let mut args = vec!["train", "--init-from", d, "--out", w, "--hidden", "8"];
+    args.extend(small);
+    let out = run(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--hidden") && !warm.exists(),
+        "{err}"
+    );
+    let mut args = vec!["train", "--init-from", d, "--out", w, "--gaps", "valve-damping"];
+    args.extend(small);
+    let out = run(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(warm.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["env_steps"], 320, "{config}");
+    assert_eq!(config["learner"]["algo"], "CrlNce", "{config}");
+    let origin: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(warm.join("init-from.json")).unwrap()).unwrap();
+    assert_eq!(origin["from"], d, "{origin}");
+    assert_eq!(origin["from_env_steps"], 640, "{origin}");
 }
 
 #[test]

@@ -138,3 +138,56 @@ fn damaged_checkpoints_are_refused_with_the_path() {
         .to_string();
     assert!(e.contains("--resume"), "{e}");
 }
+
+/// `train --init-from`: the new run starts from the source's learner (networks, optimisers,
+/// RNG) with an empty buffer, learns in its own simulator, keeps the source's model lineage,
+/// and refuses another learner or another task family.
+#[test]
+fn a_warm_start_begins_with_the_sources_learner_and_a_fresh_buffer() {
+    use visa_train::run::finetune::lineage;
+    let (src, dst) = (temp("warm-source"), temp("warm-start"));
+    Run::create(toy(Algo::CrlCpc, 640), &src)
+        .unwrap()
+        .train(&mut Quiet)
+        .unwrap();
+    let source = Checkpoint::load(&src).unwrap();
+    let mut config = toy(Algo::CrlCpc, 640);
+    config.plant = Some(visa_train::run::Plant {
+        kp: 1.2,
+        valve_damping: 0.2,
+        valve_friction: 0.0,
+    });
+    let mut run = Run::init_from(&src, source.clone(), config.clone(), &dst).unwrap();
+    assert_eq!(run.state.agent, source.agent, "the source's learner, untouched");
+    assert_eq!(
+        (run.state.env_steps, run.state.buffer.transitions()),
+        (0, 0),
+        "a fresh buffer"
+    );
+    run.train(&mut Quiet).unwrap();
+    let adapted = Checkpoint::load(&dst).unwrap();
+    assert_eq!(adapted.env_steps, 640);
+    assert_eq!(adapted.buffer.transitions(), 640, "only this run's own transitions");
+    assert!(adapted.agent.updates() > source.agent.updates(), "it learns on");
+    assert_eq!(adapted.config.plant, config.plant);
+    // Logs of the source's exports stay in the adapted run's lineage.
+    let theirs = lineage(&source, &src).unwrap();
+    let ours = lineage(&adapted, &dst).unwrap();
+    assert!(theirs.iter().all(|h| ours.contains(h)), "{theirs:?} in {ours:?}");
+    assert!(ours.len() > theirs.len(), "and its own exports");
+    // Another learner, or a Screw run from a Turn one, is refused.
+    let mut other = toy(Algo::CrlCpc, 320);
+    other.learner.networks.hidden = vec![8, 8];
+    let e = Run::init_from(&src, source.clone(), other, &temp("warm-other"))
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("learner settings differ"), "{e}");
+    let mut screw = toy(Algo::CrlCpc, 320);
+    screw.task = Task::ScrewFixed.name().to_string();
+    let e = Run::init_from(&src, source, screw, &temp("warm-screw"))
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("another task family"), "{e}");
+}

@@ -74,7 +74,7 @@ impl LogRules {
 /// The hex content hashes of the models whose logs belong to the run in `dir`: every export
 /// of its checkpoint `ck` (f32, f16, int8; export is a pure function of the weights, so a
 /// model exported anywhere is recognised) and its ancestors' (the `lineage` its
-/// `finetune.json` records).
+/// `finetune.json` or, for a warm-started run, its `init-from.json` records).
 pub fn lineage(ck: &Checkpoint, dir: &Path) -> Result<Vec<String>> {
     let task = ck.config.task()?;
     let mut hashes = Vec::new();
@@ -89,6 +89,13 @@ pub fn lineage(ck: &Checkpoint, dir: &Path) -> Result<Vec<String>> {
         let text = std::fs::read_to_string(&report).with_context(|| format!("read {}", report.display()))?;
         let r: FinetuneReport =
             serde_json::from_str(&text).with_context(|| format!("{} does not parse", report.display()))?;
+        hashes.extend(r.lineage);
+    }
+    let origin = dir.join(super::INIT_FROM_FILE);
+    if origin.exists() {
+        let text = std::fs::read_to_string(&origin).with_context(|| format!("read {}", origin.display()))?;
+        let r: super::InitFrom =
+            serde_json::from_str(&text).with_context(|| format!("{} does not parse", origin.display()))?;
         hashes.extend(r.lineage);
     }
     hashes.sort();

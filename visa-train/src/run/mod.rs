@@ -14,4 +14,4 @@ pub mod train;
 pub use checkpoint::{Checkpoint, CHECKPOINT_FORMAT};
 pub use eval::{evaluate, evaluate_episodes, evaluate_model, DistanceBin, EpisodeOutcome, Evaluation};
 pub use metrics::{metrics_column, read_metrics, MetricsRow, Progress, Quiet, METRICS_HEADER};
-pub use train::{Plant, Run, TrainConfig};
+pub use train::{InitFrom, Plant, Run, TrainConfig, INIT_FROM_FILE};

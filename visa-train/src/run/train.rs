@@ -174,6 +174,22 @@ fn write_config(dir: &Path, config: &TrainConfig) -> Result<()> {
     fs::write(&path, serde_json::to_string_pretty(config)?).with_context(|| format!("write {}", path.display()))
 }
 
+/// The file a warm-started run (`Run::init_from`) keeps its origin in.
+pub const INIT_FROM_FILE: &str = "init-from.json";
+
+/// Where a warm-started run began (`DIR/init-from.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InitFrom {
+    /// The source run's directory, as given.
+    pub from: String,
+    /// The source's env steps when it was taken.
+    pub from_env_steps: u64,
+    /// The source's gradient updates when it was taken.
+    pub from_updates: u64,
+    /// The content hashes of the source's models and their ancestors (`finetune::lineage`).
+    pub lineage: Vec<String>,
+}
+
 /// A run in progress: its state and directory.
 pub struct Run {
     /// The state a checkpoint holds.
@@ -215,6 +231,49 @@ impl Run {
             started: Instant::now(),
             wall_before: 0.0,
         })
+    }
+
+    /// A fresh run in `dir` that starts from the learner of the finished run in `source`
+    /// (`train --init-from`): its networks, optimisers and learner RNG, and so its learner
+    /// settings (`config.learner` must be them, bar the precision), with an empty replay
+    /// buffer collected in `config`'s simulator, by that learner's actor from the first
+    /// step. This adapts a pre-trained policy to another plant (`--plant` from
+    /// `visa-calib sysid`) in a fraction of a run from scratch; the source's buffer stays
+    /// behind, since its futures follow the other plant's dynamics. Writes
+    /// `DIR/init-from.json`, which names the source and carries its model lineage, so that
+    /// `finetune` accepts robot logs recorded by the source's exports too.
+    pub fn init_from(source_dir: &Path, source: Checkpoint, config: TrainConfig, dir: &Path) -> Result<Run> {
+        let mut wanted = config.learner.clone();
+        wanted.precision = source.config.learner.precision;
+        if wanted != source.config.learner {
+            bail!(
+                "--init-from {}: the learner settings differ from the run's own; a warm start keeps them",
+                source_dir.display()
+            );
+        }
+        if config.task()?.kind() != source.config.task()?.kind() {
+            bail!(
+                "--init-from {}: a {} run cannot start a {} run (another task family)",
+                source_dir.display(),
+                source.config.task,
+                config.task
+            );
+        }
+        let lineage = super::finetune::lineage(&source, source_dir)?;
+        let mut run = Run::create(config, dir)?;
+        let mut agent = source.agent;
+        agent.config.precision = run.state.config.learner.precision;
+        run.state.agent = agent;
+        let record = InitFrom {
+            from: source_dir.display().to_string(),
+            from_env_steps: source.env_steps,
+            from_updates: run.state.agent.updates(),
+            lineage,
+        };
+        let path = dir.join(INIT_FROM_FILE);
+        fs::write(&path, serde_json::to_string_pretty(&record)?)
+            .with_context(|| format!("write {}", path.display()))?;
+        Ok(run)
     }
 
     /// Continues the run in `dir`; metrics rows written after its checkpoint are dropped, so
@@ -296,7 +355,9 @@ impl Run {
             let seeds = self.seeds(n_envs);
             let learning =
                 self.state.env_steps >= cfg.warmup && self.state.buffer.episodes() >= cfg.learner.sampling.batch;
-            let random = self.state.env_steps < cfg.warmup;
+            // Random actions only for a learner that has not learned yet: a warm-started run
+            // (`init_from`) fills its warm-up with its own actor.
+            let random = self.state.env_steps < cfg.warmup && self.state.agent.updates() == 0;
             let n_updates = if learning {
                 (cfg.utd * (n_envs as u64 * ep_len) as f64).round() as u64
             } else {

@@ -27,6 +27,14 @@ pub(crate) struct Args {
     /// without AMX); every other setting is the run's own, and giving one is refused.
     #[arg(long, conflicts_with = "out")]
     resume: Option<PathBuf>,
+    /// Start a new run from the networks and optimisers of this finished run (and so its
+    /// task family and learner settings; learner flags other than --precision are refused),
+    /// with an empty replay buffer collected in this run's simulator by its actor: adapts a
+    /// policy to an identified plant (`--plant` from `visa-calib sysid`) in a fraction of a
+    /// run from scratch. --env-steps counts this run's own steps (default with it: 200,000).
+    /// Writes DIR/init-from.json, so `finetune` accepts logs of the source's exports.
+    #[arg(long, value_name = "RUN", conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
     /// Print the settings this command line resolves to (JSON, every default filled in) and
     /// exit without training.
     #[arg(long)]
@@ -74,15 +82,48 @@ pub(crate) struct Args {
     learner: LearnerArgs,
 }
 
+/// A warm start's default budget: about a sixth of the main job's 1.2M, enough for a
+/// pre-trained policy to recover from an identified claw's plant (results/sim-to-real/plant).
+const INIT_FROM_ENV_STEPS: u64 = 200_000;
+
 impl Args {
-    fn config(&self) -> Result<TrainConfig> {
+    /// The settings of a fresh run; with `source` (`--init-from`), its task and learner.
+    fn config(&self, source: Option<&TrainConfig>) -> Result<TrainConfig> {
         let main = TrainConfig::main_job();
-        let algo = self.algo.unwrap_or(main.learner.algo);
-        let task = match self.task {
-            Some(t) => t,
-            None => main.task()?,
+        let mut c = match source {
+            Some(src) => {
+                if self.algo.is_some() {
+                    bail!(
+                        "--init-from keeps the run's learner ({}); --algo cannot change it",
+                        src.learner.algo
+                    );
+                }
+                let given = self.learner.given_except_precision();
+                if !given.is_empty() {
+                    bail!(
+                        "--init-from keeps the run's learner settings; it does not take {}",
+                        given.join(", ")
+                    );
+                }
+                let mut learner = src.learner.clone();
+                learner.precision = self.learner.precision.unwrap_or(learner.precision);
+                let task = match self.task {
+                    Some(t) => t,
+                    None => src.task()?,
+                };
+                let mut c = TrainConfig::new(task, learner);
+                c.env_steps = INIT_FROM_ENV_STEPS;
+                c
+            }
+            None => {
+                let algo = self.algo.unwrap_or(main.learner.algo);
+                let task = match self.task {
+                    Some(t) => t,
+                    None => main.task()?,
+                };
+                TrainConfig::new(task, self.learner.learner(algo)?)
+            }
         };
-        let mut c = TrainConfig::new(task, self.learner.learner(algo)?);
         c.random_dynamics = self.random_dynamics;
         c.gaps = if self.robust {
             dclaw_sim::Gaps::robust()
@@ -163,7 +204,13 @@ pub(crate) fn run(args: &Args) -> Result<()> {
             run
         }
         None => {
-            let config = args.config()?;
+            let source = match &args.init_from {
+                Some(dir) => {
+                    Some(run::Checkpoint::load(dir).with_context(|| format!("--init-from {}", dir.display()))?)
+                }
+                None => None,
+            };
+            let config = args.config(source.as_ref().map(|s| &s.config))?;
             if args.print_config {
                 println!("{}", serde_json::to_string_pretty(&config)?);
                 return Ok(());
@@ -184,7 +231,18 @@ pub(crate) fn run(args: &Args) -> Result<()> {
                 config.learner.sampling.batch,
                 config.utd
             );
-            run::Run::create(config, &out)?
+            match (source, &args.init_from) {
+                (Some(src), Some(dir)) => {
+                    eprintln!(
+                        "starting from {} ({} env steps, {} updates): its learner, a fresh buffer",
+                        dir.display(),
+                        src.env_steps,
+                        src.agent.updates()
+                    );
+                    run::Run::init_from(dir, src, config, &out)?
+                }
+                _ => run::Run::create(config, &out)?,
+            }
         }
     };
     let mut bar = Bar::new(run.state.config.env_steps, run.state.env_steps);
