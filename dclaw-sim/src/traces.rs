@@ -194,6 +194,21 @@ pub fn valve_stats<'a>(episodes: impl IntoIterator<Item = &'a TraceEpisode>) -> 
     }
 }
 
+/// One episode's errors against the reference. Contact makes a few episodes diverge (a finger
+/// that passes a spoke or another finger on the other side in one simulator), and those few
+/// dominate the set's RMS: these say which.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeErrors {
+    /// Episode number in the file.
+    pub episode: u32,
+    /// Per-step joint RMS error, rad.
+    pub joint_rms: f64,
+    /// Per-step valve angle RMS error, rad.
+    pub valve_rms: f64,
+    /// |our final valve angle − the reference's|, rad.
+    pub final_valve: f64,
+}
+
 /// The comparison `sim-check` prints.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Report {
@@ -203,8 +218,8 @@ pub struct Report {
     pub tracking_lag_rms: f64,
     /// Per-step valve angle RMS error against the reference, rad.
     pub valve_rms: f64,
-    /// Per episode (in file order): |our final valve angle − the reference's|, rad.
-    pub final_valve_errors: Vec<(u32, f64)>,
+    /// Per episode, in file order.
+    pub per_episode: Vec<EpisodeErrors>,
     /// Per kind: (kind, reference stats, our stats).
     pub valve: Vec<(String, ValveStats, ValveStats)>,
     /// Episodes compared.
@@ -216,25 +231,35 @@ pub fn compare(reference: &[TraceEpisode], ours: &[TraceEpisode]) -> Report {
     let transform = ActionTransform::dclaw();
     let (mut se, mut lag, mut n) = (0.0, 0.0, 0usize);
     let (mut valve_se, mut valve_n) = (0.0, 0usize);
-    let mut final_valve_errors = Vec::with_capacity(reference.len());
+    let mut per_episode = Vec::with_capacity(reference.len());
     for (r, o) in reference.iter().zip(ours) {
+        let (mut ep_valve_se, mut ep_valve_n) = (0.0, 0usize);
         for (vr, vo) in r.valve.iter().zip(&o.valve) {
-            valve_se += (vr - vo).powi(2);
-            valve_n += 1;
+            ep_valve_se += (vr - vo).powi(2);
+            ep_valve_n += 1;
         }
-        if let (Some(vr), Some(vo)) = (r.valve.last(), o.valve.last()) {
-            final_valve_errors.push((r.episode, (vr - vo).abs()));
-        }
+        let final_valve = match (r.valve.last(), o.valve.last()) {
+            (Some(vr), Some(vo)) => (vr - vo).abs(),
+            _ => 0.0,
+        };
+        let (mut ep_se, mut ep_n) = (0.0, 0usize);
         let mut prev = RESET_POSE;
         for ((qr, qo), a) in r.joints.iter().zip(&o.joints).zip(&r.actions) {
             let target = transform.apply(a, &prev).unwrap_or(prev);
             for j in 0..JOINTS {
-                se += (qr[j] - qo[j]).powi(2);
+                ep_se += (qr[j] - qo[j]).powi(2);
                 lag += (qr[j] - target[j]).powi(2);
-                n += 1;
+                ep_n += 1;
             }
             prev = *qr;
         }
+        (se, n, valve_se, valve_n) = (se + ep_se, n + ep_n, valve_se + ep_valve_se, valve_n + ep_valve_n);
+        per_episode.push(EpisodeErrors {
+            episode: r.episode,
+            joint_rms: (ep_se / ep_n.max(1) as f64).sqrt(),
+            valve_rms: (ep_valve_se / ep_valve_n.max(1) as f64).sqrt(),
+            final_valve,
+        });
     }
     let mut kinds: Vec<String> = reference.iter().map(|e| e.kind.clone()).collect();
     kinds.dedup();
@@ -252,7 +277,7 @@ pub fn compare(reference: &[TraceEpisode], ours: &[TraceEpisode]) -> Report {
         joint_rms: (se / n.max(1) as f64).sqrt(),
         tracking_lag_rms: (lag / n.max(1) as f64).sqrt(),
         valve_rms: (valve_se / valve_n.max(1) as f64).sqrt(),
-        final_valve_errors,
+        per_episode,
         valve,
         episodes: reference.len(),
     }

@@ -84,6 +84,20 @@ fn sim_check_on_the_held_out_traces() {
     );
     let worst = v["worst_final_valve_error"].as_f64().unwrap();
     assert!(worst <= 0.70, "worst final valve error {worst} (0.675 measured)");
+    // Per episode: the squares of the episodes' RMS errors make the set's (equal lengths),
+    // and one diverging episode (103) makes most of it: the other 199 are at 0.0047 rad.
+    let eps = v["per_episode"].as_array().unwrap();
+    let mean_sq = |key: &str| eps.iter().map(|e| e[key].as_f64().unwrap().powi(2)).sum::<f64>() / eps.len() as f64;
+    assert!((mean_sq("joint_rms_error").sqrt() - rms).abs() < 1e-9, "{rms}");
+    assert!(
+        (mean_sq("valve_rms_error").sqrt() - valve_rms).abs() < 1e-9,
+        "{valve_rms}"
+    );
+    let rest = v["joint_rms_error_without_worst"].as_f64().unwrap();
+    assert!(
+        rest > 0.0 && rest <= 0.0050,
+        "joint RMS without the worst episode {rest} (0.0047 measured)"
+    );
     for k in v["valve"].as_array().unwrap() {
         for e in k["relative_error"].as_array().unwrap() {
             assert!(e.as_f64().unwrap().abs() <= 0.03, "{k}");

@@ -42,6 +42,8 @@ struct KindJson {
 #[derive(Debug, Serialize)]
 struct EpisodeJson {
     episode: u32,
+    joint_rms_error: f64,
+    valve_rms_error: f64,
     final_valve_error: f64,
 }
 
@@ -52,18 +54,47 @@ struct ReportJson {
     perfect_tracker_rms_error: f64,
     valve_rms_error: f64,
     worst_final_valve_error: f64,
-    /// Per episode, |ours − MuJoCo| of the final valve angle.
+    /// Per episode: joint and valve RMS errors, and |ours − MuJoCo| of the final valve angle.
     per_episode: Vec<EpisodeJson>,
+    /// The joint RMS error over every episode but the one with the largest joint error: how
+    /// much of the figure one diverging episode makes.
+    joint_rms_error_without_worst: f64,
     valve: Vec<KindJson>,
 }
 
 /// The episode whose final valve angle is furthest from the reference's: (episode, error).
 fn worst(report: &Report) -> (u32, f64) {
     report
-        .final_valve_errors
+        .per_episode
+        .iter()
+        .map(|e| (e.episode, e.final_valve))
+        .fold((0, 0.0), |w, e| if e.1 > w.1 { e } else { w })
+}
+
+/// The episode with the largest joint error, and the set's joint RMS without it (episodes
+/// have equal lengths in the trace files, so the RMS of the rest is a mean of their squares).
+fn worst_joint(report: &Report) -> (u32, f64, f64) {
+    let w = report
+        .per_episode
         .iter()
         .copied()
-        .fold((0, 0.0), |w, e| if e.1 > w.1 { e } else { w })
+        .max_by(|a, b| a.joint_rms.total_cmp(&b.joint_rms));
+    match w {
+        Some(w) if report.per_episode.len() > 1 => {
+            let rest: f64 = report
+                .per_episode
+                .iter()
+                .filter(|e| e.episode != w.episode)
+                .map(|e| e.joint_rms.powi(2))
+                .sum();
+            (
+                w.episode,
+                w.joint_rms,
+                (rest / (report.per_episode.len() - 1) as f64).sqrt(),
+            )
+        }
+        _ => (0, report.joint_rms, report.joint_rms),
+    }
 }
 
 fn rel(ours: f64, reference: f64) -> f64 {
@@ -96,13 +127,16 @@ pub fn to_json(report: &Report) -> String {
         valve_rms_error: report.valve_rms,
         worst_final_valve_error: worst(report).1,
         per_episode: report
-            .final_valve_errors
+            .per_episode
             .iter()
-            .map(|&(episode, final_valve_error)| EpisodeJson {
-                episode,
-                final_valve_error,
+            .map(|e| EpisodeJson {
+                episode: e.episode,
+                joint_rms_error: e.joint_rms,
+                valve_rms_error: e.valve_rms,
+                final_valve_error: e.final_valve,
             })
             .collect(),
+        joint_rms_error_without_worst: worst_joint(report).2,
         valve: report
             .valve
             .iter()
@@ -120,13 +154,15 @@ pub fn to_json(report: &Report) -> String {
 /// The report as a table.
 pub fn to_text(report: &Report) -> String {
     let (worst_episode, worst_error) = worst(report);
-    let mut finals: Vec<f64> = report.final_valve_errors.iter().map(|e| e.1).collect();
+    let (worst_joint_episode, worst_joint_rms, without) = worst_joint(report);
+    let mut finals: Vec<f64> = report.per_episode.iter().map(|e| e.final_valve).collect();
     finals.sort_by(f64::total_cmp);
     let median = finals.get(finals.len() / 2).copied().unwrap_or(0.0);
     let mut s = format!(
         "{} episodes replayed from the reference's initial valve angles and actions\n\
          joint position RMS error vs MuJoCo: {:.4} rad per step (target <= 0.01; a model that tracks its \
          targets perfectly scores {:.4})\n\
+         worst episode by joint error: {worst_joint_episode} ({worst_joint_rms:.4} rad); the others together: {without:.4} rad\n\
          valve angle RMS error vs MuJoCo: {:.4} rad per step (target <= 0.02)\n\
          final valve angle error per episode: median {median:.4} rad, worst {worst_error:.4} rad (episode {worst_episode}); \
          every episode's in --json\n\n\
