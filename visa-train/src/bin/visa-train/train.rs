@@ -82,8 +82,9 @@ pub(crate) struct Args {
     learner: LearnerArgs,
 }
 
-/// A warm start's default budget: about a sixth of the main job's 1.2M, enough for a
-/// pre-trained policy to recover from an identified claw's plant (results/sim-to-real/plant).
+/// A warm start's default budget: a sixth of the main job's 1.2M, the budget measured in
+/// results/sim-to-real/plant (15–20 minutes on one core; +14 and +18 points on the weak and
+/// stiff HIL claws).
 const INIT_FROM_ENV_STEPS: u64 = 200_000;
 
 impl Args {
