@@ -6,8 +6,8 @@
 For each claw and source seed: the source policy and its warm start in the claw's identified
 plant, in simulation under that plant (the mean of the held-out sets 12345 and 777, 200
 episodes each, with the far-goal bin) and on the HIL claw (claws-NAME-CLAW.csv from
-scripts/hil_claws.sh, paired goals); then per claw the mean ± sample std over seeds of the
-claw's change in success points.
+scripts/hil_claws.sh, paired goals); then per source group (the source's name without its
+`-sN` seed) and claw the mean ± sample std over seeds of the claw's change in success points.
 """
 import csv
 import json
@@ -40,17 +40,18 @@ def main(root):
             continue
         (ss, sf), (as_, af) = sim(d, "source-eval"), sim(d, "eval")
         rows.append((claw, name, ss, as_, sf, af, hil["source"], hil["adapted"]))
-        gains[claw].append(hil["adapted"] - hil["source"])
+        group = name.rsplit("-s", 1)[0]
+        gains[(group, claw)].append(hil["adapted"] - hil["source"])
     print("| claw | source | sim: source → adapted | sim far goals | HIL claw: source → adapted (50 episodes) | change |")
     print("|---|---|---|---|---|---|")
     for claw, name, ss, as_, sf, af, hs, ha in rows:
         print(f"| {claw} | {name} | {ss:.1f} → {as_:.1f} % | {sf:.1f} → {af:.1f} % | {hs:.0f} → {ha:.0f} % | {ha - hs:+.0f} |")
     print()
-    print("| claw | seeds | HIL change, points (mean ± sample std) |")
-    print("|---|---|---|")
-    for claw, g in gains.items():
+    print("| source | claw | seeds | HIL change, points (mean ± sample std) |")
+    print("|---|---|---|---|")
+    for (group, claw), g in sorted(gains.items()):
         sd = f" ± {statistics.stdev(g):.1f}" if len(g) > 1 else ""
-        print(f"| {claw} | {len(g)} | {statistics.fmean(g):+.1f}{sd} |")
+        print(f"| {group} | {claw} | {len(g)} | {statistics.fmean(g):+.1f}{sd} |")
 
 
 if __name__ == "__main__":
