@@ -25,7 +25,6 @@ for claw in $CLAWS; do
   [[ -f $dir/eval-200-seed777.json ]] && continue
   rm -rf "$dir"
   echo "$(date -u +%H:%M:%S) $name on $claw"
-  # shellcheck disable=SC2068
   RAYON_NUM_THREADS=1 "$B" train --init-from "$src" --plant "$plant" --env-steps "$STEPS" --seed "$SEED" \
     --precision f32 "$@" --out "$dir" > "$dir.log" 2>&1
   for es in 12345 777; do
