@@ -408,6 +408,17 @@ fn train_eval_export_and_curves_through_the_binary() {
     let dir = tmp("cli-run");
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.to_str().unwrap();
+    // The loop's toy scale, which a warm start below takes too; then the learner's.
+    let small = [
+        "--envs",
+        "4",
+        "--warmup",
+        "320",
+        "--eval-every",
+        "320",
+        "--eval-episodes",
+        "2",
+    ];
     let toy = [
         "--task",
         "dclaw-turn-fixed",
@@ -421,18 +432,11 @@ fn train_eval_export_and_curves_through_the_binary() {
         "8",
         "--batch",
         "8",
-        "--envs",
-        "4",
-        "--warmup",
-        "320",
-        "--eval-every",
-        "320",
-        "--eval-episodes",
-        "2",
         "--utd",
         "0.25",
     ];
     let mut args = vec!["train", "--env-steps", "480", "--out", d];
+    args.extend(small);
     args.extend(toy);
     let out = run(&args);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -559,19 +563,17 @@ fn train_eval_export_and_curves_through_the_binary() {
     let warm = tmp("cli-warm");
     let _ = std::fs::remove_dir_all(&warm);
     let w = warm.to_str().unwrap();
-    let small = [
+    let mut args = vec![
+        "train",
+        "--init-from",
+        d,
+        "--out",
+        w,
         "--env-steps",
         "320",
-        "--envs",
-        "4",
-        "--warmup",
-        "320",
-        "--eval-every",
-        "320",
-        "--eval-episodes",
-        "2",
+        "--hidden",
+        "8",
     ];
-    let mut args = vec!["train", "--init-from", d, "--out", w, "--hidden", "8"];
     args.extend(small);
     let out = run(&args);
     let err = String::from_utf8_lossy(&out.stderr);
@@ -579,7 +581,17 @@ fn train_eval_export_and_curves_through_the_binary() {
         !out.status.success() && err.contains("--hidden") && !warm.exists(),
         "{err}"
     );
-    let mut args = vec!["train", "--init-from", d, "--out", w, "--gaps", "valve-damping"];
+    let mut args = vec![
+        "train",
+        "--init-from",
+        d,
+        "--out",
+        w,
+        "--env-steps",
+        "320",
+        "--gaps",
+        "valve-damping",
+    ];
     args.extend(small);
     let out = run(&args);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

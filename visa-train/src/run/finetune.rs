@@ -84,19 +84,19 @@ pub fn lineage(ck: &Checkpoint, dir: &Path) -> Result<Vec<String>> {
         let policy = visa_runtime::model::Policy::load(&bytes, &mut storage).context("load the run's own export")?;
         hashes.push(hex(&policy.hash));
     }
-    let report = dir.join("finetune.json");
-    if report.exists() {
-        let text = std::fs::read_to_string(&report).with_context(|| format!("read {}", report.display()))?;
-        let r: FinetuneReport =
-            serde_json::from_str(&text).with_context(|| format!("{} does not parse", report.display()))?;
-        hashes.extend(r.lineage);
+    // The ancestors' hashes, as the files that record a run's origin list them.
+    #[derive(Deserialize)]
+    struct Recorded {
+        lineage: Vec<String>,
     }
-    let origin = dir.join(super::INIT_FROM_FILE);
-    if origin.exists() {
-        let text = std::fs::read_to_string(&origin).with_context(|| format!("read {}", origin.display()))?;
-        let r: super::InitFrom =
-            serde_json::from_str(&text).with_context(|| format!("{} does not parse", origin.display()))?;
-        hashes.extend(r.lineage);
+    for name in ["finetune.json", super::INIT_FROM_FILE] {
+        let path = dir.join(name);
+        if path.exists() {
+            let text = std::fs::read_to_string(&path).with_context(|| format!("read {}", path.display()))?;
+            let r: Recorded =
+                serde_json::from_str(&text).with_context(|| format!("{} does not parse", path.display()))?;
+            hashes.extend(r.lineage);
+        }
     }
     hashes.sort();
     hashes.dedup();
