@@ -36,12 +36,12 @@ fn sim_check_on_the_shipped_traces() {
     let lag = v["perfect_tracker_rms_error"].as_f64().unwrap();
     assert!((lag - 0.063).abs() < 0.001, "{lag}");
     // The figures `dclaw-sim/PERF.md` claims on this set (the set its contact model was tuned
-    // on), guarded at what is claimed, not at a loose target: joint RMS 0.0085 rad, valve RMS
-    // 0.0116 rad, valve statistics within 2.9 %.
+    // on), guarded at what is claimed, not at a loose target: joint RMS 0.0019 rad, valve RMS
+    // 0.0013 rad, valve statistics within 0.7 %.
     let rms = v["joint_rms_error"].as_f64().unwrap();
-    assert!(rms > 0.0 && rms <= 0.0090, "joint RMS {rms}");
+    assert!(rms > 0.0 && rms <= 0.0021, "joint RMS {rms} (0.0019 measured)");
     let valve_rms = v["valve_rms_error"].as_f64().unwrap();
-    assert!(valve_rms <= 0.0125, "valve RMS {valve_rms}");
+    assert!(valve_rms <= 0.0015, "valve RMS {valve_rms} (0.0013 measured)");
     assert_eq!(v["per_episode"].as_array().unwrap().len(), 200);
     let kinds = v["valve"].as_array().unwrap();
     assert_eq!(kinds.len(), 2);
@@ -53,7 +53,7 @@ fn sim_check_on_the_shipped_traces() {
                 < 1e-3
         );
         for e in k["relative_error"].as_array().unwrap() {
-            assert!(e.as_f64().unwrap().abs() <= 0.035, "{k}");
+            assert!(e.as_f64().unwrap().abs() <= 0.01, "{k}");
         }
     }
     // --write: our trajectories in the input's columns, which parse back.
@@ -65,27 +65,42 @@ fn sim_check_on_the_shipped_traces() {
     std::fs::remove_file(written).unwrap();
 }
 
-/// A held-out set never used for tuning: `scripts/mujoco_traces.py generate --seed 2026`
-/// (MuJoCo 4.0.1, its own action generator). The figures guarded are the ones measured and
-/// reported in `dclaw-sim/PERF.md`, including the miss of the 0.01 rad joint target.
-#[test]
-fn sim_check_on_the_held_out_traces() {
-    let held_out = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../dclaw-sim/data/mujoco-heldout-seed2026.csv");
-    let out = run(&["sim-check", "--traces", held_out.to_str().unwrap(), "--json"]);
+/// What `dclaw-sim/PERF.md` reports of a held-out set, guarded a little above what was measured.
+struct HeldOut {
+    file: &'static str,
+    joint_rms: f64,
+    valve_rms: f64,
+    worst_final_valve: f64,
+    joint_rms_without_worst: f64,
+    valve_statistics: f64,
+}
+
+fn check_held_out(set: HeldOut) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../dclaw-sim/data")
+        .join(set.file);
+    let out = run(&["sim-check", "--traces", path.to_str().unwrap(), "--json"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["episodes"], 200);
+    let name = set.file;
     let rms = v["joint_rms_error"].as_f64().unwrap();
-    assert!(rms > 0.0 && rms <= 0.0130, "held-out joint RMS {rms} (0.0125 measured)");
+    // The targets hold, and the figure claimed.
+    assert!(
+        rms > 0.0 && rms <= set.joint_rms && rms <= 0.01,
+        "{name}: joint RMS {rms}"
+    );
     let valve_rms = v["valve_rms_error"].as_f64().unwrap();
     assert!(
-        valve_rms <= 0.0140,
-        "held-out valve RMS {valve_rms} (0.0134 measured; target 0.02)"
+        valve_rms <= set.valve_rms && valve_rms <= 0.02,
+        "{name}: valve RMS {valve_rms}"
     );
     let worst = v["worst_final_valve_error"].as_f64().unwrap();
-    assert!(worst <= 0.70, "worst final valve error {worst} (0.675 measured)");
-    // Per episode: the squares of the episodes' RMS errors make the set's (equal lengths),
-    // and one diverging episode (103) makes most of it: the other 199 are at 0.0047 rad.
+    assert!(
+        worst <= set.worst_final_valve,
+        "{name}: worst final valve error {worst}"
+    );
+    // Per episode: the squares of the episodes' RMS errors make the set's (equal lengths).
     let eps = v["per_episode"].as_array().unwrap();
     let mean_sq = |key: &str| eps.iter().map(|e| e[key].as_f64().unwrap().powi(2)).sum::<f64>() / eps.len() as f64;
     assert!((mean_sq("joint_rms_error").sqrt() - rms).abs() < 1e-9, "{rms}");
@@ -95,14 +110,43 @@ fn sim_check_on_the_held_out_traces() {
     );
     let rest = v["joint_rms_error_without_worst"].as_f64().unwrap();
     assert!(
-        rest > 0.0 && rest <= 0.0050,
-        "joint RMS without the worst episode {rest} (0.0047 measured)"
+        rest > 0.0 && rest <= set.joint_rms_without_worst,
+        "{name}: joint RMS without the worst episode {rest}"
     );
     for k in v["valve"].as_array().unwrap() {
         for e in k["relative_error"].as_array().unwrap() {
-            assert!(e.as_f64().unwrap().abs() <= 0.03, "{k}");
+            assert!(e.as_f64().unwrap().abs() <= set.valve_statistics, "{name}: {k}");
         }
     }
+}
+
+/// A held-out set never used for tuning: `scripts/mujoco_traces.py generate --seed 2026`
+/// (MuJoCo 4.0.1, its own action generator). Its episode 103 was studied side by side with
+/// MuJoCo to find the capsule-box difference, so it is no longer quite out of sample: the
+/// seed-4711 set below was generated after that fix and never looked at before it.
+#[test]
+fn sim_check_on_the_held_out_traces() {
+    check_held_out(HeldOut {
+        file: "mujoco-heldout-seed2026.csv",
+        joint_rms: 0.0008,
+        valve_rms: 0.0033,
+        worst_final_valve: 0.07,
+        joint_rms_without_worst: 0.0006,
+        valve_statistics: 0.015,
+    });
+}
+
+/// The fresh held-out set (`--seed 4711`), measured once with the fix in place.
+#[test]
+fn sim_check_on_the_fresh_held_out_traces() {
+    check_held_out(HeldOut {
+        file: "mujoco-heldout-seed4711.csv",
+        joint_rms: 0.0042,
+        valve_rms: 0.0020,
+        worst_final_valve: 0.077,
+        joint_rms_without_worst: 0.0019,
+        valve_statistics: 0.01,
+    });
 }
 
 #[test]
