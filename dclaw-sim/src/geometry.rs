@@ -5,7 +5,7 @@
 //! normal pointing from the second shape to the first, and the signed surface distance
 //! (negative when they overlap). Shapes within `margin` of each other touch, as in MuJoCo.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 
 /// One contact point between two shapes.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,10 +18,10 @@ pub struct Touch {
     pub dist: f64,
 }
 
-/// Up to four contact points of one pair of shapes.
+/// Up to eight contact points of one pair of shapes (a box's face clipped by another's).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Touches {
-    items: [Option<Touch>; 4],
+    items: [Option<Touch>; 8],
 }
 
 impl Touches {
@@ -350,10 +350,16 @@ fn sphere_box_local(q: &Vector3<f64>, r: f64, s: &Vector3<f64>, margin: f64) -> 
     }
 }
 
-/// Contact between two boxes, by the separating-axis test: where a face of one is the axis
-/// of least penetration, the other's nearest face is clipped against it (up to four points);
-/// where an edge pair is, one point between the two edges.
+/// Contact between two boxes, as MuJoCo 4 makes it (its `mjc_BoxBox`, reproduced for its
+/// behaviour): by the separating-axis test, where a face of one is the axis of least
+/// penetration, the other's nearest face is clipped against it and every clipped vertex within
+/// the margin is a contact (up to eight); where an edge pair is, one point between the two
+/// edges. An edge axis wins only if it beats the faces by a relative 1e-6, and not at all when
+/// it lies within about 8° of the best face's normal and beats it by less than 5 % of its depth
+/// (MuJoCo's preference for the face's several points, which hold a resting box steady).
 pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
+    /// How much of its separation an edge axis gives up against a face axis on near-ties.
+    const EDGE_BIAS: f64 = 1e-6;
     let mut out = Touches::default();
     let d = b.centre - a.centre;
     let project =
@@ -367,33 +373,36 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
             b.axes.column(k - 3).into()
         };
         let sep = d.dot(&l).abs() - project(a, &l) - project(b, &l);
-        if sep >= margin {
+        if sep > margin {
             return out;
         }
         if sep > best.0 {
             best = (sep, l, k);
         }
     }
-    // Edge pairs win only by a clear amount: face contacts are the stable ones.
-    let face_best = best.0;
+    let face = best;
     for i in 0..3 {
         for j in 0..3 {
             let c = a.axes.column(i).cross(&b.axes.column(j));
-            let len = c.norm();
-            if len < 1e-6 {
+            let len2 = c.norm_squared();
+            // Nearly parallel edges: the direction is rounding noise, and the faces cover it.
+            if len2 < 1e-16 {
                 continue;
             }
-            let l = c / len;
+            let l = c / len2.sqrt();
             let sep = d.dot(&l).abs() - project(a, &l) - project(b, &l);
-            if sep >= margin {
+            if sep > margin {
                 return out;
             }
-            if sep > best.0 && sep > face_best + 1e-5 {
+            if sep - EDGE_BIAS * sep.abs() > best.0 && sep > face.0 {
                 best = (sep, l, 6 + 3 * i + j);
             }
         }
     }
-    let (sep, axis, which) = best;
+    if best.2 >= 6 && best.1.dot(&face.1).abs() > 0.99 && best.0 < face.0 + 0.05 * face.0.abs() + 1e-15 {
+        best = face;
+    }
+    let (_, axis, which) = best;
     // Orient the axis from a towards b.
     let l = if d.dot(&axis) < 0.0 { -axis } else { axis };
     if which >= 6 {
@@ -412,11 +421,16 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
         let (a0, a1) = edge(a, i, &l);
         let (b0, b1) = edge(b, j, &(-l));
         let (pa, pb) = closest_points(&a0, &a1, &b0, &b1);
-        out.push(Touch {
-            at: (pa + pb) / 2.0,
-            normal: -l,
-            dist: sep,
-        });
+        // The depth between the two edges' nearest points, along the axis (the axis's own
+        // separation where they meet within both edges).
+        let dist = (pb - pa).dot(&l);
+        if dist < margin {
+            out.push(Touch {
+                at: (pa + pb) / 2.0,
+                normal: -l,
+                dist,
+            });
+        }
         return out;
     }
     // Reference box `r` owns the face; `n` points from it to the incident box `i`.
@@ -428,14 +442,14 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
     let face_centre = r.centre + n * r.half[k];
     let (u, v) = ((k + 1) % 3, (k + 2) % 3);
     let (ua, va): (Vector3<f64>, Vector3<f64>) = (r.axes.column(u).into(), r.axes.column(v).into());
-    // Incident face: the one whose outward normal is most against n.
-    let m = (0..3)
-        .max_by(|&x, &y| {
-            let ax = inc.axes.column(x).dot(&n).abs();
-            let ay = inc.axes.column(y).dot(&n).abs();
-            ax.total_cmp(&ay)
-        })
-        .unwrap_or(0);
+    // Incident face: the one whose outward normal is most against n (the first of equals).
+    let m = (1..3).fold(0, |m, x| {
+        if inc.axes.column(x).dot(&n).abs() > inc.axes.column(m).dot(&n).abs() {
+            x
+        } else {
+            m
+        }
+    });
     let out_n: Vector3<f64> = inc.axes.column(m) * (-inc.axes.column(m).dot(&n).signum());
     let ic = inc.centre + out_n * inc.half[m];
     let (p, q) = ((m + 1) % 3, (m + 2) % 3);
@@ -454,7 +468,8 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
                 next[n_next] = s;
                 n_next += 1;
             }
-            if (ds <= 0.0) != (dt <= 0.0) && n_next < 8 {
+            // Only an edge that strictly crosses the plane adds a vertex.
+            if ((ds < 0.0 && dt > 0.0) || (ds > 0.0 && dt < 0.0)) && n_next < 8 {
                 next[n_next] = s + (t - s) * (ds / (ds - dt));
                 n_next += 1;
             }
@@ -465,41 +480,29 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
             return out;
         }
     }
-    // Keep points within the margin; at most four, spread out, deepest first.
-    let mut pts: [(f64, Vector3<f64>); 8] = [(0.0, Vector3::zeros()); 8];
-    let mut np = 0;
+    // Every vertex within the margin is a contact, less near-duplicates that clipping at a
+    // corner of the polygon makes (within 1e-7 of the face's size, in its plane).
+    let normal = if which < 3 { -n } else { n };
+    let same = 1e-14 * (r.half[u] * r.half[u] + r.half[v] * r.half[v]);
+    let mut kept = [Vector3::zeros(); 8];
+    let mut n_kept = 0;
     for p in &poly[..len] {
         let depth = (p - face_centre).dot(&n);
-        if depth < margin {
-            pts[np] = (depth, *p);
-            np += 1;
+        let in_plane = |x: &Vector3<f64>| Vector2::new(x.dot(&ua), x.dot(&va));
+        if depth > margin
+            || kept[..n_kept]
+                .iter()
+                .any(|k| (in_plane(k) - in_plane(p)).norm_squared() < same)
+        {
+            continue;
         }
-    }
-    let normal = if which < 3 { -n } else { n };
-    let mut chosen = [usize::MAX; 4];
-    for slot in 0..np.min(4) {
-        let pick = (0..np).filter(|i| !chosen.contains(i)).max_by(|&x, &y| {
-            let score = |i: usize| {
-                if slot == 0 {
-                    -pts[i].0
-                } else {
-                    chosen[..slot]
-                        .iter()
-                        .map(|&c| (pts[i].1 - pts[c].1).norm())
-                        .fold(f64::INFINITY, f64::min)
-                }
-            };
-            score(x).total_cmp(&score(y))
+        kept[n_kept] = *p;
+        n_kept += 1;
+        out.push(Touch {
+            at: p - n * (depth / 2.0),
+            normal,
+            dist: depth,
         });
-        if let Some(i) = pick {
-            chosen[slot] = i;
-            let (depth, p) = pts[i];
-            out.push(Touch {
-                at: p - n * (depth / 2.0),
-                normal,
-                dist: depth,
-            });
-        }
     }
     out
 }

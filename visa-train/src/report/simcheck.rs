@@ -151,6 +151,16 @@ pub fn to_json(report: &Report) -> String {
     serde_json::to_string(&j).expect("serialisable")
 }
 
+/// An error in radians: four decimals, or two significant digits below a milliradian (the
+/// simulator matches MuJoCo to rounding on most sets, where four decimals would print zero).
+fn small(x: f64) -> String {
+    if x == 0.0 || x >= 1e-3 {
+        format!("{x:.4}")
+    } else {
+        format!("{x:.1e}")
+    }
+}
+
 /// The report as a table.
 pub fn to_text(report: &Report) -> String {
     let (worst_episode, worst_error) = worst(report);
@@ -160,14 +170,21 @@ pub fn to_text(report: &Report) -> String {
     let median = finals.get(finals.len() / 2).copied().unwrap_or(0.0);
     let mut s = format!(
         "{} episodes replayed from the reference's initial valve angles and actions\n\
-         joint position RMS error vs MuJoCo: {:.4} rad per step (target <= 0.01; a model that tracks its \
+         joint position RMS error vs MuJoCo: {} rad per step (target <= 0.01; a model that tracks its \
          targets perfectly scores {:.4})\n\
-         worst episode by joint error: {worst_joint_episode} ({worst_joint_rms:.4} rad); the others together: {without:.4} rad\n\
-         valve angle RMS error vs MuJoCo: {:.4} rad per step (target <= 0.02)\n\
-         final valve angle error per episode: median {median:.4} rad, worst {worst_error:.4} rad (episode {worst_episode}); \
+         worst episode by joint error: {worst_joint_episode} ({} rad); the others together: {} rad\n\
+         valve angle RMS error vs MuJoCo: {} rad per step (target <= 0.02)\n\
+         final valve angle error per episode: median {} rad, worst {} rad (episode {worst_episode}); \
          every episode's in --json\n\n\
          valve statistic                    MuJoCo     ours   ours/MuJoCo-1 (target within +-35%)\n",
-        report.episodes, report.joint_rms, report.tracking_lag_rms, report.valve_rms
+        report.episodes,
+        small(report.joint_rms),
+        report.tracking_lag_rms,
+        small(worst_joint_rms),
+        small(without),
+        small(report.valve_rms),
+        small(median),
+        small(worst_error),
     );
     for (k, r, o) in &report.valve {
         let e = relative(o, r);

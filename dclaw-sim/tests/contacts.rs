@@ -1,10 +1,17 @@
-//! `geometry::capsule_box` against MuJoCo's own capsule-box contacts, pose by pose: the same
-//! number of contacts (MuJoCo's doubled contact included), at the same points, with the same
-//! normals and distances. The fixture is `scripts/mujoco_capsule_box.py --seed 7` (MuJoCo
-//! 4.0.1): the fingertip capsule against the distal plate's box, at random poses, half of
-//! them touching, some deep inside; `nearly along the box's axes` poses are tilted by under 1 mrad, since exactly along them the contact set turns on rounding.
+//! The contact geometry against MuJoCo's own contacts, pose by pose: the same number of
+//! contacts, at the same points, with the same normals and distances. The fixtures are
+//! `scripts/mujoco_contacts.py` (MuJoCo 4.0.1).
+//!
+//! `box_box` (`--pair box-box --seed 8`): a link's servo box against a bracket plate, at
+//! random poses overlapping by at most 4 mm (a deeper set, seed 9 without that bound, matched
+//! as well when checked, 2026-12-21), the face-or-edge choice and every clipped vertex included.
+//!
+//! `capsule_box` (`--pair capsule-box --seed 7`): the fingertip capsule against the distal
+//! plate's box, at random poses, half of them touching, some deep inside (MuJoCo's doubled
+//! contact included). Poses "along the box's axes" are tilted by under 1 mrad, since exactly
+//! along them the contact set turns on how a zero rounds.
 
-use dclaw_sim::geometry::{capsule_box, Obb};
+use dclaw_sim::geometry::{box_box, capsule_box, Obb, Touch};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 /// What the fixture's geoms are: ROBEL's fingertip capsule and plastic plate, and each geom's
@@ -23,8 +30,7 @@ struct Pose {
     contacts: Vec<(Vector3<f64>, Vector3<f64>, f64)>,
 }
 
-fn poses() -> Vec<Pose> {
-    let text = include_str!("../data/mujoco-capsule-box.csv");
+fn poses(text: &str) -> Vec<Pose> {
     let mut out: Vec<Pose> = Vec::new();
     let mut last = None;
     for line in text.lines().skip(1) {
@@ -52,7 +58,7 @@ fn poses() -> Vec<Pose> {
 
 #[test]
 fn capsule_box_reproduces_mujocos_contacts() {
-    let poses = poses();
+    let poses = poses(include_str!("../data/mujoco-capsule-box.csv"));
     assert_eq!(poses.len(), 1000);
     let (mut doubled, mut pairs, mut inside) = (0, 0, 0);
     for (k, p) in poses.iter().enumerate() {
@@ -86,5 +92,52 @@ fn capsule_box_reproduces_mujocos_contacts() {
     assert!(
         pairs > 50 && doubled > 10 && inside > 5,
         "pairs {pairs}, doubled {doubled}, inside {inside}"
+    );
+}
+
+#[test]
+fn box_box_reproduces_mujocos_contacts() {
+    let poses = poses(include_str!("../data/mujoco-box-box.csv"));
+    assert_eq!(poses.len(), 1000);
+    let mut by_count = [0usize; 9];
+    for (k, p) in poses.iter().enumerate() {
+        let fixed = Obb {
+            centre: p.box_at,
+            axes: *p.box_rot.to_rotation_matrix().matrix(),
+            half: Vector3::new(0.0214, 0.0125, 0.003),
+        };
+        let moving = Obb {
+            centre: p.cap_at,
+            axes: *p.cap_rot.to_rotation_matrix().matrix(),
+            half: Vector3::new(0.0175, 0.015, 0.024),
+        };
+        // The normal from the fixed box to the moving one, as the fixture reports it.
+        let ours: Vec<Touch> = box_box(&moving, &fixed, MARGIN).iter().copied().collect();
+        assert_eq!(
+            ours.len(),
+            p.contacts.len(),
+            "pose {k}: {ours:?} against {:?}",
+            p.contacts
+        );
+        for t in &ours {
+            assert!(
+                p.contacts.iter().any(|(at, normal, dist)| (t.at - at).norm() < 1e-9
+                    && (t.normal - normal).norm() < 1e-9
+                    && (t.dist - dist).abs() < 1e-9),
+                "pose {k}: {t:?} not among {:?}",
+                p.contacts
+            );
+        }
+        by_count[ours.len()] += 1;
+    }
+    // The fixture covers no contact, an edge pair's one point, face manifolds of up to four
+    // points and the clipped polygons with more.
+    assert!(
+        by_count[0] > 100
+            && by_count[1] > 100
+            && by_count[2] + by_count[3] > 50
+            && by_count[4] > 100
+            && by_count[5..].iter().sum::<usize>() >= 3,
+        "{by_count:?}"
     );
 }
