@@ -18,9 +18,11 @@
 //!   geoms (fingertip capsules on valve spokes and on each other, and the links' boxes on
 //!   other fingers' links and on the servo housings), with the model's elliptic friction
 //!   cones and torsional friction (`condim 4`), and MuJoCo's convex problem is solved to
-//!   convergence. Replaying MuJoCo's 200 recorded episodes, the joint RMS error is 0.0085 rad
-//!   (target 0.025) and every valve statistic is within 3 % of MuJoCo's; with MuJoCo's box
-//!   geoms switched off on both sides the two agree to 1e-4 rad in 199 of 200 episodes.
+//!   convergence. The contact sets themselves are MuJoCo's (its capsule–box and box–box
+//!   collision functions' points, normals and depths, pinned against MuJoCo pose by pose), so
+//!   open-loop episodes replay MuJoCo's to the precision of the trace files: 2.9e-7 rad joint
+//!   RMS on held-out sets, 1.9e-4 rad on the shipped file, whose rounded inputs MuJoCo itself
+//!   replays at 2e-4 rad.
 //! * **Speed.** About 3.4–4.8 µs per 2.5 ms physics step, depending on the task: 5,200–7,200
 //!   environment steps a second on one core under random actions, against MuJoCo's 1,646 with
 //!   a Python loop measured side by side (1,200 in the issue); this VM's speed moves by up to

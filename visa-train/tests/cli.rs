@@ -35,13 +35,14 @@ fn sim_check_on_the_shipped_traces() {
     // The reference itself lags its targets by 0.063 rad RMS (docs/dclaw.md).
     let lag = v["perfect_tracker_rms_error"].as_f64().unwrap();
     assert!((lag - 0.063).abs() < 0.001, "{lag}");
-    // The figures `dclaw-sim/PERF.md` claims on this set (the set its contact model was tuned
-    // on), guarded at what is claimed, not at a loose target: joint RMS 0.0019 rad, valve RMS
-    // 0.0013 rad, valve statistics within 0.7 %.
+    // The figures `dclaw-sim/PERF.md` claims on this set, guarded at what is claimed, not at a
+    // loose target: joint RMS 1.9e-4 rad and valve RMS 2.4e-4 rad, which is the floor set by the
+    // file's six-decimal actions (MuJoCo itself replays them at 2e-4 rad), valve statistics
+    // within 0.02 %.
     let rms = v["joint_rms_error"].as_f64().unwrap();
-    assert!(rms > 0.0 && rms <= 0.0021, "joint RMS {rms} (0.0019 measured)");
+    assert!(rms > 0.0 && rms <= 2.5e-4, "joint RMS {rms} (1.9e-4 measured)");
     let valve_rms = v["valve_rms_error"].as_f64().unwrap();
-    assert!(valve_rms <= 0.0015, "valve RMS {valve_rms} (0.0013 measured)");
+    assert!(valve_rms <= 3.0e-4, "valve RMS {valve_rms} (2.4e-4 measured)");
     assert_eq!(v["per_episode"].as_array().unwrap().len(), 200);
     let kinds = v["valve"].as_array().unwrap();
     assert_eq!(kinds.len(), 2);
@@ -53,7 +54,7 @@ fn sim_check_on_the_shipped_traces() {
                 < 1e-3
         );
         for e in k["relative_error"].as_array().unwrap() {
-            assert!(e.as_f64().unwrap().abs() <= 0.01, "{k}");
+            assert!(e.as_f64().unwrap().abs() <= 0.001, "{k}");
         }
     }
     // --write: our trajectories in the input's columns, which parse back.
@@ -65,7 +66,10 @@ fn sim_check_on_the_shipped_traces() {
     std::fs::remove_file(written).unwrap();
 }
 
-/// What `dclaw-sim/PERF.md` reports of a held-out set, guarded a little above what was measured.
+/// What `dclaw-sim/PERF.md` reports of a held-out set. Measured: 2.9e-7 rad joint and valve RMS
+/// on both sets, the rounding of the files' six decimals; guarded at 1e-5 rad, which leaves
+/// room for another machine's last-bit differences to move a contact-sensitive episode, and is
+/// still a thousandth of the 0.01 target.
 struct HeldOut {
     file: &'static str,
     joint_rms: f64,
@@ -123,29 +127,30 @@ fn check_held_out(set: HeldOut) {
 /// A held-out set never used for tuning: `scripts/mujoco_traces.py generate --seed 2026`
 /// (MuJoCo 4.0.1, its own action generator). Its episode 103 was studied side by side with
 /// MuJoCo to find the capsule-box difference, so it is no longer quite out of sample: the
-/// seed-4711 set below was generated after that fix and never looked at before it.
+/// seed-4711 set below was generated after that fix, and `scripts/sim_fidelity.sh` checks
+/// fresh seeds that nothing was tuned on.
 #[test]
 fn sim_check_on_the_held_out_traces() {
     check_held_out(HeldOut {
         file: "mujoco-heldout-seed2026.csv",
-        joint_rms: 0.0008,
-        valve_rms: 0.0033,
-        worst_final_valve: 0.07,
-        joint_rms_without_worst: 0.0006,
-        valve_statistics: 0.015,
+        joint_rms: 1e-5,
+        valve_rms: 1e-5,
+        worst_final_valve: 1e-4,
+        joint_rms_without_worst: 1e-5,
+        valve_statistics: 1e-4,
     });
 }
 
-/// The fresh held-out set (`--seed 4711`), measured once with the fix in place.
+/// The second held-out set (`--seed 4711`).
 #[test]
 fn sim_check_on_the_fresh_held_out_traces() {
     check_held_out(HeldOut {
         file: "mujoco-heldout-seed4711.csv",
-        joint_rms: 0.0042,
-        valve_rms: 0.0020,
-        worst_final_valve: 0.077,
-        joint_rms_without_worst: 0.0019,
-        valve_statistics: 0.01,
+        joint_rms: 1e-5,
+        valve_rms: 1e-5,
+        worst_final_valve: 1e-4,
+        joint_rms_without_worst: 1e-5,
+        valve_statistics: 1e-4,
     });
 }
 
