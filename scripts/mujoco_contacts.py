@@ -5,10 +5,12 @@ for `dclaw-sim`'s contact geometry (dclaw-sim/tests/contacts.rs), so the tests n
   pip install mujoco numpy
   python3 scripts/mujoco_contacts.py --pair capsule-box --seed 7 --out dclaw-sim/data/mujoco-capsule-box.csv
   python3 scripts/mujoco_contacts.py --pair box-box --seed 8 --out dclaw-sim/data/mujoco-box-box.csv
+  python3 scripts/mujoco_contacts.py --pair capsule-capsule --seed 10 --out dclaw-sim/data/mujoco-capsule-capsule.csv
 
 `capsule-box`: the fingertip capsule (radius 11 mm, half-length 20 mm) near the distal link's
 plate (24.5 x 14 x 3 mm half-sizes). `box-box`: a link's servo box (17.5 x 15 x 24 mm) near a
-bracket plate (21.4 x 12.5 x 3 mm). Each pose puts the second shape at a random position and
+bracket plate (21.4 x 12.5 x 3 mm). `capsule-capsule`: the fingertip capsule near a spoke-sized
+capsule (radius 10 mm, half-length 40 mm). Each pose puts the second shape at a random position and
 orientation near the first, rotated at random too, and records every contact MuJoCo 4 reports
 with each geom's margin at 0.5 mm (so contacts up to 1 mm apart count, as in the ROBEL model):
 one row per contact, or one row with `n = 0` where there is none. About half the poses touch.
@@ -28,7 +30,8 @@ XML = """
 </mujoco>
 """
 MAX_BOX_DEPTH = 0.004
-SHAPES = {"capsule-box": ("capsule", "0.011 0.02"), "box-box": ("box", "0.0175 0.015 0.024")}
+SHAPES = {"capsule-box": ("capsule", "0.011 0.02"), "box-box": ("box", "0.0175 0.015 0.024"),
+          "capsule-capsule": ("capsule", "0.011 0.02")}
 
 
 def random_quat(rng):
@@ -48,6 +51,8 @@ def main():
     xml = XML.format(other=other, size=size)
     if args.pair == "box-box":
         xml = xml.replace('size="0.0245 0.014 0.003"', 'size="0.0214 0.0125 0.003"')
+    if args.pair == "capsule-capsule":
+        xml = xml.replace('type="box" size="0.0245 0.014 0.003"', 'type="capsule" size="0.01 0.04"')
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
     cap = m.geom("cap").id
@@ -69,7 +74,7 @@ def main():
                 mujoco.mju_mulQuat(cap_q, box_q, tilt / np.linalg.norm(tilt))
             direction = rng.normal(size=3)
             direction /= np.linalg.norm(direction)
-            reach = rng.uniform(0.008, 0.05) if args.pair == "capsule-box" else rng.uniform(0.01, 0.045)
+            reach = rng.uniform(0.01, 0.045) if args.pair == "box-box" else rng.uniform(0.008, 0.05)
             box_x = np.zeros(3)
             cap_x = direction * reach
             d.mocap_pos[0], d.mocap_quat[0] = box_x, box_q

@@ -6,12 +6,16 @@
 //! random poses overlapping by at most 4 mm (a deeper set, seed 9 without that bound, matched
 //! as well when checked, 2026-12-21), the face-or-edge choice and every clipped vertex included.
 //!
+//! `capsule_capsule` (`--pair capsule-capsule --seed 10`): the fingertip capsule against a
+//! spoke-sized one (radius 10 mm, half-length 40 mm); MuJoCo reports one contact for every
+//! pose, parallel ones included.
+//!
 //! `capsule_box` (`--pair capsule-box --seed 7`): the fingertip capsule against the distal
 //! plate's box, at random poses, half of them touching, some deep inside (MuJoCo's doubled
 //! contact included). Poses "along the box's axes" are tilted by under 1 mrad, since exactly
 //! along them the contact set turns on how a zero rounds.
 
-use dclaw_sim::geometry::{box_box, capsule_box, Obb, Touch};
+use dclaw_sim::geometry::{box_box, capsule_box, capsule_capsule, Obb, Touch};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 /// What the fixture's geoms are: ROBEL's fingertip capsule and plastic plate, and each geom's
@@ -140,4 +144,36 @@ fn box_box_reproduces_mujocos_contacts() {
             && by_count[5..].iter().sum::<usize>() >= 3,
         "{by_count:?}"
     );
+}
+
+#[test]
+fn capsule_capsule_reproduces_mujocos_contacts() {
+    let poses = poses(include_str!("../data/mujoco-capsule-capsule.csv"));
+    assert_eq!(poses.len(), 1000);
+    let ends = |at: &Vector3<f64>, rot: &UnitQuaternion<f64>, half: f64| {
+        let axis = rot * Vector3::z() * half;
+        (at - axis, at + axis)
+    };
+    let mut touching = 0;
+    for (k, p) in poses.iter().enumerate() {
+        let (f0, f1) = ends(&p.box_at, &p.box_rot, 0.04);
+        let (m0, m1) = ends(&p.cap_at, &p.cap_rot, HALF_LENGTH);
+        let ours: Vec<Touch> = capsule_capsule(&m0, &m1, RADIUS, &f0, &f1, 0.01, MARGIN)
+            .into_iter()
+            .collect();
+        assert_eq!(
+            ours.len(),
+            p.contacts.len(),
+            "pose {k}: {ours:?} against {:?}",
+            p.contacts
+        );
+        for (t, (at, normal, dist)) in ours.iter().zip(&p.contacts) {
+            assert!(
+                (t.at - at).norm() < 1e-9 && (t.normal - normal).norm() < 1e-9 && (t.dist - dist).abs() < 1e-9,
+                "pose {k}: {t:?} against {at:?} {normal:?} {dist}"
+            );
+        }
+        touching += ours.len();
+    }
+    assert!(touching > 200, "{touching} touching");
 }
