@@ -360,6 +360,10 @@ fn sphere_box_local(q: &Vector3<f64>, r: f64, s: &Vector3<f64>, margin: f64) -> 
 pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
     /// How much of its separation an edge axis gives up against a face axis on near-ties.
     const EDGE_BIAS: f64 = 1e-6;
+    /// A winning edge axis this aligned with the best face's normal (|cos|, about 8°) ...
+    const ALIAS_COS: f64 = 0.99;
+    /// ... gives way to the face unless it is better by this share of the face's depth.
+    const ALIAS_GAIN: f64 = 0.05;
     let mut out = Touches::default();
     let d = b.centre - a.centre;
     let project =
@@ -399,7 +403,7 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
             }
         }
     }
-    if best.2 >= 6 && best.1.dot(&face.1).abs() > 0.99 && best.0 < face.0 + 0.05 * face.0.abs() + 1e-15 {
+    if best.2 >= 6 && best.1.dot(&face.1).abs() > ALIAS_COS && best.0 < face.0 + ALIAS_GAIN * face.0.abs() + 1e-15 {
         best = face;
     }
     let (_, axis, which) = best;
@@ -484,11 +488,11 @@ pub fn box_box(a: &Obb, b: &Obb, margin: f64) -> Touches {
     // corner of the polygon makes (within 1e-7 of the face's size, in its plane).
     let normal = if which < 3 { -n } else { n };
     let same = 1e-14 * (r.half[u] * r.half[u] + r.half[v] * r.half[v]);
+    let in_plane = |x: &Vector3<f64>| Vector2::new(x.dot(&ua), x.dot(&va));
     let mut kept = [Vector3::zeros(); 8];
     let mut n_kept = 0;
     for p in &poly[..len] {
         let depth = (p - face_centre).dot(&n);
-        let in_plane = |x: &Vector3<f64>| Vector2::new(x.dot(&ua), x.dot(&va));
         if depth > margin
             || kept[..n_kept]
                 .iter()
