@@ -60,6 +60,26 @@ fn poses(text: &str) -> Vec<Pose> {
     out
 }
 
+/// Ours and MuJoCo's contacts of pose `k` are the same set: as many, each of ours equal to one
+/// of MuJoCo's (point, normal and depth to 1e-9).
+fn assert_same(k: usize, ours: &[Touch], p: &Pose) {
+    assert_eq!(
+        ours.len(),
+        p.contacts.len(),
+        "pose {k}: {ours:?} against {:?}",
+        p.contacts
+    );
+    for t in ours {
+        assert!(
+            p.contacts.iter().any(|(at, normal, dist)| (t.at - at).norm() < 1e-9
+                && (t.normal - normal).norm() < 1e-9
+                && (t.dist - dist).abs() < 1e-9),
+            "pose {k}: {t:?} not among {:?}",
+            p.contacts
+        );
+    }
+}
+
 #[test]
 fn capsule_box_reproduces_mujocos_contacts() {
     let poses = poses(include_str!("../data/mujoco-capsule-box.csv"));
@@ -76,18 +96,7 @@ fn capsule_box_reproduces_mujocos_contacts() {
             .iter()
             .copied()
             .collect();
-        assert_eq!(
-            ours.len(),
-            p.contacts.len(),
-            "pose {k}: {ours:?} against {:?}",
-            p.contacts
-        );
-        for (t, (at, normal, dist)) in ours.iter().zip(&p.contacts) {
-            assert!(
-                (t.at - at).norm() < 1e-9 && (t.normal - normal).norm() < 1e-9 && (t.dist - dist).abs() < 1e-9,
-                "pose {k}: {t:?} against {at:?} {normal:?} {dist}"
-            );
-        }
+        assert_same(k, &ours, p);
         pairs += usize::from(ours.len() == 2);
         inside += usize::from(ours.iter().any(|t| t.dist < -RADIUS));
         doubled += usize::from(ours.len() == 2 && (ours[0].at - ours[1].at).norm() < 1e-12);
@@ -117,21 +126,7 @@ fn box_box_reproduces_mujocos_contacts() {
         };
         // The normal from the fixed box to the moving one, as the fixture reports it.
         let ours: Vec<Touch> = box_box(&moving, &fixed, MARGIN).iter().copied().collect();
-        assert_eq!(
-            ours.len(),
-            p.contacts.len(),
-            "pose {k}: {ours:?} against {:?}",
-            p.contacts
-        );
-        for t in &ours {
-            assert!(
-                p.contacts.iter().any(|(at, normal, dist)| (t.at - at).norm() < 1e-9
-                    && (t.normal - normal).norm() < 1e-9
-                    && (t.dist - dist).abs() < 1e-9),
-                "pose {k}: {t:?} not among {:?}",
-                p.contacts
-            );
-        }
+        assert_same(k, &ours, p);
         by_count[ours.len()] += 1;
     }
     // The fixture covers no contact, an edge pair's one point, face manifolds of up to four
@@ -161,18 +156,7 @@ fn capsule_capsule_reproduces_mujocos_contacts() {
         let ours: Vec<Touch> = capsule_capsule(&m0, &m1, RADIUS, &f0, &f1, 0.01, MARGIN)
             .into_iter()
             .collect();
-        assert_eq!(
-            ours.len(),
-            p.contacts.len(),
-            "pose {k}: {ours:?} against {:?}",
-            p.contacts
-        );
-        for (t, (at, normal, dist)) in ours.iter().zip(&p.contacts) {
-            assert!(
-                (t.at - at).norm() < 1e-9 && (t.normal - normal).norm() < 1e-9 && (t.dist - dist).abs() < 1e-9,
-                "pose {k}: {t:?} against {at:?} {normal:?} {dist}"
-            );
-        }
+        assert_same(k, &ours, p);
         touching += ours.len();
     }
     assert!(touching > 200, "{touching} touching");

@@ -66,92 +66,49 @@ fn sim_check_on_the_shipped_traces() {
     std::fs::remove_file(written).unwrap();
 }
 
-/// What `dclaw-sim/PERF.md` reports of a held-out set. Measured: 2.9e-7 rad joint and valve RMS
-/// on both sets, the rounding of the files' six decimals; guarded at 1e-5 rad, which leaves
-/// room for another machine's last-bit differences to move a contact-sensitive episode, and is
-/// still a thousandth of the 0.01 target.
-struct HeldOut {
-    file: &'static str,
-    joint_rms: f64,
-    valve_rms: f64,
-    worst_final_valve: f64,
-    joint_rms_without_worst: f64,
-    valve_statistics: f64,
-}
-
-fn check_held_out(set: HeldOut) {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../dclaw-sim/data")
-        .join(set.file);
-    let out = run(&["sim-check", "--traces", path.to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["episodes"], 200);
-    let name = set.file;
-    let rms = v["joint_rms_error"].as_f64().unwrap();
-    // The targets hold, and the figure claimed.
-    assert!(
-        rms > 0.0 && rms <= set.joint_rms && rms <= 0.01,
-        "{name}: joint RMS {rms}"
-    );
-    let valve_rms = v["valve_rms_error"].as_f64().unwrap();
-    assert!(
-        valve_rms <= set.valve_rms && valve_rms <= 0.02,
-        "{name}: valve RMS {valve_rms}"
-    );
-    let worst = v["worst_final_valve_error"].as_f64().unwrap();
-    assert!(
-        worst <= set.worst_final_valve,
-        "{name}: worst final valve error {worst}"
-    );
-    // Per episode: the squares of the episodes' RMS errors make the set's (equal lengths).
-    let eps = v["per_episode"].as_array().unwrap();
-    let mean_sq = |key: &str| eps.iter().map(|e| e[key].as_f64().unwrap().powi(2)).sum::<f64>() / eps.len() as f64;
-    assert!((mean_sq("joint_rms_error").sqrt() - rms).abs() < 1e-9, "{rms}");
-    assert!(
-        (mean_sq("valve_rms_error").sqrt() - valve_rms).abs() < 1e-9,
-        "{valve_rms}"
-    );
-    let rest = v["joint_rms_error_without_worst"].as_f64().unwrap();
-    assert!(
-        rest > 0.0 && rest <= set.joint_rms_without_worst,
-        "{name}: joint RMS without the worst episode {rest}"
-    );
-    for k in v["valve"].as_array().unwrap() {
-        for e in k["relative_error"].as_array().unwrap() {
-            assert!(e.as_f64().unwrap().abs() <= set.valve_statistics, "{name}: {k}");
-        }
-    }
-}
-
-/// A held-out set never used for tuning: `scripts/mujoco_traces.py generate --seed 2026`
-/// (MuJoCo 4.0.1, its own action generator). Its episode 103 was studied side by side with
-/// MuJoCo to find the capsule-box difference, so it is no longer quite out of sample: the
-/// seed-4711 set below was generated after that fix, and `scripts/sim_fidelity.sh` checks
-/// fresh seeds that nothing was tuned on.
+/// The held-out sets of `dclaw-sim/PERF.md`: `scripts/mujoco_traces.py generate --seed 2026`
+/// and `--seed 4711` (MuJoCo 4.0.1, its own action generator). Episode 103 of the first was
+/// studied side by side with MuJoCo to find the contact differences, so that set is no longer
+/// quite out of sample; the second was generated after the first fix, and
+/// `scripts/sim_fidelity.sh` checks fresh seeds that nothing was tuned on. Measured on both:
+/// 2.9e-7 rad joint and valve RMS, the rounding of the files' six decimals; guarded at 1e-5 rad,
+/// which leaves room for another machine's last-bit differences to tip a contact-sensitive
+/// episode and is still a thousandth of the 0.01 target.
 #[test]
 fn sim_check_on_the_held_out_traces() {
-    check_held_out(HeldOut {
-        file: "mujoco-heldout-seed2026.csv",
-        joint_rms: 1e-5,
-        valve_rms: 1e-5,
-        worst_final_valve: 1e-4,
-        joint_rms_without_worst: 1e-5,
-        valve_statistics: 1e-4,
-    });
-}
-
-/// The second held-out set (`--seed 4711`).
-#[test]
-fn sim_check_on_the_fresh_held_out_traces() {
-    check_held_out(HeldOut {
-        file: "mujoco-heldout-seed4711.csv",
-        joint_rms: 1e-5,
-        valve_rms: 1e-5,
-        worst_final_valve: 1e-4,
-        joint_rms_without_worst: 1e-5,
-        valve_statistics: 1e-4,
-    });
+    for name in ["mujoco-heldout-seed2026.csv", "mujoco-heldout-seed4711.csv"] {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../dclaw-sim/data")
+            .join(name);
+        let out = run(&["sim-check", "--traces", path.to_str().unwrap(), "--json"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["episodes"], 200);
+        let figure = |key: &str| v[key].as_f64().unwrap();
+        let rms = figure("joint_rms_error");
+        assert!(rms > 0.0 && rms <= 1e-5, "{name}: joint RMS {rms}");
+        let valve_rms = figure("valve_rms_error");
+        assert!(valve_rms <= 1e-5, "{name}: valve RMS {valve_rms}");
+        assert!(figure("worst_final_valve_error") <= 1e-4, "{name}: {v}");
+        let rest = figure("joint_rms_error_without_worst");
+        assert!(
+            rest > 0.0 && rest <= rms * 1.01,
+            "{name}: without the worst episode {rest}"
+        );
+        // Per episode: the squares of the episodes' RMS errors make the set's (equal lengths).
+        let eps = v["per_episode"].as_array().unwrap();
+        let mean_sq = |key: &str| eps.iter().map(|e| e[key].as_f64().unwrap().powi(2)).sum::<f64>() / eps.len() as f64;
+        assert!((mean_sq("joint_rms_error").sqrt() - rms).abs() < 1e-12, "{rms}");
+        assert!(
+            (mean_sq("valve_rms_error").sqrt() - valve_rms).abs() < 1e-12,
+            "{valve_rms}"
+        );
+        for k in v["valve"].as_array().unwrap() {
+            for e in k["relative_error"].as_array().unwrap() {
+                assert!(e.as_f64().unwrap().abs() <= 1e-4, "{name}: {k}");
+            }
+        }
+    }
 }
 
 #[test]
