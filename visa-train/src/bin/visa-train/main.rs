@@ -95,9 +95,11 @@ enum Command {
     Export(export::Args),
     /// Replay MuJoCo's recorded open-loop episodes in our simulator and compare.
     ///
-    /// Prints the per-step joint-position RMS error against MuJoCo and, per action kind,
-    /// the valve statistics: mean |displacement| per episode, median, fraction above 0.5 rad
-    /// and mean total travel.
+    /// Prints the per-step joint-position and valve-angle RMS errors against MuJoCo, the worst
+    /// episode and the set's error without it, each episode's final valve error (`--json`), and
+    /// per action kind the valve statistics: mean |displacement| per episode, median, fraction
+    /// above 0.5 rad and mean total travel. New trace sets come from MuJoCo itself:
+    /// `python3 scripts/mujoco_traces.py generate --seed S --episodes 200 --out FILE`.
     SimCheck(sim_check::Args),
     /// Environment steps per second, on one core and on all cores.
     BenchSim(bench_sim::Args),
