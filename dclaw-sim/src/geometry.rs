@@ -280,20 +280,14 @@ pub fn capsule_box(p0: &Vector3<f64>, p1: &Vector3<f64>, r: f64, b: &Obb, margin
 /// The feature of a box nearest a capsule's segment, as `capsule_box` classifies it.
 #[derive(Debug, Clone, Copy)]
 enum Nearest {
+    /// No candidate (every edge test degenerate): no contact.
     None,
     /// An end of the segment (`end` ±1) is nearest, over `face` (the axis it lies beyond; none
     /// when that end is inside the box).
-    Face {
-        end: f64,
-        face: Option<usize>,
-    },
+    Face { end: f64, face: Option<usize> },
     /// An edge along axis `edge` is nearest, at its `corner` (bits: the positive side of each
     /// axis) when `at_corner`, else in its interior.
-    Edge {
-        edge: usize,
-        corner: u8,
-        at_corner: bool,
-    },
+    Edge { edge: usize, corner: u8, at_corner: bool },
 }
 
 /// A contact in a box's frame (`normal` from the box to the other shape).

@@ -71,9 +71,9 @@ fn sim_check_on_the_shipped_traces() {
 /// studied side by side with MuJoCo to find the contact differences, so that set is no longer
 /// quite out of sample; the second was generated after the first fix, and
 /// `scripts/sim_fidelity.sh` checks fresh seeds that nothing was tuned on. Measured on both:
-/// 2.9e-7 rad joint and valve RMS, the rounding of the files' six decimals; guarded at 1e-5 rad,
-/// which leaves room for another machine's last-bit differences to tip a contact-sensitive
-/// episode and is still a thousandth of the 0.01 target.
+/// 2.9e-7 rad joint and valve RMS, the rounding of the files' six decimals, worst final valve
+/// error 2.0e-6 rad, valve statistics within 3e-7; guarded at 1e-6 rad RMS (about 3x: the
+/// rounding floor is fixed, so what moves these figures is a real change of the simulator).
 #[test]
 fn sim_check_on_the_held_out_traces() {
     for name in ["mujoco-heldout-seed2026.csv", "mujoco-heldout-seed4711.csv"] {
@@ -86,10 +86,10 @@ fn sim_check_on_the_held_out_traces() {
         assert_eq!(v["episodes"], 200);
         let figure = |key: &str| v[key].as_f64().unwrap();
         let rms = figure("joint_rms_error");
-        assert!(rms > 0.0 && rms <= 1e-5, "{name}: joint RMS {rms}");
+        assert!(rms > 0.0 && rms <= 1e-6, "{name}: joint RMS {rms}");
         let valve_rms = figure("valve_rms_error");
-        assert!(valve_rms <= 1e-5, "{name}: valve RMS {valve_rms}");
-        assert!(figure("worst_final_valve_error") <= 1e-4, "{name}: {v}");
+        assert!(valve_rms <= 1e-6, "{name}: valve RMS {valve_rms}");
+        assert!(figure("worst_final_valve_error") <= 1e-5, "{name}: {v}");
         let rest = figure("joint_rms_error_without_worst");
         assert!(
             rest > 0.0 && rest <= rms * 1.01,
@@ -105,7 +105,7 @@ fn sim_check_on_the_held_out_traces() {
         );
         for k in v["valve"].as_array().unwrap() {
             for e in k["relative_error"].as_array().unwrap() {
-                assert!(e.as_f64().unwrap().abs() <= 1e-4, "{name}: {k}");
+                assert!(e.as_f64().unwrap().abs() <= 1e-5, "{name}: {k}");
             }
         }
     }
