@@ -14,6 +14,18 @@ fn run(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// The training loop at toy scale (few environments, a short warm-up, small evaluations).
+const TOY_LOOP: [&str; 8] = [
+    "--envs",
+    "4",
+    "--warmup",
+    "320",
+    "--eval-every",
+    "320",
+    "--eval-episodes",
+    "2",
+];
+
 fn tmp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("visa-train-test-{}-{name}", std::process::id()))
 }
@@ -415,16 +427,7 @@ fn train_eval_export_and_curves_through_the_binary() {
     let _ = std::fs::remove_dir_all(&dir);
     let d = dir.to_str().unwrap();
     // The loop's toy scale, which a warm start below takes too; then the learner's.
-    let small = [
-        "--envs",
-        "4",
-        "--warmup",
-        "320",
-        "--eval-every",
-        "320",
-        "--eval-episodes",
-        "2",
-    ];
+    let small = TOY_LOOP;
     let toy = [
         "--task",
         "dclaw-turn-fixed",
@@ -766,19 +769,14 @@ fn robust_training_and_evaluation_across_the_gaps() {
         "8",
         "--batch",
         "8",
-        "--envs",
-        "4",
-        "--warmup",
-        "320",
-        "--eval-every",
-        "320",
-        "--eval-episodes",
-        "2",
         "--env-steps",
         "480",
         "--out",
         d,
-    ]);
+    ]
+    .into_iter()
+    .chain(TOY_LOOP)
+    .collect::<Vec<_>>());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let saved: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
