@@ -40,8 +40,8 @@ claw_drive() { # claw -> its `hil serve --drive`
 }
 
 # start_claw CLAW NAME: serves CLAW on the pty $work/NAME.pty in the background; sets $claw_pid
-# and writes it to $work/NAME.pid, which stop_claws kills (a claw started in a subshell is not
-# one of the script's own jobs).
+# and writes it to $work/NAME.pid, which stop_claw and stop_claws kill (a claw is never one of
+# the script's jobs, so only the pid file reaches it).
 start_claw() {
     local calib drive
     calib=$(claw_calib "$1" "$2") || return 2
@@ -49,6 +49,9 @@ start_claw() {
     "$B/hil" serve --robot dclaw --calib "$calib" --drive "$drive" --link "$work/$2.pty" --pace \
         > "$work/$2.hil.log" 2>&1 &
     claw_pid=$!
+    # Not one of the caller's jobs: a `wait -n` that waits for evaluations must not return
+    # when a stopped claw's process ends (which ended a script before its last evaluation).
+    disown "$claw_pid"
     echo "$claw_pid" > "$work/$2.pid"
     sleep 1
 }

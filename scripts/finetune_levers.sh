@@ -8,7 +8,9 @@
 #   env: CLAW (weak; see scripts/claws.sh), EPISODES (100 collected), EXPLORE (0.3),
 #        EVAL (50 evaluation episodes), GOALS (1000, the evaluation goal seed), SEED (0, the
 #        collection's goals and noise, and fine-tuning's), EVAL_CLAWS ("$CLAW nominal", the claws
-#        every model is evaluated on), PARALLEL (2 claws paced at once)
+#        every model is evaluated on), PARALLEL (2 claws paced at once), B (the release binaries;
+#        default: build them into target/release; give a copy to keep a run apart from rebuilds)
+# A lever list of just "none" collects and evaluates the pre-trained policy only.
 # A paced claw needs a core of its own: on the project's 2-core VM, with both cores training
 # (even at SCHED_IDLE), a claw's replies came up to 0.6 s late in contact-heavy states and its
 # servos' bus watchdogs tripped; with one core training, PARALLEL=1 ran clean.
@@ -31,12 +33,16 @@ SEED=${SEED:-0}
 PARALLEL=${PARALLEL:-2}
 EVAL_CLAWS=${EVAL_CLAWS:-"$CLAW nominal"}
 levers=("$@")
-if [[ ${#levers[@]} -eq 0 ]]; then
+if [[ ${levers[*]:-} == none ]]; then
+    levers=()
+elif [[ ${#levers[@]} -eq 0 ]]; then
     levers=("default=" "critic-warmup=--critic-warmup 1000" "bc=--bc 0.5" "sim-mix-0.9=--sim-mix 0.9"
         "logs-only=--sim-mix 0" "slow-actor=--lr-actor 3e-5" "as-visa=--algo visa")
 fi
-B=target/release
-cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
+if [[ -z ${B:-} ]]; then
+    B=target/release
+    cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
+fi
 mkdir -p "$out"
 work=$(mktemp -d)
 trap 'stop_claws; rm -rf "$work"' EXIT
@@ -53,7 +59,7 @@ if [[ ! -d $out/logs ]]; then
     mv "$out/logs.tmp" "$out/logs"
 fi
 models=("pretrained=$run/policy.visa")
-for l in "${levers[@]}"; do
+for l in ${levers[@]+"${levers[@]}"}; do
     name=${l%%=*} flags=${l#*=}
     if [[ ! -f $out/$name/policy.visa ]]; then
         rm -rf "$out/$name"
@@ -65,15 +71,17 @@ for l in "${levers[@]}"; do
 done
 
 # Every model on the off-nominal claw and on the nominal one, each on a claw of its own,
-# PARALLEL at a time.
+# PARALLEL at a time. Each result is kept in OUT/rows/, so a rerun evaluates only what is new.
+mkdir -p "$out/rows"
 evaluate() { # lever model claw
     local k="$1-$3" r ok n err
+    [[ -f $out/rows/$k.row ]] && return 0
     start_claw "$3" "$k" || return 1
     r=$(run_on_claw "$k" "$2" "$EVAL" "$GOALS") || r=
     stop_claw "$k"
     [[ -n $r ]] || return 1
     read -r ok n err <<< "$r"
-    echo "$1,$3,$n,$ok,$err" > "$work/$k.row"
+    echo "$1,$3,$n,$ok,$err" > "$out/rows/$k.row"
 }
 status=0
 running=0
@@ -86,6 +94,6 @@ for m in "${models[@]}"; do
 done
 while ((running > 0)); do wait -n || status=1; running=$((running - 1)); done
 echo "lever,claw,episodes,successes,mean_final_error" > "$out/levers.csv"
-cat "$work"/*.row >> "$out/levers.csv" 2>/dev/null || true
+cat "$out"/rows/*.row >> "$out/levers.csv" 2>/dev/null || true
 cat "$out/levers.csv"
 exit $status

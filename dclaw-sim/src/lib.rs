@@ -34,10 +34,11 @@
 //! the contact geometry of capsules and boxes, [`solver`] the constraint problem, [`sim`] the
 //! physics step, [`task`] and [`mod@env`] the tasks and the
 //! environment API, [`gaps`] the sim-to-real gaps an environment can randomise, [`traces`] the
-//! replay of MuJoCo's recorded episodes.
+//! replay of MuJoCo's recorded episodes, [`fit`] the plant that best replays a robot's logs.
 
 pub mod chain;
 pub mod env;
+pub mod fit;
 pub mod gaps;
 pub mod geometry;
 pub mod model;

@@ -151,6 +151,61 @@ fn train_export_deploy_log_finetune_redeploy() {
     assert!(report["after"]["log_likelihood"].as_f64().unwrap().is_finite());
     assert!(tuned.join("policy.visa").exists());
 
+    // 5b. The same logs through --plant-from-logs: the plant fitted to a nominal claw's
+    //     logs is the nominal plant, the simulated stage is a warm-started run in it, and
+    //     the fit is checked on the episode it did not see.
+    let fitted = root.join("fitted-run");
+    let (out, err) = ok(
+        &visa_train(&[
+            "finetune",
+            &first,
+            "--from",
+            r,
+            "--out",
+            fitted.to_str().unwrap(),
+            "--plant-from-logs",
+            "--sim-steps",
+            "640",
+            "--updates",
+            "20",
+        ]),
+        "finetune --plant-from-logs",
+    );
+    assert!(err.contains("fitting the plant to the logs"), "{err}");
+    assert!(
+        out.contains("fitted plant: servo gain") && out.contains("held-out logs"),
+        "{out}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fitted.join("finetune.json")).unwrap()).unwrap();
+    let fit = &report["plant_fit"];
+    let kp = fit["plant"]["kp"].as_f64().unwrap();
+    assert!(
+        (kp - 2.0).abs() < 0.3,
+        "a nominal claw's gain is ROBEL's 2 N·m/rad: {fit}"
+    );
+    let (before, after) = (
+        fit["holdout_before"][0].as_f64().unwrap(),
+        fit["holdout_after"][0].as_f64().unwrap(),
+    );
+    assert!(
+        after.is_finite() && after <= 1.5 * before + 1e-3,
+        "held-out joint replay {before} -> {after}"
+    );
+    assert_eq!(fit["sim_steps"], 640);
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fitted.join("config.json")).unwrap()).unwrap();
+    assert_eq!(
+        config["plant"], fit["plant"],
+        "the simulated stage trained in the fitted plant"
+    );
+    assert!(fitted.join("init-from.json").exists() && fitted.join("policy.visa").exists());
+    let rows = std::fs::read_to_string(fitted.join("metrics.csv")).unwrap();
+    assert!(
+        rows.lines().count() >= 2,
+        "the simulated stage's own evaluations: {rows}"
+    );
+
     // 6. Export again: different weights.
     let model2 = root.join("tuned.visa");
     ok(

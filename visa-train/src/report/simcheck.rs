@@ -176,7 +176,7 @@ pub fn to_text(report: &Report) -> String {
          valve angle RMS error vs MuJoCo: {} rad per step (target <= 0.02)\n\
          final valve angle error per episode: median {} rad, worst {} rad (episode {worst_episode}); \
          every episode's in --json\n\n\
-         valve statistic                    MuJoCo     ours   ours/MuJoCo-1 (target within +-35%)\n",
+         valve statistic                    MuJoCo     ours   ours/MuJoCo-1 (target within +-3%)\n",
         report.episodes,
         small(report.joint_rms),
         report.tracking_lag_rms,

@@ -9,6 +9,13 @@
 //! rows with simulated replay (`--sim-mix`), optionally with a behaviour-cloning term (`--bc`).
 //! Held-out log episodes give a before/after offline measure: the critic's accuracy at picking
 //! each row's own future among the batch, and the actor's log-likelihood of the logged actions.
+//!
+//! With `--plant-from-logs`, a simulated stage comes first: the simulator's plant is fitted
+//! to the logged episodes ([`dclaw_sim::fit`]: the servo gain and valve hinge whose open-loop
+//! replays land nearest the robot's), and the run trains `--sim-steps` in it, warm-started as
+//! `train --init-from` does. Offline updates alone cannot move a policy far from the logged
+//! behaviour without the critic leading it astray (`results/sim-to-real/levers`); a
+//! simulator that moves like the robot can, and it is the logs that say how the robot moves.
 
 use std::path::{Path, PathBuf};
 
@@ -306,6 +313,11 @@ pub struct FinetuneConfig {
     /// The critics' learning rate while fine-tuning (`None`: the run's).
     #[serde(default)]
     pub lr_critic: Option<f32>,
+    /// Before the updates on the logs, fit the simulator's plant to the logged episodes
+    /// ([`dclaw_sim::fit`]) and train this many env steps in it, warm-started from the run
+    /// (`--plant-from-logs`, `--sim-steps`); 0: no simulated stage.
+    #[serde(default)]
+    pub sim_steps: u64,
 }
 
 /// The offline measures on held-out log episodes.
@@ -346,6 +358,87 @@ pub struct FinetuneReport {
     /// their ancestors (the next round's fine-tuning adds this run's own export).
     #[serde(default)]
     pub lineage: Vec<String>,
+    /// The plant fitted to the logs, with `--plant-from-logs`.
+    #[serde(default)]
+    pub plant_fit: Option<PlantFitReport>,
+}
+
+/// What `--plant-from-logs` fitted, and how well each plant replays the logs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlantFitReport {
+    /// The fitted plant, which the simulated stage trained in.
+    pub plant: crate::run::Plant,
+    /// The plant the fit started from (the run's own).
+    pub start: crate::run::Plant,
+    /// Replay error of the training episodes under the starting plant, rad (joint, valve).
+    pub train_before: [f64; 2],
+    /// The same under the fitted plant.
+    pub train_after: [f64; 2],
+    /// Replay error of the held-out episodes (never fitted on) under the starting plant.
+    pub holdout_before: [f64; 2],
+    /// The same under the fitted plant.
+    pub holdout_after: [f64; 2],
+    /// Replays of the training set the search ran.
+    pub replays: usize,
+    /// Simulated env steps trained in the fitted plant.
+    pub sim_steps: u64,
+}
+
+/// The fit's view of rebuilt log episodes (actions taken in all but the last state).
+fn fit_episodes(episodes: &[Episode]) -> Vec<dclaw_sim::fit::LoggedEpisode> {
+    episodes
+        .iter()
+        .filter_map(|e| dclaw_sim::fit::LoggedEpisode::from_states(&e.states, &e.actions))
+        .collect()
+}
+
+fn rms_pair(e: &dclaw_sim::fit::ReplayError) -> [f64; 2] {
+    [e.joint_rms, e.valve_rms]
+}
+
+/// Fits the plant to `train` (checked on `holdout`) and trains `ck`'s learner in it for
+/// `sim_steps`, warm-started (`Run::init_from`) into `out`; returns the trained state.
+fn simulated_stage(
+    ck: Checkpoint,
+    from: &Path,
+    out: &Path,
+    train: &[Episode],
+    holdout: &[Episode],
+    config: &FinetuneConfig,
+    progress: &mut dyn FinetuneProgress,
+) -> Result<(Checkpoint, PlantFitReport)> {
+    let start = ck.config.env()?.plant;
+    let (train_fit, hold_fit) = (fit_episodes(train), fit_episodes(holdout));
+    progress.stage("fitting the plant to the logs");
+    let fit = dclaw_sim::fit::fit_plant(&train_fit, start);
+    let as_plant = |c: dclaw_sim::PlantCentre| crate::run::Plant {
+        kp: c.kp,
+        valve_damping: c.valve_damping,
+        valve_friction: c.valve_friction,
+    };
+    let report = PlantFitReport {
+        plant: as_plant(fit.plant),
+        start: as_plant(start),
+        train_before: rms_pair(&fit.before),
+        train_after: rms_pair(&fit.after),
+        holdout_before: rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &start)),
+        holdout_after: rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &fit.plant)),
+        replays: fit.replays,
+        sim_steps: config.sim_steps,
+    };
+    progress.stage(&format!(
+        "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m; training {} env steps in it",
+        fit.plant.kp, fit.plant.valve_damping, fit.plant.valve_friction, config.sim_steps
+    ));
+    // A warm start as `train --init-from RUN --plant FILE` makes it: the run's task and
+    // learner, the trainer's other defaults, the fitted plant and no gaps.
+    let mut train_config = super::TrainConfig::new(ck.config.task()?, ck.config.learner.clone());
+    train_config.env_steps = config.sim_steps;
+    train_config.seed = config.seed;
+    train_config.plant = Some(report.plant);
+    let mut run = super::Run::init_from(from, ck, train_config, out)?;
+    run.train(progress.training())?;
+    Ok((run.state, report))
 }
 
 /// The offline measures of `agent` on `episodes` (with their desired goals).
@@ -403,14 +496,21 @@ pub fn offline_metrics(
     m
 }
 
-/// Progress of the updates.
+/// Progress of the fine-tuning.
 pub trait FinetuneProgress {
-    /// After each update.
+    /// After each update on the logs.
     fn update(&mut self, done: u64, total: u64, critic_loss: f32);
+    /// A stage begins (fitting the plant, training in it).
+    fn stage(&mut self, _what: &str) {}
+    /// The progress of the simulated stage's training.
+    fn training(&mut self) -> &mut dyn super::metrics::Progress;
 }
 
-impl FinetuneProgress for () {
+impl FinetuneProgress for super::metrics::Quiet {
     fn update(&mut self, _: u64, _: u64, _: f32) {}
+    fn training(&mut self) -> &mut dyn super::metrics::Progress {
+        self
+    }
 }
 
 /// Held-out episodes: a seeded shuffle, at least one held out when there are two or more.
@@ -475,6 +575,9 @@ pub fn finetune(
             }
         }
     }
+    if config.sim_steps > 0 && out == from {
+        bail!("--plant-from-logs trains a new run: --out must not be --from");
+    }
     if out.join("checkpoint.bin").exists() && out != from {
         bail!("{} already holds a run; choose another --out", out.display());
     }
@@ -505,6 +608,17 @@ pub fn finetune(
     if !matches!(algo, Algo::Visa | Algo::CrlCpc) {
         bail!("finetune continues visa or crl-cpc; `{algo}` is not offered");
     }
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let (train_eps, hold_eps, hold_goals) = split_holdout(&data, config.holdout, &mut rng);
+    // The simulated stage: the learner trained in the plant the logs show, so the buffer the
+    // updates below mix in (`--sim-mix`) is that plant's too.
+    let plant_fit = if config.sim_steps > 0 {
+        let (trained, report) = simulated_stage(ck, from, out, &train_eps, &hold_eps, &config, progress)?;
+        ck = trained;
+        Some(report)
+    } else {
+        None
+    };
     let mut agent = ck
         .agent
         .clone()
@@ -513,8 +627,6 @@ pub fn finetune(
     let run_rates = (agent.config.optimiser.lr_actor, agent.config.optimiser.lr_critic);
     agent.config.objective.bc = config.bc;
     agent.set_learning_rates(config.lr_actor, config.lr_critic);
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let (train_eps, hold_eps, hold_goals) = split_holdout(&data, config.holdout, &mut rng);
     let mut log_buffer = ReplayBuffer::new(usize::MAX);
     for e in &train_eps {
         log_buffer.push(e.clone());
@@ -572,7 +684,12 @@ pub fn finetune(
     agent.set_learning_rates(Some(run_rates.0), Some(run_rates.1));
     ck.config.learner = agent.config.clone();
     ck.agent = agent;
-    save_beside(&ck, from, out)?;
+    if plant_fit.is_some() {
+        // The simulated stage's run is the history: its own config.json and metrics.csv.
+        ck.save(out)?;
+    } else {
+        save_beside(&ck, from, out)?;
+    }
     let report = FinetuneReport {
         config,
         files: logs.iter().map(|p| p.display().to_string()).collect(),
@@ -585,6 +702,7 @@ pub fn finetune(
         after,
         warnings: data.warnings,
         lineage: ancestors,
+        plant_fit,
     };
     std::fs::write(out.join("finetune.json"), serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("write {}", out.join("finetune.json").display()))?;
@@ -778,6 +896,7 @@ mod tests {
             critic_warmup: 0,
             lr_actor: None,
             lr_critic: None,
+            sim_steps: 0,
         };
         let missing = Path::new("/nonexistent/run");
         let cases = [
@@ -809,9 +928,16 @@ mod tests {
                 },
                 "--sim-mix must be in [0, 1)",
             ),
+            (
+                FinetuneConfig {
+                    sim_steps: 640,
+                    ..base.clone()
+                },
+                "--out must not be --from",
+            ),
         ];
         for (config, want) in cases {
-            let err = finetune(&[], missing, missing, config, &mut ())
+            let err = finetune(&[], missing, missing, config, &mut crate::run::metrics::Quiet)
                 .unwrap_err()
                 .to_string();
             assert!(err.contains(want), "{err}");

@@ -43,6 +43,10 @@ pub struct RobotLearnConfig {
     /// Of each round's updates, how many first train only the critics.
     #[serde(default)]
     pub critic_warmup: u64,
+    /// Env steps each round trains in the plant fitted to the logs so far before its updates
+    /// (`--plant-from-logs`; 0: none).
+    #[serde(default)]
+    pub sim_steps: u64,
     /// Seed of exploration and fine-tuning (the goals of round r's collection: seed + r).
     pub seed: u64,
     /// Seed of the evaluation goals (the same each round: a paired comparison).
@@ -375,6 +379,7 @@ mod tests {
             sim_mix: 0.5,
             bc: 0.0,
             critic_warmup: 0,
+            sim_steps: 0,
             seed: 0,
             goal_seed: 1000,
             sim_episodes: 4,

@@ -52,7 +52,21 @@ pub(crate) struct Args {
     /// The critics' learning rate while fine-tuning (default: the run's).
     #[arg(long)]
     pub(crate) lr_critic: Option<f32>,
+    /// First fit the simulator's plant (servo gain, valve damping and friction) to the
+    /// training logs, by replaying their actions open loop, and train --sim-steps in that
+    /// plant, warm-started from the run; then the --updates on the logs, mixing in the fitted
+    /// plant's replay. finetune.json records the fit and how well each plant replays the
+    /// held-out logs.
+    #[arg(long)]
+    pub(crate) plant_from_logs: bool,
+    /// Env steps of the simulated stage of --plant-from-logs (200,000: about 15 minutes on
+    /// one core).
+    #[arg(long, requires = "plant_from_logs")]
+    pub(crate) sim_steps: Option<u64>,
 }
+
+/// The simulated stage's length when --sim-steps is not given: `train --init-from`'s.
+const SIM_STEPS: u64 = 200_000;
 
 pub(crate) fn run(args: Args) -> Result<()> {
     let Args {
@@ -70,7 +84,17 @@ pub(crate) fn run(args: Args) -> Result<()> {
         critic_warmup,
         lr_actor,
         lr_critic,
+        plant_from_logs,
+        sim_steps,
     } = args;
+    let sim_steps = if plant_from_logs {
+        sim_steps.unwrap_or(SIM_STEPS)
+    } else {
+        0
+    };
+    if plant_from_logs && sim_steps == 0 {
+        bail!("--sim-steps 0 leaves nothing for the fitted plant to do: give a positive number");
+    }
     let config = visa_train::run::finetune::FinetuneConfig {
         algo,
         bc,
@@ -83,20 +107,38 @@ pub(crate) fn run(args: Args) -> Result<()> {
         critic_warmup,
         lr_actor,
         lr_critic,
+        sim_steps,
     };
-    let bar = progress_bar(updates, "updates");
-    struct P(indicatif::ProgressBar);
+    struct P {
+        updates: Option<indicatif::ProgressBar>,
+        total: u64,
+        sim: Bar,
+    }
     impl visa_train::run::finetune::FinetuneProgress for P {
         fn update(&mut self, done: u64, _: u64, critic_loss: f32) {
-            self.0.set_position(done);
+            let bar = self.updates.get_or_insert_with(|| progress_bar(self.total, "updates"));
+            bar.set_position(done);
             if done.is_multiple_of(50) {
-                self.0.set_message(format!("critic {critic_loss:.3}"));
+                bar.set_message(format!("critic {critic_loss:.3}"));
             }
         }
+        fn stage(&mut self, what: &str) {
+            eprintln!("{what}");
+        }
+        fn training(&mut self) -> &mut dyn run::Progress {
+            &mut self.sim
+        }
     }
-    let mut p = P(bar);
+    let mut p = P {
+        updates: None,
+        total: updates,
+        sim: Bar::new(sim_steps, 0),
+    };
     let result = visa_train::run::finetune::finetune(&logs, &from, &out, config, &mut p);
-    p.0.finish_and_clear();
+    p.sim.bar.finish_and_clear();
+    if let Some(bar) = &p.updates {
+        bar.finish_and_clear();
+    }
     let (ck, report) = result?;
     for w in &report.warnings {
         eprintln!("warning: {w}");
@@ -129,6 +171,17 @@ pub(crate) fn run(args: Args) -> Result<()> {
         println!(
             "held-out logs: {accuracy}log-likelihood of logged actions {:.3} -> {:.3}",
             b.log_likelihood, a.log_likelihood
+        );
+    }
+    if let Some(f) = &report.plant_fit {
+        println!(
+            "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m (from {:.3}, {:.4}, {:.4})",
+            f.plant.kp, f.plant.valve_damping, f.plant.valve_friction, f.start.kp, f.start.valve_damping, f.start.valve_friction
+        );
+        println!(
+            "replay error, joint / valve RMS: training logs {:.4} / {:.4} -> {:.4} / {:.4} rad, held-out logs {:.4} / {:.4} -> {:.4} / {:.4} rad",
+            f.train_before[0], f.train_before[1], f.train_after[0], f.train_after[1],
+            f.holdout_before[0], f.holdout_before[1], f.holdout_after[0], f.holdout_after[1]
         );
     }
     println!(

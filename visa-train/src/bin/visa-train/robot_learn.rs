@@ -48,6 +48,13 @@ pub(crate) struct Args {
     /// --critic-warmup`).
     #[arg(long, default_value_t = 0)]
     critic_warmup: u64,
+    /// Each round, before its updates, fit the simulator's plant to the logs so far and train
+    /// --sim-steps in it (`finetune --plant-from-logs`).
+    #[arg(long)]
+    plant_from_logs: bool,
+    /// Env steps of each round's simulated stage with --plant-from-logs (200,000).
+    #[arg(long, requires = "plant_from_logs")]
+    sim_steps: Option<u64>,
     /// Seed of collection goals and exploration (round r collects with seed 1000·seed + r + 1)
     /// and of fine-tuning.
     #[arg(long, default_value_t = 0)]
@@ -165,6 +172,12 @@ pub(crate) fn run(args: Args) -> Result<()> {
         sim_mix: args.sim_mix.unwrap_or(if args.from.is_some() { 0.5 } else { 0.0 }),
         bc: args.bc,
         critic_warmup: args.critic_warmup,
+        sim_steps: match (args.plant_from_logs, args.sim_steps) {
+            (false, _) => 0,
+            (true, None) => 200_000,
+            (true, Some(0)) => bail!("--sim-steps 0 leaves nothing for the fitted plant to do: give a positive number"),
+            (true, Some(n)) => n,
+        },
         seed: args.seed,
         goal_seed: args.goal_seed,
         sim_episodes: args.sim_episodes,
@@ -249,17 +262,25 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     critic_warmup: config.critic_warmup,
                     lr_actor: None,
                     lr_critic: None,
+                    sim_steps: config.sim_steps,
                 };
                 let bar = progress_bar(config.updates, "updates");
-                struct P(indicatif::ProgressBar);
+                struct P(indicatif::ProgressBar, Bar);
                 impl visa_train::run::finetune::FinetuneProgress for P {
                     fn update(&mut self, done: u64, _: u64, _: f32) {
                         self.0.set_position(done);
                     }
+                    fn stage(&mut self, what: &str) {
+                        eprintln!("robot-learn: {what}");
+                    }
+                    fn training(&mut self) -> &mut dyn run::Progress {
+                        &mut self.1
+                    }
                 }
-                let mut p = P(bar);
+                let mut p = P(bar, Bar::new(config.sim_steps, 0));
                 let result = visa_train::run::finetune::finetune(&logs, &layout.run_of(r, &config), &tmp, ft, &mut p);
                 p.0.finish_and_clear();
+                p.1.bar.finish_and_clear();
                 let (ck, report) = result?;
                 for w in &report.warnings {
                     eprintln!("robot-learn: warning: {w}");

@@ -1,0 +1,393 @@
+//! The plant that best replays a robot's logged episodes: the servo gain and the valve hinge
+//! chosen so that the simulator, sent the actions the robot was sent, moves as the robot did.
+//!
+//! Why this and not only `visa-calib sysid`: sysid fits its servo law to an excitation
+//! routine, and a drive that is not that law (a current loop, a dead band, gearbox friction)
+//! comes out with a gain that makes the simulator harsher than the robot (30–38 % low on the
+//! HIL claws, `results/sysid-truth`). What fine-tuning needs is the simulator that reproduces
+//! the episodes the policy is judged on, so each parameter here minimises the error of
+//! open-loop replays of those very episodes. Each replay starts at the episode's first
+//! logged state, at rest, and commands at every tick the target the robot was commanded
+//! (the action transform applied to the *logged* joints), so an early difference does not
+//! change the later commands. The servo gain is fitted to the joints, which it governs; the
+//! valve's damping and friction to the valve, with the gain held; then the gain again.
+//!
+//! The search is a coarse log-spaced grid and a golden-section refinement around its best
+//! point, one parameter at a time: the replay error is not smooth in the parameters (contacts
+//! make and break), and a grid does not get caught in a ripple the way a local step does.
+
+use rayon::prelude::*;
+use visa_runtime::contract::{ActionTransform, JOINTS, STATE_DIM, VALVE_IN_STATE};
+
+use crate::env::{EnvConfig, PlantCentre};
+use crate::model::DClawModel;
+use crate::sim::Sim;
+use crate::task::Task;
+
+/// One logged episode, as the fit reads it: what the encoders reported at each tick and the
+/// action the policy took there.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedEpisode {
+    /// Joint angles at ticks 0..=T, rad.
+    pub joints: Vec<[f64; JOINTS]>,
+    /// Valve angle at ticks 0..=T, rad, unwrapped (continuous over turns).
+    pub valve: Vec<f64>,
+    /// The actions of ticks 0..T, in [−1, 1].
+    pub actions: Vec<[f32; JOINTS]>,
+}
+
+impl LoggedEpisode {
+    /// From the observation states of an episode (the runtime's layout: joints, cos θ, sin θ,
+    /// last action) and the actions taken in all but the last. `None` unless there is exactly
+    /// one more state than actions and at least one action.
+    pub fn from_states(states: &[[f32; STATE_DIM]], actions: &[[f32; JOINTS]]) -> Option<LoggedEpisode> {
+        if actions.is_empty() || states.len() != actions.len() + 1 {
+            return None;
+        }
+        let mut valve: Vec<f64> = Vec::with_capacity(states.len());
+        for s in states {
+            let raw = (s[VALVE_IN_STATE + 1] as f64).atan2(s[VALVE_IN_STATE] as f64);
+            // The valve turns well under half a turn in one 0.1 s period: take the nearest turn.
+            let v = match valve.last() {
+                Some(&prev) => prev + visa_runtime::contract::wrap_angle(raw - prev),
+                None => raw,
+            };
+            valve.push(v);
+        }
+        Some(LoggedEpisode {
+            joints: states.iter().map(|s| core::array::from_fn(|i| s[i] as f64)).collect(),
+            valve,
+            actions: actions.to_vec(),
+        })
+    }
+
+    /// Transitions (control periods) in the episode.
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    /// Whether the episode holds no transition.
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+}
+
+/// How far replays land from the logs, over every tick after the first.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ReplayError {
+    /// RMS of the joint angle error over joints and ticks, rad.
+    pub joint_rms: f64,
+    /// RMS of the valve angle error over ticks, rad.
+    pub valve_rms: f64,
+    /// Replays that left the simulator's sane range (their ticks from there on count at the
+    /// last sane error).
+    pub diverged: usize,
+}
+
+/// Replays every episode in the simulator centred on `plant` (ROBEL's timing and every other
+/// parameter), in parallel over episodes.
+pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayError {
+    let env = EnvConfig::new(Task::TurnUniform);
+    let params = plant.params();
+    let transform = ActionTransform::dclaw();
+    // Per episode: (Σ joint error², Σ valve error², ticks, diverged).
+    let sums: Vec<(f64, f64, usize, bool)> = episodes
+        .par_iter()
+        .map(|e| {
+            let mut sim = Sim::new(DClawModel::robel(), params.clone(), env.dt);
+            sim.reset(e.joints[0], e.valve[0]);
+            let (mut sj, mut sv, mut diverged) = (0.0, 0.0, false);
+            let (mut last_j, mut last_v) = (0.0, 0.0);
+            for (t, a) in e.actions.iter().enumerate() {
+                if !diverged {
+                    // The logged action is in range (the reader checked); a target the
+                    // transform refuses holds the logged pose.
+                    let target = transform.apply(a, &e.joints[t]).unwrap_or(e.joints[t]);
+                    sim.set_ctrl(target);
+                    for _ in 0..env.substeps {
+                        sim.step();
+                    }
+                    if sim.is_sane() {
+                        let q = sim.joints();
+                        last_j = (0..JOINTS).map(|i| (q[i] - e.joints[t + 1][i]).powi(2)).sum::<f64>();
+                        last_v = (sim.valve() - e.valve[t + 1]).powi(2);
+                    } else {
+                        diverged = true;
+                    }
+                }
+                sj += last_j;
+                sv += last_v;
+            }
+            (sj, sv, e.len(), diverged)
+        })
+        .collect();
+    let ticks: usize = sums.iter().map(|s| s.2).sum();
+    if ticks == 0 {
+        return ReplayError::default();
+    }
+    ReplayError {
+        joint_rms: (sums.iter().map(|s| s.0).sum::<f64>() / (ticks * JOINTS) as f64).sqrt(),
+        valve_rms: (sums.iter().map(|s| s.1).sum::<f64>() / ticks as f64).sqrt(),
+        diverged: sums.iter().filter(|s| s.3).count(),
+    }
+}
+
+/// The outcome of [`fit_plant`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantFit {
+    /// The fitted plant.
+    pub plant: PlantCentre,
+    /// Replay error of the starting plant.
+    pub before: ReplayError,
+    /// Replay error of the fitted plant.
+    pub after: ReplayError,
+    /// Replays of the whole set the search ran.
+    pub replays: usize,
+}
+
+/// The searched range of each parameter: wide enough for a servo at a sixth or five times
+/// ROBEL's gain and a valve from free to ten times ROBEL's damping, not so wide that the
+/// stiffest corner makes the simulator's step unstable.
+const KP_RANGE: (f64, f64) = (0.3, 10.0);
+const DAMPING_RANGE: (f64, f64) = (0.005, 1.0);
+/// Friction loss is searched on a linear scale from zero (ROBEL's value).
+const FRICTION_RANGE: (f64, f64) = (0.0, 0.2);
+/// Grid points per parameter before refinement.
+const GRID: usize = 9;
+/// Golden-section steps after the grid: the bracket shrinks to 0.618^12 ≈ 0.3 % of two grid
+/// cells, far below what the logs can tell apart.
+const REFINE: usize = 12;
+
+/// Which scale a parameter is searched on.
+#[derive(Clone, Copy)]
+enum Scale {
+    Log,
+    Linear,
+}
+
+impl Scale {
+    /// A parameter's value on this scale.
+    fn to(self, x: f64) -> f64 {
+        match self {
+            Scale::Log => x.ln(),
+            Scale::Linear => x,
+        }
+    }
+
+    /// The parameter's value at `u` on this scale.
+    fn from(self, u: f64) -> f64 {
+        match self {
+            Scale::Log => u.exp(),
+            Scale::Linear => u,
+        }
+    }
+}
+
+/// Minimises `f` over `range`: the best of a `GRID`-point grid, then golden-section search
+/// between its neighbours. Returns the minimiser and its value (every evaluation is kept, so
+/// the result is never worse than the best point visited).
+fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f64, f64) {
+    let (lo, hi) = (scale.to(range.0), scale.to(range.1));
+    let step = (hi - lo) / (GRID - 1) as f64;
+    let mut best = (f64::NAN, f64::INFINITY);
+    let mut eval = |u: f64, best: &mut (f64, f64)| {
+        let v = f(scale.from(u));
+        if v < best.1 {
+            *best = (u, v);
+        }
+        v
+    };
+    for k in 0..GRID {
+        eval(lo + step * k as f64, &mut best);
+    }
+    let (mut a, mut b) = ((best.0 - step).max(lo), (best.0 + step).min(hi));
+    let r = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut c, mut d) = (b - r * (b - a), a + r * (b - a));
+    let (mut fc, mut fd) = (eval(c, &mut best), eval(d, &mut best));
+    for _ in 0..REFINE {
+        if fc < fd {
+            b = d;
+            (d, fd) = (c, fc);
+            c = b - r * (b - a);
+            fc = eval(c, &mut best);
+        } else {
+            a = c;
+            (c, fc) = (d, fd);
+            d = a + r * (b - a);
+            fd = eval(d, &mut best);
+        }
+    }
+    (scale.from(best.0), best.1)
+}
+
+/// Fits the servo gain, then the valve's damping and friction, then the gain again, to the
+/// replays of `episodes`, starting from `start`'s values. Costs about 250 replays of the set
+/// (a hundred 40-step episodes replay in about a second on one core).
+pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre) -> PlantFit {
+    let before = replay_error(episodes, &start);
+    let mut plant = start;
+    let mut replays = 1;
+    let fit_kp = |plant: &mut PlantCentre, replays: &mut usize| {
+        let base = *plant;
+        let (kp, _) = search(KP_RANGE, Scale::Log, &mut |kp| {
+            *replays += 1;
+            replay_error(episodes, &PlantCentre { kp, ..base }).joint_rms
+        });
+        plant.kp = kp;
+    };
+    fit_kp(&mut plant, &mut replays);
+    // Damping and friction trade off against each other (both slow the valve), so a search
+    // along one at a time stalls on the ridge between them: a grid over both first.
+    let (d_lo, d_hi) = (Scale::Log.to(DAMPING_RANGE.0), Scale::Log.to(DAMPING_RANGE.1));
+    let (d_step, f_step) = (
+        (d_hi - d_lo) / (GRID - 1) as f64,
+        (FRICTION_RANGE.1 - FRICTION_RANGE.0) / (GRID - 1) as f64,
+    );
+    let mut best = f64::INFINITY;
+    for i in 0..GRID {
+        for j in 0..GRID {
+            let trial = PlantCentre {
+                valve_damping: (d_lo + d_step * i as f64).exp(),
+                valve_friction: FRICTION_RANGE.0 + f_step * j as f64,
+                ..plant
+            };
+            replays += 1;
+            let v = replay_error(episodes, &trial).valve_rms;
+            if v < best {
+                (best, plant) = (v, trial);
+            }
+        }
+    }
+    // Then each along its own axis within a grid cell of the best, twice round.
+    for _ in 0..2 {
+        let base = plant;
+        let d = base.valve_damping.ln();
+        let range = ((d - d_step).max(d_lo).exp(), (d + d_step).min(d_hi).exp());
+        let (damping, v) = search(range, Scale::Log, &mut |valve_damping| {
+            replays += 1;
+            replay_error(episodes, &PlantCentre { valve_damping, ..base }).valve_rms
+        });
+        if v < best {
+            (best, plant.valve_damping) = (v, damping);
+        }
+        let base = plant;
+        let f = base.valve_friction;
+        let range = ((f - f_step).max(FRICTION_RANGE.0), (f + f_step).min(FRICTION_RANGE.1));
+        let (friction, v) = search(range, Scale::Linear, &mut |valve_friction| {
+            replays += 1;
+            replay_error(episodes, &PlantCentre { valve_friction, ..base }).valve_rms
+        });
+        if v < best {
+            (best, plant.valve_friction) = (v, friction);
+        }
+    }
+    fit_kp(&mut plant, &mut replays);
+    let after = replay_error(episodes, &plant);
+    PlantFit {
+        plant,
+        before,
+        after,
+        replays: replays + 1,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Env;
+    use rand::{Rng, SeedableRng};
+
+    /// Episodes of `plant`'s simulator under smooth random actions that sweep the fingers
+    /// through the valve (so its hinge shows in the motion), as the runtime would log them.
+    fn episodes_of(plant: PlantCentre, n: usize, seed: u64) -> Vec<LoggedEpisode> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        (0..n)
+            .map(|k| {
+                let mut env = Env::new(EnvConfig {
+                    plant,
+                    ..EnvConfig::new(Task::TurnUniform)
+                });
+                let mut states = vec![env.reset(seed * 1000 + k as u64).state];
+                let mut actions = Vec::new();
+                let mut a = [0f32; JOINTS];
+                for _ in 0..40 {
+                    for x in a.iter_mut() {
+                        *x = (0.7 * *x + 0.6 * rng.random_range(-1.0f32..1.0)).clamp(-1.0, 1.0);
+                    }
+                    states.push(env.step(&a).unwrap().observation.state);
+                    actions.push(a);
+                }
+                LoggedEpisode::from_states(&states, &actions).unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_valve_is_unwrapped_across_turns() {
+        let mut states = vec![[0f32; STATE_DIM]; 4];
+        for (s, th) in states.iter_mut().zip([3.0f64, 3.1, -3.1, -3.0]) {
+            s[VALVE_IN_STATE] = th.cos() as f32;
+            s[VALVE_IN_STATE + 1] = th.sin() as f32;
+        }
+        let e = LoggedEpisode::from_states(&states, &[[0.0; JOINTS]; 3]).unwrap();
+        let want = [
+            3.0,
+            3.1,
+            2.0 * core::f64::consts::PI - 3.1,
+            2.0 * core::f64::consts::PI - 3.0,
+        ];
+        for (v, w) in e.valve.iter().zip(want) {
+            assert!((v - w).abs() < 1e-5, "{:?}", e.valve);
+        }
+        assert!(LoggedEpisode::from_states(&states, &[[0.0; JOINTS]; 4]).is_none());
+        assert!(LoggedEpisode::from_states(&states[..1], &[]).is_none());
+    }
+
+    #[test]
+    fn the_true_plant_replays_its_own_episodes_exactly() {
+        let truth = PlantCentre {
+            kp: 1.2,
+            valve_damping: 0.2,
+            valve_friction: 0.03,
+        };
+        let eps = episodes_of(truth, 6, 1);
+        let own = replay_error(&eps, &truth);
+        // The encoders' quantisation (0.0015 rad a tick) is all that is left.
+        assert!(own.joint_rms < 2e-3 && own.valve_rms < 2e-3, "{own:?}");
+        let nominal = replay_error(&eps, &PlantCentre::default());
+        assert!(nominal.joint_rms > 5.0 * own.joint_rms, "{nominal:?} vs {own:?}");
+    }
+
+    /// The fit recovers a plant it was not started at, from episodes of that plant, and a
+    /// held-out set of the same plant replays as well as the set it was fitted on.
+    #[test]
+    fn the_fit_recovers_an_off_nominal_plant_and_holds_out() {
+        let truth = PlantCentre {
+            kp: 1.2,
+            valve_damping: 0.25,
+            valve_friction: 0.03,
+        };
+        let train = episodes_of(truth, 12, 2);
+        let fit = fit_plant(&train, PlantCentre::default());
+        let p = fit.plant;
+        assert!((p.kp - truth.kp).abs() < 0.05 * truth.kp, "{fit:?}");
+        assert!(
+            (p.valve_damping - truth.valve_damping).abs() < 0.25 * truth.valve_damping,
+            "{fit:?}"
+        );
+        assert!((p.valve_friction - truth.valve_friction).abs() < 0.01, "{fit:?}");
+        assert!(fit.after.joint_rms < 0.2 * fit.before.joint_rms, "{fit:?}");
+        let held = episodes_of(truth, 6, 3);
+        let (nominal, fitted) = (replay_error(&held, &PlantCentre::default()), replay_error(&held, &p));
+        assert!(fitted.joint_rms < 0.2 * nominal.joint_rms, "{nominal:?} → {fitted:?}");
+        assert!(fitted.valve_rms < nominal.valve_rms, "{nominal:?} → {fitted:?}");
+    }
+
+    #[test]
+    fn search_finds_the_minimum_of_a_bowl_on_either_scale() {
+        let (x, v) = search((0.1, 10.0), Scale::Log, &mut |x| (x.ln() - 0.7f64.ln()).powi(2));
+        assert!((x - 0.7).abs() < 0.01 && v < 1e-4, "{x} {v}");
+        let (x, _) = search((0.0, 0.2), Scale::Linear, &mut |x| (x - 0.0).abs());
+        assert!(x < 1e-9, "{x}: the range's end is a grid point");
+    }
+}
