@@ -204,5 +204,62 @@ fn rounds_on_a_claw_resume_and_stop_when_the_runtime_fails() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out3.join("round1/finetune.json")).unwrap()).unwrap();
     assert_eq!(report["rows_sim"], 0, "no simulated replay from scratch: {report}");
+
+    // Each round fitting the plant to the logs so far and training in it first.
+    let out4 = root.join("fitted");
+    let o = visa_train(&[
+        "robot-learn",
+        "--port",
+        hil.link.to_str().unwrap(),
+        "--from",
+        r,
+        "--rounds",
+        "1",
+        "--episodes",
+        "2",
+        "--eval-episodes",
+        "1",
+        "--updates",
+        "5",
+        "--sim-episodes",
+        "2",
+        "--margin-ms",
+        "20",
+        "--plant-from-logs",
+        "--sim-steps",
+        "320",
+        "--out",
+        out4.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("robot-learn: fitted plant: servo gain"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(rows(&out4).len(), 2);
+    let read = |f: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out4.join("round1").join(f)).unwrap()).unwrap()
+    };
+    let report = read("finetune.json");
+    assert_eq!(report["plant_fit"]["sim_steps"], 320, "{report}");
+    assert_eq!(read("config.json")["plant"], report["plant_fit"]["plant"]);
+    // --sim-steps alone is refused: it belongs to --plant-from-logs.
+    let o = visa_train(&[
+        "robot-learn",
+        "--port",
+        "x",
+        "--from",
+        r,
+        "--sim-steps",
+        "5",
+        "--out",
+        "y",
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("--plant-from-logs"),
+        "{}",
+        text(&o)
+    );
     let _ = std::fs::remove_dir_all(&root);
 }
