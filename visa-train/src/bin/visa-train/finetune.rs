@@ -146,15 +146,25 @@ pub(crate) fn run(args: Args) -> Result<()> {
     let task = ck.config.task()?;
     let model = visa_train::run::export::model_bytes(&ck.agent, task, DType::F32)?;
     std::fs::write(out.join("policy.visa"), model).context("write policy.visa")?;
-    println!(
-        "fine-tuned on {} episodes from {} of {} files ({} held out); batches of {} logged + {} simulated rows",
-        report.episodes_train,
-        report.files_used,
-        report.files.len(),
-        report.episodes_holdout,
-        report.rows_log,
-        report.rows_sim
-    );
+    if report.config.updates == 0 {
+        println!(
+            "no updates on the logs (--updates 0): {} episodes from {} of {} files read ({} held out)",
+            report.episodes_train + report.episodes_holdout,
+            report.files_used,
+            report.files.len(),
+            report.episodes_holdout
+        );
+    } else {
+        println!(
+            "fine-tuned on {} episodes from {} of {} files ({} held out); batches of {} logged + {} simulated rows",
+            report.episodes_train,
+            report.files_used,
+            report.files.len(),
+            report.episodes_holdout,
+            report.rows_log,
+            report.rows_sim
+        );
+    }
     if report.episodes_holdout > 0 {
         let (b, a) = (report.before, report.after);
         let accuracy = if a.accuracy_rows >= 2 {
