@@ -220,22 +220,48 @@ fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f6
     (scale.from(best.0), best.1)
 }
 
+/// Replays of the whole set a fit runs: the gain's two searches, the valve's grid, its two
+/// rounds of two one-axis searches, and the replays before and after.
+pub const FIT_REPLAYS: usize = 2 * SEARCH_REPLAYS + GRID * GRID + 4 * SEARCH_REPLAYS + 2;
+/// Evaluations of one [`search`]: the grid, the two first golden-section points, the steps.
+const SEARCH_REPLAYS: usize = GRID + 2 + REFINE;
+
+/// Replays `episodes`, counting, and tells `progress` (done, of [`FIT_REPLAYS`]) after each.
+struct Replayer<'a> {
+    episodes: &'a [LoggedEpisode],
+    done: usize,
+    progress: &'a mut dyn FnMut(usize, usize),
+}
+
+impl Replayer<'_> {
+    fn replay(&mut self, plant: &PlantCentre) -> ReplayError {
+        let e = replay_error(self.episodes, plant);
+        self.done += 1;
+        (self.progress)(self.done, FIT_REPLAYS);
+        e
+    }
+}
+
 /// Fits the servo gain, then the valve's damping and friction, then the gain again, to the
-/// replays of `episodes`, starting from `start`'s values. Costs about 250 replays of the set
-/// (a hundred 40-step episodes replay in about a second on one core).
-pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre) -> PlantFit {
-    let before = replay_error(episodes, &start);
+/// replays of `episodes`, starting from `start`'s values. Costs [`FIT_REPLAYS`] (221) replays
+/// of the set (eighty 40-step episodes of a policy replay in about a second on one core);
+/// `progress` hears (done, total) after each.
+pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut dyn FnMut(usize, usize)) -> PlantFit {
+    let mut r = Replayer {
+        episodes,
+        done: 0,
+        progress,
+    };
+    let before = r.replay(&start);
     let mut plant = start;
-    let mut replays = 1;
-    let fit_kp = |plant: &mut PlantCentre, replays: &mut usize| {
+    let fit_kp = |plant: &mut PlantCentre, r: &mut Replayer| {
         let base = *plant;
         let (kp, _) = search(KP_RANGE, Scale::Log, &mut |kp| {
-            *replays += 1;
-            replay_error(episodes, &PlantCentre { kp, ..base }).joint_rms
+            r.replay(&PlantCentre { kp, ..base }).joint_rms
         });
         plant.kp = kp;
     };
-    fit_kp(&mut plant, &mut replays);
+    fit_kp(&mut plant, &mut r);
     // Damping and friction trade off against each other (both slow the valve), so a search
     // along one at a time stalls on the ridge between them: a grid over both first.
     let (d_lo, d_hi) = (Scale::Log.to(DAMPING_RANGE.0), Scale::Log.to(DAMPING_RANGE.1));
@@ -251,8 +277,7 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre) -> PlantFit {
                 valve_friction: FRICTION_RANGE.0 + f_step * j as f64,
                 ..plant
             };
-            replays += 1;
-            let v = replay_error(episodes, &trial).valve_rms;
+            let v = r.replay(&trial).valve_rms;
             if v < best {
                 (best, plant) = (v, trial);
             }
@@ -264,8 +289,7 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre) -> PlantFit {
         let d = base.valve_damping.ln();
         let range = ((d - d_step).max(d_lo).exp(), (d + d_step).min(d_hi).exp());
         let (damping, v) = search(range, Scale::Log, &mut |valve_damping| {
-            replays += 1;
-            replay_error(episodes, &PlantCentre { valve_damping, ..base }).valve_rms
+            r.replay(&PlantCentre { valve_damping, ..base }).valve_rms
         });
         if v < best {
             (best, plant.valve_damping) = (v, damping);
@@ -274,20 +298,19 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre) -> PlantFit {
         let f = base.valve_friction;
         let range = ((f - f_step).max(FRICTION_RANGE.0), (f + f_step).min(FRICTION_RANGE.1));
         let (friction, v) = search(range, Scale::Linear, &mut |valve_friction| {
-            replays += 1;
-            replay_error(episodes, &PlantCentre { valve_friction, ..base }).valve_rms
+            r.replay(&PlantCentre { valve_friction, ..base }).valve_rms
         });
         if v < best {
             (best, plant.valve_friction) = (v, friction);
         }
     }
-    fit_kp(&mut plant, &mut replays);
-    let after = replay_error(episodes, &plant);
+    fit_kp(&mut plant, &mut r);
+    let after = r.replay(&plant);
     PlantFit {
         plant,
         before,
         after,
-        replays: replays + 1,
+        replays: r.done,
     }
 }
 
@@ -368,7 +391,17 @@ mod tests {
             valve_friction: 0.03,
         };
         let train = episodes_of(truth, 12, 2);
-        let fit = fit_plant(&train, PlantCentre::default());
+        let mut calls = Vec::new();
+        let fit = fit_plant(&train, PlantCentre::default(), &mut |done, total| {
+            calls.push((done, total))
+        });
+        assert_eq!(fit.replays, FIT_REPLAYS);
+        assert_eq!(calls.len(), FIT_REPLAYS);
+        assert_eq!(
+            calls.last(),
+            Some(&(FIT_REPLAYS, FIT_REPLAYS)),
+            "the count is the total's"
+        );
         let p = fit.plant;
         assert!((p.kp - truth.kp).abs() < 0.05 * truth.kp, "{fit:?}");
         assert!(

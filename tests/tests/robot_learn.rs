@@ -178,27 +178,24 @@ fn rounds_on_a_claw_resume_and_stop_when_the_runtime_fails() {
     // From scratch: a fresh policy, fine-tuned on its own logs only.
     let hil = Hil::dclaw("robot-learn-scratch", &["--pace"]);
     let out3 = root.join("scratch");
-    let o = visa_train(&[
-        "robot-learn",
-        "--port",
-        hil.link.to_str().unwrap(),
-        "--task",
-        "dclaw-turn-uniform",
-        "--rounds",
-        "1",
-        "--episodes",
-        "2",
-        "--eval-episodes",
-        "1",
-        "--updates",
-        "5",
-        "--sim-episodes",
-        "2",
-        "--margin-ms",
-        "20",
-        "--out",
-        out3.to_str().unwrap(),
-    ]);
+    // One short round on this claw, with `extra` flags.
+    let one_round = |extra: &[&str]| -> Output {
+        let mut args = vec!["robot-learn", "--port", hil.link.to_str().unwrap()];
+        args.extend([
+            "--rounds",
+            "1",
+            "--episodes",
+            "2",
+            "--eval-episodes",
+            "1",
+            "--updates",
+            "5",
+        ]);
+        args.extend(["--sim-episodes", "2", "--margin-ms", "20"]);
+        args.extend(extra);
+        visa_train(&args)
+    };
+    let o = one_round(&["--task", "dclaw-turn-uniform", "--out", out3.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(rows(&out3).len(), 2);
     let report: serde_json::Value =
@@ -207,24 +204,9 @@ fn rounds_on_a_claw_resume_and_stop_when_the_runtime_fails() {
 
     // Each round fitting the plant to the logs so far and training in it first.
     let out4 = root.join("fitted");
-    let o = visa_train(&[
-        "robot-learn",
-        "--port",
-        hil.link.to_str().unwrap(),
+    let o = one_round(&[
         "--from",
         r,
-        "--rounds",
-        "1",
-        "--episodes",
-        "2",
-        "--eval-episodes",
-        "1",
-        "--updates",
-        "5",
-        "--sim-episodes",
-        "2",
-        "--margin-ms",
-        "20",
         "--plant-from-logs",
         "--sim-steps",
         "320",

@@ -410,7 +410,7 @@ fn simulated_stage(
     let start = ck.config.env()?.plant;
     let (train_fit, hold_fit) = (fit_episodes(train), fit_episodes(holdout));
     progress.stage("fitting the plant to the logs");
-    let fit = dclaw_sim::fit::fit_plant(&train_fit, start);
+    let fit = dclaw_sim::fit::fit_plant(&train_fit, start, &mut |done, total| progress.fitting(done, total));
     let as_plant = |c: dclaw_sim::PlantCentre| crate::run::Plant {
         kp: c.kp,
         valve_damping: c.valve_damping,
@@ -502,6 +502,8 @@ pub trait FinetuneProgress {
     fn update(&mut self, done: u64, total: u64, critic_loss: f32);
     /// A stage begins (fitting the plant, training in it).
     fn stage(&mut self, _what: &str) {}
+    /// After each replay of the logs while fitting the plant (done, of total).
+    fn fitting(&mut self, _done: usize, _total: usize) {}
     /// The progress of the simulated stage's training.
     fn training(&mut self) -> &mut dyn super::metrics::Progress;
 }

@@ -22,9 +22,10 @@ pub(crate) struct Args {
     /// Weight of a behaviour-cloning term on the logged actions.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) bc: f32,
-    /// Gradient updates.
-    #[arg(long, default_value_t = 2000)]
-    pub(crate) updates: u64,
+    /// Gradient updates on the logs (default 2000; 0 with --plant-from-logs, where updates
+    /// after the simulated stage lowered success on the HIL claws: results/sim-to-real/fitted).
+    #[arg(long)]
+    pub(crate) updates: Option<u64>,
     /// Fraction of each batch from the run's simulated replay.
     #[arg(long, default_value_t = 0.5)]
     pub(crate) sim_mix: f64,
@@ -92,6 +93,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
     } else {
         0
     };
+    let updates = updates.unwrap_or(if plant_from_logs { 0 } else { 2000 });
     if plant_from_logs && sim_steps == 0 {
         bail!("--sim-steps 0 leaves nothing for the fitted plant to do: give a positive number");
     }
@@ -110,6 +112,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         sim_steps,
     };
     struct P {
+        fit: Option<indicatif::ProgressBar>,
         updates: Option<indicatif::ProgressBar>,
         total: u64,
         sim: Bar,
@@ -123,13 +126,23 @@ pub(crate) fn run(args: Args) -> Result<()> {
             }
         }
         fn stage(&mut self, what: &str) {
+            if let Some(bar) = self.fit.take() {
+                bar.finish_and_clear();
+            }
             eprintln!("{what}");
+        }
+        fn fitting(&mut self, done: usize, total: usize) {
+            let bar = self
+                .fit
+                .get_or_insert_with(|| progress_bar(total as u64, "replays of the logs"));
+            bar.set_position(done as u64);
         }
         fn training(&mut self) -> &mut dyn run::Progress {
             &mut self.sim
         }
     }
     let mut p = P {
+        fit: None,
         updates: None,
         total: updates,
         sim: Bar::new(sim_steps, 0),

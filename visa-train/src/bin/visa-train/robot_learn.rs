@@ -35,9 +35,10 @@ pub(crate) struct Args {
     /// Exploration while collecting: the policy's σ times this.
     #[arg(long, default_value_t = 0.3)]
     explore: f64,
-    /// Fine-tuning updates per round.
-    #[arg(long, default_value_t = 1000)]
-    updates: u64,
+    /// Fine-tuning updates on the logs per round (default 1000; 0 with --plant-from-logs, as
+    /// `finetune`'s).
+    #[arg(long)]
+    updates: Option<u64>,
     /// Share of each fine-tuning batch from the run's simulated replay (0 from scratch).
     #[arg(long)]
     sim_mix: Option<f64>,
@@ -168,7 +169,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         eval_episodes: args.eval_episodes,
         explore: args.explore,
         calib: args.calib.clone(),
-        updates: args.updates,
+        updates: args.updates.unwrap_or(if args.plant_from_logs { 0 } else { 1000 }),
         sim_mix: args.sim_mix.unwrap_or(if args.from.is_some() { 0.5 } else { 0.0 }),
         bc: args.bc,
         critic_warmup: args.critic_warmup,
