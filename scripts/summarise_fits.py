@@ -42,7 +42,7 @@ def main():
         for k, digits in (("kp", 2), ("valve_damping", 3), ("valve_friction", 3)):
             s = f"{sysid[k]:.{digits}f}" if k in sysid else "—"
             cells.append(f"{truth[k]:.{digits}f} / {s} / {fit['plant'][k]:.{digits}f}")
-        pair = lambda a, b: f"{a[0]:.3f} / {a[1]:.3f} → {b[0]:.3f} / {b[1]:.3f}"
+        pair = lambda a, b: "—" if a is None or b is None else f"{a[0]:.3f} / {a[1]:.3f} → {b[0]:.3f} / {b[1]:.3f}"
         cells.append(pair(fit["train_before"], fit["train_after"]))
         cells.append(pair(fit["holdout_before"], fit["holdout_after"]))
         print(f"| {unit.name} | " + " | ".join(cells) + " |")

@@ -374,10 +374,11 @@ pub struct PlantFitReport {
     pub train_before: [f64; 2],
     /// The same under the fitted plant.
     pub train_after: [f64; 2],
-    /// Replay error of the held-out episodes (never fitted on) under the starting plant.
-    pub holdout_before: [f64; 2],
+    /// Replay error of the held-out episodes (never fitted on) under the starting plant;
+    /// `None` when no episode was held out.
+    pub holdout_before: Option<[f64; 2]>,
     /// The same under the fitted plant.
-    pub holdout_after: [f64; 2],
+    pub holdout_after: Option<[f64; 2]>,
     /// Replays of the training set the search ran.
     pub replays: usize,
     /// Simulated env steps trained in the fitted plant.
@@ -421,8 +422,8 @@ fn simulated_stage(
         start: as_plant(start),
         train_before: rms_pair(&fit.before),
         train_after: rms_pair(&fit.after),
-        holdout_before: rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &start)),
-        holdout_after: rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &fit.plant)),
+        holdout_before: (!hold_fit.is_empty()).then(|| rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &start))),
+        holdout_after: (!hold_fit.is_empty()).then(|| rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &fit.plant))),
         replays: fit.replays,
         sim_steps: config.sim_steps,
     };

@@ -201,10 +201,14 @@ pub(crate) fn run(args: Args) -> Result<()> {
             "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m (from {:.3}, {:.4}, {:.4})",
             f.plant.kp, f.plant.valve_damping, f.plant.valve_friction, f.start.kp, f.start.valve_damping, f.start.valve_friction
         );
+        let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
+        let held = match (f.holdout_before, f.holdout_after) {
+            (Some(a), Some(b)) => pair(a, b),
+            _ => "n/a (no episode held out)".to_string(),
+        };
         println!(
-            "replay error, joint / valve RMS: training logs {:.4} / {:.4} -> {:.4} / {:.4} rad, held-out logs {:.4} / {:.4} -> {:.4} / {:.4} rad",
-            f.train_before[0], f.train_before[1], f.train_after[0], f.train_after[1],
-            f.holdout_before[0], f.holdout_before[1], f.holdout_after[0], f.holdout_after[1]
+            "replay error, joint / valve RMS: training logs {}, held-out logs {held}",
+            pair(f.train_before, f.train_after)
         );
     }
     println!(
