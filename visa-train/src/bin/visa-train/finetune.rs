@@ -55,9 +55,10 @@ pub(crate) struct Args {
     pub(crate) lr_critic: Option<f32>,
     /// First fit the simulator's plant (servo gain, valve damping and friction) to the
     /// training logs, by replaying their actions open loop, and train --sim-steps in that
-    /// plant, warm-started from the run; then the --updates on the logs, mixing in the fitted
-    /// plant's replay. finetune.json records the fit and how well each plant replays the
-    /// held-out logs.
+    /// plant, warm-started from the run; then any --updates on the logs (none unless given:
+    /// on the HIL claws they lowered what the simulated stage had gained), mixing in the
+    /// fitted plant's replay. finetune.json records the fit and how well each plant replays
+    /// the held-out logs.
     #[arg(long)]
     pub(crate) plant_from_logs: bool,
     /// Env steps of the simulated stage of --plant-from-logs (200,000: about 15 minutes on
