@@ -67,9 +67,6 @@ pub(crate) struct Args {
     pub(crate) sim_steps: Option<u64>,
 }
 
-/// The simulated stage's length when --sim-steps is not given: `train --init-from`'s.
-const SIM_STEPS: u64 = 200_000;
-
 pub(crate) fn run(args: Args) -> Result<()> {
     let Args {
         logs,
@@ -89,15 +86,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
         plant_from_logs,
         sim_steps,
     } = args;
-    let sim_steps = if plant_from_logs {
-        sim_steps.unwrap_or(SIM_STEPS)
-    } else {
-        0
-    };
+    let sim_steps = fitted_stage_steps(plant_from_logs, sim_steps)?;
     let updates = updates.unwrap_or(if plant_from_logs { 0 } else { 2000 });
-    if plant_from_logs && sim_steps == 0 {
-        bail!("--sim-steps 0 leaves nothing for the fitted plant to do: give a positive number");
-    }
     let config = visa_train::run::finetune::FinetuneConfig {
         algo,
         bc,

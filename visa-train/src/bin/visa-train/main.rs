@@ -144,6 +144,17 @@ struct Bar {
 }
 
 /// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
+/// The env steps of `--plant-from-logs`'s simulated stage (`finetune`, `robot-learn`): none
+/// without the flag, `train --init-from`'s warm-start budget unless --sim-steps says.
+fn fitted_stage_steps(plant_from_logs: bool, sim_steps: Option<u64>) -> Result<u64> {
+    match (plant_from_logs, sim_steps) {
+        (false, _) => Ok(0),
+        (true, None) => Ok(train::INIT_FROM_ENV_STEPS),
+        (true, Some(0)) => bail!("--sim-steps 0 leaves nothing for the fitted plant to do: give a positive number"),
+        (true, Some(n)) => Ok(n),
+    }
+}
+
 fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(

@@ -173,12 +173,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         sim_mix: args.sim_mix.unwrap_or(if args.from.is_some() { 0.5 } else { 0.0 }),
         bc: args.bc,
         critic_warmup: args.critic_warmup,
-        sim_steps: match (args.plant_from_logs, args.sim_steps) {
-            (false, _) => 0,
-            (true, None) => 200_000,
-            (true, Some(0)) => bail!("--sim-steps 0 leaves nothing for the fitted plant to do: give a positive number"),
-            (true, Some(n)) => n,
-        },
+        sim_steps: fitted_stage_steps(args.plant_from_logs, args.sim_steps)?,
         seed: args.seed,
         goal_seed: args.goal_seed,
         sim_episodes: args.sim_episodes,

@@ -85,7 +85,7 @@ pub(crate) struct Args {
 /// A warm start's default budget: a sixth of the main job's 1.2M, the budget measured in
 /// results/sim-to-real/plant (15–20 minutes on one core; +14 and +18 points on the weak and
 /// stiff HIL claws).
-const INIT_FROM_ENV_STEPS: u64 = 200_000;
+pub(crate) const INIT_FROM_ENV_STEPS: u64 = 200_000;
 
 impl Args {
     /// The settings of a fresh run; with `source` (`--init-from`), its task and learner.
