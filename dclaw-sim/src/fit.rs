@@ -9,15 +9,19 @@
 //! open-loop replays of those very episodes. Each replay starts at the episode's first
 //! logged state, at rest, and commands at every tick the target the robot was commanded
 //! (the action transform applied to the *logged* joints), so an early difference does not
-//! change the later commands. The servo gain is fitted to the joints, which it governs; the
-//! valve's damping and friction to the valve, with the gain held; then the gain again.
+//! change the later commands. Each command is held as long as the log's clock says it was
+//! (a loop that ran late held its last command longer, and the claw moved that long), not
+//! one nominal period. The servo gain is fitted to the joints, which it governs; the valve's
+//! damping and friction to the valve, with the gain held; then the gain again. Each stage
+//! keeps the values it started from unless it finds better ones, so the fit never replays
+//! its own logs worse than the plant it began at.
 //!
 //! The search is a coarse log-spaced grid and a golden-section refinement around its best
 //! point, one parameter at a time: the replay error is not smooth in the parameters (contacts
 //! make and break), and a grid does not get caught in a ripple the way a local step does.
 
 use rayon::prelude::*;
-use visa_runtime::contract::{ActionTransform, JOINTS, STATE_DIM, VALVE_IN_STATE};
+use visa_runtime::contract::{ActionTransform, CONTROL_PERIOD_S, JOINTS, STATE_DIM, VALVE_IN_STATE};
 
 use crate::env::{EnvConfig, PlantCentre};
 use crate::model::DClawModel;
@@ -34,7 +38,15 @@ pub struct LoggedEpisode {
     pub valve: Vec<f64>,
     /// The actions of ticks 0..T, in [−1, 1].
     pub actions: Vec<[f32; JOINTS]>,
+    /// How long each action was held before the next state was read, s: one control period,
+    /// or what the log's clock says ([`LoggedEpisode::with_send_times`]).
+    pub held_s: Vec<f64>,
 }
+
+/// The longest a replay holds one command, in control periods: a loop stalled longer than
+/// this (a suspended process) is replayed as if it had stalled this long, which bounds a
+/// replay's cost; such a tick is far from anything a policy is trained on anyway.
+pub const MAX_HELD_PERIODS: f64 = 10.0;
 
 impl LoggedEpisode {
     /// From the observation states of an episode (the runtime's layout: joints, cos θ, sin θ,
@@ -58,7 +70,33 @@ impl LoggedEpisode {
             joints: states.iter().map(|s| core::array::from_fn(|i| s[i] as f64)).collect(),
             valve,
             actions: actions.to_vec(),
+            held_s: vec![CONTROL_PERIOD_S; actions.len()],
         })
+    }
+
+    /// The same episode with each action held from when it was sent to when the next was:
+    /// `times_s[t]` is the log's time of tick t (one per state, the last one's only ending
+    /// the one before). `None` unless there is one time per state, each finite and none
+    /// earlier than the one before.
+    pub fn with_send_times(mut self, times_s: &[f64]) -> Option<LoggedEpisode> {
+        if times_s.len() != self.joints.len() || times_s.iter().any(|t| !t.is_finite()) {
+            return None;
+        }
+        let held: Vec<f64> = times_s.windows(2).map(|w| w[1] - w[0]).collect();
+        if held.iter().any(|&h| h < 0.0) {
+            return None;
+        }
+        self.held_s = held;
+        Some(self)
+    }
+
+    /// Ticks whose action was held under half or over one and a half control periods (the
+    /// controller's own measure of an overrun): the loop ran late there.
+    pub fn irregular_ticks(&self) -> usize {
+        self.held_s
+            .iter()
+            .filter(|&&h| !(0.5 * CONTROL_PERIOD_S..=1.5 * CONTROL_PERIOD_S).contains(&h))
+            .count()
     }
 
     /// Transitions (control periods) in the episode.
@@ -104,7 +142,8 @@ pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayEr
                     // transform refuses holds the logged pose.
                     let target = transform.apply(a, &e.joints[t]).unwrap_or(e.joints[t]);
                     sim.set_ctrl(target);
-                    for _ in 0..env.substeps {
+                    let held = e.held_s[t].min(MAX_HELD_PERIODS * CONTROL_PERIOD_S);
+                    for _ in 0..(held / env.dt).round() as usize {
                         sim.step();
                     }
                     if sim.is_sane() {
@@ -220,9 +259,10 @@ fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f6
     (scale.from(best.0), best.1)
 }
 
-/// Replays of the whole set a fit runs: the gain's two searches, the valve's grid, its two
-/// rounds of two one-axis searches, and the replays before and after.
-pub const FIT_REPLAYS: usize = 2 * SEARCH_REPLAYS + GRID * GRID + 4 * SEARCH_REPLAYS + 2;
+/// Replays of the whole set a fit runs: the gain's two searches and the gain each starts
+/// from, the valve's starting values and grid, its two rounds of two one-axis searches, and
+/// the replays before and after.
+pub const FIT_REPLAYS: usize = 2 * (SEARCH_REPLAYS + 1) + 1 + GRID * GRID + 4 * SEARCH_REPLAYS + 2;
 /// Evaluations of one [`search`]: the grid, the two first golden-section points, the steps.
 const SEARCH_REPLAYS: usize = GRID + 2 + REFINE;
 
@@ -243,7 +283,7 @@ impl Replayer<'_> {
 }
 
 /// Fits the servo gain, then the valve's damping and friction, then the gain again, to the
-/// replays of `episodes`, starting from `start`'s values. Costs [`FIT_REPLAYS`] (221) replays
+/// replays of `episodes`, starting from `start`'s values. Costs [`FIT_REPLAYS`] (224) replays
 /// of the set (eighty 40-step episodes of a policy replay in about a second on one core);
 /// `progress` hears (done, total) after each.
 pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut dyn FnMut(usize, usize)) -> PlantFit {
@@ -256,10 +296,13 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut 
     let mut plant = start;
     let fit_kp = |plant: &mut PlantCentre, r: &mut Replayer| {
         let base = *plant;
-        let (kp, _) = search(KP_RANGE, Scale::Log, &mut |kp| {
+        let current = r.replay(&base).joint_rms;
+        let (kp, v) = search(KP_RANGE, Scale::Log, &mut |kp| {
             r.replay(&PlantCentre { kp, ..base }).joint_rms
         });
-        plant.kp = kp;
+        if v < current {
+            plant.kp = kp;
+        }
     };
     fit_kp(&mut plant, &mut r);
     // Damping and friction trade off against each other (both slow the valve), so a search
@@ -269,7 +312,7 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut 
         (d_hi - d_lo) / (GRID - 1) as f64,
         (FRICTION_RANGE.1 - FRICTION_RANGE.0) / (GRID - 1) as f64,
     );
-    let mut best = f64::INFINITY;
+    let mut best = r.replay(&plant).valve_rms;
     for i in 0..GRID {
         for j in 0..GRID {
             let trial = PlantCentre {
@@ -343,6 +386,92 @@ mod tests {
                 LoggedEpisode::from_states(&states, &actions).unwrap()
             })
             .collect()
+    }
+
+    /// Episodes of `plant`'s simulator as a loop that runs late logs them: most commands held
+    /// a period give or take a few milliseconds, one held three and a half, the two after it
+    /// sent in a hurry (the absolute deadlines catching up). Returns them with the log's send
+    /// times, and the same motion as a log without times would give.
+    fn late_episodes_of(plant: PlantCentre, n: usize, seed: u64) -> Vec<(LoggedEpisode, LoggedEpisode)> {
+        let env = EnvConfig::new(Task::TurnUniform);
+        let transform = ActionTransform::dclaw();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        (0..n)
+            .map(|k| {
+                let start = Env::new(EnvConfig { plant, ..env }).reset(seed * 1000 + k as u64).state;
+                let mut sim = Sim::new(DClawModel::robel(), plant.params(), env.dt);
+                let q0: [f64; JOINTS] = core::array::from_fn(|i| start[i] as f64);
+                sim.reset(q0, 0.0);
+                let (mut joints, mut valve, mut actions, mut times) = (vec![q0], vec![0.0], Vec::new(), vec![0.0]);
+                let mut a = [0f32; JOINTS];
+                for t in 0..40 {
+                    for x in a.iter_mut() {
+                        *x = (0.7 * *x + 0.6 * rng.random_range(-1.0f32..1.0)).clamp(-1.0, 1.0);
+                    }
+                    let physics_steps = match t {
+                        10 => 140,
+                        11 => 1,
+                        12 => 15,
+                        _ => rng.random_range(37..=43),
+                    };
+                    sim.set_ctrl(transform.apply(&a, &joints[t]).unwrap());
+                    for _ in 0..physics_steps {
+                        sim.step();
+                    }
+                    joints.push(sim.joints());
+                    valve.push(sim.valve());
+                    actions.push(a);
+                    times.push(times[t] + physics_steps as f64 * env.dt);
+                }
+                let untimed = LoggedEpisode {
+                    joints,
+                    valve,
+                    held_s: vec![CONTROL_PERIOD_S; actions.len()],
+                    actions,
+                };
+                (untimed.clone().with_send_times(&times).unwrap(), untimed)
+            })
+            .collect()
+    }
+
+    /// A late loop's log replays exactly when each command is held as long as the log's clock
+    /// says, and the fit on it recovers the plant; held one period each, it does neither.
+    #[test]
+    fn replays_hold_each_command_as_long_as_the_log_says() {
+        let truth = PlantCentre {
+            kp: 1.2,
+            valve_damping: 0.25,
+            valve_friction: 0.03,
+        };
+        let (timed, untimed): (Vec<_>, Vec<_>) = late_episodes_of(truth, 4, 4).into_iter().unzip();
+        assert!(
+            timed.iter().all(|e| e.irregular_ticks() == 3),
+            "the stall and the two hurried ticks"
+        );
+        assert_eq!(untimed[0].irregular_ticks(), 0);
+        let (own, blind) = (replay_error(&timed, &truth), replay_error(&untimed, &truth));
+        assert!(own.joint_rms < 1e-9 && own.valve_rms < 1e-9, "{own:?}");
+        assert!(blind.joint_rms > 1e-3, "{blind:?}");
+        let fit = fit_plant(&timed, PlantCentre::default(), &mut |_, _| {});
+        assert!((fit.plant.kp - truth.kp).abs() < 0.05 * truth.kp, "{fit:?}");
+        assert!(
+            fit.after.joint_rms <= fit.before.joint_rms && fit.after.valve_rms <= fit.before.valve_rms,
+            "{fit:?}"
+        );
+    }
+
+    #[test]
+    fn send_times_must_be_one_per_state_and_in_order() {
+        let e = &late_episodes_of(PlantCentre::default(), 1, 5)[0].1;
+        let n = e.joints.len();
+        let times: Vec<f64> = (0..n).map(|t| t as f64 * 0.1).collect();
+        assert_eq!(e.clone().with_send_times(&times).unwrap().held_s.len(), n - 1);
+        assert!(e.clone().with_send_times(&times[1..]).is_none());
+        let mut back = times.clone();
+        back[5] = 0.0;
+        assert!(e.clone().with_send_times(&back).is_none());
+        back[5] = f64::NAN;
+        assert!(e.clone().with_send_times(&back).is_none());
     }
 
     #[test]

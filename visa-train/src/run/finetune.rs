@@ -40,6 +40,9 @@ pub struct LoggedData {
     pub episodes: Vec<Episode>,
     /// The desired goal each episode pursued, per state.
     pub goals: Vec<Vec<[f32; GOAL_DIM]>>,
+    /// The log's time of each episode's states, s from its first: how long each action was
+    /// really held, which the plant fit replays (a loop that ran late held its command longer).
+    pub times_s: Vec<Vec<f64>>,
     /// Warnings: file and episode, and what was wrong.
     pub warnings: Vec<String>,
     /// Files that contributed at least one episode.
@@ -269,7 +272,10 @@ pub fn read_logs(paths: &[PathBuf], rules: &LogRules) -> LoggedData {
                     achieved: e.achieved_goals[r.clone()].to_vec(),
                     actions: e.actions[r.start..r.end - 1].to_vec(),
                 });
-                out.goals.push(e.desired_goals[r].to_vec());
+                out.goals.push(e.desired_goals[r.clone()].to_vec());
+                let t0 = e.times_ns[r.start] as i128;
+                out.times_s
+                    .push(e.times_ns[r].iter().map(|&t| (t as i128 - t0) as f64 * 1e-9).collect());
             }
         }
         if out.episodes.len() > before {
@@ -383,13 +389,27 @@ pub struct PlantFitReport {
     pub replays: usize,
     /// Simulated env steps trained in the fitted plant.
     pub sim_steps: u64,
+    /// Training commands the log shows held under half or over one and a half control
+    /// periods (the loop ran late); the replays held each as long as the log says.
+    #[serde(default)]
+    pub late_ticks: usize,
 }
 
-/// The fit's view of rebuilt log episodes (actions taken in all but the last state).
-fn fit_episodes(episodes: &[Episode]) -> Vec<dclaw_sim::fit::LoggedEpisode> {
-    episodes
-        .iter()
-        .filter_map(|e| dclaw_sim::fit::LoggedEpisode::from_states(&e.states, &e.actions))
+/// The fit's view of rebuilt log episodes (actions taken in all but the last state), each
+/// action held as long as the log's clock says; an episode whose times run backwards (a
+/// clock stepped under the logger) is held one period a tick, with a warning.
+fn fit_episodes(data: &LoggedData, idx: &[usize], warnings: &mut Vec<String>) -> Vec<dclaw_sim::fit::LoggedEpisode> {
+    idx.iter()
+        .filter_map(|&i| {
+            let e = &data.episodes[i];
+            let untimed = dclaw_sim::fit::LoggedEpisode::from_states(&e.states, &e.actions)?;
+            Some(untimed.clone().with_send_times(&data.times_s[i]).unwrap_or_else(|| {
+                warnings.push(format!(
+                    "logged episode piece {i}: its log times run backwards; the fit replays it one control period a tick"
+                ));
+                untimed
+            }))
+        })
         .collect()
 }
 
@@ -397,20 +417,32 @@ fn rms_pair(e: &dclaw_sim::fit::ReplayError) -> [f64; 2] {
     [e.joint_rms, e.valve_rms]
 }
 
-/// Fits the plant to `train` (checked on `holdout`) and trains `ck`'s learner in it for
-/// `sim_steps`, warm-started (`Run::init_from`) into `out`; returns the trained state.
+/// Fits the plant to the training episodes of `data` (checked on the held-out ones) and
+/// trains `ck`'s learner in it for `sim_steps`, warm-started (`Run::init_from`) into `out`;
+/// returns the trained state.
 fn simulated_stage(
     ck: Checkpoint,
     from: &Path,
     out: &Path,
-    train: &[Episode],
-    holdout: &[Episode],
+    (data, train, holdout): (&LoggedData, &[usize], &[usize]),
     config: &FinetuneConfig,
+    warnings: &mut Vec<String>,
     progress: &mut dyn FinetuneProgress,
 ) -> Result<(Checkpoint, PlantFitReport)> {
     let start = ck.config.env()?.plant;
-    let (train_fit, hold_fit) = (fit_episodes(train), fit_episodes(holdout));
-    progress.stage("fitting the plant to the logs");
+    let (train_fit, hold_fit) = (
+        fit_episodes(data, train, warnings),
+        fit_episodes(data, holdout, warnings),
+    );
+    let late = train_fit.iter().map(|e| e.irregular_ticks()).sum::<usize>();
+    let ticks = train_fit.iter().map(|e| e.len()).sum::<usize>();
+    progress.stage(&if late > 0 {
+        format!(
+            "fitting the plant to the logs ({late} of {ticks} commands held under half or over one and a half periods: the loop ran late there, and the replays hold them as long as the log says)"
+        )
+    } else {
+        "fitting the plant to the logs".to_string()
+    });
     let fit = dclaw_sim::fit::fit_plant(&train_fit, start, &mut |done, total| progress.fitting(done, total));
     let as_plant = |c: dclaw_sim::PlantCentre| crate::run::Plant {
         kp: c.kp,
@@ -426,6 +458,7 @@ fn simulated_stage(
         holdout_after: (!hold_fit.is_empty()).then(|| rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &fit.plant))),
         replays: fit.replays,
         sim_steps: config.sim_steps,
+        late_ticks: late,
     };
     progress.stage(&format!(
         "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m; training {} env steps in it",
@@ -517,13 +550,8 @@ impl FinetuneProgress for super::metrics::Quiet {
 }
 
 /// Held-out episodes: a seeded shuffle, at least one held out when there are two or more.
-/// Returns the training episodes, the held-out ones and the held-out goals.
-#[allow(clippy::type_complexity)]
-fn split_holdout(
-    data: &LoggedData,
-    holdout: f64,
-    rng: &mut ChaCha8Rng,
-) -> (Vec<Episode>, Vec<Episode>, Vec<Vec<[f32; GOAL_DIM]>>) {
+/// Returns the indices into `data` of the training episodes and of the held-out ones.
+fn split_holdout(data: &LoggedData, holdout: f64, rng: &mut ChaCha8Rng) -> (Vec<usize>, Vec<usize>) {
     let mut order: Vec<usize> = (0..data.episodes.len()).collect();
     order.shuffle(rng);
     let n_hold = if data.episodes.len() >= 2 {
@@ -531,10 +559,8 @@ fn split_holdout(
     } else {
         0
     };
-    let (hold_idx, train_idx) = order.split_at(n_hold);
-    let episodes = |idx: &[usize]| idx.iter().map(|&i| data.episodes[i].clone()).collect();
-    let goals = hold_idx.iter().map(|&i| data.goals[i].clone()).collect();
-    (episodes(train_idx), episodes(hold_idx), goals)
+    let (hold, train) = order.split_at(n_hold);
+    (train.to_vec(), hold.to_vec())
 }
 
 /// Writes the fine-tuned checkpoint into `out`, with the run's history (`config.json`,
@@ -612,11 +638,23 @@ pub fn finetune(
         bail!("finetune continues visa or crl-cpc; `{algo}` is not offered");
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let (train_eps, hold_eps, hold_goals) = split_holdout(&data, config.holdout, &mut rng);
+    let (train_idx, hold_idx) = split_holdout(&data, config.holdout, &mut rng);
+    let pick = |idx: &[usize]| -> Vec<Episode> { idx.iter().map(|&i| data.episodes[i].clone()).collect() };
+    let (train_eps, hold_eps) = (pick(&train_idx), pick(&hold_idx));
+    let hold_goals: Vec<_> = hold_idx.iter().map(|&i| data.goals[i].clone()).collect();
+    let mut warnings = data.warnings.clone();
     // The simulated stage: the learner trained in the plant the logs show, so the buffer the
     // updates below mix in (`--sim-mix`) is that plant's too.
     let plant_fit = if config.sim_steps > 0 {
-        let (trained, report) = simulated_stage(ck, from, out, &train_eps, &hold_eps, &config, progress)?;
+        let (trained, report) = simulated_stage(
+            ck,
+            from,
+            out,
+            (&data, &train_idx, &hold_idx),
+            &config,
+            &mut warnings,
+            progress,
+        )?;
         ck = trained;
         Some(report)
     } else {
@@ -703,7 +741,7 @@ pub fn finetune(
         rows_sim,
         before,
         after,
-        warnings: data.warnings,
+        warnings,
         lineage: ancestors,
         plant_fit,
     };
@@ -877,6 +915,15 @@ mod tests {
             .collect();
         assert_eq!(lens, vec![(4, 3), (5, 4)]);
         assert_eq!(data.episodes[1].states[0][0], 5.0, "the second piece starts at step 5");
+        // Each piece's log times, one per state, from its own first tick (10 ns a step here).
+        let want: Vec<f64> = (0..5).map(|k| k as f64 * 10e-9).collect();
+        assert_eq!(data.times_s.len(), 2);
+        assert_eq!(data.times_s[0].len(), 4);
+        assert!(
+            data.times_s[1].iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-15),
+            "{:?}",
+            data.times_s
+        );
         assert!(
             data.warnings.iter().any(|w| w.contains("gaps at step(s) [4]")),
             "{:?}",

@@ -201,6 +201,12 @@ pub(crate) fn run(args: Args) -> Result<()> {
             "replay error, joint / valve RMS: training logs {}, held-out logs {held}",
             pair(f.train_before, f.train_after)
         );
+        if f.late_ticks > 0 {
+            println!(
+                "{} training command(s) held under half or over one and a half control periods (the loop ran late); replayed as long as the log says",
+                f.late_ticks
+            );
+        }
     }
     println!(
         "wrote {}, {} and {}",
