@@ -171,6 +171,18 @@ pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayEr
     }
 }
 
+/// Whether a fitted plant replays a validation set (logged episodes it was not fitted on) at
+/// least as well as the plant it started from, judged by the mean of the two ratios
+/// fitted / start of the joint and valve RMS (scale-free, so neither unit dominates; 0.1 mrad
+/// added to each so a perfect replay does not divide by zero). A fit to a handful of episodes
+/// can be pulled far off by one whose contacts went another way (open-loop replays of
+/// contact-rich motion diverge with a few milliseconds' difference in timing); this is the
+/// check that catches it.
+pub fn generalises(start: &ReplayError, fitted: &ReplayError) -> bool {
+    let ratio = |f: f64, s: f64| (f + 1e-4) / (s + 1e-4);
+    0.5 * (ratio(fitted.joint_rms, start.joint_rms) + ratio(fitted.valve_rms, start.valve_rms)) <= 1.0
+}
+
 /// The outcome of [`fit_plant`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantFit {
@@ -458,6 +470,25 @@ mod tests {
             fit.after.joint_rms <= fit.before.joint_rms && fit.after.valve_rms <= fit.before.valve_rms,
             "{fit:?}"
         );
+    }
+
+    #[test]
+    fn a_fit_generalises_when_its_validation_replays_are_no_worse_on_balance() {
+        let e = |joint_rms, valve_rms| ReplayError {
+            joint_rms,
+            valve_rms,
+            diverged: 0,
+        };
+        assert!(generalises(&e(0.08, 0.45), &e(0.034, 0.12)), "both better");
+        assert!(
+            generalises(&e(0.01, 0.10), &e(0.005, 0.12)),
+            "joints halved, valve 20 % worse"
+        );
+        assert!(
+            !generalises(&e(0.0025, 0.013), &e(0.0196, 0.021)),
+            "CI's fit to a diverged episode"
+        );
+        assert!(generalises(&e(0.0, 0.0), &e(0.0, 0.0)), "equal is no worse");
     }
 
     #[test]

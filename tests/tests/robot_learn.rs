@@ -215,7 +215,8 @@ fn rounds_on_a_claw_resume_and_stop_when_the_runtime_fails() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
-        text(&o).contains("robot-learn: fitted plant: servo gain"),
+        // "fitted plant: …" or, when the held-out logs refuse it, "fitted plant refused: …".
+        text(&o).contains("robot-learn: fitted plant"),
         "{}",
         text(&o)
     );

@@ -372,19 +372,25 @@ pub struct FinetuneReport {
 /// What `--plant-from-logs` fitted, and how well each plant replays the logs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PlantFitReport {
-    /// The fitted plant, which the simulated stage trained in.
+    /// The plant the simulated stage trained in: the fit, unless the held-out logs refused it
+    /// (then the run's own, and `rejected` holds the fit).
     pub plant: crate::run::Plant,
     /// The plant the fit started from (the run's own).
     pub start: crate::run::Plant,
     /// Replay error of the training episodes under the starting plant, rad (joint, valve).
     pub train_before: [f64; 2],
-    /// The same under the fitted plant.
+    /// The same under `plant`.
     pub train_after: [f64; 2],
     /// Replay error of the held-out episodes (never fitted on) under the starting plant;
     /// `None` when no episode was held out.
     pub holdout_before: Option<[f64; 2]>,
-    /// The same under the fitted plant.
+    /// The same under `plant`.
     pub holdout_after: Option<[f64; 2]>,
+    /// The fit, when the held-out logs replayed worse under it than under the starting plant
+    /// (`dclaw_sim::fit::generalises`), with its replay errors; the stage then trained in the
+    /// starting plant.
+    #[serde(default)]
+    pub rejected: Option<RejectedFit>,
     /// Replays of the training set the search ran.
     pub replays: usize,
     /// Simulated env steps trained in the fitted plant.
@@ -393,6 +399,17 @@ pub struct PlantFitReport {
     /// periods (the loop ran late); the replays held each as long as the log says.
     #[serde(default)]
     pub late_ticks: usize,
+}
+
+/// A fit the held-out logs refused.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RejectedFit {
+    /// The plant the search found.
+    pub plant: crate::run::Plant,
+    /// Its replay error on the training episodes, rad (joint, valve).
+    pub train: [f64; 2],
+    /// Its replay error on the held-out episodes.
+    pub holdout: [f64; 2],
 }
 
 /// The fit's view of rebuilt log episodes (actions taken in all but the last state), each
@@ -449,21 +466,46 @@ fn simulated_stage(
         valve_damping: c.valve_damping,
         valve_friction: c.valve_friction,
     };
+    // The held-out logs are the check that the fit is the claw's and not one episode's: a
+    // fit that replays them worse than the starting plant is refused.
+    let held = (!hold_fit.is_empty()).then(|| {
+        (
+            dclaw_sim::fit::replay_error(&hold_fit, &start),
+            dclaw_sim::fit::replay_error(&hold_fit, &fit.plant),
+        )
+    });
+    let accepted = held.as_ref().is_none_or(|(s, f)| dclaw_sim::fit::generalises(s, f));
     let report = PlantFitReport {
-        plant: as_plant(fit.plant),
+        plant: as_plant(if accepted { fit.plant } else { start }),
         start: as_plant(start),
         train_before: rms_pair(&fit.before),
-        train_after: rms_pair(&fit.after),
-        holdout_before: (!hold_fit.is_empty()).then(|| rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &start))),
-        holdout_after: (!hold_fit.is_empty()).then(|| rms_pair(&dclaw_sim::fit::replay_error(&hold_fit, &fit.plant))),
+        train_after: rms_pair(if accepted { &fit.after } else { &fit.before }),
+        holdout_before: held.as_ref().map(|(s, _)| rms_pair(s)),
+        holdout_after: held.as_ref().map(|(s, f)| rms_pair(if accepted { f } else { s })),
+        rejected: (!accepted).then(|| RejectedFit {
+            plant: as_plant(fit.plant),
+            train: rms_pair(&fit.after),
+            holdout: held
+                .as_ref()
+                .map(|(_, f)| rms_pair(f))
+                .expect("refused only on held-out logs"),
+        }),
         replays: fit.replays,
         sim_steps: config.sim_steps,
         late_ticks: late,
     };
-    progress.stage(&format!(
-        "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m; training {} env steps in it",
-        fit.plant.kp, fit.plant.valve_damping, fit.plant.valve_friction, config.sim_steps
-    ));
+    let found = format!(
+        "servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m",
+        fit.plant.kp, fit.plant.valve_damping, fit.plant.valve_friction
+    );
+    progress.stage(&if accepted {
+        format!("fitted plant: {found}; training {} env steps in it", config.sim_steps)
+    } else {
+        format!(
+            "fitted plant refused: {found} replays the held-out logs worse than the run's own plant; training {} env steps in the run's plant (more logged episodes may identify the claw)",
+            config.sim_steps
+        )
+    });
     // A warm start as `train --init-from RUN --plant FILE` makes it: the run's task and
     // learner, the trainer's other defaults, the fitted plant and no gaps.
     let mut train_config = super::TrainConfig::new(ck.config.task()?, ck.config.learner.clone());

@@ -57,8 +57,9 @@ pub(crate) struct Args {
     /// training logs, by replaying their actions open loop, and train --sim-steps in that
     /// plant, warm-started from the run; then any --updates on the logs (none unless given:
     /// on the HIL claws they lowered what the simulated stage had gained), mixing in the
-    /// fitted plant's replay. finetune.json records the fit and how well each plant replays
-    /// the held-out logs.
+    /// fitted plant's replay. A fit that replays the held-out logs worse than the run's own
+    /// plant is refused (the stage then trains in the run's plant). finetune.json records the
+    /// fit and how well each plant replays the held-out logs.
     #[arg(long)]
     pub(crate) plant_from_logs: bool,
     /// Env steps of the simulated stage of --plant-from-logs (200,000: about 15 minutes on
@@ -188,19 +189,27 @@ pub(crate) fn run(args: Args) -> Result<()> {
         );
     }
     if let Some(f) = &report.plant_fit {
+        let found = f.rejected.map_or(f.plant, |r| r.plant);
         println!(
             "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m (from {:.3}, {:.4}, {:.4})",
-            f.plant.kp, f.plant.valve_damping, f.plant.valve_friction, f.start.kp, f.start.valve_damping, f.start.valve_friction
+            found.kp, found.valve_damping, found.valve_friction, f.start.kp, f.start.valve_damping, f.start.valve_friction
         );
         let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
-        let held = match (f.holdout_before, f.holdout_after) {
-            (Some(a), Some(b)) => pair(a, b),
-            _ => "n/a (no episode held out)".to_string(),
-        };
-        println!(
-            "replay error, joint / valve RMS: training logs {}, held-out logs {held}",
-            pair(f.train_before, f.train_after)
-        );
+        match (&f.rejected, f.holdout_before) {
+            (Some(r), Some(before)) => println!(
+                "replay error, joint / valve RMS: training logs {}, held-out logs {}; refused (worse on the held-out logs): the stage trained in the run's own plant",
+                pair(f.train_before, r.train),
+                pair(before, r.holdout)
+            ),
+            _ => println!(
+                "replay error, joint / valve RMS: training logs {}, held-out logs {}",
+                pair(f.train_before, f.train_after),
+                match (f.holdout_before, f.holdout_after) {
+                    (Some(a), Some(b)) => pair(a, b),
+                    _ => "n/a (no episode held out, so the fit was not checked)".to_string(),
+                }
+            ),
+        }
         if f.late_ticks > 0 {
             println!(
                 "{} training command(s) held under half or over one and a half control periods (the loop ran late); replayed as long as the log says",
