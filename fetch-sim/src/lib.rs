@@ -7,6 +7,12 @@
 //! gymnasium-robotics' own episodes, and the reader of those recorded episodes ([`traces`],
 //! written by `scripts/fetch_traces.py`). What is not here yet: the plant (the mocap-driven
 //! gripper, the block on the table, the grasp). Until it is, nothing trains on these tasks.
+//! What the traces already say about it: under the mocap weld the grip covers only about 60 %
+//! of the commanded 0.05·a per step (a least-squares slope over the random episodes, with
+//! 1.5–3.5 mm residuals), so a plant has to model the weld's lag and the arm behind it; and
+//! MuJoCo's scripted picker lifts and places the block in all 40 of its Pick & Place episodes,
+//! the scripted pusher reaches the goal in 5 of 40 Push episodes, which are the figures a
+//! plant's replays of the same actions must match.
 
 pub mod task;
 pub mod traces;
