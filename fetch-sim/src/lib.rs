@@ -11,8 +11,8 @@
 //! of the commanded 0.05·a per step (a least-squares slope over the random episodes, with
 //! 1.5–3.5 mm residuals), so a plant has to model the weld's lag and the arm behind it; and
 //! MuJoCo's scripted picker lifts and places the block in all 40 of its Pick & Place episodes,
-//! the scripted pusher reaches the goal in 5 of 40 Push episodes, which are the figures a
-//! plant's replays of the same actions must match.
+//! the scripted pusher reaches the goal in 5 of 40 Push episodes: the figures the same
+//! scripts, run on a plant of ours, must match.
 
 pub mod task;
 pub mod traces;
