@@ -97,7 +97,8 @@ pub enum Scene {
 }
 
 impl Scene {
-    /// The grip site's position after the scene's set-up (every reset starts there), m, as
+    /// The grip site's position after the scene's set-up (resets start within 0.03 mm of it;
+    /// the draws are centred on it), m, as
     /// gymnasium-robotics 1.4.2 on MuJoCo 3.3.7 computes it.
     pub fn initial_grip(self) -> [f64; 3] {
         match self {
@@ -109,11 +110,6 @@ impl Scene {
     /// The block's resting height (its centre on the table), m.
     pub fn block_height(self) -> f64 {
         0.424_699_749_029_993_4
-    }
-
-    /// Whether the gripper obeys the action's fourth component.
-    pub fn gripper_moves(self) -> bool {
-        matches!(self, Scene::PickAndPlace)
     }
 }
 
