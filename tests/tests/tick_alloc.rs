@@ -20,7 +20,7 @@ use counting_alloc::allocations_during;
 
 #[test]
 fn ticks_allocate_nothing() {
-    let (report, off) = fifty_ticks("alloc", hil::Injector::none(), 3, None);
+    let (report, off) = fifty_ticks("alloc", hil::Injector::none(), 3, None).expect("no fault to outlast");
     assert_eq!(off, Ok(()), "every servo confirms torque off");
     // On a loaded machine the in-thread claw can miss a tick's read deadline; such a tick
     // holds (counted as failed, no action) and is no test of the hot path, so most must run.
@@ -33,16 +33,16 @@ fn ticks_allocate_nothing() {
 
 #[test]
 fn failing_reads_allocate_nothing() {
-    // The claw's clock starts after `t0`, so by `t0 + 1.3 s` the unplug (at 1 s on it) has
-    // happened; startup and the first ticks run well before it.
-    let spec = hil::FaultSpec::parse("unplug=50@1s").unwrap();
-    let t0 = Instant::now();
-    let (report, off) = fifty_ticks(
-        "alloc-unplug",
-        hil::Injector::new(spec, 7),
-        u32::MAX,
-        Some(t0 + Duration::from_millis(1300)),
-    );
+    // The valve's servo is unplugged at `at` on the claw's clock, which starts when the claw
+    // does; the counted ticks pause half way until it has surely happened. Start-up takes
+    // about 0.1 s here, but a loaded machine has stretched it past a second, and an unplug
+    // during start-up is a different test, so a later unplug is tried then.
+    let run = [1, 3, 9].into_iter().find_map(|s| {
+        let at = Duration::from_secs(s);
+        let spec = hil::FaultSpec::parse(&format!("unplug=50@{s}s")).unwrap();
+        fifty_ticks("alloc-unplug", hil::Injector::new(spec, 7), u32::MAX, Some(at))
+    });
+    let (report, off) = run.expect("start-up outlasted even a 9 s unplug");
     // The unplugged valve servo cannot confirm its torque is off, and the shutdown says so.
     let off = off.unwrap_err();
     assert_eq!(off.ids, vec![50], "{off}");
@@ -55,14 +55,18 @@ fn failing_reads_allocate_nothing() {
 }
 
 /// Fifty-three ticks on a claw with `faults`, the last fifty counted; panics on any
-/// allocation among them; returns the report and the shutdown's verdict on the torque. Aborts after `max_failed_ticks` consecutive failures. With
-/// `pause_until`, the counted ticks stop half way and wait (allocation-free) until then.
+/// allocation among them; returns the report and the shutdown's verdict on the torque.
+/// Aborts after `max_failed_ticks` consecutive failures. With `fault_at`, the counted ticks
+/// stop half way and wait (allocation-free) until 0.3 s past that time on the claw's clock;
+/// `None` then says start-up and the first three ticks did not finish well before it.
 fn fifty_ticks(
     name: &str,
     faults: hil::Injector,
     max_failed_ticks: u32,
-    pause_until: Option<Instant>,
-) -> (RunReport, Result<(), TorqueNotOff>) {
+    fault_at: Option<Duration>,
+) -> Option<(RunReport, Result<(), TorqueNotOff>)> {
+    // The claw's clock starts after `t0`, so `t0 + fault_at` is never early.
+    let t0 = Instant::now();
     let hil = InThreadHil::dclaw_with_faults(name, faults);
     let link = hil.link.clone();
     let model = temp(&format!("{name}.visa"));
@@ -81,23 +85,42 @@ fn fifty_ticks(
     };
     let no_signal = AtomicBool::new(false);
     let transport = SerialTransport::open(&link, 1_000_000).unwrap();
-    let mut c = Controller::start(
+    let too_late = || {
+        let late = fault_at.is_some_and(|at| t0.elapsed() + Duration::from_millis(200) >= at);
+        if late {
+            eprintln!(
+                "start-up took {:?}, too close to the fault at {fault_at:?}",
+                t0.elapsed()
+            );
+        }
+        late
+    };
+    let mut c = match Controller::start(
         transport,
         Calibration::dclaw_default(),
         &policy,
         config,
         Some(sender),
         &no_signal,
-    )
-    .unwrap();
-    let mut ep = c.begin_episode(0).unwrap();
+    ) {
+        Err(_) if too_late() => return None,
+        started => started.unwrap(),
+    };
     let mut report = RunReport {
         lateness_us: Vec::with_capacity(128),
         ..RunReport::default()
     };
-    for _ in 0..3 {
-        c.tick(&mut ep, Duration::ZERO, &mut report).unwrap();
+    let started = c.begin_episode(0).and_then(|mut ep| {
+        for _ in 0..3 {
+            c.tick(&mut ep, Duration::ZERO, &mut report)?;
+        }
+        Ok(ep)
+    });
+    if too_late() {
+        return None;
     }
+    let mut ep = started.unwrap_or_else(|e| panic!("start-up failed: {e:?}"));
+    let pause_until = fault_at.map(|at| t0 + at + Duration::from_millis(300));
     let allocations = allocations_during(|| {
         for k in 0..50 {
             if let (25, Some(until)) = (k, pause_until) {
@@ -120,5 +143,5 @@ fn fifty_ticks(
     );
     drop(hil);
     let _ = std::fs::remove_file(log_path);
-    (report, off)
+    Some((report, off))
 }
