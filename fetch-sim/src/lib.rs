@@ -4,16 +4,18 @@
 //!
 //! What is here so far: the tasks' rules ([`task`]: reset and goal draws, success, the Hard
 //! variants' path rules, the observation layout) as pure functions, checked against
-//! gymnasium-robotics' own episodes, and the reader of those recorded episodes ([`traces`],
-//! written by `scripts/fetch_traces.py`). What is not here yet: the plant (the mocap-driven
-//! gripper, the block on the table, the grasp). Until it is, nothing trains on these tasks.
-//! What the traces already say about it: under the mocap weld the grip covers only about 60 %
-//! of the commanded 0.05·a per step (a least-squares slope over the random episodes, with
-//! 1.5–3.5 mm residuals), so a plant has to model the weld's lag and the arm behind it; and
+//! gymnasium-robotics' own episodes; the reader of those recorded episodes ([`traces`],
+//! written by `scripts/fetch_traces.py`); and the plant's first piece, the grip under the
+//! mocap weld ([`gripper`]: a critically damped 50 rad/s spring derived from the model's
+//! `solref`, the fingertips stopped by the table top), within 3 mm RMS of MuJoCo's free
+//! motion on both trace sets. What is not here yet: the arm's reach and its collisions with
+//! the table, the fingers, the block and the grasp. Until they are, nothing trains on these
+//! tasks. What the traces already say about them:
 //! MuJoCo's scripted picker lifts and places the block in all 40 of its Pick & Place episodes,
 //! the scripted pusher reaches the goal in 5 of 40 Push episodes: the figures the same
 //! scripts, run on a plant of ours, must match.
 
+pub mod gripper;
 pub mod task;
 pub mod traces;
 
