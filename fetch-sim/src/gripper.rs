@@ -153,8 +153,8 @@ mod tests {
             for t in 0..n {
                 let a = e.steps[t].action.unwrap();
                 g.step(&Weld::fetch(), [a[0], a[1], a[2]]);
-                for k in 0..3 {
-                    sq[k] += (g.pos[k] - e.steps[t + 1].grip[k]).powi(2);
+                for (k, s) in sq.iter_mut().enumerate() {
+                    *s += (g.pos[k] - e.steps[t + 1].grip[k]).powi(2);
                 }
                 count += 1;
             }
