@@ -83,10 +83,9 @@ impl Grip {
         let target: [f64; 3] = core::array::from_fn(|k| self.pos[k] + ACTION_SCALE * delta[k]);
         let (w2, c) = (weld.omega * weld.omega, 2.0 * weld.zeta * weld.omega);
         for _ in 0..SUBSTEPS {
-            for k in 0..3 {
-                let acc = w2 * (target[k] - self.pos[k]) - c * self.vel[k];
-                self.vel[k] += PHYSICS_DT * acc;
-                self.pos[k] += PHYSICS_DT * self.vel[k];
+            for ((p, v), t) in self.pos.iter_mut().zip(&mut self.vel).zip(&target) {
+                *v += PHYSICS_DT * (w2 * (t - *p) - c * *v);
+                *p += PHYSICS_DT * *v;
             }
             let over_table =
                 (TABLE_X.0..TABLE_X.1).contains(&self.pos[0]) && (TABLE_Y.0..TABLE_Y.1).contains(&self.pos[1]);
