@@ -18,6 +18,15 @@
 //! free motion, no contact yet): 2.9 / 1.5 / 1.2 mm RMS (x, y, z) on the shipped traces,
 //! 2.6 / 1.7 / 1.4 mm on the held-out set (`PERF.md`).
 //!
+//!
+//! The fingers ([`Fingers`]) are the model's two slide joints under its position actuators
+//! (kp 30000, `ctrlrange` 0–0.2), which gymnasium-robotics commands relative to where they
+//! are: ctrl = q + g for gripper command g, set once an action. Each finger moves its body's
+//! 4 kg plus the joint's armature of 100 against the joint's damping of 1000, within the
+//! joint's range of 0–0.05 m. Again the model file's numbers: 4.1 / 2.4 mm RMS (right, left)
+//! against MuJoCo until a finger first touches the block, 4.5 / 5.3 mm on the held-out set
+//! (`PERF.md`).
+//!
 //! Not modelled yet, and what it costs over whole episodes: the arm's reach and its links'
 //! collisions with the table's far edge (MuJoCo's grip stops there while ours flies on), the
 //! palm's mesh touching the block.
@@ -98,6 +107,50 @@ impl Grip {
     }
 }
 
+/// The Pick & Place gripper's position actuators' gain, N/m.
+pub const FINGER_KP: f64 = 30_000.0;
+/// The actuators' control range, m.
+pub const FINGER_CTRL_RANGE: (f64, f64) = (0.0, 0.2);
+/// A finger's inertia along its slide: the body's 4 kg and the joint's armature of 100.
+pub const FINGER_INERTIA: f64 = 104.0;
+/// The finger joints' damping, N·s/m.
+pub const FINGER_DAMPING: f64 = 1000.0;
+/// The finger joints' range, m (0 is closed).
+pub const FINGER_RANGE: (f64, f64) = (0.0, 0.05);
+
+/// The two finger joints (right, left), in the scene that moves them (Pick & Place; Push
+/// holds them closed).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fingers {
+    /// Joint positions, m (0 closed, 0.05 open).
+    pub q: [f64; 2],
+    /// Joint velocities, m/s.
+    pub v: [f64; 2],
+}
+
+impl Fingers {
+    /// At rest at `q`.
+    pub fn at_rest(q: [f64; 2]) -> Fingers {
+        Fingers { q, v: [0.0; 2] }
+    }
+
+    /// One action's worth of physics under gripper command `g` (−1 closes, 1 opens): the
+    /// actuators' setpoints are q + g, clipped to their range, held for [`SUBSTEPS`] steps.
+    pub fn step(&mut self, g: f64) {
+        let ctrl = self.q.map(|q| (q + g).clamp(FINGER_CTRL_RANGE.0, FINGER_CTRL_RANGE.1));
+        for _ in 0..SUBSTEPS {
+            for ((q, v), c) in self.q.iter_mut().zip(&mut self.v).zip(&ctrl) {
+                *v += PHYSICS_DT * (FINGER_KP * (c - *q) - FINGER_DAMPING * *v) / FINGER_INERTIA;
+                *q += PHYSICS_DT * *v;
+                if *q < FINGER_RANGE.0 || *q > FINGER_RANGE.1 {
+                    *q = q.clamp(FINGER_RANGE.0, FINGER_RANGE.1);
+                    *v = 0.0;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,6 +193,56 @@ mod tests {
             off.step(&Weld::fetch(), [0.0, 0.0, -1.0]);
         }
         assert!(off.pos[2] < TABLE_TOP);
+    }
+
+    #[test]
+    fn fingers_open_within_two_actions_and_close_on_a_negative_command() {
+        let mut f = Fingers::at_rest([0.0; 2]);
+        f.step(1.0);
+        assert!(f.q[0] > 0.03, "{f:?}");
+        f.step(1.0);
+        assert_eq!(f.q, [FINGER_RANGE.1; 2]);
+        for _ in 0..3 {
+            f.step(-1.0);
+        }
+        assert!(f.q.iter().all(|&q| q < 0.005), "{f:?}");
+        // No command: the setpoint is where they are, and they stay.
+        let mut still = Fingers::at_rest([0.02; 2]);
+        still.step(0.0);
+        assert_eq!(still.q, [0.02; 2]);
+    }
+
+    /// RMS error (right, left), m, of the fingers in every Pick & Place episode up to the
+    /// first step where either touches the block.
+    fn finger_rms_before_contact(path: &str) -> ([f64; 2], usize) {
+        let eps = traces::read(path).unwrap();
+        let (mut sq, mut n) = ([0.0; 2], 0usize);
+        for e in eps.iter().filter(|e| e.scene == crate::Scene::PickAndPlace) {
+            let mut f = Fingers::at_rest(e.steps[0].fingers);
+            for t in 0..crate::task::HORIZON {
+                if e.steps[t + 1].touch.iter().any(|&c| c) {
+                    break;
+                }
+                f.step(e.steps[t].action.unwrap()[3]);
+                for (s, (ours, theirs)) in sq.iter_mut().zip(f.q.iter().zip(&e.steps[t + 1].fingers)) {
+                    *s += (ours - theirs).powi(2);
+                }
+                n += 1;
+            }
+        }
+        (sq.map(|s| (s / n as f64).sqrt()), n)
+    }
+
+    /// The fingers from the model file's numbers follow MuJoCo's to 6 mm RMS until they
+    /// touch the block, on both trace sets (measured 4.1 / 2.4 mm on the shipped set, 4.5 /
+    /// 5.3 mm on the held-out one).
+    #[test]
+    fn free_fingers_match_mujoco_on_both_trace_sets() {
+        for path in [traces::SHIPPED, traces::HELD_OUT] {
+            let (rms, n) = finger_rms_before_contact(path);
+            assert!(n > 1000, "{path}: {n} steps");
+            assert!(rms.iter().all(|&r| r < 0.006), "{path}: {rms:?} m");
+        }
     }
 
     /// RMS error per axis, m, of the grip over the first `n` actions of every scripted
