@@ -85,25 +85,49 @@ impl Grip {
         Grip { pos, vel: [0.0; 3] }
     }
 
-    /// One action's worth of physics: the target is the grip's position plus
-    /// `ACTION_SCALE · delta`, held for [`SUBSTEPS`] semi-implicit Euler steps (as MuJoCo
-    /// integrates); over the table the fingertips stop on its top.
-    pub fn step(&mut self, weld: &Weld, delta: [f64; 3]) {
-        let target: [f64; 3] = core::array::from_fn(|k| self.pos[k] + ACTION_SCALE * delta[k]);
+    /// The weld's target for an action's `delta`: the grip's position plus
+    /// `ACTION_SCALE · delta` (the mocap is put back on the gripper first).
+    pub fn target(&self, delta: [f64; 3]) -> [f64; 3] {
+        core::array::from_fn(|k| self.pos[k] + ACTION_SCALE * delta[k])
+    }
+
+    /// One physics step of [`PHYSICS_DT`] toward `target`, semi-implicit Euler as MuJoCo
+    /// integrates; the fingertips stop on `floor` (the height under them, m).
+    pub fn substep(&mut self, weld: &Weld, target: &[f64; 3], floor: f64) {
         let (w2, c) = (weld.omega * weld.omega, 2.0 * weld.zeta * weld.omega);
-        for _ in 0..SUBSTEPS {
-            for ((p, v), t) in self.pos.iter_mut().zip(&mut self.vel).zip(&target) {
-                *v += PHYSICS_DT * (w2 * (t - *p) - c * *v);
-                *p += PHYSICS_DT * *v;
-            }
-            let over_table =
-                (TABLE_X.0..TABLE_X.1).contains(&self.pos[0]) && (TABLE_Y.0..TABLE_Y.1).contains(&self.pos[1]);
-            let floor = TABLE_TOP + FINGERTIP_BELOW_GRIP;
-            if over_table && self.pos[2] < floor {
-                self.pos[2] = floor;
-                self.vel[2] = self.vel[2].max(0.0);
-            }
+        for ((p, v), t) in self.pos.iter_mut().zip(&mut self.vel).zip(target) {
+            *v += PHYSICS_DT * (w2 * (t - *p) - c * *v);
+            *p += PHYSICS_DT * *v;
         }
+        self.stand_on(floor);
+    }
+
+    /// Keeps the fingertips at or above `floor`, m: no lower, and not moving down.
+    pub fn stand_on(&mut self, floor: f64) {
+        if self.pos[2] - FINGERTIP_BELOW_GRIP < floor {
+            self.pos[2] = floor + FINGERTIP_BELOW_GRIP;
+            self.vel[2] = self.vel[2].max(0.0);
+        }
+    }
+
+    /// One action's worth of physics with nothing but the table in the way: the target held
+    /// for [`SUBSTEPS`] physics steps.
+    pub fn step(&mut self, weld: &Weld, delta: [f64; 3]) {
+        let target = self.target(delta);
+        for _ in 0..SUBSTEPS {
+            let floor = table_under(self.pos);
+            self.substep(weld, &target, floor);
+        }
+    }
+}
+
+/// The height of the table's top under `p` (m), or far below where `p` is off the table.
+pub fn table_under(p: [f64; 3]) -> f64 {
+    let over = (TABLE_X.0..TABLE_X.1).contains(&p[0]) && (TABLE_Y.0..TABLE_Y.1).contains(&p[1]);
+    if over {
+        TABLE_TOP
+    } else {
+        f64::NEG_INFINITY
     }
 }
 
@@ -134,19 +158,32 @@ impl Fingers {
         Fingers { q, v: [0.0; 2] }
     }
 
-    /// One action's worth of physics under gripper command `g` (−1 closes, 1 opens): the
-    /// actuators' setpoints are q + g, clipped to their range, held for [`SUBSTEPS`] steps.
-    pub fn step(&mut self, g: f64) {
-        let ctrl = self.q.map(|q| (q + g).clamp(FINGER_CTRL_RANGE.0, FINGER_CTRL_RANGE.1));
-        for _ in 0..SUBSTEPS {
-            for ((q, v), c) in self.q.iter_mut().zip(&mut self.v).zip(&ctrl) {
-                *v += PHYSICS_DT * (FINGER_KP * (c - *q) - FINGER_DAMPING * *v) / FINGER_INERTIA;
-                *q += PHYSICS_DT * *v;
-                if *q < FINGER_RANGE.0 || *q > FINGER_RANGE.1 {
-                    *q = q.clamp(FINGER_RANGE.0, FINGER_RANGE.1);
-                    *v = 0.0;
-                }
+    /// The actuators' setpoints for gripper command `g` (−1 closes, 1 opens): q + g, clipped
+    /// to their range, set once an action.
+    pub fn setpoints(&self, g: f64) -> [f64; 2] {
+        self.q.map(|q| (q + g).clamp(FINGER_CTRL_RANGE.0, FINGER_CTRL_RANGE.1))
+    }
+
+    /// One physics step toward `ctrl`, each finger kept at or above its `least` opening (m;
+    /// what holds it apart: the block between them, or the joint's range).
+    pub fn substep(&mut self, ctrl: &[f64; 2], least: [f64; 2]) {
+        for (((q, v), c), lo) in self.q.iter_mut().zip(&mut self.v).zip(ctrl).zip(least) {
+            *v += PHYSICS_DT * (FINGER_KP * (c - *q) - FINGER_DAMPING * *v) / FINGER_INERTIA;
+            *q += PHYSICS_DT * *v;
+            let lo = lo.max(FINGER_RANGE.0);
+            if *q < lo || *q > FINGER_RANGE.1 {
+                *q = q.clamp(lo, FINGER_RANGE.1);
+                *v = 0.0;
             }
+        }
+    }
+
+    /// One action's worth of physics under gripper command `g` with nothing between the
+    /// fingers.
+    pub fn step(&mut self, g: f64) {
+        let ctrl = self.setpoints(g);
+        for _ in 0..SUBSTEPS {
+            self.substep(&ctrl, [FINGER_RANGE.0; 2]);
         }
     }
 }

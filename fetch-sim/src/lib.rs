@@ -5,18 +5,19 @@
 //! What is here so far: the tasks' rules ([`task`]: reset and goal draws, success, the Hard
 //! variants' path rules, the observation layout) as pure functions, checked against
 //! gymnasium-robotics' own episodes; the reader of those recorded episodes ([`traces`],
-//! written by `scripts/fetch_traces.py`); and the plant's first piece, the grip under the
-//! mocap weld ([`gripper`]: a critically damped 50 rad/s spring derived from the model's
-//! `solref`, the fingertips stopped by the table top; the fingers under their position
-//! actuators), within 3 mm (grip) and 6 mm (fingers) RMS of MuJoCo's free motion on both
-//! trace sets. What is not here yet: the arm's reach and its collisions with the table, the
-//! block and the grasp. Until they are, nothing trains on these
-//! tasks. What the traces already say about them:
+//! written by `scripts/fetch_traces.py`); the grip under the mocap weld and the fingers under
+//! their actuators ([`gripper`], from the model file's numbers, within 3 mm and 6 mm RMS of
+//! MuJoCo's free motion on both trace sets); and a first whole plant ([`plant`]: the block
+//! pushed, held up and grasped quasi-statically) with [`plant::fidelity`], the replay of
+//! MuJoCo's episodes that judges it. That plant matches MuJoCo's grasp-and-lift verdicts on all
+//! 40 scripted picks but misses its pushes by 5 cm (median episode; 1 cm is the target), so
+//! nothing trains on these tasks yet. What the traces say about the rest:
 //! MuJoCo's scripted picker lifts and places the block in all 40 of its Pick & Place episodes,
 //! the scripted pusher reaches the goal in 5 of 40 Push episodes: the figures the same
 //! scripts, run on a plant of ours, must match.
 
 pub mod gripper;
+pub mod plant;
 pub mod task;
 pub mod traces;
 
