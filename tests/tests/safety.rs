@@ -331,3 +331,30 @@ fn failed_ticks_leave_marked_gaps_that_the_reader_keeps() {
     }
     assert!(!e.contiguous());
 }
+
+/// An episode starts with the valve at rest, as the simulator's do: the reset holds the
+/// valve on its motor until it has stopped at the start angle, then lets it go. (Released
+/// while still arriving, it used to coast into the first ticks at 0.17–0.34 rad/s.)
+#[test]
+fn episodes_start_with_the_valve_at_rest() {
+    let calib = Calibration::dclaw_default();
+    let claw = LiveClaw::dclaw(&calib);
+    let policy = policy("valve-at-rest");
+    let stop = AtomicBool::new(false);
+    let config = Config {
+        goal: GoalMode::Random,
+        seed: far_valve_seed(),
+        ..Config::default()
+    };
+    let mut c = Controller::start(claw.clone(), calib.clone(), &policy, config, None, &stop).unwrap();
+    for episode in 0..3 {
+        c.begin_episode(episode).unwrap();
+        let (v, torque) = claw.with_bus(|b| {
+            let valve = b.servo(50).unwrap().get(&table::TORQUE_ENABLE);
+            (b.plant().velocity(9), valve)
+        });
+        assert_eq!(torque, 0, "the valve is free once the episode starts");
+        assert!(v.abs() < 0.06, "episode {episode}: the valve starts at {v} rad/s");
+    }
+    c.shutdown().unwrap();
+}

@@ -9,7 +9,7 @@ use calib::Calibration;
 use dynamixel::bus::{retry_transient, Bus, BusConfig, BusError};
 use dynamixel::table::{self, Model};
 use dynamixel::transport::Transport;
-use dynamixel::units::Ticks;
+use dynamixel::units::{Ticks, VelocityUnits};
 use dynamixel::{HardwareErrorStatus, StatusError};
 
 pub use crate::contract::TaskKind;
@@ -202,6 +202,10 @@ pub struct Episode {
 
 /// The guide motor's ID.
 pub const GUIDE_ID: u8 = 60;
+/// How slowly the valve must be turning (rad/s) for a reset to let it go: two of Present
+/// Velocity's 0.024 rad/s steps.
+const VALVE_AT_REST: f64 = 0.05;
+
 /// The block read every tick: Present Current, Velocity, Position (10 bytes from 126).
 const STATE_BLOCK: (u16, u16) = table::PRESENT_STATE;
 
@@ -737,9 +741,13 @@ impl<'p, T: Transport> Controller<'p, T> {
                 outcome = Err(a);
                 break;
             }
-            // All servos, not just the valve: the fingers' watchdog must not starve.
+            // All servos, not just the valve: the fingers' watchdog must not starve. The
+            // valve is let go only once it has stopped there: the simulator starts its
+            // episodes with the valve at rest, and one released while still arriving coasts
+            // into the first ticks (by up to 1 rad/s on the ideal claw).
             if let Ok(r) = self.read() {
-                if (v.to_radians(Ticks(r.position[9])) - target).abs() < 0.05 {
+                let speed = v.to_joint_velocity(VelocityUnits(r.velocity[9]).to_rad_per_sec().0 as f64);
+                if (v.to_radians(Ticks(r.position[9])) - target).abs() < 0.05 && speed.abs() < VALVE_AT_REST {
                     break;
                 }
             }
@@ -908,7 +916,7 @@ impl<'p, T: Transport> Controller<'p, T> {
                 episode: ep.number,
                 step: ep.step - 1,
                 joints: joints.map(|x| x as f32),
-                velocities: core::array::from_fn(|k| dynamixel::units::VelocityUnits(r.velocity[k]).to_rad_per_sec().0),
+                velocities: core::array::from_fn(|k| VelocityUnits(r.velocity[k]).to_rad_per_sec().0),
                 currents: core::array::from_fn(|k| r.current[k] as f32 * models[k].milliamps_per_unit()),
                 valve: valve as f32,
                 valve_velocity: valve_velocity as f32,
