@@ -7,7 +7,8 @@
 #
 #   scripts/hil_claws.sh OUT.csv MODEL.visa [MODEL.visa ...]
 #   env: EPISODES (50), GOALS (1000, the goal seed), CLAWS ("ideal nominal weak stiff misassembled"),
-#        PARALLEL (2)
+#        PARALLEL (2), B (the release binaries; default: build them into target/release; give
+#        another build's to compare builds on the same claws and goals)
 #
 # PARALLEL claws run side by side (one pty each, paced in real time); within a claw the models
 # run one after another. A paced claw needs a core of its own: on the project's 2-core VM with
@@ -23,8 +24,10 @@ EPISODES=${EPISODES:-50}
 GOALS=${GOALS:-1000}
 CLAWS=${CLAWS:-"ideal nominal weak stiff misassembled"}
 PARALLEL=${PARALLEL:-2}
-B=target/release
-cargo build --release -q -p hil -p visa-runtime -p calib-tools
+if [[ -z ${B:-} ]]; then
+    B=target/release
+    cargo build --release -q -p hil -p visa-runtime -p calib-tools
+fi
 work=$(mktemp -d)
 trap 'stop_claws; rm -rf "$work"' EXIT
 "$B/visa-calib" default --out "$work/robel.toml" > /dev/null
