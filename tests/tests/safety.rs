@@ -334,7 +334,8 @@ fn failed_ticks_leave_marked_gaps_that_the_reader_keeps() {
 
 /// An episode starts with the valve at rest, as the simulator's do: the reset holds the
 /// valve on its motor until it has stopped at the start angle, then lets it go. (Released
-/// while still arriving, it used to coast into the first ticks at 0.17–0.34 rad/s.)
+/// while still arriving, it used to coast into the first ticks: 1.1 rad/s here, 0.17–0.34
+/// rad/s in the logs of the HIL claws with the realistic drive.)
 #[test]
 fn episodes_start_with_the_valve_at_rest() {
     let calib = Calibration::dclaw_default();
