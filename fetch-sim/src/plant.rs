@@ -2,10 +2,11 @@
 //! fingers push, rest on and grasp. Quasi-static contact: a finger that overlaps the block
 //! moves it out along the shallower horizontal overlap, the block's top holds the fingertips
 //! up, and two fingers closing on its sides hold it. The block keeps its yaw (not modelled)
-//! and slides only while pushed (the table's friction, μ = 1 on a 2 kg block, stops it within
-//! a physics step or two). [`replay`] runs MuJoCo's recorded actions through it, which is how
-//! `PERF.md`'s fidelity figures are measured; they are far from the targets, and the
-//! module says what it leaves out so that the next plant can be judged against this one.
+//! and slides only while pushed (the table's friction, μ = 1 on a 2 kg block, stops one
+//! pushed at 0.4 m/s in about 40 ms, one action). [`replay`] runs MuJoCo's recorded actions
+//! through it, which is how `PERF.md`'s fidelity figures are measured; they are far from the
+//! issue's targets, and the module says what it leaves out so that the next plant can be
+//! judged against this one.
 
 use crate::gripper::{Fingers, Grip, Weld};
 use crate::task::{Scene, ACTION_DIM, PHYSICS_DT, SUBSTEPS};
