@@ -86,11 +86,10 @@ impl Plant {
 
     /// A finger box's centre (0 left, 1 right), m.
     fn finger_centre(&self, k: usize) -> [f64; 3] {
-        let side = if k == 0 { -1.0 } else { 1.0 };
         let p = self.grip.pos;
         [
             p[0],
-            p[1] + side * (FINGER_CENTRE_Y + self.fingers.q[k]),
+            p[1] + side(k) * (FINGER_CENTRE_Y + self.fingers.q[k]),
             p[2] + FINGER_CENTRE_Z,
         ]
     }
@@ -146,9 +145,8 @@ impl Plant {
 
     /// How far finger `k` must be open for its inner face to meet the block's side, m.
     fn opening_to_block(&self, k: usize) -> f64 {
-        let side = if k == 0 { -1.0 } else { 1.0 };
         let inner = FINGER_CENTRE_Y - FINGER_HALF[1];
-        side * (self.block.pos[1] - self.grip.pos[1]) + BLOCK_HALF - inner
+        side(k) * (self.block.pos[1] - self.grip.pos[1]) + BLOCK_HALF - inner
     }
 
     /// A block in the air falls; it lands on the table, or on the floor beside it.
@@ -239,6 +237,16 @@ pub fn fidelity<'a>(eps: impl IntoIterator<Item = &'a TraceEpisode>) -> Fidelity
         block_rms: (bsq / steps).sqrt(),
         block_rms_median: per_episode.get(n / 2).copied().unwrap_or(0.0),
         grasp_agreement: agree,
+    }
+}
+
+/// Which way finger `k` (0 left, 1 right) sits from the grip along y: the left finger's
+/// slide opens toward −y, the right one's toward +y.
+fn side(k: usize) -> f64 {
+    if k == 0 {
+        -1.0
+    } else {
+        1.0
     }
 }
 
