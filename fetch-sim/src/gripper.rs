@@ -23,7 +23,7 @@
 //! (kp 30000, `ctrlrange` 0–0.2), which gymnasium-robotics commands relative to where they
 //! are: ctrl = q + g for gripper command g, set once an action. Each finger moves its body's
 //! 4 kg plus the joint's armature of 100 against the joint's damping of 1000, within the
-//! joint's range of 0–0.05 m. Again the model file's numbers: 4.1 / 2.4 mm RMS (right, left)
+//! joint's range of 0–0.05 m. Again the model file's numbers: 4.1 / 2.4 mm RMS (left, right)
 //! against MuJoCo until a finger first touches the block, 4.5 / 5.3 mm on the held-out set
 //! (`PERF.md`).
 //!
@@ -142,8 +142,8 @@ pub const FINGER_DAMPING: f64 = 1000.0;
 /// The finger joints' range, m (0 is closed).
 pub const FINGER_RANGE: (f64, f64) = (0.0, 0.05);
 
-/// The two finger joints (right, left), in the scene that moves them (Pick & Place; Push
-/// holds them closed).
+/// The two finger joints (left, right, as the traces order them), in the scene that moves
+/// them (Pick & Place; Push holds them closed).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fingers {
     /// Joint positions, m (0 closed, 0.05 open).
@@ -249,7 +249,7 @@ mod tests {
         assert_eq!(still.q, [0.02; 2]);
     }
 
-    /// RMS error (right, left), m, of the fingers in every Pick & Place episode up to the
+    /// RMS error (left, right), m, of the fingers in every Pick & Place episode up to the
     /// first step where either touches the block.
     fn finger_rms_before_contact(path: &str) -> ([f64; 2], usize) {
         let eps = traces::read(path).unwrap();
