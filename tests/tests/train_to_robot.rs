@@ -218,6 +218,75 @@ fn train_export_deploy_log_finetune_redeploy() {
         "the simulated stage's own evaluations: {rows}"
     );
 
+    // 5c. A run that kept only its learner (learner.bin, what is left where the 100 MB
+    //     checkpoint is deleted) evaluates, exports and warm-starts the fitted route; it
+    //     refuses a resume and a --sim-mix that needs the replay it no longer has.
+    let lean = root.join("lean-run");
+    std::fs::create_dir_all(&lean).unwrap();
+    for f in ["config.json", "metrics.csv", "learner.bin", "policy.visa"] {
+        std::fs::copy(run.join(f), lean.join(f)).unwrap();
+    }
+    let l = lean.to_str().unwrap();
+    assert!(
+        std::fs::metadata(run.join("learner.bin")).unwrap().len()
+            < std::fs::metadata(run.join("checkpoint.bin")).unwrap().len(),
+        "the learner is the checkpoint less its replay"
+    );
+    let (full, _) = ok(&visa_train(&["eval", r, "--episodes", "4", "--seed", "9"]), "eval full");
+    let (slim, _) = ok(&visa_train(&["eval", l, "--episodes", "4", "--seed", "9"]), "eval lean");
+    assert_eq!(full, slim.replace(l, r), "the same policy either way");
+    let o = visa_train(&["train", "--resume", l]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("keeps only its learner") && err.contains("--init-from"),
+        "{err}"
+    );
+    let lean_out = |name: &str| root.join(name).to_str().unwrap().to_string();
+    let o = visa_train(&[
+        "finetune",
+        &first,
+        "--from",
+        l,
+        "--out",
+        &lean_out("lean-mix"),
+        "--updates",
+        "5",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("learner.bin") && err.contains("--sim-mix 0"),
+        "{err}"
+    );
+    ok(
+        &visa_train(&[
+            "finetune",
+            &first,
+            "--from",
+            l,
+            "--out",
+            &lean_out("lean-logs"),
+            "--updates",
+            "5",
+            "--sim-mix",
+            "0",
+        ]),
+        "finetune from learner.bin on the logs alone",
+    );
+    ok(
+        &visa_train(&[
+            "finetune",
+            &first,
+            "--from",
+            l,
+            "--out",
+            &lean_out("lean-fitted"),
+            "--plant-from-logs",
+            "--sim-steps",
+            "640",
+        ]),
+        "finetune --plant-from-logs from learner.bin",
+    );
+
     // 6. Export again: different weights.
     let model2 = root.join("tuned.visa");
     ok(

@@ -191,3 +191,35 @@ fn a_warm_start_begins_with_the_sources_learner_and_a_fresh_buffer() {
         .to_string();
     assert!(e.contains("another task family"), "{e}");
 }
+
+/// Every checkpoint has a learner-only twin, `learner.bin`: the same run (networks,
+/// optimisers, RNG, counters, settings) with an empty replay buffer, which is what a run
+/// directory keeps once its 100 MB checkpoint is deleted. It loads as that run; a resume from
+/// it is refused, naming the warm start that works instead.
+#[test]
+fn the_learner_file_is_the_checkpoint_without_its_replay() {
+    let dir = temp("learner-only");
+    Run::create(toy(Algo::Visa, 640), &dir)
+        .unwrap()
+        .train(&mut Quiet)
+        .unwrap();
+    let full = Checkpoint::load(&dir).unwrap();
+    assert!(full.buffer.transitions() > 0);
+    std::fs::remove_file(dir.join("checkpoint.bin")).unwrap();
+    assert!(!Checkpoint::keeps_replay(&dir));
+    let lean = Checkpoint::load_learner(&dir).unwrap();
+    assert_eq!(lean.agent, full.agent);
+    assert_eq!(
+        (lean.config.clone(), lean.env_steps, lean.episodes, lean.iteration),
+        (full.config.clone(), full.env_steps, full.episodes, full.iteration)
+    );
+    assert_eq!(lean.buffer, visa_train::replay::ReplayBuffer::new(full.config.buffer));
+    let e = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
+    assert!(e.contains("keeps only its learner") && e.contains("--init-from"), "{e}");
+    let e = format!("{:#}", Run::resume(&dir).err().expect("refused"));
+    assert!(e.contains("keeps only its learner"), "{e}");
+    // A warm start from it is the same as one from the full checkpoint.
+    let run = Run::init_from(&dir, lean, toy(Algo::Visa, 320), &temp("learner-warm")).unwrap();
+    assert_eq!(run.state.agent, full.agent);
+    let _ = std::fs::remove_dir_all(&dir);
+}

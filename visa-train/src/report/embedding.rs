@@ -101,7 +101,7 @@ pub fn embedding(run_dir: &Path, out: &Path, goals: usize) -> Result<PathBuf> {
     use dclaw_sim::{Env, EnvConfig};
     use image::{Rgb, RgbImage};
     use visa_runtime::contract::JOINTS;
-    let ck = crate::run::Checkpoint::load(run_dir)?;
+    let ck = crate::run::Checkpoint::load_learner(run_dir)?;
     let agent = &ck.agent;
     if !agent.config.algo.is_contrastive() {
         bail!(

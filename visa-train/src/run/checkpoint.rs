@@ -1,4 +1,7 @@
-//! The on-disk checkpoint: everything a run needs to continue bit for bit.
+//! The on-disk checkpoint: everything a run needs to continue bit for bit, and beside it the
+//! same run without its replay buffer ([`LEARNER_FILE`]), a few MB instead of about 100: what
+//! evaluation, export and a warm start (`train --init-from`, `finetune --plant-from-logs`) read,
+//! small enough to keep where the full checkpoint is deleted.
 
 use std::fs;
 use std::io::Write;
@@ -63,10 +66,59 @@ const LAST_READER: [(&str, &str); 12] = [
     ("visa-train-checkpoint-v12", "b125012"),
 ];
 
+/// The full checkpoint's file name in a run directory.
+pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
+
+/// The learner-only checkpoint's file name: a [`Checkpoint`] whose replay buffer is empty (its
+/// capacity kept), written beside every full one.
+pub const LEARNER_FILE: &str = "learner.bin";
+
+/// The fields of a [`Checkpoint`] in its order, borrowed, so the learner-only file is encoded
+/// without copying the run: postcard writes a reference as the value, so these bytes decode
+/// as a `Checkpoint`.
+#[derive(Serialize)]
+struct Borrowed<'a> {
+    format: &'a str,
+    config: &'a TrainConfig,
+    agent: &'a Agent,
+    buffer: &'a ReplayBuffer,
+    env_steps: u64,
+    episodes: u64,
+    iteration: u64,
+    last_eval: &'a Option<Evaluation>,
+}
+
 impl Checkpoint {
-    /// Reads `DIR/checkpoint.bin`.
+    /// Reads `DIR/checkpoint.bin`, the whole run; a directory that keeps only its learner is
+    /// named as such, since it cannot continue bit for bit.
     pub fn load(dir: &Path) -> Result<Checkpoint> {
-        let path = dir.join("checkpoint.bin");
+        let path = dir.join(CHECKPOINT_FILE);
+        if !path.exists() && dir.join(LEARNER_FILE).exists() {
+            bail!(
+                "{} keeps only its learner ({LEARNER_FILE}: networks and optimisers, no replay buffer), so it cannot \
+                 continue bit for bit; start a new run from it with `train --init-from {}`",
+                dir.display(),
+                dir.display()
+            );
+        }
+        Self::read(&path)
+    }
+
+    /// Reads the run's learner: `DIR/checkpoint.bin` where it is kept, otherwise
+    /// `DIR/learner.bin`, whose replay buffer is empty. For what needs the networks only.
+    pub fn load_learner(dir: &Path) -> Result<Checkpoint> {
+        if Self::keeps_replay(dir) || !dir.join(LEARNER_FILE).exists() {
+            return Self::read(&dir.join(CHECKPOINT_FILE));
+        }
+        Self::read(&dir.join(LEARNER_FILE))
+    }
+
+    /// Whether `dir` holds the full checkpoint, replay buffer included.
+    pub fn keeps_replay(dir: &Path) -> bool {
+        dir.join(CHECKPOINT_FILE).exists()
+    }
+
+    fn read(path: &Path) -> Result<Checkpoint> {
         let bytes = fs::read(&path).with_context(|| format!("read checkpoint {}", path.display()))?;
         // The tag comes first, so another version is named before its body is decoded.
         if let Ok((format, _)) = postcard::take_from_bytes::<String>(&bytes) {
@@ -111,17 +163,34 @@ impl Checkpoint {
         Ok(ck)
     }
 
-    /// Writes `DIR/checkpoint.bin` atomically (a crash leaves the previous one).
+    /// Writes `DIR/checkpoint.bin` and then `DIR/learner.bin`, each atomically (a crash leaves
+    /// the previous one).
     pub fn save(&self, dir: &Path) -> Result<()> {
         let bytes = postcard::to_allocvec(self).context("encode checkpoint")?;
-        let tmp = dir.join("checkpoint.bin.tmp");
-        let mut f = fs::File::create(&tmp).with_context(|| format!("create {}", tmp.display()))?;
-        f.write_all(&bytes)
-            .and_then(|_| f.sync_all())
-            .with_context(|| format!("write {}", tmp.display()))?;
-        fs::rename(&tmp, dir.join("checkpoint.bin")).context("move the checkpoint into place")?;
-        Ok(())
+        write_atomic(dir, CHECKPOINT_FILE, &bytes)?;
+        let empty = ReplayBuffer::new(self.config.buffer);
+        let learner = Borrowed {
+            format: &self.format,
+            config: &self.config,
+            agent: &self.agent,
+            buffer: &empty,
+            env_steps: self.env_steps,
+            episodes: self.episodes,
+            iteration: self.iteration,
+            last_eval: &self.last_eval,
+        };
+        let bytes = postcard::to_allocvec(&learner).context("encode the learner checkpoint")?;
+        write_atomic(dir, LEARNER_FILE, &bytes)
     }
+}
+
+fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
+    let tmp = dir.join(format!("{name}.tmp"));
+    let mut f = fs::File::create(&tmp).with_context(|| format!("create {}", tmp.display()))?;
+    f.write_all(bytes)
+        .and_then(|_| f.sync_all())
+        .with_context(|| format!("write {}", tmp.display()))?;
+    fs::rename(&tmp, dir.join(name)).with_context(|| format!("move {name} into place"))
 }
 
 /// The v13 layout, read and brought forward: its run settings lack the gaps (v13 runs had none).

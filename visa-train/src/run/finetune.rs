@@ -652,7 +652,19 @@ pub fn finetune(
     if out.join("checkpoint.bin").exists() && out != from {
         bail!("{} already holds a run; choose another --out", out.display());
     }
-    let mut ck = Checkpoint::load(from)?;
+    // The simulated stage starts from the networks alone; mixing in the run's simulated
+    // replay needs the full checkpoint, and a run that kept only its learner is not silently
+    // fine-tuned on the logs alone.
+    let mut ck = Checkpoint::load_learner(from)?;
+    if !Checkpoint::keeps_replay(from) && config.sim_steps == 0 && config.sim_mix > 0.0 {
+        bail!(
+            "{} keeps only its learner ({}, no replay buffer): --sim-mix {} mixes in the run's simulated replay; \
+             pass --sim-mix 0 to fine-tune on the logs alone, or --plant-from-logs, which makes its own",
+            from.display(),
+            super::LEARNER_FILE,
+            config.sim_mix
+        );
+    }
     let ancestors = lineage(&ck, from)?;
     let rules = LogRules {
         task: ck.config.task()?.kind(),

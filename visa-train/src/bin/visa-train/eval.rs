@@ -6,7 +6,7 @@ use super::*;
 /// The arguments of `visa-train eval`.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// A run directory (its checkpoint.bin), or an exported model (`.visa`), which is
+    /// A run directory (its checkpoint.bin or learner.bin), or an exported model (`.visa`), which is
     /// evaluated through the runtime's own inference, as the robot runs it.
     pub(crate) dir: PathBuf,
     /// Episodes.
@@ -74,7 +74,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
             visa_runtime::model::Policy::load(b, &mut storage)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?,
         )),
-        None => Subject::Run(Box::new(run::Checkpoint::load(&dir)?)),
+        None => Subject::Run(Box::new(run::Checkpoint::load_learner(&dir)?)),
     };
     let own_task = match &subject {
         Subject::Run(ck) => ck.config.task()?,

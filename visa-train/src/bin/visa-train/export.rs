@@ -5,7 +5,7 @@ use super::*;
 /// The arguments of `visa-train export`.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// Run directory (holds checkpoint.bin).
+    /// Run directory (holds checkpoint.bin, or only learner.bin).
     pub(crate) dir: PathBuf,
     /// Output model file.
     #[arg(long)]
@@ -23,7 +23,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         "int8" | "i8" => DType::I8,
         other => bail!("unknown --dtype `{other}`: expected f32, f16 or int8"),
     };
-    let ck = run::Checkpoint::load(&dir)?;
+    let ck = run::Checkpoint::load_learner(&dir)?;
     let task = ck.config.task()?;
     let reference = visa_train::run::export::model_bytes(&ck.agent, task, DType::F32)?;
     let bytes = visa_train::run::export::model_bytes(&ck.agent, task, dtype)?;

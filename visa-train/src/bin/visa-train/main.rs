@@ -55,7 +55,8 @@ enum Command {
     /// paper's learner).
     /// Writes DIR/config.json, DIR/metrics.csv (one row per evaluation), DIR/curve.png and
     /// DIR/checkpoint.bin (networks, optimisers, RNG and replay buffer; `--resume DIR`
-    /// continues it exactly), and DIR/policy.visa, the exported actor.
+    /// continues it exactly), DIR/learner.bin (the same without the replay buffer, a few MB:
+    /// enough for eval, export and `--init-from`) and DIR/policy.visa, the exported actor.
     Train(Box<train::Args>),
     /// Evaluate a run's deterministic policy: success rate and final angle error.
     Eval(eval::Args),

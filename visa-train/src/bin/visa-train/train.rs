@@ -207,7 +207,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         None => {
             let source = match &args.init_from {
                 Some(dir) => {
-                    Some(run::Checkpoint::load(dir).with_context(|| format!("--init-from {}", dir.display()))?)
+                    Some(run::Checkpoint::load_learner(dir).with_context(|| format!("--init-from {}", dir.display()))?)
                 }
                 None => None,
             };
