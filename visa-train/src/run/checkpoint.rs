@@ -119,7 +119,7 @@ impl Checkpoint {
     }
 
     fn read(path: &Path) -> Result<Checkpoint> {
-        let bytes = fs::read(&path).with_context(|| format!("read checkpoint {}", path.display()))?;
+        let bytes = fs::read(path).with_context(|| format!("read checkpoint {}", path.display()))?;
         // The tag comes first, so another version is named before its body is decoded.
         if let Ok((format, _)) = postcard::take_from_bytes::<String>(&bytes) {
             if format == V13 {
