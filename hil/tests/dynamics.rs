@@ -143,12 +143,14 @@ fn paced_replies_take_their_wire_time() {
 }
 
 /// `hangup@T` closes the pty: the client sees an I/O error, not a hang; the link goes away.
+/// The hangup comes 1.5 s after the server starts, so a loaded CI machine has time to open
+/// the link and be answered first (a 0.6 s margin held so far, as tick_alloc's 1 s did not).
 #[test]
 fn served_hangup_unplugs_the_adapter() {
-    let server = common::Server::start("hangup", &["--robot", "dclaw", "--faults", "hangup@0.6s"]);
+    let server = common::Server::start("hangup", &["--robot", "dclaw", "--faults", "hangup@1.5s"]);
     let mut bus = Bus::new(SerialTransport::open(&server.link, 1_000_000).unwrap());
     bus.ping(10).unwrap();
-    std::thread::sleep(Duration::from_millis(800));
+    std::thread::sleep(Duration::from_millis(2000));
     let t = Instant::now();
     let e = bus.ping(10).unwrap_err();
     assert!(matches!(e, BusError::Io(_) | BusError::NoReply { .. }), "{e:?}");
