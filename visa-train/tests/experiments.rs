@@ -62,8 +62,25 @@ fn each_experiment_writes_data_plots_and_a_summary() {
             }
             assert!(summary.contains("dclaw-turn-uniform") && summary.contains("dclaw-screw-random"));
         }
+        if name == "gamma-sweep" {
+            for label in ["CRL g=0.99", "CRL g=0.9999", "ViSA g=0.99", "ViSA g=0.9999"] {
+                assert!(summary.contains(&format!("| {label} |")), "{summary}");
+            }
+        }
         if name == "sign" {
-            // Resuming a finished experiment trains nothing and reproduces the summary.
+            // Resuming a finished experiment trains nothing and reproduces the summary, also
+            // where the runs' checkpoints were deleted and only their learner.bin is left.
+            let mut deleted = 0;
+            for task in std::fs::read_dir(out.join("runs")).unwrap() {
+                for label in std::fs::read_dir(task.unwrap().path()).unwrap() {
+                    for seed in std::fs::read_dir(label.unwrap().path()).unwrap() {
+                        let ck = seed.unwrap().path().join("checkpoint.bin");
+                        std::fs::remove_file(&ck).unwrap();
+                        deleted += 1;
+                    }
+                }
+            }
+            assert_eq!(deleted, 5, "the five readings' runs");
             let o = smoke();
             assert!(o.status.success());
             assert!(

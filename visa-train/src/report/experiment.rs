@@ -16,7 +16,7 @@ use crate::replay::{strong_unbias, truncated_geometric, Augmentation};
 use crate::report::mean_std;
 use crate::report::mi::{run as mi_run, MiRow, MiSetup, Objective, Positives};
 use crate::report::plot::{mean_band, save_grid, Plot, Series};
-use crate::run::{metrics_column, read_metrics, Progress, Run, TrainConfig};
+use crate::run::{metrics_column, read_metrics, Checkpoint, Progress, Run, TrainConfig, LEARNER_FILE};
 
 /// The experiments, by command-line name.
 pub const NAMES: [&str; 6] = [
@@ -111,14 +111,16 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
             }
         }
         "gamma-sweep" => {
-            for g in [0.99, 0.999, 0.9999] {
-                add(Task::ScrewRandom, &format!("CRL g={g}"), {
-                    let mut l = learner(Algo::CrlCpc, t);
-                    l.sampling.gamma = g;
-                    l
-                });
+            // Fig. 5's claim is that CRL is sensitive to γ and ViSA is not: both are swept.
+            for (name, algo) in [("CRL", Algo::CrlCpc), ("ViSA", Algo::Visa)] {
+                for g in [0.99, 0.999, 0.9999] {
+                    add(Task::ScrewRandom, &format!("{name} g={g}"), {
+                        let mut l = learner(algo, t);
+                        l.sampling.gamma = g;
+                        l
+                    });
+                }
             }
-            add(Task::ScrewRandom, "ViSA", learner(Algo::Visa, t));
         }
         "augmentation" => {
             for aug in Augmentation::ALL {
@@ -146,19 +148,38 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
     Ok(runs)
 }
 
-/// Trains (or resumes) every planned run; `progress` sees the combined env steps.
+/// Trains (or resumes) every planned run; `progress` sees the combined env steps. A finished
+/// run whose checkpoint was deleted (its `learner.bin` kept) stands as it is; only a directory
+/// with neither file, which holds nothing a run could continue from, is cleared.
 pub fn train_all(runs: &[Planned], progress: &mut dyn Progress, mut on_start: impl FnMut(&Planned)) -> Result<()> {
     for r in runs {
-        let mut run = if r.dir.join("checkpoint.bin").exists() {
-            let mut run = Run::resume(&r.dir)?;
-            if run.state.config.learner != r.config.learner || run.state.config.task != r.config.task {
+        let same = |config: &crate::run::TrainConfig| -> Result<()> {
+            if config.learner != r.config.learner || config.task != r.config.task {
                 bail!(
                     "{} holds a run with other settings; remove it or use another --out",
                     r.dir.display()
                 );
             }
+            Ok(())
+        };
+        let mut run = if Checkpoint::keeps_replay(&r.dir) {
+            let mut run = Run::resume(&r.dir)?;
+            same(&run.state.config)?;
             run.state.config.env_steps = r.config.env_steps;
             run
+        } else if r.dir.join(LEARNER_FILE).exists() {
+            let kept = Checkpoint::load_learner(&r.dir)?;
+            same(&kept.config)?;
+            if kept.env_steps >= r.config.env_steps {
+                continue;
+            }
+            bail!(
+                "{} holds a run stopped at {} of {} env steps without its checkpoint ({LEARNER_FILE} only), \
+                 so it cannot continue; remove it to train it again",
+                r.dir.display(),
+                kept.env_steps,
+                r.config.env_steps
+            );
         } else {
             if r.dir.exists() {
                 std::fs::remove_dir_all(&r.dir).with_context(|| format!("clear {}", r.dir.display()))?;
