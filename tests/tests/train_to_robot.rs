@@ -241,49 +241,25 @@ fn train_export_deploy_log_finetune_redeploy() {
         !o.status.success() && err.contains("keeps only its learner") && err.contains("--init-from"),
         "{err}"
     );
-    let lean_out = |name: &str| root.join(name).to_str().unwrap().to_string();
-    let o = visa_train(&[
-        "finetune",
-        &first,
-        "--from",
-        l,
-        "--out",
-        &lean_out("lean-mix"),
-        "--updates",
-        "5",
-    ]);
+    // `finetune LOG --from LEAN --out ROOT/NAME FLAGS...`
+    let from_lean = |name: &str, flags: &[&str]| {
+        let out = root.join(name);
+        let mut args = vec!["finetune", first.as_str(), "--from", l, "--out", out.to_str().unwrap()];
+        args.extend(flags);
+        visa_train(&args)
+    };
+    let o = from_lean("lean-mix", &["--updates", "5"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("learner.bin") && err.contains("--sim-mix 0"),
         "{err}"
     );
     ok(
-        &visa_train(&[
-            "finetune",
-            &first,
-            "--from",
-            l,
-            "--out",
-            &lean_out("lean-logs"),
-            "--updates",
-            "5",
-            "--sim-mix",
-            "0",
-        ]),
+        &from_lean("lean-logs", &["--updates", "5", "--sim-mix", "0"]),
         "finetune from learner.bin on the logs alone",
     );
     ok(
-        &visa_train(&[
-            "finetune",
-            &first,
-            "--from",
-            l,
-            "--out",
-            &lean_out("lean-fitted"),
-            "--plant-from-logs",
-            "--sim-steps",
-            "640",
-        ]),
+        &from_lean("lean-fitted", &["--plant-from-logs", "--sim-steps", "640"]),
         "finetune --plant-from-logs from learner.bin",
     );
 
