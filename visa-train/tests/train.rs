@@ -125,7 +125,17 @@ fn damaged_checkpoints_are_refused_with_the_path() {
     assert!(Checkpoint::load(&dir).is_err());
     std::fs::remove_file(&path).unwrap();
     let e = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
-    assert!(e.contains("read checkpoint"), "{e}");
+    assert!(e.contains("keeps only its learner"), "{e}");
+    // A damaged learner file is refused by its own path, and with neither file the checkpoint
+    // that is missing is named.
+    let learner = dir.join("learner.bin");
+    let bytes = std::fs::read(&learner).unwrap();
+    std::fs::write(&learner, &bytes[..bytes.len() / 2]).unwrap();
+    let e = format!("{:#}", Checkpoint::load_learner(&dir).unwrap_err());
+    assert!(e.contains("learner.bin") && e.contains("truncated"), "{e}");
+    std::fs::remove_file(&learner).unwrap();
+    let e = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
+    assert!(e.contains("read checkpoint") && e.contains("checkpoint.bin"), "{e}");
     // A fresh run refuses to overwrite an existing one.
     let dir2 = temp("occupied");
     Run::create(toy(Algo::CrlCpc, 320), &dir2)
