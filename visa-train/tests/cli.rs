@@ -455,6 +455,7 @@ fn train_eval_export_and_curves_through_the_binary() {
         "metrics.csv",
         "curve.png",
         "checkpoint.bin",
+        "learner.bin",
         "policy.visa",
     ] {
         assert!(dir.join(f).exists(), "{f}");
