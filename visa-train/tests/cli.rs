@@ -613,6 +613,21 @@ fn train_eval_export_and_curves_through_the_binary() {
         serde_json::from_str(&std::fs::read_to_string(warm.join("init-from.json")).unwrap()).unwrap();
     assert_eq!(origin["from"], d, "{origin}");
     assert_eq!(origin["from_env_steps"], 640, "{origin}");
+
+    // `slim` writes learner.bin for a run that lacks it (one trained before it existed) and
+    // drops the checkpoint; the run still evaluates the same.
+    let before = run(&["eval", d, "--episodes", "3", "--json"]);
+    assert!(before.status.success(), "{}", String::from_utf8_lossy(&before.stderr));
+    std::fs::remove_file(dir.join("learner.bin")).unwrap();
+    let out = run(&["slim", d, "--drop-checkpoint"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("deleted"));
+    assert!(dir.join("learner.bin").exists() && !dir.join("checkpoint.bin").exists());
+    let after = run(&["eval", d, "--episodes", "3", "--json"]);
+    assert_eq!(before.stdout, after.stdout, "the same policy from learner.bin");
+    let out = run(&["slim", d]);
+    assert!(!out.status.success(), "nothing left to slim");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("keeps only its learner"));
 }
 
 #[test]

@@ -113,6 +113,11 @@ impl Checkpoint {
         Self::read(&dir.join(LEARNER_FILE))
     }
 
+    /// Reads `DIR/learner.bin` itself, whether or not the full checkpoint is there.
+    pub fn read_learner_file(dir: &Path) -> Result<Checkpoint> {
+        Self::read(&dir.join(LEARNER_FILE))
+    }
+
     /// Whether `dir` holds the full checkpoint, replay buffer included.
     pub fn keeps_replay(dir: &Path) -> bool {
         dir.join(CHECKPOINT_FILE).exists()
@@ -168,6 +173,11 @@ impl Checkpoint {
     pub fn save(&self, dir: &Path) -> Result<()> {
         let bytes = postcard::to_allocvec(self).context("encode checkpoint")?;
         write_atomic(dir, CHECKPOINT_FILE, &bytes)?;
+        self.save_learner(dir)
+    }
+
+    /// Writes `DIR/learner.bin` alone, atomically: the run without its replay buffer.
+    pub fn save_learner(&self, dir: &Path) -> Result<()> {
         let empty = ReplayBuffer::new(self.config.buffer);
         let learner = Borrowed {
             format: &self.format,

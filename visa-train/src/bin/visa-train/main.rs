@@ -27,6 +27,7 @@ mod plot_csv;
 mod render;
 mod robot_learn;
 mod sim_check;
+mod slim;
 mod train;
 
 #[derive(Parser, Debug)]
@@ -90,6 +91,10 @@ enum Command {
     /// Plot a column of a CSV file against another, one line per value of a label column
     /// (with --band: mean and ±1 std band over rows sharing x), e.g. the sim-to-real rounds.
     PlotCsv(plot_csv::Args),
+    /// Write learner.bin for runs that lack it (written before it existed), and with
+    /// --drop-checkpoint delete their 100 MB checkpoint.bin: eval, export, --init-from and
+    /// `finetune --plant-from-logs` read learner.bin; only a bit-for-bit resume needs the replay.
+    Slim(slim::Args),
     /// Write a run's actor as the runtime's compact postcard model.
     ///
     /// Reports the action error of f16 and int8 weights against f32 on the run's replayed states.
@@ -230,6 +235,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::PlotCsv(args) => plot_csv::run(args),
         Command::Curves(args) => curves::run(args),
         Command::Export(args) => export::run(args),
+        Command::Slim(args) => slim::run(args),
         Command::SimCheck(args) => sim_check::run(args),
         Command::BenchSim(args) => bench_sim::run(args),
         Command::BenchUpdate(args) => bench_update::run(args),
