@@ -5,7 +5,9 @@
 # friction — none of which sysid models):
 #   weak:          servo gain 1.2 N·m/rad (nominal 2), valve damping 0.2 N·m·s/rad (nominal 0.1)
 #   stiff:         valve friction 0.03 N·m (nominal 0) and damping 0.3 (3× nominal)
-#   misassembled:  every joint 0.05 rad off ROBEL's map (the user calibrates with ROBEL's)
+#   misassembled:  every joint 0.05 rad off ROBEL's map (the user calibrates with ROBEL's), and
+#                  its servos act on each goal 100 ms (one 10 Hz tick) after it is written, on
+#                  both drives (the ideal drive plus the latency; scripts/claws.sh's drive)
 # Each: `visa-calib excite` (scripted steps and valve coast-downs) then `visa-calib sysid`.
 #
 # usage: scripts/sysid_truth.sh [OUT_DIR]     (default results/sysid-truth)
@@ -31,7 +33,11 @@ for claw in weak stiff misassembled; do
     for drive in ideal realistic; do
         d="$OUT/$claw-$drive"
         rm -rf "$d"; mkdir -p "$d"
-        "$B/hil" serve --robot dclaw --calib "$t" --drive "$drive" --link "$d/claw" --pace > "$d/hil.log" 2>&1 &
+        spec=$drive
+        if [[ $claw == misassembled ]]; then
+            if [[ $drive == ideal ]]; then spec=latency=100ms; else spec=$(claw_drive "$claw"); fi
+        fi
+        "$B/hil" serve --robot dclaw --calib "$t" --drive "$spec" --link "$d/claw" --pace > "$d/hil.log" 2>&1 &
         hil=$!
         sleep 1
         "$B/visa-calib" excite --yes --port "$d/claw" --calib "$OUT/robel.toml" --out "$d/excite.mcap" > "$d/excite.txt" 2>&1
@@ -44,8 +50,11 @@ try:
     got = tomllib.load(open(sys.argv[2], "rb")).get("plant", {})
 except FileNotFoundError:
     got = {}
-nominal = {"kp": 2.0, "valve_damping": 0.1, "valve_friction": 0.0}
-for p in ["kp", "valve_damping", "valve_friction", "time_constant"]:
+nominal = {"kp": 2.0, "valve_damping": 0.1, "valve_friction": 0.0, "delay": 0.0}
+# The dead time is the drive's, not the calibration's: 100 ms on the mis-assembled claw.
+if sys.argv[3] == "misassembled":
+    truth = {**truth, "delay": 0.1}
+for p in ["kp", "valve_damping", "valve_friction", "delay", "time_constant"]:
     t = truth.get(p, nominal.get(p))
     g = got.get(p)
     err = "" if t in (None, 0.0) or g is None else f"{100 * (g - t) / t:+.1f}"
@@ -60,10 +69,10 @@ out = sys.argv[1]
 rows = list(csv.DictReader(open(f"{out}/recovery.csv")))
 lines = ["# What sysid recovers against the truth", "",
          "`scripts/sysid_truth.sh` (one excitation run per claw and drive; truth from the HIL claw's",
-         "calibration, nominal where the claw does not set it; the servo time constant has no truth:",
+         "calibration, nominal where the claw does not set it, and the dead time from its drive; the servo time constant has no truth:",
          "the virtual servo is not a first-order system).", "",
-         "| claw | drive | kp (truth → found) | valve damping | valve friction | time constant found |",
-         "|---|---|---|---|---|---|"]
+         "| claw | drive | kp (truth → found) | valve damping | valve friction | dead time (s) | time constant found |",
+         "|---|---|---|---|---|---|---|"]
 by = {}
 for r in rows:
     by.setdefault((r["claw"], r["drive"]), {})[r["parameter"]] = r
@@ -74,7 +83,7 @@ def cell(r):
     return f"{r['truth']} → {r['identified']}{e}"
 for (claw, drive), ps in by.items():
     tc = ps["time_constant"]["identified"] or "–"
-    lines.append(f"| {claw} | {drive} | {cell(ps['kp'])} | {cell(ps['valve_damping'])} | {cell(ps['valve_friction'])} | {tc} s |")
+    lines.append(f"| {claw} | {drive} | {cell(ps['kp'])} | {cell(ps['valve_damping'])} | {cell(ps['valve_friction'])} | {cell(ps['delay'])} | {tc} s |")
 open(f"{out}/summary.md", "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))
 EOF

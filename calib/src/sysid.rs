@@ -9,8 +9,11 @@
 //!   third weaker on the HIL's realistic drive, `results/sysid-truth`). The instantaneous
 //!   relation holds at any sampling rate, so runtime logs at 10 Hz serve as well as an
 //!   excitation run.
+//! - Dead time: a servo that acts on each goal late (a bus adapter's queue, a drive's latency)
+//!   is fitted against the goal written d samples before, for the d whose gain fit explains
+//!   the torque best; otherwise it reads as a much weaker gain.
 //! - Response time constant: the first-order fit q_{k+1} − q_k = α·(goal_k − q_k), with
-//!   α = 1 − exp(−Δt/τ).
+//!   α = 1 − exp(−Δt/τ), the goal taken after the dead time.
 //! - Valve hinge: coasting with its motor off, I·ω̇ = −b·ω − f·sign(ω); a fit of the finite-
 //!   difference acceleration on (ω, sign ω) with the model's inertia I gives damping b and
 //!   friction f.
@@ -166,6 +169,24 @@ pub fn fit_time_constant(q: &[f64], goal: &[f64], dt: f64) -> Option<(f64, f64)>
     Some((tau, rms))
 }
 
+/// The dead time whose servo fit explains the torque best: `fits[d]` is [`fit_servo`] on the
+/// samples paired with the goal written d samples before the one in force without a delay.
+/// The torque law is instantaneous, so only the goal the servo is really acting on fits it;
+/// a position response cannot tell a dead time from a second-order servo's slow start (on the
+/// HIL's prompt servos a first-order fit put 10–20 ms of dead time on some joints). Judged by
+/// the residual relative to the torque, a longer delay winning only by more than 1 %.
+pub fn best_dead_time(fits: &[Option<ServoFit>]) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (d, f) in fits.iter().enumerate() {
+        let Some(f) = f else { continue };
+        let rel = f.rms_residual / f.rms_torque.max(1e-12);
+        if best.is_none_or(|(_, b)| rel < 0.99 * b) {
+            best = Some((d, rel));
+        }
+    }
+    best.map(|b| b.0)
+}
+
 /// A valve-hinge fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ValveFit {
@@ -290,6 +311,41 @@ mod tests {
         let (t, rms) = fit_time_constant(&q, &goal, dt).unwrap();
         assert!((t - tau).abs() < 1e-3 && rms < 1e-3, "{t} {rms}");
         assert!(fit_time_constant(&q[..3], &goal[..3], dt).is_none());
+    }
+
+    /// Torque samples of a servo that acts on each goal `late` samples after it is written:
+    /// only the fit paired with that delay explains them, and a prompt servo's delay is zero.
+    #[test]
+    fn the_dead_time_is_the_delay_whose_gain_fit_explains_the_torque() {
+        let (kp, kd) = (1.4, 0.05);
+        let goal: Vec<f64> = (0..400).map(|k| 0.3 * ((k / 7) as f64 * 1.3).sin()).collect();
+        let q: Vec<f64> = (0..400).map(|k| 0.2 * (k as f64 * 0.05).cos()).collect();
+        let v: Vec<f64> = (0..400).map(|k| 0.4 * (k as f64 * 0.11).sin()).collect();
+        let fits_for = |late: usize| -> Vec<Option<ServoFit>> {
+            (0..=20)
+                .map(|d| {
+                    let samples: Vec<ServoSample> = (1 + d.max(late)..400)
+                        .map(|t| ServoSample {
+                            error: goal[t - 1 - d] - q[t],
+                            velocity: v[t],
+                            torque: kp * (goal[t - 1 - late] - q[t]) - kd * v[t],
+                        })
+                        .collect();
+                    fit_servo(&samples, 10.0)
+                })
+                .collect()
+        };
+        let late = fits_for(10);
+        assert_eq!(best_dead_time(&late), Some(10));
+        let f = late[10].unwrap();
+        assert!((f.kp - kp).abs() < 1e-6, "{f:?}");
+        assert!(
+            late[0].unwrap().kp < 0.8 * kp,
+            "read without it, the gain is low: {:?}",
+            late[0]
+        );
+        assert_eq!(best_dead_time(&fits_for(0)), Some(0));
+        assert_eq!(best_dead_time(&[None, None]), None);
     }
 
     #[test]

@@ -10,6 +10,7 @@ use visa_runtime::contract::{
     STATE_DIM,
 };
 
+use crate::deadtime::DeadTime;
 use crate::gaps::{EpisodeGaps, Gaps};
 use crate::model::DClawModel;
 use crate::sim::{Params, Sim};
@@ -47,7 +48,14 @@ pub struct PlantCentre {
     pub valve_damping: f64,
     /// Valve hinge friction loss, N·m (ROBEL: 0).
     pub valve_friction: f64,
+    /// Servo dead time, s (ROBEL: 0): each target acts this long after it is sent, rounded to
+    /// physics steps; up to [`MAX_DELAY_S`].
+    pub delay: f64,
 }
+
+/// The longest servo dead time the simulator takes, s: three control periods, the longest
+/// `visa-calib sysid` looks for. Longer would be a broken bus, not a plant to train for.
+pub const MAX_DELAY_S: f64 = 3.0 * CONTROL_PERIOD_S;
 
 impl Default for PlantCentre {
     fn default() -> Self {
@@ -56,6 +64,7 @@ impl Default for PlantCentre {
             kp: p.kp[0],
             valve_damping: p.valve_damping,
             valve_friction: p.valve_friction,
+            delay: 0.0,
         }
     }
 }
@@ -68,7 +77,20 @@ impl PlantCentre {
             kp: p.kp.unwrap_or(d.kp),
             valve_damping: p.valve_damping.unwrap_or(d.valve_damping),
             valve_friction: p.valve_friction.unwrap_or(d.valve_friction),
+            delay: p.delay.unwrap_or(d.delay),
         }
+    }
+
+    /// `Err` naming the dead time when it is longer than the simulator models.
+    pub fn check(&self) -> Result<(), String> {
+        if self.delay > MAX_DELAY_S + 1e-9 {
+            return Err(format!(
+                "plant.delay {:.0} ms: the simulator models servo dead times of up to {:.0} ms",
+                1000.0 * self.delay,
+                1000.0 * MAX_DELAY_S
+            ));
+        }
+        Ok(())
     }
 
     /// Simulator parameters with this centre and ROBEL's other values.
@@ -162,8 +184,9 @@ pub struct Env {
     noise: [f64; JOINTS + 1],
     /// This episode's draw of `config.gaps`.
     gaps: EpisodeGaps,
-    /// The servo targets in effect (what a latency keeps applying), in the true joint frame.
-    applied: [f64; JOINTS],
+    /// The servo targets in flight and in force (what a latency keeps applying), in the true
+    /// joint frame.
+    dead: DeadTime,
     /// The joints as last read through the encoders: with gaps on, the action transform sees
     /// these, as the controller on the robot does.
     seen_joints: [f64; JOINTS],
@@ -186,7 +209,7 @@ impl Env {
             last_action: [0.0; JOINTS],
             noise: [0.0; JOINTS + 1],
             gaps: EpisodeGaps::default(),
-            applied: [0.0; JOINTS],
+            dead: DeadTime::new(0, [0.0; JOINTS]),
             seen_joints: [0.0; JOINTS],
             active: false,
             diverged: 0,
@@ -271,6 +294,8 @@ impl Env {
         } else {
             EpisodeGaps::default()
         };
+        // The plant's dead time holds every target back, on top of any drawn latency.
+        self.gaps.latency_substeps += (self.config.plant.delay / self.config.dt).round() as usize;
         self.sim.set_params(params);
         self.noise = [0.0; JOINTS + 1];
         if self.config.random_dynamics {
@@ -285,7 +310,7 @@ impl Env {
             }
         }
         self.sim.reset(start.joints, start.valve);
-        self.applied = start.joints;
+        self.dead = DeadTime::new(self.gaps.latency_substeps, start.joints);
         self.goal = start.goal;
         self.goal_velocity = start.goal_velocity;
         self.last_action = [0.0; JOINTS];
@@ -294,13 +319,19 @@ impl Env {
         self.observe()
     }
 
+    /// Whether reads and steps go through the bus's imperfections: drawn gaps, or the plant's
+    /// dead time, which the gaps' latency path applies.
+    fn through_gaps(&self) -> bool {
+        self.config.gaps.any() || self.config.plant.delay > 0.0
+    }
+
     fn observe(&mut self) -> Observation {
         // The encoders' view: the one ticks <-> radians map the runtime and the HIL use.
         let q = self.sim.joints();
         let mut joints: [f64; JOINTS] = core::array::from_fn(|i| self.calib.quantize(i, q[i]));
         let v = &self.calib.valve;
         let mut valve = v.quantize(self.sim.valve());
-        if self.config.gaps.any() {
+        if self.through_gaps() {
             // Through the episode's miscalibrated, noisy encoders, then quantised as the real
             // ones report.
             for (i, q) in joints.iter_mut().enumerate() {
@@ -344,26 +375,21 @@ impl Env {
             self.goal += self.goal_velocity * CONTROL_PERIOD_S;
         }
         let mut diverged = false;
-        if self.config.gaps.any() {
+        if self.through_gaps() {
             // The target is computed in the encoders' frame, from what they read; the servo
             // reaches it in the true frame, off by the calibration's error, after the latency.
             let seen = self.transform.apply(&action, &self.seen_joints)?;
             let target: [f64; JOINTS] = core::array::from_fn(|i| seen[i] - self.gaps.offsets[i]);
             let substeps = self.gaps.substeps(&mut self.rng, self.config.substeps);
-            for k in 0..substeps {
-                if k == self.gaps.latency_substeps.min(substeps) {
-                    self.applied = target;
-                }
-                self.sim.set_ctrl(self.applied);
+            self.dead.send(target);
+            for _ in 0..substeps {
+                self.sim.set_ctrl(self.dead.step());
                 self.sim.step();
                 if !self.sim.is_sane() {
                     diverged = true;
                     break;
                 }
             }
-            // A latency of a whole (jitter-shortened) period: the target lands at the start
-            // of the next one.
-            self.applied = target;
         } else {
             let target = self.transform.apply(&action, &self.sim.joints())?;
             self.sim.set_ctrl(target);

@@ -23,6 +23,7 @@
 use rayon::prelude::*;
 use visa_runtime::contract::{ActionTransform, CONTROL_PERIOD_S, JOINTS, STATE_DIM, VALVE_IN_STATE};
 
+use crate::deadtime::DeadTime;
 use crate::env::{EnvConfig, PlantCentre};
 use crate::model::DClawModel;
 use crate::sim::Sim;
@@ -136,14 +137,17 @@ pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayEr
             sim.reset(e.joints[0], e.valve[0]);
             let (mut sj, mut sv, mut diverged) = (0.0, 0.0, false);
             let (mut last_j, mut last_v) = (0.0, 0.0);
+            // The plant's dead time: each target takes over this many physics steps after it
+            // is sent, as in the environment.
+            let mut dead = DeadTime::new((plant.delay / env.dt).round() as usize, e.joints[0]);
             for (t, a) in e.actions.iter().enumerate() {
                 if !diverged {
                     // The logged action is in range (the reader checked); a target the
                     // transform refuses holds the logged pose.
-                    let target = transform.apply(a, &e.joints[t]).unwrap_or(e.joints[t]);
-                    sim.set_ctrl(target);
+                    dead.send(transform.apply(a, &e.joints[t]).unwrap_or(e.joints[t]));
                     let held = e.held_s[t].min(MAX_HELD_PERIODS * CONTROL_PERIOD_S);
                     for _ in 0..(held / env.dt).round() as usize {
+                        sim.set_ctrl(dead.step());
                         sim.step();
                     }
                     if sim.is_sane() {
@@ -205,6 +209,8 @@ const DAMPING_RANGE: (f64, f64) = (0.005, 1.0);
 const FRICTION_RANGE: (f64, f64) = (0.0, 0.2);
 /// Grid points per parameter before refinement.
 const GRID: usize = 9;
+/// Dead times tried: 0 to one control period in quarters.
+const DELAY_GRID: usize = 5;
 /// Golden-section steps after the grid: the bracket shrinks to 0.618^12 ≈ 0.3 % of two grid
 /// cells, far below what the logs can tell apart.
 const REFINE: usize = 12;
@@ -271,10 +277,11 @@ fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f6
     (scale.from(best.0), best.1)
 }
 
-/// Replays of the whole set a fit runs: the gain's two searches and the gain each starts
-/// from, the valve's starting values and grid, its two rounds of two one-axis searches, and
-/// the replays before and after.
-pub const FIT_REPLAYS: usize = 2 * (SEARCH_REPLAYS + 1) + 1 + GRID * GRID + 4 * SEARCH_REPLAYS + 2;
+/// Replays of the whole set a fit runs: the starting plant, a gain search at each dead time of
+/// the grid, the valve's starting values and grid, its two rounds of two one-axis searches,
+/// the final gain search and the gain it starts from, and the replays before and after.
+pub const FIT_REPLAYS: usize =
+    1 + DELAY_GRID * SEARCH_REPLAYS + 1 + GRID * GRID + 4 * SEARCH_REPLAYS + SEARCH_REPLAYS + 1 + 2;
 /// Evaluations of one [`search`]: the grid, the two first golden-section points, the steps.
 const SEARCH_REPLAYS: usize = GRID + 2 + REFINE;
 
@@ -294,8 +301,9 @@ impl Replayer<'_> {
     }
 }
 
-/// Fits the servo gain, then the valve's damping and friction, then the gain again, to the
-/// replays of `episodes`, starting from `start`'s values. Costs [`FIT_REPLAYS`] (224) replays
+/// Fits the servo gain and its dead time, then the valve's damping and friction, then the
+/// gain again, to the replays of `episodes`, starting from `start`'s values. Costs
+/// [`FIT_REPLAYS`] (316) replays
 /// of the set (eighty 40-step episodes of a policy replay in about a second on one core);
 /// `progress` hears (done, total) after each.
 pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut dyn FnMut(usize, usize)) -> PlantFit {
@@ -316,7 +324,20 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut 
             plant.kp = kp;
         }
     };
-    fit_kp(&mut plant, &mut r);
+    // The gain and the dead time together: a latency the plant lacks reads as a weaker servo
+    // (and a weaker servo as a latency), so one at a time stalls between them. The gain is
+    // searched at each dead time of a grid of quarter periods.
+    let base = plant;
+    let mut best = r.replay(&base).joint_rms;
+    for k in 0..DELAY_GRID {
+        let delay = CONTROL_PERIOD_S * k as f64 / (DELAY_GRID - 1) as f64;
+        let (kp, v) = search(KP_RANGE, Scale::Log, &mut |kp| {
+            r.replay(&PlantCentre { kp, delay, ..base }).joint_rms
+        });
+        if v < best {
+            (best, plant.kp, plant.delay) = (v, kp, delay);
+        }
+    }
     // Damping and friction trade off against each other (both slow the valve), so a search
     // along one at a time stalls on the ridge between them: a grid over both first.
     let (d_lo, d_hi) = (Scale::Log.to(DAMPING_RANGE.0), Scale::Log.to(DAMPING_RANGE.1));
@@ -454,6 +475,7 @@ mod tests {
             kp: 1.2,
             valve_damping: 0.25,
             valve_friction: 0.03,
+            delay: 0.0,
         };
         let (timed, untimed): (Vec<_>, Vec<_>) = late_episodes_of(truth, 4, 4).into_iter().unzip();
         assert!(
@@ -532,6 +554,7 @@ mod tests {
             kp: 1.2,
             valve_damping: 0.2,
             valve_friction: 0.03,
+            delay: 0.0,
         };
         let eps = episodes_of(truth, 6, 1);
         let own = replay_error(&eps, &truth);
@@ -549,6 +572,7 @@ mod tests {
             kp: 1.2,
             valve_damping: 0.25,
             valve_friction: 0.03,
+            delay: 0.0,
         };
         let train = episodes_of(truth, 12, 2);
         let mut calls = Vec::new();
@@ -569,11 +593,33 @@ mod tests {
             "{fit:?}"
         );
         assert!((p.valve_friction - truth.valve_friction).abs() < 0.01, "{fit:?}");
+        assert_eq!(p.delay, 0.0, "a prompt servo is found prompt: {fit:?}");
         assert!(fit.after.joint_rms < 0.2 * fit.before.joint_rms, "{fit:?}");
         let held = episodes_of(truth, 6, 3);
         let (nominal, fitted) = (replay_error(&held, &PlantCentre::default()), replay_error(&held, &p));
         assert!(fitted.joint_rms < 0.2 * nominal.joint_rms, "{nominal:?} → {fitted:?}");
         assert!(fitted.valve_rms < nominal.valve_rms, "{nominal:?} → {fitted:?}");
+    }
+
+    /// A claw whose servos act a tick late: the fit finds the dead time, and the gain behind
+    /// it, which a fit without the dead time would put too low.
+    #[test]
+    fn the_fit_finds_a_dead_time() {
+        let truth = PlantCentre {
+            kp: 1.2,
+            delay: CONTROL_PERIOD_S,
+            ..PlantCentre::default()
+        };
+        let train = episodes_of(truth, 8, 4);
+        let fit = fit_plant(&train, PlantCentre::default(), &mut |_, _| {});
+        let p = fit.plant;
+        assert!((p.delay - CONTROL_PERIOD_S).abs() < 1e-9, "{fit:?}");
+        assert!((p.kp - truth.kp).abs() < 0.05 * truth.kp, "{fit:?}");
+        let prompt = replay_error(&train, &PlantCentre { delay: 0.0, ..p });
+        assert!(
+            fit.after.joint_rms < 0.5 * prompt.joint_rms,
+            "{fit:?} against {prompt:?}"
+        );
     }
 
     #[test]

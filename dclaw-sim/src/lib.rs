@@ -34,9 +34,11 @@
 //! the contact geometry of capsules and boxes, [`solver`] the constraint problem, [`sim`] the
 //! physics step, [`task`] and [`mod@env`] the tasks and the
 //! environment API, [`gaps`] the sim-to-real gaps an environment can randomise, [`traces`] the
-//! replay of MuJoCo's recorded episodes, [`fit`] the plant that best replays a robot's logs.
+//! replay of MuJoCo's recorded episodes, [`fit`] the plant that best replays a robot's logs,
+//! [`deadtime`] the servos' dead time both use.
 
 pub mod chain;
+pub mod deadtime;
 pub mod env;
 pub mod fit;
 pub mod gaps;
@@ -47,7 +49,7 @@ pub mod solver;
 pub mod task;
 pub mod traces;
 
-pub use env::{Env, EnvConfig, EnvError, Observation, PlantCentre, StepResult, VecEnv};
+pub use env::{Env, EnvConfig, EnvError, Observation, PlantCentre, StepResult, VecEnv, MAX_DELAY_S};
 pub use gaps::{Gap, Gaps};
 pub use model::DClawModel;
 pub use sim::{Params, Sim};

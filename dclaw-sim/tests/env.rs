@@ -211,6 +211,7 @@ fn the_plant_centre_sets_and_centres_the_dynamics() {
         kp: 1.0,
         valve_damping: 0.3,
         valve_friction: 0.01,
+        delay: 0.0,
     };
     let mut env = Env::new(EnvConfig {
         plant: centre,
@@ -233,4 +234,47 @@ fn the_plant_centre_sets_and_centres_the_dynamics() {
         assert!((0.005..=0.015).contains(&p.valve_friction), "{}", p.valve_friction);
     }
     assert_eq!(PlantCentre::default().params(), dclaw_sim::Params::default());
+}
+
+/// A plant's dead time of two control periods holds each target back two periods: the fingers
+/// do not move in the two steps after a target is first sent and do in the third, where a
+/// prompt plant moves at once; a dead time longer than the simulator models is refused by name.
+#[test]
+fn a_plant_dead_time_holds_each_target_back() {
+    use dclaw_sim::{PlantCentre, MAX_DELAY_S};
+    let late = PlantCentre {
+        delay: 0.2,
+        ..PlantCentre::default()
+    };
+    assert_eq!(late.check(), Ok(()));
+    let mut prompt = Env::new(EnvConfig::new(Task::TurnFixed));
+    let mut slow = Env::new(EnvConfig {
+        plant: late,
+        ..EnvConfig::new(Task::TurnFixed)
+    });
+    let (a, b) = (prompt.reset(3).state, slow.reset(3).state);
+    assert_eq!(a, b, "the same start");
+    let moved = |s: &[f32], from: &[f32]| (0..9).map(|i| (s[i] - from[i]).abs()).fold(0.0f32, f32::max);
+    let action = [0.8f32; 9];
+    let pa = prompt.step(&action).unwrap().observation.state;
+    assert!(moved(&pa, &a) > 0.1, "the prompt plant moves: {}", moved(&pa, &a));
+    // The late plant's first two periods are the prompt one's with the start pose held.
+    let mut held = Env::new(EnvConfig::new(Task::TurnFixed));
+    held.reset(3);
+    let half = visa_runtime::contract::ActionTransform::dclaw().half_range;
+    let hold: [f32; 9] = core::array::from_fn(|i| ((b[i] as f64 / half[i]) as f32).clamp(-1.0, 1.0));
+    for period in 1..=2 {
+        let ph = held.step(&hold).unwrap().observation.state;
+        let pb = slow.step(&action).unwrap().observation.state;
+        let d = moved(&pb, &ph);
+        assert!(d < 2e-3, "period {period}: the late plant holds ({d} from holding)");
+    }
+    let pb = slow.step(&action).unwrap().observation.state;
+    assert!(moved(&pb, &b) > 0.1, "and then moves: {}", moved(&pb, &b));
+    let too_late = PlantCentre {
+        delay: 2.0 * MAX_DELAY_S,
+        ..PlantCentre::default()
+    };
+    let err = too_late.check().unwrap_err();
+    assert!(err.contains("plant.delay 600 ms"), "{err}");
 }

@@ -317,6 +317,8 @@ fn sysid_recovers_an_off_nominal_plant() {
     assert!((kp - 1.4).abs() < 0.14, "kp {kp}\n{text}");
     assert!((damping - 0.05).abs() < 0.005, "valve damping {damping}\n{text}");
     assert!(plant.time_constant.is_some_and(|t| t > 0.0 && t < 1.0), "{plant:?}");
+    // This claw's servos act on a goal at once.
+    assert!(plant.delay.is_some_and(|d| d < 0.02), "{plant:?}\n{text}");
 
     // A runtime log of a few episodes: the gain alone.
     let m = temp("sysid-policy.visa");
@@ -347,4 +349,44 @@ fn sysid_recovers_an_off_nominal_plant() {
     let kp = plant.kp.unwrap();
     assert!((kp - 1.4).abs() < 0.14, "kp from a runtime log {kp}");
     assert_eq!(plant.valve_damping, None);
+    // And the dead time: none on this claw.
+    assert!(plant.delay.is_some_and(|d| d < 0.05), "{plant:?}");
+    drop(hil);
+
+    // A claw whose servos act on each goal 100 ms after it is written: sysid finds the dead
+    // time, and with it the gain (read against the goal in force, not the one just written).
+    let late = Hil::dclaw(
+        "sysid-late",
+        &[
+            "--pace",
+            "--calib",
+            truth_file.to_str().unwrap(),
+            "--drive",
+            "latency=100ms",
+        ],
+    );
+    let log = temp("sysid-late-excite.mcap");
+    let o = Command::new(&calib_bin)
+        .args(["excite", "--yes", "--port"])
+        .arg(&late.link)
+        .arg("--out")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(&calib_bin)
+        .arg("sysid")
+        .arg(&log)
+        .arg("--out")
+        .arg(&identified)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("dead time") && text.contains(" ms"), "{text}");
+    let plant = Calibration::load(&identified).unwrap().plant.expect("a plant block");
+    let delay = plant.delay.expect("a dead time");
+    assert!((0.08..=0.13).contains(&delay), "dead time {delay}\n{text}");
+    let kp = plant.kp.unwrap();
+    assert!((kp - 1.4).abs() < 0.14, "kp behind a dead time {kp}\n{text}");
 }

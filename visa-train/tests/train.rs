@@ -166,6 +166,7 @@ fn a_warm_start_begins_with_the_sources_learner_and_a_fresh_buffer() {
         kp: 1.2,
         valve_damping: 0.2,
         valve_friction: 0.0,
+        delay: 0.0,
     });
     let mut run = Run::init_from(&src, source.clone(), config.clone(), &dst).unwrap();
     assert_eq!(run.state.agent, source.agent, "the source's learner, untouched");

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context, Result};
-use calib::sysid::{fit_servo, fit_time_constant, fit_valve, ServoFit, ServoSample, ValveFit};
+use calib::sysid::{best_dead_time, fit_servo, fit_time_constant, fit_valve, ServoFit, ServoSample, ValveFit};
 use calib::{Calibration, PlantParams, JOINT_NAMES};
 use dynamixel::bus::{retry_transient, Bus};
 use dynamixel::table;
@@ -382,6 +382,49 @@ pub struct JointId {
     pub servo: Option<ServoFit>,
     /// First-order time constant, s, and its RMS one-step error, rad.
     pub time_constant: Option<(f64, f64)>,
+    /// Dead time, s: how long after a goal is written the servo acts on it (with the gain fit).
+    pub delay: Option<f64>,
+}
+
+/// The longest servo dead time `sysid` looks for, s: three 10 Hz control periods.
+pub const MAX_DEAD_TIME_S: f64 = dclaw_sim::MAX_DELAY_S;
+
+/// One joint's gap-free run of ticks in one episode.
+#[derive(Debug, Clone)]
+struct Run {
+    /// Position, rad.
+    q: Vec<f64>,
+    /// The goal written right after each sample's read, rad.
+    goal: Vec<f64>,
+    /// Velocity, rad/s.
+    velocity: Vec<f64>,
+    /// Motor torque, N·m.
+    torque: Vec<f64>,
+    /// Sample interval, s.
+    dt: f64,
+    /// The servo's Velocity Limit, rad/s.
+    v_limit: f64,
+}
+
+impl Run {
+    /// The delay `delay` s in this run's samples.
+    fn samples_of(&self, delay: f64) -> usize {
+        (delay / self.dt).round() as usize
+    }
+
+    /// The gain fit's samples: tick t against the goal in force over (t − 1, t], which a servo
+    /// `delay` s late was written at tick t − 1 − delay/dt. Near Velocity Limit the servo
+    /// tapers its drive, so those samples would misstate the gain and are left out.
+    fn servo_samples(&self, delay: f64) -> impl Iterator<Item = ServoSample> + '_ {
+        let d = self.samples_of(delay);
+        (1 + d..self.q.len())
+            .filter(|&t| self.velocity[t].abs() <= 0.8 * self.v_limit)
+            .map(move |t| ServoSample {
+                error: self.goal[t - 1 - d] - self.q[t],
+                velocity: self.velocity[t],
+                torque: self.torque[t],
+            })
+    }
 }
 
 /// What `sysid` found.
@@ -439,7 +482,7 @@ impl Identification {
                     .filter_map(|j| j.time_constant.map(|t| t.0))
                     .collect(),
             ),
-            delay: None,
+            delay: median(self.joints.iter().filter_map(|j| j.delay).collect()),
             valve_damping: self.valve.map(|v| v.damping),
             // A hinge with no friction fits to a small number of either sign. Within three
             // standard errors of zero (the regressor is sign ω, so the error is about
@@ -464,10 +507,8 @@ pub fn identify(
 ) -> Result<Identification> {
     let mut warnings = Vec::new();
     let mut calibration: Option<Calibration> = calib_override.cloned();
-    let mut servo: Vec<Vec<ServoSample>> = vec![Vec::new(); 9];
-    // Per joint: (positions, goals, sample interval) of each episode.
-    type Response = (Vec<f64>, Vec<f64>, f64);
-    let mut responses: Vec<Vec<Response>> = vec![Vec::new(); 9];
+    // Per joint: its gap-free runs of ticks, every episode's.
+    let mut runs: Vec<Vec<Run>> = vec![Vec::new(); 9];
     let mut coasts: Vec<Vec<(f64, f64)>> = Vec::new();
     for path in logs {
         let name = path.display();
@@ -544,25 +585,21 @@ pub fn identify(
             // Each gap-free run of ticks on its own: a sample pairs tick t with tick t − 1.
             let segments: Vec<_> = e.segments().into_iter().map(|r| r.start..r.end.min(n)).collect();
             for (k, jc) in c.joints.iter().enumerate() {
-                // The servo tapers its drive near Velocity Limit: those samples misstate the gain.
                 let v_limit = VelocityUnits(jc.model.default_value(&table::VELOCITY_LIMIT))
                     .to_rad_per_sec()
                     .0 as f64;
-                for t in segments.iter().flat_map(|r| r.start + 1..r.end) {
-                    let v = e.velocities[t][k] as f64 * jc.scale;
-                    if v.abs() > 0.8 * v_limit {
-                        continue;
-                    }
-                    servo[k].push(ServoSample {
-                        error: e.targets[t - 1][k] as f64 - e.joints[t][k] as f64,
-                        velocity: v,
-                        torque: e.currents_ma[t][k] as f64 / 1000.0 * torque_constant * jc.scale,
+                for r in &segments {
+                    runs[k].push(Run {
+                        q: e.joints[r.clone()].iter().map(|q| q[k] as f64).collect(),
+                        goal: e.targets[r.clone()].iter().map(|g| g[k] as f64).collect(),
+                        velocity: e.velocities[r.clone()].iter().map(|v| v[k] as f64 * jc.scale).collect(),
+                        torque: e.currents_ma[r.clone()]
+                            .iter()
+                            .map(|i| i[k] as f64 / 1000.0 * torque_constant * jc.scale)
+                            .collect(),
+                        dt,
+                        v_limit,
                     });
-                }
-                for r in segments.iter().filter(|r| r.len() >= 3) {
-                    let q: Vec<f64> = e.joints[r.clone()].iter().map(|q| q[k] as f64).collect();
-                    let g: Vec<f64> = e.targets[r.clone()].iter().map(|g| g[k] as f64).collect();
-                    responses[k].push((q, g, dt));
                 }
             }
         }
@@ -579,22 +616,48 @@ pub fn identify(
     for (k, jc) in calibration.joints.iter().enumerate() {
         let ma = jc.model.milliamps_per_unit() as f64;
         let limit = jc.model.default_value(&table::CURRENT_LIMIT) as f64 * ma / 1000.0 * torque_constant;
-        let fit = fit_servo(&servo[k], limit);
-        if fit.is_none() {
-            warnings.push(format!("{}: not enough excitation to fit its gain", JOINT_NAMES[k]));
-        }
-        // The time constant over all of the joint's segments, pooled.
-        let mut taus = Vec::new();
-        for (q, g, dt) in &responses[k] {
-            if let Some(t) = fit_time_constant(q, g, *dt) {
-                taus.push(t);
+        // The gain at every candidate dead time, in steps of the finest sample interval; the
+        // one that explains the torque best is the servo's.
+        let step = runs[k].iter().map(|r| r.dt).fold(f64::INFINITY, f64::min);
+        let delays: Vec<f64> = if step.is_finite() && step > 0.0 {
+            (0..=(MAX_DEAD_TIME_S / step).round() as usize)
+                .map(|d| d as f64 * step)
+                .collect()
+        } else {
+            vec![0.0]
+        };
+        let fits: Vec<Option<ServoFit>> = delays
+            .iter()
+            .map(|&delay| {
+                let samples: Vec<ServoSample> = runs[k].iter().flat_map(|r| r.servo_samples(delay)).collect();
+                fit_servo(&samples, limit)
+            })
+            .collect();
+        let chosen = best_dead_time(&fits);
+        let (fit, delay) = match chosen {
+            Some(d) => (fits[d], Some(delays[d])),
+            None => {
+                warnings.push(format!("{}: not enough excitation to fit its gain", JOINT_NAMES[k]));
+                (None, None)
             }
-        }
+        };
+        // The time constant over all of the joint's runs, each with the goal taken after the
+        // dead time; the median.
+        let mut taus: Vec<(f64, f64)> = runs[k]
+            .iter()
+            .filter(|r| r.q.len() >= 3)
+            .filter_map(|r| {
+                let d = r.samples_of(delay.unwrap_or(0.0));
+                let goal: Vec<f64> = (0..r.goal.len()).map(|t| r.goal[t.saturating_sub(d)]).collect();
+                fit_time_constant(&r.q, &goal, r.dt)
+            })
+            .collect();
         taus.sort_by(|a, b| a.0.total_cmp(&b.0));
         joints.push(JointId {
             name: JOINT_NAMES[k],
             servo: fit,
             time_constant: taus.get(taus.len() / 2).copied(),
+            delay,
         });
     }
     let inertia = dclaw_sim::DClawModel::robel().valve.inertia;

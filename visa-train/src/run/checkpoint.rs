@@ -43,11 +43,15 @@ pub struct Checkpoint {
 /// layer normalisation; v8: the claw-symmetry augmentation and the collection horizon; v9: the
 /// mirror augmentation; v10: the valve's spoke shifts; v11: the critics' own hidden widths;
 /// v12: the options measured as not helping removed (their fields and branches); v13: the
-/// learner settings grouped by concern; v14: the sim-to-real gaps (`train --robust`).
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v14";
+/// learner settings grouped by concern; v14: the sim-to-real gaps (`train --robust`); v15: the
+/// plant's servo dead time.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v15";
 
 /// v13, which this build also reads: v14 less the gaps, which a v13 run did not have.
 const V13: &str = "visa-train-checkpoint-v13";
+
+/// v14, which this build also reads: v15 less the plant's dead time (v14 plants had none).
+const V14: &str = "visa-train-checkpoint-v14";
 
 /// The last commit of this repository whose `visa-train` reads each older format, to name in
 /// the refusal: a run in one of them resumes with that build.
@@ -127,11 +131,18 @@ impl Checkpoint {
         let bytes = fs::read(path).with_context(|| format!("read checkpoint {}", path.display()))?;
         // The tag comes first, so another version is named before its body is decoded.
         if let Ok((format, _)) = postcard::take_from_bytes::<String>(&bytes) {
-            if format == V13 {
-                let old: v13::Checkpoint = postcard::from_bytes(&bytes).with_context(|| {
-                    format!("{} is not a {V13} checkpoint (truncated or corrupted)", path.display())
+            let old = match format.as_str() {
+                V13 => Some(old::read::<old::ConfigV13>(&bytes)),
+                V14 => Some(old::read::<old::ConfigV14>(&bytes)),
+                _ => None,
+            };
+            if let Some(ck) = old {
+                let ck = ck.with_context(|| {
+                    format!(
+                        "{} is not a {format} checkpoint (truncated or corrupted)",
+                        path.display()
+                    )
                 })?;
-                let ck = old.into_current();
                 ck.config
                     .validate()
                     .with_context(|| format!("checkpoint {}", path.display()))?;
@@ -203,8 +214,10 @@ fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
     fs::rename(&tmp, dir.join(name)).with_context(|| format!("move {name} into place"))
 }
 
-/// The v13 layout, read and brought forward: its run settings lack the gaps (v13 runs had none).
-mod v13 {
+/// The older layouts this build reads and brings forward: v13 (no gaps, a plant without its
+/// dead time) and v14 (the gaps, the same plant). Each differs from the current one only in
+/// the run settings, so one checkpoint shape serves, generic over them.
+mod old {
     use serde::Deserialize;
 
     use super::super::eval::Evaluation;
@@ -214,9 +227,9 @@ mod v13 {
 
     #[derive(Deserialize)]
     #[cfg_attr(test, derive(serde::Serialize))]
-    pub(super) struct Checkpoint {
+    struct Checkpoint<C> {
         format: String,
-        config: Config,
+        config: C,
         agent: Agent,
         buffer: ReplayBuffer,
         env_steps: u64,
@@ -225,10 +238,30 @@ mod v13 {
         last_eval: Option<Evaluation>,
     }
 
-    /// [`TrainConfig`] without `gaps`, field for field in its order.
+    /// The plant before v15: no dead time.
     #[derive(Deserialize)]
     #[cfg_attr(test, derive(serde::Serialize))]
-    struct Config {
+    struct PlantV14 {
+        kp: f64,
+        valve_damping: f64,
+        valve_friction: f64,
+    }
+
+    impl PlantV14 {
+        fn current(self) -> Plant {
+            Plant {
+                kp: self.kp,
+                valve_damping: self.valve_damping,
+                valve_friction: self.valve_friction,
+                delay: 0.0,
+            }
+        }
+    }
+
+    /// [`TrainConfig`] of v13: without `gaps`, field for field in its order.
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    pub(super) struct ConfigV13 {
         task: String,
         random_dynamics: bool,
         env_steps: u64,
@@ -240,51 +273,125 @@ mod v13 {
         checkpoint_every: u64,
         eval_episodes: usize,
         buffer: usize,
-        plant: Option<Plant>,
+        plant: Option<PlantV14>,
         learner: LearnerConfig,
     }
 
-    impl Checkpoint {
-        /// The same run in the current format, its format tag renewed.
-        pub(super) fn into_current(self) -> super::Checkpoint {
-            debug_assert_eq!(self.format, super::V13);
-            let c = self.config;
-            super::Checkpoint {
-                format: super::CHECKPOINT_FORMAT.to_string(),
-                config: TrainConfig {
-                    task: c.task,
-                    random_dynamics: c.random_dynamics,
-                    env_steps: c.env_steps,
-                    seed: c.seed,
-                    envs: c.envs,
-                    warmup: c.warmup,
-                    utd: c.utd,
-                    eval_every: c.eval_every,
-                    checkpoint_every: c.checkpoint_every,
-                    eval_episodes: c.eval_episodes,
-                    buffer: c.buffer,
-                    plant: c.plant,
-                    gaps: dclaw_sim::Gaps::NONE,
-                    learner: c.learner,
-                },
-                agent: self.agent,
-                buffer: self.buffer,
+    /// [`TrainConfig`] of v14: the plant without its dead time.
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    pub(super) struct ConfigV14 {
+        task: String,
+        random_dynamics: bool,
+        env_steps: u64,
+        seed: u64,
+        envs: usize,
+        warmup: u64,
+        utd: f64,
+        eval_every: u64,
+        checkpoint_every: u64,
+        eval_episodes: usize,
+        buffer: usize,
+        plant: Option<PlantV14>,
+        gaps: dclaw_sim::Gaps,
+        learner: LearnerConfig,
+    }
+
+    /// An old run's settings, brought forward.
+    pub(super) trait Config: for<'de> Deserialize<'de> {
+        /// The format tag of the checkpoints that hold these settings.
+        const FORMAT: &'static str;
+        fn current(self) -> TrainConfig;
+    }
+
+    impl Config for ConfigV13 {
+        const FORMAT: &'static str = super::V13;
+        fn current(self) -> TrainConfig {
+            ConfigV14 {
+                task: self.task,
+                random_dynamics: self.random_dynamics,
                 env_steps: self.env_steps,
-                episodes: self.episodes,
-                iteration: self.iteration,
-                last_eval: self.last_eval,
+                seed: self.seed,
+                envs: self.envs,
+                warmup: self.warmup,
+                utd: self.utd,
+                eval_every: self.eval_every,
+                checkpoint_every: self.checkpoint_every,
+                eval_episodes: self.eval_episodes,
+                buffer: self.buffer,
+                plant: self.plant,
+                gaps: dclaw_sim::Gaps::NONE,
+                learner: self.learner,
+            }
+            .current()
+        }
+    }
+
+    impl Config for ConfigV14 {
+        const FORMAT: &'static str = super::V14;
+        fn current(self) -> TrainConfig {
+            TrainConfig {
+                task: self.task,
+                random_dynamics: self.random_dynamics,
+                env_steps: self.env_steps,
+                seed: self.seed,
+                envs: self.envs,
+                warmup: self.warmup,
+                utd: self.utd,
+                eval_every: self.eval_every,
+                checkpoint_every: self.checkpoint_every,
+                eval_episodes: self.eval_episodes,
+                buffer: self.buffer,
+                plant: self.plant.map(PlantV14::current),
+                gaps: self.gaps,
+                learner: self.learner,
             }
         }
     }
 
-    /// The v13 bytes of a current checkpoint that has no gaps: what v13's build wrote.
+    /// An old checkpoint as the same run in the current format, its format tag renewed.
+    pub(super) fn read<C: Config>(bytes: &[u8]) -> anyhow::Result<super::Checkpoint> {
+        let old: Checkpoint<C> = postcard::from_bytes(bytes)?;
+        anyhow::ensure!(old.format == C::FORMAT, "its tag `{}` is not {}", old.format, C::FORMAT);
+        Ok(super::Checkpoint {
+            format: super::CHECKPOINT_FORMAT.to_string(),
+            config: old.config.current(),
+            agent: old.agent,
+            buffer: old.buffer,
+            env_steps: old.env_steps,
+            episodes: old.episodes,
+            iteration: old.iteration,
+            last_eval: old.last_eval,
+        })
+    }
+
+    /// The v13 or v14 bytes (`format`) of a current checkpoint that either could have written:
+    /// no dead time, and for v13 no gaps.
     #[cfg(test)]
-    pub(super) fn bytes_of(ck: &super::Checkpoint) -> Vec<u8> {
-        assert_eq!(ck.config.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
+    pub(super) fn bytes_of(ck: &super::Checkpoint, format: &str) -> Vec<u8> {
         let c = ck.config.clone();
-        let old = Checkpoint {
-            format: super::V13.to_string(),
-            config: Config {
+        assert!(c.plant.is_none_or(|p| p.delay == 0.0), "neither had a dead time");
+        let plant = c.plant.map(|p| PlantV14 {
+            kp: p.kp,
+            valve_damping: p.valve_damping,
+            valve_friction: p.valve_friction,
+        });
+        fn with<C: serde::Serialize>(ck: &super::Checkpoint, format: &str, config: C) -> Vec<u8> {
+            let old = Checkpoint {
+                format: format.to_string(),
+                config,
+                agent: ck.agent.clone(),
+                buffer: ck.buffer.clone(),
+                env_steps: ck.env_steps,
+                episodes: ck.episodes,
+                iteration: ck.iteration,
+                last_eval: ck.last_eval,
+            };
+            postcard::to_allocvec(&old).unwrap()
+        }
+        if format == super::V13 {
+            assert_eq!(c.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
+            let config = ConfigV13 {
                 task: c.task,
                 random_dynamics: c.random_dynamics,
                 env_steps: c.env_steps,
@@ -296,17 +403,30 @@ mod v13 {
                 checkpoint_every: c.checkpoint_every,
                 eval_episodes: c.eval_episodes,
                 buffer: c.buffer,
-                plant: c.plant,
+                plant,
                 learner: c.learner,
-            },
-            agent: ck.agent.clone(),
-            buffer: ck.buffer.clone(),
-            env_steps: ck.env_steps,
-            episodes: ck.episodes,
-            iteration: ck.iteration,
-            last_eval: ck.last_eval,
-        };
-        postcard::to_allocvec(&old).unwrap()
+            };
+            with(ck, format, config)
+        } else {
+            assert_eq!(format, super::V14);
+            let config = ConfigV14 {
+                task: c.task,
+                random_dynamics: c.random_dynamics,
+                env_steps: c.env_steps,
+                seed: c.seed,
+                envs: c.envs,
+                warmup: c.warmup,
+                utd: c.utd,
+                eval_every: c.eval_every,
+                checkpoint_every: c.checkpoint_every,
+                eval_episodes: c.eval_episodes,
+                buffer: c.buffer,
+                plant,
+                gaps: c.gaps,
+                learner: c.learner,
+            };
+            with(ck, format, config)
+        }
     }
 }
 
@@ -316,18 +436,26 @@ mod tests {
     use crate::learners::{Algo, LearnerConfig};
     use dclaw_sim::Task;
 
-    /// A v13 checkpoint (a run from before the gaps) loads as the same run with no gaps, so it
-    /// resumes with this build; a v13 file cut short is named as such.
+    /// A v13 checkpoint (a run from before the gaps) and a v14 one (from before the plant's
+    /// dead time) load as the same run with no gaps and no dead time, so they resume with this
+    /// build; an old file cut short is named as such.
     #[test]
-    fn a_v13_checkpoint_loads_as_the_same_run_without_gaps() {
-        let dir = std::env::temp_dir().join(format!("visa-ck-v13-{}", std::process::id()));
+    fn old_checkpoints_load_as_the_same_run() {
+        let dir = std::env::temp_dir().join(format!("visa-ck-old-{}", std::process::id()));
         let _ = fs::remove_dir_all(&dir);
         fs::create_dir_all(&dir).unwrap();
         let mut learner = LearnerConfig::new(Algo::CrlCpc);
         learner.networks.hidden = vec![8, 8];
+        let mut config = TrainConfig::new(Task::TurnUniform, learner.clone());
+        config.plant = Some(crate::run::Plant {
+            kp: 1.2,
+            valve_damping: 0.2,
+            valve_friction: 0.01,
+            delay: 0.0,
+        });
         let ck = Checkpoint {
             format: CHECKPOINT_FORMAT.to_string(),
-            config: TrainConfig::new(Task::TurnUniform, learner.clone()),
+            config,
             agent: Agent::new(learner, 3),
             buffer: ReplayBuffer::new(100),
             env_steps: 1234,
@@ -335,12 +463,14 @@ mod tests {
             iteration: 5,
             last_eval: None,
         };
-        let bytes = v13::bytes_of(&ck);
-        fs::write(dir.join("checkpoint.bin"), &bytes).unwrap();
-        assert_eq!(Checkpoint::load(&dir).unwrap(), ck);
-        fs::write(dir.join("checkpoint.bin"), &bytes[..bytes.len() / 2]).unwrap();
-        let err = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
-        assert!(err.contains("is not a visa-train-checkpoint-v13 checkpoint"), "{err}");
+        for format in [V13, V14] {
+            let bytes = old::bytes_of(&ck, format);
+            fs::write(dir.join("checkpoint.bin"), &bytes).unwrap();
+            assert_eq!(Checkpoint::load(&dir).unwrap(), ck, "{format}");
+            fs::write(dir.join("checkpoint.bin"), &bytes[..bytes.len() / 2]).unwrap();
+            let err = format!("{:#}", Checkpoint::load(&dir).unwrap_err());
+            assert!(err.contains(&format!("is not a {format} checkpoint")), "{err}");
+        }
         let _ = fs::remove_dir_all(&dir);
     }
 }

@@ -461,11 +461,6 @@ fn simulated_stage(
         "fitting the plant to the logs".to_string()
     });
     let fit = dclaw_sim::fit::fit_plant(&train_fit, start, &mut |done, total| progress.fitting(done, total));
-    let as_plant = |c: dclaw_sim::PlantCentre| crate::run::Plant {
-        kp: c.kp,
-        valve_damping: c.valve_damping,
-        valve_friction: c.valve_friction,
-    };
     // The held-out logs are the check that the fit is the claw's and not one episode's: a
     // fit that replays them worse than the starting plant is refused.
     let held = (!hold_fit.is_empty()).then(|| {
@@ -476,14 +471,14 @@ fn simulated_stage(
     });
     let accepted = held.as_ref().is_none_or(|(s, f)| dclaw_sim::fit::generalises(s, f));
     let report = PlantFitReport {
-        plant: as_plant(if accepted { fit.plant } else { start }),
-        start: as_plant(start),
+        plant: (if accepted { fit.plant } else { start }).into(),
+        start: start.into(),
         train_before: rms_pair(&fit.before),
         train_after: rms_pair(if accepted { &fit.after } else { &fit.before }),
         holdout_before: held.as_ref().map(|(s, _)| rms_pair(s)),
         holdout_after: held.as_ref().map(|(s, f)| rms_pair(if accepted { f } else { s })),
         rejected: (!accepted).then(|| RejectedFit {
-            plant: as_plant(fit.plant),
+            plant: fit.plant.into(),
             train: rms_pair(&fit.after),
             holdout: held
                 .as_ref()
@@ -495,8 +490,11 @@ fn simulated_stage(
         late_ticks: late,
     };
     let found = format!(
-        "servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m",
-        fit.plant.kp, fit.plant.valve_damping, fit.plant.valve_friction
+        "servo gain {:.3} N·m/rad, dead time {:.0} ms, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m",
+        fit.plant.kp,
+        1000.0 * fit.plant.delay,
+        fit.plant.valve_damping,
+        fit.plant.valve_friction
     );
     progress.stage(&if accepted {
         format!("fitted plant: {found}; training {} env steps in it", config.sim_steps)

@@ -72,19 +72,35 @@ pub struct Plant {
     pub valve_damping: f64,
     /// Valve hinge friction, N·m.
     pub valve_friction: f64,
+    /// Servo dead time, s.
+    pub delay: f64,
 }
 
 impl Plant {
     /// The plant block of a `calib` file; parameters it leaves out stay ROBEL's.
     pub fn from_calibration(c: &calib::Calibration) -> Option<Plant> {
-        c.plant.as_ref().map(|p| {
-            let c = dclaw_sim::PlantCentre::from_plant(p);
-            Plant {
-                kp: c.kp,
-                valve_damping: c.valve_damping,
-                valve_friction: c.valve_friction,
-            }
-        })
+        c.plant.as_ref().map(|p| dclaw_sim::PlantCentre::from_plant(p).into())
+    }
+
+    /// The simulator's centre.
+    pub fn centre(&self) -> dclaw_sim::PlantCentre {
+        dclaw_sim::PlantCentre {
+            kp: self.kp,
+            valve_damping: self.valve_damping,
+            valve_friction: self.valve_friction,
+            delay: self.delay,
+        }
+    }
+}
+
+impl From<dclaw_sim::PlantCentre> for Plant {
+    fn from(c: dclaw_sim::PlantCentre) -> Plant {
+        Plant {
+            kp: c.kp,
+            valve_damping: c.valve_damping,
+            valve_friction: c.valve_friction,
+            delay: c.delay,
+        }
     }
 }
 
@@ -126,14 +142,7 @@ impl TrainConfig {
 
     /// The environment the run collects and is evaluated in.
     pub fn env(&self) -> Result<EnvConfig> {
-        let plant = match self.plant {
-            Some(p) => dclaw_sim::PlantCentre {
-                kp: p.kp,
-                valve_damping: p.valve_damping,
-                valve_friction: p.valve_friction,
-            },
-            None => dclaw_sim::PlantCentre::default(),
-        };
+        let plant = self.plant.map_or_else(dclaw_sim::PlantCentre::default, |p| p.centre());
         Ok(EnvConfig {
             random_dynamics: self.random_dynamics,
             plant,
@@ -159,6 +168,10 @@ impl TrainConfig {
             if !(p.kp > 0.0 && p.valve_damping >= 0.0 && p.valve_friction >= 0.0 && p.kp.is_finite()) {
                 bail!("the plant's kp must be positive and its valve damping and friction non-negative: {p:?}");
             }
+            if p.delay.is_nan() || p.delay < 0.0 {
+                bail!("the plant's dead time must be non-negative: {p:?}");
+            }
+            self.env()?.plant.check().map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         self.gaps.check().map_err(|e| anyhow::anyhow!("{e}"))?;
         if (self.buffer as u64) < self.warmup {

@@ -21,8 +21,8 @@ use dynamixel::units::Ticks;
     long_about = "Calibration files for the D'Claw: servo IDs and models, offsets and signs (q = ticks·2π/4096·sign + \
                   offset), position and velocity limits, the valve zero, and identified plant parameters. The same \
                   file is read by visa-runtime --calib and hil serve --calib.\n\n`zero`, `valve-zero`, `check` and \
-                  `excite` work over the claw's bus; `sysid` fits the plant (servo gain and time constant, valve \
-                  damping and friction) from visa-runtime or excite logs, for visa-train train --plant.\n\n\
+                  `excite` work over the claw's bus; `sysid` fits the plant (servo gain, time constant and dead \
+                  time, valve damping and friction) from visa-runtime or excite logs, for visa-train train --plant.\n\n\
                   `check` and `excite` turn torque off on every servo on every way out (done, error, SIGINT or \
                   SIGTERM, which stop them at their next bus access) and read it back; `check` restores the \
                   gains it lowered. Exit codes: 0 done, 1 failed, 7 a servo's torque could not be confirmed \
@@ -117,9 +117,10 @@ enum Command {
         yes: bool,
     },
     /// Fit the plant from logs (visa-runtime runs or `excite`): each joint's servo gain kp
-    /// (from Present Current against the position error) and first-order time constant, and the
-    /// valve hinge's damping and friction (from coast-downs); report the fit errors and write
-    /// the calibration with its [plant] block.
+    /// (from Present Current against the position error) and dead time (how long it waits
+    /// before acting on a new goal, up to 0.3 s: the delay whose gain fit explains the current
+    /// best), its first-order time constant, and the valve hinge's damping and friction (from
+    /// coast-downs); report the fit errors and write the calibration with its [plant] block.
     Sysid {
         /// MCAP logs.
         #[arg(required = true)]
@@ -453,13 +454,13 @@ fn run(cli: Cli) -> Result<()> {
                 eprintln!("visa-calib: warning: {w}");
             }
             println!(
-                "{:<16} {:>8} {:>9} {:>10} {:>14} {:>8} {:>12}",
-                "joint", "kp", "kd", "dead band", "fit error", "samples", "time const"
+                "{:<16} {:>8} {:>9} {:>10} {:>14} {:>8} {:>12} {:>10}",
+                "joint", "kp", "kd", "dead band", "fit error", "samples", "time const", "dead time"
             );
             for j in &id.joints {
                 match j.servo {
                     Some(s) => println!(
-                        "{:<16} {:>8.3} {:>9.4} {:>6.4} N·m {:>8.4} N·m ({:>4.1} %) {:>8} {:>12}",
+                        "{:<16} {:>8.3} {:>9.4} {:>6.4} N·m {:>8.4} N·m ({:>4.1} %) {:>8} {:>12} {:>10}",
                         j.name,
                         s.kp,
                         s.kd,
@@ -467,7 +468,8 @@ fn run(cli: Cli) -> Result<()> {
                         s.rms_residual,
                         100.0 * s.rms_residual / s.rms_torque.max(1e-12),
                         s.samples,
-                        j.time_constant.map_or("–".into(), |t| format!("{:.3} s", t.0))
+                        j.time_constant.map_or("–".into(), |t| format!("{:.3} s", t.0)),
+                        j.delay.map_or("–".into(), |d| format!("{:.0} ms", 1000.0 * d))
                     ),
                     None => println!("{:<16} {:>8}", j.name, "no fit"),
                 }

@@ -93,7 +93,11 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     path.display()
                 )
             })?;
-            dclaw_sim::PlantCentre::from_plant(p)
+            let centre = dclaw_sim::PlantCentre::from_plant(p);
+            centre
+                .check()
+                .map_err(|e| anyhow::anyhow!("--plant {}: {e}", path.display()))?;
+            centre
         }
         (None, Subject::Run(ck)) => ck.config.env()?.plant,
         (None, Subject::Model(_)) => dclaw_sim::PlantCentre::default(),

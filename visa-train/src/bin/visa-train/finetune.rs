@@ -53,7 +53,7 @@ pub(crate) struct Args {
     /// The critics' learning rate while fine-tuning (default: the run's).
     #[arg(long)]
     pub(crate) lr_critic: Option<f32>,
-    /// First fit the simulator's plant (servo gain, valve damping and friction) to the
+    /// First fit the simulator's plant (servo gain and dead time, valve damping and friction) to the
     /// training logs, by replaying their actions open loop, and train --sim-steps in that
     /// plant, warm-started from the run; then any --updates on the logs (none unless given:
     /// on the HIL claws they lowered what the simulated stage had gained), mixing in the
@@ -191,8 +191,15 @@ pub(crate) fn run(args: Args) -> Result<()> {
     if let Some(f) = &report.plant_fit {
         let found = f.rejected.map_or(f.plant, |r| r.plant);
         println!(
-            "fitted plant: servo gain {:.3} N·m/rad, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m (from {:.3}, {:.4}, {:.4})",
-            found.kp, found.valve_damping, found.valve_friction, f.start.kp, f.start.valve_damping, f.start.valve_friction
+            "fitted plant: servo gain {:.3} N·m/rad, dead time {:.0} ms, valve damping {:.4} N·m·s/rad, valve friction {:.4} N·m (from {:.3}, {:.0}, {:.4}, {:.4})",
+            found.kp,
+            1000.0 * found.delay,
+            found.valve_damping,
+            found.valve_friction,
+            f.start.kp,
+            1000.0 * f.start.delay,
+            f.start.valve_damping,
+            f.start.valve_friction
         );
         let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
         match (&f.rejected, f.holdout_before) {

@@ -53,7 +53,9 @@ pub(crate) struct Args {
     #[arg(long, value_name = "LIST", value_parser = parse_gaps)]
     gaps: Option<dclaw_sim::Gaps>,
     /// A calibration file whose plant block (`visa-calib sysid`) centres the simulator's
-    /// dynamics: the plant of every episode, and the centre of --random-dynamics.
+    /// dynamics: the plant of every episode, and the centre of --random-dynamics. Its servo
+    /// gain, dead time (up to one control period) and valve hinge are used; its time constant
+    /// is not (the simulated servo is a PD law, not a first-order lag).
     #[arg(long)]
     plant: Option<PathBuf>,
     /// Environments collected in parallel per iteration (16).
