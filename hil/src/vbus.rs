@@ -182,8 +182,10 @@ impl VirtualBus {
     /// ROBEL's reset pose (0, −π/3, π/3) and the valve at 0.
     ///
     /// A `plant` block in `calib` sets the claw's true dynamics: the servos' position gain
-    /// (`kp`, at the default Position P Gain) and the valve hinge's damping and friction.
-    /// Its `time_constant` and `delay` are not modelled by the virtual servos.
+    /// (`kp`, at the default Position P Gain), their dead time (`delay`: each goal acts that
+    /// long after it is written, unless [`VirtualBus::with_drive`] gives a latency) and the
+    /// valve hinge's damping and friction. Its `time_constant` is not modelled: the virtual
+    /// servos are PD laws, not first-order lags.
     pub fn dclaw(calib: &Calibration, baud: u32, faults: Injector) -> VirtualBus {
         let servos = calib.all().map(|j| VirtualServo::new(j.id, Model::Xh430V350)).collect();
         let centre = calib
@@ -199,6 +201,8 @@ impl VirtualBus {
         );
         let mut bus = Self::new(servos, calib.all().copied().collect(), Box::new(plant), baud, faults);
         bus.servo_kp = centre.kp;
+        // `Calibration::load` checked it (finite, 0–0.5 s); a hand-built one out of range has none.
+        bus.drive.latency = Duration::try_from_secs_f64(centre.delay).unwrap_or_default();
         bus
     }
 
@@ -231,9 +235,15 @@ impl VirtualBus {
     }
 
     /// Gives every servo `drive`'s imperfections (current-loop lag, dead band, gearbox
-    /// friction), so that the claw is no longer the model `sysid` fits.
+    /// friction, latency), so that the claw is no longer the model `sysid` fits. A drive
+    /// without a latency keeps the plant's dead time.
     pub fn with_drive(mut self, drive: Drive) -> VirtualBus {
-        self.drive = drive;
+        let latency = if drive.latency.is_zero() {
+            self.drive.latency
+        } else {
+            drive.latency
+        };
+        self.drive = Drive { latency, ..drive };
         self
     }
 

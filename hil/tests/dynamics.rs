@@ -372,3 +372,43 @@ fn a_drive_latency_delays_each_new_goal() {
         assert!((p - (2048 - 300)).abs() <= 12, "both reach the new goal: {p}");
     }
 }
+
+/// A `[plant]` block's dead time makes the claw's servos act on each new goal that long after
+/// it is written, as `--drive latency=…` does, and a drive without a latency keeps it.
+#[test]
+fn a_plant_dead_time_delays_each_new_goal() {
+    let claw = |delay: Option<f64>, drive: hil::Drive| {
+        let mut c = Calibration::dclaw_default();
+        c.plant = Some(calib::PlantParams {
+            delay,
+            ..calib::PlantParams::default()
+        });
+        Bus::with_config(
+            InProcess::new(VirtualBus::dclaw(&c, 1_000_000, Injector::none()).with_drive(drive)),
+            BusConfig {
+                margin: Duration::from_millis(10),
+                ..BusConfig::default()
+            },
+        )
+    };
+    let mut prompt = claw(None, hil::Drive::default());
+    let mut late = claw(Some(0.1), hil::Drive::REALISTIC);
+    let mut moved = Vec::new();
+    for bus in [&mut prompt, &mut late] {
+        bus.write_register(11, &table::TORQUE_ENABLE, 1).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(500)).unwrap();
+        let p = read_dclaw(bus, 11, &table::PRESENT_POSITION);
+        bus.write_register(11, &table::GOAL_POSITION, p + 150).unwrap();
+        bus.transport_mut().advance(Duration::from_millis(70)).unwrap();
+        let held = read_dclaw(bus, 11, &table::PRESENT_POSITION) - p;
+        bus.transport_mut().advance(Duration::from_millis(400)).unwrap();
+        moved.push((held, read_dclaw(bus, 11, &table::PRESENT_POSITION) - p));
+    }
+    let ((prompt_at_70, prompt_end), (late_at_70, late_end)) = (moved[0], moved[1]);
+    assert!(prompt_at_70 > 30, "a prompt servo is on its way after 70 ms: {moved:?}");
+    assert!(
+        late_at_70.abs() <= 8,
+        "70 ms into a 100 ms dead time the servo holds: {moved:?}"
+    );
+    assert!(prompt_end > 100 && late_end > 100, "both get there: {moved:?}");
+}
