@@ -272,6 +272,33 @@ fn check_sweeps_flag_a_wrong_offset() {
     }
 }
 
+/// `visa-calib excite` on `hil`'s claw, then `visa-calib sysid` on its log: sysid's printout
+/// and the identified plant block.
+fn excite_then_sysid(hil: &Hil, name: &str) -> (String, calib::PlantParams) {
+    let calib_bin = binary("calib-tools", "visa-calib");
+    let log = temp(&format!("{name}-excite.mcap"));
+    let o = Command::new(&calib_bin)
+        .args(["excite", "--yes", "--port"])
+        .arg(&hil.link)
+        .arg("--out")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let identified = temp(&format!("{name}-identified.toml"));
+    let o = Command::new(&calib_bin)
+        .arg("sysid")
+        .arg(&log)
+        .arg("--out")
+        .arg(&identified)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    let plant = Calibration::load(&identified).unwrap().plant.expect("a plant block");
+    (text, plant)
+}
+
 /// System identification against a claw whose servo gain and valve damping are set away from
 /// nominal (kp 1.4 instead of 2, valve damping 0.05 instead of 0.1): `excite` then `sysid`
 /// recover both within 10 %; a runtime log alone (no coast-downs) still gives the gain.
@@ -288,30 +315,11 @@ fn sysid_recovers_an_off_nominal_plant() {
     truth.save(&truth_file).unwrap();
     let hil = Hil::dclaw("sysid", &["--pace", "--calib", truth_file.to_str().unwrap()]);
     let calib_bin = binary("calib-tools", "visa-calib");
-    let log = temp("sysid-excite.mcap");
-    let o = Command::new(&calib_bin)
-        .args(["excite", "--yes", "--port"])
-        .arg(&hil.link)
-        .arg("--out")
-        .arg(&log)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let identified = temp("sysid-identified.toml");
-    let o = Command::new(&calib_bin)
-        .arg("sysid")
-        .arg(&log)
-        .arg("--out")
-        .arg(&identified)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (text, plant) = excite_then_sysid(&hil, "sysid");
     assert!(
         text.contains("fit error") && text.contains("valve hinge: damping"),
         "{text}"
     );
-    let plant = Calibration::load(&identified).unwrap().plant.expect("a plant block");
     let kp = plant.kp.unwrap();
     let damping = plant.valve_damping.unwrap();
     assert!((kp - 1.4).abs() < 0.14, "kp {kp}\n{text}");
@@ -365,26 +373,8 @@ fn sysid_recovers_an_off_nominal_plant() {
             "latency=100ms",
         ],
     );
-    let log = temp("sysid-late-excite.mcap");
-    let o = Command::new(&calib_bin)
-        .args(["excite", "--yes", "--port"])
-        .arg(&late.link)
-        .arg("--out")
-        .arg(&log)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = Command::new(&calib_bin)
-        .arg("sysid")
-        .arg(&log)
-        .arg("--out")
-        .arg(&identified)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (text, plant) = excite_then_sysid(&late, "sysid-late");
     assert!(text.contains("dead time") && text.contains(" ms"), "{text}");
-    let plant = Calibration::load(&identified).unwrap().plant.expect("a plant block");
     let delay = plant.delay.expect("a dead time");
     assert!((0.08..=0.13).contains(&delay), "dead time {delay}\n{text}");
     let kp = plant.kp.unwrap();

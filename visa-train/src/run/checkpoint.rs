@@ -216,7 +216,9 @@ fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
 
 /// The older layouts this build reads and brings forward: v13 (no gaps, a plant without its
 /// dead time) and v14 (the gaps, the same plant). Each differs from the current one only in
-/// the run settings, so one checkpoint shape serves, generic over them.
+/// the run settings, so one checkpoint shape serves, generic over them. Postcard writes a
+/// struct as its fields one after another, so the settings the versions share are one nested
+/// struct with the same bytes as the fields inline.
 mod old {
     use serde::Deserialize;
 
@@ -247,21 +249,10 @@ mod old {
         valve_friction: f64,
     }
 
-    impl PlantV14 {
-        fn current(self) -> Plant {
-            Plant {
-                kp: self.kp,
-                valve_damping: self.valve_damping,
-                valve_friction: self.valve_friction,
-                delay: 0.0,
-            }
-        }
-    }
-
-    /// [`TrainConfig`] of v13: without `gaps`, field for field in its order.
+    /// The settings before the plant, the same in every version.
     #[derive(Deserialize)]
     #[cfg_attr(test, derive(serde::Serialize))]
-    pub(super) struct ConfigV13 {
+    struct Head {
         task: String,
         random_dynamics: bool,
         env_steps: u64,
@@ -273,6 +264,39 @@ mod old {
         checkpoint_every: u64,
         eval_episodes: usize,
         buffer: usize,
+    }
+
+    impl Head {
+        fn current(self, plant: Option<PlantV14>, gaps: dclaw_sim::Gaps, learner: LearnerConfig) -> TrainConfig {
+            TrainConfig {
+                task: self.task,
+                random_dynamics: self.random_dynamics,
+                env_steps: self.env_steps,
+                seed: self.seed,
+                envs: self.envs,
+                warmup: self.warmup,
+                utd: self.utd,
+                eval_every: self.eval_every,
+                checkpoint_every: self.checkpoint_every,
+                eval_episodes: self.eval_episodes,
+                buffer: self.buffer,
+                plant: plant.map(|p| Plant {
+                    kp: p.kp,
+                    valve_damping: p.valve_damping,
+                    valve_friction: p.valve_friction,
+                    delay: 0.0,
+                }),
+                gaps,
+                learner,
+            }
+        }
+    }
+
+    /// [`TrainConfig`] of v13: without `gaps`.
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    pub(super) struct ConfigV13 {
+        head: Head,
         plant: Option<PlantV14>,
         learner: LearnerConfig,
     }
@@ -281,17 +305,7 @@ mod old {
     #[derive(Deserialize)]
     #[cfg_attr(test, derive(serde::Serialize))]
     pub(super) struct ConfigV14 {
-        task: String,
-        random_dynamics: bool,
-        env_steps: u64,
-        seed: u64,
-        envs: usize,
-        warmup: u64,
-        utd: f64,
-        eval_every: u64,
-        checkpoint_every: u64,
-        eval_episodes: usize,
-        buffer: usize,
+        head: Head,
         plant: Option<PlantV14>,
         gaps: dclaw_sim::Gaps,
         learner: LearnerConfig,
@@ -307,45 +321,14 @@ mod old {
     impl Config for ConfigV13 {
         const FORMAT: &'static str = super::V13;
         fn current(self) -> TrainConfig {
-            ConfigV14 {
-                task: self.task,
-                random_dynamics: self.random_dynamics,
-                env_steps: self.env_steps,
-                seed: self.seed,
-                envs: self.envs,
-                warmup: self.warmup,
-                utd: self.utd,
-                eval_every: self.eval_every,
-                checkpoint_every: self.checkpoint_every,
-                eval_episodes: self.eval_episodes,
-                buffer: self.buffer,
-                plant: self.plant,
-                gaps: dclaw_sim::Gaps::NONE,
-                learner: self.learner,
-            }
-            .current()
+            self.head.current(self.plant, dclaw_sim::Gaps::NONE, self.learner)
         }
     }
 
     impl Config for ConfigV14 {
         const FORMAT: &'static str = super::V14;
         fn current(self) -> TrainConfig {
-            TrainConfig {
-                task: self.task,
-                random_dynamics: self.random_dynamics,
-                env_steps: self.env_steps,
-                seed: self.seed,
-                envs: self.envs,
-                warmup: self.warmup,
-                utd: self.utd,
-                eval_every: self.eval_every,
-                checkpoint_every: self.checkpoint_every,
-                eval_episodes: self.eval_episodes,
-                buffer: self.buffer,
-                plant: self.plant.map(PlantV14::current),
-                gaps: self.gaps,
-                learner: self.learner,
-            }
+            self.head.current(self.plant, self.gaps, self.learner)
         }
     }
 
@@ -371,12 +354,25 @@ mod old {
     pub(super) fn bytes_of(ck: &super::Checkpoint, format: &str) -> Vec<u8> {
         let c = ck.config.clone();
         assert!(c.plant.is_none_or(|p| p.delay == 0.0), "neither had a dead time");
+        let head = Head {
+            task: c.task,
+            random_dynamics: c.random_dynamics,
+            env_steps: c.env_steps,
+            seed: c.seed,
+            envs: c.envs,
+            warmup: c.warmup,
+            utd: c.utd,
+            eval_every: c.eval_every,
+            checkpoint_every: c.checkpoint_every,
+            eval_episodes: c.eval_episodes,
+            buffer: c.buffer,
+        };
         let plant = c.plant.map(|p| PlantV14 {
             kp: p.kp,
             valve_damping: p.valve_damping,
             valve_friction: p.valve_friction,
         });
-        fn with<C: serde::Serialize>(ck: &super::Checkpoint, format: &str, config: C) -> Vec<u8> {
+        fn encode<C: serde::Serialize>(ck: &super::Checkpoint, format: &str, config: C) -> Vec<u8> {
             let old = Checkpoint {
                 format: format.to_string(),
                 config,
@@ -391,41 +387,21 @@ mod old {
         }
         if format == super::V13 {
             assert_eq!(c.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
-            let config = ConfigV13 {
-                task: c.task,
-                random_dynamics: c.random_dynamics,
-                env_steps: c.env_steps,
-                seed: c.seed,
-                envs: c.envs,
-                warmup: c.warmup,
-                utd: c.utd,
-                eval_every: c.eval_every,
-                checkpoint_every: c.checkpoint_every,
-                eval_episodes: c.eval_episodes,
-                buffer: c.buffer,
-                plant,
-                learner: c.learner,
-            };
-            with(ck, format, config)
+            let learner = c.learner;
+            encode(ck, format, ConfigV13 { head, plant, learner })
         } else {
             assert_eq!(format, super::V14);
-            let config = ConfigV14 {
-                task: c.task,
-                random_dynamics: c.random_dynamics,
-                env_steps: c.env_steps,
-                seed: c.seed,
-                envs: c.envs,
-                warmup: c.warmup,
-                utd: c.utd,
-                eval_every: c.eval_every,
-                checkpoint_every: c.checkpoint_every,
-                eval_episodes: c.eval_episodes,
-                buffer: c.buffer,
-                plant,
-                gaps: c.gaps,
-                learner: c.learner,
-            };
-            with(ck, format, config)
+            let (gaps, learner) = (c.gaps, c.learner);
+            encode(
+                ck,
+                format,
+                ConfigV14 {
+                    head,
+                    plant,
+                    gaps,
+                    learner,
+                },
+            )
         }
     }
 }
