@@ -86,7 +86,8 @@ struct ServeArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// For `--robot dclaw`: the claw's true calibration (a mis-assembled claw: offsets, signs),
-    /// as a `visa-calib` file. Default: ROBEL's.
+    /// as a `visa-calib` file, and in its `[plant]` block the true servo gain, dead time
+    /// (`delay`, unless --drive sets a latency) and valve hinge. Default: ROBEL's.
     #[arg(long)]
     calib: Option<PathBuf>,
     /// The servos' drive: `ideal` (the default: exactly the law `visa-calib sysid` fits),
