@@ -386,8 +386,12 @@ pub struct JointId {
     pub delay: Option<f64>,
 }
 
-/// The longest servo dead time `sysid` looks for, s: three 10 Hz control periods.
+/// The longest servo dead time `sysid` looks for, s: three 10 Hz control periods, the longest
+/// the simulator takes.
 pub const MAX_DEAD_TIME_S: f64 = dclaw_sim::MAX_DELAY_S;
+
+/// The finest step of the dead-time search, s.
+const MIN_DEAD_TIME_STEP_S: f64 = 0.001;
 
 /// One joint's gap-free run of ticks in one episode.
 #[derive(Debug, Clone)]
@@ -616,9 +620,14 @@ pub fn identify(
     for (k, jc) in calibration.joints.iter().enumerate() {
         let ma = jc.model.milliamps_per_unit() as f64;
         let limit = jc.model.default_value(&table::CURRENT_LIMIT) as f64 * ma / 1000.0 * torque_constant;
-        // The gain at every candidate dead time, in steps of the finest sample interval; the
+        // The gain at every candidate dead time, in steps of the finest sample interval (at
+        // least 1 ms, so a log whose clock barely moves cannot ask for millions of fits); the
         // one that explains the torque best is the servo's.
-        let step = runs[k].iter().map(|r| r.dt).fold(f64::INFINITY, f64::min);
+        let step = runs[k]
+            .iter()
+            .map(|r| r.dt)
+            .fold(f64::INFINITY, f64::min)
+            .max(MIN_DEAD_TIME_STEP_S);
         let delays: Vec<f64> = if step.is_finite() && step > 0.0 {
             (0..=(MAX_DEAD_TIME_S / step).round() as usize)
                 .map(|d| d as f64 * step)
