@@ -72,7 +72,9 @@ pub struct Plant {
     pub valve_damping: f64,
     /// Valve hinge friction, N·m.
     pub valve_friction: f64,
-    /// Servo dead time, s.
+    /// Servo dead time, s. (Defaulted in JSON, so the `config.json` of a run from before it
+    /// still reads as a run's settings; postcard encodes it always.)
+    #[serde(default)]
     pub delay: f64,
 }
 
