@@ -24,7 +24,7 @@ use rayon::prelude::*;
 use visa_runtime::contract::{ActionTransform, CONTROL_PERIOD_S, JOINTS, STATE_DIM, VALVE_IN_STATE};
 
 use crate::deadtime::DeadTime;
-use crate::env::{EnvConfig, PlantCentre};
+use crate::env::{EnvConfig, PlantCentre, MAX_DELAY_S};
 use crate::model::DClawModel;
 use crate::sim::Sim;
 use crate::task::Task;
@@ -209,8 +209,16 @@ const DAMPING_RANGE: (f64, f64) = (0.005, 1.0);
 const FRICTION_RANGE: (f64, f64) = (0.0, 0.2);
 /// Grid points per parameter before refinement.
 const GRID: usize = 9;
-/// Dead times tried: 0 to one control period in quarters.
-const DELAY_GRID: usize = 5;
+/// Dead times tried: 0 to [`MAX_DELAY_S`] in quarters of a control period, upward, until
+/// [`DELAY_PATIENCE`] in a row fit worse than the best so far.
+const DELAY_GRID: usize = (MAX_DELAY_S / DELAY_STEP_S + 0.5) as usize + 1;
+/// The dead time's resolution: a quarter period (25 ms) is finer than a 100 Hz log can place
+/// a lag, and the simulator's physics step (2.5 ms) divides it.
+const DELAY_STEP_S: f64 = CONTROL_PERIOD_S / 4.0;
+/// The joints' replay error is unimodal in the dead time (too little or too much both put the
+/// response off the logged one), so two worse quarters past the best end the search: a prompt
+/// claw costs 3 gain searches, a claw a tick late 7, where the whole grid is 13.
+const DELAY_PATIENCE: usize = 2;
 /// Golden-section steps after the grid: the bracket shrinks to 0.618^12 ≈ 0.3 % of two grid
 /// cells, far below what the logs can tell apart.
 const REFINE: usize = 12;
@@ -277,18 +285,23 @@ fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f6
     (scale.from(best.0), best.1)
 }
 
-/// Replays of the whole set a fit runs: the starting plant, a gain search at each dead time of
-/// the grid, the valve's starting values and grid, its two rounds of two one-axis searches,
-/// the final gain search and the gain it starts from, and the replays before and after.
-pub const FIT_REPLAYS: usize =
-    1 + DELAY_GRID * SEARCH_REPLAYS + 1 + GRID * GRID + 4 * SEARCH_REPLAYS + SEARCH_REPLAYS + 1 + 2;
+/// Replays of the whole set a fit runs at most: the starting plant, the dead-time search's
+/// starting values and a gain search at each dead time of the grid (fewer when the search
+/// stops early), then [`AFTER_DELAY_REPLAYS`].
+pub const MAX_FIT_REPLAYS: usize = 2 + DELAY_GRID * SEARCH_REPLAYS + AFTER_DELAY_REPLAYS;
+/// Replays after the dead-time search, a fixed count (so the progress total is exact from
+/// there on): the valve's starting values and grid, its two rounds of two one-axis searches,
+/// the final gain search and the gain it starts from, and the replay after.
+const AFTER_DELAY_REPLAYS: usize = 1 + GRID * GRID + 4 * SEARCH_REPLAYS + SEARCH_REPLAYS + 1 + 1;
 /// Evaluations of one [`search`]: the grid, the two first golden-section points, the steps.
 const SEARCH_REPLAYS: usize = GRID + 2 + REFINE;
 
-/// Replays `episodes`, counting, and tells `progress` (done, of [`FIT_REPLAYS`]) after each.
+/// Replays `episodes`, counting, and tells `progress` (done, of `total`) after each.
 struct Replayer<'a> {
     episodes: &'a [LoggedEpisode],
     done: usize,
+    /// [`MAX_FIT_REPLAYS`] until the dead-time search ends, the exact count after.
+    total: usize,
     progress: &'a mut dyn FnMut(usize, usize),
 }
 
@@ -296,20 +309,22 @@ impl Replayer<'_> {
     fn replay(&mut self, plant: &PlantCentre) -> ReplayError {
         let e = replay_error(self.episodes, plant);
         self.done += 1;
-        (self.progress)(self.done, FIT_REPLAYS);
+        (self.progress)(self.done, self.total);
         e
     }
 }
 
 /// Fits the servo gain and its dead time, then the valve's damping and friction, then the
-/// gain again, to the replays of `episodes`, starting from `start`'s values. Costs
-/// [`FIT_REPLAYS`] (316) replays
-/// of the set (eighty 40-step episodes of a policy replay in about a second on one core);
-/// `progress` hears (done, total) after each.
+/// gain again, to the replays of `episodes`, starting from `start`'s values. Costs 270
+/// replays of the set for a prompt claw, 362 for one a tick late, at most [`MAX_FIT_REPLAYS`]
+/// (500) (eighty 40-step episodes of a policy replay in about a second on one core);
+/// `progress` hears (done, total) after each, the total an upper bound until the dead time
+/// is chosen and exact from then on.
 pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut dyn FnMut(usize, usize)) -> PlantFit {
     let mut r = Replayer {
         episodes,
         done: 0,
+        total: MAX_FIT_REPLAYS,
         progress,
     };
     let before = r.replay(&start);
@@ -326,18 +341,25 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut 
     };
     // The gain and the dead time together: a latency the plant lacks reads as a weaker servo
     // (and a weaker servo as a latency), so one at a time stalls between them. The gain is
-    // searched at each dead time of a grid of quarter periods.
+    // searched at each dead time of a grid of quarter periods, from zero up.
     let base = plant;
     let mut best = r.replay(&base).joint_rms;
+    let mut worse = 0;
     for k in 0..DELAY_GRID {
-        let delay = CONTROL_PERIOD_S * k as f64 / (DELAY_GRID - 1) as f64;
+        let delay = DELAY_STEP_S * k as f64;
         let (kp, v) = search(KP_RANGE, Scale::Log, &mut |kp| {
             r.replay(&PlantCentre { kp, delay, ..base }).joint_rms
         });
         if v < best {
-            (best, plant.kp, plant.delay) = (v, kp, delay);
+            (best, plant.kp, plant.delay, worse) = (v, kp, delay, 0);
+        } else {
+            worse += 1;
+            if worse == DELAY_PATIENCE {
+                break;
+            }
         }
     }
+    r.total = r.done + AFTER_DELAY_REPLAYS;
     // Damping and friction trade off against each other (both slow the valve), so a search
     // along one at a time stalls on the ridge between them: a grid over both first.
     let (d_lo, d_hi) = (Scale::Log.to(DAMPING_RANGE.0), Scale::Log.to(DAMPING_RANGE.1));
@@ -579,13 +601,13 @@ mod tests {
         let fit = fit_plant(&train, PlantCentre::default(), &mut |done, total| {
             calls.push((done, total))
         });
-        assert_eq!(fit.replays, FIT_REPLAYS);
-        assert_eq!(calls.len(), FIT_REPLAYS);
-        assert_eq!(
-            calls.last(),
-            Some(&(FIT_REPLAYS, FIT_REPLAYS)),
-            "the count is the total's"
-        );
+        // A prompt claw: three gain searches (0, 25 and 50 ms) before the dead time is chosen.
+        assert_eq!(fit.replays, 2 + 3 * SEARCH_REPLAYS + AFTER_DELAY_REPLAYS);
+        assert_eq!(calls.len(), fit.replays);
+        assert!(calls
+            .iter()
+            .all(|&(done, total)| done <= total && total <= MAX_FIT_REPLAYS));
+        assert_eq!(calls.last(), Some(&(fit.replays, fit.replays)), "the total ends exact");
         let p = fit.plant;
         assert!((p.kp - truth.kp).abs() < 0.05 * truth.kp, "{fit:?}");
         assert!(
@@ -601,19 +623,21 @@ mod tests {
         assert!(fitted.valve_rms < nominal.valve_rms, "{nominal:?} → {fitted:?}");
     }
 
-    /// A claw whose servos act a tick late: the fit finds the dead time, and the gain behind
-    /// it, which a fit without the dead time would put too low.
+    /// A claw whose servos act late by more than a tick (a bus adapter's buffering on top of
+    /// a slow loop): the fit finds the dead time, and the gain behind it, which a fit without
+    /// the dead time would put too low.
     #[test]
     fn the_fit_finds_a_dead_time() {
         let truth = PlantCentre {
             kp: 1.2,
-            delay: CONTROL_PERIOD_S,
+            delay: 7.0 * DELAY_STEP_S,
             ..PlantCentre::default()
         };
         let train = episodes_of(truth, 8, 4);
         let fit = fit_plant(&train, PlantCentre::default(), &mut |_, _| {});
         let p = fit.plant;
-        assert!((p.delay - CONTROL_PERIOD_S).abs() < 1e-9, "{fit:?}");
+        assert!((p.delay - truth.delay).abs() < 1e-9, "{fit:?}");
+        assert!(fit.replays < MAX_FIT_REPLAYS, "stops past the best: {fit:?}");
         assert!((p.kp - truth.kp).abs() < 0.05 * truth.kp, "{fit:?}");
         let prompt = replay_error(&train, &PlantCentre { delay: 0.0, ..p });
         assert!(

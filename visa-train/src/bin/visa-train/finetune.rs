@@ -127,6 +127,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
             let bar = self
                 .fit
                 .get_or_insert_with(|| progress_bar(total as u64, "replays of the logs"));
+            // The total is an upper bound until the fit has chosen the dead time.
+            bar.set_length(total as u64);
             bar.set_position(done as u64);
         }
         fn training(&mut self) -> &mut dyn run::Progress {
