@@ -190,11 +190,49 @@ impl Calibration {
         }
         ids
     }
+
+    /// This calibration with each joint's reading error removed: `reading_errors[i]` is how
+    /// far joint i reads above its true angle, rad (what `visa-train finetune
+    /// --offsets-from-logs` fits), so its offset is lowered by as much. Limits, speeds, the
+    /// valve and the plant stay as they are: the limits are the joints' true range, which a
+    /// right calibration makes the readings honour.
+    pub fn corrected(&self, reading_errors: &[f64; 9]) -> Calibration {
+        let mut c = self.clone();
+        for (j, e) in c.joints.iter_mut().zip(reading_errors) {
+            j.offset -= e;
+        }
+        c
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A claw whose joints sit 0.05 rad above where ROBEL's map says: the map reads them
+    /// 0.05 low; corrected by that error, the same ticks read the true angle (for a reversed
+    /// servo too), and nothing but the joints' offsets moves.
+    #[test]
+    fn a_corrected_calibration_reads_true_angles() {
+        let mut map = Calibration::dclaw_default();
+        map.joints[4].scale = -1.0;
+        let mut truth = map.clone();
+        for j in truth.joints.iter_mut() {
+            j.offset += 0.05;
+        }
+        let errors: [f64; 9] =
+            core::array::from_fn(|i| map.joints[i].to_radians(Ticks(2100)) - truth.joints[i].to_radians(Ticks(2100)));
+        assert!(errors.iter().all(|e| (e + 0.05).abs() < 1e-12), "{errors:?}");
+        let fixed = map.corrected(&errors);
+        for (f, t) in fixed.joints.iter().zip(&truth.joints) {
+            assert!((f.to_radians(Ticks(1500)) - t.to_radians(Ticks(1500))).abs() < 1e-12);
+            assert_eq!(
+                (f.min, f.max, f.scale, f.max_velocity),
+                (t.min, t.max, t.scale, t.max_velocity)
+            );
+        }
+        assert_eq!((fixed.valve, fixed.plant), (map.valve, map.plant));
+    }
 
     #[test]
     fn robel_zero_ticks() {

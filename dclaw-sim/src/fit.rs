@@ -124,8 +124,22 @@ pub struct ReplayError {
 }
 
 /// Replays every episode in the simulator centred on `plant` (ROBEL's timing and every other
-/// parameter), in parallel over episodes.
+/// parameter), in parallel over episodes, the logged joints taken as true angles.
 pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayError {
+    replay_error_with_offsets(episodes, plant, &[0.0; JOINTS])
+}
+
+/// [`replay_error`] for a claw whose joint readings are `offsets` off the true angles
+/// (reading = true + offset, rad; a calibration's error): each replay starts at the logged
+/// pose less the offsets, sends each logged target less the offsets (the robot converted both
+/// with the same calibration), and is compared with the log through the same offsets. The
+/// servos' own response does not see the offsets; where the fingers touch the valve does.
+pub fn replay_error_with_offsets(
+    episodes: &[LoggedEpisode],
+    plant: &PlantCentre,
+    offsets: &[f64; JOINTS],
+) -> ReplayError {
+    let true_pose = |q: &[f64; JOINTS]| -> [f64; JOINTS] { core::array::from_fn(|i| q[i] - offsets[i]) };
     let env = EnvConfig::new(Task::TurnUniform);
     let params = plant.params();
     let transform = ActionTransform::dclaw();
@@ -134,17 +148,17 @@ pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayEr
         .par_iter()
         .map(|e| {
             let mut sim = Sim::new(DClawModel::robel(), params.clone(), env.dt);
-            sim.reset(e.joints[0], e.valve[0]);
+            sim.reset(true_pose(&e.joints[0]), e.valve[0]);
             let (mut sj, mut sv, mut diverged) = (0.0, 0.0, false);
             let (mut last_j, mut last_v) = (0.0, 0.0);
             // The plant's dead time: each target takes over this many physics steps after it
             // is sent, as in the environment.
-            let mut dead = DeadTime::new((plant.delay / env.dt).round() as usize, e.joints[0]);
+            let mut dead = DeadTime::new((plant.delay / env.dt).round() as usize, true_pose(&e.joints[0]));
             for (t, a) in e.actions.iter().enumerate() {
                 if !diverged {
                     // The logged action is in range (the reader checked); a target the
                     // transform refuses holds the logged pose.
-                    dead.send(transform.apply(a, &e.joints[t]).unwrap_or(e.joints[t]));
+                    dead.send(true_pose(&transform.apply(a, &e.joints[t]).unwrap_or(e.joints[t])));
                     let held = e.held_s[t].min(MAX_HELD_PERIODS * CONTROL_PERIOD_S);
                     for _ in 0..(held / env.dt).round() as usize {
                         sim.set_ctrl(dead.step());
@@ -152,7 +166,9 @@ pub fn replay_error(episodes: &[LoggedEpisode], plant: &PlantCentre) -> ReplayEr
                     }
                     if sim.is_sane() {
                         let q = sim.joints();
-                        last_j = (0..JOINTS).map(|i| (q[i] - e.joints[t + 1][i]).powi(2)).sum::<f64>();
+                        last_j = (0..JOINTS)
+                            .map(|i| (q[i] + offsets[i] - e.joints[t + 1][i]).powi(2))
+                            .sum::<f64>();
                         last_v = (sim.valve() - e.valve[t + 1]).powi(2);
                     } else {
                         diverged = true;
@@ -248,12 +264,24 @@ impl Scale {
     }
 }
 
-/// Minimises `f` over `range`: the best of a `GRID`-point grid, then golden-section search
-/// between its neighbours. Returns the minimiser and its value (every evaluation is kept, so
-/// the result is never worse than the best point visited).
+/// Minimises `f` over `range`: the best of a `GRID`-point grid, then [`REFINE`] golden-section
+/// steps between its neighbours ([`search_with`]).
 fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f64, f64) {
+    search_with(range, scale, (GRID, REFINE), f)
+}
+
+/// Minimises `f` over `range`: the best of a `grid`-point grid, then `refine` golden-section
+/// steps between its neighbours. Returns the minimiser and its value (every evaluation is
+/// kept, so the result is never worse than the best point visited); costs grid + 2 + refine
+/// evaluations.
+fn search_with(
+    range: (f64, f64),
+    scale: Scale,
+    (grid, refine): (usize, usize),
+    f: &mut dyn FnMut(f64) -> f64,
+) -> (f64, f64) {
     let (lo, hi) = (scale.to(range.0), scale.to(range.1));
-    let step = (hi - lo) / (GRID - 1) as f64;
+    let step = (hi - lo) / (grid - 1) as f64;
     let mut best = (f64::NAN, f64::INFINITY);
     let mut eval = |u: f64, best: &mut (f64, f64)| {
         let v = f(scale.from(u));
@@ -262,14 +290,14 @@ fn search(range: (f64, f64), scale: Scale, f: &mut dyn FnMut(f64) -> f64) -> (f6
         }
         v
     };
-    for k in 0..GRID {
+    for k in 0..grid {
         eval(lo + step * k as f64, &mut best);
     }
     let (mut a, mut b) = ((best.0 - step).max(lo), (best.0 + step).min(hi));
     let r = (5f64.sqrt() - 1.0) / 2.0;
     let (mut c, mut d) = (b - r * (b - a), a + r * (b - a));
     let (mut fc, mut fd) = (eval(c, &mut best), eval(d, &mut best));
-    for _ in 0..REFINE {
+    for _ in 0..refine {
         if fc < fd {
             b = d;
             (d, fd) = (c, fc);
@@ -307,7 +335,11 @@ struct Replayer<'a> {
 
 impl Replayer<'_> {
     fn replay(&mut self, plant: &PlantCentre) -> ReplayError {
-        let e = replay_error(self.episodes, plant);
+        self.replay_with_offsets(plant, &[0.0; JOINTS])
+    }
+
+    fn replay_with_offsets(&mut self, plant: &PlantCentre, offsets: &[f64; JOINTS]) -> ReplayError {
+        let e = replay_error_with_offsets(self.episodes, plant, offsets);
         self.done += 1;
         (self.progress)(self.done, self.total);
         e
@@ -406,6 +438,103 @@ pub fn fit_plant(episodes: &[LoggedEpisode], start: PlantCentre, progress: &mut 
     let after = r.replay(&plant);
     PlantFit {
         plant,
+        before,
+        after,
+        replays: r.done,
+    }
+}
+
+/// The outcome of [`fit_offsets`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OffsetFit {
+    /// Joint reading minus true angle per joint, rad (the sign of
+    /// [`crate::gaps::EpisodeGaps::offsets`]): what the logs' calibration got wrong. The
+    /// corrected calibration subtracts each from its joint's offset.
+    pub offsets: [f64; JOINTS],
+    /// Replay error with no offsets.
+    pub before: ReplayError,
+    /// Replay error with `offsets`.
+    pub after: ReplayError,
+    /// Replays of the whole set the search ran: always [`OFFSET_FIT_REPLAYS`].
+    pub replays: usize,
+}
+
+/// The calibration errors searched, rad either way of zero: twice the ±0.05 rad the robust
+/// preset trains for (`Gaps::robust`). A servo horn a spline tooth off is a larger error, and
+/// one `visa-calib check` sees at once.
+pub const MAX_OFFSET: f64 = 0.1;
+/// Grid points of the first pass over ±[`MAX_OFFSET`] (25 mrad apart).
+const OFFSET_GRID: usize = 9;
+/// The passes after the first: each joint searched again within this far either side of its
+/// value, on a [`OFFSET_FINE_GRID`]-point grid. The fingertip's place depends on all three of
+/// a finger's joints, so one pass leaves a finger's joints traded against each other along the
+/// ridge where its tip stays put; each pass walks further along it (on the unit test's
+/// mis-assembled claw, two passes left the valve's replay at 0.042 rad, four at 0.016).
+const OFFSET_WINDOWS: [f64; 3] = [0.025, 0.025, 0.0125];
+/// Grid points of each pass after the first.
+const OFFSET_FINE_GRID: usize = 5;
+/// Golden-section steps after each grid: a 50 mrad bracket shrinks to about 4.5 mrad, three
+/// encoder ticks.
+const OFFSET_REFINE: usize = 5;
+/// Replays of [`fit_offsets`]: the set without offsets, the passes over the joints, and the
+/// replay of the result.
+pub const OFFSET_FIT_REPLAYS: usize = 1
+    + JOINTS * (OFFSET_GRID + 2 + OFFSET_REFINE)
+    + OFFSET_WINDOWS.len() * JOINTS * (OFFSET_FINE_GRID + 2 + OFFSET_REFINE)
+    + 1;
+
+/// Fits a calibration error per joint to the replays of `episodes` in `plant`: the offset
+/// between what the encoders read and where the joint really is.
+///
+/// Why from the logs: a servo answers its own commands the same wherever its zero is (the
+/// robot converts reading and command with one calibration), so the joints' replay cannot see
+/// an offset; where the fingertips meet the valve can, and so the valve's replay (and the
+/// joints' where the valve stops them) is what is fitted. Each joint is searched in turn over
+/// ±[`MAX_OFFSET`], the others held, then three times more in narrowing windows around its
+/// value ([`OFFSET_WINDOWS`]). The score is the sum of the joint and valve RMS, each over its
+/// value without offsets (scale-free, as in [`generalises`]); a search moves a joint only
+/// when it scores better, so the result never replays its own logs worse than none, and a
+/// claw calibrated right keeps zeros. Costs [`OFFSET_FIT_REPLAYS`] (470) replays of the set,
+/// about 8 minutes for eighty logged episodes on one core; `progress` hears (done, total)
+/// after each.
+pub fn fit_offsets(
+    episodes: &[LoggedEpisode],
+    plant: &PlantCentre,
+    progress: &mut dyn FnMut(usize, usize),
+) -> OffsetFit {
+    let mut r = Replayer {
+        episodes,
+        done: 0,
+        total: OFFSET_FIT_REPLAYS,
+        progress,
+    };
+    let before = r.replay(plant);
+    let score = |e: &ReplayError| {
+        (e.joint_rms + 1e-4) / (before.joint_rms + 1e-4) + (e.valve_rms + 1e-4) / (before.valve_rms + 1e-4)
+    };
+    let mut offsets = [0.0; JOINTS];
+    let mut best = score(&before);
+    let passes = core::iter::once((OFFSET_GRID, None)).chain(OFFSET_WINDOWS.map(|w| (OFFSET_FINE_GRID, Some(w))));
+    for (grid, width) in passes {
+        for j in 0..JOINTS {
+            let base = offsets;
+            let range = match width {
+                None => (-MAX_OFFSET, MAX_OFFSET),
+                Some(w) => ((base[j] - w).max(-MAX_OFFSET), (base[j] + w).min(MAX_OFFSET)),
+            };
+            let (x, v) = search_with(range, Scale::Linear, (grid, OFFSET_REFINE), &mut |x| {
+                let mut trial = base;
+                trial[j] = x;
+                score(&r.replay_with_offsets(plant, &trial))
+            });
+            if v < best {
+                (best, offsets[j]) = (v, x);
+            }
+        }
+    }
+    let after = r.replay_with_offsets(plant, &offsets);
+    OffsetFit {
+        offsets,
         before,
         after,
         replays: r.done,
@@ -644,6 +773,94 @@ mod tests {
             fit.after.joint_rms < 0.5 * prompt.joint_rms,
             "{fit:?} against {prompt:?}"
         );
+    }
+
+    /// Episodes of a claw whose calibration is `offsets` off (reading = true + offset), as
+    /// its runtime logs them: readings and commands through the same wrong calibration.
+    fn miscalibrated_episodes_of(
+        plant: PlantCentre,
+        offsets: [f64; JOINTS],
+        n: usize,
+        seed: u64,
+    ) -> Vec<LoggedEpisode> {
+        let env = EnvConfig::new(Task::TurnUniform);
+        let transform = ActionTransform::dclaw();
+        let period = (CONTROL_PERIOD_S / env.dt).round() as usize;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        (0..n)
+            .map(|k| {
+                let start = Env::new(EnvConfig { plant, ..env }).reset(seed * 1000 + k as u64).state;
+                let mut sim = Sim::new(DClawModel::robel(), plant.params(), env.dt);
+                let valve0 = (start[VALVE_IN_STATE + 1] as f64).atan2(start[VALVE_IN_STATE] as f64);
+                sim.reset(core::array::from_fn(|i| start[i] as f64), valve0);
+                let read = |sim: &Sim| -> [f64; JOINTS] {
+                    let q = sim.joints();
+                    core::array::from_fn(|i| q[i] + offsets[i])
+                };
+                let (mut joints, mut valve, mut actions) = (vec![read(&sim)], vec![sim.valve()], Vec::new());
+                let mut a = [0f32; JOINTS];
+                for t in 0..40 {
+                    for x in a.iter_mut() {
+                        *x = (0.7 * *x + 0.6 * rng.random_range(-1.0f32..1.0)).clamp(-1.0, 1.0);
+                    }
+                    let target = transform.apply(&a, &joints[t]).unwrap();
+                    sim.set_ctrl(core::array::from_fn(|i| target[i] - offsets[i]));
+                    for _ in 0..period {
+                        sim.step();
+                    }
+                    joints.push(read(&sim));
+                    valve.push(sim.valve());
+                    actions.push(a);
+                }
+                LoggedEpisode {
+                    joints,
+                    valve,
+                    actions,
+                    held_s: vec![CONTROL_PERIOD_S; 40],
+                }
+            })
+            .collect()
+    }
+
+    /// A claw assembled off its calibration: the offsets replay its own episodes exactly, the
+    /// fit finds them from the valve's replays, and they replay episodes it never saw better
+    /// than none; a claw calibrated right is left near zero.
+    #[test]
+    fn the_offset_fit_finds_a_calibration_error_from_the_valve() {
+        let plant = PlantCentre::default();
+        let truth = [-0.05, 0.04, -0.03, 0.05, -0.04, 0.03, -0.05, 0.05, 0.0];
+        let train = miscalibrated_episodes_of(plant, truth, 8, 5);
+        let own = replay_error_with_offsets(&train, &plant, &truth);
+        assert!(own.joint_rms < 2e-3 && own.valve_rms < 2e-3, "{own:?}");
+        let mut calls = 0;
+        let fit = fit_offsets(&train, &plant, &mut |done, total| {
+            calls += 1;
+            assert_eq!((done, total), (calls, OFFSET_FIT_REPLAYS));
+        });
+        assert_eq!(fit.replays, OFFSET_FIT_REPLAYS);
+
+        let rms = |o: &[f64; JOINTS]| (o.iter().map(|x| x * x).sum::<f64>() / JOINTS as f64).sqrt();
+        let miss: [f64; JOINTS] = core::array::from_fn(|i| fit.offsets[i] - truth[i]);
+        // Most joints come out within 15 mrad (ten encoder ticks); a finger that touched the
+        // valve little can keep its joints traded along the ridge where its tip stays put.
+        assert!(miss.iter().filter(|m| m.abs() < 0.015).count() >= 6, "{fit:?}");
+        assert!(rms(&miss) < 0.5 * rms(&truth), "{fit:?}");
+        assert!(fit.after.valve_rms < 0.1 * fit.before.valve_rms, "{fit:?}");
+        let held = miscalibrated_episodes_of(plant, truth, 4, 6);
+        let (none, fitted) = (
+            replay_error(&held, &plant),
+            replay_error_with_offsets(&held, &plant, &fit.offsets),
+        );
+        assert!(
+            generalises(&none, &fitted) && fitted.valve_rms < 0.5 * none.valve_rms,
+            "{none:?} → {fitted:?}"
+        );
+        let right = fit_offsets(
+            &miscalibrated_episodes_of(plant, [0.0; JOINTS], 4, 7),
+            &plant,
+            &mut |_, _| {},
+        );
+        assert!(rms(&right.offsets) < 0.005, "{right:?}");
     }
 
     #[test]

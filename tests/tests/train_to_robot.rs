@@ -258,10 +258,43 @@ fn train_export_deploy_log_finetune_redeploy() {
         &from_lean("lean-logs", &["--updates", "5", "--sim-mix", "0"]),
         "finetune from learner.bin on the logs alone",
     );
-    ok(
-        &from_lean("lean-fitted", &["--plant-from-logs", "--sim-steps", "640"]),
-        "finetune --plant-from-logs from learner.bin",
+    let (out, _) = ok(
+        &from_lean(
+            "lean-fitted",
+            &["--plant-from-logs", "--sim-steps", "640", "--offsets-from-logs"],
+        ),
+        "finetune --plant-from-logs --offsets-from-logs from learner.bin",
     );
+    // The joints' calibration errors, fitted to the same logs: within the searched ±0.1 rad,
+    // and, when the held-out episode takes them, the logs' calibration corrected by them.
+    assert!(out.contains("joint reading errors"), "{out}");
+    let lean_fitted = root.join("lean-fitted");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(lean_fitted.join("finetune.json")).unwrap()).unwrap();
+    let fit = &report["offset_fit"];
+    assert_eq!(fit["replays"], 470, "{fit}");
+    let offsets: Vec<f64> = fit["offsets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o.as_f64().unwrap())
+        .collect();
+    assert!(
+        offsets.len() == 9 && offsets.iter().all(|o| o.abs() <= 0.1 + 1e-12),
+        "{fit}"
+    );
+    let written = lean_fitted.join("calibration.toml");
+    assert_eq!(fit["accepted"].as_bool().unwrap(), written.exists(), "{fit}");
+    if written.exists() {
+        let (logged, fixed) = (
+            calib::Calibration::dclaw_default(),
+            calib::Calibration::load(&written).unwrap(),
+        );
+        for ((l, f), o) in logged.joints.iter().zip(&fixed.joints).zip(&offsets) {
+            assert!((l.offset - o - f.offset).abs() < 1e-9, "{l:?} {f:?} {o}");
+        }
+        assert!(out.contains("visa-runtime --calib"), "{out}");
+    }
 
     // 6. Export again: different weights.
     let model2 = root.join("tuned.visa");

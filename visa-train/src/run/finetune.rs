@@ -47,6 +47,8 @@ pub struct LoggedData {
     pub warnings: Vec<String>,
     /// Files that contributed at least one episode.
     pub files_used: usize,
+    /// The calibration the used files were recorded with (they all agree, or match `--calib`).
+    pub calibration: Option<calib::Calibration>,
 }
 
 fn finite<const N: usize>(rows: &[[f32; N]]) -> bool {
@@ -286,6 +288,7 @@ pub fn read_logs(paths: &[PathBuf], rules: &LogRules) -> LoggedData {
             }
         }
     }
+    out.calibration = reference.map(|(c, _)| c);
     out
 }
 
@@ -324,6 +327,11 @@ pub struct FinetuneConfig {
     /// (`--plant-from-logs`, `--sim-steps`); 0: no simulated stage.
     #[serde(default)]
     pub sim_steps: u64,
+    /// With the simulated stage, also fit each joint's calibration error to the logs in the
+    /// fitted plant ([`dclaw_sim::fit::fit_offsets`]) and write the logs' calibration
+    /// corrected by it (`--offsets-from-logs`).
+    #[serde(default)]
+    pub fit_offsets: bool,
 }
 
 /// The offline measures on held-out log episodes.
@@ -367,6 +375,33 @@ pub struct FinetuneReport {
     /// The plant fitted to the logs, with `--plant-from-logs`.
     #[serde(default)]
     pub plant_fit: Option<PlantFitReport>,
+    /// The joints' calibration errors fitted to the logs, with `--offsets-from-logs`.
+    #[serde(default)]
+    pub offset_fit: Option<OffsetFitReport>,
+}
+
+/// The name of the corrected calibration `--offsets-from-logs` writes into the run.
+pub const CORRECTED_CALIBRATION_FILE: &str = "calibration.toml";
+
+/// What `--offsets-from-logs` fitted, and how well the offsets replay the logs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OffsetFitReport {
+    /// Each joint's reading minus its true angle, rad, as the fit found it (qpos order).
+    pub offsets: [f64; visa_runtime::contract::JOINTS],
+    /// Whether the held-out logs replay at least as well with the offsets as without
+    /// (`dclaw_sim::fit::generalises`); only then is the corrected calibration written.
+    pub accepted: bool,
+    /// Replay error of the training episodes without and with the offsets, rad (joint, valve),
+    /// in the plant the stage trained in.
+    pub train_before: [f64; 2],
+    /// The same with the offsets.
+    pub train_after: [f64; 2],
+    /// The held-out episodes' replay error without the offsets; `None` when none was held out.
+    pub holdout_before: Option<[f64; 2]>,
+    /// The same with the offsets.
+    pub holdout_after: Option<[f64; 2]>,
+    /// Replays of the training set the search ran.
+    pub replays: usize,
 }
 
 /// What `--plant-from-logs` fitted, and how well each plant replays the logs.
@@ -445,7 +480,7 @@ fn simulated_stage(
     config: &FinetuneConfig,
     warnings: &mut Vec<String>,
     progress: &mut dyn FinetuneProgress,
-) -> Result<(Checkpoint, PlantFitReport)> {
+) -> Result<(Checkpoint, PlantFitReport, Option<OffsetFitReport>)> {
     let start = ck.config.env()?.plant;
     let (train_fit, hold_fit) = (
         fit_episodes(data, train, warnings),
@@ -504,15 +539,59 @@ fn simulated_stage(
             config.sim_steps
         )
     });
+    let offset_fit = config
+        .fit_offsets
+        .then(|| offset_stage(&train_fit, &hold_fit, &report.plant.centre(), progress));
     // A warm start as `train --init-from RUN --plant FILE` makes it: the run's task and
-    // learner, the trainer's other defaults, the fitted plant and no gaps.
+    // learner, the trainer's other defaults, the fitted plant and no gaps. No offsets: the
+    // policy is deployed with the corrected calibration, whose readings are the true angles.
     let mut train_config = super::TrainConfig::new(ck.config.task()?, ck.config.learner.clone());
     train_config.env_steps = config.sim_steps;
     train_config.seed = config.seed;
     train_config.plant = Some(report.plant);
     let mut run = super::Run::init_from(from, ck, train_config, out)?;
     run.train(progress.training())?;
-    Ok((run.state, report))
+    Ok((run.state, report, offset_fit))
+}
+
+/// Fits the joints' calibration errors to the training episodes in `plant` and checks them
+/// on the held-out ones.
+fn offset_stage(
+    train: &[dclaw_sim::fit::LoggedEpisode],
+    hold: &[dclaw_sim::fit::LoggedEpisode],
+    plant: &dclaw_sim::PlantCentre,
+    progress: &mut dyn FinetuneProgress,
+) -> OffsetFitReport {
+    progress.stage("fitting the joints' calibration errors to the logs");
+    let fit = dclaw_sim::fit::fit_offsets(train, plant, &mut |done, total| progress.fitting(done, total));
+    let held = (!hold.is_empty()).then(|| {
+        (
+            dclaw_sim::fit::replay_error(hold, plant),
+            dclaw_sim::fit::replay_error_with_offsets(hold, plant, &fit.offsets),
+        )
+    });
+    let accepted = held.as_ref().is_none_or(|(s, f)| dclaw_sim::fit::generalises(s, f));
+    let mrad: Vec<String> = fit.offsets.iter().map(|o| format!("{:+.0}", 1000.0 * o)).collect();
+    progress.stage(&format!(
+        "joint reading errors {} mrad (valve replay {:.3} -> {:.3} rad){}",
+        mrad.join(" "),
+        fit.before.valve_rms,
+        fit.after.valve_rms,
+        if accepted {
+            String::new()
+        } else {
+            "; refused: the held-out logs replay worse with them, no calibration written".to_string()
+        }
+    ));
+    OffsetFitReport {
+        offsets: fit.offsets,
+        accepted,
+        train_before: rms_pair(&fit.before),
+        train_after: rms_pair(&fit.after),
+        holdout_before: held.as_ref().map(|(s, _)| rms_pair(s)),
+        holdout_after: held.as_ref().map(|(_, f)| rms_pair(f)),
+        replays: fit.replays,
+    }
 }
 
 /// The offline measures of `agent` on `episodes` (with their desired goals).
@@ -644,6 +723,9 @@ pub fn finetune(
             }
         }
     }
+    if config.fit_offsets && config.sim_steps == 0 {
+        bail!("--offsets-from-logs fits in the plant of the simulated stage: it needs --plant-from-logs");
+    }
     if config.sim_steps > 0 && out == from {
         bail!("--plant-from-logs trains a new run: --out must not be --from");
     }
@@ -697,8 +779,8 @@ pub fn finetune(
     let mut warnings = data.warnings.clone();
     // The simulated stage: the learner trained in the plant the logs show, so the buffer the
     // updates below mix in (`--sim-mix`) is that plant's too.
-    let plant_fit = if config.sim_steps > 0 {
-        let (trained, report) = simulated_stage(
+    let (plant_fit, offset_fit) = if config.sim_steps > 0 {
+        let (trained, report, offsets) = simulated_stage(
             ck,
             from,
             out,
@@ -708,9 +790,9 @@ pub fn finetune(
             progress,
         )?;
         ck = trained;
-        Some(report)
+        (Some(report), offsets)
     } else {
-        None
+        (None, None)
     };
     let mut agent = ck
         .agent
@@ -796,7 +878,14 @@ pub fn finetune(
         warnings,
         lineage: ancestors,
         plant_fit,
+        offset_fit,
     };
+    if let (Some(fit), Some(c)) = (offset_fit.filter(|f| f.accepted), &data.calibration) {
+        let path = out.join(CORRECTED_CALIBRATION_FILE);
+        c.corrected(&fit.offsets)
+            .save(&path)
+            .with_context(|| format!("write {}", path.display()))?;
+    }
     std::fs::write(out.join("finetune.json"), serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("write {}", out.join("finetune.json").display()))?;
     Ok((ck, report))
@@ -999,6 +1088,7 @@ mod tests {
             lr_actor: None,
             lr_critic: None,
             sim_steps: 0,
+            fit_offsets: false,
         };
         let missing = Path::new("/nonexistent/run");
         let cases = [
@@ -1036,6 +1126,13 @@ mod tests {
                     ..base.clone()
                 },
                 "--out must not be --from",
+            ),
+            (
+                FinetuneConfig {
+                    fit_offsets: true,
+                    ..base.clone()
+                },
+                "--offsets-from-logs fits in the plant of the simulated stage",
             ),
         ];
         for (config, want) in cases {

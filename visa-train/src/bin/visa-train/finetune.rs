@@ -66,6 +66,15 @@ pub(crate) struct Args {
     /// one core).
     #[arg(long, requires = "plant_from_logs")]
     pub(crate) sim_steps: Option<u64>,
+    /// With --plant-from-logs, also fit each joint's calibration error (how far its reading
+    /// is off its true angle, within ±0.1 rad) to the logs, in the fitted plant: a servo
+    /// answers its own commands the same wherever its zero is, but where the fingertips meet
+    /// the valve shows it. Writes OUT/calibration.toml, the logs' calibration corrected by it
+    /// (deploy with `visa-runtime --calib OUT/calibration.toml`), when the held-out logs
+    /// replay at least as well with it; finetune.json records the errors and the replays.
+    /// About 470 replays of the logs (8 minutes for 80 episodes on one core)
+    #[arg(long, requires = "plant_from_logs")]
+    pub(crate) offsets_from_logs: bool,
 }
 
 pub(crate) fn run(args: Args) -> Result<()> {
@@ -86,6 +95,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         lr_critic,
         plant_from_logs,
         sim_steps,
+        offsets_from_logs,
     } = args;
     let sim_steps = fitted_stage_steps(plant_from_logs, sim_steps)?;
     let updates = updates.unwrap_or(if plant_from_logs { 0 } else { 2000 });
@@ -102,6 +112,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         lr_actor,
         lr_critic,
         sim_steps,
+        fit_offsets: offsets_from_logs,
     };
     struct P {
         fit: Option<indicatif::ProgressBar>,
@@ -224,6 +235,31 @@ pub(crate) fn run(args: Args) -> Result<()> {
                 "{} training command(s) held under half or over one and a half control periods (the loop ran late); replayed as long as the log says",
                 f.late_ticks
             );
+        }
+    }
+    if let Some(f) = &report.offset_fit {
+        let mrad: Vec<String> = f.offsets.iter().map(|o| format!("{:+.0}", 1000.0 * o)).collect();
+        let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
+        println!(
+            "joint reading errors (reading - true, mrad, qpos order): {}; replay error, joint / valve RMS: training logs {}, held-out logs {}",
+            mrad.join(" "),
+            pair(f.train_before, f.train_after),
+            match (f.holdout_before, f.holdout_after) {
+                (Some(a), Some(b)) => pair(a, b),
+                _ => "n/a (no episode held out, so the errors were not checked)".to_string(),
+            }
+        );
+        let calibration = out.join(visa_train::run::finetune::CORRECTED_CALIBRATION_FILE);
+        if calibration.exists() {
+            println!(
+                "wrote {}: deploy with `visa-runtime --calib {}`",
+                calibration.display(),
+                calibration.display()
+            );
+        } else if f.accepted {
+            println!("no calibration written: the logs carry none to correct");
+        } else {
+            println!("no calibration written: the held-out logs replay worse with the fitted errors than without");
         }
     }
     println!(

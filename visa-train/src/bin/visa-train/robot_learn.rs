@@ -259,6 +259,9 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     lr_actor: None,
                     lr_critic: None,
                     sim_steps: config.sim_steps,
+                    // The claw keeps the calibration robot-learn was given: a round that
+                    // changed it would split the next round's logs from the earlier ones.
+                    fit_offsets: false,
                 };
                 let bar = progress_bar(config.updates, "updates");
                 struct P(indicatif::ProgressBar, Bar);
