@@ -8,7 +8,10 @@
 #   scripts/hil_claws.sh OUT.csv MODEL.visa [MODEL.visa ...]
 #   env: EPISODES (50), GOALS (1000, the goal seed), CLAWS ("ideal nominal weak stiff misassembled"),
 #        PARALLEL (2), B (the release binaries; default: build them into target/release; give
-#        another build's to compare builds on the same claws and goals)
+#        another build's to compare builds on the same claws and goals), CALIB (the
+#        calibration `visa-runtime` is given: a file, e.g. a `finetune --offsets-from-logs`
+#        calibration.toml; `truth` for each claw's own, what `visa-calib zero` would measure;
+#        default ROBEL's map, as a user who skipped calibrating would run)
 #
 # PARALLEL claws run side by side (one pty each, paced in real time); within a claw the models
 # run one after another. A paced claw needs a core of its own: on the project's 2-core VM with
@@ -39,8 +42,14 @@ one_claw() {
     shift
     : > "$rows"
     start_claw "$claw" "$claw" || return 1
+    local calib=()
+    case ${CALIB:-} in
+        "") ;;
+        truth) calib=(--calib "$work/$claw.toml") ;;
+        *) calib=(--calib "$CALIB") ;;
+    esac
     for model in "$@"; do
-        r=$(run_on_claw "$claw" "$model" "$EPISODES" "$GOALS") || r=
+        r=$(run_on_claw "$claw" "$model" "$EPISODES" "$GOALS" "${calib[@]}") || r=
         [[ -n $r ]] || { stop_claw "$claw"; return 1; }
         read -r ok n err <<< "$r"
         echo "$claw,$model,$n,$ok,$err" >> "$rows"
