@@ -10,8 +10,16 @@
 # Every claw but `ideal` uses `hil serve --drive realistic` (a 2 ms current loop, a dead band,
 # gearbox friction), which no simulator here models.
 #
-# Needs $B (the release binaries) and $work (a scratch directory holding robel.toml, from
-# `visa-calib default`).
+# Needs $B (the release binaries); `claws_workdir` makes $work, the scratch directory the claws
+# live in.
+
+# claws_workdir: makes $work, a scratch directory holding robel.toml (ROBEL's map, from
+# `visa-calib default`), which goes, with every claw still served, when the script exits.
+claws_workdir() {
+    work=$(mktemp -d)
+    trap 'stop_claws; rm -rf "$work"' EXIT
+    "$B/visa-calib" default --out "$work/robel.toml" > /dev/null
+}
 
 claw_calib() { # claw [name] -> the path of its true calibration (and plant), $work/NAME.toml
     local f="$work/${2:-$1}.toml"
@@ -81,4 +89,18 @@ run_on_claw() {
         --goal random --seed "$seed" --margin-ms 40 --max-failed-ticks 20 "$@" 2> "$work/$name.err" | tail -1) || {
         echo "$name: $model failed:" >&2; cat "$work/$name.err" >&2; return 1; }
     echo "$line" | sed -E 's/.*success ([0-9]+)\/([0-9]+).*mean final angle error ([0-9.]+) rad.*/\1 \2 \3/'
+}
+
+# collect_logs CLAW MODEL EPISODES SEED EXPLORE DIR: EPISODES episodes of MODEL on CLAW with
+# exploration EXPLORE and the goals of SEED, logged by visa-runtime (MCAP) into DIR; nothing
+# when DIR exists. DIR appears only once the collection is complete.
+collect_logs() {
+    local claw=$1 model=$2 episodes=$3 seed=$4 explore=$5 dir=$6
+    [[ -d $dir ]] && return 0
+    rm -rf "$dir.tmp"
+    start_claw "$claw" collect || return 1
+    run_on_claw collect "$model" "$episodes" "$seed" --explore "$explore" --log "$dir.tmp" > /dev/null || {
+        stop_claw collect; return 1; }
+    stop_claw collect
+    mv "$dir.tmp" "$dir"
 }

@@ -44,20 +44,12 @@ if [[ -z ${B:-} ]]; then
     cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
 fi
 mkdir -p "$out"
-work=$(mktemp -d)
-trap 'stop_claws; rm -rf "$work"' EXIT
-"$B/visa-calib" default --out "$work/robel.toml" > /dev/null
 # shellcheck source=scripts/claws.sh
 source scripts/claws.sh
+claws_workdir
 [[ -f $run/policy.visa ]] || "$B/visa-train" export "$run" --out "$run/policy.visa"
 
-if [[ ! -d $out/logs ]]; then
-    rm -rf "$out/logs.tmp"
-    start_claw "$CLAW" collect
-    run_on_claw collect "$run/policy.visa" "$EPISODES" "$SEED" --explore "$EXPLORE" --log "$out/logs.tmp" > /dev/null
-    stop_claw collect
-    mv "$out/logs.tmp" "$out/logs"
-fi
+collect_logs "$CLAW" "$run/policy.visa" "$EPISODES" "$SEED" "$EXPLORE" "$out/logs"
 models=("pretrained=$run/policy.visa")
 for l in ${levers[@]+"${levers[@]}"}; do
     name=${l%%=*} flags=${l#*=}

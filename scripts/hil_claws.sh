@@ -31,11 +31,9 @@ if [[ -z ${B:-} ]]; then
     B=target/release
     cargo build --release -q -p hil -p visa-runtime -p calib-tools
 fi
-work=$(mktemp -d)
-trap 'stop_claws; rm -rf "$work"' EXIT
-"$B/visa-calib" default --out "$work/robel.toml" > /dev/null
 # shellcheck source=scripts/claws.sh
 source scripts/claws.sh
+claws_workdir
 
 one_claw() {
     local claw=$1 rows="$work/$1.csv" model r ok n err
