@@ -22,13 +22,10 @@ EVAL=${EVAL:-50}
 GOALS=${GOALS:-1000}
 SEED=${SEED:-0}
 SIM_STEPS=${SIM_STEPS:-200000}
-if [[ -z ${B:-} ]]; then
-    B=target/release
-    cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
-fi
-mkdir -p "$out"
 # shellcheck source=scripts/claws.sh
 source scripts/claws.sh
+claws_binaries
+mkdir -p "$out"
 claws_workdir
 [[ -f $run/policy.visa ]] || "$B/visa-train" export "$run" --out "$run/policy.visa"
 collect_logs "$CLAW" "$run/policy.visa" "$EPISODES" "$SEED" "$EXPLORE" "$out/logs"

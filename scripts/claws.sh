@@ -10,8 +10,17 @@
 # Every claw but `ideal` uses `hil serve --drive realistic` (a 2 ms current loop, a dead band,
 # gearbox friction), which no simulator here models.
 #
-# Needs $B (the release binaries); `claws_workdir` makes $work, the scratch directory the claws
-# live in.
+# `claws_binaries` sets $B (the release binaries), `claws_workdir` makes $work (the scratch
+# directory the claws live in).
+
+# claws_binaries: $B, the release binaries the claw scripts run (hil, visa-runtime, visa-calib,
+# visa-train), built into target/release unless $B already names a build (a copy keeps a long
+# run apart from rebuilds, or compares builds on the same claws).
+claws_binaries() {
+    [[ -n ${B:-} ]] && return 0
+    B=target/release
+    cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
+}
 
 # claws_workdir: makes $work, a scratch directory holding robel.toml (ROBEL's map, from
 # `visa-calib default`), which goes, with every claw still served, when the script exits.

@@ -39,13 +39,10 @@ elif [[ ${#levers[@]} -eq 0 ]]; then
     levers=("default=" "critic-warmup=--critic-warmup 1000" "bc=--bc 0.5" "sim-mix-0.9=--sim-mix 0.9"
         "logs-only=--sim-mix 0" "slow-actor=--lr-actor 3e-5" "as-visa=--algo visa")
 fi
-if [[ -z ${B:-} ]]; then
-    B=target/release
-    cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
-fi
-mkdir -p "$out"
 # shellcheck source=scripts/claws.sh
 source scripts/claws.sh
+claws_binaries
+mkdir -p "$out"
 claws_workdir
 [[ -f $run/policy.visa ]] || "$B/visa-train" export "$run" --out "$run/policy.visa"
 

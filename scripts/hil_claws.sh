@@ -27,12 +27,9 @@ EPISODES=${EPISODES:-50}
 GOALS=${GOALS:-1000}
 CLAWS=${CLAWS:-"ideal nominal weak stiff misassembled"}
 PARALLEL=${PARALLEL:-2}
-if [[ -z ${B:-} ]]; then
-    B=target/release
-    cargo build --release -q -p hil -p visa-runtime -p calib-tools
-fi
 # shellcheck source=scripts/claws.sh
 source scripts/claws.sh
+claws_binaries
 claws_workdir
 
 one_claw() {

@@ -23,18 +23,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$1
 shift
-if [[ -z ${B:-} ]]; then
-    B=target/release
-    cargo build --release -q -p hil -p visa-runtime -p calib-tools -p visa-train
-fi
+# shellcheck source=scripts/claws.sh
+source scripts/claws.sh
+claws_binaries
 dirs=("$@")
 [[ ${#dirs[@]} -gt 0 ]] || dirs=("$B")
 mkdir -p "$out"
-work=$(mktemp -d)
-# shellcheck source=scripts/claws.sh
-source scripts/claws.sh
-trap 'stop_claws; rm -rf "$work"' EXIT
-"$B/visa-calib" default --out "$work/robel.toml" > /dev/null
+claws_workdir
 
 if [[ ! -f $out/toy/policy.visa ]]; then
     rm -rf "$out/toy"

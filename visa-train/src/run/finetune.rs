@@ -436,6 +436,14 @@ pub struct PlantFitReport {
     pub late_ticks: usize,
 }
 
+impl OffsetFitReport {
+    /// The fitted reading errors in mrad, signed, in qpos order: "-49 -71 ...".
+    pub fn mrad(&self) -> String {
+        let v: Vec<String> = self.offsets.iter().map(|o| format!("{:+.0}", 1000.0 * o)).collect();
+        v.join(" ")
+    }
+}
+
 /// A fit the held-out logs refused.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RejectedFit {
@@ -571,19 +579,7 @@ fn offset_stage(
         )
     });
     let accepted = held.as_ref().is_none_or(|(s, f)| dclaw_sim::fit::generalises(s, f));
-    let mrad: Vec<String> = fit.offsets.iter().map(|o| format!("{:+.0}", 1000.0 * o)).collect();
-    progress.stage(&format!(
-        "joint reading errors {} mrad (valve replay {:.3} -> {:.3} rad){}",
-        mrad.join(" "),
-        fit.before.valve_rms,
-        fit.after.valve_rms,
-        if accepted {
-            String::new()
-        } else {
-            "; refused: the held-out logs replay worse with them, no calibration written".to_string()
-        }
-    ));
-    OffsetFitReport {
+    let report = OffsetFitReport {
         offsets: fit.offsets,
         accepted,
         train_before: rms_pair(&fit.before),
@@ -591,7 +587,19 @@ fn offset_stage(
         holdout_before: held.as_ref().map(|(s, _)| rms_pair(s)),
         holdout_after: held.as_ref().map(|(_, f)| rms_pair(f)),
         replays: fit.replays,
-    }
+    };
+    progress.stage(&format!(
+        "joint reading errors {} mrad (valve replay {:.3} -> {:.3} rad){}",
+        report.mrad(),
+        fit.before.valve_rms,
+        fit.after.valve_rms,
+        if accepted {
+            ""
+        } else {
+            "; refused: the held-out logs replay worse with them, no calibration written"
+        }
+    ));
+    report
 }
 
 /// The offline measures of `agent` on `episodes` (with their desired goals).
@@ -880,7 +888,12 @@ pub fn finetune(
         plant_fit,
         offset_fit,
     };
-    if let (Some(fit), Some(c)) = (offset_fit.filter(|f| f.accepted), &data.calibration) {
+    if let Some(fit) = offset_fit.filter(|f| f.accepted) {
+        // Every log read carries its calibration (`misfit` skips one that does not).
+        let c = data
+            .calibration
+            .as_ref()
+            .context("the logs carry no calibration to correct")?;
         let path = out.join(CORRECTED_CALIBRATION_FILE);
         c.corrected(&fit.offsets)
             .save(&path)

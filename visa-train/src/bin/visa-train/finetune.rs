@@ -201,6 +201,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
             b.log_likelihood, a.log_likelihood
         );
     }
+    let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
     if let Some(f) = &report.plant_fit {
         let found = f.rejected.map_or(f.plant, |r| r.plant);
         println!(
@@ -214,7 +215,6 @@ pub(crate) fn run(args: Args) -> Result<()> {
             f.start.valve_damping,
             f.start.valve_friction
         );
-        let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
         match (&f.rejected, f.holdout_before) {
             (Some(r), Some(before)) => println!(
                 "replay error, joint / valve RMS: training logs {}, held-out logs {}; refused (worse on the held-out logs): the stage trained in the run's own plant",
@@ -238,26 +238,22 @@ pub(crate) fn run(args: Args) -> Result<()> {
         }
     }
     if let Some(f) = &report.offset_fit {
-        let mrad: Vec<String> = f.offsets.iter().map(|o| format!("{:+.0}", 1000.0 * o)).collect();
-        let pair = |a: [f64; 2], b: [f64; 2]| format!("{:.4} / {:.4} -> {:.4} / {:.4} rad", a[0], a[1], b[0], b[1]);
         println!(
             "joint reading errors (reading - true, mrad, qpos order): {}; replay error, joint / valve RMS: training logs {}, held-out logs {}",
-            mrad.join(" "),
+            f.mrad(),
             pair(f.train_before, f.train_after),
             match (f.holdout_before, f.holdout_after) {
                 (Some(a), Some(b)) => pair(a, b),
                 _ => "n/a (no episode held out, so the errors were not checked)".to_string(),
             }
         );
-        let calibration = out.join(visa_train::run::finetune::CORRECTED_CALIBRATION_FILE);
-        if calibration.exists() {
+        if f.accepted {
+            let calibration = out.join(visa_train::run::finetune::CORRECTED_CALIBRATION_FILE);
             println!(
                 "wrote {}: deploy with `visa-runtime --calib {}`",
                 calibration.display(),
                 calibration.display()
             );
-        } else if f.accepted {
-            println!("no calibration written: the logs carry none to correct");
         } else {
             println!("no calibration written: the held-out logs replay worse with the fitted errors than without");
         }
