@@ -13,9 +13,13 @@ Per task (FetchPush-v4, FetchPickAndPlace-v4) it runs N episodes of each of thre
 sources, each episode reset with seed S + k and its action noise seeded the same way:
 - `random`: smooth random actions (a first-order filter of uniform draws), gripper included:
   free motion of the end effector and whatever contacts it happens to make;
-- `push`: a scripted pusher, noise added: above a point behind the block on the line from the
-  goal, down to the block's height, then through the block toward the goal (round again when
-  the block slides off the line);
+- `push`: a scripted pusher, noise added: up clear of the block's top, over to a point behind
+  the block on the line from the goal, down to the block's height, then through the block
+  toward the goal (up and round again when the block slides off the line): the block is pushed,
+  and MuJoCo's response is what a plant's pushing must match;
+- `knock`: the first version of that pusher, which rises and moves over at once, so that from a
+  start at the block's height its fingers sweep through the block at full speed (1.25 m/s) and
+  tip it over in most episodes: impacts, kept to measure how far a plant follows them;
 - `pick`: a scripted picker, noise added: open, above the block, down, close, lift, carry to
   the goal. MuJoCo's grasp and lift success on these is what ours must match.
 
@@ -41,7 +45,7 @@ import mujoco
 import numpy as np
 
 TASKS = {"push": "FetchPush-v4", "pick-place": "FetchPickAndPlace-v4"}
-SOURCES = ("random", "push", "pick")
+SOURCES = ("random", "push", "knock", "pick")
 
 
 def toward(grip, target, gain=10.0, top=1.0):
@@ -51,11 +55,17 @@ def toward(grip, target, gain=10.0, top=1.0):
 
 
 class Pusher:
-    """Behind the block on the line from the goal, down, then through it toward the goal,
-    going up and round again whenever the block has slid off that line."""
+    """Up clear of the block, over to a point behind it on the line from the goal, down, then
+    through it toward the goal, going up and round again whenever the block has slid off that
+    line. With `rise_first=False` it is the `knock` source: up and over at once."""
 
-    def __init__(self):
-        self.phase = 0
+    # Grip heights above the block's centre: where it travels (the fingertips, 18.5 mm below
+    # the grip site, then pass 16 mm over the block's top) and from which it may move over.
+    TRAVEL, CLEAR = 0.06, 0.05
+
+    def __init__(self, rise_first=True):
+        self.phase = 0 if rise_first else 1
+        self.rise_first = rise_first
 
     def __call__(self, grip, block, goal):
         d = goal[:2] - block[:2]
@@ -64,17 +74,21 @@ class Pusher:
         along = rel @ d
         lateral = np.linalg.norm(rel - along * d)
         behind = np.array([*(block[:2] - 0.06 * d), block[2]])
-        if self.phase == 2 and (lateral > 0.02 or along > -0.015):
-            self.phase = 0
+        if self.phase == 3 and (lateral > 0.02 or along > -0.015):
+            self.phase = 0 if self.rise_first else 1
         if self.phase == 0:
-            a = toward(grip, behind + [0, 0, 0.06])
-            if np.linalg.norm(grip[:2] - behind[:2]) < 0.01:
+            a = toward(grip, [*grip[:2], block[2] + self.TRAVEL])
+            if grip[2] > block[2] + self.CLEAR:
                 self.phase = 1
-        elif self.phase == 1:
+        if self.phase == 1:
+            a = toward(grip, behind + [0, 0, self.TRAVEL])
+            if np.linalg.norm(grip[:2] - behind[:2]) < 0.01:
+                self.phase = 2
+        elif self.phase == 2:
             a = toward(grip, behind)
             if abs(grip[2] - behind[2]) < 0.01:
-                self.phase = 2
-        else:
+                self.phase = 3
+        elif self.phase == 3:
             # Slowly (at most 0.015 m a step), so the block is pushed, not knocked away, and
             # steered: the grip aims at the point behind the block that lines it up.
             a = toward(grip, [*(block[:2] - 0.02 * d), block[2]], gain=5.0, top=0.3)
@@ -138,7 +152,11 @@ def main():
                 seed = args.seed_base + k
                 obs, _ = env.reset(seed=seed)
                 rng = np.random.default_rng(seed)
-                policy = {"push": Pusher, "pick": Picker}.get(source, lambda: None)()
+                policy = {
+                    "push": Pusher,
+                    "knock": lambda: Pusher(rise_first=False),
+                    "pick": Picker,
+                }.get(source, lambda: None)()
                 a = np.zeros(4)
                 success = 0.0
                 for t in range(51):

@@ -271,11 +271,11 @@ mod tests {
     }
 
     /// The fingers from the model file's numbers follow MuJoCo's to 6 mm RMS until they
-    /// touch the block, on both trace sets (measured 4.1 / 2.4 mm on the shipped set, 4.5 /
-    /// 5.3 mm on the held-out one).
+    /// touch the block, on all three trace sets (measured 3.7 / 2.2 mm on the shipped set,
+    /// 4.1 / 4.8 mm on the held-out one, 3.3 / 3.2 mm on the validation set).
     #[test]
-    fn free_fingers_match_mujoco_on_both_trace_sets() {
-        for path in [traces::SHIPPED, traces::HELD_OUT] {
+    fn free_fingers_match_mujoco_on_every_trace_set() {
+        for path in traces::ALL_SETS {
             let (rms, n) = finger_rms_before_contact(path);
             assert!(n > 1000, "{path}: {n} steps");
             assert!(rms.iter().all(|&r| r < 0.006), "{path}: {rms:?} m");
@@ -283,7 +283,7 @@ mod tests {
     }
 
     /// RMS error per axis, m, of the grip over the first `n` actions of every scripted
-    /// episode (pusher and picker: the arm moves freely toward the block first).
+    /// episode (pushers and picker: the arm moves freely toward the block first).
     fn free_motion_rms(path: &str, n: usize) -> [f64; 3] {
         let eps = traces::read(path).unwrap();
         let (mut sq, mut count) = ([0.0; 3], 0usize);
@@ -302,11 +302,11 @@ mod tests {
     }
 
     /// The weld from the model file's numbers matches MuJoCo's free motion to 3 mm RMS on
-    /// each axis, on the shipped traces and on the held-out ones alike (measured 2.9 / 1.5 /
-    /// 1.2 and 2.6 / 1.7 / 1.4 mm).
+    /// each axis, on all three trace sets alike (measured 2.8 / 1.5 / 1.4, 2.5 / 1.7 / 1.5
+    /// and 2.5 / 1.5 / 1.4 mm on the shipped, held-out and validation sets).
     #[test]
-    fn free_motion_matches_mujoco_on_both_trace_sets() {
-        for path in [traces::SHIPPED, traces::HELD_OUT] {
+    fn free_motion_matches_mujoco_on_every_trace_set() {
+        for path in traces::ALL_SETS {
             let rms = free_motion_rms(path, 4);
             assert!(rms.iter().all(|&r| r < 0.0031), "{path}: {rms:?} m");
             // And it is the dynamics that match, not a lucky constant: a weld twice as

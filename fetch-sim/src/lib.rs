@@ -7,18 +7,20 @@
 //! gymnasium-robotics' own episodes; the reader of those recorded episodes ([`traces`],
 //! written by `scripts/fetch_traces.py`); the grip under the mocap weld and the fingers under
 //! their actuators ([`gripper`], from the model file's numbers, within 3 mm and 6 mm RMS of
-//! MuJoCo's free motion on both trace sets); and a first whole plant ([`plant`]: the block
-//! pushed, held up and grasped quasi-statically) with [`plant::fidelity`], the replay of
-//! MuJoCo's episodes that judges it. That plant matches MuJoCo's grasp-and-lift verdicts on all
-//! 40 scripted picks but misses its pushes by 5 cm (median episode; 1 cm is the target), so
-//! nothing trains on these tasks yet. What the traces say about the rest:
-//! MuJoCo's scripted picker lifts and places the block in all 40 of its Pick & Place episodes,
-//! the scripted pusher reaches the goal in 5 of 40 Push episodes: the figures the same
-//! scripts, run on a plant of ours, must match.
+//! MuJoCo's free motion); the whole plant ([`plant`]: the block pushed in the plane
+//! ([`planar`]), held up and grasped quasi-statically) with [`plant::fidelity`], the replay of
+//! MuJoCo's episodes that judges it; and [`env::FetchEnv`], a task's episodes in gymnasium's
+//! observation layout. On three trace sets the plant follows MuJoCo's scripted pushes within
+//! 7.7–9.9 mm RMS (the issue asks 10) and its grasp-and-lift verdicts on all 60 scripted picks,
+//! at about 400× MuJoCo's speed on one core; it does not follow impacts that tip the block
+//! over, nor the arm's reach (`PERF.md`). The trainer does not take these tasks yet.
 
+pub mod env;
 pub mod gripper;
+pub mod planar;
 pub mod plant;
 pub mod task;
 pub mod traces;
 
+pub use env::FetchEnv;
 pub use task::{FetchTask, Judge, Reset, Scene};

@@ -1,14 +1,17 @@
-//! A first whole Fetch plant: the grip and fingers of [`crate::gripper`] and a block that the
-//! fingers push, rest on and grasp. Quasi-static contact: a finger that overlaps the block
-//! moves it out along the shallower horizontal overlap, the block's top holds the fingertips
-//! up, and two fingers closing on its sides hold it. The block keeps its yaw (not modelled)
-//! and slides only while pushed (the table's friction, μ = 1 on a 2 kg block, stops one
-//! pushed at 0.4 m/s in about 40 ms, one action). [`replay`] runs MuJoCo's recorded actions
-//! through it, which is how `PERF.md`'s fidelity figures are measured; they are far from the
-//! issue's targets, and the module says what it leaves out so that the next plant can be
-//! judged against this one.
+//! The whole Fetch plant: the grip and fingers of [`crate::gripper`] and a block that the
+//! fingers push, rest on and grasp. Quasi-static contact: a finger whose box overlaps the
+//! block's pushes it in the table's plane ([`crate::planar`]: along the separating axis of
+//! least overlap, turning it about the vertical as the table's friction allows and dragging
+//! it sideways with the finger as their friction allows), the block's top holds the
+//! fingertips up, and two fingers closing on its sides hold it. The block slides only while
+//! pushed (the table's friction, μ = 1 on a 2 kg block, stops one pushed at 0.4 m/s in about
+//! 40 ms, one action) and never tilts; the arm is a point at the grip (no reach limit, no
+//! links to collide). [`replay`] runs MuJoCo's recorded actions through it, which is how
+//! `PERF.md`'s fidelity figures are measured: pushes within the issue's 1 cm, grasps all
+//! matched, impacts (the `knock` episodes, the block tipped over) not followed.
 
 use crate::gripper::{Fingers, Grip, Weld};
+use crate::planar;
 use crate::task::{Scene, ACTION_DIM, PHYSICS_DT, SUBSTEPS};
 use crate::traces::TraceEpisode;
 
@@ -32,6 +35,8 @@ pub struct Block {
     pub pos: [f64; 3],
     /// Vertical velocity while falling, m/s.
     pub vz: f64,
+    /// Turn about the vertical, rad (pushes off its centre turn it; nothing tilts it).
+    pub yaw: f64,
     /// While grasped: its centre less the grip's.
     pub held: Option<[f64; 3]>,
 }
@@ -65,6 +70,7 @@ impl Plant {
             block: Block {
                 pos: block,
                 vz: 0.0,
+                yaw: 0.0,
                 held: None,
             },
             touch: [false; 2],
@@ -95,6 +101,7 @@ impl Plant {
     }
 
     fn substep(&mut self, target: &[f64; 3], ctrl: &[f64; 2], g: f64) {
+        let before: [[f64; 3]; 2] = core::array::from_fn(|k| self.finger_centre(k));
         let table = crate::gripper::table_under(self.grip.pos);
         self.grip.substep(&self.weld, target, table);
         // Fingers: the block between them holds each open at least to its side.
@@ -114,23 +121,35 @@ impl Plant {
         }
         self.fall();
         self.touch = [false; 2];
-        for k in 0..2 {
+        for (k, was) in before.iter().enumerate() {
             let c = self.finger_centre(k);
-            let d: [f64; 3] = core::array::from_fn(|i| self.block.pos[i] - c[i]);
-            let pen: [f64; 3] = core::array::from_fn(|i| FINGER_HALF[i] + BLOCK_HALF - d[i].abs());
-            if pen.iter().any(|&p| p <= 0.0) {
+            let dz = self.block.pos[2] - c[2];
+            let pen_z = FINGER_HALF[2] + BLOCK_HALF - dz.abs();
+            let b = [self.block.pos[0], self.block.pos[1]];
+            let Some(o) = planar::overlap(
+                [c[0], c[1]],
+                [FINGER_HALF[0], FINGER_HALF[1]],
+                b,
+                BLOCK_HALF,
+                self.block.yaw,
+            ) else {
+                continue;
+            };
+            if pen_z <= 0.0 {
                 continue;
             }
             self.touch[k] = true;
-            if pen[2] < pen[0].min(pen[1]) && d[2] < 0.0 {
+            if pen_z < o.depth && dz < 0.0 {
                 // From above: the block holds the fingertips up. (Dragging it along by
                 // friction as well changed the push figures by less than their spread.)
                 let top = self.block.pos[2] + BLOCK_HALF;
                 self.grip.stand_on(top);
-            } else if pen[0] < pen[1] {
-                self.block.pos[0] += d[0].signum() * pen[0];
             } else {
-                self.block.pos[1] += d[1].signum() * pen[1];
+                let moved = [c[0] - was[0], c[1] - was[1]];
+                let (slide, turn) = planar::push(&o, b, moved);
+                self.block.pos[0] += slide[0];
+                self.block.pos[1] += slide[1];
+                self.block.yaw += turn;
             }
         }
         // Both fingers on its sides and closing: grasped.
@@ -335,23 +354,26 @@ mod tests {
         );
     }
 
-    /// The figures `PERF.md` reports, and a guard that they do not get worse unnoticed:
-    /// the grasp verdicts of the scripted picker (measured 20 of 20 on both sets, the issue
-    /// asks 95 %) and the block's error under it (10.0 and 9.4 mm RMS), and the block's
-    /// error under the scripted pusher (median episode 53.5 and 52.0 mm; the issue asks
-    /// 10 mm, not met).
+    /// The figures `PERF.md` reports, and a guard that they do not get worse unnoticed, on
+    /// all three trace sets: the scripted picker's grasp verdicts (measured 20 of 20 on each,
+    /// the issue asks 95 %) and the block's error under it (10.0, 9.4 and 10.5 mm RMS), and
+    /// the block's error under the scripted pusher over every step (8.9, 9.9 and 7.7 mm; the
+    /// issue asks 10 mm). The `knock` episodes (the block tipped over at speed) are not
+    /// followed: 55, 43 and 49 mm, median episode; they are guarded only against getting worse.
     #[test]
     fn replays_of_mujocos_scripted_episodes() {
-        for path in [traces::HELD_OUT, traces::SHIPPED] {
+        for path in traces::ALL_SETS {
             let eps = traces::read(path).unwrap();
             let of =
                 |scene: Scene, source: &str| fidelity(eps.iter().filter(|e| e.scene == scene && e.source == source));
             let pick = of(Scene::PickAndPlace, "pick");
             let push = of(Scene::Push, "push");
-            assert_eq!((pick.episodes, push.episodes), (20, 20));
+            let knock = of(Scene::Push, "knock");
+            assert_eq!((pick.episodes, push.episodes, knock.episodes), (20, 20, 20));
             assert!(pick.grasp_agreement >= 19, "{path}: {pick:?}");
-            assert!(pick.block_rms < 0.012, "{path}: {pick:?}");
-            assert!(push.block_rms_median < 0.06, "{path}: {push:?}");
+            assert!(pick.block_rms < 0.011, "{path}: {pick:?}");
+            assert!(push.block_rms <= 0.010, "{path}: {push:?}");
+            assert!(knock.block_rms_median < 0.06, "{path}: {knock:?}");
         }
     }
 }

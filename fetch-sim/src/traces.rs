@@ -1,10 +1,11 @@
 //! gymnasium-robotics' Fetch episodes as `scripts/fetch_traces.py` records them (MuJoCo's
 //! response to seeded action sequences): what a Fetch plant of ours must reproduce.
 //!
-//! Two sets ship in `traces/`: `mujoco-fetch.csv` (reset seeds 0–19) and
-//! `mujoco-fetch-heldout.csv` (seeds 10000–10019), each with 20 episodes of every task and
-//! action source (`random`, `push`, `pick`). The second set is for checking a plant on
-//! episodes it was never tuned against.
+//! Three sets ship in `traces/`, each with 20 episodes of every task and action source
+//! (`random`, `push`, `knock`, `pick`): `mujoco-fetch.csv` (reset seeds 0–19) and
+//! `mujoco-fetch-heldout.csv` (seeds 10000–10019), which the plant's development looked at,
+//! and `mujoco-fetch-validation.csv` (seeds 20000–20019), recorded after the plant's rules were
+//! written and first read to measure them: the out-of-sample figure.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -17,6 +18,10 @@ use crate::task::{Scene, ACTION_DIM, HORIZON};
 pub const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch.csv");
 /// The held-out trace set.
 pub const HELD_OUT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch-heldout.csv");
+/// The validation set, first read after the plant was written.
+pub const VALIDATION: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch-validation.csv");
+/// All three, in the order above.
+pub const ALL_SETS: [&str; 3] = [SHIPPED, HELD_OUT, VALIDATION];
 
 /// A trace file that cannot be read as one.
 #[derive(Debug, thiserror::Error)]
@@ -85,7 +90,7 @@ pub struct TraceStep {
 pub struct TraceEpisode {
     /// Its scene.
     pub scene: Scene,
-    /// Its action source: `random`, `push` or `pick`.
+    /// Its action source: `random`, `push`, `knock` or `pick`.
     pub source: String,
     /// Its number within the task and source.
     pub episode: u32,
@@ -238,9 +243,7 @@ mod tests {
     use crate::task::{FetchTask, MAX_AIR_HEIGHT, MIN_BLOCK_GRIP_DISTANCE, RANGE};
 
     fn both() -> Vec<TraceEpisode> {
-        let mut v = read(SHIPPED).unwrap();
-        v.extend(read(HELD_OUT).unwrap());
-        v
+        ALL_SETS.iter().flat_map(|p| read(p).unwrap()).collect()
     }
 
     /// Our success rule, on the positions MuJoCo recorded, is gymnasium's `is_success` at every
@@ -248,7 +251,7 @@ mod tests {
     #[test]
     fn our_success_rule_is_gymnasiums_on_its_own_episodes() {
         let eps = both();
-        assert_eq!(eps.len(), 2 * 2 * 3 * 20);
+        assert_eq!(eps.len(), 3 * 2 * 4 * 20);
         let (mut rows, mut successes) = (0, 0);
         for e in &eps {
             let task = match e.scene {

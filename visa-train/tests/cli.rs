@@ -160,6 +160,73 @@ fn bench_sim_prints_both_figures_as_json() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown task `dclaw-spin`"));
 }
 
+/// The Fetch plant through `sim-check --task`: the shipped sets by default, every source of
+/// the task's scene, and the push figure `fetch-sim/PERF.md` claims (≤ 10 mm on each set).
+#[test]
+fn sim_check_replays_the_fetch_traces() {
+    let out = run(&["sim-check", "--task", "fetch-push", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["scene"], "Push");
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 3 * 4, "three sets, four sources");
+    for r in rows.iter().filter(|r| r["source"] == "push") {
+        let rms = r["block_rms_m"].as_f64().unwrap();
+        assert!(rms > 0.0 && rms <= 0.010, "{r}");
+    }
+    // One named file; a claw option refused; a file with no such scene refused by name.
+    let one = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fetch-sim/traces/mujoco-fetch-validation.csv");
+    let out = run(&[
+        "sim-check",
+        "--task",
+        "fetch-pick-place",
+        "--traces",
+        one.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.starts_with("mujoco-fetch-validation.csv"))
+            .count(),
+        4,
+        "{table}"
+    );
+    let out = run(&["sim-check", "--task", "fetch-push", "--write", "/tmp/x.csv"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--write is for the claw"));
+    let bad = tmp("fetch-bad.csv");
+    std::fs::write(&bad, "task,source\npush,random\n").unwrap();
+    let out = run(&["sim-check", "--task", "fetch-push", "--traces", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("fetch-bad.csv"));
+    std::fs::remove_file(bad).unwrap();
+    // The claw still needs its traces named.
+    let out = run(&["sim-check"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--traces FILE is needed"));
+}
+
+#[test]
+fn bench_sim_steps_a_fetch_task() {
+    let out = run(&[
+        "bench-sim",
+        "--task",
+        "fetch-pick-place-hard",
+        "--seconds",
+        "0.2",
+        "--threads",
+        "2",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(v["task"], "fetch-pick-place-hard");
+    assert!(v["env_steps_per_s_one_core"].as_f64().unwrap() > 0.0);
+    let out = run(&["bench-sim", "--task", "fetch-push", "--random-dynamics"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--random-dynamics is the claw's"));
+}
+
 #[test]
 fn render_writes_pictures() {
     let png = tmp("ep.png");

@@ -53,6 +53,48 @@ pub fn all_cores(config: EnvConfig, threads: usize, budget: Duration) -> f64 {
     })
 }
 
+/// Steps per second of one Fetch environment on the calling thread, random actions (the
+/// gripper command included), for `budget`.
+pub fn fetch_one_core(task: fetch_sim::FetchTask, budget: Duration) -> f64 {
+    let mut rng = StdRng::seed_from_u64(0);
+    let mut env = fetch_sim::FetchEnv::new(task, &mut rng);
+    let (mut n, t) = (0u64, Instant::now());
+    while t.elapsed() < budget {
+        let a: [f64; 4] = core::array::from_fn(|_| rng.random_range(-1.0..=1.0));
+        if env.step(a).done {
+            env.reset(&mut rng);
+        }
+        n += 1;
+    }
+    n as f64 / t.elapsed().as_secs_f64()
+}
+
+/// Steps per second of `threads` Fetch environments, one a thread, for `budget`.
+pub fn fetch_all_cores(task: fetch_sim::FetchTask, threads: usize, budget: Duration) -> f64 {
+    let t = Instant::now();
+    let n: u64 = std::thread::scope(|s| {
+        let runs: Vec<_> = (0..threads)
+            .map(|i| {
+                s.spawn(move || {
+                    let mut rng = StdRng::seed_from_u64(i as u64);
+                    let mut env = fetch_sim::FetchEnv::new(task, &mut rng);
+                    let mut n = 0u64;
+                    while t.elapsed() < budget {
+                        let a: [f64; 4] = core::array::from_fn(|_| rng.random_range(-1.0..=1.0));
+                        if env.step(a).done {
+                            env.reset(&mut rng);
+                        }
+                        n += 1;
+                    }
+                    n
+                })
+            })
+            .collect();
+        runs.into_iter().map(|h| h.join().expect("bench thread")).sum()
+    });
+    n as f64 / t.elapsed().as_secs_f64()
+}
+
 /// Full learner updates (critic, actor, entropy, optimisers) per second at `batch` rows, on a
 /// fixed random batch, after `warmup` untimed updates; runs for about `budget`.
 pub fn updates(config: crate::learners::LearnerConfig, budget: Duration) -> Result<f64, crate::learners::UpdateError> {

@@ -5,16 +5,18 @@ use super::*;
 /// The arguments of `visa-train bench-sim`.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// Task to step.
+    /// Task to step: a claw task or a Fetch task (fetch-push, fetch-push-hard,
+    /// fetch-pick-place, fetch-pick-place-hard).
     #[arg(long, default_value = "dclaw-turn-uniform")]
-    pub(crate) task: Task,
+    pub(crate) task: AnyTask,
     /// Threads for the all-cores figure (default: every core).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
     /// Seconds per measurement.
     #[arg(long, default_value_t = 3.0)]
     pub(crate) seconds: f64,
-    /// Draw new dynamics (damping, friction, gains, mount, observation noise) at each reset.
+    /// Draw new dynamics (damping, friction, gains, mount, observation noise) at each reset
+    /// (claw tasks only).
     #[arg(long)]
     pub(crate) random_dynamics: bool,
     /// End with a JSON line: {"env_steps_per_s_one_core": ..., "env_steps_per_s_all_cores": ...}.
@@ -38,22 +40,68 @@ pub(crate) fn run(args: Args) -> Result<()> {
         bail!("--threads must be at least 1");
     }
     let budget = Duration::from_secs_f64(seconds);
-    let config = EnvConfig {
-        random_dynamics,
-        ..EnvConfig::new(task)
+    let (one, all) = match task {
+        AnyTask::Claw(task) => {
+            let config = EnvConfig {
+                random_dynamics,
+                ..EnvConfig::new(task)
+            };
+            let one = visa_train::report::bench::one_core(config, budget);
+            println!(
+                "{task}: {one:.0} env steps/s on one core ({:.1} µs per 2.5 ms physics step)",
+                1e6 / (one * 40.0)
+            );
+            (one, visa_train::report::bench::all_cores(config, threads, budget))
+        }
+        AnyTask::Fetch(fetch) => {
+            if random_dynamics {
+                bail!("--random-dynamics is the claw's: a Fetch plant has no dynamics draws");
+            }
+            let one = visa_train::report::bench::fetch_one_core(fetch, budget);
+            println!(
+                "{task}: {one:.0} env steps/s on one core ({:.2} µs per 2 ms physics step; MuJoCo through gymnasium-robotics: 509 on this project's 2-core VM, fetch-sim/PERF.md)",
+                1e6 / (one * fetch_sim::task::SUBSTEPS as f64)
+            );
+            (one, visa_train::report::bench::fetch_all_cores(fetch, threads, budget))
+        }
     };
-    let one = visa_train::report::bench::one_core(config, budget);
-    println!(
-        "{task}: {one:.0} env steps/s on one core ({:.1} µs per 2.5 ms physics step)",
-        1e6 / (one * 40.0)
-    );
-    let all = visa_train::report::bench::all_cores(config, threads, budget);
     println!("{task}: {all:.0} env steps/s on {threads} threads");
     if json {
         println!(
             "{}",
-            serde_json::json!({"env_steps_per_s_one_core": one, "env_steps_per_s_all_cores": all, "threads": threads, "task": task.name()})
+            serde_json::json!({"env_steps_per_s_one_core": one, "env_steps_per_s_all_cores": all, "threads": threads, "task": task.to_string()})
         );
     }
     Ok(())
+}
+
+/// A task `bench-sim` and `sim-check` step: the claw's or a Fetch task, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum AnyTask {
+    /// A D'Claw task.
+    Claw(Task),
+    /// A Fetch task.
+    Fetch(fetch_sim::FetchTask),
+}
+
+impl std::str::FromStr for AnyTask {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Ok(t) = s.parse::<fetch_sim::FetchTask>() {
+            return Ok(AnyTask::Fetch(t));
+        }
+        s.parse::<Task>().map(AnyTask::Claw).map_err(|e| {
+            format!("{e}; or a Fetch task: fetch-push, fetch-push-hard, fetch-pick-place, fetch-pick-place-hard")
+        })
+    }
+}
+
+impl std::fmt::Display for AnyTask {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AnyTask::Claw(t) => write!(f, "{t}"),
+            AnyTask::Fetch(t) => write!(f, "{t}"),
+        }
+    }
 }

@@ -106,8 +106,13 @@ enum Command {
     /// per action kind the valve statistics: mean |displacement| per episode, median, fraction
     /// above 0.5 rad and mean total travel. New trace sets come from MuJoCo itself:
     /// `python3 scripts/mujoco_traces.py generate --seed S --episodes 200 --out FILE`.
+    ///
+    /// With `--task fetch-…` it replays gymnasium-robotics' Fetch episodes (fetch-sim's three
+    /// shipped sets unless `--traces` names one) in the Fetch plant and prints, per set and
+    /// action source, the grip and block RMS, the median episode's block RMS and how many
+    /// grasp-and-lift verdicts equal MuJoCo's. More sets: `scripts/fetch_traces.py`.
     SimCheck(sim_check::Args),
-    /// Environment steps per second, on one core and on all cores.
+    /// Environment steps per second, on one core and on all cores (claw or Fetch tasks).
     BenchSim(bench_sim::Args),
     /// Time the full learner update (critic, actor, entropy, optimisers) at the standard shapes.
     ///
