@@ -2,7 +2,7 @@
 """Records gymnasium-robotics' Fetch scenes (MuJoCo) under seeded action sequences: the
 reference a Fetch simulator of ours is validated against (issue 27, item 4).
 
-    python3 scripts/fetch_traces.py OUT.csv [--episodes N] [--seed-base S]
+    python3 scripts/fetch_traces.py OUT.csv [--episodes N] [--seed-base S] [--outcomes-only]
 
 Needs gymnasium-robotics 1.4.2 and a MuJoCo it runs on (3.3.x; its Fetch set-up asserts on
 MuJoCo 4's joint types):
@@ -134,6 +134,11 @@ def main():
     p.add_argument("out")
     p.add_argument("--episodes", type=int, default=20, help="episodes per task and source (20)")
     p.add_argument("--seed-base", type=int, default=0, help="first reset seed (0)")
+    p.add_argument(
+        "--outcomes-only",
+        action="store_true",
+        help="write only each episode's last row (t = 50): outcomes for success rates, a tenth of the size",
+    )
     args = p.parse_args()
     gym.register_envs(gymnasium_robotics)
     out = pathlib.Path(args.out)
@@ -193,7 +198,7 @@ def main():
     with out.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         w.writeheader()
-        w.writerows(rows)
+        w.writerows(r for r in rows if not args.outcomes_only or r["t"] == 50)
     meta = {
         "mujoco": mujoco.__version__,
         "gymnasium_robotics": gymnasium_robotics.__version__,

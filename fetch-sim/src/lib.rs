@@ -9,8 +9,9 @@
 //! their actuators ([`gripper`], from the model file's numbers, within 3 mm and 6 mm RMS of
 //! MuJoCo's free motion); the whole plant ([`plant`]: the block pushed in the plane
 //! ([`planar`]), held up and grasped quasi-statically) with [`plant::fidelity`], the replay of
-//! MuJoCo's episodes that judges it; and [`env::FetchEnv`], a task's episodes in gymnasium's
-//! observation layout. On three trace sets the plant follows MuJoCo's scripted pushes within
+//! MuJoCo's episodes that judges it; [`env::FetchEnv`], a task's episodes in gymnasium's
+//! observation layout; and [`scripted`], the recording's pusher and picker, to judge the
+//! plant closed loop (their success rates here and in MuJoCo). On three trace sets the plant follows MuJoCo's scripted pushes within
 //! 7.7–9.9 mm RMS (the issue asks 10) and its grasp-and-lift verdicts on all 60 scripted picks,
 //! at about 400× MuJoCo's speed on one core; it does not follow impacts that tip the block
 //! over, nor the arm's reach (`PERF.md`). The trainer does not take these tasks yet.
@@ -19,6 +20,7 @@ pub mod env;
 pub mod gripper;
 pub mod planar;
 pub mod plant;
+pub mod scripted;
 pub mod task;
 pub mod traces;
 

@@ -17,6 +17,10 @@ use crate::traces::TraceEpisode;
 
 /// Half the block's side, m (`object0`: a 5 cm cube).
 pub const BLOCK_HALF: f64 = 0.025;
+/// How far the resting block sinks into what holds it up, m: MuJoCo's soft contact settles
+/// it 0.3 mm into the table top ([`crate::task::BLOCK_REST_HEIGHT`] against the table top
+/// plus half the block).
+pub const BLOCK_SINK: f64 = crate::gripper::TABLE_TOP + BLOCK_HALF - crate::task::BLOCK_REST_HEIGHT;
 /// A finger box's half extents in the world (x, y, z), m: the model's 0.0385 × 0.007 × 0.0135
 /// box, turned with the gripper (its x axis points down).
 pub const FINGER_HALF: [f64; 3] = [0.0135, 0.007, 0.0385];
@@ -170,7 +174,7 @@ impl Plant {
 
     /// A block in the air falls; it lands on the table, or on the floor beside it.
     fn fall(&mut self) {
-        let rest = crate::gripper::table_under(self.block.pos).max(0.0) + BLOCK_HALF;
+        let rest = crate::gripper::table_under(self.block.pos).max(0.0) + BLOCK_HALF - BLOCK_SINK;
         if self.block.pos[2] > rest + 1e-9 || self.block.vz > 0.0 {
             self.block.vz -= GRAVITY * PHYSICS_DT;
             self.block.pos[2] += self.block.vz * PHYSICS_DT;
@@ -280,7 +284,7 @@ mod tests {
     use crate::traces;
 
     fn resting(scene: Scene) -> Plant {
-        let b = [1.3, 0.75, crate::gripper::TABLE_TOP + BLOCK_HALF];
+        let b = [1.3, 0.75, Scene::Push.block_height()];
         Plant::new(scene, [1.3, 0.65, b[2]], [0.0; 2], b)
     }
 
@@ -302,7 +306,7 @@ mod tests {
             p.step([0.0, -1.0, 0.0, 0.0]);
         }
         assert_eq!(p.block.pos, left, "pulled back, the grip leaves it");
-        assert!((p.block.pos[2] - (crate::gripper::TABLE_TOP + BLOCK_HALF)).abs() < 1e-12);
+        assert!((p.block.pos[2] - Scene::Push.block_height()).abs() < 1e-12);
     }
 
     #[test]
@@ -348,7 +352,7 @@ mod tests {
         }
         assert!(p.block.held.is_none());
         assert!(
-            (p.block.pos[2] - (crate::gripper::TABLE_TOP + BLOCK_HALF)).abs() < 1e-9,
+            (p.block.pos[2] - Scene::Push.block_height()).abs() < 1e-9,
             "{:?}",
             p.block.pos
         );

@@ -54,6 +54,10 @@ pub const BAND_HALF_HEIGHT: f64 = 0.03;
 /// is picking up or putting down, not in transit, m.
 pub const ZONE_RADIUS: f64 = 0.05;
 
+/// The block's centre at rest on the table, m: gymnasium's reset height, where MuJoCo's
+/// soft contact settles a 5 cm cube on the 0.4 m table top, the same in both scenes.
+pub const BLOCK_REST_HEIGHT: f64 = 0.424_699_749_029_993_4;
+
 /// The observation's length (gymnasium-robotics' `observation`).
 pub const OBS_DIM: usize = 25;
 /// The goal's length (the block's position).
@@ -109,7 +113,7 @@ impl Scene {
 
     /// The block's resting height (its centre on the table), m.
     pub fn block_height(self) -> f64 {
-        0.424_699_749_029_993_4
+        BLOCK_REST_HEIGHT
     }
 }
 

@@ -22,6 +22,55 @@ pub const HELD_OUT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-f
 pub const VALIDATION: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch-validation.csv");
 /// All three, in the order above.
 pub const ALL_SETS: [&str; 3] = [SHIPPED, HELD_OUT, VALIDATION];
+/// Outcomes only (each episode's last row, `fetch_traces.py --outcomes-only`) of 100 more
+/// episodes per task and source, reset seeds 40000–40099: success rates with smaller errors.
+pub const OUTCOMES: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/traces/mujoco-fetch-outcomes-seed40000.csv"
+);
+
+/// How one recorded episode ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    /// Its scene.
+    pub scene: Scene,
+    /// Its action source.
+    pub source: String,
+    /// Its reset seed.
+    pub seed: u64,
+    /// gymnasium's `is_success` after the 50th action.
+    pub success: bool,
+}
+
+/// Reads a file of last rows (an outcomes file, or a whole trace file, whose last rows it
+/// keeps): one outcome per episode.
+pub fn read_outcomes(path: impl AsRef<Path>) -> Result<Vec<Outcome>, TraceError> {
+    let path = path.as_ref();
+    let name = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|source| TraceError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (i, row) in csv::Reader::from_reader(file).deserialize::<Row>().enumerate() {
+        let bad = |why: String| TraceError::Row {
+            path: name.clone(),
+            line: i as u64 + 2,
+            why,
+        };
+        let r = row.map_err(|e| bad(e.to_string()))?;
+        let scene = scene_of(&r.task).ok_or_else(|| bad(format!("unknown task `{}`", r.task)))?;
+        if r.t == HORIZON {
+            out.push(Outcome {
+                scene,
+                source: r.source,
+                seed: r.seed,
+                success: r.success != 0,
+            });
+        }
+    }
+    Ok(out)
+}
 
 /// A trace file that cannot be read as one.
 #[derive(Debug, thiserror::Error)]

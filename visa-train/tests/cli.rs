@@ -228,6 +228,67 @@ fn bench_sim_steps_a_fetch_task() {
 }
 
 #[test]
+fn render_draws_a_fetch_episode() {
+    let png = tmp("fetch.png");
+    let out = run(&[
+        "render",
+        "--task",
+        "fetch-pick-place",
+        "--actions",
+        "pick",
+        "--seed",
+        "4",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("a success"),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let img = image::open(&png).unwrap().to_rgb8();
+    assert_eq!((img.width(), img.height()), (960, 480));
+    // The block (blue) and the goal's zone (green) are drawn.
+    assert!(img.pixels().any(|p| p.0 == [40, 90, 200]));
+    assert!(img.pixels().any(|p| p.0 == [30, 160, 60]));
+    let gif = tmp("fetch.gif");
+    let out = run(&[
+        "render",
+        "--task",
+        "fetch-push-hard",
+        "--actions",
+        "push",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
+    for (flag, value, says) in [
+        ("--actions", "fly", "unknown --actions `fly` for a Fetch task"),
+        ("--policy", "model.visa", "--policy runs an exported claw model"),
+    ] {
+        let out = run(&[
+            "render",
+            "--task",
+            "fetch-push",
+            flag,
+            value,
+            "--out",
+            png.to_str().unwrap(),
+        ]);
+        assert!(!out.status.success());
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(says),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    std::fs::remove_file(png).unwrap();
+    std::fs::remove_file(gif).unwrap();
+}
+
+#[test]
 fn render_writes_pictures() {
     let png = tmp("ep.png");
     let out = run(&["render", "--task", "dclaw-turn-random", "--out", png.to_str().unwrap()]);

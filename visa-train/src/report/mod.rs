@@ -1,5 +1,5 @@
 //! What the trainer shows people: PNG plots ([`plot`]), renders of the simulated claw
-//! ([`render`]), the paper's experiments ([`experiment`], [`embedding`]) and the Gaussian estimator study
+//! ([`render`]) and of a Fetch episode ([`render_fetch`]), the paper's experiments ([`experiment`], [`embedding`]) and the Gaussian estimator study
 //! ([`mi`]), the simulator's check against MuJoCo traces ([`simcheck`]) and the benchmarks
 //! ([`bench`](mod@bench)).
 
@@ -9,6 +9,7 @@ pub mod experiment;
 pub mod mi;
 pub mod plot;
 pub mod render;
+pub mod render_fetch;
 pub mod simcheck;
 
 /// Mean and sample standard deviation (÷ (n − 1), the one convention of every table and band

@@ -89,16 +89,16 @@ pub fn record(config: EnvConfig, policy: Policy<'_>, seed: u64) -> Vec<Frame> {
     }
 }
 
-const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
-const GRID: Rgb<u8> = Rgb([225, 225, 225]);
-const AXIS: Rgb<u8> = Rgb([120, 120, 120]);
+pub(crate) const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
+pub(crate) const GRID: Rgb<u8> = Rgb([225, 225, 225]);
+pub(crate) const AXIS: Rgb<u8> = Rgb([120, 120, 120]);
 const SPOKE: Rgb<u8> = Rgb([170, 170, 170]);
 const MARK: Rgb<u8> = Rgb([90, 90, 90]);
-const GOAL: Rgb<u8> = Rgb([30, 160, 60]);
-const VALVE: Rgb<u8> = Rgb([40, 90, 200]);
+pub(crate) const GOAL: Rgb<u8> = Rgb([30, 160, 60]);
+pub(crate) const VALVE: Rgb<u8> = Rgb([40, 90, 200]);
 const FINGERS: [Rgb<u8>; 3] = [Rgb([210, 50, 50]), Rgb([50, 90, 220]), Rgb([235, 150, 30])];
 
-fn blend(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>, alpha: f64) {
+pub(crate) fn blend(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>, alpha: f64) {
     if x < 0 || y < 0 || x >= img.width() as i64 || y >= img.height() as i64 {
         return;
     }
@@ -108,7 +108,7 @@ fn blend(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>, alpha: f64) {
     }
 }
 
-fn disk(img: &mut RgbImage, cx: f64, cy: f64, r: f64, c: Rgb<u8>, alpha: f64) {
+pub(crate) fn disk(img: &mut RgbImage, cx: f64, cy: f64, r: f64, c: Rgb<u8>, alpha: f64) {
     let (x0, x1) = ((cx - r).floor() as i64, (cx + r).ceil() as i64);
     let (y0, y1) = ((cy - r).floor() as i64, (cy + r).ceil() as i64);
     for y in y0..=y1 {
@@ -123,7 +123,7 @@ fn disk(img: &mut RgbImage, cx: f64, cy: f64, r: f64, c: Rgb<u8>, alpha: f64) {
     }
 }
 
-fn line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), width: f64, c: Rgb<u8>, alpha: f64) {
+pub(crate) fn line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), width: f64, c: Rgb<u8>, alpha: f64) {
     let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
     let n = (len / (width * 0.35).max(0.5)).ceil().max(1.0) as usize;
     for i in 0..=n {

@@ -74,34 +74,3 @@ pub(crate) fn run(args: Args) -> Result<()> {
     }
     Ok(())
 }
-
-/// A task `bench-sim` and `sim-check` step: the claw's or a Fetch task, by name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum AnyTask {
-    /// A D'Claw task.
-    Claw(Task),
-    /// A Fetch task.
-    Fetch(fetch_sim::FetchTask),
-}
-
-impl std::str::FromStr for AnyTask {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        if let Ok(t) = s.parse::<fetch_sim::FetchTask>() {
-            return Ok(AnyTask::Fetch(t));
-        }
-        s.parse::<Task>().map(AnyTask::Claw).map_err(|e| {
-            format!("{e}; or a Fetch task: fetch-push, fetch-push-hard, fetch-pick-place, fetch-pick-place-hard")
-        })
-    }
-}
-
-impl std::fmt::Display for AnyTask {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            AnyTask::Claw(t) => write!(f, "{t}"),
-            AnyTask::Fetch(t) => write!(f, "{t}"),
-        }
-    }
-}

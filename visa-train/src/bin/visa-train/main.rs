@@ -123,6 +123,9 @@ enum Command {
     ///
     /// `.png` gives a still with the angle plot; `.gif` an animation of the top view.
     /// Colours: fingertips red, blue, orange; goal green; valve angle blue; marked spoke dark grey.
+    /// A Fetch task (`--task fetch-…`, with `--actions push|pick|random|zero`) is drawn from
+    /// above (the block blue, the grip grey, the goal's 5 cm zone green, the Hard variants'
+    /// corridor and band pale yellow) with the heights over the episode beside.
     Render(render::Args),
 }
 
@@ -280,4 +283,36 @@ fn write_episodes_csv(path: &Path, outcomes: &[run::EpisodeOutcome]) -> Result<(
         ));
     }
     std::fs::write(path, out).with_context(|| format!("write {}", path.display()))
+}
+
+/// A task by name for the commands that take Fetch tasks too (`bench-sim`, `sim-check`,
+/// `render`): the claw's or a Fetch task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum AnyTask {
+    /// A D'Claw task.
+    Claw(Task),
+    /// A Fetch task.
+    Fetch(fetch_sim::FetchTask),
+}
+
+impl std::str::FromStr for AnyTask {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Ok(t) = s.parse::<fetch_sim::FetchTask>() {
+            return Ok(AnyTask::Fetch(t));
+        }
+        s.parse::<Task>().map(AnyTask::Claw).map_err(|e| {
+            format!("{e}; or a Fetch task: fetch-push, fetch-push-hard, fetch-pick-place, fetch-pick-place-hard")
+        })
+    }
+}
+
+impl std::fmt::Display for AnyTask {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AnyTask::Claw(t) => write!(f, "{t}"),
+            AnyTask::Fetch(t) => write!(f, "{t}"),
+        }
+    }
 }

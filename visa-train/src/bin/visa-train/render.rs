@@ -5,14 +5,16 @@ use super::*;
 /// The arguments of `visa-train render`.
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
-    /// Task.
+    /// Task: a claw task, or a Fetch task (fetch-push, fetch-push-hard, fetch-pick-place,
+    /// fetch-pick-place-hard), drawn from above with the heights beside.
     #[arg(long, default_value = "dclaw-turn-fixed")]
-    pub(crate) task: Task,
+    pub(crate) task: AnyTask,
     /// Exported policy model to run (deterministically); without it, `--actions` chooses a
-    /// built-in policy.
+    /// built-in policy. Claw tasks only: exported models are claw models.
     #[arg(long)]
     pub(crate) policy: Option<PathBuf>,
-    /// Built-in policy when no --policy is given: `random` or `zero`.
+    /// Built-in policy when no --policy is given: `random` or `zero`; for Fetch tasks also
+    /// `push` and `pick`, the scripted pusher and picker of `scripts/fetch_traces.py`.
     #[arg(long, default_value = "random")]
     pub(crate) actions: String,
     /// Episode seed.
@@ -35,6 +37,10 @@ pub(crate) fn run(args: Args) -> Result<()> {
         random_dynamics,
         out,
     } = args;
+    let task = match task {
+        AnyTask::Fetch(fetch) => return render_fetch(fetch, policy.is_some(), &actions, seed, random_dynamics, &out),
+        AnyTask::Claw(task) => task,
+    };
     let bytes = match &policy {
         Some(p) => std::fs::read(p).with_context(|| format!("read {}", p.display()))?,
         None => Vec::new(),
@@ -61,5 +67,38 @@ pub(crate) fn run(args: Args) -> Result<()> {
     );
     visa_train::report::render::write(&frames, &out)?;
     println!("wrote {} ({} steps of {task})", out.display(), frames.len() - 1);
+    Ok(())
+}
+
+fn render_fetch(
+    task: fetch_sim::FetchTask,
+    policy: bool,
+    actions: &str,
+    seed: u64,
+    random_dynamics: bool,
+    out: &Path,
+) -> Result<()> {
+    use visa_train::report::render_fetch::{record, write, FetchPolicy};
+    if policy {
+        bail!("--policy runs an exported claw model; a Fetch task renders with --actions random, zero, push or pick");
+    }
+    if random_dynamics {
+        bail!("--random-dynamics is the claw's: a Fetch plant has no dynamics draws");
+    }
+    let policy = match actions {
+        "random" => FetchPolicy::Random(seed),
+        "zero" => FetchPolicy::Zero,
+        "push" => FetchPolicy::Scripted(fetch_sim::scripted::Script::Push),
+        "pick" => FetchPolicy::Scripted(fetch_sim::scripted::Script::Pick),
+        other => bail!("unknown --actions `{other}` for a Fetch task: use random, zero, push or pick"),
+    };
+    let ep = record(task, policy, seed);
+    write(&ep, out)?;
+    println!(
+        "wrote {} ({} steps of {task}, {})",
+        out.display(),
+        ep.frames.len() - 1,
+        if ep.success { "a success" } else { "not a success" }
+    );
     Ok(())
 }

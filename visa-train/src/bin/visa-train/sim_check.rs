@@ -1,7 +1,6 @@
 //! `visa-train sim-check`: replay MuJoCo's recorded open-loop episodes in our simulator and compare.
 
 use super::*;
-use bench_sim::AnyTask;
 
 /// The arguments of `visa-train sim-check`.
 #[derive(clap::Args, Debug)]
