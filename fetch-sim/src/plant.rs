@@ -360,10 +360,10 @@ mod tests {
 
     /// The figures `PERF.md` reports, and a guard that they do not get worse unnoticed, on
     /// all three trace sets: the scripted picker's grasp verdicts (measured 20 of 20 on each,
-    /// the issue asks 95 %) and the block's error under it (10.0, 9.4 and 10.5 mm RMS), and
+    /// the issue asks 95 %) and the block's error under it (10.2, 9.3 and 10.5 mm RMS), and
     /// the block's error under the scripted pusher over every step (8.9, 9.9 and 7.7 mm; the
     /// issue asks 10 mm). The `knock` episodes (the block tipped over at speed) are not
-    /// followed: 55, 43 and 49 mm, median episode; they are guarded only against getting worse.
+    /// followed: 55, 44 and 50 mm, median episode; they are guarded only against getting worse.
     #[test]
     fn replays_of_mujocos_scripted_episodes() {
         for path in traces::ALL_SETS {
