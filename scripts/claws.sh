@@ -7,6 +7,10 @@
 #   stiff         valve friction 0.03 N·m (nominal 0) and damping 0.3 (3x nominal)
 #   misassembled  every joint 0.05 rad off ROBEL's map (the runtime uses ROBEL's), and one
 #                 10 Hz tick (100 ms) of latency before each goal position acts
+#   scrambled     misassembled's drive, but each joint off by its own error, drawn once
+#                 (Python's random.Random(24), uniform in ±0.05 rad): +21, +34, −32, +50, −31,
+#                 +17, −41, +26, −35 mrad (joints 0–8): a claw the offset fit was not
+#                 developed on
 # Every claw but `ideal` uses `hil serve --drive realistic` (a 2 ms current loop, a dead band,
 # gearbox friction), which no simulator here models.
 #
@@ -43,6 +47,15 @@ out = re.sub(r"^offset = (\S+)$", lambda m: f"offset = {float(m.group(1)) + 0.05
 open(sys.argv[2], "w").write(out)
 PY
         ;;
+        scrambled) python3 - "$work/robel.toml" "$f" <<'PY'
+import re, sys
+errors = iter([0.021, 0.034, -0.032, 0.05, -0.031, 0.017, -0.041, 0.026, -0.035])
+text = open(sys.argv[1]).read()
+out = re.sub(r"^offset = (\S+)$", lambda m: f"offset = {float(m.group(1)) + next(errors)}", text, flags=re.M)
+assert next(errors, None) is None, "nine joints"
+open(sys.argv[2], "w").write(out)
+PY
+        ;;
         *) echo "unknown claw $1" >&2; return 2 ;;
     esac
     echo "$f"
@@ -51,7 +64,7 @@ PY
 claw_drive() { # claw -> its `hil serve --drive`
     case $1 in
         ideal) echo ideal ;;
-        misassembled) echo "current_tau=2ms,deadband=0.01,friction=0.02,latency=100ms" ;;
+        misassembled | scrambled) echo "current_tau=2ms,deadband=0.01,friction=0.02,latency=100ms" ;;
         *) echo realistic ;;
     esac
 }
