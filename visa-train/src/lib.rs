@@ -1,6 +1,8 @@
 //! The offline trainer: CRL (NCE and CPC), ViSA, C-learning and GCBC on simulated rollouts
 //! and on the robot's MCAP logs, and the tools around them.
 //!
+//! - [`env`]: the environments (the claw's simulator, Fetch's) behind one face, and the
+//!   widths every learner is sized by;
 //! - [`learners`]: one file per learner (its update read top to bottom), the shared actor and
 //!   contrastive machinery, and [`learners::config`], every setting with its default;
 //! - [`losses`]: the estimators and policy terms as small pure functions named after the
@@ -14,6 +16,7 @@
 //! - [`report`]: plots, renders, the paper's experiments, the estimator study, the simulator's
 //!   checks and the benchmarks.
 
+pub mod env;
 pub mod learners;
 pub mod losses;
 pub mod nn;

@@ -266,7 +266,7 @@ fn render_draws_a_fetch_episode() {
     assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
     for (flag, value, says) in [
         ("--actions", "fly", "unknown --actions `fly` for a Fetch task"),
-        ("--policy", "model.visa", "--policy runs an exported claw model"),
+        ("--policy", "no-such-run", "--policy no-such-run"),
     ] {
         let out = run(&[
             "render",
@@ -286,6 +286,130 @@ fn render_draws_a_fetch_episode() {
     }
     std::fs::remove_file(png).unwrap();
     std::fs::remove_file(gif).unwrap();
+}
+
+/// A Fetch task through every command that takes one: `train` (Fetch's widths, no angle
+/// octaves, no symmetry, no model file), `--resume`, `eval` (per-bin figures in metres, its
+/// CSV, another Fetch task), `render --policy` of the run; and the refusals: the claw's
+/// flags, another family's task, `export`.
+#[test]
+fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
+    let dir = tmp("fetch-run");
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let mut args = vec![
+        "train",
+        "--task",
+        "fetch-push",
+        "--algo",
+        "crl-cpc",
+        "--env-steps",
+        "640",
+        "--hidden",
+        "16,16",
+        "--repr",
+        "8",
+        "--batch",
+        "8",
+        "--seed",
+        "3",
+        "--out",
+        d,
+    ];
+    args.extend(TOY_LOOP);
+    let out = run(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains(" m over 2 episodes"));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let learner = &config["learner"];
+    assert_eq!(learner["dims"]["state"], 25);
+    assert_eq!(learner["dims"]["goal"], 3);
+    assert_eq!(learner["dims"]["action"], 4);
+    assert_eq!(learner["networks"]["angle_octaves"], 0);
+    assert_eq!(learner["sampling"]["symmetry"], false);
+    assert!(!dir.join("policy.visa").exists(), "a Fetch run exports no claw model");
+    let out = run(&["train", "--resume", d, "--env-steps", "960"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let csv = tmp("fetch-episodes.csv");
+    let out = run(&[
+        "eval",
+        d,
+        "--episodes",
+        "12",
+        "--json",
+        "--episodes-csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["task"], "fetch-push");
+    let binned: u64 = ["near", "middle", "far"]
+        .iter()
+        .map(|b| v["by_distance"][b]["episodes"].as_u64().unwrap())
+        .sum();
+    assert_eq!(binned, 12);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.starts_with("seed,block_start_x,"), "{text}");
+    assert_eq!(text.lines().count(), 13);
+    let out = run(&["eval", d, "--episodes", "4", "--task", "fetch-pick-place-hard"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("fetch-pick-place-hard: success"));
+
+    let png = tmp("fetch-policy.png");
+    let out = run(&[
+        "render",
+        "--task",
+        "fetch-push",
+        "--policy",
+        d,
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    image::open(&png).unwrap();
+
+    for (args, says) in [
+        (vec!["eval", d, "--task", "dclaw-turn-fixed"], "another task family"),
+        (vec!["eval", d, "--random-dynamics"], "the claw's"),
+        (vec!["export", d, "--out", "/tmp/never.visa"], "has no model file"),
+        (
+            vec![
+                "train",
+                "--task",
+                "fetch-push",
+                "--random-dynamics",
+                "--out",
+                "/tmp/never",
+            ],
+            "the claw's",
+        ),
+        (
+            vec![
+                "train",
+                "--task",
+                "fetch-push",
+                "--angle-octaves",
+                "2",
+                "--out",
+                "/tmp/never",
+            ],
+            "needs a goal that is an angle",
+        ),
+        (
+            vec!["train", "--task", "fetch-pull", "--out", "/tmp/never"],
+            "fetch-push-hard",
+        ),
+    ] {
+        let out = run(&args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+    std::fs::remove_file(csv).unwrap();
+    std::fs::remove_file(png).unwrap();
 }
 
 #[test]

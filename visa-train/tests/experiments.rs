@@ -60,7 +60,16 @@ fn each_experiment_writes_data_plots_and_a_summary() {
             for label in ["ViSA", "CRL (NCE)", "CRL (CPC)", "C-Learning", "GCBC"] {
                 assert!(summary.contains(&format!("| {label} |")), "{summary}");
             }
-            assert!(summary.contains("dclaw-turn-uniform") && summary.contains("dclaw-screw-random"));
+            for task in [
+                "dclaw-turn-uniform",
+                "dclaw-screw-random",
+                "fetch-push",
+                "fetch-push-hard",
+                "fetch-pick-place",
+                "fetch-pick-place-hard",
+            ] {
+                assert!(summary.contains(&format!("### {task}")), "{task}: {summary}");
+            }
         }
         if name == "gamma-sweep" {
             for label in ["CRL g=0.99", "CRL g=0.9999", "ViSA g=0.99", "ViSA g=0.9999"] {

@@ -6,6 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+use visa_train::env::Dims;
 use visa_train::learners::{Agent, Algo, Batch, LearnerConfig, SafeObjective, UpdateStats};
 use visa_train::losses::tanh_gaussian;
 use visa_train::nn::gemm::Precision;
@@ -27,11 +28,9 @@ fn state(p: [f32; 2]) -> [f32; STATE_DIM] {
 fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> (Episode, f32) {
     let mut p = [rng.random_range(-1.0..1.0f32), rng.random_range(-1.0..1.0f32)];
     let goal = [rng.random_range(-1.0..1.0f32), rng.random_range(-1.0..1.0f32)];
-    let mut e = Episode {
-        states: vec![state(p)],
-        achieved: vec![p],
-        actions: vec![],
-    };
+    // The claw's widths (the plane in the state's first two columns, the rest zero), the
+    // shapes the figures below were measured at.
+    let mut e = Episode::start(Dims::CLAW, &state(p), &p);
     let mut tape = Tape::default();
     for _ in 0..LEN {
         let a: [f32; JOINTS] = match agent {
@@ -55,9 +54,7 @@ fn episode(agent: Option<&Agent>, deterministic: bool, rng: &mut ChaCha8Rng) -> 
             (p[0] + STEP * a[0]).clamp(-1.0, 1.0),
             (p[1] + STEP * a[1]).clamp(-1.0, 1.0),
         ];
-        e.actions.push(a);
-        e.states.push(state(p));
-        e.achieved.push(p);
+        e.step(&a, &state(p), &p);
     }
     let d = ((p[0] - goal[0]).powi(2) + (p[1] - goal[1]).powi(2)).sqrt();
     (e, d)
@@ -95,7 +92,9 @@ fn train(algo: Algo, safe: SafeObjective, precision: Precision, seed: u64) -> (f
             if agent.config.needs_alt_augmented() {
                 buffer.redraw_augmented(&mut rows, &mut rng, gamma, aug);
             }
-            last = agent.update(&Batch::from_rows(&rows)).expect("finite update");
+            last = agent
+                .update(&Batch::from_rows(&rows, Dims::CLAW))
+                .expect("finite update");
         }
         for _ in 0..4 {
             buffer.push(episode(Some(&agent), false, &mut rng).0);

@@ -4,7 +4,6 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use visa_runtime::contract::{actor_input_rows, ACTOR_INPUT, JOINTS};
 
 use super::{Batch, UpdateBuffers};
 use crate::losses;
@@ -22,16 +21,19 @@ pub(crate) struct ActorSamples {
     parts: Vec<losses::TanhSample>,
 }
 
+/// Samples of the actor outputs `out` (`rows × 2A`: μ then log σ of each of A actions), with
+/// the standard normals `eps` (`rows × A`).
 pub(crate) fn sample_actor(out: &[f32], rows: usize, eps: &[f32]) -> ActorSamples {
+    let a = out.len() / (2 * rows);
     let mut s = ActorSamples {
-        actions: Vec::with_capacity(rows * JOINTS),
+        actions: Vec::with_capacity(rows * a),
         log_prob: vec![0.0; rows],
-        parts: Vec::with_capacity(rows * JOINTS),
+        parts: Vec::with_capacity(rows * a),
     };
     for r in 0..rows {
-        let o = &out[r * 2 * JOINTS..(r + 1) * 2 * JOINTS];
-        for k in 0..JOINTS {
-            let t = losses::tanh_gaussian(o[k], o[JOINTS + k], eps[r * JOINTS + k]);
+        let o = &out[r * 2 * a..(r + 1) * 2 * a];
+        for k in 0..a {
+            let t = losses::tanh_gaussian(o[k], o[a + k], eps[r * a + k]);
             s.actions.push(t.action);
             s.log_prob[r] += t.log_prob;
             s.parts.push(t);
@@ -42,14 +44,15 @@ pub(crate) fn sample_actor(out: &[f32], rows: usize, eps: &[f32]) -> ActorSample
 
 /// The output gradient of the actor for loss `mean(α·log π − Q)`, given ∂(−mean Q)/∂a.
 pub(crate) fn actor_output_grad(s: &ActorSamples, da: &[f32], alpha: f32, rows: usize) -> Vec<f32> {
-    let mut d = vec![0.0; rows * 2 * JOINTS];
+    let a = s.actions.len() / rows;
+    let mut d = vec![0.0; rows * 2 * a];
     let inv = 1.0 / rows as f32;
     for r in 0..rows {
-        for k in 0..JOINTS {
-            let p = &s.parts[r * JOINTS + k];
-            let g = da[r * JOINTS + k];
-            d[r * 2 * JOINTS + k] = alpha * inv * p.dlogp_dmu + g * p.da_dmu;
-            d[r * 2 * JOINTS + JOINTS + k] = alpha * inv * p.dlogp_dlogstd + g * p.da_dlogstd;
+        for k in 0..a {
+            let p = &s.parts[r * a + k];
+            let g = da[r * a + k];
+            d[r * 2 * a + k] = alpha * inv * p.dlogp_dmu + g * p.da_dmu;
+            d[r * 2 * a + a + k] = alpha * inv * p.dlogp_dlogstd + g * p.da_dlogstd;
         }
     }
     d
@@ -59,25 +62,25 @@ pub(crate) fn actor_output_grad(s: &ActorSamples, da: &[f32], alpha: f32, rows: 
 /// added to it when `add` (else written). Returns the mean log-likelihood. GCBC is this alone;
 /// fine-tuning adds it to the RL actor loss (`--bc`).
 pub(crate) fn behaviour_cloning(actor: &Mlp, batch: &Batch, scale: f32, add: bool, work: &mut UpdateBuffers) -> f32 {
-    let b = batch.rows;
-    actor_input_rows(
+    let (b, d) = (batch.rows, batch.dims);
+    let a = d.action;
+    d.actor_input_rows(
         &batch.state,
         &batch.future_goal,
         b,
-        work.actor.input_mut(b, ACTOR_INPUT),
+        work.actor.input_mut(b, d.actor_input()),
     );
     let out = actor.forward_tape(b, &mut work.actor);
-    let mut dout = vec![0.0; b * 2 * JOINTS];
+    let mut dout = vec![0.0; b * 2 * a];
     let mut lp = 0.0;
     let inv = 1.0 / b as f32;
     for r in 0..b {
-        for k in 0..JOINTS {
-            let o = r * 2 * JOINTS;
-            let (l, dmu, dls) =
-                losses::tanh_gaussian_log_prob(out[o + k], out[o + JOINTS + k], batch.action[r * JOINTS + k]);
+        for k in 0..a {
+            let o = r * 2 * a;
+            let (l, dmu, dls) = losses::tanh_gaussian_log_prob(out[o + k], out[o + a + k], batch.action[r * a + k]);
             lp += l;
             dout[o + k] = -scale * dmu * inv;
-            dout[o + JOINTS + k] = -scale * dls * inv;
+            dout[o + a + k] = -scale * dls * inv;
         }
     }
     let grad = if add {

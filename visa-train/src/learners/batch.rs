@@ -1,8 +1,8 @@
 //! One minibatch of replay rows, packed column block by column block.
 
 use rand::Rng;
-use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
+use crate::env::Dims;
 use crate::replay::Row;
 
 /// One minibatch, column blocks row-major.
@@ -10,7 +10,9 @@ use crate::replay::Row;
 pub struct Batch {
     /// Rows.
     pub rows: usize,
-    /// s_t, `rows × 20`.
+    /// The widths of its states, goals and actions.
+    pub dims: Dims,
+    /// s_t, `rows × 20` for the claw.
     pub state: Vec<f32>,
     /// a_t, `rows × 9`.
     pub action: Vec<f32>,
@@ -27,32 +29,48 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// Packs replay rows.
-    pub fn from_rows(rows: &[Row]) -> Batch {
+    /// Packs replay rows of `dims`' widths (panics on a row of other widths: the buffer
+    /// and the learner disagree).
+    pub fn from_rows(rows: &[Row], dims: Dims) -> Batch {
+        let pack = |field: fn(&Row) -> &[f32], width: usize| -> Vec<f32> {
+            let mut out = Vec::with_capacity(rows.len() * width);
+            for r in rows {
+                let v = field(r);
+                assert_eq!(
+                    v.len(),
+                    width,
+                    "a replay row of other widths than the learner's {dims:?}"
+                );
+                out.extend_from_slice(v);
+            }
+            out
+        };
         Batch {
             rows: rows.len(),
-            state: rows.iter().flat_map(|r| r.state).collect(),
-            action: rows.iter().flat_map(|r| r.action).collect(),
-            future_goal: rows.iter().flat_map(|r| r.future_goal).collect(),
-            augmented_goal: rows.iter().flat_map(|r| r.augmented_goal).collect(),
-            alt_augmented_goal: rows.iter().flat_map(|r| r.alt_augmented_goal).collect(),
-            next_state: rows.iter().flat_map(|r| r.next_state).collect(),
-            next_goal: rows.iter().flat_map(|r| r.next_goal).collect(),
+            dims,
+            state: pack(|r| &r.state, dims.state),
+            action: pack(|r| &r.action, dims.action),
+            future_goal: pack(|r| &r.future_goal, dims.goal),
+            augmented_goal: pack(|r| &r.augmented_goal, dims.goal),
+            alt_augmented_goal: pack(|r| &r.alt_augmented_goal, dims.goal),
+            next_state: pack(|r| &r.next_state, dims.state),
+            next_goal: pack(|r| &r.next_goal, dims.goal),
         }
     }
 
-    /// A batch of random values in the standard shapes (benchmarks and tests).
-    pub fn random(rows: usize, rng: &mut impl Rng) -> Batch {
+    /// A batch of random values in `dims`' shapes (benchmarks and tests).
+    pub fn random(rows: usize, dims: Dims, rng: &mut impl Rng) -> Batch {
         let mut v = |w: usize, lo: f32, hi: f32| (0..rows * w).map(|_| rng.random_range(lo..hi)).collect();
         Batch {
             rows,
-            state: v(STATE_DIM, -1.0, 1.0),
-            action: v(JOINTS, -1.0, 1.0),
-            future_goal: v(GOAL_DIM, -1.0, 1.0),
-            augmented_goal: v(GOAL_DIM, -1.0, 1.0),
-            next_state: v(STATE_DIM, -1.0, 1.0),
-            next_goal: v(GOAL_DIM, -1.0, 1.0),
-            alt_augmented_goal: v(GOAL_DIM, -1.0, 1.0),
+            dims,
+            state: v(dims.state, -1.0, 1.0),
+            action: v(dims.action, -1.0, 1.0),
+            future_goal: v(dims.goal, -1.0, 1.0),
+            augmented_goal: v(dims.goal, -1.0, 1.0),
+            next_state: v(dims.state, -1.0, 1.0),
+            next_goal: v(dims.goal, -1.0, 1.0),
+            alt_augmented_goal: v(dims.goal, -1.0, 1.0),
         }
     }
 

@@ -1,8 +1,6 @@
 //! C-learning (Eysenbach et al. 2021), the TD classifier baseline: twin classifiers with
 //! Polyak targets, and an actor that maximises the smaller of the two logits.
 
-use visa_runtime::contract::{actor_input_rows, ACTOR_INPUT, GOAL_DIM, JOINTS, STATE_DIM};
-
 use super::actor::{actor_output_grad, sample_actor};
 use super::{concat, Batch, LearnerConfig, TermResult, UpdateBuffers, UpdateStats};
 use crate::nn::{Mlp, ParamGrad, Tape};
@@ -22,9 +20,10 @@ pub(super) fn gradients(
     work: &mut UpdateBuffers,
     stats: &mut UpdateStats,
 ) -> TermResult {
-    let b = batch.rows;
+    let (b, d) = (batch.rows, batch.dims);
+    let (sd, ad, gd) = (d.state, d.action, d.goal);
     let gamma = cfg.sampling.gamma as f32;
-    let w_in = STATE_DIM + JOINTS + GOAL_DIM;
+    let w_in = sd + ad + gd;
     let half = b / 2;
     // Goals: positives are goal(s_{t+1}); negatives another row's future goal.
     let goals: Vec<f32> = (0..b)
@@ -34,21 +33,17 @@ pub(super) fn gradients(
             } else {
                 (&batch.future_goal, (i + 1) % b)
             };
-            src[row * GOAL_DIM..(row + 1) * GOAL_DIM].to_vec()
+            src[row * gd..(row + 1) * gd].to_vec()
         })
         .collect();
     // w at (s′, π(s′, g)) from the targets.
-    let mut x = vec![0.0; b * ACTOR_INPUT];
-    actor_input_rows(&batch.next_state, &goals, b, &mut x);
+    let mut x = vec![0.0; b * d.actor_input()];
+    d.actor_input_rows(&batch.next_state, &goals, b, &mut x);
     let mut t = Tape::new(cfg.precision);
     let next = sample_actor(actor.forward(&x, b, &mut t), b, eps[1]);
     let mut xn = vec![0.0; b * w_in];
     concat(
-        &[
-            (&batch.next_state, STATE_DIM),
-            (&next.actions, JOINTS),
-            (&goals, GOAL_DIM),
-        ],
+        &[(&batch.next_state, sd), (&next.actions, ad), (&goals, gd)],
         b,
         &mut xn,
     );
@@ -61,11 +56,7 @@ pub(super) fn gradients(
         .collect();
     // Classifier loss on the data.
     let mut xd = vec![0.0; b * w_in];
-    concat(
-        &[(&batch.state, STATE_DIM), (&batch.action, JOINTS), (&goals, GOAL_DIM)],
-        b,
-        &mut xd,
-    );
+    concat(&[(&batch.state, sd), (&batch.action, ad), (&goals, gd)], b, &mut xd);
     let mut critic_loss = 0.0;
     for c in 0..2 {
         let f = critics[c].forward(&xd, b, &mut work.tapes[c]).to_vec();
@@ -103,28 +94,25 @@ fn actor_gradients(
     work: &mut UpdateBuffers,
     stats: &mut UpdateStats,
 ) -> f32 {
-    let b = batch.rows;
-    let w_in = STATE_DIM + JOINTS + GOAL_DIM;
+    let (b, d) = (batch.rows, batch.dims);
+    let (sd, ad, gd) = (d.state, d.action, d.goal);
+    let w_in = sd + ad + gd;
     let goal_rows: Vec<usize> = (0..b)
         .map(|i| batch.actor_goal_row(i, cfg.objective.random_goal_frac))
         .collect();
     let ag: Vec<f32> = goal_rows
         .iter()
-        .flat_map(|&g| batch.future_goal[g * GOAL_DIM..(g + 1) * GOAL_DIM].to_vec())
+        .flat_map(|&g| batch.future_goal[g * gd..(g + 1) * gd].to_vec())
         .collect();
-    actor_input_rows(&batch.state, &ag, b, work.actor.input_mut(b, ACTOR_INPUT));
+    d.actor_input_rows(&batch.state, &ag, b, work.actor.input_mut(b, d.actor_input()));
     let out = actor.forward_tape(b, &mut work.actor);
     let s = sample_actor(out, b, eps);
     let mut xa = vec![0.0; b * w_in];
-    concat(
-        &[(&batch.state, STATE_DIM), (&s.actions, JOINTS), (&ag, GOAL_DIM)],
-        b,
-        &mut xa,
-    );
+    concat(&[(&batch.state, sd), (&s.actions, ad), (&ag, gd)], b, &mut xa);
     let [at_policy1, at_policy2] = &mut work.at_policy;
     let q1 = critics[0].forward(&xa, b, at_policy1).to_vec();
     let q2 = critics[1].forward(&xa, b, at_policy2).to_vec();
-    let mut da = vec![0.0; b * JOINTS];
+    let mut da = vec![0.0; b * ad];
     let mut q = 0.0;
     for c in 0..2 {
         let dq: Vec<f32> = (0..b)
@@ -141,8 +129,8 @@ fn actor_gradients(
         let tape = &mut work.at_policy[c];
         critics[c].backward(tape, &dq, ParamGrad::Skip, Some(&mut dx));
         for i in 0..b {
-            for k in 0..JOINTS {
-                da[i * JOINTS + k] += dx[i * w_in + STATE_DIM + k];
+            for k in 0..ad {
+                da[i * ad + k] += dx[i * w_in + sd + k];
             }
         }
     }

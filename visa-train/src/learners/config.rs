@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::visa::SafeObjective;
 use super::Algo;
+use crate::env::Dims;
 use crate::nn::gemm::Precision;
 use crate::replay::Augmentation;
 
@@ -18,6 +19,9 @@ pub const CLUB_CRITIC_HIDDEN: usize = 256;
 pub struct LearnerConfig {
     /// The learner.
     pub algo: Algo,
+    /// The task family's state, goal and action widths (checkpoints before v16 hold none:
+    /// they were the claw's, [`LearnerConfigV15`]).
+    pub dims: Dims,
     /// The networks' shapes and the contrastive critic's inputs.
     pub networks: Networks,
     /// Learning rates and the entropy temperature.
@@ -116,6 +120,7 @@ impl LearnerConfig {
     pub fn new(algo: Algo) -> LearnerConfig {
         LearnerConfig {
             algo,
+            dims: Dims::CLAW,
             networks: Networks {
                 hidden: vec![256, 256],
                 critic_hidden: None,
@@ -155,10 +160,18 @@ impl LearnerConfig {
     /// 80 % (`results/main-job`): three hidden layers of 256, the claw's turn symmetry and (for
     /// the contrastive learners) three angle octaves; products at the faster precision here.
     pub fn main_job(algo: Algo) -> LearnerConfig {
+        LearnerConfig::main_job_on(algo, Dims::CLAW)
+    }
+
+    /// [`LearnerConfig::main_job`] sized for `dims`: where the goal is not an angle (Fetch)
+    /// there are no angle harmonics and no claw symmetry, the rest is the same.
+    pub fn main_job_on(algo: Algo, dims: Dims) -> LearnerConfig {
         let mut c = LearnerConfig::new(algo);
+        let angular = dims.angle_in_state.is_some();
+        c.dims = dims;
         c.networks.hidden = vec![256, 256, 256];
-        c.networks.angle_octaves = if algo.is_contrastive() { 3 } else { 0 };
-        c.sampling.symmetry = true;
+        c.networks.angle_octaves = if algo.is_contrastive() && angular { 3 } else { 0 };
+        c.sampling.symmetry = dims == Dims::CLAW;
         c.precision = crate::nn::gemm::Precision::fastest_here();
         c
     }
@@ -183,6 +196,16 @@ impl LearnerConfig {
                 "--angle-octaves feeds a contrastive critic (visa, crl-cpc, crl-nce); {} has none",
                 self.algo
             ));
+        }
+        if net.angle_octaves > 0 && self.dims.angle_in_state.is_none() {
+            return bad("--angle-octaves needs a goal that is an angle (the claw's valve); this task's is not".into());
+        }
+        if sampling.symmetry && self.dims != Dims::CLAW {
+            return bad("the turn symmetry is the claw's; this task has none (give --no-symmetry)".into());
+        }
+        let d = &self.dims;
+        if d.state == 0 || d.goal == 0 || d.action == 0 {
+            return bad(format!("state, goal and action widths must be positive: {d:?}"));
         }
         if net.angle_octaves > 6 {
             return bad(format!(
@@ -226,3 +249,47 @@ pub(crate) fn widths(inputs: usize, hidden: &[usize], outputs: usize) -> Vec<usi
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{0}")]
 pub struct InvalidLearner(String);
+
+/// [`LearnerConfig`] as checkpoints before v16 hold it: without the widths, which were the
+/// claw's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct LearnerConfigV15 {
+    algo: Algo,
+    networks: Networks,
+    optimiser: Optimiser,
+    sampling: Sampling,
+    objective: Objective,
+    c_learning: CLearning,
+    precision: Precision,
+}
+
+impl From<LearnerConfigV15> for LearnerConfig {
+    fn from(c: LearnerConfigV15) -> LearnerConfig {
+        LearnerConfig {
+            algo: c.algo,
+            dims: Dims::CLAW,
+            networks: c.networks,
+            optimiser: c.optimiser,
+            sampling: c.sampling,
+            objective: c.objective,
+            c_learning: c.c_learning,
+            precision: c.precision,
+        }
+    }
+}
+
+#[cfg(test)]
+impl From<LearnerConfig> for LearnerConfigV15 {
+    fn from(c: LearnerConfig) -> LearnerConfigV15 {
+        assert_eq!(c.dims, Dims::CLAW, "checkpoints before v16 were the claw's");
+        LearnerConfigV15 {
+            algo: c.algo,
+            networks: c.networks,
+            optimiser: c.optimiser,
+            sampling: c.sampling,
+            objective: c.objective,
+            c_learning: c.c_learning,
+            precision: c.precision,
+        }
+    }
+}

@@ -6,8 +6,6 @@
 //! `PERF.md`): forwards of ψ and φ (171k) beside φ̂, the actor and the actor's pass through ψ
 //! (248k); then the backwards of ψ and φ (342k) beside the actor's side and φ̂ (407k).
 
-use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS, STATE_DIM, VALVE_IN_STATE};
-
 use super::actor::{actor_output_grad, sample_actor, ActorSamples};
 use super::{concat, join, Batch, LearnerConfig, UpdateBuffers, UpdateStats};
 use crate::nn::gemm::{gemm, Precision};
@@ -21,27 +19,30 @@ impl LearnerConfig {
 
     /// Width of a contrastive critic's state-action input: `[s, a, harmonics of s's valve]`.
     pub(crate) fn sa_width(&self) -> usize {
-        STATE_DIM + JOINTS + 2 * self.frequencies().len()
+        self.dims.state + self.dims.action + 2 * self.frequencies().len()
     }
 
     /// Width of a contrastive critic's goal input: `[g, harmonics of g]`.
     pub(crate) fn goal_width(&self) -> usize {
-        GOAL_DIM + 2 * self.frequencies().len()
+        self.dims.goal + 2 * self.frequencies().len()
     }
 
     /// Rows `[s, a, harmonics of s's valve angle]` of the critic's state-action encoder.
     pub(crate) fn sa_input(&self, state: &[f32], action: &[f32], rows: usize, out: &mut [f32]) {
         let f = self.frequencies();
-        let h = harmonics(state, STATE_DIM, VALVE_IN_STATE, rows, &f);
-        concat(&[(state, STATE_DIM), (action, JOINTS), (&h, 2 * f.len())], rows, out);
+        let d = self.dims;
+        // `validate` refuses harmonics without an angle, so `f` is empty there.
+        let h = harmonics(state, d.state, d.angle_in_state.unwrap_or(0), rows, &f);
+        concat(&[(state, d.state), (action, d.action), (&h, 2 * f.len())], rows, out);
     }
 
     /// Rows `[g, harmonics of g]` of the critic's goal encoders.
     pub(crate) fn goal_input(&self, goal: &[f32], rows: usize) -> Vec<f32> {
         let f = self.frequencies();
-        let h = harmonics(goal, GOAL_DIM, 0, rows, &f);
+        let g = self.dims.goal;
+        let h = harmonics(goal, g, 0, rows, &f);
         let mut out = vec![0.0; rows * self.goal_width()];
-        concat(&[(goal, GOAL_DIM), (&h, 2 * f.len())], rows, &mut out);
+        concat(&[(goal, g), (&h, 2 * f.len())], rows, &mut out);
         out
     }
 }
@@ -52,6 +53,9 @@ impl LearnerConfig {
 /// rounding stays near f32's epsilon times m).
 pub(crate) fn harmonics(x: &[f32], width: usize, col: usize, rows: usize, multiples: &[u32]) -> Vec<f32> {
     let mut out = Vec::with_capacity(rows * 2 * multiples.len());
+    if multiples.is_empty() {
+        return out;
+    }
     for r in 0..rows {
         let (c1, s1) = (x[r * width + col], x[r * width + col + 1]);
         let (mut c, mut s, mut m) = (c1, s1, 1);
@@ -151,12 +155,14 @@ pub(super) fn forward(
         let augmented = cfg.goal_input(&batch.augmented_goal, b);
         concat(&[(&future, g_in), (&augmented, g_in)], b, t_hat.input_mut(b, 2 * g_in));
     }
-    let x = actor_tape.input_mut(b, ACTOR_INPUT);
+    let d = cfg.dims;
+    let (sd, gd, w) = (d.state, d.goal, d.actor_input());
+    let x = actor_tape.input_mut(b, w);
     for (i, &gi) in goal_rows.iter().enumerate() {
-        actor_input(
-            &batch.state[i * STATE_DIM..(i + 1) * STATE_DIM],
-            &batch.future_goal[gi * GOAL_DIM..(gi + 1) * GOAL_DIM],
-            &mut x[i * ACTOR_INPUT..(i + 1) * ACTOR_INPUT],
+        d.actor_input_row(
+            &batch.state[i * sd..(i + 1) * sd],
+            &batch.future_goal[gi * gd..(gi + 1) * gd],
+            &mut x[i * w..(i + 1) * w],
         );
     }
     let ((), samples) = join(
@@ -257,7 +263,7 @@ pub(super) fn actor_and_backward(
             critics[0].backward(psi_at_policy, &dzpi, ParamGrad::Skip, Some(&mut dx));
             let da: Vec<f32> = dx
                 .chunks_exact(sa_in)
-                .flat_map(|row| row[STATE_DIM..STATE_DIM + JOINTS].iter().copied())
+                .flat_map(|row| row[cfg.dims.state..cfg.dims.state + cfg.dims.action].iter().copied())
                 .collect();
             let dout = actor_output_grad(&samples, &da, alpha, b);
             actor.backward(actor_tape, &dout, ParamGrad::Set(actor_grad), None);

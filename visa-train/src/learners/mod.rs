@@ -16,7 +16,6 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS, STATE_DIM};
 
 use crate::losses::Softmax;
 use crate::nn::denormals::flushed;
@@ -34,6 +33,7 @@ pub mod visa;
 
 pub use batch::Batch;
 pub use config::{InvalidLearner, LearnerConfig, CLUB_CRITIC_HIDDEN};
+pub(crate) use config::LearnerConfigV15;
 pub use visa::SafeObjective;
 
 /// Which learner.
@@ -163,6 +163,58 @@ pub struct Agent {
     buffers: UpdateBuffers,
 }
 
+/// [`Agent`] as checkpoints before v16 hold it: its settings without the widths (the
+/// claw's), the rest field for field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct AgentV15 {
+    config: LearnerConfigV15,
+    actor: Mlp,
+    actor_opt: Adam,
+    critics: Vec<Mlp>,
+    critic_opts: Vec<Adam>,
+    targets: Vec<Mlp>,
+    log_alpha: f32,
+    alpha_opt: Adam,
+    rng: ChaCha8Rng,
+    updates: u64,
+}
+
+impl From<AgentV15> for Agent {
+    fn from(a: AgentV15) -> Agent {
+        Agent {
+            config: a.config.into(),
+            actor: a.actor,
+            actor_opt: a.actor_opt,
+            critics: a.critics,
+            critic_opts: a.critic_opts,
+            targets: a.targets,
+            log_alpha: a.log_alpha,
+            alpha_opt: a.alpha_opt,
+            rng: a.rng,
+            updates: a.updates,
+            buffers: UpdateBuffers::default(),
+        }
+    }
+}
+
+#[cfg(test)]
+impl From<Agent> for AgentV15 {
+    fn from(a: Agent) -> AgentV15 {
+        AgentV15 {
+            config: a.config.into(),
+            actor: a.actor,
+            actor_opt: a.actor_opt,
+            critics: a.critics,
+            critic_opts: a.critic_opts,
+            targets: a.targets,
+            log_alpha: a.log_alpha,
+            alpha_opt: a.alpha_opt,
+            rng: a.rng,
+            updates: a.updates,
+        }
+    }
+}
+
 /// Tapes and gradient buffers reused by every update, so that an update allocates little.
 #[derive(Debug, Clone, Default)]
 pub struct UpdateBuffers {
@@ -267,8 +319,9 @@ impl Agent {
     /// Fresh networks for `config`, initialised from `seed`.
     pub fn new(config: LearnerConfig, seed: u64) -> Agent {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let sa = STATE_DIM + JOINTS;
-        let actor = Mlp::new(&config.actor_widths(ACTOR_INPUT, 2 * JOINTS), &mut rng);
+        let d = config.dims;
+        let sa = d.state + d.action;
+        let actor = Mlp::new(&config.actor_widths(d.actor_input(), 2 * d.action), &mut rng);
         let (sa_in, g_in) = (config.sa_width(), config.goal_width());
         let critics: Vec<Mlp> = match config.algo {
             Algo::CrlNce | Algo::CrlCpc => vec![
@@ -287,8 +340,8 @@ impl Agent {
                 nets
             }
             Algo::CLearning => vec![
-                Mlp::new(&config.critic_widths(sa + GOAL_DIM, 1), &mut rng),
-                Mlp::new(&config.critic_widths(sa + GOAL_DIM, 1), &mut rng),
+                Mlp::new(&config.critic_widths(sa + d.goal, 1), &mut rng),
+                Mlp::new(&config.critic_widths(sa + d.goal, 1), &mut rng),
             ],
             Algo::Gcbc => vec![],
         };
@@ -402,9 +455,10 @@ impl Agent {
 
     fn update_networks(&mut self, batch: &Batch, which: Networks) -> Result<UpdateStats, UpdateError> {
         let b = batch.rows;
-        let mut eps = vec![0.0; 2 * b * JOINTS];
+        let a = self.config.dims.action;
+        let mut eps = vec![0.0; 2 * b * a];
         actor::normals(&mut self.rng, &mut eps);
-        let (eps1, eps2) = eps.split_at(b * JOINTS);
+        let (eps1, eps2) = eps.split_at(b * a);
         flushed(|| {
             let stats = self.gradients(batch, eps1, eps2)?;
             self.step(&stats, which)?;
@@ -418,6 +472,10 @@ impl Agent {
     fn gradients(&mut self, batch: &Batch, eps: &[f32], eps_next: &[f32]) -> Result<UpdateStats, UpdateError> {
         let b = batch.rows;
         assert!(b >= 2, "a contrastive batch needs at least two rows");
+        assert_eq!(
+            batch.dims, self.config.dims,
+            "a batch of other widths than the learner's"
+        );
         let alpha = self.alpha();
         let fail = |term| UpdateError::NonFinite {
             update: self.updates,
@@ -536,12 +594,13 @@ impl Agent {
     }
 
     /// The actor's Gaussian for one state and goal: `(μ, log σ)` (raw, before the clip).
-    pub fn distribution(&self, state: &[f32; STATE_DIM], goal: &[f32; GOAL_DIM]) -> (Vec<f32>, Vec<f32>) {
-        let mut x = [0.0; ACTOR_INPUT];
-        actor_input(state, goal, &mut x);
+    pub fn distribution(&self, state: &[f32], goal: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let d = self.config.dims;
+        let mut x = vec![0.0; d.actor_input()];
+        d.actor_input_row(state, goal, &mut x);
         let mut t = Tape::default();
         let out = self.actor.forward(&x, 1, &mut t);
-        (out[..JOINTS].to_vec(), out[JOINTS..].to_vec())
+        (out[..d.action].to_vec(), out[d.action..].to_vec())
     }
 
     /// The contrastive critic's logits `E(ψ(s_i,a_i), φ(g_j))` for a batch (`rows × rows`), for

@@ -5,6 +5,8 @@ use rand::{Rng, SeedableRng};
 use super::actor::normals;
 use super::contrastive::harmonics;
 use super::*;
+use crate::env::Dims;
+use visa_runtime::contract::{JOINTS, STATE_DIM};
 
 fn tiny(algo: Algo) -> Agent {
     tiny_with_octaves(algo, 0)
@@ -95,6 +97,31 @@ fn update_gradients_match_finite_differences() {
     }
 }
 
+/// The same checks for every learner sized for Fetch (25-d states, 3-d goals, 4-d
+/// actions): no width of the claw's is left in an update.
+#[test]
+fn update_gradients_match_finite_differences_at_fetch_widths() {
+    let mut rng = ChaCha8Rng::seed_from_u64(19);
+    for algo in Algo::ALL {
+        let mut config = tiny(algo).config;
+        config.dims = Dims::FETCH;
+        config
+            .validate()
+            .expect("a Fetch learner without harmonics or symmetry");
+        let mut agent = Agent::new(config, 5);
+        assert_eq!(agent.actor.inputs(), 28, "{algo}");
+        assert_eq!(agent.actor.outputs(), 8, "{algo}");
+        assert_gradients_match(&mut agent, &mut rng, 2e-3, &format!("{algo} at Fetch widths"));
+    }
+    let mut c = LearnerConfig::main_job_on(Algo::Visa, Dims::FETCH);
+    assert_eq!((c.networks.angle_octaves, c.sampling.symmetry), (0, false));
+    c.networks.angle_octaves = 2;
+    assert!(c.validate().is_err(), "harmonics need an angle goal");
+    c.networks.angle_octaves = 0;
+    c.sampling.symmetry = true;
+    assert!(c.validate().is_err(), "the turn symmetry is the claw's");
+}
+
 /// Every SaFE reading's gradients, `factorcl`'s CLUB critic and `conditional`'s
 /// ψ-only CLUB included, against central differences of the loss each network descends.
 #[test]
@@ -122,10 +149,11 @@ fn every_safe_reading_has_the_gradient_of_its_loss() {
 /// way of the central difference and the check is exact to f32 rounding at any seed. The
 /// deeper layers' backward is the shared [`Mlp::backward`], checked above.
 fn assert_critic_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, label: &str) {
-    let batch = Batch::random(6, rng);
-    let mut eps = vec![0.0; 2 * 6 * JOINTS];
+    let (dims, a) = (agent.config.dims, agent.config.dims.action);
+    let batch = Batch::random(6, dims, rng);
+    let mut eps = vec![0.0; 2 * 6 * a];
     normals(rng, &mut eps);
-    let (e1, e2) = eps.split_at(6 * JOINTS);
+    let (e1, e2) = eps.split_at(6 * a);
     agent.gradients(&batch, e1, e2).expect("finite");
     for net in 0..agent.critics.len() {
         let grad = agent.buffers.grads[net].clone();
@@ -165,7 +193,7 @@ fn conditional_refuses_rows_without_a_second_augmented_state() {
     };
     let mut agent = Agent::new(config, 1);
     let before = agent.clone();
-    let mut batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(4));
+    let mut batch = Batch::random(6, Dims::CLAW, &mut ChaCha8Rng::seed_from_u64(4));
     batch.alt_augmented_goal = batch.augmented_goal.clone();
     let err = agent.update(&batch).unwrap_err();
     assert_eq!(err, UpdateError::NoConditionalNegatives { update: 0 });
@@ -189,10 +217,11 @@ fn critic_loss_of(cfg: &LearnerConfig, net: usize, st: &UpdateStats) -> f32 {
 /// Checks every network's analytic gradient of its loss (the actor's and each critic's)
 /// along a random direction against a central difference of step `h`.
 fn assert_gradients_match(agent: &mut Agent, rng: &mut ChaCha8Rng, h: f32, label: &str) {
-    let batch = Batch::random(6, rng);
-    let mut eps = vec![0.0; 2 * 6 * JOINTS];
+    let (dims, a) = (agent.config.dims, agent.config.dims.action);
+    let batch = Batch::random(6, dims, rng);
+    let mut eps = vec![0.0; 2 * 6 * a];
     normals(rng, &mut eps);
-    let (e1, e2) = eps.split_at(6 * JOINTS);
+    let (e1, e2) = eps.split_at(6 * a);
     agent.gradients(&batch, e1, e2).expect("finite");
     let nets = agent.critics.len() + 1;
     for net in 0..nets {
@@ -279,7 +308,7 @@ fn bf16_gradients_agree_with_f32_ones() {
             c.networks.repr = 16;
             c
         };
-        let batch = Batch::random(64, &mut rng);
+        let batch = Batch::random(64, Dims::CLAW, &mut rng);
         let mut eps = vec![0.0; 2 * 64 * JOINTS];
         normals(&mut rng, &mut eps);
         let (e1, e2) = eps.split_at(64 * JOINTS);
@@ -327,7 +356,7 @@ fn a_nan_in_the_batch_is_refused_without_touching_the_weights() {
     for algo in Algo::ALL {
         let mut agent = tiny(algo);
         let before = agent.clone();
-        let mut batch = Batch::random(6, &mut rng);
+        let mut batch = Batch::random(6, Dims::CLAW, &mut rng);
         batch.state[3] = f32::NAN;
         let err = agent.update(&batch).expect_err("NaN must be refused");
         assert!(matches!(err, UpdateError::NonFinite { update: 0, .. }), "{err}");
@@ -353,7 +382,7 @@ fn algo_names_round_trip_and_unknown_ones_are_named() {
 fn a_critics_only_update_leaves_actor_and_temperature_alone() {
     for algo in [Algo::Visa, Algo::CrlCpc, Algo::CLearning] {
         let mut agent = tiny(algo);
-        let batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(9));
+        let batch = Batch::random(6, Dims::CLAW, &mut ChaCha8Rng::seed_from_u64(9));
         let before = agent.clone();
         agent.update_critics(&batch).unwrap();
         assert_eq!(agent.actor, before.actor, "{algo}: the actor moved");
@@ -373,7 +402,7 @@ fn a_critics_only_update_leaves_actor_and_temperature_alone() {
 /// step is lr·sign(g)).
 #[test]
 fn set_learning_rates_scales_the_steps() {
-    let batch = Batch::random(6, &mut ChaCha8Rng::seed_from_u64(3));
+    let batch = Batch::random(6, Dims::CLAW, &mut ChaCha8Rng::seed_from_u64(3));
     let step = |lr: Option<f32>| {
         let mut a = tiny(Algo::CrlCpc);
         let w0 = a.actor.params.clone();

@@ -10,49 +10,167 @@ use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
 
 use super::sampling::{strong_unbias, truncated_geometric, Augmentation};
 use super::symmetry::ClawTurn;
+use crate::env::Dims;
 
-/// One stored episode: `T + 1` states (and their achieved goals) around `T` actions.
+/// One stored episode: `T + 1` states (and their achieved goals) around `T` actions, each
+/// kind flat, row after row, in its [`Dims`] width.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Episode {
+    dims: Dims,
     /// States s_0 … s_T.
-    pub states: Vec<[f32; STATE_DIM]>,
+    states: Vec<f32>,
     /// Achieved goals goal(s_0) … goal(s_T).
-    pub achieved: Vec<[f32; GOAL_DIM]>,
+    achieved: Vec<f32>,
     /// Actions a_0 … a_{T−1}.
-    pub actions: Vec<[f32; JOINTS]>,
+    actions: Vec<f32>,
+}
+
+/// An episode's parts disagree with its widths or with each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("an episode of {states} states, {achieved} achieved goals and {actions} actions, of widths {dims:?}, is not T + 1 states and goals around T actions")]
+pub struct MalformedEpisode {
+    /// States given.
+    pub states: usize,
+    /// Achieved goals given.
+    pub achieved: usize,
+    /// Actions given.
+    pub actions: usize,
+    /// The widths.
+    pub dims: Dims,
 }
 
 impl Episode {
+    /// An episode at its first state s_0 with goal(s_0). Panics on rows of other widths
+    /// than `dims` (a caller's bug, not data).
+    pub fn start(dims: Dims, state: &[f32], achieved: &[f32]) -> Episode {
+        assert_eq!(
+            (state.len(), achieved.len()),
+            (dims.state, dims.goal),
+            "rows of {dims:?}"
+        );
+        Episode {
+            dims,
+            states: state.to_vec(),
+            achieved: achieved.to_vec(),
+            actions: Vec::new(),
+        }
+    }
+
+    /// Appends action a_t and the state s_{t+1} (with its goal) it led to. Panics on rows
+    /// of other widths.
+    pub fn step(&mut self, action: &[f32], state: &[f32], achieved: &[f32]) {
+        let d = self.dims;
+        assert_eq!(
+            (action.len(), state.len(), achieved.len()),
+            (d.action, d.state, d.goal),
+            "rows of {d:?}"
+        );
+        self.actions.extend_from_slice(action);
+        self.states.extend_from_slice(state);
+        self.achieved.extend_from_slice(achieved);
+    }
+
+    /// An episode from its rows (the states, their goals and the actions between them).
+    pub fn from_rows<S: AsRef<[f32]>, G: AsRef<[f32]>, A: AsRef<[f32]>>(
+        dims: Dims,
+        states: &[S],
+        achieved: &[G],
+        actions: &[A],
+    ) -> Result<Episode, MalformedEpisode> {
+        let malformed = MalformedEpisode {
+            states: states.len(),
+            achieved: achieved.len(),
+            actions: actions.len(),
+            dims,
+        };
+        let widths_ok = states.iter().all(|r| r.as_ref().len() == dims.state)
+            && achieved.iter().all(|r| r.as_ref().len() == dims.goal)
+            && actions.iter().all(|r| r.as_ref().len() == dims.action);
+        if states.len() != actions.len() + 1 || achieved.len() != states.len() || !widths_ok {
+            return Err(malformed);
+        }
+        let flat = |rows: &[&[f32]]| rows.concat();
+        Ok(Episode {
+            dims,
+            states: flat(&states.iter().map(AsRef::as_ref).collect::<Vec<_>>()),
+            achieved: flat(&achieved.iter().map(AsRef::as_ref).collect::<Vec<_>>()),
+            actions: flat(&actions.iter().map(AsRef::as_ref).collect::<Vec<_>>()),
+        })
+    }
+
+    /// Its widths.
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+
     /// Transitions in the episode.
     pub fn len(&self) -> usize {
-        self.actions.len()
+        self.actions.len() / self.dims.action
     }
 
     /// Whether it has no transition.
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
     }
+
+    /// State s_t, t = 0 … T.
+    pub fn state(&self, t: usize) -> &[f32] {
+        &self.states[t * self.dims.state..(t + 1) * self.dims.state]
+    }
+
+    /// goal(s_t), t = 0 … T.
+    pub fn achieved(&self, t: usize) -> &[f32] {
+        &self.achieved[t * self.dims.goal..(t + 1) * self.dims.goal]
+    }
+
+    /// Action a_t, t = 0 … T − 1.
+    pub fn action(&self, t: usize) -> &[f32] {
+        &self.actions[t * self.dims.action..(t + 1) * self.dims.action]
+    }
+
+    /// The last state, s_T.
+    pub fn last_state(&self) -> &[f32] {
+        self.state(self.len())
+    }
+
+    /// The states s_0 … s_T.
+    pub fn states(&self) -> impl ExactSizeIterator<Item = &[f32]> {
+        self.states.chunks_exact(self.dims.state)
+    }
+
+    /// The actions a_0 … a_{T−1}.
+    pub fn actions(&self) -> impl ExactSizeIterator<Item = &[f32]> {
+        self.actions.chunks_exact(self.dims.action)
+    }
+
+    fn well_formed(&self) -> bool {
+        let d = self.dims;
+        let t = self.len();
+        self.actions.len() == t * d.action
+            && self.states.len() == (t + 1) * d.state
+            && self.achieved.len() == (t + 1) * d.goal
+    }
 }
 
 /// One minibatch row.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Row {
     /// Anchor state s_t.
-    pub state: [f32; STATE_DIM],
+    pub state: Vec<f32>,
     /// Anchor action a_t.
-    pub action: [f32; JOINTS],
+    pub action: Vec<f32>,
     /// The next state s_{t+1} (C-learning's bootstrap).
-    pub next_state: [f32; STATE_DIM],
+    pub next_state: Vec<f32>,
     /// goal(s_{t+1}) (C-learning's positive).
-    pub next_goal: [f32; GOAL_DIM],
+    pub next_goal: Vec<f32>,
     /// goal(s_v) of the positive future state.
-    pub future_goal: [f32; GOAL_DIM],
+    pub future_goal: Vec<f32>,
     /// goal(s_a) of the augmented state.
-    pub augmented_goal: [f32; GOAL_DIM],
+    pub augmented_goal: Vec<f32>,
     /// goal(s_a′), a second augmented state of the same episode and positive (the
     /// conditional CLUB's negative, [`ReplayBuffer::redraw_augmented`]); `augmented_goal`
     /// until redrawn.
-    pub alt_augmented_goal: [f32; GOAL_DIM],
+    pub alt_augmented_goal: Vec<f32>,
     /// (episode, t, v, a) indices, for coverage statistics.
     pub indices: (usize, usize, usize, usize),
 }
@@ -60,17 +178,74 @@ pub struct Row {
 impl Row {
     /// The same transition with the whole scene turned by `sym` (one of the claw's three
     /// symmetric poses, [`ClawTurn`]): states, action and goals move together, so the row stays
-    /// a transition the claw could have made and its positive stays its positive.
+    /// a transition the claw could have made and its positive stays its positive. Panics on a
+    /// row that is not the claw's.
     pub fn turned(&self, sym: ClawTurn) -> Row {
+        fn claw<const N: usize>(v: &[f32]) -> [f32; N] {
+            v.try_into().expect("a claw row")
+        }
+        let goal = |g: &[f32]| sym.goal(&claw::<GOAL_DIM>(g)).to_vec();
         Row {
-            state: sym.state(&self.state),
-            action: sym.joints(&self.action),
-            next_state: sym.state(&self.next_state),
-            next_goal: sym.goal(&self.next_goal),
-            future_goal: sym.goal(&self.future_goal),
-            augmented_goal: sym.goal(&self.augmented_goal),
-            alt_augmented_goal: sym.goal(&self.alt_augmented_goal),
+            state: sym.state(&claw::<STATE_DIM>(&self.state)).to_vec(),
+            action: sym.joints(&claw::<JOINTS>(&self.action)).to_vec(),
+            next_state: sym.state(&claw::<STATE_DIM>(&self.next_state)).to_vec(),
+            next_goal: goal(&self.next_goal),
+            future_goal: goal(&self.future_goal),
+            augmented_goal: goal(&self.augmented_goal),
+            alt_augmented_goal: goal(&self.alt_augmented_goal),
             indices: self.indices,
+        }
+    }
+}
+
+/// [`ReplayBuffer`] as checkpoints before v16 hold it: the claw's episodes in fixed-width
+/// rows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct ReplayBufferV15 {
+    episodes: VecDeque<EpisodeV15>,
+    capacity: usize,
+    transitions: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct EpisodeV15 {
+    states: Vec<[f32; STATE_DIM]>,
+    achieved: Vec<[f32; GOAL_DIM]>,
+    actions: Vec<[f32; JOINTS]>,
+}
+
+impl TryFrom<ReplayBufferV15> for ReplayBuffer {
+    type Error = MalformedEpisode;
+
+    fn try_from(old: ReplayBufferV15) -> Result<ReplayBuffer, MalformedEpisode> {
+        let mut b = ReplayBuffer::new(old.capacity);
+        for e in old.episodes {
+            b.episodes
+                .push_back(Episode::from_rows(Dims::CLAW, &e.states, &e.achieved, &e.actions)?);
+        }
+        b.transitions = old.transitions;
+        Ok(b)
+    }
+}
+
+#[cfg(test)]
+impl From<ReplayBuffer> for ReplayBufferV15 {
+    fn from(b: ReplayBuffer) -> ReplayBufferV15 {
+        fn rows<const N: usize>(v: &[f32]) -> Vec<[f32; N]> {
+            v.chunks_exact(N).map(|r| r.try_into().expect("N wide")).collect()
+        }
+        ReplayBufferV15 {
+            episodes: b
+                .episodes
+                .iter()
+                .map(|e| EpisodeV15 {
+                    states: rows(&e.states),
+                    achieved: rows(&e.achieved),
+                    actions: rows(&e.actions),
+                })
+                .collect(),
+            capacity: b.capacity,
+            transitions: b.transitions,
         }
     }
 }
@@ -119,7 +294,7 @@ impl ReplayBuffer {
     /// Adds an episode, dropping the oldest ones to stay within capacity. Empty episodes and
     /// malformed ones (state count ≠ actions + 1) are refused.
     pub fn push(&mut self, e: Episode) -> bool {
-        if e.is_empty() || e.states.len() != e.actions.len() + 1 || e.achieved.len() != e.states.len() {
+        if e.is_empty() || !e.well_formed() {
             return false;
         }
         self.transitions += e.len();
@@ -133,7 +308,7 @@ impl ReplayBuffer {
 
     /// Up to `n` stored (state, desired goal) pairs, spread over the buffer, with the goal of
     /// each taken from its episode's final achieved goal (inputs for measuring a policy).
-    pub fn sample_inputs(&self, n: usize, seed: u64) -> Vec<([f32; STATE_DIM], [f32; GOAL_DIM])> {
+    pub fn sample_inputs(&self, n: usize, seed: u64) -> Vec<(Vec<f32>, Vec<f32>)> {
         use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         if self.episodes.is_empty() {
@@ -142,8 +317,8 @@ impl ReplayBuffer {
         (0..n)
             .map(|_| {
                 let e = &self.episodes[rng.random_range(0..self.episodes.len())];
-                let t = rng.random_range(0..e.states.len());
-                (e.states[t], *e.achieved.last().expect("non-empty episode"))
+                let t = rng.random_range(0..e.len() + 1);
+                (e.state(t).to_vec(), e.achieved(e.len()).to_vec())
             })
             .collect()
     }
@@ -190,14 +365,7 @@ impl ReplayBuffer {
 
     /// The augmented state's index (`usize::MAX` for another episode's) and goal for the
     /// positive v of episode `ei`.
-    fn augmented(
-        &self,
-        ei: usize,
-        v: usize,
-        rng: &mut impl Rng,
-        gamma: f64,
-        aug: Augmentation,
-    ) -> (usize, [f32; GOAL_DIM]) {
+    fn augmented(&self, ei: usize, v: usize, rng: &mut impl Rng, gamma: f64, aug: Augmentation) -> (usize, Vec<f32>) {
         let n = self.episodes.len();
         let e = &self.episodes[ei];
         let big_t = e.len();
@@ -214,9 +382,9 @@ impl ReplayBuffer {
             // Another episode's random state (the same one when it is the only episode).
             let other = if n > 1 { (ei + rng.random_range(1..n)) % n } else { ei };
             let o = &self.episodes[other];
-            o.achieved[rng.random_range(0..o.achieved.len())]
+            o.achieved(rng.random_range(0..o.len() + 1)).to_vec()
         } else {
-            e.achieved[a]
+            e.achieved(a).to_vec()
         };
         (a, goal)
     }
@@ -226,13 +394,13 @@ impl ReplayBuffer {
         let e = &self.episodes[ei];
         let (a, augmented_goal) = self.augmented(ei, v, rng, gamma, aug);
         Row {
-            state: e.states[t],
-            action: e.actions[t],
-            next_state: e.states[t + 1],
-            next_goal: e.achieved[t + 1],
-            future_goal: e.achieved[v],
+            state: e.state(t).to_vec(),
+            action: e.action(t).to_vec(),
+            next_state: e.state(t + 1).to_vec(),
+            next_goal: e.achieved(t + 1).to_vec(),
+            future_goal: e.achieved(v).to_vec(),
+            alt_augmented_goal: augmented_goal.clone(),
             augmented_goal,
-            alt_augmented_goal: augmented_goal,
             indices: (ei, t, v, if a == usize::MAX { 0 } else { a }),
         }
     }
@@ -245,11 +413,10 @@ mod tests {
     use rand::SeedableRng;
 
     fn episode(id: f32, len: usize) -> Episode {
-        Episode {
-            states: (0..=len).map(|t| [id * 1000.0 + t as f32; STATE_DIM]).collect(),
-            achieved: (0..=len).map(|t| [id, t as f32]).collect(),
-            actions: (0..len).map(|t| [t as f32; JOINTS]).collect(),
-        }
+        let states: Vec<[f32; STATE_DIM]> = (0..=len).map(|t| [id * 1000.0 + t as f32; STATE_DIM]).collect();
+        let achieved: Vec<[f32; GOAL_DIM]> = (0..=len).map(|t| [id, t as f32]).collect();
+        let actions: Vec<[f32; JOINTS]> = (0..len).map(|t| [t as f32; JOINTS]).collect();
+        Episode::from_rows(Dims::CLAW, &states, &achieved, &actions).unwrap()
     }
 
     #[test]
@@ -301,8 +468,22 @@ mod tests {
         assert_eq!((buf.episodes(), buf.transitions()), (2, 80));
         assert!(!buf.push(episode(9.0, 0)), "empty episodes are refused");
         let mut bad = episode(9.0, 3);
-        bad.states.pop();
+        bad.states.truncate(bad.states.len() - STATE_DIM);
         assert!(!buf.push(bad), "malformed episodes are refused");
+        let short = Episode::from_rows(
+            Dims::CLAW,
+            &[[0.0f32; STATE_DIM]],
+            &[[0.0f32; GOAL_DIM]],
+            &[[0.0f32; JOINTS]],
+        );
+        assert_eq!(short.unwrap_err().states, 1, "T + 1 states around T actions");
+        let narrow = Episode::from_rows(
+            Dims::CLAW,
+            &[[0.0f32; 3]; 2],
+            &[[0.0f32; GOAL_DIM]; 2],
+            &[[0.0f32; JOINTS]],
+        );
+        assert!(narrow.is_err(), "rows of other widths are refused");
         assert_eq!(Augmentation::from_name("random-goal"), Some(Augmentation::RandomGoal));
         assert!(Augmentation::NAMES.iter().all(|n| Augmentation::from_name(n).is_some()));
     }

@@ -6,6 +6,7 @@ pub mod buffer;
 pub mod sampling;
 pub mod symmetry;
 
-pub use buffer::{Episode, ReplayBuffer, Row, SampleError};
+pub use buffer::{Episode, MalformedEpisode, ReplayBuffer, Row, SampleError};
+pub(crate) use buffer::ReplayBufferV15;
 pub use sampling::{strong_unbias, truncated_geometric, Augmentation};
 pub use symmetry::ClawTurn;

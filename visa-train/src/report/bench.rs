@@ -99,7 +99,7 @@ pub fn fetch_all_cores(task: fetch_sim::FetchTask, threads: usize, budget: Durat
 /// fixed random batch, after `warmup` untimed updates; runs for about `budget`.
 pub fn updates(config: crate::learners::LearnerConfig, budget: Duration) -> Result<f64, crate::learners::UpdateError> {
     let mut rng = StdRng::seed_from_u64(3);
-    let batch = crate::learners::Batch::random(config.sampling.batch, &mut rng);
+    let batch = crate::learners::Batch::random(config.sampling.batch, config.dims, &mut rng);
     let mut agent = crate::learners::Agent::new(config, 0);
     for _ in 0..10 {
         agent.update(&batch)?;

@@ -11,12 +11,14 @@ use dclaw_sim::Task;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::env::AnyTask;
 use crate::learners::{Algo, LearnerConfig, SafeObjective};
 use crate::replay::{strong_unbias, truncated_geometric, Augmentation};
 use crate::report::mean_std;
 use crate::report::mi::{run as mi_run, MiRow, MiSetup, Objective, Positives};
 use crate::report::plot::{mean_band, save_grid, Plot, Series};
 use crate::run::{metrics_column, read_metrics, Checkpoint, Progress, Run, TrainConfig, LEARNER_FILE};
+use fetch_sim::FetchTask;
 
 /// The experiments, by command-line name.
 pub const NAMES: [&str; 6] = [
@@ -60,7 +62,8 @@ fn learner(algo: Algo, tiny: bool) -> LearnerConfig {
     l
 }
 
-fn config(task: Task, l: LearnerConfig, seed: u64, scale: Scale) -> TrainConfig {
+fn config(task: AnyTask, mut l: LearnerConfig, seed: u64, scale: Scale) -> TrainConfig {
+    l.dims = task.dims();
     let mut c = TrainConfig::new(task, l);
     c.seed = seed;
     // The update-to-data ratio the committed results/ were made with.
@@ -81,7 +84,7 @@ fn config(task: Task, l: LearnerConfig, seed: u64, scale: Scale) -> TrainConfig 
 /// The runs of experiment `name` (empty for the ones that train nothing).
 pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
     let mut runs = Vec::new();
-    let mut add = |task: Task, label: &str, l: LearnerConfig| {
+    let mut add = |task: AnyTask, label: &str, l: LearnerConfig| {
         for seed in 0..scale.seeds {
             let dir = out
                 .join("runs")
@@ -98,7 +101,9 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
     let t = scale.tiny;
     match name {
         "robot-tasks" => {
-            for task in [Task::TurnUniform, Task::ScrewRandom] {
+            // Fig. 4's six tasks: the claw's two and the four Fetch tasks (fetch-sim).
+            let claw = [Task::TurnUniform, Task::ScrewRandom].map(AnyTask::Claw);
+            for task in claw.into_iter().chain(FetchTask::ALL.map(AnyTask::Fetch)) {
                 for (label, algo) in [
                     ("ViSA", Algo::Visa),
                     ("CRL (NCE)", Algo::CrlNce),
@@ -114,7 +119,7 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
             // Fig. 5's claim is that CRL is sensitive to γ and ViSA is not: both are swept.
             for (name, algo) in [("CRL", Algo::CrlCpc), ("ViSA", Algo::Visa)] {
                 for g in [0.99, 0.999, 0.9999] {
-                    add(Task::ScrewRandom, &format!("{name} g={g}"), {
+                    add(AnyTask::Claw(Task::ScrewRandom), &format!("{name} g={g}"), {
                         let mut l = learner(algo, t);
                         l.sampling.gamma = g;
                         l
@@ -124,24 +129,24 @@ pub fn plan(name: &str, out: &Path, scale: Scale) -> Result<Vec<Planned>> {
         }
         "augmentation" => {
             for aug in Augmentation::ALL {
-                add(Task::ScrewRandom, &format!("ViSA {}", aug.name()), {
+                add(AnyTask::Claw(Task::ScrewRandom), &format!("ViSA {}", aug.name()), {
                     let mut l = learner(Algo::Visa, t);
                     l.sampling.aug = aug;
                     l
                 });
             }
-            add(Task::ScrewRandom, "CRL (CPC)", learner(Algo::CrlCpc, t));
+            add(AnyTask::Claw(Task::ScrewRandom), "CRL (CPC)", learner(Algo::CrlCpc, t));
         }
         "sign" => {
             for safe in SafeObjective::ALL {
-                add(Task::ScrewRandom, &format!("ViSA {safe}"), {
+                add(AnyTask::Claw(Task::ScrewRandom), &format!("ViSA {safe}"), {
                     let mut l = learner(Algo::Visa, t);
                     l.objective.safe = safe;
                     l
                 });
             }
         }
-        "embedding" => add(Task::TurnUniform, "ViSA", learner(Algo::Visa, t)),
+        "embedding" => add(AnyTask::Claw(Task::TurnUniform), "ViSA", learner(Algo::Visa, t)),
         "mi-estimation" => {}
         other => bail!("unknown experiment `{other}`: expected one of {}", NAMES.join(", ")),
     }
@@ -317,6 +322,7 @@ pub fn gamma_distributions(out: &Path) -> Result<PathBuf> {
 /// augmented states drawn from a buffer of full episodes (N: steps from the anchor, T: steps
 /// left after it). Returns the plot and a markdown table of the coverage quartiles.
 pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
+    use crate::env::Dims;
     use crate::replay::{Episode, ReplayBuffer};
     use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
     let len = Task::ScrewRandom.episode_len();
@@ -363,11 +369,15 @@ pub fn augmentation_distributions(out: &Path) -> Result<(PathBuf, String)> {
     // Coverage on a buffer of synthetic full-length episodes (indices only matter).
     let mut buf = ReplayBuffer::new(usize::MAX);
     for i in 0..300 {
-        buf.push(Episode {
-            states: vec![[i as f32; STATE_DIM]; len + 1],
-            achieved: vec![[0.0; GOAL_DIM]; len + 1],
-            actions: vec![[0.0; JOINTS]; len],
-        });
+        buf.push(
+            Episode::from_rows(
+                Dims::CLAW,
+                &vec![[i as f32; STATE_DIM]; len + 1],
+                &vec![[0.0f32; GOAL_DIM]; len + 1],
+                &vec![[0.0f32; JOINTS]; len],
+            )
+            .expect("well-formed"),
+        );
     }
     let mut table =
         String::from("| distribution | visited N/T (median, IQR) | augmented N/T (median, IQR) |\n|---|---|---|\n");

@@ -21,8 +21,10 @@ use super::plot::{text, text_width};
 use super::render::{blend, disk, line, AXIS, GOAL, GRID, VALVE, WHITE};
 
 /// How a Fetch episode's actions are chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FetchPolicy {
+#[derive(Debug, Clone, Copy)]
+pub enum FetchPolicy<'a> {
+    /// A trained run's deterministic policy, tanh(μ(s, g)).
+    Agent(&'a crate::learners::Agent),
     /// Uniform random actions (the gripper command too) from a seed.
     Random(u64),
     /// All zeros: the grip holds still.
@@ -56,7 +58,7 @@ pub struct FetchEpisode {
 }
 
 /// An episode of `task` reset from `seed` under `policy`.
-pub fn record(task: FetchTask, policy: FetchPolicy, seed: u64) -> FetchEpisode {
+pub fn record(task: FetchTask, policy: FetchPolicy<'_>, seed: u64) -> FetchEpisode {
     let mut rng = StdRng::seed_from_u64(seed);
     let mut env = FetchEnv::new(task, &mut rng);
     let mut acting = StdRng::seed_from_u64(match policy {
@@ -81,6 +83,12 @@ pub fn record(task: FetchTask, policy: FetchPolicy, seed: u64) -> FetchEpisode {
         let a = match (policy, &mut script) {
             (FetchPolicy::Scripted(_), Some(s)) => s.act(&obs, env.goal()),
             (FetchPolicy::Random(_), _) => core::array::from_fn(|_| acting.random_range(-1.0..=1.0)),
+            (FetchPolicy::Agent(agent), _) => {
+                let state: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+                let goal: Vec<f32> = env.goal().iter().map(|&x| x as f32).collect();
+                let (mu, _) = agent.distribution(&state, &goal);
+                core::array::from_fn(|k| f64::from(mu[k].tanh()))
+            }
             _ => [0.0; 4],
         };
         let s = env.step(a);

@@ -44,14 +44,19 @@ pub struct Checkpoint {
 /// mirror augmentation; v10: the valve's spoke shifts; v11: the critics' own hidden widths;
 /// v12: the options measured as not helping removed (their fields and branches); v13: the
 /// learner settings grouped by concern; v14: the sim-to-real gaps (`train --robust`); v15: the
-/// plant's servo dead time.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v15";
+/// plant's servo dead time; v16: the learner's widths (the trainer takes Fetch tasks) and the
+/// replay's episodes stored flat in them.
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v16";
 
 /// v13, which this build also reads: v14 less the gaps, which a v13 run did not have.
 const V13: &str = "visa-train-checkpoint-v13";
 
 /// v14, which this build also reads: v15 less the plant's dead time (v14 plants had none).
 const V14: &str = "visa-train-checkpoint-v14";
+
+/// v15, which this build also reads: v16 with the claw's widths implied and its episodes in
+/// fixed-width rows.
+const V15: &str = "visa-train-checkpoint-v15";
 
 /// The last commit of this repository whose `visa-train` reads each older format, to name in
 /// the refusal: a run in one of them resumes with that build.
@@ -134,6 +139,7 @@ impl Checkpoint {
             let old = match format.as_str() {
                 V13 => Some(old::read::<old::ConfigV13>(&bytes)),
                 V14 => Some(old::read::<old::ConfigV14>(&bytes)),
+                V15 => Some(old::read::<old::ConfigV15>(&bytes)),
                 _ => None,
             };
             if let Some(ck) = old {
@@ -215,25 +221,26 @@ fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
 }
 
 /// The older layouts this build reads and brings forward: v13 (no gaps, a plant without its
-/// dead time) and v14 (the gaps, the same plant). Each differs from the current one only in
-/// the run settings, so one checkpoint shape serves, generic over them. Postcard writes a
-/// struct as its fields one after another, so the settings the versions share are one nested
-/// struct with the same bytes as the fields inline.
+/// dead time), v14 (the gaps, the same plant) and v15 (the dead time). All three hold the
+/// claw's learner without its widths and the claw's episodes in fixed-width rows; they differ
+/// from each other only in the run settings, so one checkpoint shape serves, generic over
+/// them. Postcard writes a struct as its fields one after another, so the settings the
+/// versions share are one nested struct with the same bytes as the fields inline.
 mod old {
     use serde::Deserialize;
 
     use super::super::eval::Evaluation;
     use super::super::train::{Plant, TrainConfig};
-    use crate::learners::{Agent, LearnerConfig};
-    use crate::replay::ReplayBuffer;
+    use crate::learners::{AgentV15, LearnerConfigV15};
+    use crate::replay::ReplayBufferV15;
 
     #[derive(Deserialize)]
     #[cfg_attr(test, derive(serde::Serialize))]
     struct Checkpoint<C> {
         format: String,
         config: C,
-        agent: Agent,
-        buffer: ReplayBuffer,
+        agent: AgentV15,
+        buffer: ReplayBufferV15,
         env_steps: u64,
         episodes: u64,
         iteration: u64,
@@ -247,6 +254,17 @@ mod old {
         kp: f64,
         valve_damping: f64,
         valve_friction: f64,
+    }
+
+    impl From<PlantV14> for Plant {
+        fn from(p: PlantV14) -> Plant {
+            Plant {
+                kp: p.kp,
+                valve_damping: p.valve_damping,
+                valve_friction: p.valve_friction,
+                delay: 0.0,
+            }
+        }
     }
 
     /// The settings before the plant, the same in every version.
@@ -267,7 +285,7 @@ mod old {
     }
 
     impl Head {
-        fn current(self, plant: Option<PlantV14>, gaps: dclaw_sim::Gaps, learner: LearnerConfig) -> TrainConfig {
+        fn current(self, plant: Option<Plant>, gaps: dclaw_sim::Gaps, learner: LearnerConfigV15) -> TrainConfig {
             TrainConfig {
                 task: self.task,
                 random_dynamics: self.random_dynamics,
@@ -280,14 +298,9 @@ mod old {
                 checkpoint_every: self.checkpoint_every,
                 eval_episodes: self.eval_episodes,
                 buffer: self.buffer,
-                plant: plant.map(|p| Plant {
-                    kp: p.kp,
-                    valve_damping: p.valve_damping,
-                    valve_friction: p.valve_friction,
-                    delay: 0.0,
-                }),
+                plant,
                 gaps,
-                learner,
+                learner: learner.into(),
             }
         }
     }
@@ -298,7 +311,7 @@ mod old {
     pub(super) struct ConfigV13 {
         head: Head,
         plant: Option<PlantV14>,
-        learner: LearnerConfig,
+        learner: LearnerConfigV15,
     }
 
     /// [`TrainConfig`] of v14: the plant without its dead time.
@@ -308,7 +321,17 @@ mod old {
         head: Head,
         plant: Option<PlantV14>,
         gaps: dclaw_sim::Gaps,
-        learner: LearnerConfig,
+        learner: LearnerConfigV15,
+    }
+
+    /// [`TrainConfig`] of v15: the learner without its widths.
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    pub(super) struct ConfigV15 {
+        head: Head,
+        plant: Option<Plant>,
+        gaps: dclaw_sim::Gaps,
+        learner: LearnerConfigV15,
     }
 
     /// An old run's settings, brought forward.
@@ -321,12 +344,20 @@ mod old {
     impl Config for ConfigV13 {
         const FORMAT: &'static str = super::V13;
         fn current(self) -> TrainConfig {
-            self.head.current(self.plant, dclaw_sim::Gaps::NONE, self.learner)
+            self.head
+                .current(self.plant.map(Plant::from), dclaw_sim::Gaps::NONE, self.learner)
         }
     }
 
     impl Config for ConfigV14 {
         const FORMAT: &'static str = super::V14;
+        fn current(self) -> TrainConfig {
+            self.head.current(self.plant.map(Plant::from), self.gaps, self.learner)
+        }
+    }
+
+    impl Config for ConfigV15 {
+        const FORMAT: &'static str = super::V15;
         fn current(self) -> TrainConfig {
             self.head.current(self.plant, self.gaps, self.learner)
         }
@@ -339,8 +370,8 @@ mod old {
         Ok(super::Checkpoint {
             format: super::CHECKPOINT_FORMAT.to_string(),
             config: old.config.current(),
-            agent: old.agent,
-            buffer: old.buffer,
+            agent: old.agent.into(),
+            buffer: old.buffer.try_into()?,
             env_steps: old.env_steps,
             episodes: old.episodes,
             iteration: old.iteration,
@@ -348,12 +379,11 @@ mod old {
         })
     }
 
-    /// The v13 or v14 bytes (`format`) of a current checkpoint that either could have written:
-    /// no dead time, and for v13 no gaps.
+    /// The v13, v14 or v15 bytes (`format`) of a current claw checkpoint that each could have
+    /// written: for v13 and v14 no dead time, and for v13 no gaps.
     #[cfg(test)]
     pub(super) fn bytes_of(ck: &super::Checkpoint, format: &str) -> Vec<u8> {
         let c = ck.config.clone();
-        assert!(c.plant.is_none_or(|p| p.delay == 0.0), "neither had a dead time");
         let head = Head {
             task: c.task,
             random_dynamics: c.random_dynamics,
@@ -367,17 +397,20 @@ mod old {
             eval_episodes: c.eval_episodes,
             buffer: c.buffer,
         };
-        let plant = c.plant.map(|p| PlantV14 {
-            kp: p.kp,
-            valve_damping: p.valve_damping,
-            valve_friction: p.valve_friction,
-        });
+        let plant_v14 = || {
+            assert!(c.plant.is_none_or(|p| p.delay == 0.0), "neither v13 nor v14 had a dead time");
+            c.plant.map(|p| PlantV14 {
+                kp: p.kp,
+                valve_damping: p.valve_damping,
+                valve_friction: p.valve_friction,
+            })
+        };
         fn encode<C: serde::Serialize>(ck: &super::Checkpoint, format: &str, config: C) -> Vec<u8> {
             let old = Checkpoint {
                 format: format.to_string(),
                 config,
-                agent: ck.agent.clone(),
-                buffer: ck.buffer.clone(),
+                agent: AgentV15::from(ck.agent.clone()),
+                buffer: ReplayBufferV15::from(ck.buffer.clone()),
                 env_steps: ck.env_steps,
                 episodes: ck.episodes,
                 iteration: ck.iteration,
@@ -385,23 +418,41 @@ mod old {
             };
             postcard::to_allocvec(&old).unwrap()
         }
-        if format == super::V13 {
-            assert_eq!(c.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
-            let learner = c.learner;
-            encode(ck, format, ConfigV13 { head, plant, learner })
-        } else {
-            assert_eq!(format, super::V14);
-            let (gaps, learner) = (c.gaps, c.learner);
-            encode(
-                ck,
-                format,
-                ConfigV14 {
-                    head,
-                    plant,
-                    gaps,
-                    learner,
-                },
-            )
+        let learner = LearnerConfigV15::from(c.learner.clone());
+        match format {
+            super::V13 => {
+                assert_eq!(c.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
+                let plant = plant_v14();
+                encode(ck, format, ConfigV13 { head, plant, learner })
+            }
+            super::V14 => {
+                let plant = plant_v14();
+                let gaps = c.gaps;
+                encode(
+                    ck,
+                    format,
+                    ConfigV14 {
+                        head,
+                        plant,
+                        gaps,
+                        learner,
+                    },
+                )
+            }
+            _ => {
+                assert_eq!(format, super::V15);
+                let (plant, gaps) = (c.plant, c.gaps);
+                encode(
+                    ck,
+                    format,
+                    ConfigV15 {
+                        head,
+                        plant,
+                        gaps,
+                        learner,
+                    },
+                )
+            }
         }
     }
 }
@@ -412,8 +463,9 @@ mod tests {
     use crate::learners::{Algo, LearnerConfig};
     use dclaw_sim::Task;
 
-    /// A v13 checkpoint (a run from before the gaps) and a v14 one (from before the plant's
-    /// dead time) load as the same run with no gaps and no dead time, so they resume with this
+    /// A v13 checkpoint (a run from before the gaps), a v14 one (from before the plant's
+    /// dead time) and a v15 one (from before the learner's widths, its episodes in the claw's
+    /// fixed-width rows) load as the same run, replay included, so they resume with this
     /// build; an old file cut short is named as such.
     #[test]
     fn old_checkpoints_load_as_the_same_run() {
@@ -433,13 +485,22 @@ mod tests {
             format: CHECKPOINT_FORMAT.to_string(),
             config,
             agent: Agent::new(learner, 3),
-            buffer: ReplayBuffer::new(100),
+            buffer: {
+                let mut b = ReplayBuffer::new(100);
+                let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
+                let env = crate::env::Sim::Claw(dclaw_sim::EnvConfig::new(Task::TurnUniform));
+                let (episodes, _) =
+                    crate::run::collect::run_episodes(env, &[1], crate::run::collect::Acting::Random, &mut rng).unwrap();
+                assert!(b.push(episodes[0].clone()));
+                assert!(b.transitions() > 0);
+                b
+            },
             env_steps: 1234,
             episodes: 17,
             iteration: 5,
             last_eval: None,
         };
-        for format in [V13, V14] {
+        for format in [V13, V14, V15] {
             let bytes = old::bytes_of(&ck, format);
             fs::write(dir.join("checkpoint.bin"), &bytes).unwrap();
             assert_eq!(Checkpoint::load(&dir).unwrap(), ck, "{format}");

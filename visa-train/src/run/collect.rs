@@ -2,20 +2,15 @@
 //! the policy's actions (or uniform ones in the warm-up).
 
 use anyhow::{Context, Result};
-use dclaw_sim::{EnvConfig, VecEnv};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS};
 
-use super::eval::EpisodeOutcome;
+use super::eval::{DistanceBin, EpisodeOutcome};
+use crate::env::Sim;
 use crate::losses;
 use crate::nn::{Mlp, Tape};
 use crate::replay::Episode;
-
-fn angle(g: &[f32; GOAL_DIM]) -> f64 {
-    f64::from(g[1]).atan2(f64::from(g[0]))
-}
 
 /// How actions are chosen while collecting.
 #[derive(Debug, Clone, Copy)]
@@ -40,50 +35,56 @@ pub(crate) enum Acting<'a> {
     },
 }
 
-/// Runs one episode in each environment with `seeds`, in parallel; returns the episodes and
-/// how each ended.
+/// Runs one episode in each environment of `sim` with `seeds`; returns the episodes and how
+/// each ended.
 pub(crate) fn run_episodes(
-    env: EnvConfig,
+    sim: Sim,
     seeds: &[u64],
     acting: Acting<'_>,
     rng: &mut ChaCha8Rng,
 ) -> Result<(Vec<Episode>, Vec<EpisodeOutcome>)> {
     let n = seeds.len();
-    let mut envs = VecEnv::new(env, n);
+    let dims = sim.dims();
+    if let Acting::Exported { .. } = acting {
+        anyhow::ensure!(matches!(sim, Sim::Claw(_)), "an exported model runs on the claw only");
+    }
+    let mut envs = sim.envs(n);
     let obs = envs.reset_all(seeds);
     let mut episodes: Vec<Episode> = obs
         .iter()
-        .map(|o| Episode {
-            states: vec![o.state],
-            achieved: vec![o.achieved_goal],
-            actions: Vec::new(),
-        })
+        .map(|o| Episode::start(dims, &o.state, &o.achieved))
         .collect();
     // The policy sees the environment's current target, as the controller feeds it on the
     // robot: constant on Turn, advancing every step on Screw.
-    let mut goals: Vec<[f32; GOAL_DIM]> = obs.iter().map(|o| o.desired_goal).collect();
+    let mut goals: Vec<Vec<f32>> = obs.iter().map(|o| o.desired.clone()).collect();
     let mut done = vec![false; n];
     let mut outcomes: Vec<EpisodeOutcome> = seeds
         .iter()
         .zip(&obs)
-        .map(|(&seed, o)| EpisodeOutcome {
-            seed,
-            start: angle(&o.achieved_goal),
-            goal_start: angle(&o.desired_goal),
-            goal_final: angle(&o.desired_goal),
-            final_error: 0.0,
-            final_angle: angle(&o.achieved_goal),
-            success: false,
-            success_unit_circle: false,
-            diverged: false,
+        .map(|(&seed, o)| {
+            let goal_distance = sim.goal_distance(&o.desired, &o.achieved);
+            EpisodeOutcome {
+                seed,
+                achieved_start: o.achieved.clone(),
+                goal_start: o.desired.clone(),
+                goal_final: o.desired.clone(),
+                achieved_final: o.achieved.clone(),
+                goal_distance,
+                distance_bin: DistanceBin::of(goal_distance, sim.distance_edges()),
+                final_error: goal_distance,
+                success: false,
+                success_unit_circle: false,
+                diverged: false,
+            }
         })
         .collect();
     let mut tape = Tape::default();
     let mut x = Vec::new();
+    let (a, w) = (dims.action, dims.actor_input());
     while !done.iter().all(|d| *d) {
-        let actions: Vec<[f32; JOINTS]> = match acting {
+        let actions: Vec<Vec<f32>> = match acting {
             Acting::Random => (0..n)
-                .map(|_| core::array::from_fn(|_| rng.random_range(-1.0..=1.0)))
+                .map(|_| (0..a).map(|_| rng.random_range(-1.0..=1.0)).collect())
                 .collect(),
             Acting::Exported { policy } => {
                 let mut scratch = visa_runtime::model::Scratch::default();
@@ -91,30 +92,35 @@ pub(crate) fn run_episodes(
                     .iter()
                     .zip(&goals)
                     .map(|(e, g)| {
-                        let state = e.states.last().expect("reset state");
-                        policy.act(state, g, &mut scratch, visa_runtime::model::Sampling::Deterministic)
+                        use visa_runtime::contract::{GOAL_DIM, STATE_DIM};
+                        let state: &[f32; STATE_DIM] = e.last_state().try_into().expect("a claw state");
+                        let goal: &[f32; GOAL_DIM] = g.as_slice().try_into().expect("a claw goal");
+                        policy
+                            .act(state, goal, &mut scratch, visa_runtime::model::Sampling::Deterministic)
+                            .to_vec()
                     })
                     .collect()
             }
             Acting::Stochastic { actor } | Acting::Deterministic { actor } => {
-                x.resize(n * ACTOR_INPUT, 0.0);
+                x.resize(n * w, 0.0);
                 for (i, e) in episodes.iter().enumerate() {
-                    let state = e.states.last().expect("reset state");
-                    actor_input(state, &goals[i], &mut x[i * ACTOR_INPUT..(i + 1) * ACTOR_INPUT]);
+                    dims.actor_input_row(e.last_state(), &goals[i], &mut x[i * w..(i + 1) * w]);
                 }
                 let out = actor.forward(&x, n, &mut tape);
                 let sample = matches!(acting, Acting::Stochastic { .. });
                 (0..n)
                     .map(|i| {
-                        let o = &out[i * 2 * JOINTS..(i + 1) * 2 * JOINTS];
-                        core::array::from_fn(|k| {
-                            if !sample {
-                                o[k].tanh()
-                            } else {
-                                let eps = normal(rng);
-                                losses::tanh_gaussian(o[k], o[JOINTS + k], eps).action
-                            }
-                        })
+                        let o = &out[i * 2 * a..(i + 1) * 2 * a];
+                        (0..a)
+                            .map(|k| {
+                                if !sample {
+                                    o[k].tanh()
+                                } else {
+                                    let eps = normal(rng);
+                                    losses::tanh_gaussian(o[k], o[a + k], eps).action
+                                }
+                            })
+                            .collect()
                     })
                     .collect()
             }
@@ -126,27 +132,21 @@ pub(crate) fn run_episodes(
             }
             let r = r.context("environment step")?;
             let e = &mut episodes[i];
-            e.actions.push(actions[i]);
-            e.states.push(r.observation.state);
-            e.achieved.push(r.observation.achieved_goal);
-            goals[i] = r.observation.desired_goal;
+            e.step(&actions[i], &r.observed.state, &r.observed.achieved);
+            goals[i] = r.observed.desired.clone();
             if r.done {
                 done[i] = true;
                 let o = &mut outcomes[i];
-                o.goal_final = angle(&r.observation.desired_goal);
-                o.final_angle = angle(&r.observation.achieved_goal);
+                o.goal_final = r.observed.desired;
+                o.achieved_final = r.observed.achieved;
                 o.diverged = r.diverged;
-                o.success = r.success && !r.diverged;
-                o.success_unit_circle = r.success_unit_circle && !r.diverged;
-                o.final_error = if r.diverged {
-                    std::f64::consts::PI
-                } else {
-                    r.angle_error
-                };
+                o.success = r.success;
+                o.success_unit_circle = r.success_unit_circle;
+                o.final_error = r.error;
             }
         }
-        // A finished environment (a diverged one ends early) refuses further steps; its
-        // results are skipped above.
+        // A finished environment (a diverged claw ends early) refuses further steps, or
+        // steps on; its results are skipped above.
     }
     Ok((episodes, outcomes))
 }
@@ -158,8 +158,9 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dclaw_sim::{Env, Task};
+    use dclaw_sim::{Env, EnvConfig, Task};
     use rand::SeedableRng;
+    use visa_runtime::contract::{ACTOR_INPUT, JOINTS};
 
     /// On Screw the target moves every step; the collected actions must be the policy's
     /// response to the target the environment shows at that step (what the controller feeds on
@@ -170,7 +171,13 @@ mod tests {
         let actor = Mlp::new(&[ACTOR_INPUT, 16, 2 * JOINTS], &mut rng);
         let config = EnvConfig::new(Task::ScrewRandom);
         let seeds = [11, 12];
-        let (episodes, _) = run_episodes(config, &seeds, Acting::Deterministic { actor: &actor }, &mut rng).unwrap();
+        let (episodes, _) = run_episodes(
+            Sim::Claw(config),
+            &seeds,
+            Acting::Deterministic { actor: &actor },
+            &mut rng,
+        )
+        .unwrap();
 
         let mut tape = Tape::default();
         let mut moved = false;
@@ -178,12 +185,12 @@ mod tests {
             let mut env = Env::new(config);
             let first = env.reset(seed);
             let mut obs = first;
-            for (t, recorded) in episode.actions.iter().enumerate() {
+            for (t, recorded) in episode.actions().enumerate() {
                 moved |= obs.desired_goal != first.desired_goal;
                 let x: Vec<f32> = obs.state.iter().chain(&obs.desired_goal).copied().collect();
                 let out = actor.forward(&x, 1, &mut tape);
                 let expected: Vec<f32> = out[..JOINTS].iter().map(|v| v.tanh()).collect();
-                assert_eq!(recorded.as_slice(), expected.as_slice(), "episode {seed}, step {t}");
+                assert_eq!(recorded, expected.as_slice(), "episode {seed}, step {t}");
                 obs = env.step(recorded).unwrap().observation;
             }
         }

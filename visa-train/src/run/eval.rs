@@ -2,12 +2,12 @@
 //! and by how far the goal starts from the valve.
 
 use anyhow::Result;
-use dclaw_sim::EnvConfig;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::collect::{run_episodes, Acting};
+use crate::env::Sim;
 use crate::learners::Agent;
 
 /// One evaluation: the deterministic policy on fresh episodes.
@@ -24,40 +24,48 @@ pub struct Evaluation {
 }
 
 /// How one evaluated episode ended, for looking at where a policy fails (`eval --episodes-csv`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeOutcome {
     /// Seed of the episode's reset.
     pub seed: u64,
-    /// Valve angle at reset, rad.
-    pub start: f64,
-    /// Target at reset, rad.
-    pub goal_start: f64,
-    /// Target at the final step (Screw's target moves), rad.
-    pub goal_final: f64,
-    /// Final |angle error|, rad; π for an episode the simulator gave up on.
+    /// goal(s_0), the achieved goal at reset: the valve's (cos θ, sin θ), or the block's
+    /// position (m).
+    pub achieved_start: Vec<f32>,
+    /// The goal at reset.
+    pub goal_start: Vec<f32>,
+    /// The goal at the final step (Screw's target moves).
+    pub goal_final: Vec<f32>,
+    /// The achieved goal at the final step: with the goal, whether a miss stopped short or
+    /// overshot.
+    pub achieved_final: Vec<f32>,
+    /// How far the goal started from the achieved goal, in the task's units (rad wrapped to
+    /// [0, π] for the claw, m for Fetch).
+    pub goal_distance: f64,
+    /// Its goal-distance bin.
+    pub distance_bin: DistanceBin,
+    /// Final distance to the goal: |angle error| (rad; π for an episode the simulator gave up
+    /// on), or |block − goal| (m).
     pub final_error: f64,
-    /// Valve angle at the final step, rad in (−π, π]: with the target, whether a miss
-    /// stopped short or overshot.
-    pub final_angle: f64,
-    /// ROBEL's final-step success.
+    /// The task's success at the final step (ROBEL's for the claw).
     pub success: bool,
-    /// The paper's unit-circle success.
+    /// The paper's unit-circle success (the claw; Fetch's is its success).
     pub success_unit_circle: bool,
     /// The simulator diverged and ended the episode early.
     pub diverged: bool,
 }
 
-/// How far an episode's goal starts from the valve, |goal − initial angle| wrapped to
-/// [0, π], in thirds of π: the paper's claim is about the hard-to-visit goals, and on Turn the
-/// far ones are the rarely visited.
+/// How far an episode's goal starts from what it has achieved, in thirds: of π for the
+/// claw (|goal − initial valve angle|, wrapped), of 0.3 m for Fetch (the block's distance
+/// from the goal, [`crate::env::Sim::distance_edges`]). The paper's claim is about the
+/// hard-to-visit goals, and the far ones are the rarely visited.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DistanceBin {
-    /// [0, π/3).
+    /// Below the first edge.
     Near,
-    /// [π/3, 2π/3).
+    /// Between the edges.
     Middle,
-    /// [2π/3, π].
+    /// From the second edge on.
     Far,
 }
 
@@ -65,12 +73,11 @@ impl DistanceBin {
     /// The bins, nearest first.
     pub const ALL: [DistanceBin; 3] = [DistanceBin::Near, DistanceBin::Middle, DistanceBin::Far];
 
-    /// The bin of a goal distance in [0, π] (rad).
-    pub fn of(distance: f64) -> DistanceBin {
-        let third = std::f64::consts::PI / 3.0;
-        if distance < third {
+    /// The bin of a goal distance, given where the bins split.
+    pub fn of(distance: f64, [near, far]: [f64; 2]) -> DistanceBin {
+        if distance < near {
             DistanceBin::Near
-        } else if distance < 2.0 * third {
+        } else if distance < far {
             DistanceBin::Middle
         } else {
             DistanceBin::Far
@@ -87,16 +94,9 @@ impl DistanceBin {
     }
 }
 
-impl EpisodeOutcome {
-    /// |goal at reset − valve at reset|, wrapped to [0, π], rad.
-    pub fn goal_distance(&self) -> f64 {
-        visa_runtime::contract::wrap_angle(self.goal_start - self.start).abs()
-    }
-
-    /// The goal-distance bin of the episode.
-    pub fn distance_bin(&self) -> DistanceBin {
-        DistanceBin::of(self.goal_distance())
-    }
+/// The angle (rad) of a claw goal (cos θ, sin θ).
+pub fn claw_angle(g: &[f32]) -> f64 {
+    f64::from(g[1]).atan2(f64::from(g[0]))
 }
 
 impl Evaluation {
@@ -104,13 +104,16 @@ impl Evaluation {
     /// with no episodes has `episodes` 0 and zero rates).
     pub fn by_distance(outcomes: &[EpisodeOutcome]) -> [(DistanceBin, Evaluation); 3] {
         DistanceBin::ALL.map(|bin| {
-            let of_bin: Vec<EpisodeOutcome> = outcomes.iter().filter(|o| o.distance_bin() == bin).copied().collect();
+            let of_bin: Vec<EpisodeOutcome> = outcomes.iter().filter(|o| o.distance_bin == bin).cloned().collect();
             (bin, Evaluation::of(&of_bin))
         })
     }
 
     /// Success rates and mean final error over `outcomes`.
     pub fn of(outcomes: &[EpisodeOutcome]) -> Evaluation {
+        if outcomes.is_empty() {
+            return Evaluation::default();
+        }
         let n = outcomes.len().max(1) as f64;
         Evaluation {
             success: outcomes.iter().filter(|o| o.success).count() as f64 / n,
@@ -129,12 +132,12 @@ pub(crate) fn eval_seeds(seed: u64, n: usize) -> Vec<u64> {
 }
 
 /// Evaluates `agent`'s deterministic policy for `episodes` episodes of `env`.
-pub fn evaluate(agent: &Agent, env: EnvConfig, episodes: usize, seed: u64) -> Result<Evaluation> {
+pub fn evaluate(agent: &Agent, env: Sim, episodes: usize, seed: u64) -> Result<Evaluation> {
     Ok(Evaluation::of(&evaluate_episodes(agent, env, episodes, seed)?))
 }
 
 /// [`evaluate`], episode by episode.
-pub fn evaluate_episodes(agent: &Agent, env: EnvConfig, episodes: usize, seed: u64) -> Result<Vec<EpisodeOutcome>> {
+pub fn evaluate_episodes(agent: &Agent, env: Sim, episodes: usize, seed: u64) -> Result<Vec<EpisodeOutcome>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (_, outcomes) = run_episodes(
         env,
@@ -149,12 +152,17 @@ pub fn evaluate_episodes(agent: &Agent, env: EnvConfig, episodes: usize, seed: u
 /// inference: the same episodes (seeds) as a checkpoint's evaluation.
 pub fn evaluate_model(
     policy: &visa_runtime::model::Policy<'_>,
-    env: EnvConfig,
+    env: dclaw_sim::EnvConfig,
     episodes: usize,
     seed: u64,
 ) -> Result<Vec<EpisodeOutcome>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (_, outcomes) = run_episodes(env, &eval_seeds(seed, episodes), Acting::Exported { policy }, &mut rng)?;
+    let (_, outcomes) = run_episodes(
+        Sim::Claw(env),
+        &eval_seeds(seed, episodes),
+        Acting::Exported { policy },
+        &mut rng,
+    )?;
     Ok(outcomes)
 }
 
@@ -162,26 +170,36 @@ pub fn evaluate_model(
 mod tests {
     use super::*;
 
+    /// The claw's bins are thirds of a half turn of the wrapped angle; Fetch's thirds of
+    /// 0.3 m; the per-bin evaluation counts each episode in its own bin.
     #[test]
-    fn goal_distances_fall_in_thirds_of_a_half_turn() {
+    fn goal_distances_fall_in_thirds() {
+        use dclaw_sim::{EnvConfig, Task};
         use std::f64::consts::PI;
-        let at = |start: f64, goal: f64| EpisodeOutcome {
-            seed: 0,
-            start,
-            goal_start: goal,
-            goal_final: goal,
-            final_error: 0.0,
-            final_angle: goal,
-            success: true,
-            success_unit_circle: true,
-            diverged: false,
+        let claw = Sim::Claw(EnvConfig::new(Task::TurnUniform));
+        let cs = |a: f64| vec![a.cos() as f32, a.sin() as f32];
+        let at = |start: f64, goal: f64| {
+            let d = claw.goal_distance(&cs(start), &cs(goal));
+            EpisodeOutcome {
+                seed: 0,
+                achieved_start: cs(start),
+                goal_start: cs(goal),
+                goal_final: cs(goal),
+                achieved_final: cs(goal),
+                goal_distance: d,
+                distance_bin: DistanceBin::of(d, claw.distance_edges()),
+                final_error: 0.0,
+                success: true,
+                success_unit_circle: true,
+                diverged: false,
+            }
         };
-        assert_eq!(at(0.0, 0.5).distance_bin(), DistanceBin::Near);
-        assert_eq!(at(0.0, PI / 3.0 + 1e-9).distance_bin(), DistanceBin::Middle);
-        assert_eq!(at(0.0, 2.0 * PI / 3.0 + 1e-9).distance_bin(), DistanceBin::Far);
+        assert_eq!(at(0.0, 0.5).distance_bin, DistanceBin::Near);
+        assert_eq!(at(0.0, PI / 3.0 + 1e-6).distance_bin, DistanceBin::Middle);
+        assert_eq!(at(0.0, 2.0 * PI / 3.0 + 1e-6).distance_bin, DistanceBin::Far);
         // Wrapped: 3 rad on from −3 rad is 0.28 rad away, not 6.
-        assert_eq!(at(-3.0, 3.0).distance_bin(), DistanceBin::Near);
-        assert!((at(-3.0, 3.0).goal_distance() - (2.0 * PI - 6.0)).abs() < 1e-12);
+        assert_eq!(at(-3.0, 3.0).distance_bin, DistanceBin::Near);
+        assert!((at(-3.0, 3.0).goal_distance - (2.0 * PI - 6.0)).abs() < 1e-6);
         let outcomes = [
             at(0.0, 0.1),
             at(0.0, 3.0),
@@ -197,5 +215,9 @@ mod tests {
             [(DistanceBin::Near, 1), (DistanceBin::Middle, 0), (DistanceBin::Far, 3)]
         );
         assert!((bins[2].1.success - 2.0 / 3.0).abs() < 1e-12);
+        let fetch = Sim::Fetch(fetch_sim::FetchTask::Push);
+        let d = fetch.goal_distance(&[1.3, 0.7, 0.42], &[1.3, 0.85, 0.42]);
+        assert!((d - 0.15).abs() < 1e-6);
+        assert_eq!(DistanceBin::of(d, fetch.distance_edges()), DistanceBin::Middle);
     }
 }

@@ -55,22 +55,22 @@ pub fn model_bytes(agent: &Agent, task: Task, dtype: DType) -> Result<Vec<u8>> {
 }
 
 /// Deterministic actions of a model file on `inputs` (state, goal pairs).
-pub fn model_actions(bytes: &[u8], inputs: &[([f32; STATE_DIM], [f32; GOAL_DIM])]) -> Result<Vec<[f32; JOINTS]>> {
+pub fn model_actions(bytes: &[u8], inputs: &[(Vec<f32>, Vec<f32>)]) -> Result<Vec<[f32; JOINTS]>> {
     let mut storage = vec![0f32; bytes.len() + 1024];
     let policy = Policy::load(bytes, &mut storage).context("load the exported model back")?;
     let mut scratch = Scratch::default();
-    Ok(inputs
+    inputs
         .iter()
-        .map(|(s, g)| policy.act(s, g, &mut scratch, Sampling::Deterministic))
-        .collect())
+        .map(|(s, g)| -> Result<[f32; JOINTS]> {
+            let s: &[f32; STATE_DIM] = s.as_slice().try_into().context("a claw state")?;
+            let g: &[f32; GOAL_DIM] = g.as_slice().try_into().context("a claw goal")?;
+            Ok(policy.act(s, g, &mut scratch, Sampling::Deterministic))
+        })
+        .collect()
 }
 
 /// Largest and mean |action difference| of `reduced` against `reference` on `inputs`.
-pub fn action_error(
-    reference: &[u8],
-    reduced: &[u8],
-    inputs: &[([f32; STATE_DIM], [f32; GOAL_DIM])],
-) -> Result<(f32, f32)> {
+pub fn action_error(reference: &[u8], reduced: &[u8], inputs: &[(Vec<f32>, Vec<f32>)]) -> Result<(f32, f32)> {
     let a = model_actions(reference, inputs)?;
     let b = model_actions(reduced, inputs)?;
     let mut max = 0f32;

@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use visa_runtime::contract::{actor_input, ACTOR_INPUT, GOAL_DIM, JOINTS};
 use visa_runtime::model::{DType, OBSERVATION_LAYOUT};
 
+use crate::env::Dims;
 use crate::learners::{Agent, Algo, Batch};
 use crate::losses;
 use crate::nn::Tape;
@@ -269,11 +270,15 @@ pub fn read_logs(paths: &[PathBuf], rules: &LogRules) -> LoggedData {
             }
             for r in segments.into_iter().filter(|r| r.len() >= 2) {
                 // Tick t logged (s_t, a_t): the last tick's action has no logged successor state.
-                out.episodes.push(Episode {
-                    states: e.states[r.clone()].to_vec(),
-                    achieved: e.achieved_goals[r.clone()].to_vec(),
-                    actions: e.actions[r.start..r.end - 1].to_vec(),
-                });
+                out.episodes.push(
+                    Episode::from_rows(
+                        Dims::CLAW,
+                        &e.states[r.clone()],
+                        &e.achieved_goals[r.clone()],
+                        &e.actions[r.start..r.end - 1],
+                    )
+                    .expect("a gap-free piece of a checked log episode"),
+                );
                 out.goals.push(e.desired_goals[r.clone()].to_vec());
                 let t0 = e.times_ns[r.start] as i128;
                 out.times_s
@@ -455,6 +460,11 @@ pub struct RejectedFit {
     pub holdout: [f64; 2],
 }
 
+/// An episode's rows as the claw's fixed-width arrays (a log episode is the claw's).
+fn claw_rows<'a, const N: usize>(rows: impl Iterator<Item = &'a [f32]>) -> Vec<[f32; N]> {
+    rows.map(|r| r.try_into().expect("a claw row")).collect()
+}
+
 /// The fit's view of rebuilt log episodes (actions taken in all but the last state), each
 /// action held as long as the log's clock says; an episode whose times run backwards (a
 /// clock stepped under the logger) is held one period a tick, with a warning.
@@ -462,7 +472,7 @@ fn fit_episodes(data: &LoggedData, idx: &[usize], warnings: &mut Vec<String>) ->
     idx.iter()
         .filter_map(|&i| {
             let e = &data.episodes[i];
-            let untimed = dclaw_sim::fit::LoggedEpisode::from_states(&e.states, &e.actions)?;
+            let untimed = dclaw_sim::fit::LoggedEpisode::from_states(&claw_rows(e.states()), &claw_rows(e.actions()))?;
             Some(untimed.clone().with_send_times(&data.times_s[i]).unwrap_or_else(|| {
                 warnings.push(format!(
                     "logged episode piece {i}: its log times run backwards; the fit replays it one control period a tick"
@@ -620,7 +630,9 @@ pub fn offline_metrics(
             let r = episodes
                 .sample(&mut rng, rows, agent.config.sampling.gamma, agent.config.sampling.aug)
                 .expect("rows ≤ episodes");
-            let l = agent.logits(&Batch::from_rows(&r)).expect("contrastive critic");
+            let l = agent
+                .logits(&Batch::from_rows(&r, agent.config.dims))
+                .expect("contrastive critic");
             let hits = (0..rows)
                 .filter(|&i| {
                     let row = &l[i * rows..(i + 1) * rows];
@@ -635,11 +647,11 @@ pub fn offline_metrics(
     let mut x = Vec::new();
     let mut acts = Vec::new();
     for (e, g) in data.iter().zip(goals) {
-        for ((s, a), g) in e.states.iter().zip(&e.actions).zip(g) {
+        for ((s, a), g) in e.states().zip(e.actions()).zip(g) {
             let at = x.len();
             x.resize(at + ACTOR_INPUT, 0.0);
             actor_input(s, g, &mut x[at..]);
-            acts.push(*a);
+            acts.push(a);
         }
     }
     if !acts.is_empty() {
@@ -851,7 +863,7 @@ pub fn finetune(
         }
         // Shuffle so the actor's "other rows' goals" mix log and simulated rows.
         rows.shuffle(&mut rng);
-        let batch = Batch::from_rows(&rows);
+        let batch = Batch::from_rows(&rows, agent.config.dims);
         let stats = if u < config.critic_warmup {
             agent.update_critics(&batch)
         } else {
@@ -1065,10 +1077,10 @@ mod tests {
         let lens: Vec<(usize, usize)> = data
             .episodes
             .iter()
-            .map(|e| (e.states.len(), e.actions.len()))
+            .map(|e| (e.states().len(), e.actions().len()))
             .collect();
         assert_eq!(lens, vec![(4, 3), (5, 4)]);
-        assert_eq!(data.episodes[1].states[0][0], 5.0, "the second piece starts at step 5");
+        assert_eq!(data.episodes[1].state(0)[0], 5.0, "the second piece starts at step 5");
         // Each piece's log times, one per state, from its own first tick (10 ns a step here).
         let want: Vec<f64> = (0..5).map(|k| k as f64 * 10e-9).collect();
         assert_eq!(data.times_s.len(), 2);

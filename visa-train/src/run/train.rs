@@ -14,6 +14,8 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use dclaw_sim::{EnvConfig, Task};
+
+use crate::env::{AnyTask, Sim};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -108,9 +110,9 @@ impl From<dclaw_sim::PlantCentre> for Plant {
 
 impl TrainConfig {
     /// Defaults for `task` and `learner`.
-    pub fn new(task: Task, learner: LearnerConfig) -> TrainConfig {
+    pub fn new(task: impl Into<AnyTask>, learner: LearnerConfig) -> TrainConfig {
         TrainConfig {
-            task: task.name().to_string(),
+            task: task.into().name().to_string(),
             random_dynamics: false,
             // The main job's: with the deeper networks (`train --hidden`) its success plateaus
             // from about 0.9M steps on, and 1.2M fit 20 minutes with room (results/main-job).
@@ -137,12 +139,34 @@ impl TrainConfig {
         TrainConfig::new(Task::TurnUniform, LearnerConfig::main_job(crate::learners::Algo::Visa))
     }
 
-    /// The task, parsed.
+    /// The claw task, parsed; an error for a Fetch run.
     pub fn task(&self) -> Result<Task> {
-        self.task.parse::<Task>().map_err(|e| anyhow::anyhow!("{e}"))
+        match self.any_task()? {
+            AnyTask::Claw(t) => Ok(t),
+            AnyTask::Fetch(t) => bail!("{t} is a Fetch task: this needs a claw run"),
+        }
     }
 
-    /// The environment the run collects and is evaluated in.
+    /// The task, parsed: the claw's or Fetch's.
+    pub fn any_task(&self) -> Result<AnyTask> {
+        self.task.parse::<AnyTask>().map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    /// The environment the run collects and is evaluated in. The claw's plant, gaps and
+    /// random dynamics have no Fetch counterpart, and are refused there.
+    pub fn sim(&self) -> Result<Sim> {
+        match self.any_task()? {
+            AnyTask::Claw(_) => Ok(Sim::Claw(self.env()?)),
+            AnyTask::Fetch(t) => {
+                if self.random_dynamics || self.plant.is_some() || self.gaps != dclaw_sim::Gaps::NONE {
+                    bail!("--random-dynamics, --plant, --robust and --gaps are the claw's; {t} takes none of them");
+                }
+                Ok(Sim::Fetch(t))
+            }
+        }
+    }
+
+    /// The claw's simulator as the run sets it up; an error for a Fetch run.
     pub fn env(&self) -> Result<EnvConfig> {
         let plant = self.plant.map_or_else(dclaw_sim::PlantCentre::default, |p| p.centre());
         Ok(EnvConfig {
@@ -155,8 +179,16 @@ impl TrainConfig {
 
     /// Checks settings that would otherwise fail deep inside the loop.
     pub fn validate(&self) -> Result<()> {
-        self.task()?;
+        let sim = self.sim()?;
         self.learner.validate()?;
+        if self.learner.dims != sim.dims() {
+            bail!(
+                "the learner is sized for {:?}, and {} has {:?}",
+                self.learner.dims,
+                self.task,
+                sim.dims()
+            );
+        }
         if !(self.utd > 0.0 && self.utd.is_finite()) {
             bail!("--utd must be positive, got {}", self.utd);
         }
@@ -266,7 +298,13 @@ impl Run {
                 source_dir.display()
             );
         }
-        if config.task()?.kind() != source.config.task()?.kind() {
+        let family = |c: &TrainConfig| -> Result<Option<visa_runtime::contract::TaskKind>> {
+            Ok(match c.any_task()? {
+                AnyTask::Claw(t) => Some(t.kind()),
+                AnyTask::Fetch(_) => None,
+            })
+        };
+        if family(&config)? != family(&source.config)? || config.learner.dims != source.config.learner.dims {
             bail!(
                 "--init-from {}: a {} run cannot start a {} run (another task family)",
                 source_dir.display(),
@@ -346,8 +384,8 @@ impl Run {
     /// every `checkpoint_every` steps and at the end.
     pub fn train(&mut self, progress: &mut dyn Progress) -> Result<()> {
         let cfg = self.state.config.clone();
-        let env = cfg.env()?;
-        let ep_len = env.horizon as u64;
+        let env = cfg.sim()?;
+        let ep_len = env.horizon() as u64;
         let mut stats_sum = UpdateStats::default();
         let mut stats_n = 0u64;
         let mut since_row = (Instant::now(), self.state.agent.updates());
@@ -398,7 +436,7 @@ impl Run {
                     let mut batch;
                     for _ in 0..n_updates {
                         let rows = draw_rows(&self.state.buffer, &cfg.learner, &mut learn_rng)?;
-                        batch = Batch::from_rows(&rows);
+                        batch = Batch::from_rows(&rows, cfg.learner.dims);
                         out.push(self.state.agent.update(&batch)?);
                     }
                     Ok(out)
@@ -524,7 +562,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let config = EnvConfig::new(Task::TurnUniform);
         let seeds: Vec<u64> = (0..8).collect();
-        let (episodes, _) = run_episodes(config, &seeds, Acting::Random, &mut rng).unwrap();
+        let (episodes, _) = run_episodes(Sim::Claw(config), &seeds, Acting::Random, &mut rng).unwrap();
         let mut buffer = ReplayBuffer::new(10_000);
         for e in &episodes {
             buffer.push(e.clone());
@@ -541,10 +579,22 @@ mod tests {
                     let k = ClawTurn::ALL
                         .iter()
                         .position(|sym| {
-                            row.action == sym.joints(&e.actions[t])
-                                && row.state == sym.state(&e.states[t])
-                                && row.next_state == sym.state(&e.states[t + 1])
-                                && row.future_goal == sym.goal(&e.achieved[v])
+                            let claw = |r: Row| r.turned(*sym);
+                            let stored = Row {
+                                state: e.state(t).to_vec(),
+                                action: e.action(t).to_vec(),
+                                next_state: e.state(t + 1).to_vec(),
+                                next_goal: e.achieved(t + 1).to_vec(),
+                                future_goal: e.achieved(v).to_vec(),
+                                augmented_goal: row.augmented_goal.clone(),
+                                alt_augmented_goal: row.alt_augmented_goal.clone(),
+                                indices: row.indices,
+                            };
+                            let want = claw(stored);
+                            row.action == want.action
+                                && row.state == want.state
+                                && row.next_state == want.next_state
+                                && row.future_goal == want.future_goal
                         })
                         .expect("a stored transition in one of the poses");
                     seen[k] += 1;

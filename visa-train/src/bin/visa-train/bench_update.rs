@@ -35,7 +35,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
     }
     let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    let config = learner.learner(algo)?;
+    let config = learner.learner(algo, visa_train::env::Dims::CLAW)?;
     config.validate()?;
     let (batch, precision) = (config.sampling.batch, config.precision);
     match precision {

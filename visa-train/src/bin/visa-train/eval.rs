@@ -12,9 +12,10 @@ pub(crate) struct Args {
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     pub(crate) episodes: usize,
-    /// Task (default: the run's or the model's own).
+    /// Task (default: the run's or the model's own): another of the same family (a claw
+    /// task for a claw policy, a Fetch task for a Fetch policy).
     #[arg(long)]
-    pub(crate) task: Option<Task>,
+    pub(crate) task: Option<AnyTask>,
     /// Draw new dynamics at each reset (ROBEL's RandomDynamics).
     #[arg(long)]
     pub(crate) random_dynamics: bool,
@@ -36,7 +37,7 @@ pub(crate) struct Args {
     #[arg(long)]
     pub(crate) json: bool,
     /// Also write one CSV row per episode (start angle, goal, initial and final error,
-    /// success), to see where the policy fails.
+    /// success; for Fetch the block's start, goal and end), to see where the policy fails.
     #[arg(long, value_name = "FILE")]
     pub(crate) episodes_csv: Option<PathBuf>,
 }
@@ -77,44 +78,60 @@ pub(crate) fn run(args: Args) -> Result<()> {
         None => Subject::Run(Box::new(run::Checkpoint::load_learner(&dir)?)),
     };
     let own_task = match &subject {
-        Subject::Run(ck) => ck.config.task()?,
-        Subject::Model(p) => p
-            .task
-            .parse::<Task>()
-            .map_err(|e| anyhow::anyhow!("{}: the model's task: {e}", dir.display()))?,
+        Subject::Run(ck) => ck.config.any_task()?,
+        Subject::Model(p) => AnyTask::Claw(
+            p.task
+                .parse::<Task>()
+                .map_err(|e| anyhow::anyhow!("{}: the model's task: {e}", dir.display()))?,
+        ),
     };
     let task = task.unwrap_or(own_task);
-    let plant = match (&plant, &subject) {
-        (Some(path), _) => {
-            let calib = calib::Calibration::load(path).with_context(|| format!("--plant {}", path.display()))?;
-            let p = calib.plant.as_ref().with_context(|| {
-                format!(
-                    "--plant {}: the file has no [plant] block (run visa-calib sysid)",
-                    path.display()
-                )
-            })?;
-            let centre = dclaw_sim::PlantCentre::from_plant(p);
-            centre
-                .check()
-                .map_err(|e| anyhow::anyhow!("--plant {}: {e}", path.display()))?;
-            centre
+    if task.dims() != own_task.dims() {
+        bail!("--task {task}: a policy trained on {own_task} cannot act there (another task family)");
+    }
+    let sim = match task {
+        AnyTask::Fetch(t) => {
+            if random_dynamics || robust || gaps.is_some() || plant.is_some() {
+                bail!("--random-dynamics, --robust, --gaps and --plant are the claw's; {t} takes none of them");
+            }
+            Sim::Fetch(t)
         }
-        (None, Subject::Run(ck)) => ck.config.env()?.plant,
-        (None, Subject::Model(_)) => dclaw_sim::PlantCentre::default(),
+        AnyTask::Claw(task) => {
+            let plant = match (&plant, &subject) {
+                (Some(path), _) => {
+                    let calib =
+                        calib::Calibration::load(path).with_context(|| format!("--plant {}", path.display()))?;
+                    let p = calib.plant.as_ref().with_context(|| {
+                        format!(
+                            "--plant {}: the file has no [plant] block (run visa-calib sysid)",
+                            path.display()
+                        )
+                    })?;
+                    let centre = dclaw_sim::PlantCentre::from_plant(p);
+                    centre
+                        .check()
+                        .map_err(|e| anyhow::anyhow!("--plant {}: {e}", path.display()))?;
+                    centre
+                }
+                (None, Subject::Run(ck)) => ck.config.env()?.plant,
+                (None, Subject::Model(_)) => dclaw_sim::PlantCentre::default(),
+            };
+            Sim::Claw(EnvConfig {
+                random_dynamics,
+                plant,
+                gaps: if robust {
+                    dclaw_sim::Gaps::robust()
+                } else {
+                    gaps.unwrap_or_default()
+                },
+                ..EnvConfig::new(task)
+            })
+        }
     };
-    let env = EnvConfig {
-        random_dynamics,
-        plant,
-        gaps: if robust {
-            dclaw_sim::Gaps::robust()
-        } else {
-            gaps.unwrap_or_default()
-        },
-        ..EnvConfig::new(task)
-    };
-    let outcomes = match &subject {
-        Subject::Model(p) => run::evaluate_model(p, env, episodes, seed)?,
-        Subject::Run(ck) => run::evaluate_episodes(&ck.agent, env, episodes, seed)?,
+    let outcomes = match (&subject, sim) {
+        (Subject::Model(p), Sim::Claw(env)) => run::evaluate_model(p, env, episodes, seed)?,
+        (Subject::Model(_), Sim::Fetch(_)) => unreachable!("a model file is the claw's"),
+        (Subject::Run(ck), _) => run::evaluate_episodes(&ck.agent, sim, episodes, seed)?,
     };
     if let Some(path) = episodes_csv {
         write_episodes_csv(&path, &outcomes)?;
@@ -134,19 +151,29 @@ pub(crate) fn run(args: Args) -> Result<()> {
             serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error, "by_distance": by_distance})
         );
     } else {
-        println!(
-            "{task}: success {:.1}% (unit circle {:.1}%), mean final error {:.3} rad over {episodes} episodes",
-            100.0 * e.success,
-            100.0 * e.success_unit_circle,
-            e.final_error
-        );
-        let thirds = ["[0, π/3)", "[π/3, 2π/3)", "[2π/3, π]"];
+        let (unit, from, thirds) = match sim {
+            Sim::Claw(_) => ("rad", "the valve", ["[0, π/3)", "[π/3, 2π/3)", "[2π/3, π]"]),
+            Sim::Fetch(_) => ("m", "the block", ["[0, 0.1)", "[0.1, 0.2)", "[0.2, …)"]),
+        };
+        match sim {
+            Sim::Claw(_) => println!(
+                "{task}: success {:.1}% (unit circle {:.1}%), mean final error {:.3} rad over {episodes} episodes",
+                100.0 * e.success,
+                100.0 * e.success_unit_circle,
+                e.final_error
+            ),
+            Sim::Fetch(_) => println!(
+                "{task}: success {:.1}%, mean final block-to-goal distance {:.3} m over {episodes} episodes",
+                100.0 * e.success,
+                e.final_error
+            ),
+        }
         for ((bin, b), range) in bins.iter().zip(thirds) {
             if b.episodes == 0 {
-                println!("  {:<6} goal {range:<12} rad from the valve: no episodes", bin.name());
+                println!("  {:<6} goal {range:<12} {unit} from {from}: no episodes", bin.name());
             } else {
                 println!(
-                    "  {:<6} goal {range:<12} rad from the valve: success {:.1}%, final error {:.3} rad over {} episodes",
+                    "  {:<6} goal {range:<12} {unit} from {from}: success {:.1}%, final error {:.3} {unit} over {} episodes",
                     bin.name(),
                     100.0 * b.success,
                     b.final_error,

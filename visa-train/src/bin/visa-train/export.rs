@@ -24,7 +24,14 @@ pub(crate) fn run(args: Args) -> Result<()> {
         other => bail!("unknown --dtype `{other}`: expected f32, f16 or int8"),
     };
     let ck = run::Checkpoint::load_learner(&dir)?;
-    let task = ck.config.task()?;
+    let task = match ck.config.any_task()? {
+        AnyTask::Claw(t) => t,
+        AnyTask::Fetch(t) => bail!(
+            "{}: a {t} run has no model file: the format is the claw runtime's contract (its observation layout \
+             and action transform are the claw's, and no robot here runs Fetch); `eval` and `render` read the run itself",
+            dir.display()
+        ),
+    };
     let reference = visa_train::run::export::model_bytes(&ck.agent, task, DType::F32)?;
     let bytes = visa_train::run::export::model_bytes(&ck.agent, task, dtype)?;
     std::fs::write(&out, &bytes).with_context(|| format!("write {}", out.display()))?;

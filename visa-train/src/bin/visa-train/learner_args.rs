@@ -98,12 +98,13 @@ pub(crate) struct LearnerArgs {
 }
 
 impl LearnerArgs {
-    /// The main job's learner for `algo` with the flags given applied.
-    pub(crate) fn learner(&self, algo: Algo) -> Result<LearnerConfig> {
+    /// The main job's learner for `algo`, sized for `dims` ([`LearnerConfig::main_job_on`]),
+    /// with the flags given applied.
+    pub(crate) fn learner(&self, algo: Algo, dims: visa_train::env::Dims) -> Result<LearnerConfig> {
         if let (Some(safe), false) = (self.safe, algo == Algo::Visa) {
             bail!("--safe {safe} chooses ViSA's objective; --algo {algo} has none");
         }
-        let mut c = LearnerConfig::main_job(algo);
+        let mut c = LearnerConfig::main_job_on(algo, dims);
         let set = |dst: &mut f32, v: Option<f32>| {
             if let Some(v) = v {
                 *dst = v;

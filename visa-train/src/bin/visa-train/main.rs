@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use dclaw_sim::{EnvConfig, Task};
 use visa_runtime::model::DType;
+use visa_train::env::{AnyTask, Sim};
 use visa_train::learners::{Algo, LearnerConfig, SafeObjective};
 use visa_train::nn::gemm::Precision;
 use visa_train::replay::Augmentation;
@@ -261,58 +262,46 @@ fn main() -> ExitCode {
     }
 }
 
-/// One row per evaluated episode; angles in radians, errors wrapped to [0, π].
+/// One row per evaluated episode: for the claw angles in radians, errors wrapped to [0, π];
+/// for Fetch the block's start, the goal and the block's end, m.
 fn write_episodes_csv(path: &Path, outcomes: &[run::EpisodeOutcome]) -> Result<()> {
-    let mut out = String::from(
-        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged,final_rad,distance_bin\n",
-    );
+    use visa_train::run::claw_angle;
+    let fetch = outcomes.first().is_some_and(|o| o.goal_start.len() == 3);
+    let mut out = String::from(if fetch {
+        "seed,block_start_x,block_start_y,block_start_z,goal_x,goal_y,goal_z,start_error_m,final_error_m,success,block_final_x,block_final_y,block_final_z,distance_bin\n"
+    } else {
+        "seed,start_rad,goal_start_rad,goal_final_rad,start_error_rad,final_error_rad,success,success_unit_circle,diverged,final_rad,distance_bin\n"
+    });
+    let xyz = |v: &[f32]| format!("{:.4},{:.4},{:.4}", v[0], v[1], v[2]);
     for o in outcomes {
-        out.push_str(&format!(
-            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{}\n",
-            o.seed,
-            o.start,
-            o.goal_start,
-            o.goal_final,
-            o.goal_distance(),
-            o.final_error,
-            o.success as u8,
-            o.success_unit_circle as u8,
-            o.diverged as u8,
-            o.final_angle,
-            o.distance_bin().name()
-        ));
+        if fetch {
+            out.push_str(&format!(
+                "{},{},{},{:.4},{:.4},{},{},{}\n",
+                o.seed,
+                xyz(&o.achieved_start),
+                xyz(&o.goal_final),
+                o.goal_distance,
+                o.final_error,
+                o.success as u8,
+                xyz(&o.achieved_final),
+                o.distance_bin.name()
+            ));
+        } else {
+            out.push_str(&format!(
+                "{},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{}\n",
+                o.seed,
+                claw_angle(&o.achieved_start),
+                claw_angle(&o.goal_start),
+                claw_angle(&o.goal_final),
+                o.goal_distance,
+                o.final_error,
+                o.success as u8,
+                o.success_unit_circle as u8,
+                o.diverged as u8,
+                claw_angle(&o.achieved_final),
+                o.distance_bin.name()
+            ));
+        }
     }
     std::fs::write(path, out).with_context(|| format!("write {}", path.display()))
-}
-
-/// A task by name for the commands that take Fetch tasks too (`bench-sim`, `sim-check`,
-/// `render`): the claw's or a Fetch task.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum AnyTask {
-    /// A D'Claw task.
-    Claw(Task),
-    /// A Fetch task.
-    Fetch(fetch_sim::FetchTask),
-}
-
-impl std::str::FromStr for AnyTask {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        if let Ok(t) = s.parse::<fetch_sim::FetchTask>() {
-            return Ok(AnyTask::Fetch(t));
-        }
-        s.parse::<Task>().map(AnyTask::Claw).map_err(|e| {
-            format!("{e}; or a Fetch task: fetch-push, fetch-push-hard, fetch-pick-place, fetch-pick-place-hard")
-        })
-    }
-}
-
-impl std::fmt::Display for AnyTask {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            AnyTask::Claw(t) => write!(f, "{t}"),
-            AnyTask::Fetch(t) => write!(f, "{t}"),
-        }
-    }
 }

@@ -9,8 +9,9 @@ pub(crate) struct Args {
     /// fetch-pick-place-hard), drawn from above with the heights beside.
     #[arg(long, default_value = "dclaw-turn-fixed")]
     pub(crate) task: AnyTask,
-    /// Exported policy model to run (deterministically); without it, `--actions` chooses a
-    /// built-in policy. Claw tasks only: exported models are claw models.
+    /// Policy to run, deterministically: for a claw task an exported model (`.visa`), for a
+    /// Fetch task a run directory (its checkpoint.bin or learner.bin: Fetch runs export no
+    /// model). Without it, `--actions` chooses a built-in policy.
     #[arg(long)]
     pub(crate) policy: Option<PathBuf>,
     /// Built-in policy when no --policy is given: `random` or `zero`; for Fetch tasks also
@@ -38,7 +39,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         out,
     } = args;
     let task = match task {
-        AnyTask::Fetch(fetch) => return render_fetch(fetch, policy.is_some(), &actions, seed, random_dynamics, &out),
+        AnyTask::Fetch(fetch) => return render_fetch(fetch, policy.as_deref(), &actions, seed, random_dynamics, &out),
         AnyTask::Claw(task) => task,
     };
     let bytes = match &policy {
@@ -72,25 +73,39 @@ pub(crate) fn run(args: Args) -> Result<()> {
 
 fn render_fetch(
     task: fetch_sim::FetchTask,
-    policy: bool,
+    policy: Option<&Path>,
     actions: &str,
     seed: u64,
     random_dynamics: bool,
     out: &Path,
 ) -> Result<()> {
     use visa_train::report::render_fetch::{record, write, FetchPolicy};
-    if policy {
-        bail!("--policy runs an exported claw model; a Fetch task renders with --actions random, zero, push or pick");
-    }
     if random_dynamics {
         bail!("--random-dynamics is the claw's: a Fetch plant has no dynamics draws");
     }
-    let policy = match actions {
-        "random" => FetchPolicy::Random(seed),
-        "zero" => FetchPolicy::Zero,
-        "push" => FetchPolicy::Scripted(fetch_sim::scripted::Script::Push),
-        "pick" => FetchPolicy::Scripted(fetch_sim::scripted::Script::Pick),
-        other => bail!("unknown --actions `{other}` for a Fetch task: use random, zero, push or pick"),
+    let ck = match policy {
+        Some(dir) => {
+            let ck = run::Checkpoint::load_learner(dir).with_context(|| format!("--policy {}", dir.display()))?;
+            if ck.config.learner.dims != visa_train::env::Dims::FETCH {
+                bail!(
+                    "--policy {}: a {} run cannot act in {task}",
+                    dir.display(),
+                    ck.config.task
+                );
+            }
+            Some(ck)
+        }
+        None => None,
+    };
+    let policy = match (&ck, actions) {
+        (Some(ck), _) => FetchPolicy::Agent(&ck.agent),
+        (None, actions) => match actions {
+            "random" => FetchPolicy::Random(seed),
+            "zero" => FetchPolicy::Zero,
+            "push" => FetchPolicy::Scripted(fetch_sim::scripted::Script::Push),
+            "pick" => FetchPolicy::Scripted(fetch_sim::scripted::Script::Pick),
+            other => bail!("unknown --actions `{other}` for a Fetch task: use random, zero, push or pick"),
+        },
     };
     let ep = record(task, policy, seed);
     write(&ep, out)?;

@@ -217,7 +217,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
             Step::Simulate(r) => {
                 let ck = run::Checkpoint::load(&layout.run_of(r, &config))?;
                 eprintln!("robot-learn: round {r}: {} simulated episodes", config.sim_episodes);
-                let e = run::evaluate(&ck.agent, ck.config.env()?, config.sim_episodes, 12345)?;
+                let e = run::evaluate(&ck.agent, ck.config.sim()?, config.sim_episodes, 12345)?;
                 write_atomic(&layout.sim(r), serde_json::to_string(&e)?.as_bytes())?;
             }
             Step::Evaluate(r) => deploy(

@@ -7,9 +7,12 @@ use super::*;
 #[derive(clap::Args, Debug)]
 pub(crate) struct Args {
     /// Task: dclaw-turn-uniform (the default), dclaw-turn-fixed, dclaw-turn-random,
-    /// dclaw-screw-fixed, dclaw-screw-random.
+    /// dclaw-screw-fixed, dclaw-screw-random; or a Fetch task: fetch-push, fetch-push-hard,
+    /// fetch-pick-place, fetch-pick-place-hard (gymnasium-robotics' scenes in fetch-sim's
+    /// plant; no angle octaves, no claw symmetry, and no exported model: a Fetch policy has
+    /// no robot here, and `eval` and `render` read its run).
     #[arg(long)]
-    task: Option<Task>,
+    task: Option<AnyTask>,
     /// Learner: visa (the default), crl-nce, crl-cpc, c-learning, gcbc.
     #[arg(long)]
     algo: Option<Algo>,
@@ -112,7 +115,7 @@ impl Args {
                 learner.precision = self.learner.precision.unwrap_or(learner.precision);
                 let task = match self.task {
                     Some(t) => t,
-                    None => src.task()?,
+                    None => src.any_task()?,
                 };
                 let mut c = TrainConfig::new(task, learner);
                 c.env_steps = INIT_FROM_ENV_STEPS;
@@ -122,9 +125,9 @@ impl Args {
                 let algo = self.algo.unwrap_or(main.learner.algo);
                 let task = match self.task {
                     Some(t) => t,
-                    None => main.task()?,
+                    None => main.any_task()?,
                 };
-                TrainConfig::new(task, self.learner.learner(algo)?)
+                TrainConfig::new(task, self.learner.learner(algo, task.dims())?)
             }
         };
         c.random_dynamics = self.random_dynamics;
@@ -255,12 +258,21 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     let dir = run.dir().to_path_buf();
     let curve = dir.join("curve.png");
     visa_train::report::plot::curves(std::slice::from_ref(&dir), &curve).context("draw the learning curve")?;
-    let task = run.state.config.task()?;
-    let model = visa_train::run::export::model_bytes(&run.state.agent, task, DType::F32)?;
-    std::fs::write(dir.join("policy.visa"), model).context("write policy.visa")?;
+    let wrote = match run.state.config.any_task()? {
+        AnyTask::Claw(task) => {
+            let model = visa_train::run::export::model_bytes(&run.state.agent, task, DType::F32)?;
+            std::fs::write(dir.join("policy.visa"), model).context("write policy.visa")?;
+            format!(" and {}", dir.join("policy.visa").display())
+        }
+        AnyTask::Fetch(_) => String::new(),
+    };
     if let Some(e) = run.state.last_eval {
+        let unit = match run.state.config.sim()? {
+            Sim::Claw(_) => "rad",
+            Sim::Fetch(_) => "m",
+        };
         println!(
-            "final: success {:.1}% (unit circle {:.1}%), final error {:.3} rad over {} episodes; {} env steps, {} updates",
+            "final: success {:.1}% (unit circle {:.1}%), final error {:.3} {unit} over {} episodes; {} env steps, {} updates",
             100.0 * e.success,
             100.0 * e.success_unit_circle,
             e.final_error,
@@ -270,10 +282,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         );
     }
     println!(
-        "wrote {}, {} and {}",
+        "wrote {}, {}{wrote}",
         dir.join("metrics.csv").display(),
         curve.display(),
-        dir.join("policy.visa").display()
     );
     Ok(())
 }
