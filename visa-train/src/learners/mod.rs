@@ -32,8 +32,8 @@ pub mod gcbc;
 pub mod visa;
 
 pub use batch::Batch;
-pub use config::{InvalidLearner, LearnerConfig, CLUB_CRITIC_HIDDEN};
 pub(crate) use config::LearnerConfigV15;
+pub use config::{InvalidLearner, LearnerConfig, CLUB_CRITIC_HIDDEN};
 pub use visa::SafeObjective;
 
 /// Which learner.

@@ -176,24 +176,29 @@ pub struct Row {
 }
 
 impl Row {
-    /// The same transition with the whole scene turned by `sym` (one of the claw's three
-    /// symmetric poses, [`ClawTurn`]): states, action and goals move together, so the row stays
-    /// a transition the claw could have made and its positive stays its positive. Panics on a
-    /// row that is not the claw's.
-    pub fn turned(&self, sym: ClawTurn) -> Row {
+    /// Turns the row in place into the same transition with the whole scene turned by `sym`
+    /// (one of the claw's three symmetric poses, [`ClawTurn`]): states, action and goals move
+    /// together, so the row stays a transition the claw could have made and its positive
+    /// stays its positive. In place, since it runs on every row of the claw's minibatches.
+    /// Panics on a row that is not the claw's.
+    pub fn turn(&mut self, sym: ClawTurn) {
         fn claw<const N: usize>(v: &[f32]) -> [f32; N] {
             v.try_into().expect("a claw row")
         }
-        let goal = |g: &[f32]| sym.goal(&claw::<GOAL_DIM>(g)).to_vec();
-        Row {
-            state: sym.state(&claw::<STATE_DIM>(&self.state)).to_vec(),
-            action: sym.joints(&claw::<JOINTS>(&self.action)).to_vec(),
-            next_state: sym.state(&claw::<STATE_DIM>(&self.next_state)).to_vec(),
-            next_goal: goal(&self.next_goal),
-            future_goal: goal(&self.future_goal),
-            augmented_goal: goal(&self.augmented_goal),
-            alt_augmented_goal: goal(&self.alt_augmented_goal),
-            indices: self.indices,
+        for s in [&mut self.state, &mut self.next_state] {
+            let turned = sym.state(&claw::<STATE_DIM>(s));
+            s.copy_from_slice(&turned);
+        }
+        let action = sym.joints(&claw::<JOINTS>(&self.action));
+        self.action.copy_from_slice(&action);
+        for g in [
+            &mut self.next_goal,
+            &mut self.future_goal,
+            &mut self.augmented_goal,
+            &mut self.alt_augmented_goal,
+        ] {
+            let turned = sym.goal(&claw::<GOAL_DIM>(g));
+            g.copy_from_slice(&turned);
         }
     }
 }

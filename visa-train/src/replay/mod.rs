@@ -6,7 +6,7 @@ pub mod buffer;
 pub mod sampling;
 pub mod symmetry;
 
-pub use buffer::{Episode, MalformedEpisode, ReplayBuffer, Row, SampleError};
 pub(crate) use buffer::ReplayBufferV15;
+pub use buffer::{Episode, MalformedEpisode, ReplayBuffer, Row, SampleError};
 pub use sampling::{strong_unbias, truncated_geometric, Augmentation};
 pub use symmetry::ClawTurn;

@@ -398,7 +398,10 @@ mod old {
             buffer: c.buffer,
         };
         let plant_v14 = || {
-            assert!(c.plant.is_none_or(|p| p.delay == 0.0), "neither v13 nor v14 had a dead time");
+            assert!(
+                c.plant.is_none_or(|p| p.delay == 0.0),
+                "neither v13 nor v14 had a dead time"
+            );
             c.plant.map(|p| PlantV14 {
                 kp: p.kp,
                 valve_damping: p.valve_damping,
@@ -490,7 +493,8 @@ mod tests {
                 let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(2);
                 let env = crate::env::Sim::Claw(dclaw_sim::EnvConfig::new(Task::TurnUniform));
                 let (episodes, _) =
-                    crate::run::collect::run_episodes(env, &[1], crate::run::collect::Acting::Random, &mut rng).unwrap();
+                    crate::run::collect::run_episodes(env, &[1], crate::run::collect::Acting::Random, &mut rng)
+                        .unwrap();
                 assert!(b.push(episodes[0].clone()));
                 assert!(b.transitions() > 0);
                 b

@@ -544,7 +544,7 @@ fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng)
     }
     if learner.sampling.symmetry {
         for r in &mut rows {
-            *r = r.turned(ClawTurn::new(rng.random_range(0..3)));
+            r.turn(ClawTurn::new(rng.random_range(0..3)));
         }
     }
     Ok(rows)
@@ -579,22 +579,14 @@ mod tests {
                     let k = ClawTurn::ALL
                         .iter()
                         .position(|sym| {
-                            let claw = |r: Row| r.turned(*sym);
-                            let stored = Row {
-                                state: e.state(t).to_vec(),
-                                action: e.action(t).to_vec(),
-                                next_state: e.state(t + 1).to_vec(),
-                                next_goal: e.achieved(t + 1).to_vec(),
-                                future_goal: e.achieved(v).to_vec(),
-                                augmented_goal: row.augmented_goal.clone(),
-                                alt_augmented_goal: row.alt_augmented_goal.clone(),
-                                indices: row.indices,
-                            };
-                            let want = claw(stored);
-                            row.action == want.action
-                                && row.state == want.state
-                                && row.next_state == want.next_state
-                                && row.future_goal == want.future_goal
+                            use visa_runtime::contract::{GOAL_DIM, JOINTS, STATE_DIM};
+                            let state = |t: usize| -> [f32; STATE_DIM] { e.state(t).try_into().unwrap() };
+                            let action: [f32; JOINTS] = e.action(t).try_into().unwrap();
+                            let goal: [f32; GOAL_DIM] = e.achieved(v).try_into().unwrap();
+                            row.action == sym.joints(&action)
+                                && row.state == sym.state(&state(t))
+                                && row.next_state == sym.state(&state(t + 1))
+                                && row.future_goal == sym.goal(&goal)
                         })
                         .expect("a stored transition in one of the poses");
                     seen[k] += 1;
