@@ -357,6 +357,30 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("fetch-pick-place-hard: success"));
 
+    // Baselines on the same episodes: zero actions leave the block where it is.
+    let out = run(&[
+        "eval",
+        "--baseline",
+        "zero",
+        "--task",
+        "fetch-push",
+        "--episodes",
+        "12",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let zero: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for bin in ["middle", "far"] {
+        assert_eq!(
+            zero["by_distance"][bin]["success"], 0.0,
+            "{bin}: a block that never moves"
+        );
+    }
+    let out = run(&["eval", "--baseline", "random"]);
+    assert!(!out.status.success(), "--baseline needs --task");
+    let out = run(&["eval", d, "--baseline", "random", "--task", "fetch-push"]);
+    assert!(!out.status.success(), "a run or a baseline, not both");
+
     let png = tmp("fetch-policy.png");
     let out = run(&[
         "render",

@@ -15,8 +15,10 @@ use crate::replay::Episode;
 /// How actions are chosen while collecting.
 #[derive(Debug, Clone, Copy)]
 pub(crate) enum Acting<'a> {
-    /// Uniform actions (the warm-up).
+    /// Uniform actions (the warm-up, and `eval --baseline random`).
     Random,
+    /// All-zero actions (`eval --baseline zero`): what a task's success is when nothing moves.
+    Zero,
     /// Sampled actions, tanh(μ + σε).
     Stochastic {
         /// The policy.
@@ -86,6 +88,7 @@ pub(crate) fn run_episodes(
             Acting::Random => (0..n)
                 .map(|_| (0..a).map(|_| rng.random_range(-1.0..=1.0)).collect())
                 .collect(),
+            Acting::Zero => vec![vec![0.0; a]; n],
             Acting::Exported { policy } => {
                 let mut scratch = visa_runtime::model::Scratch::default();
                 episodes

@@ -148,6 +148,27 @@ pub fn evaluate_episodes(agent: &Agent, env: Sim, episodes: usize, seed: u64) ->
     Ok(outcomes)
 }
 
+/// A policy-free baseline on the evaluation episodes of [`evaluate_episodes`] (the same
+/// seeds): uniform random actions, or zero actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Baseline {
+    /// Uniform actions in [−1, 1].
+    Random,
+    /// All-zero actions.
+    Zero,
+}
+
+/// [`evaluate_episodes`] with `baseline`'s actions instead of a policy.
+pub fn evaluate_baseline(baseline: Baseline, env: Sim, episodes: usize, seed: u64) -> Result<Vec<EpisodeOutcome>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let acting = match baseline {
+        Baseline::Random => Acting::Random,
+        Baseline::Zero => Acting::Zero,
+    };
+    let (_, outcomes) = run_episodes(env, &eval_seeds(seed, episodes), acting, &mut rng)?;
+    Ok(outcomes)
+}
+
 /// [`evaluate_episodes`] for an exported model (`policy.visa`), acting through the runtime's
 /// inference: the same episodes (seeds) as a checkpoint's evaluation.
 pub fn evaluate_model(

@@ -12,6 +12,9 @@ pub mod robot_learn;
 pub mod train;
 
 pub use checkpoint::{Checkpoint, CHECKPOINT_FILE, CHECKPOINT_FORMAT, LEARNER_FILE};
-pub use eval::{claw_angle, evaluate, evaluate_episodes, evaluate_model, DistanceBin, EpisodeOutcome, Evaluation};
+pub use eval::{
+    claw_angle, evaluate, evaluate_baseline, evaluate_episodes, evaluate_model, Baseline, DistanceBin, EpisodeOutcome,
+    Evaluation,
+};
 pub use metrics::{metrics_column, read_metrics, MetricsRow, Progress, Quiet, METRICS_HEADER};
 pub use train::{InitFrom, Plant, Run, TrainConfig, INIT_FROM_FILE};

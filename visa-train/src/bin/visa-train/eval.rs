@@ -8,7 +8,12 @@ use super::*;
 pub(crate) struct Args {
     /// A run directory (its checkpoint.bin or learner.bin), or an exported model (`.visa`), which is
     /// evaluated through the runtime's own inference, as the robot runs it.
-    pub(crate) dir: PathBuf,
+    #[arg(required_unless_present = "baseline")]
+    pub(crate) dir: Option<PathBuf>,
+    /// Evaluate no policy but a baseline on the same episodes: `random` (uniform actions) or
+    /// `zero` (nothing moves: the success of goals that start met). Needs --task.
+    #[arg(long, value_enum, conflicts_with = "dir", requires = "task")]
+    pub(crate) baseline: Option<run::Baseline>,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     pub(crate) episodes: usize,
@@ -46,11 +51,13 @@ pub(crate) struct Args {
 enum Subject<'s> {
     Run(Box<run::Checkpoint>),
     Model(Box<visa_runtime::model::Policy<'s>>),
+    Baseline(run::Baseline),
 }
 
 pub(crate) fn run(args: Args) -> Result<()> {
     let Args {
         dir,
+        baseline,
         episodes,
         task,
         random_dynamics,
@@ -64,20 +71,23 @@ pub(crate) fn run(args: Args) -> Result<()> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    let dir = dir.unwrap_or_default();
     let bytes = if dir.is_file() {
         Some(std::fs::read(&dir).with_context(|| format!("read {}", dir.display()))?)
     } else {
         None
     };
     let mut storage = vec![0f32; bytes.as_ref().map_or(0, |b| b.len() + 1024)];
-    let subject = match &bytes {
-        Some(b) => Subject::Model(Box::new(
+    let subject = match (&bytes, baseline) {
+        (_, Some(b)) => Subject::Baseline(b),
+        (Some(b), None) => Subject::Model(Box::new(
             visa_runtime::model::Policy::load(b, &mut storage)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?,
         )),
-        None => Subject::Run(Box::new(run::Checkpoint::load_learner(&dir)?)),
+        (None, None) => Subject::Run(Box::new(run::Checkpoint::load_learner(&dir)?)),
     };
     let own_task = match &subject {
+        Subject::Baseline(_) => task.expect("clap requires --task with --baseline"),
         Subject::Run(ck) => ck.config.any_task()?,
         Subject::Model(p) => AnyTask::Claw(
             p.task
@@ -114,7 +124,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     centre
                 }
                 (None, Subject::Run(ck)) => ck.config.env()?.plant,
-                (None, Subject::Model(_)) => dclaw_sim::PlantCentre::default(),
+                (None, Subject::Model(_) | Subject::Baseline(_)) => dclaw_sim::PlantCentre::default(),
             };
             Sim::Claw(EnvConfig {
                 random_dynamics,
@@ -132,6 +142,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         (Subject::Model(p), Sim::Claw(env)) => run::evaluate_model(p, env, episodes, seed)?,
         (Subject::Model(_), Sim::Fetch(_)) => unreachable!("a model file is the claw's"),
         (Subject::Run(ck), _) => run::evaluate_episodes(&ck.agent, sim, episodes, seed)?,
+        (Subject::Baseline(b), _) => run::evaluate_baseline(*b, sim, episodes, seed)?,
     };
     if let Some(path) = episodes_csv {
         write_episodes_csv(&path, &outcomes)?;
