@@ -45,12 +45,7 @@ pub struct Outcome {
 /// Reads a file of last rows (an outcomes file, or a whole trace file, whose last rows it
 /// keeps): one outcome per episode.
 pub fn read_outcomes(path: impl AsRef<Path>) -> Result<Vec<Outcome>, TraceError> {
-    let path = path.as_ref();
-    let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|source| TraceError::Io {
-        path: name.clone(),
-        source,
-    })?;
+    let (file, name) = open(path.as_ref())?;
     let mut out = Vec::new();
     for (i, row) in csv::Reader::from_reader(file).deserialize::<Row>().enumerate() {
         let bad = |why: String| TraceError::Row {
@@ -203,14 +198,19 @@ fn scene_of(task: &str) -> Option<Scene> {
     }
 }
 
-/// Reads a trace file: every episode, in file order, each checked to be steps 0..=50.
-pub fn read(path: impl AsRef<Path>) -> Result<Vec<TraceEpisode>, TraceError> {
-    let path = path.as_ref();
+/// Opens a trace or outcomes file; its name, for errors.
+fn open(path: &Path) -> Result<(std::fs::File, String), TraceError> {
     let name = path.display().to_string();
     let file = std::fs::File::open(path).map_err(|source| TraceError::Io {
         path: name.clone(),
         source,
     })?;
+    Ok((file, name))
+}
+
+/// Reads a trace file: every episode, in file order, each checked to be steps 0..=50.
+pub fn read(path: impl AsRef<Path>) -> Result<Vec<TraceEpisode>, TraceError> {
+    let (file, name) = open(path.as_ref())?;
     parse(file, &name)
 }
 

@@ -239,26 +239,42 @@ fn angle_plot(img: &mut RgbImage, frames: &[Frame], rect: (f64, f64, f64, f64)) 
 
 /// Writes a PNG (top view and angle plot) or an animated GIF (top view per step), by extension.
 pub fn write(frames: &[Frame], out: &Path) -> Result<()> {
+    let last = frames.len() - 1;
+    let still = || {
+        let mut img = RgbImage::from_pixel(960, 480, WHITE);
+        top_view(&mut img, frames, last, (10.0, 10.0), 460.0);
+        angle_plot(&mut img, frames, (520.0, 30.0, 420.0, 420.0));
+        img
+    };
+    // 100 ms an action, the claw's control period.
+    write_picture(out, still, last, 100, |img, t| {
+        top_view(img, frames, t, (0.0, 0.0), 360.0)
+    })
+}
+
+/// The PNG or GIF writer both renders share: `still()` is the PNG; the GIF has a 360 px frame
+/// for each of steps 0..=`last`, drawn by `top`, with a progress bar under it, `delay_ms` apart.
+pub(crate) fn write_picture(
+    out: &Path,
+    still: impl FnOnce() -> RgbImage,
+    last: usize,
+    delay_ms: u32,
+    mut top: impl FnMut(&mut RgbImage, usize),
+) -> Result<()> {
     let ext = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     match ext.as_deref() {
-        Some("png") => {
-            let mut img = RgbImage::from_pixel(960, 480, WHITE);
-            top_view(&mut img, frames, frames.len() - 1, (10.0, 10.0), 460.0);
-            angle_plot(&mut img, frames, (520.0, 30.0, 420.0, 420.0));
-            img.save(out).with_context(|| format!("write {}", out.display()))
-        }
+        Some("png") => still().save(out).with_context(|| format!("write {}", out.display())),
         Some("gif") => {
             let file = std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?;
             let mut enc = image::codecs::gif::GifEncoder::new_with_speed(file, 10);
             enc.set_repeat(image::codecs::gif::Repeat::Infinite)?;
-            for t in 0..frames.len() {
+            for t in 0..=last {
                 let mut img = RgbImage::from_pixel(360, 380, WHITE);
-                top_view(&mut img, frames, t, (0.0, 0.0), 360.0);
-                // Progress bar.
-                let done = 360.0 * t as f64 / (frames.len() - 1).max(1) as f64;
+                top(&mut img, t);
+                let done = 360.0 * t as f64 / last.max(1) as f64;
                 line(&mut img, (0.0, 372.0), (done, 372.0), 6.0, VALVE, 1.0);
                 let rgba = image::DynamicImage::ImageRgb8(img).to_rgba8();
-                let frame = image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(100, 1));
+                let frame = image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(delay_ms, 1));
                 enc.encode_frame(frame)?;
             }
             Ok(())

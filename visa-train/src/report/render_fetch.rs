@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use anyhow::Result;
 use fetch_sim::scripted::{Script, Scripted};
 use fetch_sim::task::{BAND_HALF_HEIGHT, CARRY_HEIGHT, CORRIDOR_HALF_WIDTH, DISTANCE_THRESHOLD};
 use fetch_sim::{FetchEnv, FetchTask};
@@ -18,7 +18,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use super::plot::{text, text_width};
-use super::render::{blend, disk, line, AXIS, GOAL, GRID, VALVE, WHITE};
+use super::render::{blend, disk, line, write_picture, AXIS, GOAL, GRID, VALVE, WHITE};
 
 /// How a Fetch episode's actions are chosen.
 #[derive(Debug, Clone, Copy)]
@@ -280,34 +280,16 @@ fn height_plot(img: &mut RgbImage, ep: &FetchEpisode, rect: (f64, f64, f64, f64)
 /// Writes a PNG (top view and heights) or an animated GIF (top view per step), by extension.
 pub fn write(ep: &FetchEpisode, out: &Path) -> Result<()> {
     let last = ep.frames.len() - 1;
-    let ext = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        Some("png") => {
-            let mut img = RgbImage::from_pixel(960, 480, WHITE);
-            top_view(&mut img, ep, last, (10.0, 10.0), 460.0);
-            height_plot(&mut img, ep, (520.0, 40.0, 420.0, 400.0));
-            let verdict = if ep.success { "success" } else { "not a success" };
-            text(&mut img, 16, 462, &format!("{}: {verdict}", ep.task), AXIS, 1);
-            img.save(out).with_context(|| format!("write {}", out.display()))
-        }
-        Some("gif") => {
-            let file = std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?;
-            let mut enc = image::codecs::gif::GifEncoder::new_with_speed(file, 10);
-            enc.set_repeat(image::codecs::gif::Repeat::Infinite)?;
-            for t in 0..=last {
-                let mut img = RgbImage::from_pixel(360, 380, WHITE);
-                top_view(&mut img, ep, t, (0.0, 0.0), 360.0);
-                let done = 360.0 * t as f64 / last.max(1) as f64;
-                line(&mut img, (0.0, 372.0), (done, 372.0), 6.0, VALVE, 1.0);
-                let rgba = image::DynamicImage::ImageRgb8(img).to_rgba8();
-                // 40 ms an action, gymnasium's control period.
-                let frame = image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(40, 1));
-                enc.encode_frame(frame)?;
-            }
-            Ok(())
-        }
-        _ => bail!("--out must end in .png or .gif, got {}", out.display()),
-    }
+    let still = || {
+        let mut img = RgbImage::from_pixel(960, 480, WHITE);
+        top_view(&mut img, ep, last, (10.0, 10.0), 460.0);
+        height_plot(&mut img, ep, (520.0, 40.0, 420.0, 400.0));
+        let verdict = if ep.success { "success" } else { "not a success" };
+        text(&mut img, 16, 462, &format!("{}: {verdict}", ep.task), AXIS, 1);
+        img
+    };
+    // 40 ms an action, gymnasium's control period.
+    write_picture(out, still, last, 40, |img, t| top_view(img, ep, t, (0.0, 0.0), 360.0))
 }
 
 #[cfg(test)]
