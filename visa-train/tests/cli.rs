@@ -394,6 +394,45 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     image::open(&png).unwrap();
 
+    // `act` serves the same policy line by line (what scripts/fetch_policy_mujoco.py drives):
+    // one reply of four numbers in [−1, 1] a request, the same reply to the same request, and
+    // a malformed line ends it with an error that names the line.
+    let request = (0..28)
+        .map(|i| format!("{}", 0.4 + 0.03 * i as f32))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let serve = |input: String| {
+        use std::io::Write;
+        let mut child = Command::new(env!("CARGO_BIN_EXE_visa-train"))
+            .args(["act", d])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+        child.wait_with_output().unwrap()
+    };
+    let out = serve(format!("{request}\n\n{request}\n"));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let replies: Vec<Vec<f32>> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| l.split(' ').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(replies.len(), 2);
+    assert_eq!(replies[0], replies[1]);
+    assert!(
+        replies[0].len() == 4 && replies[0].iter().all(|a| (-1.0..=1.0).contains(a)),
+        "{replies:?}"
+    );
+    let out = serve(format!("{request}\n{request} 1.0\n"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("line 2") && err.contains("got 29"),
+        "{err}"
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1);
+
     for (args, says) in [
         (vec!["eval", d, "--task", "dclaw-turn-fixed"], "another task family"),
         (vec!["eval", d, "--random-dynamics"], "the claw's"),

@@ -603,6 +603,12 @@ impl Agent {
         (out[..d.action].to_vec(), out[d.action..].to_vec())
     }
 
+    /// The deterministic policy's action for one state and goal: tanh(μ), in [−1, 1] (what
+    /// `eval` and `render` act with).
+    pub fn mean_action(&self, state: &[f32], goal: &[f32]) -> Vec<f32> {
+        self.distribution(state, goal).0.iter().map(|m| m.tanh()).collect()
+    }
+
     /// The contrastive critic's logits `E(ψ(s_i,a_i), φ(g_j))` for a batch (`rows × rows`), for
     /// offline metrics; `None` for learners without one.
     pub fn logits(&self, batch: &Batch) -> Option<Vec<f32>> {

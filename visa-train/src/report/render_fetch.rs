@@ -86,8 +86,8 @@ pub fn record(task: FetchTask, policy: FetchPolicy<'_>, seed: u64) -> FetchEpiso
             (FetchPolicy::Agent(agent), _) => {
                 let state: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
                 let goal: Vec<f32> = env.goal().iter().map(|&x| x as f32).collect();
-                let (mu, _) = agent.distribution(&state, &goal);
-                core::array::from_fn(|k| f64::from(mu[k].tanh()))
+                let a = agent.mean_action(&state, &goal);
+                core::array::from_fn(|k| f64::from(a[k]))
             }
             _ => [0.0; 4],
         };

@@ -1,7 +1,9 @@
 //! Running the learners: a training run ([`train`]) with its collection ([`collect`]),
 //! evaluation ([`eval`]), `metrics.csv` ([`metrics`]) and exact checkpoints ([`checkpoint`]);
-//! export to the runtime's model file ([`export`]); fine-tuning on robot logs ([`finetune`]).
+//! export to the runtime's model file ([`export`]); fine-tuning on robot logs ([`finetune`]);
+//! a policy served line by line to a peer in another language ([`act`]).
 
+pub mod act;
 pub mod checkpoint;
 pub mod collect;
 pub mod eval;

@@ -16,6 +16,7 @@ use visa_train::run::{self, TrainConfig};
 
 use learner_args::LearnerArgs;
 
+mod act;
 mod bench_sim;
 mod bench_update;
 mod curves;
@@ -37,7 +38,8 @@ mod train;
     version,
     about = "Offline ViSA / CRL training for the ROBEL D'Claw, and the simulator's checks",
     long_about = "Offline ViSA / CRL training for the ROBEL D'Claw, and the simulator's checks.\n\n\
-                  Tasks: dclaw-turn-fixed, dclaw-turn-random, dclaw-turn-uniform, dclaw-screw-fixed, dclaw-screw-random.\n\
+                  Tasks: dclaw-turn-fixed, dclaw-turn-random, dclaw-turn-uniform, dclaw-screw-fixed, dclaw-screw-random;\n\
+                  fetch-push, fetch-push-hard, fetch-pick-place, fetch-pick-place-hard.\n\
                   Learners: visa, crl-cpc, crl-nce, c-learning, gcbc."
 )]
 struct Cli {
@@ -120,6 +122,15 @@ enum Command {
     /// Shapes: obs 20, goal 2, action 9, MLPs 256×256, repr 64. The last line is the figure:
     /// updates per second, or with --json a JSON object with the key `updates_per_s`.
     BenchUpdate(bench_update::Args),
+    /// Serve a run's deterministic policy on stdin/stdout, one request a line, for a peer in
+    /// another language (e.g. `scripts/fetch_policy_mujoco.py`, which acts with a Fetch policy
+    /// in gymnasium-robotics' MuJoCo scene).
+    ///
+    /// Each request line: the state's numbers, then the goal's, separated by white space (for
+    /// Fetch gymnasium's 25-d `observation` and 3-d `desired_goal`; for the claw the trainer's
+    /// 20-d state and 2-d goal). Each reply line: the mean action tanh(μ) in [−1, 1], before any
+    /// action transform. A malformed request ends the session with an error naming its line.
+    Act(act::Args),
     /// Draw an episode: top view of fingertips, spokes and goal, and the valve angle over time.
     ///
     /// `.png` gives a still with the angle plot; `.gif` an animation of the top view.
@@ -249,6 +260,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::BenchSim(args) => bench_sim::run(args),
         Command::BenchUpdate(args) => bench_update::run(args),
         Command::Render(args) => render::run(args),
+        Command::Act(args) => act::run(args),
     }
 }
 
