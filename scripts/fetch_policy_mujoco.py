@@ -5,6 +5,7 @@ learnt in our plant is a skill in MuJoCo's too, not something only our plant all
 
     python3 scripts/fetch_policy_mujoco.py RUN_DIR [--episodes 200] [--seed-base S]
         [--bin target/release/visa-train] [--json OUT.json] [--csv OUT.csv]
+    python3 scripts/fetch_policy_mujoco.py RUN_DIR --starts RUN_DIR/eval-200-seed12345.csv [...]
     python3 scripts/fetch_policy_mujoco.py --baseline zero|random --task fetch-push [...]
 
 The policy is the run's own, served by `visa-train act RUN_DIR` (the trainer's code, in a
@@ -14,7 +15,11 @@ reset with seed S + k; success is gymnasium's `is_success` after the 50th action
 within 0.05 m of the goal), the rule fetch-sim's plain tasks use. By the block's starting
 distance from the goal: near < 0.1 m <= middle < 0.2 m <= far, as `eval` bins it. gymnasium's
 reset draws come from NumPy's generator and ours from ChaCha8 over the same ranges, so the
-two simulators are compared by rates, not episode by episode. `--baseline` acts with zero or
+two simulators are compared by rates, not episode by episode, unless `--starts` names an
+episodes CSV of `visa-train eval --episodes-csv`: then episode k starts from that file's row k
+(gymnasium's reset with seed S + k, then the block moved to the row's start and the goal set to
+the row's goal, the grip where every reset puts it), so that each episode is paired with ours
+and the CSV written here says, per episode, whether each simulator succeeded. `--baseline` acts with zero or
 uniform random actions instead (NumPy's generator seeded with S), MuJoCo's counterpart of
 `visa-train eval --baseline`.
 
@@ -94,6 +99,11 @@ def main():
     p.add_argument("--bin", default="target/release/visa-train", help="the visa-train binary")
     p.add_argument("--json", type=pathlib.Path, help="write the summary here (else stdout)")
     p.add_argument("--csv", type=pathlib.Path, help="one row per episode")
+    p.add_argument(
+        "--starts",
+        type=pathlib.Path,
+        help="an episodes CSV of `visa-train eval --episodes-csv`: its blocks' starts and goals, one episode a row",
+    )
     a = p.parse_args()
     if a.episodes < 1:
         p.error("--episodes must be at least 1")
@@ -113,8 +123,27 @@ def main():
         if task not in ENVS:
             sys.exit(f"{a.run}: a {task} run; this script runs {', '.join(ENVS)} (the Hard rules are fetch-sim's)")
 
+    starts = None
+    if a.starts:
+        try:
+            with a.starts.open(newline="") as f:
+                starts = [
+                    (
+                        np.array([float(r["block_start_x"]), float(r["block_start_y"])]),
+                        np.array([float(r["goal_x"]), float(r["goal_y"]), float(r["goal_z"])]),
+                        int(r["success"]),
+                    )
+                    for r in csv.DictReader(f)
+                ]
+        except (OSError, KeyError, ValueError) as e:
+            sys.exit(f"{a.starts}: not an episodes CSV of `visa-train eval` for a Fetch task ({e!r})")
+        if not starts:
+            sys.exit(f"{a.starts}: no episodes")
+        a.episodes = len(starts)
+
     gym.register_envs(gymnasium_robotics)
     env = gym.make(ENVS[task])
+    u = env.unwrapped
     if a.baseline == "zero":
         policy = Baseline(lambda: np.zeros(4))
     elif a.baseline == "random":
@@ -125,6 +154,13 @@ def main():
     rows = []
     for k in range(a.episodes):
         obs, _ = env.reset(seed=a.seed_base + k)
+        if starts:
+            q = u._utils.get_joint_qpos(u.model, u.data, "object0:joint").copy()
+            q[:2] = starts[k][0]
+            u._utils.set_joint_qpos(u.model, u.data, "object0:joint", q)
+            mujoco.mj_forward(u.model, u.data)
+            u.goal = starts[k][1].copy()
+            obs = u._get_obs()
         start, goal = obs["achieved_goal"].copy(), obs["desired_goal"].copy()
         for _ in range(HORIZON):
             obs, _, _, _, info = env.step(policy(obs["observation"], obs["desired_goal"]))
@@ -136,6 +172,7 @@ def main():
                 "final_error_m": float(np.linalg.norm(final - goal)),
                 "success": int(bool(info["is_success"])),
                 "distance_bin": distance_bin(float(np.linalg.norm(start - goal))),
+                **({"ours_success": starts[k][2]} if starts else {}),
             }
         )
     policy.close()
@@ -154,8 +191,17 @@ def main():
         "simulator": f"MuJoCo {mujoco.__version__} through gymnasium-robotics {gymnasium_robotics.__version__} ({ENVS[task]})",
         "seed_base": a.seed_base,
         "policy": f"baseline {a.baseline}" if a.baseline else str(a.run),
+        "starts": str(a.starts) if a.starts else None,
         "by_distance": {b: summary([r for r in rows if r["distance_bin"] == b]) for b in ("near", "middle", "far")},
     }
+    if starts:
+        both = sum(r["success"] and r["ours_success"] for r in rows)
+        out["paired"] = {
+            "both": both,
+            "mujoco_only": sum(r["success"] for r in rows) - both,
+            "ours_only": sum(r["ours_success"] for r in rows) - both,
+            "neither": sum(not r["success"] and not r["ours_success"] for r in rows),
+        }
     text = json.dumps(out, sort_keys=True)
     if a.json:
         a.json.write_text(text + "\n")

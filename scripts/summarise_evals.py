@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Success of paired runs from their held-out evaluations, as a Markdown table.
 
-    scripts/summarise_evals.py RESULTS_DIR|LABEL=RUN,RUN,... ... [--sets 12345,777]
+    scripts/summarise_evals.py RESULTS_DIR|LABEL=RUN,RUN,... ... [--sets 12345,777] [--prefix eval]
 
 Every run directory NAME-sS under a RESULTS_DIR counts, grouped by NAME; LABEL=RUN,RUN,... names
 a group's run directories directly. A run's evaluation set E is eval-200-seedE.json (written by
@@ -10,7 +10,9 @@ rows eval-200-seedE.csv (`eval --episodes-csv`, whose start_error_rad is the goa
 older runs count too. A seed's success is the
 mean over the evaluation sets, each set equally weighted; the table gives mean ± sample standard
 deviation over seeds, overall and by goal distance (near / middle / far thirds of a half turn),
-and every seed's own figure, so nothing is hidden behind the mean.
+and every seed's own figure, so nothing is hidden behind the mean. `--prefix mujoco` reads
+mujoco-200-seedE.json instead: the same policies' episodes in MuJoCo
+(scripts/fetch_policy_mujoco.py).
 """
 import argparse
 import csv
@@ -28,9 +30,9 @@ def mean_std(v):
     return statistics.fmean(v), (statistics.stdev(v) if len(v) > 1 else float("nan"))
 
 
-def load_set(d, s):
+def load_set(d, s, prefix="eval"):
     """(success, {bin: success}, final error) of one evaluation set of run `d`, or None."""
-    j, c = d / f"eval-200-seed{s}.json", d / f"eval-200-seed{s}.csv"
+    j, c = d / f"{prefix}-200-seed{s}.json", d / f"{prefix}-200-seed{s}.csv"
     if j.exists():
         e = json.loads(j.read_text())
         return e["success"], {b: e["by_distance"][b]["success"] for b in BINS}, e["final_error"]
@@ -57,6 +59,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sources", nargs="+", help="a results directory, or LABEL=RUN,RUN,...")
     p.add_argument("--sets", default="12345,777", help="evaluation seeds, comma-separated")
+    p.add_argument("--prefix", default="eval", help="read PREFIX-200-seedE.json (eval; mujoco for the MuJoCo check)")
     a = p.parse_args()
     sets = a.sets.split(",")
     runs = []
@@ -71,7 +74,7 @@ def main():
                     runs.append((m.group(1), int(m.group(2)), d))
     groups = {}
     for name, seed, d in runs:
-        evals = [load_set(d, s) for s in sets]
+        evals = [load_set(d, s, a.prefix) for s in sets]
         if any(e is None for e in evals):
             print(f"skipping {d}: not every evaluation set is there", file=sys.stderr)
             continue
@@ -82,7 +85,7 @@ def main():
     if not groups:
         sys.exit(f"no evaluated runs under {a.results}")
     pct = lambda ms: f"{100 * ms[0]:.1f} ± {100 * ms[1]:.1f}"
-    print("| run | seeds | success | near | middle | far | final error (rad) | per seed |")
+    print("| run | seeds | success | near | middle | far | final error (rad; m for Fetch) | per seed |")
     print("|---|---|---|---|---|---|---|---|")
     for name, seeds in groups.items():
         col = lambda k: [seeds[s][k] for s in sorted(seeds)]
