@@ -433,6 +433,79 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     );
     assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1);
 
+    // The same policy in gymnasium-robotics' MuJoCo scene (scripts/fetch_policy_mujoco.py,
+    // which drives `act`), each episode from the start and goal of one of the 12 above.
+    let mujoco = |args: &[&str], json: &std::path::Path| -> serde_json::Value {
+        let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/fetch_policy_mujoco.py");
+        let out = Command::new("python3")
+            .arg(script)
+            .args(args)
+            .args([
+                "--bin",
+                env!("CARGO_BIN_EXE_visa-train"),
+                "--json",
+                json.to_str().unwrap(),
+            ])
+            .output()
+            .expect("run python3");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !err.contains("ModuleNotFoundError"),
+            "MuJoCo's peer is missing: pip install mujoco==3.3.7 gymnasium-robotics==1.4.2 (.ci/run does)\n{err}"
+        );
+        assert!(out.status.success(), "{err}");
+        serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
+    };
+    let m = mujoco(&[d, "--starts", csv.to_str().unwrap()], &tmp("fetch-mujoco.json"));
+    assert_eq!(m["episodes"], 12);
+    assert!(m["simulator"].as_str().unwrap().starts_with("MuJoCo 3.3.7"), "{m}");
+    let p = &m["paired"];
+    let paired: u64 = ["both", "mujoco_only", "ours_only", "neither"]
+        .iter()
+        .map(|k| p[k].as_u64().unwrap())
+        .sum();
+    assert_eq!(paired, 12);
+    for bin in ["near", "middle", "far"] {
+        assert_eq!(
+            m["by_distance"][bin]["episodes"], v["by_distance"][bin]["episodes"],
+            "{bin}: the same starts"
+        );
+    }
+    // Zero actions: the block stays put in both simulators, so they agree on every episode.
+    let zero_csv = tmp("fetch-zero-episodes.csv");
+    let out = run(&[
+        "eval",
+        "--baseline",
+        "zero",
+        "--task",
+        "fetch-push",
+        "--episodes",
+        "40",
+        "--episodes-csv",
+        zero_csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let z = mujoco(
+        &[
+            "--baseline",
+            "zero",
+            "--task",
+            "fetch-push",
+            "--starts",
+            zero_csv.to_str().unwrap(),
+        ],
+        &tmp("fetch-mujoco-zero.json"),
+    );
+    assert_eq!(
+        (z["paired"]["mujoco_only"].as_u64(), z["paired"]["ours_only"].as_u64()),
+        (Some(0), Some(0)),
+        "{z}"
+    );
+    assert!(
+        z["paired"]["both"].as_u64().unwrap() > 0,
+        "some of 40 goals start met: {z}"
+    );
+
     for (args, says) in [
         (vec!["eval", d, "--task", "dclaw-turn-fixed"], "another task family"),
         (vec!["eval", d, "--random-dynamics"], "the claw's"),
