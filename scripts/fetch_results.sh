@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Issue 27, item 5 in one command: CRL (CPC), CRL (NCE) and ViSA (its default objective) on the
+# four Fetch tasks, seeds paired, each policy evaluated on the two held-out sets of 200
+# episodes (seeds 12345 and 777) in our plant and, for the plain tasks, on the same episodes
+# in MuJoCo (scripts/fetch_policy_mujoco.py); then a table and curves per task.
+#
+#   scripts/fetch_results.sh OUT STEPS "SEEDS" [TASK ...]
+#   e.g. scripts/fetch_results.sh results/robot-tasks/fetch-3m 3000000 "0 1 2"
+#
+# Resumable (finished runs are skipped; see scripts/safe_objectives.sh, which trains them in
+# LANES one-thread lanes, default 2). LEARNERS picks a subset, e.g. LEARNERS="crl-cpc visa";
+# PYTHON the interpreter with MuJoCo 3.3 and gymnasium-robotics 1.4.2 (default python3; the
+# MuJoCo check is skipped, with a message, where it has neither). BIN picks the binary.
+set -euo pipefail
+out=$1 steps=$2 seeds=$3
+shift 3
+tasks=("$@")
+[[ ${#tasks[@]} -gt 0 ]] || tasks=(fetch-push fetch-push-hard fetch-pick-place fetch-pick-place-hard)
+bin=${BIN:-target/release/visa-train}
+py=${PYTHON:-python3}
+learners=${LEARNERS:-crl-cpc crl-nce visa}
+here=$(dirname "$0")
+mujoco=1
+if ! "$py" -c "import mujoco, gymnasium_robotics" 2> /dev/null; then
+  echo "no MuJoCo/gymnasium-robotics in $py: the MuJoCo check is skipped" >&2
+  mujoco=0
+fi
+for task in "${tasks[@]}"; do
+  variants=()
+  for l in $learners; do variants+=("$l=--task $task --algo $l"); done
+  BIN=$bin "$here/safe_objectives.sh" "$out/$task" "$steps" "$seeds" "${variants[@]}"
+  if [[ $mujoco == 1 && $task != *-hard ]]; then
+    for dir in "$out/$task"/*-s*; do
+      [[ -d $dir ]] || continue
+      for s in 12345 777; do
+        [[ -f $dir/mujoco-200-seed$s.json ]] && continue
+        "$py" "$here/fetch_policy_mujoco.py" "$dir" --starts "$dir/eval-200-seed$s.csv" --seed-base "$s" \
+          --bin "$bin" --json "$dir/mujoco-200-seed$s.json" --csv "$dir/mujoco-200-seed$s.csv"
+      done
+    done
+  fi
+  {
+    echo "# $task, $steps env steps, seeds $seeds"
+    echo
+    echo "In our plant (the two held-out sets of 200 episodes):"
+    echo
+    "$here/summarise_evals.py" "$out/$task"
+    if [[ $mujoco == 1 && $task != *-hard ]]; then
+      echo
+      echo "In MuJoCo, on the same starts and goals:"
+      echo
+      "$here/summarise_evals.py" "$out/$task" --prefix mujoco
+    fi
+  } > "$out/$task/table.md"
+  runs=()
+  for dir in "$out/$task"/*-s*; do [[ -d $dir ]] && runs+=("$dir"); done
+  "$bin" curves --out "$out/$task/curves.png" "${runs[@]}"
+  echo "$(date -u +%H:%M:%S) $task: $out/$task/table.md"
+done
