@@ -357,7 +357,8 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("fetch-pick-place-hard: success"));
 
-    // Baselines on the same episodes: zero actions leave the block where it is.
+    // Baselines: zero actions leave the block where it is (their episodes go to MuJoCo below).
+    let zero_csv = tmp("fetch-zero-episodes.csv");
     let out = run(&[
         "eval",
         "--baseline",
@@ -365,8 +366,10 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
         "--task",
         "fetch-push",
         "--episodes",
-        "12",
+        "40",
         "--json",
+        "--episodes-csv",
+        zero_csv.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let zero: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -472,19 +475,6 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
         );
     }
     // Zero actions: the block stays put in both simulators, so they agree on every episode.
-    let zero_csv = tmp("fetch-zero-episodes.csv");
-    let out = run(&[
-        "eval",
-        "--baseline",
-        "zero",
-        "--task",
-        "fetch-push",
-        "--episodes",
-        "40",
-        "--episodes-csv",
-        zero_csv.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let z = mujoco(
         &[
             "--baseline",
