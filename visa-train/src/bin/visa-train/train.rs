@@ -10,7 +10,8 @@ pub(crate) struct Args {
     /// dclaw-screw-fixed, dclaw-screw-random; or a Fetch task: fetch-push, fetch-push-hard,
     /// fetch-pick-place, fetch-pick-place-hard (gymnasium-robotics' scenes in fetch-sim's
     /// plant; no angle octaves, no claw symmetry, and no exported model: a Fetch policy has
-    /// no robot here, and `eval` and `render` read its run).
+    /// no robot here, and `eval`, `render` and `act` read its run;
+    /// `scripts/fetch_policy_mujoco.py` runs it in MuJoCo).
     #[arg(long)]
     task: Option<AnyTask>,
     /// Learner: visa (the default), crl-nce, crl-cpc, c-learning, gcbc.
