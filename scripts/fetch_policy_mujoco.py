@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 
 ENVS = {"fetch-push": "FetchPush-v4", "fetch-pick-place": "FetchPickAndPlace-v4"}
-EDGES = (0.1, 0.2)
+EDGES = (0.1, 0.2)  # m: visa_train::env::Sim::distance_edges for Fetch (the CLI test checks the bins agree)
 HORIZON = 50
 
 
@@ -94,7 +94,7 @@ def main():
     p.add_argument("run", type=pathlib.Path, nargs="?", help="a Fetch run directory (learner.bin and config.json)")
     p.add_argument("--baseline", choices=("zero", "random"), help="act without a policy (needs --task)")
     p.add_argument("--task", choices=tuple(ENVS), help="with --baseline: the task")
-    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--episodes", type=int, help="episodes (200; with --starts, the file's rows)")
     p.add_argument("--seed-base", type=int, default=12345, help="episode k resets with seed S + k")
     p.add_argument("--bin", default="target/release/visa-train", help="the visa-train binary")
     p.add_argument("--json", type=pathlib.Path, help="write the summary here (else stdout)")
@@ -105,7 +105,7 @@ def main():
         help="an episodes CSV of `visa-train eval --episodes-csv`: its blocks' starts and goals, one episode a row",
     )
     a = p.parse_args()
-    if a.episodes < 1:
+    if a.episodes is not None and a.episodes < 1:
         p.error("--episodes must be at least 1")
     if (a.run is None) == (a.baseline is None):
         p.error("give a run directory or --baseline, not both")
@@ -139,7 +139,11 @@ def main():
             sys.exit(f"{a.starts}: not an episodes CSV of `visa-train eval` for a Fetch task ({e!r})")
         if not starts:
             sys.exit(f"{a.starts}: no episodes")
+        if a.episodes is not None and a.episodes != len(starts):
+            p.error(f"--episodes {a.episodes}, but {a.starts} holds {len(starts)}: leave --episodes out")
         a.episodes = len(starts)
+    elif a.episodes is None:
+        a.episodes = 200
 
     gym.register_envs(gymnasium_robotics)
     env = gym.make(ENVS[task])
