@@ -7,6 +7,12 @@
 #   scripts/fetch_results.sh OUT STEPS "SEEDS" [TASK ...]
 #   e.g. scripts/fetch_results.sh results/robot-tasks/fetch-3m 3000000 "0 1 2"
 #
+# A Hard variant is not trained on its own: its rule only judges episodes (nothing ends early,
+# the learners are reward-free), so training on it is training on its plain task, bit for bit
+# (visa-train/tests/cli.rs, `training_on_a_hard_fetch_variant_is_training_on_its_plain_task`).
+# Each plain task's runs are evaluated under the Hard rule too (hard-200-seedS.json beside
+# eval-200-seedS.json) and tabled in table-hard.md; naming a Hard task trains its plain one.
+#
 # Resumable (finished runs are skipped; see scripts/safe_objectives.sh, which trains them in
 # LANES one-thread lanes, default 2). LEARNERS picks a subset, e.g. LEARNERS="crl-cpc visa";
 # PYTHON the interpreter with MuJoCo 3.3 and gymnasium-robotics 1.4.2 (default python3; the
@@ -14,8 +20,13 @@
 set -euo pipefail
 out=$1 steps=$2 seeds=$3
 shift 3
-tasks=("$@")
-[[ ${#tasks[@]} -gt 0 ]] || tasks=(fetch-push fetch-push-hard fetch-pick-place fetch-pick-place-hard)
+tasks=()
+for t in "${@:-fetch-push fetch-pick-place}"; do
+  for u in $t; do
+    u=${u%-hard}
+    [[ " ${tasks[*]} " == *" $u "* ]] || tasks+=("$u")
+  done
+done
 bin=${BIN:-target/release/visa-train}
 py=${PYTHON:-python3}
 learners=${LEARNERS:-crl-cpc crl-nce visa}
@@ -29,7 +40,16 @@ for task in "${tasks[@]}"; do
   variants=()
   for l in $learners; do variants+=("$l=--task $task --algo $l"); done
   BIN=$bin "$here/safe_objectives.sh" "$out/$task" "$steps" "$seeds" "${variants[@]}"
-  if [[ $mujoco == 1 && $task != *-hard ]]; then
+  for dir in "$out/$task"/*-s*; do
+    [[ -d $dir ]] || continue
+    for s in 12345 777; do
+      [[ -f $dir/hard-200-seed$s.json ]] && continue
+      "$bin" eval "$dir" --task "$task-hard" --episodes 200 --seed $s --json \
+        --episodes-csv "$dir/hard-200-seed$s.csv" > "$dir/hard-200-seed$s.json.tmp"
+      mv "$dir/hard-200-seed$s.json.tmp" "$dir/hard-200-seed$s.json"
+    done
+  done
+  if [[ $mujoco == 1 ]]; then
     for dir in "$out/$task"/*-s*; do
       [[ -d $dir ]] || continue
       for s in 12345 777; do
@@ -45,13 +65,18 @@ for task in "${tasks[@]}"; do
     echo "In our plant (the two held-out sets of 200 episodes):"
     echo
     "$here/summarise_evals.py" "$out/$task"
-    if [[ $mujoco == 1 && $task != *-hard ]]; then
+    if [[ $mujoco == 1 ]]; then
       echo
       echo "In MuJoCo, on the same starts and goals:"
       echo
       "$here/summarise_evals.py" "$out/$task" --prefix mujoco
     fi
   } > "$out/$task/table.md"
+  {
+    echo "# $task-hard: the runs of $task judged by the Hard rule, $steps env steps, seeds $seeds"
+    echo
+    "$here/summarise_evals.py" "$out/$task" --prefix hard
+  } > "$out/$task/table-hard.md"
   runs=()
   for dir in "$out/$task"/*-s*; do [[ -d $dir ]] && runs+=("$dir"); done
   "$bin" curves --out "$out/$task/curves.png" "${runs[@]}"

@@ -20,6 +20,10 @@
 //!   carried, not pushed along the table, nor thrown.
 //!
 //! Either rule, once broken, fails the episode whatever its end.
+//! The rules only judge: they end no episode early and give no reward, so what a learner sees
+//! on a Hard variant is what it sees on the plain task, and training on one is training on the
+//! other (`visa-train`'s CLI tests check it bit for bit); a Hard result is the plain task's
+//! policies judged more strictly.
 
 use std::fmt;
 use std::str::FromStr;

@@ -1204,3 +1204,82 @@ fn robust_training_and_evaluation_across_the_gaps() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--gaps"), "{err}");
 }
+
+/// A Hard variant differs from its plain task only in how an episode is judged (fetch-sim's
+/// `task` docs): nothing ends early and the learners are reward-free, so a run on
+/// `fetch-push-hard` must learn exactly what a run on `fetch-push` learns with the same seed.
+/// `results/robot-tasks/fetch-push-1m` relies on this: its Push Hard figures are the Push
+/// runs evaluated under the Hard rule, not separate trainings. If the Hard rules ever shape
+/// training (an early end, a reward), this fails and those figures need their own runs.
+#[test]
+fn training_on_a_hard_fetch_variant_is_training_on_its_plain_task() {
+    let train = |task: &str| {
+        let dir = tmp(&format!("hard-vs-plain-{task}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        let d = dir.to_str().unwrap().to_string();
+        let mut args = vec![
+            "train",
+            "--task",
+            task,
+            "--algo",
+            "visa",
+            "--env-steps",
+            "960",
+            "--hidden",
+            "16,16",
+            "--repr",
+            "8",
+            "--batch",
+            "8",
+            "--seed",
+            "5",
+            "--out",
+            &d,
+        ];
+        args.extend(TOY_LOOP);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        // Every learning column of the log (not the clock's).
+        let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+        let learned: Vec<Vec<(String, String)>> = metrics
+            .lines()
+            .skip(1)
+            .map(|l| {
+                l.split(',')
+                    .zip(&header)
+                    .filter(|(_, h)| !matches!(**h, "wall_s" | "updates_per_s" | "success" | "success_unit_circle"))
+                    .map(|(v, h)| (h.to_string(), v.to_string()))
+                    .collect()
+            })
+            .collect();
+        // The policy's behaviour on the same plain-Push episodes.
+        let csv = tmp(&format!("hard-vs-plain-{task}.csv"));
+        let out = run(&[
+            "eval",
+            &d,
+            "--task",
+            "fetch-push",
+            "--episodes",
+            "8",
+            "--seed",
+            "99",
+            "--episodes-csv",
+            csv.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        (learned, std::fs::read_to_string(&csv).unwrap())
+    };
+    let (plain_log, plain_episodes) = train("fetch-push");
+    let (hard_log, hard_episodes) = train("fetch-push-hard");
+    let last = |log: &[Vec<(String, String)>], column: &str| -> f64 {
+        let row = log.last().unwrap();
+        row.iter().find(|(h, _)| h == column).unwrap().1.parse().unwrap()
+    };
+    assert!(
+        last(&plain_log, "updates") > 0.0 && last(&plain_log, "critic_loss") != 0.0,
+        "it learned something"
+    );
+    assert_eq!(plain_log, hard_log, "the Hard rule changed what was learned");
+    assert_eq!(plain_episodes, hard_episodes, "the Hard run's policy acts differently");
+}
