@@ -4,7 +4,7 @@ loop, and reports its success as `visa-train eval --json` does: the check that w
 learnt in our plant is a skill in MuJoCo's too, not something only our plant allows.
 
     python3 scripts/fetch_policy_mujoco.py RUN_DIR [--episodes 200] [--seed-base S]
-        [--bin target/release/visa-train] [--json OUT.json] [--csv OUT.csv]
+        [--bin target/release/visa-train] [--json OUT.json] [--csv OUT.csv] [--paths OUT.csv]
     python3 scripts/fetch_policy_mujoco.py RUN_DIR --starts RUN_DIR/eval-200-seed12345.csv [...]
     python3 scripts/fetch_policy_mujoco.py --baseline zero|random --task fetch-push [...]
 
@@ -23,8 +23,10 @@ and the CSV written here says, per episode, whether each simulator succeeded. `-
 uniform random actions instead (NumPy's generator seeded with S), MuJoCo's counterpart of
 `visa-train eval --baseline`.
 
-Only the plain tasks (`fetch-push`, `fetch-pick-place`): the Hard variants' rules are
-fetch-sim's own (`fetch_sim::task`) and are not judged here.
+Success here is the plain tasks' (`fetch-push`, `fetch-pick-place`). The Hard variants' rules
+are fetch-sim's own (`fetch_sim::task`) and are not written again here: `--paths` records the
+block's path (the reset's position and one after each action), which
+`visa-train eval --paths OUT.csv --task fetch-push-hard` judges by them.
 
 Needs gymnasium-robotics 1.4.2 on MuJoCo 3.3.x:
 
@@ -100,6 +102,11 @@ def main():
     p.add_argument("--json", type=pathlib.Path, help="write the summary here (else stdout)")
     p.add_argument("--csv", type=pathlib.Path, help="one row per episode")
     p.add_argument(
+        "--paths",
+        type=pathlib.Path,
+        help="the block's path, one row per step (for `visa-train eval --paths`, which judges the Hard rules)",
+    )
+    p.add_argument(
         "--starts",
         type=pathlib.Path,
         help="an episodes CSV of `visa-train eval --episodes-csv`: its blocks' starts and goals, one episode a row",
@@ -155,7 +162,7 @@ def main():
         policy = Baseline(lambda: rng.uniform(-1.0, 1.0, 4))
     else:
         policy = Policy(a.bin, a.run)
-    rows = []
+    rows, path_rows = [], []
     for k in range(a.episodes):
         obs, _ = env.reset(seed=a.seed_base + k)
         if starts:
@@ -166,8 +173,13 @@ def main():
             u.goal = starts[k][1].copy()
             obs = u._get_obs()
         start, goal = obs["achieved_goal"].copy(), obs["desired_goal"].copy()
+        path = [start]
         for _ in range(HORIZON):
             obs, _, _, _, info = env.step(policy(obs["observation"], obs["desired_goal"]))
+            path.append(obs["achieved_goal"].copy())
+        path_rows += [
+            [a.seed_base + k, t, *(repr(float(x)) for x in b), *(repr(float(x)) for x in goal)] for t, b in enumerate(path)
+        ]
         final = obs["achieved_goal"]
         rows.append(
             {
@@ -216,6 +228,11 @@ def main():
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
+    if a.paths:
+        with a.paths.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["seed", "step", "block_x", "block_y", "block_z", "goal_x", "goal_y", "goal_z"])
+            w.writerows(path_rows)
     print(
         f"{task} in MuJoCo: success {100 * out['success']:.1f} % of {a.episodes} "
         + " ".join(f"{b} {100 * s['success']:.1f} % ({s['episodes']})" for b, s in out["by_distance"].items()),

@@ -168,6 +168,55 @@ mod tests {
         }
     }
 
+    /// A recorded path judged afterwards (`FetchTask::judge_path`, how MuJoCo's episodes are
+    /// judged by these rules) gives the verdict the environment gave while stepping, for
+    /// every task: scripted pushes and picks with noise from none to large, so that episodes
+    /// succeed, miss, and break the Hard rules.
+    #[test]
+    fn a_recorded_path_is_judged_as_the_environment_judged_it() {
+        use crate::scripted::{Script, Scripted};
+        use rand_distr::{Distribution, Normal};
+        for task in FetchTask::ALL {
+            let script = if task.scene() == Scene::Push {
+                Script::Push
+            } else {
+                Script::Pick
+            };
+            let (mut won, mut lost, mut broken) = (0, 0, 0);
+            for episode in 0..40u64 {
+                let mut rng = ChaCha8Rng::seed_from_u64(100 + episode);
+                let mut env = FetchEnv::new(task, &mut rng);
+                let noise = Normal::new(0.0, [0.0, 0.2, 0.6, 1.0][episode as usize % 4]).unwrap();
+                let mut policy = Scripted::new(script);
+                let (goal, mut o) = (env.goal(), env.observation());
+                let mut path = vec![env.plant().block.pos];
+                let success = loop {
+                    let a = policy.act(&o, goal).map(|x| x + noise.sample(&mut rng));
+                    let s = env.step(a);
+                    path.push(env.plant().block.pos);
+                    o = s.obs;
+                    if s.done {
+                        break s.success;
+                    }
+                };
+                let judge = task.judge_path(goal, &path).unwrap();
+                assert_eq!(
+                    judge.success(*path.last().unwrap()),
+                    success,
+                    "{task} episode {episode}"
+                );
+                won += usize::from(success);
+                lost += usize::from(!success);
+                broken += usize::from(judge.broken_at().is_some());
+            }
+            assert!(won > 0 && lost > 0, "{task}: {won} won, {lost} lost");
+            if matches!(task, FetchTask::PushHard | FetchTask::PickPlaceHard) {
+                assert!(broken > 0, "{task}: no episode broke the rule");
+            }
+        }
+        assert!(FetchTask::Push.judge_path([0.0; 3], &[]).is_none());
+    }
+
     #[test]
     fn the_observation_is_consistent_with_the_plant() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);

@@ -196,6 +196,18 @@ impl FetchTask {
             steps: 0,
         }
     }
+
+    /// The judge of a recorded episode: the block at the reset (`path[0]`), then after each
+    /// step, as [`crate::FetchEnv`] feeds its judge; another simulator's episodes are judged by
+    /// these rules this way. `None` for an empty path.
+    pub fn judge_path(self, goal: [f64; 3], path: &[[f64; 3]]) -> Option<Judge> {
+        let (start, steps) = path.split_first()?;
+        let mut judge = self.judge(*start, goal);
+        for &block in steps {
+            judge.observe(block);
+        }
+        Some(judge)
+    }
 }
 
 impl fmt::Display for FetchTask {

@@ -459,8 +459,66 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
         assert!(out.status.success(), "{err}");
         serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
     };
-    let m = mujoco(&[d, "--starts", csv.to_str().unwrap()], &tmp("fetch-mujoco.json"));
+    let paths = tmp("fetch-mujoco-paths.csv");
+    let m = mujoco(
+        &[d, "--starts", csv.to_str().unwrap(), "--paths", paths.to_str().unwrap()],
+        &tmp("fetch-mujoco.json"),
+    );
     assert_eq!(m["episodes"], 12);
+    // MuJoCo's block paths judged by fetch-sim's rules (`eval --paths`): the plain rule gives
+    // MuJoCo's own `is_success`, the Hard rule never more.
+    let judged = |task: &str| -> serde_json::Value {
+        let out = run(&["eval", "--paths", paths.to_str().unwrap(), "--task", task, "--json"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let plain = judged("fetch-push");
+    assert_eq!(
+        (&plain["episodes"], &plain["success"]),
+        (&m["episodes"], &m["success"]),
+        "{plain}\n{m}"
+    );
+    let hard = judged("fetch-push-hard");
+    assert!(
+        hard["success"].as_f64().unwrap() <= plain["success"].as_f64().unwrap(),
+        "{hard}"
+    );
+    let text = std::fs::read_to_string(&paths).unwrap();
+    let truncated = tmp("fetch-mujoco-paths-cut.csv");
+    std::fs::write(&truncated, &text[..text.len() - 40]).unwrap();
+    for (args, says) in [
+        (
+            vec![
+                "eval",
+                "--paths",
+                truncated.to_str().unwrap(),
+                "--task",
+                "fetch-push-hard",
+            ],
+            "fetch-mujoco-paths-cut.csv",
+        ),
+        (
+            vec!["eval", "--paths", paths.to_str().unwrap(), "--task", "dclaw-turn-fixed"],
+            "the claw's",
+        ),
+        (vec!["eval", "--paths", paths.to_str().unwrap()], "--task"),
+        (
+            vec![
+                "eval",
+                "--paths",
+                paths.to_str().unwrap(),
+                "--task",
+                "fetch-push",
+                "--episodes",
+                "3",
+            ],
+            "--episodes",
+        ),
+    ] {
+        let out = run(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(says), "{args:?}: {err}");
+    }
     assert!(m["simulator"].as_str().unwrap().starts_with("MuJoCo 3.3.7"), "{m}");
     let p = &m["paired"];
     let paired: u64 = ["both", "mujoco_only", "ours_only", "neither"]

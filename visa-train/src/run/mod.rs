@@ -10,6 +10,7 @@ pub mod eval;
 pub mod export;
 pub mod finetune;
 pub mod metrics;
+pub mod paths;
 pub mod robot_learn;
 pub mod train;
 

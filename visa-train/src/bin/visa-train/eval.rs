@@ -8,12 +8,19 @@ use super::*;
 pub(crate) struct Args {
     /// A run directory (its checkpoint.bin or learner.bin), or an exported model (`.visa`), which is
     /// evaluated through the runtime's own inference, as the robot runs it.
-    #[arg(required_unless_present = "baseline")]
+    #[arg(required_unless_present_any = ["baseline", "paths"])]
     pub(crate) dir: Option<PathBuf>,
     /// Evaluate no policy but a baseline on the same episodes: `random` (uniform actions) or
     /// `zero` (nothing moves: the success of goals that start met). Needs --task.
     #[arg(long, value_enum, conflicts_with = "dir", requires = "task")]
     pub(crate) baseline: Option<run::Baseline>,
+    /// Judge no policy but block paths recorded elsewhere (MuJoCo's, from
+    /// `scripts/fetch_policy_mujoco.py --paths`) by a Fetch task's rules, the Hard variants'
+    /// included: a CSV of `seed,step,block_x,block_y,block_z,goal_x,goal_y,goal_z`, the
+    /// reset's row and one after each of the 50 actions per episode. Needs --task; the
+    /// episodes are the file's.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["dir", "baseline", "episodes", "seed"], requires = "task")]
+    pub(crate) paths: Option<PathBuf>,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
     pub(crate) episodes: usize,
@@ -58,6 +65,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
     let Args {
         dir,
         baseline,
+        paths,
         episodes,
         task,
         random_dynamics,
@@ -70,6 +78,14 @@ pub(crate) fn run(args: Args) -> Result<()> {
     } = args;
     if episodes == 0 {
         bail!("--episodes must be at least 1");
+    }
+    if let Some(path) = paths {
+        return judge_paths(
+            &path,
+            task.expect("clap requires --task with --paths"),
+            json,
+            episodes_csv,
+        );
     }
     let dir = dir.unwrap_or_default();
     let bytes = if dir.is_file() {
@@ -144,11 +160,34 @@ pub(crate) fn run(args: Args) -> Result<()> {
         (Subject::Run(ck), _) => run::evaluate_episodes(&ck.agent, sim, episodes, seed)?,
         (Subject::Baseline(b), _) => run::evaluate_baseline(*b, sim, episodes, seed)?,
     };
+    report(task, sim, &outcomes, json, episodes_csv)
+}
+
+/// `eval --paths`: another simulator's episodes judged by fetch-sim's rules.
+fn judge_paths(path: &Path, task: AnyTask, json: bool, episodes_csv: Option<PathBuf>) -> Result<()> {
+    let AnyTask::Fetch(fetch) = task else {
+        bail!("--paths judges block paths by a Fetch task's rules; {task} is the claw's");
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+    let paths = run::paths::parse_paths(&text).with_context(|| format!("{}", path.display()))?;
+    let outcomes = run::paths::judge_paths(fetch, &paths);
+    report(task, Sim::Fetch(fetch), &outcomes, json, episodes_csv)
+}
+
+/// Prints the evaluation (or its JSON) and writes the episodes CSV.
+fn report(
+    task: AnyTask,
+    sim: Sim,
+    outcomes: &[run::EpisodeOutcome],
+    json: bool,
+    episodes_csv: Option<PathBuf>,
+) -> Result<()> {
+    let episodes = outcomes.len();
     if let Some(path) = episodes_csv {
-        write_episodes_csv(&path, &outcomes)?;
+        write_episodes_csv(&path, outcomes)?;
     }
-    let e = run::Evaluation::of(&outcomes);
-    let bins = run::Evaluation::by_distance(&outcomes);
+    let e = run::Evaluation::of(outcomes);
+    let bins = run::Evaluation::by_distance(outcomes);
     if json {
         let by_distance: serde_json::Map<String, serde_json::Value> = bins
             .iter()
