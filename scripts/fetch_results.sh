@@ -11,7 +11,8 @@
 # the learners are reward-free), so training on it is training on its plain task, bit for bit
 # (visa-train/tests/cli.rs, `training_on_a_hard_fetch_variant_is_training_on_its_plain_task`).
 # Each plain task's runs are evaluated under the Hard rule too (hard-200-seedS.json beside
-# eval-200-seedS.json) and tabled in table-hard.md; naming a Hard task trains its plain one.
+# eval-200-seedS.json; in MuJoCo, mujoco-hard-200-seedS.json: its block paths judged by
+# `visa-train eval --paths`) and tabled in table-hard.md; naming a Hard task trains its plain one.
 #
 # Resumable (finished runs are skipped; see scripts/safe_objectives.sh, which trains them in
 # LANES one-thread lanes, default 2). LEARNERS picks a subset, e.g. LEARNERS="crl-cpc visa";
@@ -53,9 +54,15 @@ for task in "${tasks[@]}"; do
     for dir in "$out/$task"/*-s*; do
       [[ -d $dir ]] || continue
       for s in 12345 777; do
-        [[ -f $dir/mujoco-200-seed$s.json ]] && continue
+        [[ -f $dir/mujoco-hard-200-seed$s.json ]] && continue
+        # MuJoCo's block paths (a megabyte a set, not kept) judged by the Hard rule in Rust.
+        paths=$(mktemp)
         "$py" "$here/fetch_policy_mujoco.py" "$dir" --starts "$dir/eval-200-seed$s.csv" --seed-base "$s" \
-          --bin "$bin" --json "$dir/mujoco-200-seed$s.json" --csv "$dir/mujoco-200-seed$s.csv"
+          --bin "$bin" --json "$dir/mujoco-200-seed$s.json" --csv "$dir/mujoco-200-seed$s.csv" --paths "$paths"
+        "$bin" eval --paths "$paths" --task "$task-hard" --json \
+          --episodes-csv "$dir/mujoco-hard-200-seed$s.csv" > "$dir/mujoco-hard-200-seed$s.json.tmp"
+        mv "$dir/mujoco-hard-200-seed$s.json.tmp" "$dir/mujoco-hard-200-seed$s.json"
+        rm -f "$paths"
       done
     done
   fi
@@ -76,6 +83,12 @@ for task in "${tasks[@]}"; do
     echo "# $task-hard: the runs of $task judged by the Hard rule, $steps env steps, seeds $seeds"
     echo
     "$here/summarise_evals.py" "$out/$task" --prefix hard
+    if [[ $mujoco == 1 ]]; then
+      echo
+      echo "In MuJoCo, on the same starts and goals (its block paths judged by fetch-sim's Hard rule):"
+      echo
+      "$here/summarise_evals.py" "$out/$task" --prefix mujoco-hard
+    fi
   } > "$out/$task/table-hard.md"
   runs=()
   for dir in "$out/$task"/*-s*; do [[ -d $dir ]] && runs+=("$dir"); done
