@@ -5,6 +5,7 @@ learnt in our plant is a skill in MuJoCo's too, not something only our plant all
 
     python3 scripts/fetch_policy_mujoco.py RUN_DIR [--episodes 200] [--seed-base S]
         [--bin target/release/visa-train] [--json OUT.json] [--csv OUT.csv] [--paths OUT.csv]
+        [--traces OUT.csv]
     python3 scripts/fetch_policy_mujoco.py RUN_DIR --starts RUN_DIR/eval-200-seed12345.csv [...]
     python3 scripts/fetch_policy_mujoco.py --baseline zero|random --task fetch-push [...]
 
@@ -28,6 +29,13 @@ are fetch-sim's own (`fetch_sim::task`) and are not written again here: `--paths
 block's path (the reset's position and one after each action), which
 `visa-train eval --paths OUT.csv --task fetch-push-hard` judges by them.
 
+`--traces` records every episode in scripts/fetch_traces.py's format (its `Recorder`), so that
+`visa-train sim-check --task fetch-push --traces OUT.csv` replays MuJoCo's actions open loop in
+our plant and reports how far the block lands from MuJoCo's on the learned policy's own
+episodes, not only on the scripted ones. With `--starts`, an episode's source says how the two
+simulators judged it closed loop: `policy-both`, `policy-ours-only`, `policy-mujoco-only`,
+`policy-neither` (else `policy`).
+
 Needs gymnasium-robotics 1.4.2 on MuJoCo 3.3.x:
 
     python3 -m venv /tmp/gr && /tmp/gr/bin/pip install "mujoco<3.4" gymnasium-robotics==1.4.2
@@ -43,6 +51,9 @@ import gymnasium as gym
 import gymnasium_robotics
 import mujoco
 import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from fetch_traces import Recorder  # noqa: E402  (the trace format has one writer)
 
 ENVS = {"fetch-push": "FetchPush-v4", "fetch-pick-place": "FetchPickAndPlace-v4"}
 EDGES = (0.1, 0.2)  # m: visa_train::env::Sim::distance_edges for Fetch (the CLI test checks the bins agree)
@@ -107,6 +118,11 @@ def main():
         help="the block's path, one row per step (for `visa-train eval --paths`, which judges the Hard rules)",
     )
     p.add_argument(
+        "--traces",
+        type=pathlib.Path,
+        help="every episode as a trace of scripts/fetch_traces.py (for `visa-train sim-check --traces`)",
+    )
+    p.add_argument(
         "--starts",
         type=pathlib.Path,
         help="an episodes CSV of `visa-train eval --episodes-csv`: its blocks' starts and goals, one episode a row",
@@ -162,7 +178,9 @@ def main():
         policy = Baseline(lambda: rng.uniform(-1.0, 1.0, 4))
     else:
         policy = Policy(a.bin, a.run)
-    rows, path_rows = [], []
+    recorder = Recorder(env)
+    trace_task = {"fetch-push": "push", "fetch-pick-place": "pick-place"}[task]
+    rows, path_rows, trace_rows = [], [], []
     for k in range(a.episodes):
         obs, _ = env.reset(seed=a.seed_base + k)
         if starts:
@@ -173,10 +191,22 @@ def main():
             u.goal = starts[k][1].copy()
             obs = u._get_obs()
         start, goal = obs["achieved_goal"].copy(), obs["desired_goal"].copy()
-        path = [start]
-        for _ in range(HORIZON):
-            obs, _, _, _, info = env.step(policy(obs["observation"], obs["desired_goal"]))
+        path, trace, success = [start], [], False
+        for t in range(HORIZON + 1):
+            act = policy(obs["observation"], obs["desired_goal"]) if t < HORIZON else None
+            if a.traces:
+                trace.append(recorder.row(trace_task, "policy", k, a.seed_base + k, t, act, obs, success))
+            if act is None:
+                break
+            obs, _, _, _, info = env.step(act)
+            success = bool(info["is_success"])
             path.append(obs["achieved_goal"].copy())
+        if trace and starts:
+            ours = starts[k][2]
+            label = "policy-" + ("both" if ours and success else "ours-only" if ours else "mujoco-only" if success else "neither")
+            for r in trace:
+                r["source"] = label
+        trace_rows += trace
         path_rows += [
             [a.seed_base + k, t, *(repr(float(x)) for x in b), *(repr(float(x)) for x in goal)] for t, b in enumerate(path)
         ]
@@ -228,6 +258,11 @@ def main():
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
+    if a.traces:
+        with a.traces.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(trace_rows[0]))
+            w.writeheader()
+            w.writerows(trace_rows)
     if a.paths:
         with a.paths.open("w", newline="") as f:
             w = csv.writer(f)

@@ -129,6 +129,43 @@ def touching(model, data, body_a, body_b):
     return False
 
 
+class Recorder:
+    """One trace row of the scene's state (the columns above): shared with
+    scripts/fetch_policy_mujoco.py --traces, which records a learned policy's episodes."""
+
+    def __init__(self, env):
+        u = env.unwrapped
+        self.m, self.d = u.model, u.data
+        m = self.m
+        body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        self.fingers = body("robot0:l_gripper_finger_link"), body("robot0:r_gripper_finger_link")
+        self.block, self.table = body("object0"), body("table0")
+        joint = lambda name: m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]
+        self.jl, self.jr = joint("robot0:l_gripper_finger_joint"), joint("robot0:r_gripper_finger_joint")
+
+    def row(self, task, source, episode, seed, t, a, obs, success):
+        """The row of step `t` (the state after t actions, `a` the action taken next; None on
+        the last row)."""
+        m, d = self.m, self.d
+        row = {
+            "task": task, "source": source, "episode": episode, "seed": seed, "t": t,
+            **{f"a{i}": (f"{a[i]:.6f}" if a is not None else "") for i in range(4)},
+        }
+        row.update({f"mocap_{c}": f"{v:.6f}" for c, v in zip("xyz", d.mocap_pos[0])})
+        row.update({f"grip_{c}": f"{v:.6f}" for c, v in zip("xyz", obs["observation"][:3])})
+        row.update(finger_l=f"{d.qpos[self.jl]:.6f}", finger_r=f"{d.qpos[self.jr]:.6f}")
+        row.update({f"block_{c}": f"{v:.6f}" for c, v in zip("xyz", d.xpos[self.block])})
+        row.update({f"block_q{c}": f"{v:.6f}" for c, v in zip("wxyz", d.xquat[self.block])})
+        row.update({f"goal_{c}": f"{v:.6f}" for c, v in zip("xyz", obs["desired_goal"])})
+        row.update(
+            touch_l=int(touching(m, d, self.fingers[0], self.block)),
+            touch_r=int(touching(m, d, self.fingers[1], self.block)),
+            block_table=int(touching(m, d, self.block, self.table)),
+            success=int(success),
+        )
+        return row
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out")
@@ -145,13 +182,7 @@ def main():
     rows, step_time, steps = [], 0.0, 0
     for task, env_id in TASKS.items():
         env = gym.make(env_id)
-        u = env.unwrapped
-        m, d = u.model, u.data
-        body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-        fingers = body("robot0:l_gripper_finger_link"), body("robot0:r_gripper_finger_link")
-        block, table = body("object0"), body("table0")
-        jl = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "robot0:l_gripper_finger_joint")]
-        jr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "robot0:r_gripper_finger_joint")]
+        recorder = Recorder(env)
         for source in SOURCES:
             for k in range(args.episodes):
                 seed = args.seed_base + k
@@ -171,22 +202,7 @@ def main():
                             a = np.clip(0.7 * a + 0.6 * rng.uniform(-1, 1, 4), -1, 1)
                         else:
                             a = np.clip(policy(grip, blk, goal) + rng.normal(0, 0.1, 4), -1, 1)
-                    row = {
-                        "task": task, "source": source, "episode": k, "seed": seed, "t": t,
-                        **{f"a{i}": (f"{a[i]:.6f}" if t < 50 else "") for i in range(4)},
-                    }
-                    row.update({f"mocap_{c}": f"{v:.6f}" for c, v in zip("xyz", d.mocap_pos[0])})
-                    row.update({f"grip_{c}": f"{v:.6f}" for c, v in zip("xyz", grip)})
-                    row.update(finger_l=f"{d.qpos[jl]:.6f}", finger_r=f"{d.qpos[jr]:.6f}")
-                    row.update({f"block_{c}": f"{v:.6f}" for c, v in zip("xyz", d.xpos[block])})
-                    row.update({f"block_q{c}": f"{v:.6f}" for c, v in zip("wxyz", d.xquat[block])})
-                    row.update({f"goal_{c}": f"{v:.6f}" for c, v in zip("xyz", goal)})
-                    row.update(
-                        touch_l=int(touching(m, d, fingers[0], block)),
-                        touch_r=int(touching(m, d, fingers[1], block)),
-                        block_table=int(touching(m, d, block, table)),
-                        success=int(success),
-                    )
+                    row = recorder.row(task, source, k, seed, t, a if t < 50 else None, obs, success)
                     rows.append(row)
                     if t < 50:
                         t0 = time.perf_counter()

@@ -460,11 +460,43 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
         serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
     };
     let paths = tmp("fetch-mujoco-paths.csv");
+    let traces = tmp("fetch-mujoco-traces.csv");
     let m = mujoco(
-        &[d, "--starts", csv.to_str().unwrap(), "--paths", paths.to_str().unwrap()],
+        &[
+            d,
+            "--starts",
+            csv.to_str().unwrap(),
+            "--paths",
+            paths.to_str().unwrap(),
+            "--traces",
+            traces.to_str().unwrap(),
+        ],
         &tmp("fetch-mujoco.json"),
     );
     assert_eq!(m["episodes"], 12);
+    // The policy's MuJoCo episodes as traces: `sim-check` replays them in our plant, sorted
+    // by how the two simulators judged each episode closed loop.
+    let out = run(&[
+        "sim-check",
+        "--task",
+        "fetch-push",
+        "--traces",
+        traces.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let check: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = check["rows"].as_array().unwrap();
+    assert_eq!(
+        rows.iter().map(|r| r["episodes"].as_u64().unwrap()).sum::<u64>(),
+        12,
+        "{check}"
+    );
+    assert!(
+        rows.iter()
+            .all(|r| r["source"].as_str().unwrap().starts_with("policy-")),
+        "{check}"
+    );
     // MuJoCo's block paths judged by fetch-sim's rules (`eval --paths`): the plain rule gives
     // MuJoCo's own `is_success`, the Hard rule never more.
     let judged = |task: &str| -> serde_json::Value {
