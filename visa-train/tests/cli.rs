@@ -26,6 +26,9 @@ const TOY_LOOP: [&str; 8] = [
     "2",
 ];
 
+/// Toy networks for the Fetch runs (two layers of 16, an 8-d representation, batches of 8).
+const TOY_FETCH_NETS: [&str; 6] = ["--hidden", "16,16", "--repr", "8", "--batch", "8"];
+
 fn tmp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("visa-train-test-{}-{name}", std::process::id()))
 }
@@ -305,17 +308,12 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
         "crl-cpc",
         "--env-steps",
         "640",
-        "--hidden",
-        "16,16",
-        "--repr",
-        "8",
-        "--batch",
-        "8",
         "--seed",
         "3",
         "--out",
         d,
     ];
+    args.extend(TOY_FETCH_NETS);
     args.extend(TOY_LOOP);
     let out = run(&args);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -1315,17 +1313,12 @@ fn training_on_a_hard_fetch_variant_is_training_on_its_plain_task() {
             "visa",
             "--env-steps",
             "960",
-            "--hidden",
-            "16,16",
-            "--repr",
-            "8",
-            "--batch",
-            "8",
             "--seed",
             "5",
             "--out",
             &d,
         ];
+        args.extend(TOY_FETCH_NETS);
         args.extend(TOY_LOOP);
         let out = run(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
