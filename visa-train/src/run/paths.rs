@@ -166,7 +166,8 @@ fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
 
 /// Each path's outcome under `task`'s rules, as `eval` reports its own episodes: success (at
 /// the goal at the end, no Hard rule broken), the final block-to-goal distance, and the
-/// goal-distance bin of the start.
+/// goal-distance bin of the start. A path with no positions has no outcome (
+/// [`parse_paths`] never makes one).
 pub fn judge_paths(task: FetchTask, paths: &[BlockPath]) -> Vec<EpisodeOutcome> {
     let edges = Sim::Fetch(task).distance_edges();
     let f32s = |p: [f64; 3]| p.iter().map(|&x| x as f32).collect::<Vec<f32>>();
