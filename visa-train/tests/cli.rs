@@ -544,6 +544,17 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
             ],
             "--episodes",
         ),
+        (
+            vec![
+                "eval",
+                "--paths",
+                paths.to_str().unwrap(),
+                "--task",
+                "fetch-push",
+                "--random-dynamics",
+            ],
+            "--random-dynamics",
+        ),
     ] {
         let out = run(&args);
         let err = String::from_utf8_lossy(&out.stderr);

@@ -19,7 +19,7 @@ pub(crate) struct Args {
     /// included: a CSV of `seed,step,block_x,block_y,block_z,goal_x,goal_y,goal_z`, the
     /// reset's row and one after each of the 50 actions per episode. Needs --task; the
     /// episodes are the file's.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["dir", "baseline", "episodes", "seed"], requires = "task")]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["dir", "baseline", "episodes", "seed", "random_dynamics", "robust", "gaps", "plant"], requires = "task")]
     pub(crate) paths: Option<PathBuf>,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
