@@ -53,7 +53,7 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from fetch_traces import Recorder  # noqa: E402  (the trace format has one writer)
+from fetch_traces import TASKS as TRACE_TASKS, Recorder  # noqa: E402  (the trace format has one writer)
 
 ENVS = {"fetch-push": "FetchPush-v4", "fetch-pick-place": "FetchPickAndPlace-v4"}
 EDGES = (0.1, 0.2)  # m: visa_train::env::Sim::distance_edges for Fetch (the CLI test checks the bins agree)
@@ -179,7 +179,7 @@ def main():
     else:
         policy = Policy(a.bin, a.run)
     recorder = Recorder(env)
-    trace_task = {"fetch-push": "push", "fetch-pick-place": "pick-place"}[task]
+    trace_task = {env_id: name for name, env_id in TRACE_TASKS.items()}[ENVS[task]]
     rows, path_rows, trace_rows = [], [], []
     for k in range(a.episodes):
         obs, _ = env.reset(seed=a.seed_base + k)
@@ -207,9 +207,11 @@ def main():
             for r in trace:
                 r["source"] = label
         trace_rows += trace
-        path_rows += [
-            [a.seed_base + k, t, *(repr(float(x)) for x in b), *(repr(float(x)) for x in goal)] for t, b in enumerate(path)
-        ]
+        if a.paths:
+            path_rows += [
+                [a.seed_base + k, t, *(repr(float(x)) for x in b), *(repr(float(x)) for x in goal)]
+                for t, b in enumerate(path)
+            ]
         final = obs["achieved_goal"]
         rows.append(
             {
