@@ -14,8 +14,9 @@
 # eval-200-seedS.json; in MuJoCo, mujoco-hard-200-seedS.json: its block paths judged by
 # `visa-train eval --paths`) and tabled in table-hard.md; naming a Hard task trains its plain one.
 #
-# Resumable (finished runs are skipped; see scripts/safe_objectives.sh, which trains them in
-# LANES one-thread lanes, default 2). LEARNERS picks a subset, e.g. LEARNERS="crl-cpc visa";
+# Resumable (finished runs are skipped, interrupted ones continue from their last checkpoint;
+# see scripts/safe_objectives.sh, which trains them in LANES one-thread lanes, default 2).
+# LEARNERS picks a subset, e.g. LEARNERS="crl-cpc visa";
 # PYTHON the interpreter with MuJoCo 3.3 and gymnasium-robotics 1.4.2 (default python3; the
 # MuJoCo check is skipped, with a message, where it has neither). BIN picks the binary.
 set -euo pipefail

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # ViSA's SaFE readings (and any other `train` variants) side by side, seeds paired, evaluated on
 # the project's two held-out sets of 200 episodes (seeds 12345 and 777, which training and
-# tuning never use). Resumable: a run whose evaluations exist is skipped.
+# tuning never use). Resumable: a run whose evaluations exist is skipped, and one that was
+# stopped part way continues from its last checkpoint (every 100k steps).
 #
 #   scripts/safe_objectives.sh OUT STEPS "SEEDS" "NAME=TRAIN FLAGS" ...
 #   e.g. scripts/safe_objectives.sh results/safe-objectives/turn-200k 200000 "0 1 2" \
@@ -23,9 +24,16 @@ done
 run_one() {
   local name=$1 flags=$2 seed=$3 dir="$out/$1-s$3"
   if [[ -f $dir/eval-200-seed777.json ]]; then return; fi
-  rm -rf "$dir"
-  # shellcheck disable=SC2086
-  RAYON_NUM_THREADS=1 "$bin" train $flags --env-steps "$steps" --seed "$seed" --out "$dir" > "$dir.log" 2>&1
+  if [[ -f $dir/checkpoint.bin ]]; then
+    # Interrupted (a session ended, the machine restarted): continue from its last checkpoint,
+    # exactly as if it had not stopped (`train --resume`; the rows after it are redone).
+    echo "$(date -u +%H:%M:%S) resuming $dir from its checkpoint"
+    RAYON_NUM_THREADS=1 "$bin" train --resume "$dir" --env-steps "$steps" >> "$dir.log" 2>&1
+  else
+    rm -rf "$dir"
+    # shellcheck disable=SC2086
+    RAYON_NUM_THREADS=1 "$bin" train $flags --env-steps "$steps" --seed "$seed" --out "$dir" > "$dir.log" 2>&1
+  fi
   for es in 12345 777; do
     "$bin" eval "$dir" --episodes 200 --seed $es --json --episodes-csv "$dir/eval-200-seed$es.csv" > "$dir/eval-200-seed$es.json.tmp"
     mv "$dir/eval-200-seed$es.json.tmp" "$dir/eval-200-seed$es.json"
