@@ -317,7 +317,12 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     args.extend(TOY_LOOP);
     let out = run(&args);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stdout).contains(" m over 2 episodes"));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains(" m over 2 episodes"), "{stdout}");
+    assert!(
+        !stdout.contains("unit circle"),
+        "the claw's success test on a Fetch run: {stdout}"
+    );
     let config: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     let learner = &config["learner"];

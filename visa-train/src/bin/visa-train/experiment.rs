@@ -37,9 +37,11 @@ pub(crate) fn run(args: Args) -> Result<()> {
     let planned = visa_train::report::experiment::plan(&name, &out, scale)?;
     let total: u64 = planned.iter().map(|p| p.config.env_steps).sum();
     let offset = std::rc::Rc::new(std::cell::Cell::new(0u64));
+    let fetch = std::rc::Rc::new(std::cell::Cell::new(false));
     let mut bar = ExperimentBar {
         inner: Bar::new(total.max(1), 0),
         offset: offset.clone(),
+        fetch: fetch.clone(),
     };
     let mut starts = Vec::new();
     let mut sum = 0;
@@ -49,6 +51,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
     }
     let result = visa_train::report::experiment::run_experiment(&name, &out, scale, &mut bar, |p| {
         offset.set(starts.iter().find(|(d, _)| *d == p.dir).map_or(0, |(_, o)| *o));
+        fetch.set(matches!(p.config.any_task(), Ok(AnyTask::Fetch(_))));
         eprintln!(
             "run {}: {} seed {} on {}",
             p.dir.display(),

@@ -167,9 +167,11 @@ fn parse_aug(s: &str) -> Result<Augmentation, String> {
 struct Bar {
     bar: indicatif::ProgressBar,
     last_eval: String,
+    /// Whether the run is a Fetch run: its errors are metres, and the claw's unit-circle test
+    /// means nothing there.
+    fetch: bool,
 }
 
-/// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
 /// The env steps of `--plant-from-logs`'s simulated stage (`finetune`, `robot-learn`): none
 /// without the flag, `train --init-from`'s warm-start budget unless --sim-steps says.
 fn fitted_stage_steps(plant_from_logs: bool, sim_steps: Option<u64>) -> Result<u64> {
@@ -181,6 +183,7 @@ fn fitted_stage_steps(plant_from_logs: bool, sim_steps: Option<u64>) -> Result<u
     }
 }
 
+/// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
 fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
@@ -200,6 +203,7 @@ impl Bar {
         Bar {
             bar,
             last_eval: "eval –".into(),
+            fetch: false,
         }
     }
 }
@@ -215,15 +219,24 @@ impl run::Progress for Bar {
 
     fn evaluation(&mut self, row: &run::MetricsRow) {
         self.last_eval = format!("eval {:.0}%", 100.0 * row.eval.success);
+        let (success, error) = if self.fetch {
+            (
+                format!("success {:>5.1}%", 100.0 * row.eval.success),
+                format!("final error {:.3} m", row.eval.final_error),
+            )
+        } else {
+            (
+                format!(
+                    "success {:>5.1}% (unit circle {:>5.1}%)",
+                    100.0 * row.eval.success,
+                    100.0 * row.eval.success_unit_circle
+                ),
+                format!("final error {:.3} rad", row.eval.final_error),
+            )
+        };
         self.bar.println(format!(
-            "env steps {:>8}  updates {:>8}  {:>6.0} s  success {:>5.1}% (unit circle {:>5.1}%)  final error {:.3} rad  critic acc {:.2}",
-            row.env_steps,
-            row.updates,
-            row.wall_s,
-            100.0 * row.eval.success,
-            100.0 * row.eval.success_unit_circle,
-            row.eval.final_error,
-            row.stats.accuracy
+            "env steps {:>8}  updates {:>8}  {:>6.0} s  {success}  {error}  critic acc {:.2}",
+            row.env_steps, row.updates, row.wall_s, row.stats.accuracy
         ));
     }
 }
@@ -233,6 +246,8 @@ impl run::Progress for Bar {
 struct ExperimentBar {
     inner: Bar,
     offset: std::rc::Rc<std::cell::Cell<u64>>,
+    /// Whether the run in progress is a Fetch run.
+    fetch: std::rc::Rc<std::cell::Cell<bool>>,
 }
 
 impl run::Progress for ExperimentBar {
@@ -241,6 +256,7 @@ impl run::Progress for ExperimentBar {
     }
 
     fn evaluation(&mut self, row: &run::MetricsRow) {
+        self.inner.fetch = self.fetch.get();
         self.inner.evaluation(row);
     }
 }

@@ -253,6 +253,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         }
     };
     let mut bar = Bar::new(run.state.config.env_steps, run.state.env_steps);
+    bar.fetch = matches!(run.state.config.any_task()?, AnyTask::Fetch(_));
     let result = run.train(&mut bar);
     bar.bar.finish_and_clear();
     result?;
@@ -268,14 +269,19 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         AnyTask::Fetch(_) => String::new(),
     };
     if let Some(e) = run.state.last_eval {
-        let unit = match run.state.config.sim()? {
-            Sim::Claw(_) => "rad",
-            Sim::Fetch(_) => "m",
+        let (success, unit) = match run.state.config.sim()? {
+            Sim::Claw(_) => (
+                format!(
+                    "{:.1}% (unit circle {:.1}%)",
+                    100.0 * e.success,
+                    100.0 * e.success_unit_circle
+                ),
+                "rad",
+            ),
+            Sim::Fetch(_) => (format!("{:.1}%", 100.0 * e.success), "m"),
         };
         println!(
-            "final: success {:.1}% (unit circle {:.1}%), final error {:.3} {unit} over {} episodes; {} env steps, {} updates",
-            100.0 * e.success,
-            100.0 * e.success_unit_circle,
+            "final: success {success}, final error {:.3} {unit} over {} episodes; {} env steps, {} updates",
             e.final_error,
             e.episodes,
             run.state.env_steps,
