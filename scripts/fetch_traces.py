@@ -3,14 +3,16 @@
 reference a Fetch simulator of ours is validated against (issue 27, item 4).
 
     python3 scripts/fetch_traces.py OUT.csv [--episodes N] [--seed-base S] [--outcomes-only]
+                                            [--sources random,push,knock,pick]
 
 Needs gymnasium-robotics 1.4.2 and a MuJoCo it runs on (3.3.x; its Fetch set-up asserts on
 MuJoCo 4's joint types):
 
     python3 -m venv /tmp/gr && /tmp/gr/bin/pip install "mujoco<3.4" gymnasium-robotics==1.4.2
 
-Per task (FetchPush-v4, FetchPickAndPlace-v4) it runs N episodes of each of three action
-sources, each episode reset with seed S + k and its action noise seeded the same way:
+Per task (FetchPush-v4, FetchPickAndPlace-v4) it runs N episodes of each action source
+(`--sources`, by default the first four below), each episode reset with seed S + k and its
+action noise seeded the same way:
 - `random`: smooth random actions (a first-order filter of uniform draws), gripper included:
   free motion of the end effector and whatever contacts it happens to make;
 - `push`: a scripted pusher, noise added: up clear of the block's top, over to a point behind
@@ -22,6 +24,11 @@ sources, each episode reset with seed S + k and its action noise seeded the same
   tip it over in most episodes: impacts, kept to measure how far a plant follows them;
 - `pick`: a scripted picker, noise added: open, above the block, down, close, lift, carry to
   the goal. MuJoCo's grasp and lift success on these is what ours must match.
+- `press` (only when named): what the learned policies do and no script above does: the grip
+  goes down until its fingertips are on the table, then wanders over it with smooth random
+  Δxy, pressing down a little all the while (a z action of −0.07 ± 0.05, the learners' median;
+  fetch-sim/PERF.md), the gripper command smooth and random; it crosses the table's edges and
+  meets the block when it happens to.
 
 One row per step t = 0..50 of each episode: the state after t actions (t = 0 is the reset
 state) and the action taken next (empty on the last row). Columns:
@@ -45,7 +52,10 @@ import mujoco
 import numpy as np
 
 TASKS = {"push": "FetchPush-v4", "pick-place": "FetchPickAndPlace-v4"}
+# The shipped sets' sources, in their order; `press` is recorded only when asked for, so that
+# the shipped sets regenerate byte for byte.
 SOURCES = ("random", "push", "knock", "pick")
+ALL_SOURCES = SOURCES + ("press",)
 
 
 def toward(grip, target, gain=10.0, top=1.0):
@@ -121,6 +131,23 @@ class Picker:
         return np.array([*a, grip_cmd])
 
 
+class Presser:
+    """Down onto the table, then a smooth random wander over it, pressing down a little."""
+
+    # The grip height at which the fingertips (18.5 mm below the grip site) are on the table.
+    ON_TABLE = 0.4 + 0.0185 + 0.003
+
+    def __init__(self, rng):
+        self.rng, self.down, self.drift = rng, False, np.zeros(3)
+
+    def __call__(self, grip, block, goal):
+        self.down |= grip[2] <= self.ON_TABLE
+        self.drift = np.clip(0.8 * self.drift + 0.5 * self.rng.uniform(-1, 1, 3), -1, 1)
+        if not self.down:
+            return np.array([0.0, 0.0, -1.0, self.drift[2]])
+        return np.array([self.drift[0], self.drift[1], -0.07 + self.rng.normal(0, 0.05), self.drift[2]])
+
+
 def touching(model, data, body_a, body_b):
     for c in data.contact[: data.ncon]:
         pair = {model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]}
@@ -176,14 +203,23 @@ def main():
         action="store_true",
         help="write only each episode's last row (t = 50): outcomes for success rates, a tenth of the size",
     )
+    p.add_argument(
+        "--sources",
+        default=",".join(SOURCES),
+        help=f"comma-separated action sources, of {', '.join(ALL_SOURCES)} (default: {','.join(SOURCES)})",
+    )
     args = p.parse_args()
+    sources = args.sources.split(",")
+    unknown = [x for x in sources if x not in ALL_SOURCES]
+    if unknown or not sources:
+        p.error(f"--sources: unknown {', '.join(unknown)}; known: {', '.join(ALL_SOURCES)}")
     gym.register_envs(gymnasium_robotics)
     out = pathlib.Path(args.out)
     rows, step_time, steps = [], 0.0, 0
     for task, env_id in TASKS.items():
         env = gym.make(env_id)
         recorder = Recorder(env)
-        for source in SOURCES:
+        for source in sources:
             for k in range(args.episodes):
                 seed = args.seed_base + k
                 obs, _ = env.reset(seed=seed)
@@ -192,6 +228,7 @@ def main():
                     "push": Pusher,
                     "knock": lambda: Pusher(rise_first=False),
                     "pick": Picker,
+                    "press": lambda: Presser(rng),
                 }.get(source, lambda: None)()
                 a = np.zeros(4)
                 success = 0.0
@@ -200,6 +237,8 @@ def main():
                     if t < 50:
                         if source == "random":
                             a = np.clip(0.7 * a + 0.6 * rng.uniform(-1, 1, 4), -1, 1)
+                        elif source == "press":
+                            a = np.clip(policy(grip, blk, goal), -1, 1)
                         else:
                             a = np.clip(policy(grip, blk, goal) + rng.normal(0, 0.1, 4), -1, 1)
                     row = recorder.row(task, source, k, seed, t, a if t < 50 else None, obs, success)
@@ -219,6 +258,7 @@ def main():
         "mujoco": mujoco.__version__,
         "gymnasium_robotics": gymnasium_robotics.__version__,
         "episodes_per_task_and_source": args.episodes,
+        "sources": sources,
         "seed_base": args.seed_base,
         "env_steps_per_s_one_core": steps / step_time,
         "machine": platform.processor() or platform.machine(),

@@ -14,7 +14,8 @@
 //! plant closed loop (their success rates here and in MuJoCo). On three trace sets the plant follows MuJoCo's scripted pushes within
 //! 7.7–9.9 mm RMS (the issue asks 10) and its grasp-and-lift verdicts on all 60 scripted picks,
 //! at about 400× MuJoCo's speed on one core; it does not follow impacts that tip the block
-//! over, nor the arm's reach (`PERF.md`). The trainer takes these tasks by name (`visa_train::env`).
+//! over, nor the arm's reach, and on the `press` sets, the grip pressed on the table and
+//! wandering past its edges as the learned policies drive it, it is 5–6 cm off (`PERF.md`). The trainer takes these tasks by name (`visa_train::env`).
 
 pub mod env;
 pub mod gripper;

@@ -380,4 +380,21 @@ mod tests {
             assert!(knock.block_rms_median < 0.06, "{path}: {knock:?}");
         }
     }
+
+    /// The `press` sets, the learners' regime (the fingertips pressed on the table, wandering
+    /// over it and past its edges): far from the scripted figures, and guarded only against
+    /// getting worse. Measured grip / block RMS, mm: Push 61.1 / 25.0 (development set) and
+    /// 56.2 / 36.1 (held out); Pick & Place 60.9 / 68.8 and 54.3 / 76.4 (`PERF.md`).
+    #[test]
+    fn replays_of_mujocos_pressing_episodes() {
+        for path in traces::PRESS_SETS {
+            let eps = traces::read(path).unwrap();
+            for (scene, block_limit) in [(Scene::Push, 0.042), (Scene::PickAndPlace, 0.088)] {
+                let f = fidelity(eps.iter().filter(|e| e.scene == scene && e.source == "press"));
+                assert_eq!(f.episodes, 20, "{path}: {scene:?}");
+                assert!(f.grip_rms < 0.070, "{path}: {scene:?} {f:?}");
+                assert!(f.block_rms < block_limit, "{path}: {scene:?} {f:?}");
+            }
+        }
+    }
 }

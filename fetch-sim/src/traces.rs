@@ -6,6 +6,11 @@
 //! `mujoco-fetch-heldout.csv` (seeds 10000–10019), which the plant's development looked at,
 //! and `mujoco-fetch-validation.csv` (seeds 20000–20019), recorded after the plant's rules were
 //! written and first read to measure them: the out-of-sample figure.
+//!
+//! Two more sets hold the `press` source alone (`fetch_traces.py --sources press`): the grip
+//! pressed on the table and wandering over it and past its edges, as the learned policies
+//! drive it and no script does. `mujoco-fetch-press.csv` (seeds 50000–50019) is the one to
+//! develop against, `mujoco-fetch-press-heldout.csv` (seeds 60000–60019) the one to report.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -22,6 +27,12 @@ pub const HELD_OUT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-f
 pub const VALIDATION: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch-validation.csv");
 /// All three, in the order above.
 pub const ALL_SETS: [&str; 3] = [SHIPPED, HELD_OUT, VALIDATION];
+/// The `press` episodes to develop against.
+pub const PRESS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch-press.csv");
+/// The `press` episodes held out.
+pub const PRESS_HELD_OUT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/traces/mujoco-fetch-press-heldout.csv");
+/// Both `press` sets, in the order above.
+pub const PRESS_SETS: [&str; 2] = [PRESS, PRESS_HELD_OUT];
 /// Outcomes only (each episode's last row, `fetch_traces.py --outcomes-only`) of 100 more
 /// episodes per task and source, reset seeds 40000–40099: success rates with smaller errors.
 pub const OUTCOMES: &str = concat!(
@@ -134,7 +145,7 @@ pub struct TraceStep {
 pub struct TraceEpisode {
     /// Its scene.
     pub scene: Scene,
-    /// Its action source: `random`, `push`, `knock` or `pick`.
+    /// Its action source: `random`, `push`, `knock`, `pick` or `press`.
     pub source: String,
     /// Its number within the task and source.
     pub episode: u32,

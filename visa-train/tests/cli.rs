@@ -172,7 +172,7 @@ fn sim_check_replays_the_fetch_traces() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["scene"], "Push");
     let rows = v["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 3 * 4, "three sets, four sources");
+    assert_eq!(rows.len(), 3 * 4 + 2, "three sets of four sources, two of `press`");
     for r in rows.iter().filter(|r| r["source"] == "push") {
         let rms = r["block_rms_m"].as_f64().unwrap();
         assert!(rms > 0.0 && rms <= 0.010, "{r}");

@@ -110,7 +110,7 @@ enum Command {
     /// above 0.5 rad and mean total travel. New trace sets come from MuJoCo itself:
     /// `python3 scripts/mujoco_traces.py generate --seed S --episodes 200 --out FILE`.
     ///
-    /// With `--task fetch-…` it replays gymnasium-robotics' Fetch episodes (fetch-sim's three
+    /// With `--task fetch-…` it replays gymnasium-robotics' Fetch episodes (fetch-sim's five
     /// shipped sets unless `--traces` names one) in the Fetch plant and prints, per set and
     /// action source, the grip and block RMS, the median episode's block RMS and how many
     /// grasp-and-lift verdicts equal MuJoCo's. More sets: `scripts/fetch_traces.py`.

@@ -7,7 +7,8 @@ use super::*;
 pub(crate) struct Args {
     /// The reference traces. For the claw (the default task) the columns are episode, step,
     /// kind, theta0, a0..a8, q0..q8, valve, valve_vel; for a Fetch task they are
-    /// `scripts/fetch_traces.py`'s, and the default is fetch-sim's three shipped sets.
+    /// `scripts/fetch_traces.py`'s, and the default is fetch-sim's five shipped sets (three
+    /// of scripted and random actions, two of the `press` source).
     #[arg(long)]
     pub(crate) traces: Option<PathBuf>,
     /// Which simulator: a claw task (the default, dclaw-turn-uniform; every claw task replays
@@ -59,7 +60,11 @@ pub(crate) fn run(args: Args) -> Result<()> {
 fn fetch_check(task: fetch_sim::FetchTask, traces: Option<PathBuf>, json: bool) -> Result<()> {
     let sets: Vec<PathBuf> = match traces {
         Some(p) => vec![p],
-        None => fetch_sim::traces::ALL_SETS.iter().map(PathBuf::from).collect(),
+        None => fetch_sim::traces::ALL_SETS
+            .iter()
+            .chain(&fetch_sim::traces::PRESS_SETS)
+            .map(PathBuf::from)
+            .collect(),
     };
     let scene = task.scene();
     let mut rows = Vec::new();
@@ -103,7 +108,7 @@ fn fetch_check(task: fetch_sim::FetchTask, traces: Option<PathBuf>, json: bool) 
         "(targets, issue 27: block RMS <= 10 mm on push sequences; grasp-and-lift verdicts equal MuJoCo's in >= 95 %)"
     );
     println!(
-        "{:<28} {:<7} {:>8} {:>10} {:>11} {:>14} {:>13}",
+        "{:<32} {:<7} {:>8} {:>10} {:>11} {:>14} {:>13}",
         "traces", "source", "episodes", "grip (mm)", "block (mm)", "median ep (mm)", "grasp agrees"
     );
     for (set, source, f) in rows {
@@ -111,7 +116,7 @@ fn fetch_check(task: fetch_sim::FetchTask, traces: Option<PathBuf>, json: bool) 
             .file_name()
             .map_or(set.clone(), |n| n.to_string_lossy().into_owned());
         println!(
-            "{:<28} {:<7} {:>8} {:>10.1} {:>11.1} {:>14.1} {:>10}/{}",
+            "{:<32} {:<7} {:>8} {:>10.1} {:>11.1} {:>14.1} {:>10}/{}",
             name,
             source,
             f.episodes,
