@@ -5,7 +5,12 @@
 # in MuJoCo (scripts/fetch_policy_mujoco.py); then a table and curves per task.
 #
 #   scripts/fetch_results.sh OUT STEPS "SEEDS" [TASK ...]
-#   e.g. scripts/fetch_results.sh results/robot-tasks/fetch-3m 3000000 "0 1 2"
+#   e.g. scripts/fetch_results.sh results/robot-tasks 1000000 "0 1 2" fetch-pick-place
+#
+# Each task's runs go in OUT/TASK-BUDGET (e.g. results/robot-tasks/fetch-pick-place-1m; the
+# budget as 1m, 1500k or the step count), with its table.md, table-hard.md and curves.png.
+# TRAIN=0 trains nothing: it evaluates and tables the runs that have finished (those with
+# their two eval-200 sets), so a table can be made while the rest are still training.
 #
 # A Hard variant is not trained on its own: its rule only judges episodes (nothing ends early,
 # the learners are reward-free), so training on it is training on its plain task, bit for bit
@@ -38,12 +43,29 @@ if ! "$py" -c "import mujoco, gymnasium_robotics" 2> /dev/null; then
   echo "no MuJoCo/gymnasium-robotics in $py: the MuJoCo check is skipped" >&2
   mujoco=0
 fi
+if ((steps % 1000000 == 0)); then
+  budget=$((steps / 1000000))m
+elif ((steps % 1000 == 0)); then
+  budget=$((steps / 1000))k
+else
+  budget=$steps
+fi
 for task in "${tasks[@]}"; do
+  task_out=$out/$task-$budget
   variants=()
   for l in $learners; do variants+=("$l=--task $task --algo $l"); done
-  BIN=$bin "$here/safe_objectives.sh" "$out/$task" "$steps" "$seeds" "${variants[@]}"
-  for dir in "$out/$task"/*-s*; do
-    [[ -d $dir ]] || continue
+  if [[ ${TRAIN:-1} != 0 ]]; then
+    BIN=$bin "$here/safe_objectives.sh" "$task_out" "$steps" "$seeds" "${variants[@]}"
+  fi
+  finished=()
+  for dir in "$task_out"/*-s*; do
+    [[ -f $dir/eval-200-seed777.json ]] && finished+=("$dir")
+  done
+  if ((${#finished[@]} == 0)); then
+    echo "$task_out: no finished runs yet" >&2
+    continue
+  fi
+  for dir in "${finished[@]}"; do
     for s in 12345 777; do
       [[ -f $dir/hard-200-seed$s.json ]] && continue
       "$bin" eval "$dir" --task "$task-hard" --episodes 200 --seed $s --json \
@@ -52,8 +74,7 @@ for task in "${tasks[@]}"; do
     done
   done
   if [[ $mujoco == 1 ]]; then
-    for dir in "$out/$task"/*-s*; do
-      [[ -d $dir ]] || continue
+    for dir in "${finished[@]}"; do
       for s in 12345 777; do
         [[ -f $dir/mujoco-hard-200-seed$s.json ]] && continue
         # MuJoCo's block paths (a megabyte a set, not kept) judged by the Hard rule in Rust.
@@ -72,27 +93,25 @@ for task in "${tasks[@]}"; do
     echo
     echo "In our plant (the two held-out sets of 200 episodes):"
     echo
-    "$here/summarise_evals.py" "$out/$task"
+    "$here/summarise_evals.py" "$task_out"
     if [[ $mujoco == 1 ]]; then
       echo
       echo "In MuJoCo, on the same starts and goals:"
       echo
-      "$here/summarise_evals.py" "$out/$task" --prefix mujoco
+      "$here/summarise_evals.py" "$task_out" --prefix mujoco
     fi
-  } > "$out/$task/table.md"
+  } > "$task_out/table.md"
   {
     echo "# $task-hard: the runs of $task judged by the Hard rule, $steps env steps, seeds $seeds"
     echo
-    "$here/summarise_evals.py" "$out/$task" --prefix hard
+    "$here/summarise_evals.py" "$task_out" --prefix hard
     if [[ $mujoco == 1 ]]; then
       echo
       echo "In MuJoCo, on the same starts and goals (its block paths judged by fetch-sim's Hard rule):"
       echo
-      "$here/summarise_evals.py" "$out/$task" --prefix mujoco-hard
+      "$here/summarise_evals.py" "$task_out" --prefix mujoco-hard
     fi
-  } > "$out/$task/table-hard.md"
-  runs=()
-  for dir in "$out/$task"/*-s*; do [[ -d $dir ]] && runs+=("$dir"); done
-  "$bin" curves --out "$out/$task/curves.png" "${runs[@]}"
-  echo "$(date -u +%H:%M:%S) $task: $out/$task/table.md"
+  } > "$task_out/table-hard.md"
+  "$bin" curves --out "$task_out/curves.png" "${finished[@]}"
+  echo "$(date -u +%H:%M:%S) $task: $task_out/table.md"
 done
