@@ -52,6 +52,9 @@ else
 fi
 for task in "${tasks[@]}"; do
   task_out=$out/$task-$budget
+  # Pick & Place: success on the table's goals and on those in the air, apart.
+  split=()
+  [[ $task == fetch-pick-place ]] && split=(--air)
   variants=()
   for l in $learners; do variants+=("$l=--task $task --algo $l"); done
   if [[ ${TRAIN:-1} != 0 ]]; then
@@ -93,23 +96,23 @@ for task in "${tasks[@]}"; do
     echo
     echo "In our plant (the two held-out sets of 200 episodes):"
     echo
-    "$here/summarise_evals.py" "$task_out"
+    "$here/summarise_evals.py" "$task_out" "${split[@]}"
     if [[ $mujoco == 1 ]]; then
       echo
       echo "In MuJoCo, on the same starts and goals:"
       echo
-      "$here/summarise_evals.py" "$task_out" --prefix mujoco
+      "$here/summarise_evals.py" "$task_out" "${split[@]}" --prefix mujoco
     fi
   } > "$task_out/table.md"
   {
     echo "# $task-hard: the runs of $task judged by the Hard rule, $steps env steps, seeds $seeds"
     echo
-    "$here/summarise_evals.py" "$task_out" --prefix hard
+    "$here/summarise_evals.py" "$task_out" "${split[@]}" --prefix hard
     if [[ $mujoco == 1 ]]; then
       echo
       echo "In MuJoCo, on the same starts and goals (its block paths judged by fetch-sim's Hard rule):"
       echo
-      "$here/summarise_evals.py" "$task_out" --prefix mujoco-hard
+      "$here/summarise_evals.py" "$task_out" "${split[@]}" --prefix mujoco-hard
     fi
   } > "$task_out/table-hard.md"
   "$bin" curves --out "$task_out/curves.png" "${finished[@]}"

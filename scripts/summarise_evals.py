@@ -12,7 +12,9 @@ mean over the evaluation sets, each set equally weighted; the table gives mean �
 deviation over seeds, overall and by goal distance (near / middle / far thirds of a half turn),
 and every seed's own figure, so nothing is hidden behind the mean. `--prefix mujoco` reads
 mujoco-200-seedE.json instead: the same policies' episodes in MuJoCo
-(scripts/fetch_policy_mujoco.py).
+(scripts/fetch_policy_mujoco.py). `--air` (Pick & Place) adds success on the goals on the table
+and on those in the air, each episode's goal height read from eval-200-seedE.csv (every prefix's
+episode rows are those episodes, in that order).
 """
 import argparse
 import csv
@@ -55,11 +57,32 @@ def load_set(d, s, prefix="eval"):
 BINS = ("near", "middle", "far")
 
 
+def air_split(d, s, prefix):
+    """(success on table goals, success on goals in the air) of one set, or None."""
+    starts, rows = d / f"eval-200-seed{s}.csv", d / f"{prefix}-200-seed{s}.csv"
+    if not (starts.exists() and rows.exists()):
+        return None
+    with starts.open() as f:
+        goals = list(csv.DictReader(f))
+    with rows.open() as f:
+        ends = list(csv.DictReader(f))
+    if len(goals) != len(ends) or "goal_z" not in (goals[0] if goals else {}):
+        return None
+    # A goal in the air is raised above the block's resting height (the table goals sit at it).
+    air = [float(g["goal_z"]) > float(g["block_start_z"]) + 1e-3 for g in goals]
+    split = []
+    for want in (False, True):
+        v = [int(e["success"]) for e, a in zip(ends, air) if a == want]
+        split.append(statistics.fmean(v) if v else float("nan"))
+    return tuple(split)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sources", nargs="+", help="a results directory, or LABEL=RUN,RUN,...")
     p.add_argument("--sets", default="12345,777", help="evaluation seeds, comma-separated")
     p.add_argument("--prefix", default="eval", help="read PREFIX-200-seedE.json (eval; mujoco for the MuJoCo check)")
+    p.add_argument("--air", action="store_true", help="also success on table goals and on goals in the air")
     a = p.parse_args()
     sets = a.sets.split(",")
     runs = []
@@ -81,19 +104,27 @@ def main():
         row = {"all": statistics.fmean(e[0] for e in evals), "error": statistics.fmean(e[2] for e in evals)}
         for b in BINS:
             row[b] = statistics.fmean(e[1][b] for e in evals)
+        if a.air:
+            splits = [air_split(d, s, a.prefix) for s in sets]
+            if any(x is None for x in splits):
+                sys.exit(f"{d}: --air needs every set's {a.prefix} and eval episode CSVs, with goal heights")
+            row["table"] = statistics.fmean(x[0] for x in splits)
+            row["air"] = statistics.fmean(x[1] for x in splits)
         groups.setdefault(name, {})[seed] = row
     if not groups:
-        sys.exit(f"no evaluated runs under {a.results}")
+        sys.exit(f"no evaluated runs in {', '.join(a.sources)}")
     pct = lambda ms: f"{100 * ms[0]:.1f} ± {100 * ms[1]:.1f}"
-    print("| run | seeds | success | near | middle | far | final error (rad; m for Fetch) | per seed |")
-    print("|---|---|---|---|---|---|---|---|")
+    extra = " table goals | air goals |" if a.air else ""
+    print(f"| run | seeds | success | near | middle | far |{extra} final error (rad; m for Fetch) | per seed |")
+    print("|---|---|---|---|---|---|" + ("---|---|" if a.air else "") + "---|---|")
     for name, seeds in groups.items():
         col = lambda k: [seeds[s][k] for s in sorted(seeds)]
         per_seed = ", ".join(f"s{s}: {100 * seeds[s]['all']:.1f}" for s in sorted(seeds))
         err = mean_std(col("error"))
+        air = f" {pct(mean_std(col('table')))} | {pct(mean_std(col('air')))} |" if a.air else ""
         print(
             f"| {name} | {len(seeds)} | {pct(mean_std(col('all')))} | {pct(mean_std(col('near')))} "
-            f"| {pct(mean_std(col('middle')))} | {pct(mean_std(col('far')))} | {err[0]:.3f} ± {err[1]:.3f} | {per_seed} |"
+            f"| {pct(mean_std(col('middle')))} | {pct(mean_std(col('far')))} |{air} {err[0]:.3f} ± {err[1]:.3f} | {per_seed} |"
         )
 
 
