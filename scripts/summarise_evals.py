@@ -113,7 +113,8 @@ def main():
         groups.setdefault(name, {})[seed] = row
     if not groups:
         sys.exit(f"no evaluated runs in {', '.join(a.sources)}")
-    pct = lambda ms: f"{100 * ms[0]:.1f} ± {100 * ms[1]:.1f}"
+    # One seed has no spread: its figure alone.
+    pct = lambda ms: f"{100 * ms[0]:.1f}" + ("" if math.isnan(ms[1]) else f" ± {100 * ms[1]:.1f}")
     extra = " table goals | air goals |" if a.air else ""
     print(f"| run | seeds | success | near | middle | far |{extra} final error (rad; m for Fetch) | per seed |")
     print("|---|---|---|---|---|---|" + ("---|---|" if a.air else "") + "---|---|")
@@ -122,9 +123,10 @@ def main():
         per_seed = ", ".join(f"s{s}: {100 * seeds[s]['all']:.1f}" for s in sorted(seeds))
         err = mean_std(col("error"))
         air = f" {pct(mean_std(col('table')))} | {pct(mean_std(col('air')))} |" if a.air else ""
+        err = f"{err[0]:.3f}" + ("" if math.isnan(err[1]) else f" ± {err[1]:.3f}")
         print(
             f"| {name} | {len(seeds)} | {pct(mean_std(col('all')))} | {pct(mean_std(col('near')))} "
-            f"| {pct(mean_std(col('middle')))} | {pct(mean_std(col('far')))} |{air} {err[0]:.3f} ± {err[1]:.3f} | {per_seed} |"
+            f"| {pct(mean_std(col('middle')))} | {pct(mean_std(col('far')))} |{air} {err} | {per_seed} |"
         )
 
 
