@@ -189,7 +189,7 @@ impl Checkpoint {
     /// the previous one).
     pub fn save(&self, dir: &Path) -> Result<()> {
         let bytes = postcard::to_allocvec(self).context("encode checkpoint")?;
-        write_atomic(dir, CHECKPOINT_FILE, &bytes)?;
+        write_atomic(&dir.join(CHECKPOINT_FILE), &bytes)?;
         self.save_learner(dir)
     }
 
@@ -207,17 +207,24 @@ impl Checkpoint {
             last_eval: &self.last_eval,
         };
         let bytes = postcard::to_allocvec(&learner).context("encode the learner checkpoint")?;
-        write_atomic(dir, LEARNER_FILE, &bytes)
+        write_atomic(&dir.join(LEARNER_FILE), &bytes)
     }
 }
 
-fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
-    let tmp = dir.join(format!("{name}.tmp"));
+/// Writes `bytes` to `path` through `PATH.tmp`, synced before it is renamed into place, so a
+/// file that exists under its name is complete: a crash or a full disk leaves the previous one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut name = path
+        .file_name()
+        .with_context(|| format!("{} names no file", path.display()))?
+        .to_os_string();
+    name.push(".tmp");
+    let tmp = path.with_file_name(name);
     let mut f = fs::File::create(&tmp).with_context(|| format!("create {}", tmp.display()))?;
     f.write_all(bytes)
         .and_then(|_| f.sync_all())
         .with_context(|| format!("write {}", tmp.display()))?;
-    fs::rename(&tmp, dir.join(name)).with_context(|| format!("move {name} into place"))
+    fs::rename(&tmp, path).with_context(|| format!("move {} into place", path.display()))
 }
 
 /// The older layouts this build reads and brings forward: v13 (no gaps, a plant without its
@@ -465,6 +472,28 @@ mod tests {
     use super::*;
     use crate::learners::{Algo, LearnerConfig};
     use dclaw_sim::Task;
+
+    /// An atomic write replaces the file whole and leaves no temporary beside it; a path
+    /// that names no file, or a folder that is not there, is an error that names it, and
+    /// the file already there stays as it was.
+    #[test]
+    fn atomic_writes_replace_whole_files_or_nothing() {
+        let dir = std::env::temp_dir().join(format!("visa-ck-atomic-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("model.bin");
+        write_atomic(&path, b"first, longer contents").unwrap();
+        write_atomic(&path, b"second").unwrap();
+        assert_eq!(fs::read(&path).unwrap(), b"second");
+        let names: Vec<_> = fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["model.bin"]);
+        let err = format!("{:#}", write_atomic(&dir.join(".."), b"x").unwrap_err());
+        assert!(err.contains("names no file"), "{err}");
+        let err = format!("{:#}", write_atomic(&dir.join("absent/model.bin"), b"x").unwrap_err());
+        assert!(err.contains("absent/model.bin.tmp"), "{err}");
+        assert_eq!(fs::read(&path).unwrap(), b"second");
+        let _ = fs::remove_dir_all(&dir);
+    }
 
     /// A v13 checkpoint (a run from before the gaps), a v14 one (from before the plant's
     /// dead time) and a v15 one (from before the learner's widths, its episodes in the claw's

@@ -14,7 +14,7 @@ pub mod paths;
 pub mod robot_learn;
 pub mod train;
 
-pub use checkpoint::{Checkpoint, CHECKPOINT_FILE, CHECKPOINT_FORMAT, LEARNER_FILE};
+pub use checkpoint::{write_atomic, Checkpoint, CHECKPOINT_FILE, CHECKPOINT_FORMAT, LEARNER_FILE};
 pub use eval::{
     claw_angle, evaluate, evaluate_baseline, evaluate_episodes, evaluate_model, Baseline, DistanceBin, EpisodeOutcome,
     Evaluation,

@@ -205,19 +205,13 @@ fn report(
             Sim::Claw(_) => ("rad", "the valve", ["[0, π/3)", "[π/3, 2π/3)", "[2π/3, π]"]),
             Sim::Fetch(_) => ("m", "the block", ["[0, 0.1)", "[0.1, 0.2)", "[0.2, …)"]),
         };
-        match sim {
-            Sim::Claw(_) => println!(
-                "{task}: success {:.1}% (unit circle {:.1}%), mean final error {:.3} rad over {episodes} episodes",
-                100.0 * e.success,
-                100.0 * e.success_unit_circle,
-                e.final_error
-            ),
-            Sim::Fetch(_) => println!(
-                "{task}: success {:.1}%, mean final block-to-goal distance {:.3} m over {episodes} episodes",
-                100.0 * e.success,
-                e.final_error
-            ),
-        }
+        let fetch = matches!(sim, Sim::Fetch(_));
+        let distance = if fetch { "block-to-goal distance" } else { "error" };
+        println!(
+            "{task}: success {}, mean final {distance} {:.3} {unit} over {episodes} episodes",
+            success_text(&e, fetch, 0),
+            e.final_error
+        );
         for ((bin, b), range) in bins.iter().zip(thirds) {
             if b.episodes == 0 {
                 println!("  {:<6} goal {range:<12} {unit} from {from}: no episodes", bin.name());

@@ -184,6 +184,19 @@ fn fitted_stage_steps(plant_from_logs: bool, sim_steps: Option<u64>) -> Result<u
 }
 
 /// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
+/// An evaluation's success as people read it, right-aligned in `width` columns: the claw's
+/// with its unit-circle reading beside it (docs/dclaw.md), Fetch's alone, since its errors
+/// are metres and the unit-circle test means nothing there.
+fn success_text(e: &run::Evaluation, fetch: bool, width: usize) -> String {
+    let success = 100.0 * e.success;
+    if fetch {
+        format!("{success:>width$.1}%")
+    } else {
+        let unit_circle = 100.0 * e.success_unit_circle;
+        format!("{success:>width$.1}% (unit circle {unit_circle:>width$.1}%)")
+    }
+}
+
 fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
@@ -219,23 +232,11 @@ impl run::Progress for Bar {
 
     fn evaluation(&mut self, row: &run::MetricsRow) {
         self.last_eval = format!("eval {:.0}%", 100.0 * row.eval.success);
-        let (success, error) = if self.fetch {
-            (
-                format!("success {:>5.1}%", 100.0 * row.eval.success),
-                format!("final error {:.3} m", row.eval.final_error),
-            )
-        } else {
-            (
-                format!(
-                    "success {:>5.1}% (unit circle {:>5.1}%)",
-                    100.0 * row.eval.success,
-                    100.0 * row.eval.success_unit_circle
-                ),
-                format!("final error {:.3} rad", row.eval.final_error),
-            )
-        };
+        let success = success_text(&row.eval, self.fetch, 5);
+        let unit = if self.fetch { "m" } else { "rad" };
+        let error = format!("final error {:.3} {unit}", row.eval.final_error);
         self.bar.println(format!(
-            "env steps {:>8}  updates {:>8}  {:>6.0} s  {success}  {error}  critic acc {:.2}",
+            "env steps {:>8}  updates {:>8}  {:>6.0} s  success {success}  {error}  critic acc {:.2}",
             row.env_steps, row.updates, row.wall_s, row.stats.accuracy
         ));
     }

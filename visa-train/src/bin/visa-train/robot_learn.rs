@@ -4,6 +4,7 @@ use std::process::Command as Process;
 
 use super::*;
 use visa_train::run::robot_learn::{self, Layout, RobotLearnConfig, Step};
+use visa_train::run::write_atomic;
 
 /// The arguments of `visa-train robot-learn`.
 #[derive(clap::Args, Debug)]
@@ -89,13 +90,6 @@ fn runtime_binary(given: &Option<PathBuf>) -> PathBuf {
         Some(p) if p.exists() => p,
         _ => PathBuf::from("visa-runtime"),
     }
-}
-
-/// Writes `bytes` to `path` through a temporary file, so a file that exists is complete.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("rename {}", tmp.display()))
 }
 
 /// Moves a directory a failed or interrupted step left behind out of the way (its logs stay

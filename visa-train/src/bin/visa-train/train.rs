@@ -269,17 +269,9 @@ pub(crate) fn run(args: &Args) -> Result<()> {
         AnyTask::Fetch(_) => String::new(),
     };
     if let Some(e) = run.state.last_eval {
-        let (success, unit) = match run.state.config.sim()? {
-            Sim::Claw(_) => (
-                format!(
-                    "{:.1}% (unit circle {:.1}%)",
-                    100.0 * e.success,
-                    100.0 * e.success_unit_circle
-                ),
-                "rad",
-            ),
-            Sim::Fetch(_) => (format!("{:.1}%", 100.0 * e.success), "m"),
-        };
+        let fetch = matches!(run.state.config.sim()?, Sim::Fetch(_));
+        let success = success_text(&e, fetch, 0);
+        let unit = if fetch { "m" } else { "rad" };
         println!(
             "final: success {success}, final error {:.3} {unit} over {} episodes; {} env steps, {} updates",
             e.final_error,
