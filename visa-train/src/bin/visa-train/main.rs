@@ -183,7 +183,6 @@ fn fitted_stage_steps(plant_from_logs: bool, sim_steps: Option<u64>) -> Result<u
     }
 }
 
-/// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
 /// An evaluation's success as people read it, right-aligned in `width` columns: the claw's
 /// with its unit-circle reading beside it (docs/dclaw.md), Fetch's alone, since its errors
 /// are metres and the unit-circle test means nothing there.
@@ -197,6 +196,7 @@ fn success_text(e: &run::Evaluation, fetch: bool, width: usize) -> String {
     }
 }
 
+/// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
 fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
