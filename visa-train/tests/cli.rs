@@ -358,7 +358,14 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     assert_eq!(text.lines().count(), 13);
     let out = run(&["eval", d, "--episodes", "4", "--task", "fetch-pick-place-hard"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("fetch-pick-place-hard: success"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("fetch-pick-place-hard: success"), "{text}");
+    // Fetch's errors are metres from the block to the goal, with no unit-circle reading.
+    assert!(
+        text.contains("block-to-goal distance") && text.contains(" m over 4 episodes"),
+        "{text}"
+    );
+    assert!(!text.contains("unit circle") && !text.contains("rad"), "{text}");
 
     // Baselines: zero actions leave the block where it is (their episodes go to MuJoCo below).
     let zero_csv = tmp("fetch-zero-episodes.csv");
@@ -979,6 +986,20 @@ fn train_eval_export_and_curves_through_the_binary() {
     assert_eq!(v["by_distance"]["far"]["success"], v["success"], "{v}");
     for bin in ["near", "middle"] {
         assert_eq!(v["by_distance"][bin]["episodes"], 0, "{v}");
+    }
+    // The printout: the claw's success with its unit-circle reading, errors in radians, a
+    // line per goal-distance bin.
+    let out = run(&["eval", d, "--episodes", "3"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed = String::from_utf8_lossy(&out.stdout);
+    for want in [
+        "dclaw-turn-fixed: success",
+        "(unit circle",
+        "mean final error",
+        " rad over 3 episodes",
+        "near   goal [0, π/3)",
+    ] {
+        assert!(printed.contains(want), "{want:?} in {printed}");
     }
     // The per-episode rows are the episodes behind the summary: same count, same means; on
     // Turn Fixed every episode starts at 0 with the target at π.

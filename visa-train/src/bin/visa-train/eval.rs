@@ -201,12 +201,17 @@ fn report(
             serde_json::json!({"task": task.name(), "episodes": episodes, "success": e.success, "success_unit_circle": e.success_unit_circle, "final_error": e.final_error, "by_distance": by_distance})
         );
     } else {
-        let (unit, from, thirds) = match sim {
-            Sim::Claw(_) => ("rad", "the valve", ["[0, π/3)", "[π/3, 2π/3)", "[2π/3, π]"]),
-            Sim::Fetch(_) => ("m", "the block", ["[0, 0.1)", "[0.1, 0.2)", "[0.2, …)"]),
-        };
         let fetch = matches!(sim, Sim::Fetch(_));
-        let distance = if fetch { "block-to-goal distance" } else { "error" };
+        let unit = error_unit(fetch);
+        let (from, distance, thirds) = if fetch {
+            (
+                "the block",
+                "block-to-goal distance",
+                ["[0, 0.1)", "[0.1, 0.2)", "[0.2, …)"],
+            )
+        } else {
+            ("the valve", "error", ["[0, π/3)", "[π/3, 2π/3)", "[2π/3, π]"])
+        };
         println!(
             "{task}: success {}, mean final {distance} {:.3} {unit} over {episodes} episodes",
             success_text(&e, fetch, 0),

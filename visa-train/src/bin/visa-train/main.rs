@@ -196,6 +196,16 @@ fn success_text(e: &run::Evaluation, fetch: bool, width: usize) -> String {
     }
 }
 
+/// The unit of an evaluation's final error: the valve's radians, or metres from the block to
+/// Fetch's goal.
+fn error_unit(fetch: bool) -> &'static str {
+    if fetch {
+        "m"
+    } else {
+        "rad"
+    }
+}
+
 /// A progress bar counting `unit`s, with elapsed time and an estimate of the time left.
 fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(total);
@@ -233,8 +243,7 @@ impl run::Progress for Bar {
     fn evaluation(&mut self, row: &run::MetricsRow) {
         self.last_eval = format!("eval {:.0}%", 100.0 * row.eval.success);
         let success = success_text(&row.eval, self.fetch, 5);
-        let unit = if self.fetch { "m" } else { "rad" };
-        let error = format!("final error {:.3} {unit}", row.eval.final_error);
+        let error = format!("final error {:.3} {}", row.eval.final_error, error_unit(self.fetch));
         self.bar.println(format!(
             "env steps {:>8}  updates {:>8}  {:>6.0} s  success {success}  {error}  critic acc {:.2}",
             row.env_steps, row.updates, row.wall_s, row.stats.accuracy

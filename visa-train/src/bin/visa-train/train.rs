@@ -271,7 +271,7 @@ pub(crate) fn run(args: &Args) -> Result<()> {
     if let Some(e) = run.state.last_eval {
         let fetch = matches!(run.state.config.sim()?, Sim::Fetch(_));
         let success = success_text(&e, fetch, 0);
-        let unit = if fetch { "m" } else { "rad" };
+        let unit = error_unit(fetch);
         println!(
             "final: success {success}, final error {:.3} {unit} over {} episodes; {} env steps, {} updates",
             e.final_error,
