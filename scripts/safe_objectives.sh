@@ -11,6 +11,8 @@
 # Runs go in two lanes of one thread each (RAYON_NUM_THREADS=1): on the project's 2-core VMs
 # two one-thread learners make 1.5x the updates of one two-thread learner (visa-train/PERF.md).
 # The results do not depend on the thread count. BIN picks the binary (default: the release build).
+# KEEP_CHECKPOINTS=1 keeps each finished run's checkpoint.bin (tens of MB, ignored by git), so
+# that it can be continued to a longer budget (`train --resume DIR --env-steps N`) or fine-tuned.
 set -euo pipefail
 out=$1 steps=$2 seeds=$3
 shift 3
@@ -38,7 +40,8 @@ run_one() {
     "$bin" eval "$dir" --episodes 200 --seed $es --json --episodes-csv "$dir/eval-200-seed$es.csv" > "$dir/eval-200-seed$es.json.tmp"
     mv "$dir/eval-200-seed$es.json.tmp" "$dir/eval-200-seed$es.json"
   done
-  rm -f "$dir/checkpoint.bin" "$dir.log"
+  [[ -n ${KEEP_CHECKPOINTS:-} ]] || rm -f "$dir/checkpoint.bin"
+  rm -f "$dir.log"
 }
 lane() {
   local k=$1 i

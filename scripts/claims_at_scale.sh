@@ -1,0 +1,95 @@
+#!/usr/bin/env bash
+# Issue 23, item 4: every row still missing at working scale, as one resumable queue, in the
+# order the claims need them (each step two one-thread lanes, scripts/safe_objectives.sh):
+#
+#   1. C-learning and GCBC once each (seed 0) on Turn at 1.2M, the main job's budget, for the
+#      robot-tasks figure: OUT/robot-tasks/turn-1200k.
+#   2. The augmentation ablation (the paper's Fig. 6): ViSA with its default objective and each
+#      of the six hindsight distributions, Turn at 600k, seeds 0-2: OUT/augmentation/turn-600k.
+#      Its checkpoints are kept: `strong` is the default ViSA, and step 3 continues it.
+#   3. Every objective on Turn at 1.2M, seeds 0-2, all on this simulator (MuJoCo's contact
+#      sets, since 2026-12-21; results/safe-objectives/turn-1200k's runs predate them):
+#      ViSA `boosted` (the default; step 2's `strong` runs continued from 600k to 1.2M),
+#      `ours`, `conditional`, `factorcl`, CRL (CPC) and CRL (NCE):
+#      OUT/safe-objectives/turn-1200k-contact-sets. CRL (CPC) seed 2 is
+#      results/sim-to-real/fitted/sources/crl-cpc-s2 (this simulator, the same command), copied
+#      rather than retrained. Checkpoints are kept: these are issue 24's ViSA and CRL sources.
+#   4. The objectives not yet run on Screw at 500k, seeds 0-2 (CRL (CPC) and ViSA `boosted` are
+#      results/gamma-sweep/screw-500k's γ = 0.99 runs, this simulator): `ours`, `conditional`,
+#      `factorcl` and CRL (NCE): OUT/safe-objectives/screw-500k.
+#
+#   scripts/claims_at_scale.sh [OUT]        # default OUT = results
+#
+# On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k) and
+# a Screw run about 40 min at 500k: about 24 hours for the whole queue. Each step ends with a
+# table.md (scripts/summarise_evals.py) and curves.png per folder. Stopped runs continue from
+# their last checkpoint (every 100k steps) when it is run again; never run two copies at once.
+# BIN picks the binary (default the release build: copy it elsewhere first if you will rebuild
+# meanwhile); AUG_STEPS, BASE_STEPS, SCREW_STEPS and SEEDS change the budgets and seeds.
+set -euo pipefail
+out=${1:-results}
+bin=${BIN:-target/release/visa-train}
+here=$(dirname "$0")
+seeds=${SEEDS:-0 1 2}
+turn="--task dclaw-turn-uniform"
+screw="--task dclaw-screw-random"
+base_steps=${BASE_STEPS:-1200000}
+# table DIR [summarise_evals.py groups...]: DIR/table.md (every NAME-sS under DIR unless groups
+# are named) and DIR/curves.png.
+table() {
+  local dir=$1
+  shift
+  {
+    echo "# $(basename "$(dirname "$dir")") $(basename "$dir"): success on the two held-out sets of 200 episodes"
+    echo
+    "$here/summarise_evals.py" "${@:-$dir}"
+  } > "$dir/table.md"
+  "$bin" curves --out "$dir/curves.png" "$dir"/*-s?
+}
+
+base=$out/robot-tasks/turn-1200k
+BIN=$bin "$here/safe_objectives.sh" "$base" "$base_steps" 0 \
+  "c-learning=$turn --algo c-learning" "gcbc=$turn --algo gcbc"
+table "$base"
+
+aug=$out/augmentation/turn-600k
+variants=()
+for a in strong weak middle random-time random-goal only-augment; do
+  variants+=("$a=$turn --algo visa --aug $a")
+done
+KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "${variants[@]}"
+table "$aug"
+
+objectives=$out/safe-objectives/turn-1200k-contact-sets
+mkdir -p "$objectives"
+for s in $seeds; do
+  # A finished `strong` run of step 2 is the first 600k steps of `boosted`: the same command,
+  # seed and simulator (no schedule depends on the budget), so it is continued, not redone.
+  from=$aug/strong-s$s to=$objectives/boosted-s$s
+  if [[ ! -e $to && -f $from/checkpoint.bin ]]; then
+    mkdir -p "$to.tmp"
+    cp -r "$from/." "$to.tmp/"
+    rm -f "$to.tmp"/eval-* "$to.tmp/policy.visa" "$to.tmp/curve.png"
+    mv "$to.tmp" "$to"
+  fi
+done
+crl2=results/sim-to-real/fitted/sources/crl-cpc-s2
+if [[ " $seeds " == *" 2 "* && ! -e $objectives/crl-cpc-s2 && -f $crl2/eval-200-seed777.json ]]; then
+  cp -r "$crl2" "$objectives/crl-cpc-s2"
+fi
+KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
+  "boosted=$turn --algo visa" "ours=$turn --algo visa --safe ours" "crl-cpc=$turn --algo crl-cpc" \
+  "crl-nce=$turn --algo crl-nce" "conditional=$turn --algo visa --safe conditional" \
+  "factorcl=$turn --algo visa --safe factorcl"
+table "$objectives"
+
+screw_dir=$out/safe-objectives/screw-500k
+BIN=$bin "$here/safe_objectives.sh" "$screw_dir" "${SCREW_STEPS:-500000}" "$seeds" \
+  "ours=$screw --algo visa --safe ours" "crl-nce=$screw --algo crl-nce" \
+  "conditional=$screw --algo visa --safe conditional" "factorcl=$screw --algo visa --safe factorcl"
+gamma=results/gamma-sweep/screw-500k
+list() { local p=$1 s r=(); for s in $seeds; do r+=("$p-s$s"); done; local IFS=,; echo "${r[*]}"; }
+table "$screw_dir" "CRL (CPC)=$(list "$gamma/crl-cpc-g0.99")" "ViSA boosted=$(list "$gamma/visa-g0.99")" \
+  "ViSA ours=$(list "$screw_dir/ours")" "CRL (NCE)=$(list "$screw_dir/crl-nce")" \
+  "ViSA conditional=$(list "$screw_dir/conditional")" "ViSA factorcl=$(list "$screw_dir/factorcl")"
+echo "$(date -u +%H:%M:%S) done: $base, $aug, $objectives, $screw_dir (table.md each)"
