@@ -9,8 +9,8 @@
 #      Its checkpoints are kept: `strong` is the default ViSA, and step 3 continues it.
 #   3. Every objective on Turn at 1.2M, seeds 0-2, all on this simulator (MuJoCo's contact
 #      sets, since 2026-12-21; results/safe-objectives/turn-1200k's runs predate them):
-#      ViSA `boosted` (the default; step 2's `strong` runs continued from 600k to 1.2M),
-#      `ours`, `conditional`, `factorcl`, CRL (CPC) and CRL (NCE):
+#      first ViSA `boosted` (the default; step 2's `strong` runs continued from 600k to 1.2M)
+#      and CRL (CPC), then `ours`, CRL (NCE), `conditional` and `factorcl`:
 #      OUT/safe-objectives/turn-1200k-contact-sets. CRL (CPC) seed 2 is
 #      results/sim-to-real/fitted/sources/crl-cpc-s2 (this simulator, the same command), copied
 #      rather than retrained. Checkpoints are kept: these are issue 24's ViSA and CRL sources.
@@ -77,10 +77,13 @@ crl2=results/sim-to-real/fitted/sources/crl-cpc-s2
 if [[ " $seeds " == *" 2 "* && ! -e $objectives/crl-cpc-s2 && -f $crl2/eval-200-seed777.json ]]; then
   cp -r "$crl2" "$objectives/crl-cpc-s2"
 fi
+# The two learners issue 24 starts from first, so that its sources exist before the rest.
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
-  "boosted=$turn --algo visa" "ours=$turn --algo visa --safe ours" "crl-cpc=$turn --algo crl-cpc" \
-  "crl-nce=$turn --algo crl-nce" "conditional=$turn --algo visa --safe conditional" \
-  "factorcl=$turn --algo visa --safe factorcl"
+  "boosted=$turn --algo visa" "crl-cpc=$turn --algo crl-cpc"
+table "$objectives"
+KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
+  "ours=$turn --algo visa --safe ours" "crl-nce=$turn --algo crl-nce" \
+  "conditional=$turn --algo visa --safe conditional" "factorcl=$turn --algo visa --safe factorcl"
 table "$objectives"
 
 screw_dir=$out/safe-objectives/screw-500k
