@@ -9,11 +9,12 @@
 #      Its checkpoints are kept: `strong` is the default ViSA, and step 3 continues it.
 #   3. Every objective on Turn at 1.2M, seeds 0-2, all on this simulator (MuJoCo's contact
 #      sets, since 2026-12-21; results/safe-objectives/turn-1200k's runs predate them):
-#      first ViSA `boosted` (the default; step 2's `strong` runs continued from 600k to 1.2M)
-#      and CRL (CPC), then `ours`, CRL (NCE), `conditional` and `factorcl`:
-#      OUT/safe-objectives/turn-1200k-contact-sets. CRL (CPC) seed 2 is
-#      results/sim-to-real/fitted/sources/crl-cpc-s2 (this simulator, the same command), copied
-#      rather than retrained. Checkpoints are kept: these are issue 24's ViSA and CRL sources.
+#      first ViSA `boosted` (the default) and CRL (CPC), then `ours`, CRL (NCE), `conditional`
+#      and `factorcl`: OUT/safe-objectives/turn-1200k-contact-sets. Runs of the same command on
+#      this simulator whose learner is committed are copied, not retrained
+#      (results/main-job/new-plant/boosted-s2, results/sim-to-real/fitted/sources/crl-cpc-s2);
+#      the other `boosted` seeds continue step 2's `strong` runs from 600k. Checkpoints are
+#      kept: these are issue 24's ViSA and CRL sources.
 #   4. The objectives not yet run on Screw at 500k, seeds 0-2 (CRL (CPC) and ViSA `boosted` are
 #      results/gamma-sweep/screw-500k's γ = 0.99 runs, this simulator): `ours`, `conditional`,
 #      `factorcl` and CRL (NCE): OUT/safe-objectives/screw-500k.
@@ -62,9 +63,15 @@ table "$aug"
 
 objectives=$out/safe-objectives/turn-1200k-contact-sets
 mkdir -p "$objectives"
+# reuse DIR RUN: RUN, a finished run of DIR's command and seed on this simulator whose learner
+# is committed, stands for DIR rather than being trained again.
+reuse() { [[ -e $1 || ! -f $2/learner.bin || ! -f $2/eval-200-seed777.json ]] || cp -r "$2" "$1"; }
 for s in $seeds; do
-  # A finished `strong` run of step 2 is the first 600k steps of `boosted`: the same command,
-  # seed and simulator (no schedule depends on the budget), so it is continued, not redone.
+  reuse "$objectives/boosted-s$s" "results/main-job/new-plant/boosted-s$s"
+  reuse "$objectives/crl-cpc-s$s" "results/sim-to-real/fitted/sources/crl-cpc-s$s"
+  # Otherwise a finished `strong` run of step 2 is the first 600k steps of `boosted`: the same
+  # command, seed and simulator, row for row (no schedule depends on the budget), so it is
+  # continued, not redone. Its evaluations at 1.2M must then equal results/main-job/new-plant's.
   from=$aug/strong-s$s to=$objectives/boosted-s$s
   if [[ ! -e $to && -f $from/checkpoint.bin ]]; then
     mkdir -p "$to.tmp"
@@ -73,10 +80,6 @@ for s in $seeds; do
     mv "$to.tmp" "$to"
   fi
 done
-crl2=results/sim-to-real/fitted/sources/crl-cpc-s2
-if [[ " $seeds " == *" 2 "* && ! -e $objectives/crl-cpc-s2 && -f $crl2/eval-200-seed777.json ]]; then
-  cp -r "$crl2" "$objectives/crl-cpc-s2"
-fi
 # The two learners issue 24 starts from first, so that its sources exist before the rest.
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
   "boosted=$turn --algo visa" "crl-cpc=$turn --algo crl-cpc"
