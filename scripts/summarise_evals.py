@@ -89,7 +89,10 @@ def main():
     for src in a.sources:
         if "=" in src:
             label, dirs = src.split("=", 1)
-            runs += [(label, i, Path(d)) for i, d in enumerate(dirs.split(","))]
+            for i, d in enumerate(dirs.split(",")):
+                # A run directory named NAME-sS is seed S; any other counts in the order given.
+                m = re.fullmatch(r".+-s(\d+)", Path(d).name)
+                runs.append((label, int(m.group(1)) if m else i, Path(d)))
         else:
             for d in sorted(Path(src).iterdir()):
                 m = re.fullmatch(r"(.+)-s(\d+)", d.name)
@@ -110,7 +113,10 @@ def main():
                 sys.exit(f"{d}: --air needs every set's {a.prefix} and eval episode CSVs, with goal heights")
             row["table"] = statistics.fmean(x[0] for x in splits)
             row["air"] = statistics.fmean(x[1] for x in splits)
-        groups.setdefault(name, {})[seed] = row
+        group = groups.setdefault(name, {})
+        if seed in group:
+            sys.exit(f"{name}: two runs of seed {seed} ({d} and one before it); give each seed once")
+        group[seed] = row
     if not groups:
         sys.exit(f"no evaluated runs in {', '.join(a.sources)}")
     # One seed has no spread: its figure alone.
