@@ -69,9 +69,10 @@ reuse() { [[ -e $1 || ! -f $2/learner.bin || ! -f $2/eval-200-seed777.json ]] ||
 for s in $seeds; do
   reuse "$objectives/boosted-s$s" "results/main-job/new-plant/boosted-s$s"
   reuse "$objectives/crl-cpc-s$s" "results/sim-to-real/fitted/sources/crl-cpc-s$s"
-  # Otherwise a finished `strong` run of step 2 is the first 600k steps of `boosted`: the same
-  # command, seed and simulator, row for row (no schedule depends on the budget), so it is
-  # continued, not redone. Its evaluations at 1.2M must then equal results/main-job/new-plant's.
+  # Otherwise a finished `strong` run of step 2 is `boosted`'s command, seed and simulator for
+  # 600k steps (no schedule depends on the budget), so it is continued, not redone. Not bit for
+  # bit results/main-job/new-plant's run of that seed: the 600k run's last iteration is cut to
+  # its budget, so the two part there (a run of the same recipe and seed, not a copy).
   from=$aug/strong-s$s to=$objectives/boosted-s$s
   if [[ ! -e $to && -f $from/checkpoint.bin ]]; then
     mkdir -p "$to.tmp"
