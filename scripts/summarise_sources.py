@@ -49,6 +49,14 @@ def fmt(xs, signed=False):
     return m if len(xs) == 1 else f"{m} ± {statistics.stdev(xs):.1f}"
 
 
+def ratios(xs):
+    """Mean ± sample std of ratios, two decimals."""
+    if not xs:
+        return "—"
+    m = statistics.fmean(xs)
+    return f"{m:.2f}" if len(xs) == 1 else f"{m:.2f} ± {statistics.stdev(xs):.2f}"
+
+
 def one(x, signed=False):
     return "—" if x is None else f"{x:{'+' if signed else ''}.1f}"
 
@@ -101,8 +109,8 @@ def main():
     print("## Per learner and claw, over seeds (mean ± sample std)")
     print()
     print("| learner | claw | seeds | pre-trained (%) | adapted (%) | change (points) | ÷ nominal sim, pre-trained "
-          "| nominal claw change after adapting |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| ÷ true-plant sim, pre-trained | nominal claw change after adapting |")
+    print("|---|---|---|---|---|---|---|---|---|")
     groups = {}
     for learner, seed, claw, f in units:
         groups.setdefault((claw, learner), []).append(f)
@@ -110,15 +118,13 @@ def main():
     for (claw, learner), fs in sorted(groups.items()):
         ch = [f["after"] - f["before"] for f in fs if f["after"] is not None and f["before"] is not None]
         ratio = [f["before"] / f["nominal_sim"] for f in fs if f["before"] is not None and f["nominal_sim"]]
+        truth = [f["before"] / f["truth_sim"] for f in fs if f["before"] is not None and f["truth_sim"]]
         nom = [f["nominal_after"] - f["nominal_before"] for f in fs
                if f.get("nominal_after") is not None and f.get("nominal_before") is not None]
         after[(claw, learner)] = [f["after"] for f in fs if f["after"] is not None]
-        r = "—"
-        if ratio:
-            m = statistics.fmean(ratio)
-            r = f"{m:.2f}" if len(ratio) == 1 else f"{m:.2f} ± {statistics.stdev(ratio):.2f}"
+        r, t = ratios(ratio), ratios(truth)
         print(f"| {learner} | {claw} | {len(fs)} | {fmt([f['before'] for f in fs])} | {fmt([f['after'] for f in fs])} "
-              f"| {fmt(ch, True)} | {r} | {fmt(nom, True) if nom else '—'} |")
+              f"| {fmt(ch, True)} | {r} | {t} | {fmt(nom, True) if nom else '—'} |")
     learners = sorted({k[1] for k in after})
     if "visa" in learners and "crl-cpc" in learners:
         print()
