@@ -17,7 +17,10 @@
 #
 # Without levers it measures: default (2000 updates, --sim-mix 0.5), critic-warmup
 # (--critic-warmup 1000), bc (--bc 0.5), sim-mix-0.9, logs-only (--sim-mix 0), slow-actor
-# (--lr-actor 3e-5), as-visa (--algo visa). Resumable: finished steps are kept.
+# (--lr-actor 3e-5), as-visa (--algo visa), and the update count and critic rate: few-updates
+# (--updates 500), many-updates (--updates 8000), slow-critic (--lr-critic 3e-5). Relabelling
+# is not a lever: the learner's sampler already gives every logged row the goals of its own
+# future states and of the other rows. Resumable: finished steps are kept.
 # Writes OUT/logs/ (the collection), OUT/LEVER/ (each fine-tuned run) and OUT/levers.csv:
 #   lever,claw,episodes,successes,mean_final_error
 set -euo pipefail
@@ -37,7 +40,8 @@ if [[ ${levers[*]:-} == none ]]; then
     levers=()
 elif [[ ${#levers[@]} -eq 0 ]]; then
     levers=("default=" "critic-warmup=--critic-warmup 1000" "bc=--bc 0.5" "sim-mix-0.9=--sim-mix 0.9"
-        "logs-only=--sim-mix 0" "slow-actor=--lr-actor 3e-5" "as-visa=--algo visa")
+        "logs-only=--sim-mix 0" "slow-actor=--lr-actor 3e-5" "as-visa=--algo visa"
+        "few-updates=--updates 500" "many-updates=--updates 8000" "slow-critic=--lr-critic 3e-5")
 fi
 # shellcheck source=scripts/claws.sh
 source scripts/claws.sh
