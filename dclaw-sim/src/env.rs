@@ -37,6 +37,12 @@ pub struct EnvConfig {
     /// The sim-to-real gaps drawn at each reset, on top of the plant (and of
     /// `random_dynamics`); none by default.
     pub gaps: Gaps,
+    /// Where every episode's finger joints start, rad, in place of the task's draw (None: the
+    /// task's). The robot's runtime starts every episode at the reset pose, where the
+    /// simulator's Turn draws the fingers uniformly; this puts a simulated episode where the
+    /// robot's would be. The task still makes its draw, so the valve, the goal and the gaps
+    /// are those of the same seed either way: episodes stay paired.
+    pub finger_start: Option<[f64; JOINTS]>,
 }
 
 /// The identified (or nominal) plant parameters an environment is centred on.
@@ -115,6 +121,7 @@ impl EnvConfig {
             horizon: task.episode_len(),
             plant: PlantCentre::default(),
             gaps: Gaps::NONE,
+            finger_start: None,
         }
     }
 }
@@ -286,7 +293,10 @@ impl Env {
             self.config.plant.params()
         };
         let limits: [(f64, f64); JOINTS] = core::array::from_fn(|i| (self.transform.min[i], self.transform.max[i]));
-        let start = self.config.task.sample_start(&mut self.rng, &limits);
+        let mut start = self.config.task.sample_start(&mut self.rng, &limits);
+        if let Some(q) = self.config.finger_start {
+            start.joints = q;
+        }
         // Drawn after the start, so an episode's start and goal do not depend on the gaps:
         // evaluations with and without them are paired episode for episode.
         self.gaps = if self.config.gaps.any() {

@@ -278,3 +278,29 @@ fn a_plant_dead_time_holds_each_target_back() {
     let err = too_late.check().unwrap_err();
     assert!(err.contains("plant.delay 600 ms"), "{err}");
 }
+
+/// A fixed finger start replaces only the task's draw of the fingers: the valve, the goal (and
+/// so every episode's pairing) are the same seed's, and the fingers start where asked.
+#[test]
+fn a_finger_start_moves_only_the_fingers() {
+    let pose = visa_runtime::contract::RESET_POSE;
+    let mut drawn = Env::new(EnvConfig::new(Task::TurnUniform));
+    let mut fixed = Env::new(EnvConfig {
+        finger_start: Some(pose),
+        ..EnvConfig::new(Task::TurnUniform)
+    });
+    for seed in 0..20 {
+        let (a, b) = (drawn.reset(seed), fixed.reset(seed));
+        assert_eq!(a.achieved_goal, b.achieved_goal, "seed {seed}: the valve");
+        assert_eq!(a.desired_goal, b.desired_goal, "seed {seed}: the goal");
+        for (j, q) in pose.iter().enumerate() {
+            assert!(
+                (f64::from(b.state[j]) - q).abs() < 2e-3,
+                "seed {seed}, joint {j}: {} not {q}",
+                b.state[j]
+            );
+        }
+        let off = (0..9).map(|j| (a.state[j] - b.state[j]).abs()).fold(0.0f32, f32::max);
+        assert!(off > 0.05, "seed {seed}: Turn's own draw puts the fingers elsewhere");
+    }
+}

@@ -391,6 +391,12 @@ fn a_fetch_task_trains_evaluates_and_renders_through_the_binary() {
     }
     let out = run(&["eval", "--baseline", "random"]);
     assert!(!out.status.success(), "--baseline needs --task");
+    let out = run(&["eval", d, "--episodes", "1", "--reset-pose"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--reset-pose are the claw's"),
+        "{err}"
+    );
     let out = run(&["eval", d, "--baseline", "random", "--task", "fetch-push"]);
     assert!(!out.status.success(), "a run or a baseline, not both");
 
@@ -1025,6 +1031,31 @@ fn train_eval_export_and_curves_through_the_binary() {
         let miss = visa_runtime::contract::wrap_angle(r[3] - r[9]).abs();
         assert!((miss - r[5]).abs() < 1e-4, "{text}");
     }
+    // `--reset-pose` starts the fingers where the robot's runtime does. Turn Fixed starts
+    // there already, so nothing changes; on Turn Uniform (fingers drawn) the episodes keep
+    // their valve starts and goals, pairing the two evaluations episode for episode.
+    let out = run(&["eval", d, "--episodes", "3", "--json", "--reset-pose"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let same: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(same, v, "Turn Fixed already starts at the reset pose");
+    let starts = |extra: &[&str]| {
+        let f = dir.join("uniform-episodes.csv");
+        let mut args = vec!["eval", d, "--episodes", "4", "--task", "dclaw-turn-uniform"];
+        args.extend(["--episodes-csv", f.to_str().unwrap()]);
+        args.extend(extra);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let rows: Vec<String> = std::fs::read_to_string(&f)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').take(3).collect::<Vec<_>>().join(","))
+            .collect();
+        rows
+    };
+    let (drawn, reset) = (starts(&[]), starts(&["--reset-pose"]));
+    assert_eq!(drawn.len(), 4);
+    assert_eq!(drawn, reset, "seed, valve start and goal of each episode");
     let model = dir.join("int8.visa");
     let out = run(&["export", d, "--out", model.to_str().unwrap(), "--dtype", "int8"]);
     let text = String::from_utf8_lossy(&out.stdout);

@@ -19,7 +19,7 @@ pub(crate) struct Args {
     /// included: a CSV of `seed,step,block_x,block_y,block_z,goal_x,goal_y,goal_z`, the
     /// reset's row and one after each of the 50 actions per episode. Needs --task; the
     /// episodes are the file's.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["dir", "baseline", "episodes", "seed", "random_dynamics", "robust", "gaps", "plant"], requires = "task")]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["dir", "baseline", "episodes", "seed", "random_dynamics", "robust", "gaps", "plant", "reset_pose"], requires = "task")]
     pub(crate) paths: Option<PathBuf>,
     /// Episodes.
     #[arg(long, default_value_t = 50)]
@@ -42,6 +42,11 @@ pub(crate) struct Args {
     /// plant; for a model file, ROBEL's nominal plant).
     #[arg(long)]
     pub(crate) plant: Option<PathBuf>,
+    /// Start every episode's fingers at the reset pose, as visa-runtime does on the robot (the
+    /// simulator's Turn draws them uniformly); the valve, the goal and any gaps are the same
+    /// seed's either way, so the two evaluations pair episode for episode.
+    #[arg(long)]
+    pub(crate) reset_pose: bool,
     /// Seed of the evaluation episodes.
     #[arg(long, default_value_t = 12345)]
     pub(crate) seed: u64,
@@ -72,6 +77,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         robust,
         gaps,
         plant,
+        reset_pose,
         seed,
         json,
         episodes_csv,
@@ -117,8 +123,10 @@ pub(crate) fn run(args: Args) -> Result<()> {
     }
     let sim = match task {
         AnyTask::Fetch(t) => {
-            if random_dynamics || robust || gaps.is_some() || plant.is_some() {
-                bail!("--random-dynamics, --robust, --gaps and --plant are the claw's; {t} takes none of them");
+            if random_dynamics || robust || gaps.is_some() || plant.is_some() || reset_pose {
+                bail!(
+                    "--random-dynamics, --robust, --gaps, --plant and --reset-pose are the claw's; {t} takes none of them"
+                );
             }
             Sim::Fetch(t)
         }
@@ -150,6 +158,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
                 } else {
                     gaps.unwrap_or_default()
                 },
+                finger_start: reset_pose.then_some(visa_runtime::contract::RESET_POSE),
                 ..EnvConfig::new(task)
             })
         }
