@@ -7,6 +7,8 @@
 #   2. The augmentation ablation (the paper's Fig. 6): ViSA with its default objective and each
 #      of the six hindsight distributions, Turn at 600k, seeds 0-2: OUT/augmentation/turn-600k.
 #      Its checkpoints are kept: `strong` is the default ViSA, and step 3 continues it.
+#      Then C-learning's seeds 1 and 2 (OUT/robot-tasks/turn-1200k), since its seed 0 beat
+#      every other learner by 18 points.
 #   3. Every objective on Turn at 1.2M, seeds 0-2, all on this simulator (MuJoCo's contact
 #      sets, since 2026-12-21; results/safe-objectives/turn-1200k's runs predate them):
 #      first ViSA `boosted` (the default) and CRL (CPC), then `ours`, CRL (NCE), `conditional`
@@ -21,12 +23,13 @@
 #
 #   scripts/claims_at_scale.sh [OUT]        # default OUT = results
 #
-# On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k) and
-# a Screw run about 40 min at 500k: about 24 hours for the whole queue. Each step ends with a
-# table.md (scripts/summarise_evals.py) and curves.png per folder. Stopped runs continue from
-# their last checkpoint (every 100k steps) when it is run again; never run two copies at once.
-# BIN picks the binary (default the release build: copy it elsewhere first if you will rebuild
-# meanwhile); AUG_STEPS, BASE_STEPS, SCREW_STEPS and SEEDS change the budgets and seeds.
+# On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k;
+# C-learning about 2.5 h at 1.2M) and a Screw run about 40 min at 500k: about 27 hours for the
+# whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
+# folder. Stopped runs continue from their last checkpoint (every 100k steps) when it is run
+# again; never run two copies at once. BIN picks the binary (default the release build: copy
+# it elsewhere first if you will rebuild meanwhile); AUG_STEPS, BASE_STEPS, SCREW_STEPS, SEEDS
+# and C_LEARNING_SEEDS change the budgets and seeds.
 set -euo pipefail
 out=${1:-results}
 bin=${BIN:-target/release/visa-train}
@@ -60,6 +63,11 @@ for a in strong weak middle random-time random-goal only-augment; do
 done
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "${variants[@]}"
 table "$aug"
+
+# C-learning's seed 0 came out far ahead of every other learner (results/robot-tasks/summary.md):
+# its other seeds, so that the finding stands on three.
+BIN=$bin "$here/safe_objectives.sh" "$base" "$base_steps" "${C_LEARNING_SEEDS:-1 2}" "c-learning=$turn --algo c-learning"
+table "$base"
 
 objectives=$out/safe-objectives/turn-1200k-contact-sets
 mkdir -p "$objectives"
