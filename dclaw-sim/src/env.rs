@@ -41,9 +41,13 @@ pub struct EnvConfig {
     /// task's). The robot's runtime starts every episode at the reset pose, where the
     /// simulator's Turn draws the fingers uniformly; this puts a simulated episode where the
     /// robot's would be. The task still makes its draw, so the valve, the goal and the gaps
-    /// are those of the same seed either way: episodes stay paired.
-    pub finger_start: Option<[f64; JOINTS]>,
+    /// are those of the same seed either way: episodes stay paired. (`9` rather than `JOINTS`:
+    /// rustc 1.95 reports broken MIR for the named length in this field; the assertion below
+    /// keeps the two equal.)
+    pub finger_start: Option<[f64; 9]>,
 }
+
+const _: () = assert!(JOINTS == 9, "EnvConfig::finger_start holds one angle per joint");
 
 /// The identified (or nominal) plant parameters an environment is centred on.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -152,6 +152,10 @@ impl std::fmt::Display for AnyTask {
 
 /// The environment of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(
+    clippy::large_enum_variant,
+    reason = "a run's description, copied a few times per run, never in a loop; boxing would lose Copy"
+)]
 pub enum Sim {
     /// The claw's simulator, as set up by the run (plant, gaps, random dynamics).
     Claw(EnvConfig),
