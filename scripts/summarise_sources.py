@@ -41,20 +41,13 @@ def sim(paths):
     return 100.0 * statistics.fmean(json.loads(p.read_text())["success"] for p in paths)
 
 
-def fmt(xs, signed=False):
+def fmt(xs, signed=False, digits=1):
+    """Mean ± sample std of the figures that exist, or a dash."""
     xs = [x for x in xs if x is not None]
     if not xs:
         return "—"
-    m = f"{statistics.fmean(xs):{'+' if signed else ''}.1f}"
-    return m if len(xs) == 1 else f"{m} ± {statistics.stdev(xs):.1f}"
-
-
-def ratios(xs):
-    """Mean ± sample std of ratios, two decimals."""
-    if not xs:
-        return "—"
-    m = statistics.fmean(xs)
-    return f"{m:.2f}" if len(xs) == 1 else f"{m:.2f} ± {statistics.stdev(xs):.2f}"
+    m = f"{statistics.fmean(xs):{'+' if signed else ''}.{digits}f}"
+    return m if len(xs) == 1 else f"{m} ± {statistics.stdev(xs):.{digits}f}"
 
 
 def one(x, signed=False):
@@ -122,7 +115,7 @@ def main():
         nom = [f["nominal_after"] - f["nominal_before"] for f in fs
                if f.get("nominal_after") is not None and f.get("nominal_before") is not None]
         after[(claw, learner)] = [f["after"] for f in fs if f["after"] is not None]
-        r, t = ratios(ratio), ratios(truth)
+        r, t = fmt(ratio, digits=2), fmt(truth, digits=2)
         print(f"| {learner} | {claw} | {len(fs)} | {fmt([f['before'] for f in fs])} | {fmt([f['after'] for f in fs])} "
               f"| {fmt(ch, True)} | {r} | {t} | {fmt(nom, True) if nom else '—'} |")
     learners = sorted({k[1] for k in after})
