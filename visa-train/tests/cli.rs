@@ -1300,6 +1300,18 @@ fn robust_training_and_evaluation_across_the_gaps() {
     );
     let out = run(&["train", "--robust", "--gaps", "latency", "--print-config"]);
     assert!(!out.status.success(), "--robust and --gaps together were accepted");
+    // --reset-pose: the fingers start where the robot's runtime starts them; the claw's only.
+    assert_eq!(none["reset_pose"], false, "{none}");
+    assert_eq!(config(&["--reset-pose"])["reset_pose"], true);
+    let out = run(&["train", "--task", "fetch-push", "--reset-pose", "--print-config"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--reset-pose are the claw's"),
+        "{err}"
+    );
+    let out = run(&["finetune", "--from", "x", "--out", "y", "--reset-pose", "z.mcap"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--plant-from-logs"), "{err}");
 
     // A tiny robust run, evaluated from its checkpoint and from its exported model on the
     // same episodes: the runtime's inference gives the trainer's actions.

@@ -45,8 +45,9 @@ pub struct Checkpoint {
 /// v12: the options measured as not helping removed (their fields and branches); v13: the
 /// learner settings grouped by concern; v14: the sim-to-real gaps (`train --robust`); v15: the
 /// plant's servo dead time; v16: the learner's widths (the trainer takes Fetch tasks) and the
-/// replay's episodes stored flat in them.
-pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v16";
+/// replay's episodes stored flat in them; v17: the fingers' start at the reset pose
+/// (`train --reset-pose`).
+pub const CHECKPOINT_FORMAT: &str = "visa-train-checkpoint-v17";
 
 /// v13, which this build also reads: v14 less the gaps, which a v13 run did not have.
 const V13: &str = "visa-train-checkpoint-v13";
@@ -57,6 +58,10 @@ const V14: &str = "visa-train-checkpoint-v14";
 /// v15, which this build also reads: v16 with the claw's widths implied and its episodes in
 /// fixed-width rows.
 const V15: &str = "visa-train-checkpoint-v15";
+
+/// v16, which this build also reads: v17 less the reset-pose start (v16 runs drew the fingers
+/// as the task does).
+const V16: &str = "visa-train-checkpoint-v16";
 
 /// The last commit of this repository whose `visa-train` reads each older format, to name in
 /// the refusal: a run in one of them resumes with that build.
@@ -140,6 +145,7 @@ impl Checkpoint {
                 V13 => Some(old::read::<old::ConfigV13>(&bytes)),
                 V14 => Some(old::read::<old::ConfigV14>(&bytes)),
                 V15 => Some(old::read::<old::ConfigV15>(&bytes)),
+                V16 => Some(old::read::<old::ConfigV16>(&bytes)),
                 _ => None,
             };
             if let Some(ck) = old {
@@ -228,9 +234,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// The older layouts this build reads and brings forward: v13 (no gaps, a plant without its
-/// dead time), v14 (the gaps, the same plant) and v15 (the dead time). All three hold the
-/// claw's learner without its widths and the claw's episodes in fixed-width rows; they differ
-/// from each other only in the run settings, so one checkpoint shape serves, generic over
+/// dead time), v14 (the gaps, the same plant), v15 (the dead time) and v16 (the learner's
+/// widths, no reset-pose start). The first three hold the claw's learner without its widths
+/// and the claw's episodes in fixed-width rows; v16 holds today's learner and replay. They
+/// differ otherwise only in the run settings, so one checkpoint shape serves, generic over
 /// them. Postcard writes a struct as its fields one after another, so the settings the
 /// versions share are one nested struct with the same bytes as the fields inline.
 mod old {
@@ -238,16 +245,16 @@ mod old {
 
     use super::super::eval::Evaluation;
     use super::super::train::{Plant, TrainConfig};
-    use crate::learners::{AgentV15, LearnerConfigV15};
-    use crate::replay::ReplayBufferV15;
+    use crate::learners::{Agent, AgentV15, LearnerConfig, LearnerConfigV15};
+    use crate::replay::{ReplayBuffer, ReplayBufferV15};
 
     #[derive(Deserialize)]
     #[cfg_attr(test, derive(serde::Serialize))]
-    struct Checkpoint<C> {
+    struct Checkpoint<C, A, B> {
         format: String,
         config: C,
-        agent: AgentV15,
-        buffer: ReplayBufferV15,
+        agent: A,
+        buffer: B,
         env_steps: u64,
         episodes: u64,
         iteration: u64,
@@ -292,7 +299,7 @@ mod old {
     }
 
     impl Head {
-        fn current(self, plant: Option<Plant>, gaps: dclaw_sim::Gaps, learner: LearnerConfigV15) -> TrainConfig {
+        fn current(self, plant: Option<Plant>, gaps: dclaw_sim::Gaps, learner: LearnerConfig) -> TrainConfig {
             TrainConfig {
                 task: self.task,
                 random_dynamics: self.random_dynamics,
@@ -307,7 +314,8 @@ mod old {
                 buffer: self.buffer,
                 plant,
                 gaps,
-                learner: learner.into(),
+                reset_pose: false,
+                learner,
             }
         }
     }
@@ -341,38 +349,72 @@ mod old {
         learner: LearnerConfigV15,
     }
 
-    /// An old run's settings, brought forward.
+    /// [`TrainConfig`] of v16: without the reset-pose start.
+    #[derive(Deserialize)]
+    #[cfg_attr(test, derive(serde::Serialize))]
+    pub(super) struct ConfigV16 {
+        head: Head,
+        plant: Option<Plant>,
+        gaps: dclaw_sim::Gaps,
+        learner: LearnerConfig,
+    }
+
+    /// An old run's settings, brought forward, with the learner and replay layouts of its
+    /// version.
     pub(super) trait Config: for<'de> Deserialize<'de> {
         /// The format tag of the checkpoints that hold these settings.
         const FORMAT: &'static str;
+        /// The learner as the version stored it.
+        type Agent: for<'de> Deserialize<'de> + Into<Agent>;
+        /// The replay buffer as the version stored it.
+        type Buffer: for<'de> Deserialize<'de> + TryInto<ReplayBuffer>;
         fn current(self) -> TrainConfig;
     }
 
     impl Config for ConfigV13 {
         const FORMAT: &'static str = super::V13;
+        type Agent = AgentV15;
+        type Buffer = ReplayBufferV15;
         fn current(self) -> TrainConfig {
             self.head
-                .current(self.plant.map(Plant::from), dclaw_sim::Gaps::NONE, self.learner)
+                .current(self.plant.map(Plant::from), dclaw_sim::Gaps::NONE, self.learner.into())
         }
     }
 
     impl Config for ConfigV14 {
         const FORMAT: &'static str = super::V14;
+        type Agent = AgentV15;
+        type Buffer = ReplayBufferV15;
         fn current(self) -> TrainConfig {
-            self.head.current(self.plant.map(Plant::from), self.gaps, self.learner)
+            self.head
+                .current(self.plant.map(Plant::from), self.gaps, self.learner.into())
         }
     }
 
     impl Config for ConfigV15 {
         const FORMAT: &'static str = super::V15;
+        type Agent = AgentV15;
+        type Buffer = ReplayBufferV15;
+        fn current(self) -> TrainConfig {
+            self.head.current(self.plant, self.gaps, self.learner.into())
+        }
+    }
+
+    impl Config for ConfigV16 {
+        const FORMAT: &'static str = super::V16;
+        type Agent = Agent;
+        type Buffer = ReplayBuffer;
         fn current(self) -> TrainConfig {
             self.head.current(self.plant, self.gaps, self.learner)
         }
     }
 
     /// An old checkpoint as the same run in the current format, its format tag renewed.
-    pub(super) fn read<C: Config>(bytes: &[u8]) -> anyhow::Result<super::Checkpoint> {
-        let old: Checkpoint<C> = postcard::from_bytes(bytes)?;
+    pub(super) fn read<C: Config>(bytes: &[u8]) -> anyhow::Result<super::Checkpoint>
+    where
+        <C::Buffer as TryInto<ReplayBuffer>>::Error: std::error::Error + Send + Sync + 'static,
+    {
+        let old: Checkpoint<C, C::Agent, C::Buffer> = postcard::from_bytes(bytes)?;
         anyhow::ensure!(old.format == C::FORMAT, "its tag `{}` is not {}", old.format, C::FORMAT);
         Ok(super::Checkpoint {
             format: super::CHECKPOINT_FORMAT.to_string(),
@@ -386,11 +428,13 @@ mod old {
         })
     }
 
-    /// The v13, v14 or v15 bytes (`format`) of a current claw checkpoint that each could have
-    /// written: for v13 and v14 no dead time, and for v13 no gaps.
+    /// The v13, v14, v15 or v16 bytes (`format`) of a current claw checkpoint that each could
+    /// have written: none with a reset-pose start, for v13 and v14 no dead time, and for v13
+    /// no gaps.
     #[cfg(test)]
     pub(super) fn bytes_of(ck: &super::Checkpoint, format: &str) -> Vec<u8> {
         let c = ck.config.clone();
+        assert!(!c.reset_pose, "no version before v17 had the reset-pose start");
         let head = Head {
             task: c.task,
             random_dynamics: c.random_dynamics,
@@ -415,12 +459,16 @@ mod old {
                 valve_friction: p.valve_friction,
             })
         };
-        fn encode<C: serde::Serialize>(ck: &super::Checkpoint, format: &str, config: C) -> Vec<u8> {
+        fn encode<C: serde::Serialize, A: serde::Serialize + From<Agent>, B: serde::Serialize + From<ReplayBuffer>>(
+            ck: &super::Checkpoint,
+            format: &str,
+            config: C,
+        ) -> Vec<u8> {
             let old = Checkpoint {
                 format: format.to_string(),
                 config,
-                agent: AgentV15::from(ck.agent.clone()),
-                buffer: ReplayBufferV15::from(ck.buffer.clone()),
+                agent: A::from(ck.agent.clone()),
+                buffer: B::from(ck.buffer.clone()),
                 env_steps: ck.env_steps,
                 episodes: ck.episodes,
                 iteration: ck.iteration,
@@ -433,12 +481,12 @@ mod old {
             super::V13 => {
                 assert_eq!(c.gaps, dclaw_sim::Gaps::NONE, "v13 had no gaps");
                 let plant = plant_v14();
-                encode(ck, format, ConfigV13 { head, plant, learner })
+                encode::<_, AgentV15, ReplayBufferV15>(ck, format, ConfigV13 { head, plant, learner })
             }
             super::V14 => {
                 let plant = plant_v14();
                 let gaps = c.gaps;
-                encode(
+                encode::<_, AgentV15, ReplayBufferV15>(
                     ck,
                     format,
                     ConfigV14 {
@@ -449,13 +497,26 @@ mod old {
                     },
                 )
             }
-            _ => {
-                assert_eq!(format, super::V15);
+            super::V15 => {
                 let (plant, gaps) = (c.plant, c.gaps);
-                encode(
+                encode::<_, AgentV15, ReplayBufferV15>(
                     ck,
                     format,
                     ConfigV15 {
+                        head,
+                        plant,
+                        gaps,
+                        learner,
+                    },
+                )
+            }
+            _ => {
+                assert_eq!(format, super::V16);
+                let (plant, gaps, learner) = (c.plant, c.gaps, c.learner);
+                encode::<_, Agent, ReplayBuffer>(
+                    ck,
+                    format,
+                    ConfigV16 {
                         head,
                         plant,
                         gaps,
@@ -496,8 +557,8 @@ mod tests {
     }
 
     /// A v13 checkpoint (a run from before the gaps), a v14 one (from before the plant's
-    /// dead time) and a v15 one (from before the learner's widths, its episodes in the claw's
-    /// fixed-width rows) load as the same run, replay included, so they resume with this
+    /// dead time), a v15 one (from before the learner's widths, its episodes in the claw's
+    /// fixed-width rows) and a v16 one (from before the reset-pose start) load as the same run, replay included, so they resume with this
     /// build; an old file cut short is named as such.
     #[test]
     fn old_checkpoints_load_as_the_same_run() {
@@ -533,7 +594,7 @@ mod tests {
             iteration: 5,
             last_eval: None,
         };
-        for format in [V13, V14, V15] {
+        for format in [V13, V14, V15, V16] {
             let bytes = old::bytes_of(&ck, format);
             fs::write(dir.join("checkpoint.bin"), &bytes).unwrap();
             assert_eq!(Checkpoint::load(&dir).unwrap(), ck, "{format}");

@@ -337,6 +337,10 @@ pub struct FinetuneConfig {
     /// corrected by it (`--offsets-from-logs`).
     #[serde(default)]
     pub fit_offsets: bool,
+    /// The simulated stage starts every episode's fingers at the reset pose, as the robot's
+    /// runtime starts the logged episodes (`--reset-pose`); a run trained so keeps it either way.
+    #[serde(default)]
+    pub reset_pose: bool,
 }
 
 /// The offline measures on held-out log episodes.
@@ -567,6 +571,7 @@ fn simulated_stage(
     train_config.env_steps = config.sim_steps;
     train_config.seed = config.seed;
     train_config.plant = Some(report.plant);
+    train_config.reset_pose = config.reset_pose || ck.config.reset_pose;
     let mut run = super::Run::init_from(from, ck, train_config, out)?;
     run.train(progress.training())?;
     Ok((run.state, report, offset_fit))
@@ -745,6 +750,9 @@ pub fn finetune(
     }
     if config.fit_offsets && config.sim_steps == 0 {
         bail!("--offsets-from-logs fits in the plant of the simulated stage: it needs --plant-from-logs");
+    }
+    if config.reset_pose && config.sim_steps == 0 {
+        bail!("--reset-pose starts the episodes of the simulated stage: it needs --plant-from-logs");
     }
     if config.sim_steps > 0 && out == from {
         bail!("--plant-from-logs trains a new run: --out must not be --from");
@@ -1114,6 +1122,7 @@ mod tests {
             lr_critic: None,
             sim_steps: 0,
             fit_offsets: false,
+            reset_pose: false,
         };
         let missing = Path::new("/nonexistent/run");
         let cases = [
@@ -1158,6 +1167,13 @@ mod tests {
                     ..base.clone()
                 },
                 "--offsets-from-logs fits in the plant of the simulated stage",
+            ),
+            (
+                FinetuneConfig {
+                    reset_pose: true,
+                    ..base.clone()
+                },
+                "--reset-pose starts the episodes of the simulated stage",
             ),
         ];
         for (config, want) in cases {

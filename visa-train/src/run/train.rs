@@ -61,6 +61,11 @@ pub struct TrainConfig {
     /// The sim-to-real gaps drawn at each reset (`--robust`, `--gaps`); none by default.
     #[serde(default)]
     pub gaps: dclaw_sim::Gaps,
+    /// Every episode's fingers start at the reset pose (`--reset-pose`), where `visa-runtime`
+    /// starts them on the robot, rather than where the task draws them (Turn draws them
+    /// uniformly). The valve and goal are the task's draw either way. False by default.
+    #[serde(default)]
+    pub reset_pose: bool,
     /// The learner.
     pub learner: LearnerConfig,
 }
@@ -129,6 +134,7 @@ impl TrainConfig {
             buffer: 1_000_000,
             plant: None,
             gaps: dclaw_sim::Gaps::NONE,
+            reset_pose: false,
             learner,
         }
     }
@@ -158,8 +164,11 @@ impl TrainConfig {
         match self.any_task()? {
             AnyTask::Claw(_) => Ok(Sim::Claw(self.env()?)),
             AnyTask::Fetch(t) => {
-                if self.random_dynamics || self.plant.is_some() || self.gaps != dclaw_sim::Gaps::NONE {
-                    bail!("--random-dynamics, --plant, --robust and --gaps are the claw's; {t} takes none of them");
+                if self.random_dynamics || self.plant.is_some() || self.gaps != dclaw_sim::Gaps::NONE || self.reset_pose
+                {
+                    bail!(
+                        "--random-dynamics, --plant, --robust, --gaps and --reset-pose are the claw's; {t} takes none of them"
+                    );
                 }
                 Ok(Sim::Fetch(t))
             }
@@ -173,6 +182,7 @@ impl TrainConfig {
             random_dynamics: self.random_dynamics,
             plant,
             gaps: self.gaps,
+            finger_start: self.reset_pose.then_some(visa_runtime::contract::RESET_POSE),
             ..EnvConfig::new(self.task()?)
         })
     }
@@ -554,6 +564,47 @@ fn draw_rows(buffer: &ReplayBuffer, learner: &LearnerConfig, rng: &mut impl Rng)
 mod tests {
     use super::*;
     use crate::learners::Algo;
+
+    /// `reset_pose`: a run's episodes start with the fingers at the runtime's reset pose, and
+    /// with the valve and goal the task draws without it (the same seed, the same draw); a
+    /// Fetch run is refused it, since only the claw has the pose.
+    #[test]
+    fn a_reset_pose_run_starts_its_fingers_where_the_robot_does() {
+        use visa_runtime::contract::{JOINTS, RESET_POSE, STATE_DIM};
+        let mut config = TrainConfig::new(Task::TurnUniform, LearnerConfig::new(Algo::Visa));
+        let seeds: Vec<u64> = (0..4).collect();
+        let starts = |config: &TrainConfig| {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let (episodes, _) = run_episodes(config.sim().unwrap(), &seeds, Acting::Random, &mut rng).unwrap();
+            episodes
+                .iter()
+                .map(|e| <[f32; STATE_DIM]>::try_from(e.state(0)).unwrap())
+                .collect::<Vec<_>>()
+        };
+        let drawn = starts(&config);
+        config.reset_pose = true;
+        let reset = starts(&config);
+        for (d, r) in drawn.iter().zip(&reset) {
+            // The first observation is taken after the reset's settling, within a milliradian.
+            for j in 0..JOINTS {
+                assert!((f64::from(r[j]) - RESET_POSE[j]).abs() < 2e-3, "{r:?}");
+            }
+            assert_eq!(d[JOINTS..JOINTS + 2], r[JOINTS..JOINTS + 2], "the valve's start");
+        }
+        assert!(
+            drawn
+                .iter()
+                .any(|d| (0..JOINTS).any(|j| (f64::from(d[j]) - RESET_POSE[j]).abs() > 0.05)),
+            "Turn Uniform draws the fingers: {drawn:?}"
+        );
+        let mut fetch = TrainConfig::new(
+            AnyTask::Fetch(fetch_sim::FetchTask::Push),
+            LearnerConfig::new(Algo::Visa),
+        );
+        fetch.reset_pose = true;
+        let err = fetch.sim().unwrap_err().to_string();
+        assert!(err.contains("--reset-pose are the claw's"), "{err}");
+    }
 
     /// `symmetry`: every drawn row is a stored transition in one of the claw's three poses,
     /// each pose occurs, and without it the rows are the buffer's own.

@@ -75,6 +75,11 @@ pub(crate) struct Args {
     /// About 470 replays of the logs (8 minutes for 80 episodes on one core)
     #[arg(long, requires = "plant_from_logs")]
     pub(crate) offsets_from_logs: bool,
+    /// With --plant-from-logs, start the simulated stage's episodes with the fingers at the
+    /// reset pose, where `visa-runtime` starts every logged episode, rather than where the task
+    /// draws them (a run trained with `train --reset-pose` does so anyway).
+    #[arg(long, requires = "plant_from_logs")]
+    pub(crate) reset_pose: bool,
 }
 
 pub(crate) fn run(args: Args) -> Result<()> {
@@ -96,6 +101,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         plant_from_logs,
         sim_steps,
         offsets_from_logs,
+        reset_pose,
     } = args;
     let sim_steps = fitted_stage_steps(plant_from_logs, sim_steps)?;
     let updates = updates.unwrap_or(if plant_from_logs { 0 } else { 2000 });
@@ -113,6 +119,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         lr_critic,
         sim_steps,
         fit_offsets: offsets_from_logs,
+        reset_pose,
     };
     struct P {
         fit: Option<indicatif::ProgressBar>,

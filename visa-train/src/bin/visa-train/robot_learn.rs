@@ -256,6 +256,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     // The claw keeps the calibration robot-learn was given: a round that
                     // changed it would split the next round's logs from the earlier ones.
                     fit_offsets: false,
+                    // The source run's own start (its `train --reset-pose`).
+                    reset_pose: false,
                 };
                 let bar = progress_bar(config.updates, "updates");
                 struct P(indicatif::ProgressBar, Bar);

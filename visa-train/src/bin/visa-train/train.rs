@@ -62,6 +62,13 @@ pub(crate) struct Args {
     /// is not (the simulated servo is a PD law, not a first-order lag).
     #[arg(long)]
     plant: Option<PathBuf>,
+    /// Start every episode's fingers at the reset pose, where `visa-runtime` starts them on
+    /// the robot, rather than where the task draws them (Turn draws them uniformly); the
+    /// valve and goal are drawn as without it. For runs bound for a claw. The run's own
+    /// evaluations start there too; `eval` does with --reset-pose (without it, it draws the
+    /// fingers as the task does, paired with every other run's episodes).
+    #[arg(long)]
+    reset_pose: bool,
     /// Environments collected in parallel per iteration (16).
     #[arg(long)]
     envs: Option<usize>,
@@ -132,6 +139,7 @@ impl Args {
             }
         };
         c.random_dynamics = self.random_dynamics;
+        c.reset_pose = self.reset_pose;
         c.gaps = if self.robust {
             dclaw_sim::Gaps::robust()
         } else {
@@ -170,6 +178,7 @@ impl Args {
             ("--robust", self.robust),
             ("--gaps", self.gaps.is_some()),
             ("--plant", self.plant.is_some()),
+            ("--reset-pose", self.reset_pose),
             ("--envs", self.envs.is_some()),
             ("--warmup", self.warmup.is_some()),
             ("--utd", self.utd.is_some()),
