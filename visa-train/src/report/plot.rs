@@ -520,6 +520,21 @@ fn run_group(cfg: &crate::run::TrainConfig) -> Result<(String, String)> {
     if l.networks.angle_octaves > 0 {
         tags += &format!(" oct={}", l.networks.angle_octaves);
     }
+    // The simulator's settings, which split curves as much as the learner's do.
+    if cfg.random_dynamics {
+        tags += " random-dynamics";
+    }
+    if cfg.gaps == dclaw_sim::Gaps::robust() {
+        tags += " robust";
+    } else if cfg.gaps.any() {
+        tags += " gaps";
+    }
+    if cfg.plant.is_some() {
+        tags += " plant";
+    }
+    if cfg.reset_pose {
+        tags += " reset-pose";
+    }
     let unseeded = crate::run::TrainConfig { seed: 0, ..cfg.clone() };
     let key = serde_json::to_string(&unseeded).context("encode a run's settings")?;
     Ok((key, label + &tags))
@@ -665,6 +680,12 @@ mod tests {
         assert_ne!(k0, k1);
         assert_eq!((l0.as_str(), l1.as_str()), ("visa", "visa sym oct=3"));
         assert_ne!(run_group(&longer).unwrap().0, k0);
+        let mut claw = base.clone();
+        claw.reset_pose = true;
+        claw.gaps = dclaw_sim::Gaps::robust();
+        let (k2, l2) = run_group(&claw).unwrap();
+        assert_ne!(k2, k0);
+        assert_eq!(l2, "visa robust reset-pose");
     }
 
     #[test]
