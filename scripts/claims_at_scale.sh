@@ -52,9 +52,16 @@ table() {
 }
 
 base=$out/robot-tasks/turn-1200k
+# robot_figure: the robot-tasks figure, C-learning and GCBC beside ViSA and CRL (CPC) of the
+# same budget and simulator (table's curves.png holds only the folder's own runs).
+robot_figure() {
+  "$bin" curves --out "$base/curves.png" "$base"/*-s? results/main-job/new-plant/boosted-s? \
+    results/sim-to-real/fitted/sources/crl-cpc-s2
+}
 BIN=$bin "$here/safe_objectives.sh" "$base" "$base_steps" 0 \
   "c-learning=$turn --algo c-learning" "gcbc=$turn --algo gcbc"
 table "$base"
+robot_figure
 
 aug=$out/augmentation/turn-600k
 variants=()
@@ -68,6 +75,7 @@ table "$aug"
 # its other seeds, so that the finding stands on three.
 BIN=$bin "$here/safe_objectives.sh" "$base" "$base_steps" "${C_LEARNING_SEEDS:-1 2}" "c-learning=$turn --algo c-learning"
 table "$base"
+robot_figure
 
 objectives=$out/safe-objectives/turn-1200k-contact-sets
 mkdir -p "$objectives"
