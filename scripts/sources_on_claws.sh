@@ -16,7 +16,9 @@
 #
 #   scripts/sources_on_claws.sh OUT NAME=RUN_DIR ...     e.g. visa-s0=results/.../boosted-s0
 #   env: CLAWS ("weak stiff misassembled"), SIM_STEPS (200000, the simulated stage in each
-#        fitted plant), B (the release binaries; default: built into target/release), and
+#        fitted plant), RESET_POSE (1: on the weak and stiff claws also the lever `fitted-reset`,
+#        the same stage with the fingers starting at the reset pose, as every logged episode
+#        did; about 25 minutes more a unit), B (the release binaries; default: built into target/release), and
 #        finetune_levers.sh's / calib_from_logs.sh's own settings (EPISODES, EVAL, GOALS, SEED).
 #
 # Writes OUT/CLAW-NAME/ for each claw and source (resumable: finished steps are kept) and, at
@@ -43,8 +45,9 @@ for src in "$@"; do
     echo "$(date -u +%H:%M:%S) $name on the $claw claw"
     case $claw in
       weak | stiff)
-        CLAW=$claw EVAL_CLAWS="$claw nominal" PARALLEL=1 scripts/finetune_levers.sh "$unit" "$run" \
-          "fitted=--plant-from-logs --updates 0 --sim-steps $SIM_STEPS" > /dev/null
+        levers=("fitted=--plant-from-logs --updates 0 --sim-steps $SIM_STEPS")
+        [[ ${RESET_POSE:-0} == 1 ]] && levers+=("fitted-reset=--plant-from-logs --updates 0 --sim-steps $SIM_STEPS --reset-pose")
+        CLAW=$claw EVAL_CLAWS="$claw nominal" PARALLEL=1 scripts/finetune_levers.sh "$unit" "$run" "${levers[@]}" > /dev/null
         for es in 12345 777; do
           f=$unit/sim-truth-seed$es.json
           [[ -f $f ]] && continue

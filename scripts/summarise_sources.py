@@ -8,7 +8,9 @@ A source NAME is LEARNER-sSEED (e.g. visa-s0, crl-cpc-s2): sources that differ o
 are one learner's seeds. For the weak and stiff claws OUT/CLAW-NAME/levers.csv holds the
 `pretrained` and `fitted` rows on that claw and on the nominal one; for the mis-assembled claw
 OUT/CLAW-NAME/calib.csv holds the source with ROBEL's map (`robel`) and with the calibration
-corrected from the logs (`fitted`). Simulated success is the mean of the two held-out sets:
+corrected from the logs (`fitted`). Any other lever in a levers.csv (e.g. `fitted-reset`, the
+simulated stage from the reset pose: sources_on_claws.sh's RESET_POSE=1) gets a table of its
+own, its change paired with `pretrained` and with `fitted`. Simulated success is the mean of the two held-out sets:
 RUN_DIR/eval-200-seedE.json (the nominal simulator) and OUT/CLAW-NAME/sim-truth-seedE.json
 (the claw's true plant). Every spread is the sample standard deviation over seeds.
 """
@@ -71,7 +73,9 @@ def main():
             if (unit / "levers.csv").exists():
                 rows = list(csv.reader(open(unit / "levers.csv")))[1:]
                 f |= {"before": pct(rows, "pretrained", claw), "after": pct(rows, "fitted", claw),
-                      "nominal_before": pct(rows, "pretrained", "nominal"), "nominal_after": pct(rows, "fitted", "nominal")}
+                      "nominal_before": pct(rows, "pretrained", "nominal"), "nominal_after": pct(rows, "fitted", "nominal"),
+                      "others": {r[0]: (pct(rows, r[0], claw), pct(rows, r[0], "nominal"))
+                                 for r in rows if r[0] not in ("pretrained", "fitted")}}
             elif (unit / "calib.csv").exists():
                 rows = list(csv.reader(open(unit / "calib.csv")))[1:]
                 f |= {"before": pct(rows, "robel", claw), "after": pct(rows, "fitted", claw)}
@@ -118,6 +122,25 @@ def main():
         r, t = fmt(ratio, digits=2), fmt(truth, digits=2)
         print(f"| {learner} | {claw} | {len(fs)} | {fmt([f['before'] for f in fs])} | {fmt([f['after'] for f in fs])} "
               f"| {fmt(ch, True)} | {r} | {t} | {fmt(nom, True) if nom else '—'} |")
+    others = sorted({lever for *_, f in units for lever in f.get("others", {})})
+    if others:
+        print()
+        print("## Other levers, per learner and claw, over seeds (changes paired with the same unit's rows)")
+        print()
+        print("| lever | learner | claw | seeds | adapted (%) | change over pre-trained | change over `fitted` "
+              "| nominal claw change over pre-trained |")
+        print("|---|---|---|---|---|---|---|---|")
+        for lever in others:
+            for (claw, learner), fs in sorted(groups.items()):
+                got = [(f, *f["others"][lever]) for f in fs if f.get("others", {}).get(lever, (None,))[0] is not None]
+                if not got:
+                    continue
+                over_pre = [x - f["before"] for f, x, _ in got if f["before"] is not None]
+                over_fit = [x - f["after"] for f, x, _ in got if f["after"] is not None]
+                nom = [y - f["nominal_before"] for f, _, y in got
+                       if y is not None and f.get("nominal_before") is not None]
+                print(f"| {lever} | {learner} | {claw} | {len(got)} | {fmt([x for _, x, _ in got])} | {fmt(over_pre, True)} "
+                      f"| {fmt(over_fit, True)} | {fmt(nom, True) if nom else '—'} |")
     learners = sorted({k[1] for k in after})
     if "visa" in learners and "crl-cpc" in learners:
         print()

@@ -88,7 +88,8 @@ fn the_sources_table_pairs_each_claw_figure_with_its_simulated_success() {
             unit.join("levers.csv"),
             format!(
                 "lever,claw,episodes,successes,mean_final_error\npretrained,weak,50,{before},0.9\nfitted,weak,50,{after},0.7\n\
-                 pretrained,nominal,50,40,0.2\nfitted,nominal,50,38,0.2\n"
+                 pretrained,nominal,50,40,0.2\nfitted,nominal,50,38,0.2\nfitted-reset,weak,50,{},0.6\n",
+                after + 2
             ),
         )
         .unwrap();
@@ -118,6 +119,12 @@ fn the_sources_table_pairs_each_claw_figure_with_its_simulated_success() {
     );
     assert!(
         t.contains("| crl-cpc-s0 | misassembled | 80.0 | — | 50.0 → 70.0 | +20.0 | 0.62 | — | — |"),
+        "{t}"
+    );
+    // A lever beyond `fitted` (two episodes more than it, here; not run on the nominal claw):
+    // ViSA 64 %, +24 over the source, +4 over `fitted`.
+    assert!(
+        t.contains("| fitted-reset | visa | weak | 1 | 64.0 | +24.0 | +4.0 | — |"),
         "{t}"
     );
     // After adaptation ViSA ends at 60 %, CRL at 40 %: 1.50×.
