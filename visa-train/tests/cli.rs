@@ -1321,6 +1321,7 @@ fn robust_training_and_evaluation_across_the_gaps() {
     let out = run(&[
         "train",
         "--robust",
+        "--reset-pose",
         "--task",
         "dclaw-turn-uniform",
         "--algo",
@@ -1343,6 +1344,16 @@ fn robust_training_and_evaluation_across_the_gaps() {
     let saved: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
     assert_eq!(saved["gaps"], robust["gaps"], "{saved}");
+    assert_eq!(saved["reset_pose"], true, "{saved}");
+    // Its evaluation draws the fingers unless told, and says so.
+    let note = |extra: &[&str]| {
+        let mut args = vec!["eval", d, "--episodes", "1"];
+        args.extend(extra);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).contains("trained from the reset pose")
+    };
+    assert!(note(&[]) && !note(&["--reset-pose"]));
     let eval = |what: &str, extra: &[&str]| -> serde_json::Value {
         let mut args = vec!["eval", what, "--episodes", "6", "--json"];
         args.extend(extra);

@@ -131,6 +131,14 @@ pub(crate) fn run(args: Args) -> Result<()> {
             Sim::Fetch(t)
         }
         AnyTask::Claw(task) => {
+            if let Subject::Run(ck) = &subject {
+                if ck.config.reset_pose && !reset_pose {
+                    eprintln!(
+                        "note: {} trained from the reset pose; these episodes draw the fingers as {task} does (--reset-pose starts them there)",
+                        dir.display()
+                    );
+                }
+            }
             let plant = match (&plant, &subject) {
                 (Some(path), _) => {
                     let calib =
