@@ -39,7 +39,7 @@ turn="--task dclaw-turn-uniform"
 screw="--task dclaw-screw-random"
 base_steps=${BASE_STEPS:-1200000}
 # table DIR [summarise_evals.py groups...]: DIR/table.md (every NAME-sS under DIR unless groups
-# are named) and DIR/curves.png.
+# are named) and DIR/curves.png (DIR's runs, and those CURVES_ALSO names).
 table() {
   local dir=$1
   shift
@@ -48,20 +48,17 @@ table() {
     echo
     "$here/summarise_evals.py" "${@:-$dir}"
   } > "$dir/table.md"
-  "$bin" curves --out "$dir/curves.png" "$dir"/*-s?
+  # shellcheck disable=SC2086 # CURVES_ALSO is a list of run globs
+  "$bin" curves --out "$dir/curves.png" "$dir"/*-s? ${CURVES_ALSO:-}
 }
 
 base=$out/robot-tasks/turn-1200k
-# robot_figure: the robot-tasks figure, C-learning and GCBC beside ViSA and CRL (CPC) of the
-# same budget and simulator (table's curves.png holds only the folder's own runs).
-robot_figure() {
-  "$bin" curves --out "$base/curves.png" "$base"/*-s? results/main-job/new-plant/boosted-s? \
-    results/sim-to-real/fitted/sources/crl-cpc-s2
-}
+# The robot-tasks figure: C-learning and GCBC beside ViSA and CRL (CPC) of the same budget and
+# simulator.
+robot_runs="results/main-job/new-plant/boosted-s? results/sim-to-real/fitted/sources/crl-cpc-s2"
 BIN=$bin "$here/safe_objectives.sh" "$base" "$base_steps" 0 \
   "c-learning=$turn --algo c-learning" "gcbc=$turn --algo gcbc"
-table "$base"
-robot_figure
+CURVES_ALSO=$robot_runs table "$base"
 
 aug=$out/augmentation/turn-600k
 variants=()
@@ -74,8 +71,7 @@ table "$aug"
 # C-learning's seed 0 came out far ahead of every other learner (results/robot-tasks/summary.md):
 # its other seeds, so that the finding stands on three.
 BIN=$bin "$here/safe_objectives.sh" "$base" "$base_steps" "${C_LEARNING_SEEDS:-1 2}" "c-learning=$turn --algo c-learning"
-table "$base"
-robot_figure
+CURVES_ALSO=$robot_runs table "$base"
 
 objectives=$out/safe-objectives/turn-1200k-contact-sets
 mkdir -p "$objectives"

@@ -132,7 +132,7 @@ def main():
         print("|---|---|---|---|---|---|---|---|")
         for lever in others:
             for (claw, learner), fs in sorted(groups.items()):
-                got = [(f, *f["others"][lever]) for f in fs if f.get("others", {}).get(lever, (None,))[0] is not None]
+                got = [(f, x, y) for f in fs for x, y in [f.get("others", {}).get(lever, (None, None))] if x is not None]
                 if not got:
                     continue
                 over_pre = [x - f["before"] for f, x, _ in got if f["before"] is not None]
