@@ -5,8 +5,9 @@
 #   1. C-learning and GCBC once each (seed 0) on Turn at 1.2M, the main job's budget, for the
 #      robot-tasks figure: OUT/robot-tasks/turn-1200k.
 #   2. The augmentation ablation (the paper's Fig. 6): ViSA with its default objective and each
-#      of the six hindsight distributions, Turn at 600k, seeds 0-2: OUT/augmentation/turn-600k.
-#      Its checkpoints are kept: `strong` is the default ViSA, and step 3 continues it.
+#      of the six hindsight distributions, and CRL (CPC), the figure's reference line, Turn at
+#      600k, seeds 0-2: OUT/augmentation/turn-600k. Its checkpoints are kept: `strong` is the
+#      default ViSA and `crl-cpc` is step 3's CRL (CPC), and step 3 continues them.
 #      Then C-learning's seeds 1 and 2 (OUT/robot-tasks/turn-1200k), since its seed 0 beat
 #      every other learner by 18 points.
 #   3. Every objective on Turn at 1.2M, seeds 0-2, all on this simulator (MuJoCo's contact
@@ -15,7 +16,8 @@
 #      and `factorcl`: OUT/safe-objectives/turn-1200k-contact-sets. Runs of the same command on
 #      this simulator whose learner is committed are copied, not retrained
 #      (results/main-job/new-plant/boosted-s2, results/sim-to-real/fitted/sources/crl-cpc-s2);
-#      the other `boosted` seeds continue step 2's `strong` runs from 600k. Checkpoints are
+#      the other `boosted` and `crl-cpc` seeds continue step 2's `strong` and `crl-cpc` runs
+#      from 600k. Checkpoints are
 #      kept: these are issue 24's ViSA and CRL sources.
 #   4. The objectives not yet run on Screw at 500k, seeds 0-2 (CRL (CPC) and ViSA `boosted` are
 #      results/gamma-sweep/screw-500k's γ = 0.99 runs, this simulator): `ours`, `conditional`,
@@ -24,7 +26,7 @@
 #   scripts/claims_at_scale.sh [OUT]        # default OUT = results
 #
 # On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k;
-# C-learning about 2.5 h at 1.2M) and a Screw run about 40 min at 500k: about 27 hours for the
+# C-learning about 2.5 h at 1.2M) and a Screw run about 40 min at 500k: about 29 hours for the
 # whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
 # folder. Stopped runs continue from their last checkpoint (every 100k steps) when it is run
 # again; never run two copies at once. BIN picks the binary (default the release build: copy
@@ -65,6 +67,8 @@ variants=()
 for a in strong weak middle random-time random-goal only-augment; do
   variants+=("$a=$turn --algo visa --aug $a")
 done
+# The paper draws CRL's best as the line every distribution is read against.
+variants+=("crl-cpc=$turn --algo crl-cpc")
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "${variants[@]}"
 table "$aug"
 
@@ -81,17 +85,20 @@ reuse() { [[ -e $1 || ! -f $2/learner.bin || ! -f $2/eval-200-seed777.json ]] ||
 for s in $seeds; do
   reuse "$objectives/boosted-s$s" "results/main-job/new-plant/boosted-s$s"
   reuse "$objectives/crl-cpc-s$s" "results/sim-to-real/fitted/sources/crl-cpc-s$s"
-  # Otherwise a finished `strong` run of step 2 is `boosted`'s command, seed and simulator for
-  # 600k steps (no schedule depends on the budget), so it is continued, not redone. Not bit for
-  # bit results/main-job/new-plant's run of that seed: the 600k run's last iteration is cut to
-  # its budget, so the two part there (a run of the same recipe and seed, not a copy).
-  from=$aug/strong-s$s to=$objectives/boosted-s$s
-  if [[ ! -e $to && -f $from/checkpoint.bin ]]; then
-    mkdir -p "$to.tmp"
-    cp -r "$from/." "$to.tmp/"
-    rm -f "$to.tmp"/eval-* "$to.tmp/policy.visa" "$to.tmp/curve.png"
-    mv "$to.tmp" "$to"
-  fi
+  # Otherwise a finished `strong` (`crl-cpc`) run of step 2 is `boosted`'s (`crl-cpc`'s)
+  # command, seed and simulator for 600k steps (no schedule depends on the budget), so it is
+  # continued, not redone. Not bit for bit a 1.2M run of that seed: the 600k run's last
+  # iteration is cut to its budget, so the two part there (a run of the same recipe and seed,
+  # not a copy).
+  for pair in strong:boosted crl-cpc:crl-cpc; do
+    from=$aug/${pair%%:*}-s$s to=$objectives/${pair#*:}-s$s
+    if [[ ! -e $to && -f $from/checkpoint.bin ]]; then
+      mkdir -p "$to.tmp"
+      cp -r "$from/." "$to.tmp/"
+      rm -f "$to.tmp"/eval-* "$to.tmp/policy.visa" "$to.tmp/curve.png"
+      mv "$to.tmp" "$to"
+    fi
+  done
 done
 # The two learners issue 24 starts from first, so that its sources exist before the rest.
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
