@@ -43,10 +43,16 @@ run_one() {
   [[ -n ${KEEP_CHECKPOINTS:-} ]] || rm -f "$dir/checkpoint.bin"
   rm -f "$dir.log"
 }
+# Each lane takes the next job no lane has claimed (mkdir is atomic), so a lane whose jobs are
+# already finished helps with the rest rather than standing idle. Claims last one invocation.
+claims=$(mktemp -d)
+trap 'rm -rf "$claims"' EXIT
 lane() {
-  local k=$1 i
-  for ((i = k; i < ${#jobs[@]}; i += lanes)); do
+  local k=$1 i name flags seed
+  for ((i = 0; i < ${#jobs[@]}; i++)); do
+    mkdir "$claims/$i" 2> /dev/null || continue
     IFS='|' read -r name flags seed <<< "${jobs[i]}"
+    [[ -f $out/$name-s$seed/eval-200-seed777.json ]] && continue
     echo "$(date -u +%H:%M:%S) lane $k: $name seed $seed"
     run_one "$name" "$flags" "$seed"
   done
