@@ -67,9 +67,9 @@ variants=()
 for a in strong weak middle random-time random-goal only-augment; do
   variants+=("$a=$turn --algo visa --aug $a")
 done
-# The paper draws CRL's best as the line every distribution is read against.
-variants+=("crl-cpc=$turn --algo crl-cpc")
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "${variants[@]}"
+# The paper draws CRL's best as the line every distribution is read against.
+KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "crl-cpc=$turn --algo crl-cpc"
 table "$aug"
 
 # C-learning's seed 0 came out far ahead of every other learner (results/robot-tasks/summary.md):
