@@ -52,7 +52,6 @@ lane() {
   for ((i = 0; i < ${#jobs[@]}; i++)); do
     mkdir "$claims/$i" 2> /dev/null || continue
     IFS='|' read -r name flags seed <<< "${jobs[i]}"
-    [[ -f $out/$name-s$seed/eval-200-seed777.json ]] && continue
     echo "$(date -u +%H:%M:%S) lane $k: $name seed $seed"
     run_one "$name" "$flags" "$seed"
   done
