@@ -29,7 +29,8 @@
 # C-learning about 2.5 h at 1.2M) and a Screw run about 40 min at 500k: about 29 hours for the
 # whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
 # folder. Stopped runs continue from their last checkpoint (every 100k steps) when it is run
-# again; never run two copies at once. BIN picks the binary (default the release build: copy
+# again in the same checkout (checkpoint.bin is ignored by git: a fresh checkout starts them
+# over); never run two copies at once. BIN picks the binary (default the release build: copy
 # it elsewhere first if you will rebuild meanwhile); AUG_STEPS, BASE_STEPS, SCREW_STEPS, SEEDS
 # and C_LEARNING_SEEDS change the budgets and seeds.
 set -euo pipefail
