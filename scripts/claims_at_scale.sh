@@ -14,11 +14,12 @@
 #      sets, since 2026-12-21; results/safe-objectives/turn-1200k's runs predate them):
 #      first ViSA `boosted` (the default) and CRL (CPC), then `ours`, CRL (NCE), `conditional`
 #      and `factorcl`: OUT/safe-objectives/turn-1200k-contact-sets. Runs of the same command on
-#      this simulator whose learner is committed are copied, not retrained
-#      (results/main-job/new-plant/boosted-s2, results/sim-to-real/fitted/sources/crl-cpc-s2);
-#      the other `boosted` and `crl-cpc` seeds continue step 2's `strong` and `crl-cpc` runs
-#      from 600k. Checkpoints are
-#      kept: these are issue 24's ViSA and CRL sources.
+#      this simulator that are finished are copied, not retrained (ViSA `boosted` seeds 0-2:
+#      results/main-job/new-plant; CRL (CPC) seed 2: results/sim-to-real/fitted/sources); the
+#      others continue step 2's `strong` and `crl-cpc` runs from 600k when their checkpoints are
+#      still in this checkout. Checkpoints are kept: these are issue 24's sources (only
+#      the seed-2 sources' learner.bin is committed; a copied run without one is evaluated, not
+#      fine-tunable: `train --seed S` of the same command makes it).
 #   4. The objectives not yet run on Screw at 500k, seeds 0-2 (CRL (CPC) and ViSA `boosted` are
 #      results/gamma-sweep/screw-500k's γ = 0.99 runs, this simulator): `ours`, `conditional`,
 #      `factorcl` and CRL (NCE): OUT/safe-objectives/screw-500k.
@@ -26,7 +27,8 @@
 #   scripts/claims_at_scale.sh [OUT]        # default OUT = results
 #
 # On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k;
-# C-learning about 2.5 h at 1.2M) and a Screw run about 40 min at 500k: about 29 hours for the
+# C-learning about 2.5 h at 1.2M; the VM of 2026-12-24 ran CRL (CPC) at 600k in 20 min a
+# lane) and a Screw run about 40 min at 500k: about 29 hours for the
 # whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
 # folder. Stopped runs continue from their last checkpoint (every 100k steps) when it is run
 # again in the same checkout (checkpoint.bin is ignored by git: a fresh checkout starts them
@@ -80,9 +82,11 @@ CURVES_ALSO=$robot_runs table "$base"
 
 objectives=$out/safe-objectives/turn-1200k-contact-sets
 mkdir -p "$objectives"
-# reuse DIR RUN: RUN, a finished run of DIR's command and seed on this simulator whose learner
-# is committed, stands for DIR rather than being trained again.
-reuse() { [[ -e $1 || ! -f $2/learner.bin || ! -f $2/eval-200-seed777.json ]] || cp -r "$2" "$1"; }
+# reuse DIR RUN: RUN, a finished and evaluated run of DIR's command and seed on this simulator,
+# stands for DIR rather than being trained again (its logs stay behind).
+reuse() {
+  [[ -e $1 || ! -f $2/eval-200-seed777.json ]] || { cp -r "$2" "$1" && rm -f "$1"/*.log; }
+}
 for s in $seeds; do
   reuse "$objectives/boosted-s$s" "results/main-job/new-plant/boosted-s$s"
   reuse "$objectives/crl-cpc-s$s" "results/sim-to-real/fitted/sources/crl-cpc-s$s"
