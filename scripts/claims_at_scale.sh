@@ -17,9 +17,9 @@
 #      this simulator that are finished are copied, not retrained (ViSA `boosted` seeds 0-2:
 #      results/main-job/new-plant; CRL (CPC) seed 2: results/sim-to-real/fitted/sources); the
 #      others continue step 2's `strong` and `crl-cpc` runs from 600k when their checkpoints are
-#      still in this checkout. Checkpoints are kept: these are issue 24's sources (only
-#      the seed-2 sources' learner.bin is committed; a copied run without one is evaluated, not
-#      fine-tunable: `train --seed S` of the same command makes it).
+#      still in this checkout. Checkpoints are kept: these are issue 24's sources (learner.bin
+#      is committed for CRL (CPC) seeds 0-2 and ViSA seed 2; a copied run without one is
+#      evaluated, not fine-tunable: `train --seed S` of the same command makes it).
 #   4. The objectives not yet run on Screw at 500k, seeds 0-2 (CRL (CPC) and ViSA `boosted` are
 #      results/gamma-sweep/screw-500k's γ = 0.99 runs, this simulator): `ours`, `conditional`,
 #      `factorcl` and CRL (NCE): OUT/safe-objectives/screw-500k.
@@ -27,9 +27,9 @@
 #   scripts/claims_at_scale.sh [OUT]        # default OUT = results
 #
 # On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k;
-# C-learning about 2.5 h at 1.2M; the VM of 2026-12-24 ran CRL (CPC) at 600k in 20 min a
-# lane) and a Screw run about 40 min at 500k: about 29 hours for the
-# whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
+# C-learning about 2.5 h at 1.2M; CRL (CPC) ran about 13k env steps a minute a lane with both
+# lanes busy on 2026-12-24, 1.2M in 87 min) and a Screw run about 40 min at 500k: about 29
+# hours for the whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
 # folder. Stopped runs continue from their last checkpoint (every 100k steps) when it is run
 # again in the same checkout (checkpoint.bin is ignored by git: a fresh checkout starts them
 # over); never run two copies at once. BIN picks the binary (default the release build: copy
