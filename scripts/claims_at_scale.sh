@@ -43,8 +43,9 @@ seeds=${SEEDS:-0 1 2}
 turn="--task dclaw-turn-uniform"
 screw="--task dclaw-screw-random"
 base_steps=${BASE_STEPS:-1200000}
-# table DIR [summarise_evals.py groups...]: DIR/table.md (every NAME-sS under DIR unless groups
-# are named) and DIR/curves.png (DIR's runs, and those CURVES_ALSO names).
+# table DIR [summarise_evals.py arguments...]: DIR/table.md (every NAME-sS under DIR unless
+# groups are named; `--against crl-cpc` adds each row's difference from CRL (CPC) with its
+# standard error) and DIR/curves.png (DIR's runs, and those CURVES_ALSO names).
 table() {
   local dir=$1
   shift
@@ -73,7 +74,7 @@ done
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "${variants[@]}"
 # The paper draws CRL's best as the line every distribution is read against.
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$aug" "${AUG_STEPS:-600000}" "$seeds" "crl-cpc=$turn --algo crl-cpc"
-table "$aug"
+table "$aug" "$aug" --against crl-cpc
 
 # C-learning's seed 0 came out far ahead of every other learner (results/robot-tasks/summary.md):
 # its other seeds, so that the finding stands on three.
@@ -108,11 +109,11 @@ done
 # The two learners issue 24 starts from first, so that its sources exist before the rest.
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
   "boosted=$turn --algo visa" "crl-cpc=$turn --algo crl-cpc"
-table "$objectives"
+table "$objectives" "$objectives" --against crl-cpc
 KEEP_CHECKPOINTS=1 BIN=$bin "$here/safe_objectives.sh" "$objectives" "$base_steps" "$seeds" \
   "ours=$turn --algo visa --safe ours" "crl-nce=$turn --algo crl-nce" \
   "conditional=$turn --algo visa --safe conditional" "factorcl=$turn --algo visa --safe factorcl"
-table "$objectives"
+table "$objectives" "$objectives" --against crl-cpc
 
 screw_dir=$out/safe-objectives/screw-500k
 BIN=$bin "$here/safe_objectives.sh" "$screw_dir" "${SCREW_STEPS:-500000}" "$seeds" \
@@ -122,5 +123,6 @@ gamma=results/gamma-sweep/screw-500k
 list() { local p=$1 s r=(); for s in $seeds; do r+=("$p-s$s"); done; local IFS=,; echo "${r[*]}"; }
 table "$screw_dir" "CRL (CPC)=$(list "$gamma/crl-cpc-g0.99")" "ViSA boosted=$(list "$gamma/visa-g0.99")" \
   "ViSA ours=$(list "$screw_dir/ours")" "CRL (NCE)=$(list "$screw_dir/crl-nce")" \
-  "ViSA conditional=$(list "$screw_dir/conditional")" "ViSA factorcl=$(list "$screw_dir/factorcl")"
+  "ViSA conditional=$(list "$screw_dir/conditional")" "ViSA factorcl=$(list "$screw_dir/factorcl")" \
+  --against "CRL (CPC)"
 echo "$(date -u +%H:%M:%S) done: $base, $aug, $objectives, $screw_dir (table.md each)"

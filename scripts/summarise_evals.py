@@ -2,6 +2,7 @@
 """Success of paired runs from their held-out evaluations, as a Markdown table.
 
     scripts/summarise_evals.py RESULTS_DIR|LABEL=RUN,RUN,... ... [--sets 12345,777] [--prefix eval]
+                               [--against NAME]
 
 Every run directory NAME-sS under a RESULTS_DIR counts, grouped by NAME; LABEL=RUN,RUN,... names
 a group's run directories directly. A run's evaluation set E is eval-200-seedE.json (written by
@@ -14,7 +15,10 @@ and every seed's own figure, so nothing is hidden behind the mean. `--prefix muj
 mujoco-200-seedE.json instead: the same policies' episodes in MuJoCo
 (scripts/fetch_policy_mujoco.py). `--air` (Pick & Place) adds success on the goals on the table
 and on those in the air, each episode's goal height read from eval-200-seedE.csv (every prefix's
-episode rows are those episodes, in that order).
+episode rows are those episodes, in that order). `--against NAME` adds a second table: each
+other group's mean minus NAME's, overall and per bin, in points, with the difference's standard
+error (Welch: sqrt(s1²/n1 + s2²/n2)) and the difference in those errors, which is how the
+results' summaries call a gap "within noise"; a group of one seed has no spread, so no error.
 """
 import argparse
 import csv
@@ -77,12 +81,23 @@ def air_split(d, s, prefix):
     return tuple(split)
 
 
+def difference(seeds, ref, key):
+    """`seeds` minus `ref` in `key`, in points, with its Welch standard error when both have spread."""
+    v, r = [100 * x[key] for x in seeds.values()], [100 * x[key] for x in ref.values()]
+    d = statistics.fmean(v) - statistics.fmean(r)
+    if len(v) < 2 or len(r) < 2:
+        return f"{d:+.1f} (one seed: no error)"
+    se = math.sqrt(statistics.variance(v) / len(v) + statistics.variance(r) / len(r))
+    return f"{d:+.1f} (SE {se:.1f}, {d / se:+.1f})" if se > 0 else f"{d:+.1f} (SE 0)"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sources", nargs="+", help="a results directory, or LABEL=RUN,RUN,...")
     p.add_argument("--sets", default="12345,777", help="evaluation seeds, comma-separated")
     p.add_argument("--prefix", default="eval", help="read PREFIX-200-seedE.json (eval; mujoco for the MuJoCo check)")
     p.add_argument("--air", action="store_true", help="also success on table goals and on goals in the air")
+    p.add_argument("--against", metavar="NAME", help="also each group's difference from group NAME, with its standard error")
     a = p.parse_args()
     sets = a.sets.split(",")
     runs = []
@@ -134,6 +149,20 @@ def main():
             f"| {name} | {len(seeds)} | {pct(mean_std(col('all')))} | {pct(mean_std(col('near')))} "
             f"| {pct(mean_std(col('middle')))} | {pct(mean_std(col('far')))} |{air} {err} | {per_seed} |"
         )
+    if a.against is not None:
+        if a.against not in groups:
+            sys.exit(f"--against {a.against}: no such group (groups: {', '.join(groups)})")
+        print()
+        print(f"Against {a.against}, in points (Welch standard error; the difference in errors):")
+        print()
+        print("| run | seeds | success | near | middle | far |")
+        print("|---|---|---|---|---|---|")
+        ref = groups[a.against]
+        for name, seeds in groups.items():
+            if name == a.against:
+                continue
+            cells = [difference(seeds, ref, k) for k in ("all",) + BINS]
+            print(f"| {name} | {len(seeds)} vs {len(ref)} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

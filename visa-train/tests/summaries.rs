@@ -75,6 +75,39 @@ fn a_named_group_labels_each_run_by_its_seed_and_refuses_a_seed_twice() {
 }
 
 #[test]
+fn against_a_group_gives_each_difference_with_its_welch_standard_error() {
+    let d = tmp("against");
+    for (run, success) in [
+        ("crl-s0", 0.5),
+        ("crl-s1", 0.7),
+        ("visa-s0", 0.6),
+        ("visa-s1", 0.9),
+        ("gcbc-s0", 0.1),
+    ] {
+        evaluated_run(&d.join(run), success);
+    }
+    let dir = d.to_str().unwrap();
+    let out = python("summarise_evals.py", &[dir, "--against", "crl"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let t = text(&out);
+    // ViSA 75 % against CRL 60 %: +15 points; SE = sqrt(450/2 + 200/2) = 18.0, 0.8 of it.
+    assert!(t.contains("| visa | 2 vs 2 | +15.0 (SE 18.0, +0.8) |"), "{t}");
+    // One seed has no spread, so no error is made up for it.
+    assert!(t.contains("| gcbc | 1 vs 2 | -50.0 (one seed: no error) |"), "{t}");
+    assert!(
+        !t.contains("| crl | 2 vs"),
+        "the reference is not compared with itself: {t}"
+    );
+    let out = python("summarise_evals.py", &[dir, "--against", "c-learning"]);
+    assert!(
+        !out.status.success() && text(&out).contains("no such group"),
+        "{}",
+        text(&out)
+    );
+    fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
 fn the_sources_table_pairs_each_claw_figure_with_its_simulated_success() {
     let d = tmp("sources");
     // Two learners, one seed each; the weak claw through the plant fit, the mis-assembled one
