@@ -20,7 +20,10 @@ pub struct LearnerConfig {
     /// The learner.
     pub algo: Algo,
     /// The task family's state, goal and action widths (checkpoints before v16 hold none:
-    /// they were the claw's, [`LearnerConfigV15`]).
+    /// they were the claw's, [`LearnerConfigV15`]). Defaulted to the claw's in JSON, so the
+    /// `config.json` of a run from before them still reads as a run's settings (and `curves`
+    /// merges its seeds with today's runs of the same command); postcard encodes it always.
+    #[serde(default)]
     pub dims: Dims,
     /// The networks' shapes and the contrastive critic's inputs.
     pub networks: Networks,

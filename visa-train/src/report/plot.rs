@@ -468,10 +468,8 @@ pub fn curves(dirs: &[PathBuf], out: &Path) -> Result<()> {
     plot.save(out, 720, 440)
 }
 
-/// Which curve of [`curves`] a run belongs to, and that curve's label: runs merge when their
-/// whole configuration but the seed is the same (the key is that configuration), and the
-/// label names the algorithm and the settings in which it departs from the paper's.
-/// The (task, group key, label) of an older build's `config.json`.
+/// The (task, group key, label) of an older build's `config.json`, one whose settings are
+/// laid out otherwise than a [`crate::run::TrainConfig`].
 fn old_run_group(mut value: serde_json::Value) -> Option<(String, String, String)> {
     let task = value.get("task")?.as_str()?.to_string();
     let learner = value.get("learner")?;
@@ -488,6 +486,9 @@ fn old_run_group(mut value: serde_json::Value) -> Option<(String, String, String
     Some((task, value.to_string(), label))
 }
 
+/// Which curve of [`curves`] a run belongs to, and that curve's label: runs merge when their
+/// whole configuration but the seed is the same (the key is that configuration), and the
+/// label names the algorithm and the settings in which it departs from the paper's.
 fn run_group(cfg: &crate::run::TrainConfig) -> Result<(String, String)> {
     let mut label = cfg.learner.algo.name().to_string();
     if cfg.learner.algo == crate::learners::Algo::Visa {
@@ -632,6 +633,28 @@ mod tests {
         assert_eq!(old_run_group(old(1, 0.99)).unwrap().1, key0);
         assert_ne!(old_run_group(old(0, 0.95)).unwrap().1, key0);
         assert!(old_run_group(serde_json::json!({"task": "x"})).is_none());
+    }
+
+    /// A run's `config.json` from before the learner stored its widths (and before the
+    /// reset-pose start) reads as a run's settings, the same as today's run of its command
+    /// but the seed: one curve with it, not an "older run" beside it.
+    #[test]
+    fn a_run_without_widths_merges_with_todays_run_of_its_command() {
+        let learner = crate::learners::LearnerConfig::main_job(crate::learners::Algo::CrlCpc);
+        let mut cfg = crate::run::TrainConfig::new(dclaw_sim::Task::TurnUniform, learner);
+        cfg.seed = 2;
+        let mut before = serde_json::to_value(&cfg).unwrap();
+        let obj = before.as_object_mut().unwrap();
+        obj.remove("reset_pose");
+        obj.get_mut("learner")
+            .unwrap()
+            .as_object_mut()
+            .unwrap()
+            .remove("dims")
+            .unwrap();
+        let read: crate::run::TrainConfig = serde_json::from_value(before).unwrap();
+        cfg.seed = 0;
+        assert_eq!(run_group(&read).unwrap(), run_group(&cfg).unwrap());
     }
 
     /// A user's CSV with quoted fields (a label holding a comma, a quoted number) plots with
