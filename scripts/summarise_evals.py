@@ -17,8 +17,8 @@ mujoco-200-seedE.json instead: the same policies' episodes in MuJoCo
 and on those in the air, each episode's goal height read from eval-200-seedE.csv (every prefix's
 episode rows are those episodes, in that order). `--against NAME` adds a second table: each
 other group's mean minus NAME's, overall and per bin, in points, with the difference's standard
-error (Welch: sqrt(s1²/n1 + s2²/n2)) and the difference in those errors, which is how the
-results' summaries call a gap "within noise"; a group of one seed has no spread, so no error.
+error (Welch: sqrt(s1²/n1 + s2²/n2)) and the difference measured in those errors, which is how
+the results' summaries call a gap "within noise"; a group of one seed has no spread, so no error.
 """
 import argparse
 import csv
@@ -83,11 +83,11 @@ def air_split(d, s, prefix):
 
 def difference(seeds, ref, key):
     """`seeds` minus `ref` in `key`, in points, with its Welch standard error when both have spread."""
-    v, r = [100 * x[key] for x in seeds.values()], [100 * x[key] for x in ref.values()]
-    d = statistics.fmean(v) - statistics.fmean(r)
-    if len(v) < 2 or len(r) < 2:
+    (mv, sv), (mr, sr) = (mean_std([100 * x[key] for x in g.values()]) for g in (seeds, ref))
+    d = mv - mr
+    if len(seeds) < 2 or len(ref) < 2:
         return f"{d:+.1f} (one seed: no error)"
-    se = math.sqrt(statistics.variance(v) / len(v) + statistics.variance(r) / len(r))
+    se = math.sqrt(sv**2 / len(seeds) + sr**2 / len(ref))
     return f"{d:+.1f} (SE {se:.1f}, {d / se:+.1f})" if se > 0 else f"{d:+.1f} (SE 0)"
 
 
@@ -153,7 +153,7 @@ def main():
         if a.against not in groups:
             sys.exit(f"--against {a.against}: no such group (groups: {', '.join(groups)})")
         print()
-        print(f"Against {a.against}, in points (Welch standard error; the difference in errors):")
+        print(f"Against {a.against}, in points (Welch standard error; the difference in standard errors):")
         print()
         print("| run | seeds | success | near | middle | far |")
         print("|---|---|---|---|---|---|")
