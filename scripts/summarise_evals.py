@@ -10,8 +10,8 @@ a group's run directories directly. A run's evaluation set E is eval-200-seedE.j
 rows eval-200-seedE.csv (`eval --episodes-csv`, whose start_error_rad is the goal distance), so
 older runs count too. A seed's success is the
 mean over the evaluation sets, each set equally weighted; the table gives mean ± sample standard
-deviation over seeds, overall and by goal distance (near / middle / far thirds of a half turn),
-and every seed's own figure, so nothing is hidden behind the mean. `--prefix mujoco` reads
+deviation over seeds, overall and by goal distance (near / middle / far thirds of a half turn;
+a dash where no episode fell in the bin, as for Screw, whose goals start at the valve), and every seed's own figure, so nothing is hidden behind the mean. `--prefix mujoco` reads
 mujoco-200-seedE.json instead: the same policies' episodes in MuJoCo
 (scripts/fetch_policy_mujoco.py). `--air` (Pick & Place) adds success on the goals on the table
 and on those in the air, each episode's goal height read from eval-200-seedE.csv (every prefix's
@@ -31,7 +31,8 @@ from pathlib import Path
 
 
 def mean_std(v):
-    if not v:
+    """Mean and sample standard deviation; undefined (NaN) when any value is (an empty bin)."""
+    if not v or any(math.isnan(x) for x in v):
         return float("nan"), float("nan")
     return statistics.fmean(v), (statistics.stdev(v) if len(v) > 1 else float("nan"))
 
@@ -41,7 +42,10 @@ def load_set(d, s, prefix="eval"):
     j, c = d / f"{prefix}-200-seed{s}.json", d / f"{prefix}-200-seed{s}.csv"
     if j.exists():
         e = json.loads(j.read_text())
-        return e["success"], {b: e["by_distance"][b]["success"] for b in BINS}, e["final_error"]
+        # A bin no episode fell in (every Screw goal is "near") has no success rate, not 0 %.
+        by = {b: e["by_distance"][b] for b in BINS}
+        by = {b: v["success"] if v.get("episodes", 1) > 0 else float("nan") for b, v in by.items()}
+        return e["success"], by, e["final_error"]
     if c.exists():
         with c.open() as f:
             rows = list(csv.DictReader(f))
@@ -85,6 +89,8 @@ def difference(seeds, ref, key):
     """`seeds` minus `ref` in `key`, in points, with its Welch standard error when both have spread."""
     (mv, sv), (mr, sr) = (mean_std([100 * x[key] for x in g.values()]) for g in (seeds, ref))
     d = mv - mr
+    if math.isnan(d):
+        return "—"
     if len(seeds) < 2 or len(ref) < 2:
         return f"{d:+.1f} (one seed: no error)"
     se = math.sqrt(sv**2 / len(seeds) + sr**2 / len(ref))
@@ -134,8 +140,8 @@ def main():
         group[seed] = row
     if not groups:
         sys.exit(f"no evaluated runs in {', '.join(a.sources)}")
-    # One seed has no spread: its figure alone.
-    pct = lambda ms: f"{100 * ms[0]:.1f}" + ("" if math.isnan(ms[1]) else f" ± {100 * ms[1]:.1f}")
+    # One seed has no spread: its figure alone; a bin with no episodes: a dash.
+    pct = lambda ms: "—" if math.isnan(ms[0]) else f"{100 * ms[0]:.1f}" + ("" if math.isnan(ms[1]) else f" ± {100 * ms[1]:.1f}")
     extra = " table goals | air goals |" if a.air else ""
     print(f"| run | seeds | success | near | middle | far |{extra} final error (rad; m for Fetch) | per seed |")
     print("|---|---|---|---|---|---|" + ("---|---|" if a.air else "") + "---|---|")

@@ -108,6 +108,34 @@ fn against_a_group_gives_each_difference_with_its_welch_standard_error() {
 }
 
 #[test]
+fn a_bin_no_episode_fell_in_is_a_dash_not_zero_percent() {
+    // Screw's goals start at the valve, so `eval` puts every episode in "near"; its middle and
+    // far bins hold no episodes and must not read as 0 % success (nor as a 0-point difference).
+    let d = tmp("empty-bins");
+    for (run, success) in [("crl-s0", 0.2), ("crl-s1", 0.3), ("visa-s0", 0.25), ("visa-s1", 0.35)] {
+        let dir = d.join(run);
+        fs::create_dir_all(&dir).unwrap();
+        for set in [12345, 777] {
+            let empty = serde_json::json!({"episodes": 0, "success": 0.0});
+            let e = serde_json::json!({
+                "success": success, "final_error": 0.9,
+                "by_distance": {"near": {"episodes": 200, "success": success}, "middle": empty, "far": empty}
+            });
+            fs::write(dir.join(format!("eval-200-seed{set}.json")), e.to_string()).unwrap();
+        }
+    }
+    let out = python("summarise_evals.py", &[d.to_str().unwrap(), "--against", "crl"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let t = text(&out);
+    assert!(t.contains("| crl | 2 | 25.0 ± 7.1 | 25.0 ± 7.1 | — | — |"), "{t}");
+    assert!(
+        t.contains("| visa | 2 vs 2 | +5.0 (SE 7.1, +0.7) | +5.0 (SE 7.1, +0.7) | — | — |"),
+        "{t}"
+    );
+    fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
 fn the_sources_table_pairs_each_claw_figure_with_its_simulated_success() {
     let d = tmp("sources");
     // Two learners, one seed each; the weak claw through the plant fit, the mis-assembled one
