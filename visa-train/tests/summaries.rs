@@ -26,13 +26,20 @@ fn tmp(name: &str) -> PathBuf {
 
 /// A run directory with its two held-out evaluations at `success` (the same in every bin).
 fn evaluated_run(dir: &Path, success: f64) {
+    let bins = serde_json::json!({"success": success});
+    evaluated_run_by_distance(
+        dir,
+        success,
+        serde_json::json!({"near": bins, "middle": bins, "far": bins}),
+    );
+}
+
+/// A run directory with its two held-out evaluations at `success`, with `eval --json`'s
+/// `by_distance` object as given.
+fn evaluated_run_by_distance(dir: &Path, success: f64, by_distance: serde_json::Value) {
     fs::create_dir_all(dir).unwrap();
     for set in [12345, 777] {
-        let bins = serde_json::json!({"success": success});
-        let e = serde_json::json!({
-            "success": success, "final_error": 0.5,
-            "by_distance": {"near": bins, "middle": bins, "far": bins}
-        });
+        let e = serde_json::json!({"success": success, "final_error": 0.5, "by_distance": by_distance});
         fs::write(dir.join(format!("eval-200-seed{set}.json")), e.to_string()).unwrap();
     }
 }
@@ -113,16 +120,13 @@ fn a_bin_no_episode_fell_in_is_a_dash_not_zero_percent() {
     // far bins hold no episodes and must not read as 0 % success (nor as a 0-point difference).
     let d = tmp("empty-bins");
     for (run, success) in [("crl-s0", 0.2), ("crl-s1", 0.3), ("visa-s0", 0.25), ("visa-s1", 0.35)] {
-        let dir = d.join(run);
-        fs::create_dir_all(&dir).unwrap();
-        for set in [12345, 777] {
-            let empty = serde_json::json!({"episodes": 0, "success": 0.0});
-            let e = serde_json::json!({
-                "success": success, "final_error": 0.9,
-                "by_distance": {"near": {"episodes": 200, "success": success}, "middle": empty, "far": empty}
-            });
-            fs::write(dir.join(format!("eval-200-seed{set}.json")), e.to_string()).unwrap();
-        }
+        let empty = serde_json::json!({"episodes": 0, "success": 0.0});
+        let near = serde_json::json!({"episodes": 200, "success": success});
+        evaluated_run_by_distance(
+            &d.join(run),
+            success,
+            serde_json::json!({"near": near, "middle": empty, "far": empty}),
+        );
     }
     let out = python("summarise_evals.py", &[d.to_str().unwrap(), "--against", "crl"]);
     assert!(out.status.success(), "{}", text(&out));
