@@ -3,9 +3,11 @@
 # that learners (ViSA against CRL (CPC)) compare over seeds on the same claws and goals:
 #
 #   - the weak and stiff HIL claws: 100 episodes logged with exploration 0.3 (goal seed 0), then
-#     `finetune --plant-from-logs --updates 0` (the plant fitted to 80 of them, 200k simulated
-#     steps in it), and the source and its adaptation on 50 paired evaluation episodes (goal
-#     seed 1000) on that claw and on the nominal one (scripts/finetune_levers.sh, lever `fitted`);
+#     `finetune --plant-from-logs --updates 0 --task-start` (the plant fitted to 80 of them,
+#     200k simulated steps in it, the fingers starting where the task draws them, finetune's
+#     default before 2026-12-25), and the source and its adaptation on 50 paired evaluation
+#     episodes (goal seed 1000) on that claw and on the nominal one (scripts/finetune_levers.sh,
+#     lever `fitted`);
 #   - the mis-assembled claw (joint offsets, 100 ms latency): the same collection, then
 #     `finetune --plant-from-logs --offsets-from-logs`, and the source on 50 paired episodes with
 #     ROBEL's map and with the calibration corrected from the logs (scripts/calib_from_logs.sh);
@@ -18,7 +20,8 @@
 #   env: CLAWS ("weak stiff misassembled"), SIM_STEPS (200000, the simulated stage in each
 #        fitted plant), RESET_POSE (1: on the weak and stiff claws also the lever `fitted-reset`,
 #        the same stage with the fingers starting at the reset pose, as every logged episode
-#        did; about 25 minutes more a unit), B (the release binaries; default: built into target/release), and
+#        did, finetune's default now; about 25 minutes more a unit), B (the release
+#        binaries; default: built into target/release), and
 #        finetune_levers.sh's / calib_from_logs.sh's own settings (EPISODES, EVAL, GOALS, SEED).
 #
 # Writes OUT/CLAW-NAME/ for each claw and source (resumable: finished steps are kept) and, at
@@ -45,7 +48,7 @@ for src in "$@"; do
     echo "$(date -u +%H:%M:%S) $name on the $claw claw"
     case $claw in
       weak | stiff)
-        levers=("fitted=--plant-from-logs --updates 0 --sim-steps $SIM_STEPS")
+        levers=("fitted=--plant-from-logs --updates 0 --sim-steps $SIM_STEPS --task-start")
         [[ ${RESET_POSE:-0} == 1 ]] && levers+=("fitted-reset=--plant-from-logs --updates 0 --sim-steps $SIM_STEPS --reset-pose")
         CLAW=$claw EVAL_CLAWS="$claw nominal" PARALLEL=1 scripts/finetune_levers.sh "$unit" "$run" "${levers[@]}" > /dev/null
         for es in 12345 777; do

@@ -227,6 +227,11 @@ fn rounds_on_a_claw_resume_and_stop_when_the_runtime_fails() {
     let report = read("finetune.json");
     assert_eq!(report["plant_fit"]["sim_steps"], 320, "{report}");
     assert_eq!(read("config.json")["plant"], report["plant_fit"]["plant"]);
+    assert_eq!(
+        read("config.json")["reset_pose"],
+        true,
+        "the stage starts where the claw's episodes do"
+    );
     // --sim-steps alone is refused: it belongs to --plant-from-logs.
     let o = visa_train(&[
         "robot-learn",

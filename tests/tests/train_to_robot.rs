@@ -211,6 +211,10 @@ fn train_export_deploy_log_finetune_redeploy() {
         config["plant"], fit["plant"],
         "the simulated stage trained in the fitted plant"
     );
+    assert_eq!(
+        config["reset_pose"], true,
+        "the simulated stage starts where the runtime starts the logged episodes: {config}"
+    );
     assert!(fitted.join("init-from.json").exists() && fitted.join("policy.visa").exists());
     let rows = std::fs::read_to_string(fitted.join("metrics.csv")).unwrap();
     assert!(

@@ -1309,9 +1309,29 @@ fn robust_training_and_evaluation_across_the_gaps() {
         !out.status.success() && err.contains("--reset-pose are the claw's"),
         "{err}"
     );
-    let out = run(&["finetune", "--from", "x", "--out", "y", "--reset-pose", "z.mcap"]);
+    // finetune's simulated stage starts at the reset pose by default; --task-start draws
+    // the fingers as the task does. Both need the stage, and they exclude each other.
+    for flag in ["--reset-pose", "--task-start"] {
+        let out = run(&["finetune", "--from", "x", "--out", "y", flag, "z.mcap"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--plant-from-logs"),
+            "{flag}: {err}"
+        );
+    }
+    let out = run(&[
+        "finetune",
+        "--from",
+        "x",
+        "--out",
+        "y",
+        "--plant-from-logs",
+        "--reset-pose",
+        "--task-start",
+        "z.mcap",
+    ]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("--plant-from-logs"), "{err}");
+    assert!(!out.status.success() && err.contains("cannot be used with"), "{err}");
 
     // A tiny robust run, evaluated from its checkpoint and from its exported model on the
     // same episodes: the runtime's inference gives the trainer's actions.

@@ -75,11 +75,18 @@ pub(crate) struct Args {
     /// About 470 replays of the logs (8 minutes for 80 episodes on one core)
     #[arg(long, requires = "plant_from_logs")]
     pub(crate) offsets_from_logs: bool,
-    /// With --plant-from-logs, start the simulated stage's episodes with the fingers at the
-    /// reset pose, where `visa-runtime` starts every logged episode, rather than where the task
-    /// draws them (a run trained with `train --reset-pose` does so anyway).
+    /// The default with --plant-from-logs, kept so that older commands still run: the
+    /// simulated stage's episodes start with the fingers at the reset pose, where
+    /// `visa-runtime` starts every logged episode.
     #[arg(long, requires = "plant_from_logs")]
     pub(crate) reset_pose: bool,
+    /// With --plant-from-logs, start the simulated stage's fingers where the task draws them
+    /// instead of at the reset pose: the default until 2026-12-25, kept to reproduce the lever
+    /// `fitted` of results/sim-to-real/sources, which gained less than the reset pose on the
+    /// off-nominal HIL claws and less on the nominal one in every unit measured. A run trained
+    /// with `train --reset-pose` keeps its own start either way.
+    #[arg(long, requires = "plant_from_logs", conflicts_with = "reset_pose")]
+    pub(crate) task_start: bool,
 }
 
 pub(crate) fn run(args: Args) -> Result<()> {
@@ -101,7 +108,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
         plant_from_logs,
         sim_steps,
         offsets_from_logs,
-        reset_pose,
+        reset_pose: _,
+        task_start,
     } = args;
     let sim_steps = fitted_stage_steps(plant_from_logs, sim_steps)?;
     let updates = updates.unwrap_or(if plant_from_logs { 0 } else { 2000 });
@@ -119,7 +127,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         lr_critic,
         sim_steps,
         fit_offsets: offsets_from_logs,
-        reset_pose,
+        reset_pose: plant_from_logs && !task_start,
     };
     struct P {
         fit: Option<indicatif::ProgressBar>,

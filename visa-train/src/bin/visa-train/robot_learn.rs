@@ -51,7 +51,8 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 0)]
     critic_warmup: u64,
     /// Each round, before its updates, fit the simulator's plant to the logs so far and train
-    /// --sim-steps in it (`finetune --plant-from-logs`).
+    /// --sim-steps in it, every episode starting at the reset pose as the logged ones did
+    /// (`finetune --plant-from-logs`).
     #[arg(long)]
     plant_from_logs: bool,
     /// Env steps of each round's simulated stage with --plant-from-logs (200,000).
@@ -256,8 +257,9 @@ pub(crate) fn run(args: Args) -> Result<()> {
                     // The claw keeps the calibration robot-learn was given: a round that
                     // changed it would split the next round's logs from the earlier ones.
                     fit_offsets: false,
-                    // The source run's own start (its `train --reset-pose`).
-                    reset_pose: false,
+                    // The simulated stage starts where the claw's episodes do, as `finetune
+                    // --plant-from-logs` does by default.
+                    reset_pose: config.sim_steps > 0,
                 };
                 let bar = progress_bar(config.updates, "updates");
                 struct P(indicatif::ProgressBar, Bar);
