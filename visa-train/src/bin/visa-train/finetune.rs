@@ -55,7 +55,8 @@ pub(crate) struct Args {
     pub(crate) lr_critic: Option<f32>,
     /// First fit the simulator's plant (servo gain and dead time, valve damping and friction) to the
     /// training logs, by replaying their actions open loop, and train --sim-steps in that
-    /// plant, warm-started from the run; then any --updates on the logs (none unless given:
+    /// plant, warm-started from the run, every episode starting at the reset pose as the
+    /// logged ones did (--task-start: as the task draws them); then any --updates on the logs (none unless given:
     /// on the HIL claws they lowered what the simulated stage had gained), mixing in the
     /// fitted plant's replay. A fit that replays the held-out logs worse than the run's own
     /// plant is refused (the stage then trains in the run's plant). finetune.json records the
@@ -83,8 +84,8 @@ pub(crate) struct Args {
     /// With --plant-from-logs, start the simulated stage's fingers where the task draws them
     /// instead of at the reset pose: the default until 2026-12-25, kept to reproduce the lever
     /// `fitted` of results/sim-to-real/sources, which gained less than the reset pose on the
-    /// off-nominal HIL claws and less on the nominal one in every unit measured. A run trained
-    /// with `train --reset-pose` keeps its own start either way.
+    /// off-nominal HIL claws in six units of seven and on the nominal claw in all seven. A run
+    /// trained with `train --reset-pose` keeps its own start either way.
     #[arg(long, requires = "plant_from_logs", conflicts_with = "reset_pose")]
     pub(crate) task_start: bool,
 }
