@@ -11,7 +11,8 @@
 #        the policy it trains is not evaluated here: scripts/hil_claws.sh with CALIB= does
 #        that), B (the release binaries; default: build them into target/release)
 # Writes OUT/logs/, OUT/tuned/ (finetune's run, with calibration.toml and finetune.json) and
-# OUT/calib.csv: calibration,claw,episodes,successes,mean_final_error. Resumable.
+# OUT/calib.csv: calibration,claw,episodes,successes,mean_final_error, and OUT/runtime-CALIB.txt,
+# each evaluation's visa-runtime summary (its ticks, overruns and worst lateness). Resumable.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$1 run=$2
@@ -44,6 +45,7 @@ start_claw "$CLAW" eval
         [[ $c == fitted ]] && flags=(--calib "$out/tuned/calibration.toml")
         r=$(run_on_claw eval "$run/policy.visa" "$EVAL" "$GOALS" "${flags[@]}")
         read -r ok n err <<< "$r"
+        cp "$work/eval.summary" "$out/runtime-$c.txt"
         echo "$c,$CLAW,$n,$ok,$err"
     done
 } > "$out/calib.csv.tmp"

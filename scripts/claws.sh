@@ -104,12 +104,16 @@ stop_claws() {
 
 # run_on_claw NAME MODEL EPISODES SEED [visa-runtime flags...]: one visa-runtime session on the
 # claw served as NAME; prints "successes episodes mean_final_error", or fails printing nothing.
+# The runtime's whole summary line, with its ticks, overruns and worst start lateness (how
+# well the loop kept its rate on a shared VM), is left in $work/NAME.summary for the caller
+# to keep beside its figures.
 run_on_claw() {
     local name=$1 model=$2 episodes=$3 seed=$4 line
     shift 4
     line=$("$B/visa-runtime" --port "$work/$name.pty" --model "$model" --episodes "$episodes" \
         --goal random --seed "$seed" --margin-ms 40 --max-failed-ticks 20 "$@" 2> "$work/$name.err" | tail -1) || {
         echo "$name: $model failed:" >&2; cat "$work/$name.err" >&2; return 1; }
+    echo "$line" > "$work/$name.summary"
     echo "$line" | sed -E 's/.*success ([0-9]+)\/([0-9]+).*mean final angle error ([0-9.]+) rad.*/\1 \2 \3/'
 }
 

@@ -23,6 +23,8 @@
 # future states and of the other rows. Resumable: finished steps are kept.
 # Writes OUT/logs/ (the collection), OUT/LEVER/ (each fine-tuned run) and OUT/levers.csv:
 #   lever,claw,episodes,successes,mean_final_error
+# from OUT/rows/LEVER-CLAW.row, each beside LEVER-CLAW.runtime, its visa-runtime summary line
+# (ticks, overruns, worst start lateness: whether the loop kept its rate).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$1 run=$2
@@ -74,6 +76,7 @@ evaluate() { # lever model claw
     stop_claw "$k"
     [[ -n $r ]] || return 1
     read -r ok n err <<< "$r"
+    cp "$work/$k.summary" "$out/rows/$k.runtime"
     echo "$1,$3,$n,$ok,$err" > "$out/rows/$k.row"
 }
 status=0
