@@ -56,11 +56,11 @@ pub(crate) struct Args {
     /// First fit the simulator's plant (servo gain and dead time, valve damping and friction) to the
     /// training logs, by replaying their actions open loop, and train --sim-steps in that
     /// plant, warm-started from the run, every episode starting at the reset pose as the
-    /// logged ones did (--task-start: as the task draws them); then any --updates on the logs (none unless given:
-    /// on the HIL claws they lowered what the simulated stage had gained), mixing in the
-    /// fitted plant's replay. A fit that replays the held-out logs worse than the run's own
-    /// plant is refused (the stage then trains in the run's plant). finetune.json records the
-    /// fit and how well each plant replays the held-out logs.
+    /// logged ones did (--task-start: as the task draws them); then any --updates on the logs
+    /// (none unless given: on the HIL claws they lowered what the simulated stage had gained),
+    /// mixing in the fitted plant's replay. A fit that replays the held-out logs worse than
+    /// the run's own plant is refused (the stage then trains in the run's plant).
+    /// finetune.json records the fit and how well each plant replays the held-out logs.
     #[arg(long)]
     pub(crate) plant_from_logs: bool,
     /// Env steps of the simulated stage of --plant-from-logs (200,000: about 15 minutes on
