@@ -28,7 +28,8 @@
 #
 # On the project's 2-core AMD EPYC VM a Turn run takes about 1.5 h at 1.2M (45 min at 600k;
 # C-learning about 2.5 h at 1.2M; CRL (CPC) ran about 13k env steps a minute a lane with both
-# lanes busy on 2026-12-24, 1.2M in 87 min) and a Screw run 26 to 40 min at 500k (26-31 min beside one paced HIL claw, 2026-12-25): about 29
+# lanes busy on 2026-12-24, 1.2M in 87 min) and a Screw run 26 to 40 min at 500k (26-31 min
+# beside one paced HIL claw, 2026-12-25): about 29
 # hours for the whole queue. Each step ends with a table.md (scripts/summarise_evals.py) and curves.png per
 # folder. Stopped runs continue from their last checkpoint (every 100k steps) when it is run
 # again in the same checkout (checkpoint.bin is ignored by git: a fresh checkout starts them

@@ -11,7 +11,8 @@ rows eval-200-seedE.csv (`eval --episodes-csv`, whose start_error_rad is the goa
 older runs count too. A seed's success is the
 mean over the evaluation sets, each set equally weighted; the table gives mean ± sample standard
 deviation over seeds, overall and by goal distance (near / middle / far thirds of a half turn;
-a dash where no episode fell in the bin, as for Screw, whose goals start at the valve), and every seed's own figure, so nothing is hidden behind the mean. `--prefix mujoco` reads
+a dash where no episode fell in the bin, as for Screw, whose goals start at the valve), and
+every seed's own figure, so nothing is hidden behind the mean. `--prefix mujoco` reads
 mujoco-200-seedE.json instead: the same policies' episodes in MuJoCo
 (scripts/fetch_policy_mujoco.py). `--air` (Pick & Place) adds success on the goals on the table
 and on those in the air, each episode's goal height read from eval-200-seedE.csv (every prefix's

@@ -84,8 +84,9 @@ pub(crate) struct Args {
     /// With --plant-from-logs, start the simulated stage's fingers where the task draws them
     /// instead of at the reset pose: the default until 2026-12-25, kept to reproduce the lever
     /// `fitted` of results/sim-to-real/sources, which gained less than the reset pose on the
-    /// off-nominal HIL claws in six units of seven and on the nominal claw in all seven. A run
-    /// trained with `train --reset-pose` keeps its own start either way.
+    /// off-nominal HIL claws in most units measured and on the nominal claw in all of them
+    /// (its summary.md has the figures). A run trained with `train --reset-pose` keeps its own
+    /// start either way.
     #[arg(long, requires = "plant_from_logs", conflicts_with = "reset_pose")]
     pub(crate) task_start: bool,
 }
