@@ -37,6 +37,8 @@ if [[ ! -f $out/tuned/finetune.json ]]; then
         > "$out/tuned.log" 2>&1 || { cat "$out/tuned.log" >&2; exit 1; }
 fi
 [[ -f $out/tuned/calibration.toml ]] || { echo "the fit was refused: no calibration to run" >&2; exit 1; }
+# A unit whose evaluations are written is finished: a rerun of the queue skips it.
+if [[ -f $out/calib.csv ]]; then cat "$out/calib.csv"; exit 0; fi
 start_claw "$CLAW" eval
 {
     echo "calibration,claw,episodes,successes,mean_final_error"
