@@ -2,16 +2,19 @@
 """The tables of scripts/sources_on_claws.sh: each pre-trained policy on the HIL claws, before
 and after the logs' fits, against its simulated success, and per learner over seeds.
 
-    scripts/summarise_sources.py OUT NAME=RUN_DIR ...
+    scripts/summarise_sources.py OUT NAME=RUN_DIR[@UNITS] ...
 
 A source NAME is LEARNER-sSEED (e.g. visa-s0, crl-cpc-s2): sources that differ only in the seed
-are one learner's seeds. For the weak and stiff claws OUT/CLAW-NAME/levers.csv holds the
+are one learner's seeds. A source's units are OUT/CLAW-NAME, or UNITS/CLAW-NAME where the source
+names a folder of its own (units made by the same protocol before this one had a folder, e.g.
+results/sim-to-real/fitted's seed-2 units). For the weak and stiff claws CLAW-NAME/levers.csv holds the
 `pretrained` and `fitted` rows on that claw and on the nominal one; for the mis-assembled claw
-OUT/CLAW-NAME/calib.csv holds the source with ROBEL's map (`robel`) and with the calibration
-corrected from the logs (`fitted`). Any other lever in a levers.csv (e.g. `fitted-reset`, the
+CLAW-NAME/calib.csv holds the source with ROBEL's map (`robel`) and with the calibration
+corrected from the logs (`fitted`); a mis-assembled unit without one (e.g. a levers.csv of the
+plant fit alone) is another protocol's and is skipped, with a message. Any other lever in a levers.csv (e.g. `fitted-reset`, the
 simulated stage from the reset pose: sources_on_claws.sh's RESET_POSE=1) gets a table of its
 own, its change paired with `pretrained` and with `fitted`. Simulated success is the mean of the two held-out sets:
-RUN_DIR/eval-200-seedE.json (the nominal simulator) and OUT/CLAW-NAME/sim-truth-seedE.json
+RUN_DIR/eval-200-seedE.json (the nominal simulator) and CLAW-NAME/sim-truth-seedE.json
 (the claw's true plant). Every spread is the sample standard deviation over seeds.
 """
 import csv
@@ -63,13 +66,17 @@ def main():
     units = []  # (learner, seed, claw, figures)
     for src in sys.argv[2:]:
         name, _, run = src.partition("=")
+        run, _, home = run.partition("@")
         m = re.fullmatch(r"(.+)-s(\d+)", name)
         if not m or not run:
-            sys.exit(f"{src}: expected LEARNER-sSEED=RUN_DIR")
+            sys.exit(f"{src}: expected LEARNER-sSEED=RUN_DIR[@UNITS]")
         nominal_sim = sim([Path(run) / f"eval-200-seed{s}.json" for s in SETS])
-        for unit in sorted(out.glob(f"*-{name}")):
+        for unit in sorted(Path(home or out).glob(f"*-{name}")):
             claw = unit.name[: -len(name) - 1]
             f = {"nominal_sim": nominal_sim, "truth_sim": sim([unit / f"sim-truth-seed{s}.json" for s in SETS])}
+            if claw == "misassembled" and not (unit / "calib.csv").exists():
+                print(f"skipping {unit}: no calib.csv (the calibration-from-logs protocol)", file=sys.stderr)
+                continue
             if (unit / "levers.csv").exists():
                 rows = list(csv.reader(open(unit / "levers.csv")))[1:]
                 f |= {"before": pct(rows, "pretrained", claw), "after": pct(rows, "fitted", claw),
