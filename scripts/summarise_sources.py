@@ -10,8 +10,9 @@ names a folder of its own (units made by the same protocol before this one had a
 results/sim-to-real/fitted's seed-2 units). For the weak and stiff claws CLAW-NAME/levers.csv holds the
 `pretrained` and `fitted` rows on that claw and on the nominal one; for the mis-assembled claw
 CLAW-NAME/calib.csv holds the source with ROBEL's map (`robel`) and with the calibration
-corrected from the logs (`fitted`); a mis-assembled unit without one (e.g. a levers.csv of the
-plant fit alone) is another protocol's and is skipped, with a message. Any other lever in a levers.csv (e.g. `fitted-reset`, the
+corrected from the logs (`fitted`); a unit without its claw's file (e.g. a mis-assembled unit
+holding a levers.csv of the plant fit alone) is unfinished or another protocol's, and is
+skipped with a message. Any other lever in a levers.csv (e.g. `fitted-reset`, the
 simulated stage from the reset pose: sources_on_claws.sh's RESET_POSE=1) gets a table of its
 own, its change paired with `pretrained` and with `fitted`. Simulated success is the mean of the two held-out sets:
 RUN_DIR/eval-200-seedE.json (the nominal simulator) and CLAW-NAME/sim-truth-seedE.json
@@ -74,21 +75,19 @@ def main():
         for unit in sorted(Path(home or out).glob(f"*-{name}")):
             claw = unit.name[: -len(name) - 1]
             f = {"nominal_sim": nominal_sim, "truth_sim": sim([unit / f"sim-truth-seed{s}.json" for s in SETS])}
-            if claw == "misassembled" and not (unit / "calib.csv").exists():
-                print(f"skipping {unit}: no calib.csv (the calibration-from-logs protocol)", file=sys.stderr)
+            # The protocol fixes each claw's file (sources_on_claws.sh): any other is another protocol's.
+            want = "calib.csv" if claw == "misassembled" else "levers.csv"
+            if not (unit / want).exists():
+                print(f"skipping {unit}: no {want} (not finished, or another protocol's unit)", file=sys.stderr)
                 continue
-            if (unit / "levers.csv").exists():
-                rows = list(csv.reader(open(unit / "levers.csv")))[1:]
+            rows = list(csv.reader(open(unit / want)))[1:]
+            if want == "levers.csv":
                 f |= {"before": pct(rows, "pretrained", claw), "after": pct(rows, "fitted", claw),
                       "nominal_before": pct(rows, "pretrained", "nominal"), "nominal_after": pct(rows, "fitted", "nominal"),
                       "others": {r[0]: (pct(rows, r[0], claw), pct(rows, r[0], "nominal"))
                                  for r in rows if r[0] not in ("pretrained", "fitted")}}
-            elif (unit / "calib.csv").exists():
-                rows = list(csv.reader(open(unit / "calib.csv")))[1:]
-                f |= {"before": pct(rows, "robel", claw), "after": pct(rows, "fitted", claw)}
             else:
-                print(f"skipping {unit}: no levers.csv or calib.csv yet", file=sys.stderr)
-                continue
+                f |= {"before": pct(rows, "robel", claw), "after": pct(rows, "fitted", claw)}
             units.append((m.group(1), int(m.group(2)), claw, f))
     if not units:
         sys.exit(f"no finished units under {out}")
